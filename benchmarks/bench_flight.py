@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from chua_mission.fleet import Fleet, FleetAgent
-from chua_mission.flight.demo import emulated_fleet, run_demo, trial_state
+from chua_mission.demo import emulated_fleet, run_demo, trial_state
 from chua_mission.flight.log import FlightLog
 from chua_mission.flight.runner import Runner, new_key
 from chua_mission.flight.world import load_flight_settings, load_world

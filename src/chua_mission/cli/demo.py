@@ -50,7 +50,7 @@ def _mission_path(arg: str | None) -> Path:
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
-    from chua_mission.flight.demo import compare, run_demo
+    from chua_mission.demo import compare, run_demo
     from chua_mission.flight.world import load_flight_settings
     from chua_mission.mission import load_mission
 

@@ -94,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
     if mission.initial is not None:
         xi0 = np.array(mission.initial.xi0)
     else:
-        from chua_mission.flight.demo import trial_state
+        from chua_mission.demo import trial_state
 
         xi0 = trial_state(mission, args.seed).xi0[0]
     log_dir = args.log_dir or f"flight-logs/{mission.name}-{time.strftime('%Y%m%d-%H%M%S')}"

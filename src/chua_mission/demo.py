@@ -1,5 +1,8 @@
 """``chua-mission demo``: the real runner on an embedded emulated fleet, beside the ideal model.
 
+Composed above both :mod:`chua_mission.flight` (which flies any MAVLink vehicle) and
+:mod:`chua_mission.emulator` (which provides vehicles); neither imports the other.
+
 Spawns one emulated vehicle per agent (emulator :class:`~chua_mission.emulator.fleet.Fleet`,
 lockstep clock by default) at the initial conditions of trial ``seed`` of the mission's recipe
 (the same draw `simulate` makes: bearing, oscillator state, perturbed leaders, followers at
