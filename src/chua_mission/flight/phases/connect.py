@@ -1,0 +1,151 @@
+"""Phase 1, connect: one link per vehicle, GCS heartbeats, flavour and health, streams, frames.
+
+Each vehicle must send a HEARTBEAT of the autopilot family its profile names, accept the
+requested streams (LOCAL_POSITION_NED at the control rate, GLOBAL_POSITION_INT at 1 Hz;
+SYS_STATUS and HOME_POSITION once), report healthy sensors and a non-critical state, and be
+placed in the mission plane (HOME_POSITION, cross-checked against GLOBAL_POSITION_INT). Any
+vehicle that does not is named in the :class:`~chua_mission.flight.state.FlightRefused`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import time
+from typing import Any
+
+from chua_mission.errors import ProtocolError
+from chua_mission.flight.state import Flight, FlightRefused
+from chua_mission.flight.vehicle import (
+    MAV_AUTOPILOT_ARDUPILOTMEGA,
+    MAV_AUTOPILOT_PX4,
+    VehicleLink,
+)
+from chua_mission.flight.world import VehicleFrame
+from chua_mission.mavlink.dialect import mavlink
+
+MSG_LOCAL = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+MSG_GLOBAL = mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+MSG_HOME = mavlink.MAVLINK_MSG_ID_HOME_POSITION
+MSG_SYS_STATUS = mavlink.MAVLINK_MSG_ID_SYS_STATUS
+
+
+def profile_flavour(flavour: str) -> str:
+    return "ardupilot" if flavour == "ardupilot" else "px4"
+
+
+async def open_links(f: Flight) -> None:
+    """Open every vehicle's link (with its tlog) and start the 1 Hz GCS heartbeat."""
+    for aid in f.layout.agents:
+        a = f.spec[aid]
+        tl = f.log.tlog(f"{aid}-sys{a.system_id}")
+        link = VehicleLink(aid, a.connection, a.system_id, tlog=tl.write)
+        link.on_local = lambda lk, aid=aid: f.gate.mark(aid)
+        await link.open()
+        f.links[aid] = link
+    f.tasks.append(asyncio.create_task(_gcs_heartbeats(f)))
+
+
+async def _gcs_heartbeats(f: Flight) -> None:
+    hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
+                                           0, 0, mavlink.MAV_STATE_ACTIVE, 3)
+    while True:
+        for link in f.links.values():
+            link.send(hb)
+        await asyncio.sleep(1.0)
+
+
+async def connect(f: Flight) -> None:
+    """Wait for every vehicle, check it, request its streams and place it in the plane."""
+    f.phase = "connect"
+    f.say(f"connecting to {len(f.links)} vehicles ...")
+    await f.on_all({aid: _one(f, aid) for aid in f.links})
+    for aid, link in f.links.items():
+        f.event("connected", agent=aid, system_id=link.system_id, flavour=f.flavour[aid],
+                connection=link.connection, frame_offset=f.frames[aid].offset,
+                timesync=f.timesync[aid])
+    f.say("all vehicles connected and healthy")
+
+
+async def _one(f: Flight, aid: str) -> None:
+    link = f.links[aid]
+    await link.wait_for(lambda t: t.heartbeat is not None, f.settings.connect_timeout_s,
+                        "HEARTBEAT")
+    ap = link.telemetry.autopilot
+    want = profile_flavour(f.spec[aid].profile.flavour)
+    got = {MAV_AUTOPILOT_PX4: "px4", MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot"}.get(ap)
+    if got is None:
+        raise FlightRefused(f"{f.who(aid)}: autopilot {ap} is neither PX4 nor ArduPilot")
+    if got != want and f.spec[aid].profile.flavour != "emulated":
+        raise FlightRefused(f"{f.who(aid)}: heartbeat says {got}, its profile "
+                            f"{f.spec[aid].profile.name} is {want}")
+    f.flavour[aid] = got
+    interval_us = 1e6 / f.settings.rate_hz
+    await f.command(aid, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (MSG_LOCAL, interval_us))
+    await f.command(aid, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (MSG_GLOBAL, 1e6))
+    await f.command(aid, mavlink.MAV_CMD_REQUEST_MESSAGE, (MSG_SYS_STATUS,))
+    await f.command(aid, mavlink.MAV_CMD_REQUEST_MESSAGE, (MSG_HOME,))
+    await f.command(aid, mavlink.MAV_CMD_REQUEST_MESSAGE, (MSG_GLOBAL,))
+    await link.wait_for(lambda t: t.sys_status is not None and t.local is not None, 5.0,
+                        "SYS_STATUS and LOCAL_POSITION_NED")
+    with contextlib.suppress(ProtocolError):
+        await link.wait_for(lambda t: t.home is not None and t.pairs, 2.0,
+                            "HOME_POSITION and GLOBAL_POSITION_INT")
+    f.timesync[aid] = await timesync(link)
+    st = link.telemetry.sys_status
+    bad = st.onboard_control_sensors_present & st.onboard_control_sensors_enabled & \
+        ~st.onboard_control_sensors_health
+    if bad:
+        raise FlightRefused(f"{f.who(aid)}: unhealthy sensors (SYS_STATUS bits {bad:#x})")
+    hb = link.telemetry.heartbeat
+    if hb.system_status in (mavlink.MAV_STATE_CRITICAL, mavlink.MAV_STATE_EMERGENCY):
+        raise FlightRefused(f"{f.who(aid)}: system status {hb.system_status} "
+                            "(critical/emergency)")
+    f.frames[aid] = vehicle_frame(f, aid, link)
+
+
+def vehicle_frame(f: Flight, aid: str, link: VehicleLink) -> VehicleFrame:
+    """The vehicle's local origin in the mission plane: from HOME_POSITION (geodetic home
+    and its local position), cross-checked against simultaneous GLOBAL_POSITION_INT /
+    LOCAL_POSITION_NED samples; from those samples alone if there is no HOME_POSITION."""
+    tel = link.telemetry
+    from_pairs = VehicleFrame.from_pairs(f.world.origin, tel.pairs) if tel.pairs else None
+    if tel.home is None:
+        if from_pairs is None:
+            raise FlightRefused(f"{f.who(aid)}: neither HOME_POSITION nor GLOBAL_POSITION_INT "
+                                "received: cannot place it in the mission plane")
+        return from_pairs
+    h = tel.home
+    fr = VehicleFrame.from_home(f.world.origin, h.latitude * 1e-7, h.longitude * 1e-7,
+                                h.altitude * 1e-3, (h.x, h.y, h.z))
+    if from_pairs is not None:
+        d = math.hypot(fr.offset[0] - from_pairs.offset[0], fr.offset[1] - from_pairs.offset[1])
+        if d > 2.0:
+            raise FlightRefused(f"{f.who(aid)}: HOME_POSITION and GLOBAL_POSITION_INT place its "
+                                f"local origin {d:.1f} m apart: inconsistent frames")
+    return fr
+
+
+async def timesync(link: VehicleLink) -> dict[str, float] | None:
+    """TIMESYNC round trip (https://mavlink.io/en/services/timesync.html): RTT and the
+    vehicle clock's offset from ours, logged (the control loop uses the vehicles' own
+    time_boot_ms in lockstep and the monotonic clock otherwise). None if unanswered."""
+    ts1 = time.monotonic_ns()
+    got: asyncio.Future = asyncio.get_running_loop().create_future()
+
+    def hook(lk: VehicleLink, m: Any) -> None:
+        if m.get_type() == "TIMESYNC" and m.ts1 == ts1 and not got.done():  # our request back
+            got.set_result((m, time.monotonic_ns()))
+
+    prev = link.on_message
+    link.on_message = hook if prev is None else (lambda lk, m: (prev(lk, m), hook(lk, m)))
+    try:
+        link.send(mavlink.MAVLink_timesync_message(0, ts1))
+        m, t_back = await asyncio.wait_for(got, 1.0)
+    except TimeoutError:
+        return None
+    finally:
+        link.on_message = prev
+    rtt = (t_back - ts1) * 1e-9
+    return {"rtt_ms": rtt * 1e3, "offset_s": m.tc1 * 1e-9 - (ts1 * 1e-9 + rtt / 2)}

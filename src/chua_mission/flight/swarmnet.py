@@ -1,0 +1,99 @@
+"""The swarm network of a centralised flight: leader 1's signed CHUA_RATE to every leader.
+
+One UDP socket on 127.0.0.1 per receiving leader (each with its own
+:class:`~chua_mission.flight.ratelink.RateFilter`: signature, replay, sender, sequence) and one
+sending socket; what every leader receives goes to its agent, which applies its own
+staleness rule. The frames are written to the ``swarm-rate`` tlog.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+from typing import Any
+
+from chua_mission.flight.agents import Leader
+from chua_mission.flight.inputs import ReceivedRate
+from chua_mission.flight.ratelink import RateFilter, RateReceiverProtocol, RateSender
+from chua_mission.flight.state import Flight
+
+
+class SwarmNetwork:
+    """Leader 1's rate to the other leaders, over real UDP sockets."""
+
+    def __init__(self, f: Flight) -> None:
+        self.f = f
+        self.receivers: dict[str, tuple[Any, RateFilter, tuple[str, int]]] = {}
+        self.seen: dict[str, int] = {}
+        self.event = asyncio.Event()
+        self.sock: Any = None
+        self.sender: RateSender | None = None
+        self.expect: tuple[int, list[str]] = (-1, [])
+        self.tlog: Any = None
+
+    async def open(self) -> None:
+        f = self.f
+        loop = asyncio.get_running_loop()
+        gl_sid = f.spec[f.layout.generating_leader].system_id
+        for lid in f.layout.leaders[1:]:
+            filt = RateFilter(f.key, gl_sid, f.mission_clock)
+            tr, _ = await loop.create_datagram_endpoint(
+                lambda filt=filt, lid=lid: RateReceiverProtocol(
+                    filt, lambda r, lid=lid: self.deliver(lid, r)),
+                local_addr=("127.0.0.1", 0))
+            self.receivers[lid] = (tr, filt, tr.get_extra_info("sockname")[:2])
+        self.sock, _ = await loop.create_datagram_endpoint(
+            asyncio.DatagramProtocol, local_addr=("127.0.0.1", 0))
+        self.tlog = f.log.tlog("swarm-rate").write
+        self.sender = RateSender(f.key, gl_sid)
+
+    def deliver(self, lid: str, r: ReceivedRate) -> None:
+        agent = self.f.agents.get(lid)
+        if isinstance(agent, Leader):
+            agent.receive(r)
+        self.seen[lid] = r.seq
+        self.event.set()
+
+    def send(self, sample: Any) -> None:
+        """Leader 1 sends the rate of the coming period (signed CHUA_RATE). It is sent as
+        soon as leader 1 has integrated that period, i.e. at the end of the previous one, so
+        it has arrived when the period starts. If leader 1's own vehicle has failed, the
+        message carries CHUA_RATE_FLAGS_HOLD: every leader drops its feedforward and holds
+        formation (the reference has lost its generator)."""
+        f = self.f
+        hold = f.layout.generating_leader in f.failed
+        data = self.sender.pack(sample.time, sample.seq, sample.sdot, sample.arrived, hold=hold)
+        self.tlog(data)
+        expect = []
+        for lid, (_, _, addr) in self.receivers.items():
+            if f.rate_loss is not None and f.rate_loss(lid, sample.time):
+                continue
+            self.sock.sendto(data, addr)
+            expect.append(lid)
+        self.expect = (sample.seq, expect)
+
+    async def wait_delivered(self) -> None:
+        """At the start of a period: wait (briefly) until every leader the rate was sent to
+        has received it; a leader that has not applies its own staleness rule."""
+        seq, expect = self.expect
+        if all(self.seen.get(lid, -1) >= seq for lid in expect):
+            return
+        deadline = time.perf_counter() + (0.2 if self.f.lockstep else 0.003)
+        while any(self.seen.get(lid, -1) < seq for lid in expect):
+            left = deadline - time.perf_counter()
+            if left <= 0:
+                self.f.counters["rate_missing"] += 1
+                return
+            self.event.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self.event.wait(), left)
+
+    def filter_counters(self) -> dict[str, dict[str, int]]:
+        return {lid: filt.counters.as_dict() for lid, (_, filt, _) in self.receivers.items()}
+
+    def close(self) -> None:
+        for tr, _, _ in self.receivers.values():
+            tr.close()
+        if self.sock is not None:
+            self.sock.close()
