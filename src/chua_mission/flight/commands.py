@@ -9,7 +9,7 @@ This module only maps the runner's three modes onto each autopilot family:
 runner mode       PX4 (custom_mode = main << 16 | sub << 24)  ArduPilot Copter
 ================  =========================================  ===========================
 ``offboard``      OFFBOARD (6)                               GUIDED (4)
-``hold``          AUTO.LOITER (4, 3)                         LOITER (5)
+``hold``          AUTO.LOITER (4, 3)                         BRAKE (17)
 ``land``          AUTO.LAND (4, 6)                           LAND (9)
 ================  =========================================  ===========================
 
@@ -32,7 +32,9 @@ MASK_POSITION = offboard.MASK_POSITION  # 3576
 FRAME_LOCAL_NED = mavlink.MAV_FRAME_LOCAL_NED
 
 _PX4 = {"offboard": offboard.PX4_OFFBOARD, "hold": offboard.PX4_HOLD, "land": offboard.PX4_LAND}
-_AP = {"offboard": offboard.AP_GUIDED, "hold": offboard.AP_LOITER, "land": offboard.AP_LAND}
+# ArduCopter holds in BRAKE, not LOITER: LOITER follows the pilot's throttle, and with no RC
+# (SITL's RC3 = 1000) it descends and lands (measured on ArduCopter SITL, shared/sitl README)
+_AP = {"offboard": offboard.AP_GUIDED, "hold": offboard.AP_BRAKE, "land": offboard.AP_LAND}
 
 
 def command(target_system: int, cmd: int, params: tuple[float, ...] = ()) -> CommandClient:
@@ -41,8 +43,8 @@ def command(target_system: int, cmd: int, params: tuple[float, ...] = ()) -> Com
 
 
 def command_long(target_system: int, cmd: int, params: tuple[float, ...] = ()) -> Any:
-    """The bare COMMAND_LONG message (fire and forget), unused params NaN."""
-    p = list(params) + [float("nan")] * (7 - len(params))
+    """The bare COMMAND_LONG message (fire and forget), unused params 0."""
+    p = list(params) + [0.0] * (7 - len(params))
     return mavlink.MAVLink_command_long_message(target_system, 1, cmd, 0, *p[:7])
 
 
@@ -51,6 +53,16 @@ def set_mode_params(flavour: str, mode: str) -> tuple[float, float, float]:
     if flavour == "ardupilot":
         return offboard.ardupilot_set_mode_params(_AP[mode])
     return offboard.px4_set_mode_params(_PX4[mode])
+
+
+def takeoff_params(flavour: str, altitude: float) -> tuple[float, ...]:
+    """MAV_CMD_NAV_TAKEOFF parameters. PX4: param7 AMSL altitude, yaw/lat/lon NaN ("use the
+    current", as its spec allows; 0 would mean latitude 0). ArduCopter: param7 altitude above
+    home, every other param 0 (it reads only param7, and SITL traps NaN it compares)."""
+    if flavour == "ardupilot":
+        return (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, altitude)
+    nan = float("nan")
+    return (0.0, 0.0, 0.0, nan, nan, nan, altitude)
 
 
 def offboard_mode(flavour: str) -> int:

@@ -131,6 +131,7 @@ class VehicleLink:
         self._wake = asyncio.Event()
         self.on_local: Callable[[VehicleLink], None] | None = None  # new LOCAL_POSITION_NED
         self.on_message: Callable[[VehicleLink, Any], None] | None = None
+        self.on_statustext: Callable[[VehicleLink, Any], None] | None = None
         self._waiters: list[tuple[Callable[[Telemetry], bool], asyncio.Event]] = []
 
     async def open(self) -> None:
@@ -201,6 +202,8 @@ class VehicleLink:
         elif t == "STATUSTEXT":
             tel.statustext.append(m.text)
             del tel.statustext[:-20]
+            if self.on_statustext is not None:
+                self.on_statustext(self, m)
         for mach in list(self._machines):
             out = mach.receive(m, now)
             self._send_out(out)

@@ -9,7 +9,7 @@ Spec: https://mavlink.io/en/services/command.html ("Command Protocol"). Implemen
   MAV_RESULT_IN_PROGRESS reports progress (:class:`CommandProgress`) and switches to the spec's
   "much increased timeout" (``in_progress_timeout``) without resending; the final ACK ends the
   machine: MAV_RESULT_ACCEPTED -> ``Completed(result=CommandAck)``, anything else ->
-  ``Failed(code=MAV_RESULT)``. Unused COMMAND_LONG params are sent as NaN.
+  ``Failed(code=MAV_RESULT)``. Unused COMMAND_LONG params are sent as 0.
 - vehicle (:class:`CommandDeduplicator`): a retransmission of a command already handled gets
   the same COMMAND_ACK again and is not executed again. The spec: "If the command drops the
   sender should increase the confirmation field", and COMMAND_LONG.confirmation is "0: First
@@ -41,7 +41,9 @@ Public API::
                   frame=MAV_FRAME_GLOBAL_INT, timeout=1.5, retries=5, in_progress_timeout=5.0)
         .start(now) -> Output; .receive(msg, now) -> Output; .poll(now) -> Output
         .done, .result (CommandAck on success), .failure (Failed), .ack (last CommandAck seen)
-        params: up to 7 floats, padded with NaN; with use_int, params[4], params[5] are the
+        params: up to 7 floats, padded with 0 (the spec's value of a reserved param; NaN only
+        where the caller gives it: ArduPilot denies NaN it compares, e.g. SET_MESSAGE_INTERVAL
+        param3); with use_int, params[4], params[5] are the
         int32 x, y (e.g. degE7) and params[6] the float z.
     command_params(msg) -> tuple of 7 floats                    # COMMAND_LONG or COMMAND_INT
     command_ack_msg(msg, result, progress=0, result_param2=0) -> COMMAND_ACK addressed back
@@ -129,7 +131,7 @@ class CommandClient(Machine):
         if len(params) > 7:
             raise ValueError(f"params = {tuple(params)!r}: at most 7")
         self.command = int(command)
-        self.params = tuple(float(p) for p in params) + (NAN,) * (7 - len(params))
+        self.params = tuple(float(p) for p in params) + (0.0,) * (7 - len(params))
         self.target_system, self.target_component = target_system, target_component
         self.use_int, self.frame = use_int, frame
         self.timeout, self.retries = timeout, retries

@@ -82,11 +82,17 @@ async def _one(f: Flight, aid: str) -> None:
                             f"{f.spec[aid].profile.name} is {want}")
     f.flavour[aid] = got
     interval_us = 1e6 / f.settings.rate_hz
-    await f.command(aid, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (MSG_LOCAL, interval_us))
-    await f.command(aid, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (MSG_GLOBAL, 1e6))
-    await f.command(aid, mavlink.MAV_CMD_REQUEST_MESSAGE, (MSG_SYS_STATUS,))
-    await f.command(aid, mavlink.MAV_CMD_REQUEST_MESSAGE, (MSG_HOME,))
-    await f.command(aid, mavlink.MAV_CMD_REQUEST_MESSAGE, (MSG_GLOBAL,))
+    for command, msg_id, arg in ((mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, MSG_LOCAL, interval_us),
+                                 (mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, MSG_GLOBAL, 1e6),
+                                 (mavlink.MAV_CMD_REQUEST_MESSAGE, MSG_SYS_STATUS, 0.0),
+                                 (mavlink.MAV_CMD_REQUEST_MESSAGE, MSG_HOME, 0.0),
+                                 (mavlink.MAV_CMD_REQUEST_MESSAGE, MSG_GLOBAL, 0.0)):
+        try:  # unused params 0: ArduPilot denies a non-zero (or NaN) param3 here
+            await f.command(aid, command, (msg_id, arg))
+        except ProtocolError as exc:
+            name = mavlink.mavlink_map[msg_id].msgname if msg_id in mavlink.mavlink_map \
+                else str(msg_id)
+            raise FlightRefused(f"{f.who(aid)}: {exc} (for {name})") from None
     await link.wait_for(lambda t: t.sys_status is not None and t.local is not None, 5.0,
                         "SYS_STATUS and LOCAL_POSITION_NED")
     with contextlib.suppress(ProtocolError):

@@ -1,24 +1,55 @@
 """Phase 4, takeoff: arm every vehicle and climb to the mission altitude.
 
-PX4: arm, then MAV_CMD_NAV_TAKEOFF to the mission altitude (AMSL). ArduPilot: GUIDED first,
-arm, NAV_TAKEOFF to the altitude above home. Meanwhile the runner streams hold setpoints each
-period and waits until every vehicle is within 0.3 m of the altitude (120 s at most).
-``--airborne`` flights skip the climb but refuse any vehicle that is not armed.
+PX4: arm, then MAV_CMD_NAV_TAKEOFF to the mission altitude (AMSL). ArduCopter: GUIDED first,
+arm, NAV_TAKEOFF to the altitude above home. No setpoint is sent while a vehicle climbs: on
+ArduCopter a setpoint in GUIDED cancels the takeoff (the vehicle stays on the ground and
+disarms 10 s after arming, measured on ArduCopter SITL); PX4's AUTO.TAKEOFF ignores them.
+The phase ends when every vehicle is within ``takeoff_tolerance_m`` of the altitude and
+climbing slower than 0.3 m/s (120 s at most); a vehicle that disarms or lands on the way
+refuses the flight at once, with what its autopilot said (STATUSTEXT).
+
+A vehicle already armed and at the altitude (a second flight after a hold) is not asked to
+take off again. ``--airborne`` flights skip the phase but refuse any vehicle not armed.
+
+Lockstep emulators advance one period per setpoint; there the climb is paced by setpoints that
+ignore every field (type_mask 0xDFF: no target), which no real autopilot is sent.
 """
 
 from __future__ import annotations
 
 import asyncio
-import math
+from typing import Any
 
 from chua_mission.flight import commands as cmd
 from chua_mission.flight.state import Flight, FlightRefused
+from chua_mission.mavlink import offboard
 from chua_mission.mavlink.dialect import mavlink
+
+TAKEOFF_LIMIT_S = 120.0
+CLIMB_DONE_M_S = 0.3  # m/s, vertical speed below which the climb is over
+MASK_NO_TARGET = offboard.type_mask()  # every field ignored: a lockstep tick, not a setpoint
+
+
+def _up(f: Flight, aid: str) -> tuple[float, float]:
+    """(height above the mission origin, vertical speed up) of a vehicle."""
+    _, up, vel = f.state(aid)
+    return up, float(vel[2])
+
+
+def at_altitude(f: Flight, aid: str) -> bool:
+    if f.links[aid].telemetry.local is None:
+        return False
+    up, vz = _up(f, aid)
+    return abs(up - f.world.altitude) < f.settings.takeoff_tolerance_m and abs(vz) < CLIMB_DONE_M_S
 
 
 async def takeoff(f: Flight) -> None:
     f.phase = "takeoff"
     f.say(f"arming and taking off to {f.world.altitude:g} m ...")
+    flying = {a for a in f.active() if f.links[a].telemetry.armed and at_altitude(f, a)}
+    if flying:
+        f.event("takeoff-skipped", agents=sorted(flying), reason="armed at the altitude")
+    climbing = f.active() - flying
 
     async def one(aid: str) -> None:
         fl = f.flavour[aid]
@@ -27,19 +58,41 @@ async def takeoff(f: Flight) -> None:
         await f.command(aid, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
         alt = (f.world.altitude - f.frames[aid].up if fl == "ardupilot"
                else f.world.origin.alt_m + f.world.altitude)
-        await f.command(aid, mavlink.MAV_CMD_NAV_TAKEOFF,
-                        (math.nan, 0, 0, math.nan, math.nan, math.nan, alt))
+        await f.command(aid, mavlink.MAV_CMD_NAV_TAKEOFF, cmd.takeoff_params(fl, alt))
+        armed.add(aid)
 
-    task = asyncio.ensure_future(f.on_all({a: one(a) for a in f.active()}))
+    armed: set[str] = set()  # NAV_TAKEOFF accepted
+    seen_armed: set[str] = set()  # and a HEARTBEAT showed it armed since
+    task = asyncio.ensure_future(f.on_all({a: one(a) for a in climbing}))
 
-    def up() -> bool:
+    def done() -> bool:
         if task.done() and task.exception() is not None:
             raise task.exception()
-        return task.done() and all(
-            abs(f.state(a)[1] - f.world.altitude) < 0.3 for a in f.active())
+        for a in armed:
+            if f.links[a].telemetry.armed:
+                seen_armed.add(a)
+            elif a in seen_armed:  # armed in a HEARTBEAT after the ACK, now disarmed
+                said = "; ".join(f.links[a].telemetry.statustext[-3:]) or "no STATUSTEXT"
+                raise FlightRefused(f"{f.who(a)}: disarmed during the takeoff (it said: {said})")
+        return task.done() and all(at_altitude(f, a) for a in f.active())
 
-    await f.ticks_until(up, 120.0, "reach the mission altitude", f.hold_setpoints)
+    def no_setpoints() -> dict[str, Any]:
+        if not f.lockstep:
+            return {}
+        return {a: cmd.setpoint(f.ms(), f.links[a].system_id, MASK_NO_TARGET)
+                for a in f.active()}
+
+    try:
+        await f.ticks_until(done, TAKEOFF_LIMIT_S, "reach the mission altitude", no_setpoints)
+    except FlightRefused as exc:
+        low = [f"{f.who(a)} at {_up(f, a)[0]:.2f} m" for a in f.active()
+               if f.links[a].telemetry.local is not None and not at_altitude(f, a)]
+        if low and "within" in str(exc):
+            raise FlightRefused(f"{exc} (tolerance {f.settings.takeoff_tolerance_m:g} m): "
+                                + ", ".join(low[:5])) from None
+        raise
     await task
+    f.event("takeoff", heights={a: _up(f, a)[0] for a in f.active()})
 
 
 def require_airborne(f: Flight) -> None:
