@@ -13,10 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from chua_mission.demo import compare, emulated_fleet, run_demo, trial_state
 from chua_mission.emulator.config import FaultConfig
 from chua_mission.emulator.fleet import Fleet as EmulatedFleet
 from chua_mission.fleet import Fleet, FleetAgent
-from chua_mission.demo import compare, emulated_fleet, run_demo, trial_state
 from chua_mission.flight.log import FlightLog, read_trajectory
 from chua_mission.flight.runner import FlightRefused, Runner, new_key
 from chua_mission.flight.world import load_flight_settings, load_world
