@@ -62,3 +62,26 @@ def test_summary_and_inputs_copied(tmp_path):
     assert json.loads((tmp_path / "log" / "summary.json").read_text())["T_g"] == 76.5
     assert (tmp_path / "log" / "mission.toml").read_text() == "x = 1\n"
     assert (tmp_path / "log" / "fleet.toml").read_text() == "y = 2\n"
+
+
+def test_close_without_summary_writes_a_minimal_incomplete_one(tmp_path):
+    """Ctrl-C during start-up: the runner never wrote a summary; close() still leaves a
+    readable events.jsonl and a summary.json saying the flight did not complete."""
+    log = FlightLog(tmp_path / "log")
+    log.event(None, "connect", vehicles=3)
+    log.close(phase="connect")
+    ev = [json.loads(x) for x in (tmp_path / "log" / "events.jsonl").read_text().splitlines()]
+    assert [e["event"] for e in ev] == ["connect"]
+    summ = json.loads((tmp_path / "log" / "summary.json").read_text())
+    assert summ["complete"] is False
+    assert "interrupted before" in summ["error"] and "connect" in summ["error"]
+    assert summ["events"] == 1
+
+
+def test_close_keeps_a_summary_the_runner_wrote(tmp_path):
+    log = FlightLog(tmp_path / "log")
+    log.event(0.0, "start")
+    log.write_summary({"complete": True, "T_g": 1.0})
+    log.close()
+    assert json.loads((tmp_path / "log" / "summary.json").read_text()) == {
+        "complete": True, "T_g": 1.0}

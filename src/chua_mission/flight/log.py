@@ -11,7 +11,11 @@ Layout of a log directory (DESIGN rule 7: written as it goes, so a crash leaves 
                                 every period
     <dir>/events.jsonl          one JSON object per event (refusals, faults, mode changes)
     <dir>/summary.json          per-run metrics (same as `simulate`), written at the end and
-                                rewritten by a crash handler with ``"complete": false``
+                                rewritten by a crash handler with ``"complete": false``; if
+                                the runner never wrote one (Ctrl-C during start-up),
+                                :meth:`FlightLog.close` writes a minimal one:
+                                ``{"complete": false, "error": "interrupted before ...",
+                                "phase": ..., "events": n}``
 
 Signing keys are never written: the .tlog holds packets as they travel (signature bytes
 included, as MAVProxy writes them), and no key, passphrase or key file path goes into any file.
@@ -19,6 +23,7 @@ included, as MAVProxy writes them), and no key, passphrase or key file path goes
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import shutil
@@ -126,6 +131,9 @@ class FlightLog:
         self._events_fh = (self.dir / "events.jsonl").open("a", buffering=1)
         self._tlogs: dict[str, TlogWriter] = {}
         self.rows = 0
+        self.events = 0
+        self.last_event: str | None = None
+        self.summary_written = False
 
     def tlog(self, name: str) -> TlogWriter:
         if name not in self._tlogs:
@@ -155,12 +163,15 @@ class FlightLog:
         rec = {"t": t, "wall": time.time(), "event": kind}
         rec.update(fields)
         self._events_fh.write(json.dumps(rec, default=_json_default) + "\n")
+        self.events += 1
+        self.last_event = kind
 
     def write_summary(self, summary: dict[str, Any]) -> Path:
         path = self.dir / "summary.json"
         tmp = path.with_suffix(".json.tmp")
         tmp.write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
         tmp.replace(path)
+        self.summary_written = True
         return path
 
     def flush(self) -> None:
@@ -168,7 +179,27 @@ class FlightLog:
         for t in self._tlogs.values():
             t.flush()
 
-    def close(self) -> None:
+    def __enter__(self) -> FlightLog:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self, phase: str | None = None) -> None:
+        """Flush and close every file. If no summary was written (the runner was interrupted
+        before it got there), write a minimal one first, so a log directory always has a
+        summary.json: ``complete: false`` and an ``error`` naming how far the flight got
+        (``phase``, else the last event written)."""
+        if not self.summary_written:
+            where = phase or self.last_event
+            err = (f"interrupted before the flight finished (phase {where!r})" if where
+                   else "interrupted before any event was logged")
+            with contextlib.suppress(OSError):
+                self.write_summary({"complete": False, "error": err, "phase": phase,
+                                    "last_event": self.last_event, "events": self.events,
+                                    "trajectory_rows": self.rows,
+                                    "tlog_packets": {n: t.packets
+                                                     for n, t in self._tlogs.items()}})
         for t in self._tlogs.values():
             t.close()
         if not self._traj_fh.closed:
