@@ -4,9 +4,14 @@ Layout of a log directory (DESIGN rule 7: written as it goes, so a crash leaves 
 
     <dir>/mission.toml          the mission file used (copied byte for byte)
     <dir>/fleet.toml            the fleet file used (copied; absent for `demo`'s embedded fleet)
-    <dir>/links/<name>.tlog     every MAVLink packet sent or received on that link, in the
-                                pymavlink/MAVProxy .tlog format: 8-byte big-endian microseconds
-                                since the Unix epoch, then the raw packet bytes
+    <dir>/links/<name>.tlog     every MAVLink frame sent or received on that link, in the
+                                pymavlink/MAVProxy .tlog format: one record per *frame* (8-byte
+                                big-endian microseconds since the Unix epoch, then the frame's
+                                bytes), so pymavlink's reader and mavlogdump.py see every
+                                message; a datagram holding several frames is split into them,
+                                and bytes that are not a valid frame (garbage, bad CRC) are not
+                                written but counted (TlogWriter.garbage_bytes / .malformed;
+                                the link's own LinkStats count them too). See docs/tlogs.md.
     <dir>/trajectory.csv        one row per agent per control period (header below), flushed
                                 every period
     <dir>/events.jsonl          one JSON object per event (refusals, faults, mode changes)
@@ -52,9 +57,14 @@ _ROW = "%.6f,%s,%d,%.6f,%.6f,%.6f,%.6f,%.6f,%s,%.6f,%.6f,%.6f,%.6f,%s,%s"
 
 
 class TlogWriter:
-    """Append-only .tlog: ``>Q`` microsecond timestamp then the raw packet, flushed often."""
+    """Append-only .tlog: ``>Q`` microsecond timestamp then one MAVLink frame, flushed often.
 
-    __slots__ = ("path", "_fh", "_clock", "_pending", "packets")
+    ``write(frame)`` writes bytes known to be exactly one frame (what we packed, or a frame a
+    framer cut out); ``write_datagram(data)`` splits a received datagram into its frames with
+    :class:`~chua_mission.mavlink.link.Framer` and writes only those, counting the rest.
+    """
+
+    __slots__ = ("path", "_fh", "_clock", "_pending", "packets", "_framer")
 
     def __init__(self, path: str | Path, clock=time.time):
         self.path = Path(path)
@@ -63,6 +73,33 @@ class TlogWriter:
         self._clock = clock
         self._pending = 0
         self.packets = 0
+        self._framer: Any = None
+
+    def write_datagram(self, data: bytes, t: float | None = None) -> int:
+        """Write every valid frame of one datagram as its own record; returns how many.
+        Garbage, frames with a bad CRC and frames of message ids outside the dialect are
+        not written (counted in :attr:`garbage_bytes`, :attr:`malformed`, :attr:`unknown`)."""
+        if self._framer is None:
+            from chua_mission.mavlink.link import Framer
+
+            self._framer = Framer()
+        msgs = self._framer.feed_datagram(data)
+        ts = self._clock() if t is None else t
+        for m in msgs:
+            self.write(m.get_msgbuf(), ts)
+        return len(msgs)
+
+    @property
+    def garbage_bytes(self) -> int:
+        return 0 if self._framer is None else self._framer.stats.garbage_bytes
+
+    @property
+    def malformed(self) -> int:
+        return 0 if self._framer is None else self._framer.stats.malformed_frames
+
+    @property
+    def unknown(self) -> int:
+        return 0 if self._framer is None else self._framer.stats.unknown
 
     def write(self, packet: bytes, t: float | None = None) -> None:
         ts = int((self._clock() if t is None else t) * 1e6)

@@ -3,7 +3,7 @@
 The asyncio layer only moves bytes (DESIGN rule 4): :class:`VehicleLink` owns a
 :class:`chua_mission.mavlink.link.Link` (UDP or TCP: transport, :class:`~chua_mission.mavlink.
 link.Framer`, malformed input counted in ``link.stats``) and a codec, turns messages into
-:class:`Telemetry`, writes every packet to the link's .tlog, and drives sans-IO machines
+:class:`Telemetry`, writes every frame to the link's .tlog (one per record), drives sans-IO machines
 (mission upload/download, command/ack) with :meth:`run_machine`. The control loop's hot path
 rides on the Link's ``on_datagram`` hook: a datagram that is exactly one unsigned
 LOCAL_POSITION_NED of our vehicle is decoded by :class:`~chua_mission.mavlink.fastcodec.
@@ -157,14 +157,15 @@ class VehicleLink:
 
     # -- bytes in ------------------------------------------------------------------------
     def _datagram(self, data: bytes, addr) -> bool:
-        """Every UDP datagram, before the Link's framer: tlog it, and take a lone
-        LOCAL_POSITION_NED of our vehicle on the hot path (True: consumed)."""
+        """Every UDP datagram, before the Link's framer: take a lone LOCAL_POSITION_NED of
+        our vehicle on the hot path (True: consumed; tlogged here as the one frame it is).
+        Everything else goes to the framer and is tlogged frame by frame in _link_message."""
         if self.peer is None:
             self.peer = addr
-        if self.tlog is not None:
-            self.tlog(data)
         lp = self._fast_in(data)  # the control loop's hot path (mavlink/fastcodec.py)
         if lp is not None and lp[1] == self.system_id:
+            if self.tlog is not None:
+                self.tlog(data)  # exactly one CRC-checked frame
             self.received += 1
             self._local(LocalPosition(lp[1], lp[3]), self.clock())
             if self._waiters:
@@ -173,8 +174,10 @@ class VehicleLink:
         return False
 
     def _link_message(self, m: Any, addr) -> None:
-        if self.kind == "tcp" and self.tlog is not None:
-            self.tlog(bytes(m.get_msgbuf()))  # UDP datagrams were logged whole
+        if self.tlog is not None:
+            # one frame per tlog record (pymavlink's tools read them); what the framer
+            # rejected (garbage, bad CRC) is not logged but counted in self.link.stats
+            self.tlog(bytes(m.get_msgbuf()))
         if m.get_srcSystem() != self.system_id:
             return  # another vehicle on a shared port, or a GCS
         self.received += 1

@@ -25,6 +25,14 @@ Public API::
     generated_path(cache_dir=None) -> Path   # where the generated module lives
     enum_name(enum, code) -> str     # e.g. enum_name("MAV_RESULT", 4) -> "MAV_RESULT_FAILED";
                                      # the number as text if the code is not in the enum
+    install_into_pymavlink(dest=None) -> Path   # copy the generated module (as chua.py) and
+                                     # chua.xml into pymavlink's dialects/v20, so pymavlink's
+                                     # tools decode CHUA_RATE: mavlogdump.py --dialect chua LOG
+
+Command line (docs/tlogs.md)::
+
+    python -m chua_mission.mavlink.dialect install [DIR]   # DIR: default pymavlink's v20
+    python -m chua_mission.mavlink.dialect path            # where the generated module is
 
 Typical use::
 
@@ -193,6 +201,47 @@ def enum_name(enum: str, code: int) -> str:
     return entry.name if entry is not None else str(code)
 
 
+PYMAVLINK_DIALECT_NAME = "chua"
+
+
+def install_into_pymavlink(dest: str | Path | None = None) -> Path:
+    """Make pymavlink's tools (mavlogdump.py, MAVProxy, ``mavutil.mavlink_connection``) know
+    the chua dialect: copy the generated module as ``chua.py`` and the XML as ``chua.xml`` into
+    ``dest`` (default: the installed pymavlink's ``dialects/v20``). Their ``--dialect chua``
+    then imports ``pymavlink.dialects.v20.chua`` (``mavutil.set_dialect``). The module is the
+    one mavgen built from the XML, copied byte for byte (never edited). Returns the module path.
+    """
+    target_dir = Path(dest) if dest is not None else _pymavlink_xml_dir()
+    if not target_dir.is_dir():
+        raise FileNotFoundError(f"{target_dir}: not a directory (pymavlink's dialects/v20)")
+    target = target_dir / f"{PYMAVLINK_DIALECT_NAME}.py"
+    for src, dst in ((_build(None), target),
+                     (DIALECT_XML, target_dir / f"{PYMAVLINK_DIALECT_NAME}.xml")):
+        tmp = dst.with_name(f".{dst.name}.tmp")
+        tmp.write_bytes(src.read_bytes())
+        os.replace(tmp, dst)
+    return target
+
+
+def _main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    if args[:1] == ["install"] and len(args) <= 2:
+        try:
+            path = install_into_pymavlink(args[1] if len(args) == 2 else None)
+        except OSError as exc:
+            print(f"cannot install the chua dialect: {exc}", file=sys.stderr)
+            return 1
+        print(f"installed {path}; decode with: mavlogdump.py --dialect "
+              f"{PYMAVLINK_DIALECT_NAME} LOG.tlog")
+        return 0
+    if args == ["path"]:
+        print(_build(None))
+        return 0
+    print("usage: python -m chua_mission.mavlink.dialect install [DIR] | path",
+          file=sys.stderr)
+    return 2
+
+
 def pack_message(codec: Any, msg: Any, force_mavlink1: bool = False) -> bytes:
     """Pack ``msg`` into one frame with ``codec`` and advance the codec's sequence number.
 
@@ -206,3 +255,7 @@ def pack_message(codec: Any, msg: Any, force_mavlink1: bool = False) -> bytes:
     buf = msg.pack(codec, force_mavlink1=force_mavlink1)
     codec.seq = (codec.seq + 1) % 256
     return buf
+
+
+if __name__ == "__main__":
+    raise SystemExit(_main())
