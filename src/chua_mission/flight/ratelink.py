@@ -12,7 +12,17 @@ rejection counted by cause. Framing is :class:`~chua_mission.mavlink.link.Framer
 signature and replay check is :class:`~chua_mission.mavlink.signing.SignatureFilter`'s (which
 verifies the signature *before* the replay window moves, so one forged packet with a
 far-future timestamp cannot lock out the genuine sender); only what is specific to the rate
-is done here:
+is done here, as the filter's *gate*: run after the signature verifies and before the
+signing timestamp window or the rate's own ``seq`` move, so a frame refused for any of the
+reasons below changes no state and cannot lock out the genuine stream.
+
+Binding to one flight (issue 11, item 2): the runner draws a random 64-bit flight id per
+flight (:func:`new_flight_id`) and gives it to the sender and to every receiver; CHUA_RATE
+carries it (extension field ``flight_id``, covered by the signature). A rate of another
+flight, replayed within the signing window of a minute and with the same key, is therefore
+rejected (``wrong_flight``) without touching the sequence state.
+
+Counters:
 
 - ``malformed``: a datagram with bytes that are not a frame or a frame with a wrong CRC
   (one per bad frame, at least one per datagram with garbage in it);
@@ -23,6 +33,10 @@ is done here:
   CHUA_RATE ``seq`` not newer than the last accepted one;
 - ``wrong_sender``: validly signed but not from the generating leader's system id (another
   holder of the key cannot pose as the rate source);
+- ``wrong_flight``: validly signed but carrying another flight's ``flight_id`` (a rate
+  captured in an earlier flight and replayed, with the same key or any other);
+- ``seq_jump``: validly signed, this flight's, but its ``seq`` is further ahead of the last
+  accepted one than the sender can have advanced in the time elapsed (``max_rate_hz``);
 - ``other``: validly signed messages that are not CHUA_RATE, and frames of message ids
   outside the dialect (which cannot be checked; ignored).
 
@@ -32,6 +46,8 @@ is done here:
 from __future__ import annotations
 
 import asyncio
+import math
+import os
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -42,14 +58,30 @@ from chua_mission.mavlink.link import Framer
 from chua_mission.mavlink.signing import SignatureFilter, enable_signing, signing_timestamp
 
 
-class RateSender:
-    """Packs and signs CHUA_RATE as the generating leader (its own system id)."""
+def new_flight_id() -> int:
+    """A fresh random flight id for CHUA_RATE (64 bits, never 0): one per flight."""
+    while True:
+        fid = int.from_bytes(os.urandom(8), "little")
+        if fid:
+            return fid
 
-    def __init__(self, key: bytes, system_id: int, component_id: int = 1, link_id: int = 0):
+
+class RateSender:
+    """Packs and signs CHUA_RATE as the generating leader (its own system id).
+
+    ``flight_id``: this flight's id (:func:`new_flight_id`), carried in every frame; the
+    receivers of the same flight are built with the same id. 0 = not bound to a flight.
+    """
+
+    def __init__(self, key: bytes, system_id: int, component_id: int = 1, link_id: int = 0,
+                 *, flight_id: int = 0):
         if len(key) != 32:
             raise ValueError("signing key must be 32 bytes")
+        if not 0 <= flight_id < 2**64:
+            raise ValueError(f"flight_id = {flight_id!r}: must be 0 .. 2**64 - 1")
         self.codec = new_codec(system_id, component_id)
         enable_signing(self.codec, key, link_id)
+        self.flight_id = flight_id
         self.sent = 0
 
     def pack(self, time_s: float, seq: int, sdot: float, arrived: bool = False,
@@ -61,7 +93,7 @@ class RateSender:
         s = self.codec.signing
         s.timestamp = max(s.timestamp, signing_timestamp())
         msg = self.codec.chua_rate_encode(int(round(time_s * 1e6)), seq & 0xFFFFFFFF,
-                                          float(sdot), flags)
+                                          float(sdot), flags, self.flight_id)
         self.sent += 1
         return bytes(pack_message(self.codec, msg))
 
@@ -74,28 +106,50 @@ class RateCounters:
     bad_signature: int = 0
     replayed: int = 0
     wrong_sender: int = 0
+    wrong_flight: int = 0
+    seq_jump: int = 0
     other: int = 0
 
     @property
     def rejected(self) -> int:
         return (self.malformed + self.unsigned + self.bad_signature + self.replayed
-                + self.wrong_sender)
+                + self.wrong_sender + self.wrong_flight + self.seq_jump)
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
 
 
 class RateFilter:
-    """Verifies signed CHUA_RATE datagrams from one sender system id (sans-IO)."""
+    """Verifies signed CHUA_RATE datagrams from one sender system id of one flight (sans-IO).
 
-    def __init__(self, key: bytes, sender_system_id: int, clock: Callable[[], float]):
+    ``flight_id``: the flight's id (the sender's); frames of any other id are ``wrong_flight``.
+    ``clock``: the receiver's clock (s), used for receive stamps and the seq-jump bound.
+    ``max_rate_hz``: the fastest the sender can advance ``seq`` (the runner passes its control
+    rate); a frame whose ``seq`` is ahead of the last accepted one by more than
+    ``max_rate_hz * (elapsed + SEQ_SLACK_S) + SEQ_SLACK`` is ``seq_jump``: refused, counted, and
+    it changes nothing, so one suspicious frame cannot lock the genuine stream out. The first
+    frame is measured from seq 0 at the filter's creation (the sender's seq starts at 0 when
+    the flight's rate starts, after the receivers are made).
+    """
+
+    SEQ_SLACK_S = 1.0  # s of clock jitter/outage granted on top of the elapsed time
+    SEQ_SLACK = 16  # frames
+
+    def __init__(self, key: bytes, sender_system_id: int, clock: Callable[[], float], *,
+                 flight_id: int = 0, max_rate_hz: float = 1000.0):
         if len(key) != 32:
             raise ValueError("signing key must be 32 bytes")
+        if not (max_rate_hz > 0 and math.isfinite(max_rate_hz)):
+            raise ValueError(f"max_rate_hz = {max_rate_hz!r}: must be a positive number")
         self.sender = sender_system_id
+        self.flight_id = flight_id
+        self.max_rate_hz = float(max_rate_hz)
         self._clock = clock
         self._framer = Framer(new_codec(255, 190))  # decoder only: no key in the codec
         self._signature = SignatureFilter(key, allow_unsigned=())
-        self._last_seq: int | None = None
+        self._last_seq = -1  # as if seq 0 were due when the filter is made (flight start)
+        self._last_at = clock()
+        self._why = ""
         self.counters = RateCounters()
 
     def feed(self, data: bytes) -> list[ReceivedRate]:
@@ -116,36 +170,54 @@ class RateFilter:
                 out.append(rate)
         return out
 
+    def _gate(self, msg) -> bool:
+        """The rate's own checks of a frame whose signature verified; pure (no state)."""
+        if msg.get_msgId() != dialect.CHUA_RATE_ID:
+            self._why = "other"
+        elif msg.get_srcSystem() != self.sender:
+            self._why = "wrong_sender"
+        elif msg.flight_id != self.flight_id:
+            self._why = "wrong_flight"
+        elif msg.seq <= self._last_seq:
+            self._why = "replayed"
+        elif msg.seq - self._last_seq > self._allowed_jump():
+            self._why = "seq_jump"
+        else:
+            return True
+        return False
+
+    def _allowed_jump(self) -> float:
+        elapsed = max(0.0, self._clock() - self._last_at)
+        return self.max_rate_hz * (elapsed + self.SEQ_SLACK_S) + self.SEQ_SLACK
+
     def _frame(self, msg) -> ReceivedRate | None:
         c = self.counters
         sc = self._signature.counts
-        unsigned, bad_signature = sc.unsigned, sc.bad_signature
-        if not self._signature.accept(msg):
+        unsigned, bad_signature, gated = sc.unsigned, sc.bad_signature, sc.gated
+        if not self._signature.accept(msg, self._gate):
             if sc.unsigned != unsigned:
                 c.unsigned += 1
             elif sc.bad_signature != bad_signature:
                 c.bad_signature += 1
+            elif sc.gated != gated:
+                setattr(c, self._why, getattr(c, self._why) + 1)
             else:
-                c.replayed += 1
+                c.replayed += 1  # signing timestamp not newer (or a stale new stream)
             return None
-        if msg.get_msgId() != dialect.CHUA_RATE_ID:
-            c.other += 1
-            return None
-        if msg.get_srcSystem() != self.sender:
-            c.wrong_sender += 1
-            return None
-        if self._last_seq is not None and msg.seq <= self._last_seq:
-            c.replayed += 1
-            return None
+        now = self._clock()
         self._last_seq = msg.seq
+        self._last_at = now
         c.accepted += 1
-        return ReceivedRate(float(msg.sdot), int(msg.seq), msg.time_usec * 1e-6, self._clock(),
+        return ReceivedRate(float(msg.sdot), int(msg.seq), msg.time_usec * 1e-6, now,
                             bool(msg.flags & dialect.CHUA_RATE_FLAGS_ARRIVED),
                             bool(msg.flags & dialect.CHUA_RATE_FLAGS_HOLD))
 
 
 class RateReceiverProtocol(asyncio.DatagramProtocol):
-    """asyncio UDP endpoint of one leader on the swarm network; hands samples to ``deliver``."""
+    """asyncio UDP endpoint of one leader on the swarm network; hands samples to ``deliver``.
+
+    ``tlog``: called with every received datagram (pass ``TlogWriter.write_datagram`` so the
+    tlog holds one frame per record)."""
 
     def __init__(self, rate_filter: RateFilter, deliver: Callable[[ReceivedRate], None],
                  tlog: Callable[[bytes], None] | None = None):

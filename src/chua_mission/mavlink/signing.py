@@ -27,8 +27,13 @@ Public API::
                                                                              # repr hides key
     enable_signing(codec, key, link_id=0, unix_time=None) -> None  # sign what codec packs
     SignatureFilter(key, allow_unsigned=("HEARTBEAT",), new_stream_window_s=60.0)
-        .accept(msg) -> bool                # True: deliver it; False: dropped and counted
-        .counts -> SigningCounts(accepted, unsigned_allowed, unsigned, bad_signature, replayed)
+        .accept(msg, gate=None) -> bool     # True: deliver it; False: dropped and counted
+                                            # gate(msg) -> bool: the caller's own check of
+                                            # a verified frame, run before the replay window
+                                            # moves (False: counted in ``gated``, no state
+                                            # changed)
+        .counts -> SigningCounts(accepted, unsigned_allowed, unsigned, bad_signature, replayed,
+                                 gated)
     is_signed(msg) -> bool
 """
 
@@ -38,7 +43,7 @@ import hashlib
 import hmac
 import struct
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -136,10 +141,11 @@ class SigningCounts:
     unsigned: int = 0  # rejected: no signature
     bad_signature: int = 0  # rejected: signature does not verify (forged or altered)
     replayed: int = 0  # rejected: timestamp not newer than the stream's last, or too old
+    gated: int = 0  # rejected by the caller's gate (e.g. a rate of another flight)
 
     @property
     def rejected(self) -> int:
-        return self.unsigned + self.bad_signature + self.replayed
+        return self.unsigned + self.bad_signature + self.replayed + self.gated
 
 
 class SignatureFilter:
@@ -163,7 +169,11 @@ class SignatureFilter:
     def __repr__(self) -> str:
         return f"SignatureFilter(counts={self.counts})"
 
-    def accept(self, msg: Any) -> bool:
+    def accept(self, msg: Any, gate: Callable[[Any], bool] | None = None) -> bool:
+        """Verify ``msg``'s signature, then (``gate``, if given) the caller's own check, then
+        the timestamp; only a frame that passes all three moves the stream's replay window.
+        A verified frame the gate refuses is counted in ``counts.gated`` and changes nothing
+        (so a validly signed frame of another flight cannot lock out this flight's sender)."""
         buf = bytes(msg.get_msgbuf())
         if not (len(buf) > 10 + _SIG_LEN and buf[0] == 0xFD and buf[2] & _IFLAG_SIGNED):
             if msg.get_type() in self.allow_unsigned:
@@ -174,6 +184,9 @@ class SignatureFilter:
         sig = hashlib.sha256(self._key + buf[:-6]).digest()[:6]
         if not hmac.compare_digest(sig, buf[-6:]):
             self.counts.bad_signature += 1
+            return False
+        if gate is not None and not gate(msg):
+            self.counts.gated += 1
             return False
         link_id = buf[-13]
         lo, hi = struct.unpack("<IH", buf[-12:-6])

@@ -32,11 +32,13 @@
   </enums>
   <messages>
     <message id="77000" name="CHUA_RATE">
-      <description>Progress rate sdot of the chaotically paced schedule (paper eq:schedule), broadcast by leader 1 every control period to every leader of the swarm (paper Table info). Leaders apply it as the feedforward u*sdot of eq:leader. Sent signed (MAVLink 2 signing); receivers reject unsigned, forged and replayed copies.</description>
+      <description>Progress rate sdot of the chaotically paced schedule (paper eq:schedule), broadcast by leader 1 every control period to every leader of the swarm (paper Table info). Leaders apply it as the feedforward u*sdot of eq:leader. Sent signed (MAVLink 2 signing); receivers reject unsigned, forged and replayed copies, and copies from another flight (flight_id).</description>
       <field type="uint64_t" name="time_usec" units="us">Mission time of the sample at the sender (time since mission start, simulated time in lockstep).</field>
       <field type="uint32_t" name="seq">Sequence number of the rate sample, incremented by one every control period; receivers use it to detect loss and reordering.</field>
       <field type="float" name="sdot" units="m/s">Progress rate sdot of the schedule (eq:schedule); zero before start and after T_g.</field>
       <field type="uint8_t" name="flags" enum="CHUA_RATE_FLAGS" display="bitmask">State bits (CHUA_RATE_FLAGS).</field>
+      <extensions/>
+      <field type="uint64_t" name="flight_id">Random identifier of the flight (drawn anew by the runner for every flight, never 0 in a flight). Receivers accept only their own flight's id, so a validly signed rate captured in an earlier flight is rejected in the next one whatever the key, and cannot move their sequence state. 0: a sender that does not bind its rate to a flight.</field>
     </message>
   </messages>
 </mavlink>
