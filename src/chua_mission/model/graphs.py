@@ -97,3 +97,93 @@ def follower_matrices(graph: Graph, gamma: np.ndarray, k_s: float, c_s: float, k
 def lambda_min(M: np.ndarray) -> float:
     """Smallest eigenvalue of a symmetric matrix (lambda_L = lambda_min(M_L)), 1/s."""
     return float(np.linalg.eigvalsh(M)[0])
+
+
+def without_nodes(graph: Graph, removed: set[int] | frozenset[int]) -> Graph:
+    """The same ``n`` nodes with every edge touching a node of ``removed`` dropped (those
+    nodes become isolated; numbering is kept so agents keep their indices)."""
+    return Graph(graph.n, tuple(e for e in graph.edges if e[0] not in removed
+                                and e[1] not in removed))
+
+
+def _alive_components(graph: Graph, alive: list[int]) -> list[list[int]]:
+    keep = set(alive)
+    return [c for c in graph.components() if c[0] in keep]  # removed nodes are singletons
+
+
+@dataclass(frozen=True)
+class Reduction:
+    """The swarm's graphs with failed agents removed, and whether the paper's conditions
+    still hold on what remains (Assumption 1 / Lemma 1 on the surviving agents).
+
+    Nodes keep their 0-based numbers; a failed node has no edges and gamma 0. ``ok`` is True
+    when the generating leader is alive, the surviving leaders form one connected component
+    of ``leader_graph``, and in every cluster whose leader is alive every component of its
+    surviving followers has an anchored follower (gamma > 0); a cluster whose leader failed
+    must have no surviving follower. ``reasons`` says what fails, 1-based as the mission file.
+    """
+
+    ok: bool
+    reasons: tuple[str, ...]
+    leader_graph: Graph  # G_L without the failed leaders' edges
+    follower_graphs: tuple[Graph, ...]  # per cluster: G_F without its failed followers' edges
+    gammas: tuple[tuple[float, ...], ...]  # per cluster: gamma with failed followers at 0
+    alive_leaders: tuple[int, ...]
+    alive_followers: tuple[tuple[int, ...], ...]  # per cluster
+
+
+def reduce_graphs(leader_graph: Graph, follower_graph: Graph, gamma, failed_leaders=(),
+                  failed_followers=(), generating_leader: int = 0) -> Reduction:
+    """Remove failed agents from the leader graph and from each cluster's follower graph and
+    check connectivity and anchoring of what remains (see :class:`Reduction`).
+
+    ``follower_graph``: G_F, the same in every cluster (one cluster per leader);
+    ``gamma``: (n_followers,) anchoring weights; ``failed_leaders``: 0-based leader indices;
+    ``failed_followers``: (cluster, follower) 0-based pairs.
+    """
+    n_l, n_f = leader_graph.n, follower_graph.n
+    fl = {int(i) for i in failed_leaders}
+    ff: dict[int, set[int]] = {}
+    for c, f in failed_followers:
+        if not (0 <= int(c) < n_l and 0 <= int(f) < n_f):
+            raise ValueError(f"failed follower ({c}, {f}): must be in 0..{n_l - 1} x "
+                             f"0..{n_f - 1}")
+        ff.setdefault(int(c), set()).add(int(f))
+    bad = sorted(i for i in fl if not 0 <= i < n_l)
+    if bad:
+        raise ValueError(f"failed leaders {bad}: must be in 0..{n_l - 1}")
+    g = [float(x) for x in np.asarray(gamma, dtype=float)]
+    if len(g) != n_f:
+        raise ValueError(f"gamma has {len(g)} weights for {n_f} followers")
+    reasons: list[str] = []
+    if generating_leader in fl:
+        reasons.append(f"the generating leader L{generating_leader + 1} failed: the reference "
+                       "has no generator")
+    lg = without_nodes(leader_graph, fl)
+    alive_l = [i for i in range(n_l) if i not in fl]
+    comps = _alive_components(lg, alive_l)
+    if len(comps) > 1:
+        names = [[f"L{i + 1}" for i in c] for c in comps]
+        reasons.append(f"the surviving leaders are not connected: components {names}")
+    fgs, gms, alive_f = [], [], []
+    for c in range(n_l):
+        dead = ff.get(c, set())
+        fg = without_nodes(follower_graph, dead)
+        gc = tuple(0.0 if f in dead else g[f] for f in range(n_f))
+        alive = [f for f in range(n_f) if f not in dead]
+        fgs.append(fg)
+        gms.append(gc)
+        alive_f.append(tuple(alive))
+        if c in fl:
+            if alive:
+                reasons.append(f"leader L{c + 1} failed but its followers "
+                               f"{[f'F{c + 1}.{f + 1}' for f in alive]} survive: they have "
+                               "no leader to track")
+            continue
+        for comp in _alive_components(fg, alive):
+            if not any(gc[f] > 0 for f in comp):
+                reasons.append(f"cluster {c + 1}: followers "
+                               f"{[f'F{c + 1}.{f + 1}' for f in comp]} have no anchored "
+                               "follower left (Assumption 1)")
+    return Reduction(not reasons, tuple(reasons), lg, tuple(fgs), tuple(gms), tuple(alive_l),
+                     tuple(alive_f))

@@ -1,0 +1,143 @@
+"""Telemetry plausibility: is a vehicle's new position/velocity sample physically possible?
+
+Issue 11 (items 1 and 6): a vehicle whose telemetry is non-finite, absurdly far away, faster than
+its profile allows, or that jumps further between two samples than its speed and acceleration
+limits allow, is not to be believed: the runner marks it failed (and its neighbours stop
+tracking it). Pure functions, no I/O; the runner calls :func:`plausible` on every new sample.
+
+Bounds, with the profile's limits v_max (horizontal ``xy_vel_max``, vertical the larger of
+``z_vel_max_up``/``z_vel_max_dn``) and a_max (``xy_acc_max``, ``z_acc_max``), a ``margin``
+(default 2: estimator overshoot, wind, inner-loop transients) and additive slacks for
+position noise and velocity-estimate noise:
+
+- every component finite, and the position within ``max_distance_m`` of the mission origin
+  (what LOCAL_POSITION_NED's float32 and a mission area can reasonably hold);
+- speed: |v_xy| <= margin * v_max_xy + vel_slack, |v_z| <= margin * v_max_z + vel_slack;
+- between two samples dt apart (dt > 0): the displacement is at most what the previous
+  velocity and the acceleration limit allow, and never more than the speed limit allows::
+
+      |dp| <= margin * min(|v_prev| dt + a_max dt^2 / 2, v_max dt) + pos_slack
+
+  and the velocity change |dv| <= margin * a_max * dt + vel_slack.
+
+A limit that is not a positive finite number (a profile or parameter with no limit) is not
+checked; the finite and distance checks always are.
+
+Public API::
+
+    TelemetrySample(pos, vel)              # (3,) m and (3,) m/s, mission plane ENU (z up)
+    ProfileLimits(xy_vel_max, z_vel_max, xy_acc_max, z_acc_max, margin=2.0, pos_slack_m=1.0,
+                  vel_slack=0.5, max_distance_m=100_000.0)
+    ProfileLimits.from_profile(profile, **overrides)   # from a VehicleProfile
+    plausible(prev_sample, new_sample, dt, limits) -> str | None   # None: plausible;
+                                           # else why not (names the quantity, value, bound)
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+
+@dataclass(frozen=True, slots=True)
+class TelemetrySample:
+    """One telemetry sample in the mission plane: position (m) and velocity (m/s), ENU."""
+
+    pos: Sequence[float]  # (x, y, z) m
+    vel: Sequence[float]  # (vx, vy, vz) m/s
+
+
+@dataclass(frozen=True, slots=True)
+class ProfileLimits:
+    """The limits :func:`plausible` checks against (see the module docstring)."""
+
+    xy_vel_max: float  # m/s
+    z_vel_max: float  # m/s
+    xy_acc_max: float  # m/s^2
+    z_acc_max: float  # m/s^2
+    margin: float = 2.0
+    pos_slack_m: float = 1.0  # m, position noise between two samples
+    vel_slack: float = 0.5  # m/s, velocity-estimate noise
+    max_distance_m: float = 100_000.0  # m from the mission origin
+
+    def __post_init__(self) -> None:
+        for name in ("margin", "pos_slack_m", "vel_slack", "max_distance_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0) or (name == "margin" and v < 1):
+                rule = "must be >= 1" if name == "margin" else "must be a finite number >= 0"
+                raise ValueError(f"plausibility {name} = {v!r}: {rule}")
+
+    @classmethod
+    def from_profile(cls, profile: Any, **overrides: float) -> ProfileLimits:
+        """Limits of a :class:`~chua_mission.profiles.VehicleProfile`."""
+        return cls(float(profile.xy_vel_max),
+                   max(float(profile.z_vel_max_up), float(profile.z_vel_max_dn)),
+                   float(profile.xy_acc_max), float(profile.z_acc_max), **overrides)
+
+
+def _limit(x: float) -> float | None:
+    return x if x > 0 and math.isfinite(x) else None
+
+
+def _fmt(v: Sequence[float]) -> str:
+    return "(" + ", ".join(f"{x:.6g}" for x in v) + ")"
+
+
+def plausible(prev_sample: TelemetrySample | None, new_sample: TelemetrySample, dt: float,
+              profile_limits: ProfileLimits) -> str | None:
+    """None if ``new_sample`` is physically possible after ``prev_sample`` (``dt`` s earlier;
+    ``prev_sample`` None or ``dt <= 0``: only the checks of one sample), else the reason."""
+    lim = profile_limits
+    p, v = tuple(map(float, new_sample.pos)), tuple(map(float, new_sample.vel))
+    if len(p) != 3 or len(v) != 3:
+        return f"telemetry sample must have 3 position and 3 velocity components, not " \
+               f"{len(p)} and {len(v)}"
+    if not all(map(math.isfinite, p)):
+        return f"non-finite position {_fmt(p)} m"
+    if not all(map(math.isfinite, v)):
+        return f"non-finite velocity {_fmt(v)} m/s"
+    dist = math.hypot(*p)
+    if dist > lim.max_distance_m:
+        return (f"position {_fmt(p)} m is {dist:.6g} m from the mission origin, beyond "
+                f"{lim.max_distance_m:g} m")
+    m = lim.margin
+    vxy, vz = math.hypot(v[0], v[1]), abs(v[2])
+    for name, speed, vmax in (("horizontal", vxy, _limit(lim.xy_vel_max)),
+                              ("vertical", vz, _limit(lim.z_vel_max))):
+        if vmax is not None and speed > m * vmax + lim.vel_slack:
+            return (f"{name} speed {speed:.6g} m/s beyond the profile's {vmax:g} m/s x margin "
+                    f"{m:g} (+ {lim.vel_slack:g} m/s)")
+    if prev_sample is None or not (dt > 0 and math.isfinite(dt)):
+        return None
+    pp, pv = tuple(map(float, prev_sample.pos)), tuple(map(float, prev_sample.vel))
+    if not (all(map(math.isfinite, pp)) and all(map(math.isfinite, pv))):
+        return None  # nothing to compare with (the previous sample was already refused)
+    axes = (("horizontal", math.hypot(p[0] - pp[0], p[1] - pp[1]), math.hypot(pv[0], pv[1]),
+             math.hypot(v[0] - pv[0], v[1] - pv[1]), lim.xy_vel_max, lim.xy_acc_max),
+            ("vertical", abs(p[2] - pp[2]), abs(pv[2]), abs(v[2] - pv[2]), lim.z_vel_max,
+             lim.z_acc_max))
+    for name, dp, v0, dv, vmax, amax in axes:
+        vmax, amax = _limit(vmax), _limit(amax)
+        reach = []
+        if amax is not None:
+            reach.append(v0 * dt + 0.5 * amax * dt * dt)
+        if vmax is not None:
+            reach.append(vmax * dt)
+        if reach:
+            bound = m * min(reach) + lim.pos_slack_m
+            if dp > bound:
+                return (f"{name} position jumped {dp:.6g} m in {dt:.6g} s, beyond the "
+                        f"{bound:.6g} m the profile's speed/acceleration limits allow "
+                        f"(margin {m:g}, + {lim.pos_slack_m:g} m)")
+        if amax is not None:
+            bound = m * amax * dt + lim.vel_slack
+            if dv > bound:
+                return (f"{name} velocity jumped {dv:.6g} m/s in {dt:.6g} s, beyond the "
+                        f"{bound:.6g} m/s the profile's {amax:g} m/s^2 allow (margin {m:g}, "
+                        f"+ {lim.vel_slack:g} m/s)")
+    return None
+
+
+__all__ = ["TelemetrySample", "ProfileLimits", "plausible"]
