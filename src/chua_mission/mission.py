@@ -13,9 +13,11 @@ generates the reference) and from 0 in the objects.
 Every rule of the paper that the analysis needs is checked when a :class:`Mission` is built
 (from a file or in code): Assumption 1 via Lemma 1 (connected leader graph; an anchored follower
 in every component of the follower graph), 0 <= kappa < 1, v0 > 0, B1 > 0, T_s > 0, every gain
-> 0, D > R_A > 0, dt > 0, T > 0. Failures raise :class:`~chua_mission.errors.ConfigError`
-naming field, value and rule. If eq:geom (R_geom < R_A) fails, a :class:`UserWarning` gives
-the numbers: the mission may still be simulated, but containment is not guaranteed.
+> 0, D > R_A > 0, dt > 0, T > 0, and the RK4 step dt inside RK4's stability region for the
+eigenvalues of the leader and follower loops (model/rk4.py). Failures raise
+:class:`~chua_mission.errors.ConfigError` naming field, value and rule. If eq:geom
+(R_geom < R_A) fails, a :class:`UserWarning` gives the numbers: the mission may still be
+simulated, but containment is not guaranteed.
 """
 
 from __future__ import annotations
@@ -42,6 +44,13 @@ from chua_mission.model.graphs import (
 )
 from chua_mission.model.laws import Gains
 from chua_mission.model.oscillator import ChuaParams
+from chua_mission.model.rk4 import (
+    RK4_REAL_LIMIT,
+    follower_eigenvalues,
+    leader_eigenvalues,
+    max_stable_step,
+    rk4_factor,
+)
 from chua_mission.model.schedule import (
     BRAKE_SHAPES,
     START_SHAPES,
@@ -321,6 +330,7 @@ def _validate(m: Mission) -> None:
     if abs(m.T / m.dt - round(m.T / m.dt)) > 1e-9 * (m.T / m.dt):
         raise _err("integration.T", m.T, f"must be a whole number of steps dt = {m.dt:g}",
                    src)
+    _validate_rk4_step(m)
     _validate_trials(m.trials, src)
     if m.initial is not None:
         _validate_initial(m, m.initial, src)
@@ -330,6 +340,28 @@ def _validate(m: Mission) -> None:
                       f"{m.R_A:.3f} m (eq:geom): the final formation does not fit inside the "
                       "destination area, so containment is not guaranteed", UserWarning,
                       stacklevel=3)
+
+
+def _validate_rk4_step(m: Mission) -> None:
+    """The RK4 step dt must integrate both closed loops (model/rk4.py): every eigenvalue
+    lambda of -M_L and of [[0, I], [-K_F, -C_F]] needs |R(lambda dt)| <= 1 (on the real axis
+    |lambda| dt <= 2.785), else the simulation diverges in overflow."""
+    g = m.gains
+    loops = [("leader", leader_eigenvalues(m.M_L), f"gains.k_c = {g.k_c:g}, k_g = {g.k_g:g}")]
+    if m.n_followers:
+        loops.append(("follower", follower_eigenvalues(m.K_F, m.C_F),
+                      f"gains.k_s = {g.k_s:g}, c_s = {g.c_s:g}, k_p = {g.k_p:g}, "
+                      f"c_p = {g.c_p:g}"))
+    for name, lam, gains in loops:
+        if lam.size and float(np.max(rk4_factor(lam * m.dt))) > 1 + 1e-12:
+            h_max = max_stable_step(lam)
+            big = float(np.max(np.abs(lam)))
+            raise _err("integration.dt", m.dt,
+                       f"RK4 cannot integrate the {name} loop with {gains}: its largest "
+                       f"eigenvalue |lambda| = {big:.4g} 1/s gives |lambda| dt = "
+                       f"{big * m.dt:.4g}, outside RK4's stability region (|lambda| dt <= "
+                       f"{RK4_REAL_LIMIT:.3f} on the real axis); the largest stable step for "
+                       f"these gains is dt = {h_max:.4g} s (or lower the gains)", m.source)
 
 
 def _validate_trials(t: TrialRecipe, src: str | None) -> None:
