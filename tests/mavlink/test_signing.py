@@ -112,3 +112,17 @@ def test_load_key_file(tmp_path) -> None:
     assert sg.parse_key(f"file:{p}") == KEY
     with pytest.raises(ConfigError, match="cannot be read"):
         sg.load_key(tmp_path / "missing")
+
+
+def test_a_gate_refusal_is_counted_and_moves_no_replay_state() -> None:
+    """A verified frame the caller's gate refuses (e.g. a rate of another flight) must not
+    advance the stream timestamp: otherwise a far-future one would lock out the sender."""
+    tx = signed_codec()
+    f = sg.SignatureFilter(KEY)
+    tx.signing.timestamp += 10**9  # a frame stamped far in the future ...
+    future = decode(rate(tx, 1))
+    assert not f.accept(future, gate=lambda m: False)  # ... refused by the gate
+    assert f.counts.gated == 1 and f.counts.rejected == 1 and f.streams == {}
+    tx.signing.timestamp -= 10**9  # the genuine stream, now: earlier than the refused one
+    assert f.accept(decode(rate(tx, 2)), gate=lambda m: True)
+    assert f.counts.accepted == 1
