@@ -21,8 +21,8 @@ def test_wire_sizes_match_packed_full_frames() -> None:
     assert payload_length("LOCAL_POSITION_NED") == 28
     assert payload_length("GLOBAL_POSITION_INT") == 28
     assert payload_length("SET_POSITION_TARGET_LOCAL_NED") == 53
-    assert payload_length("CHUA_RATE") == 17
-    assert wire_size("CHUA_RATE") == 29 and wire_size("CHUA_RATE", signed=True) == 42
+    assert payload_length("CHUA_RATE") == 25  # 17 + the 8-byte flight_id extension
+    assert wire_size("CHUA_RATE") == 37 and wire_size("CHUA_RATE", signed=True) == 50
     for name in BENCH_MESSAGES:
         for signed in (False, True):
             c = new_codec(1, 1)
