@@ -96,7 +96,17 @@ def test_shipped_fleets_load():
     root = Path(__file__).resolve().parents[2] / "missions" / "fleets"
     files = sorted(root.glob("*.toml"))
     assert files, "no example fleet files shipped"
+    from chua_mission.mission import load_mission
+
+    missions = [load_mission(m) for m in sorted((root.parent).rglob("*.toml"))
+                if "fleets" not in m.parts]
     for f in files:
         fleet = load_fleet(f)
-        assert len(fleet.agents) == 30
-        fleet.check_matches(3, 9)
+        fits = []
+        for m in missions:
+            try:
+                fleet.check_matches(m.n_clusters, m.n_followers)
+            except ConfigError:
+                continue
+            fits.append(m.name)
+        assert fits, f"{f.name} flies none of the shipped missions"

@@ -110,7 +110,6 @@ def run(args: argparse.Namespace) -> int:
     m = result.summary["metrics"]
     print(f"T_A = {m.get('T_A')} s, T_g = {m.get('T_g')} s, follower peak = "
           f"{m.get('follower_peak')} m, all inside at {m.get('all_inside')} s; log: {log_dir}")
-    if result.summary["failed_vehicles"]:
-        for aid, why in result.summary["failed_vehicles"].items():
-            print(f"  {aid}: {why}")
+    for why in result.summary.get("degraded", []):
+        print(f"  degraded: {why}")
     return 0 if result.ok else 1

@@ -60,7 +60,7 @@ class Runner(Flight):
     async def run(self, xi0: np.ndarray) -> FlightResult:
         """Fly. ``xi0``: the oscillator's initial state (stored in leader 1's agent)."""
         self.xi0 = np.asarray(xi0, dtype=float)
-        ok, err = False, None
+        err = None
         try:
             await connect.open_links(self)
             await connect.connect(self)
@@ -77,7 +77,6 @@ class Runner(Flight):
             else:
                 await offboard.enter_offboard(self, self.hold_setpoints)
             await transit.transit(self)
-            ok = not self.failed
             await finish.finish(self)
         except (asyncio.CancelledError, KeyboardInterrupt):
             err = "interrupted"
@@ -95,13 +94,15 @@ class Runner(Flight):
             await finish.emergency_stop(self)
             raise
         finally:
-            summ = finish.summary(self, complete=err is None, error=err)
-            self.log.write_summary(summ)
-            self.log.close()
-            if self.net is not None:
-                self.net.close()
-            self.close()
-        return FlightResult(summ, str(self.log.dir), ok)
+            try:
+                summ = finish.summary(self, complete=err is None, error=err)
+                self.log.write_summary(summ)
+            finally:  # whatever happens, the log closes readable, with a summary.json
+                self.log.close(phase=self.phase)
+                if self.net is not None:
+                    self.net.close()
+                self.close()
+        return FlightResult(summ, str(self.log.dir), bool(summ["complete"]))
 
     # what tests and tools look at
     @property

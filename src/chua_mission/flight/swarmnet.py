@@ -15,7 +15,12 @@ from typing import Any
 
 from chua_mission.flight.agents import Leader
 from chua_mission.flight.inputs import ReceivedRate
-from chua_mission.flight.ratelink import RateFilter, RateReceiverProtocol, RateSender
+from chua_mission.flight.ratelink import (
+    RateFilter,
+    RateReceiverProtocol,
+    RateSender,
+    new_flight_id,
+)
 from chua_mission.flight.state import Flight
 
 
@@ -31,13 +36,17 @@ class SwarmNetwork:
         self.sender: RateSender | None = None
         self.expect: tuple[int, list[str]] = (-1, [])
         self.tlog: Any = None
+        # binds every CHUA_RATE to this flight: a frame of an earlier flight (same key or not)
+        # is rejected and moves no receiver's replay state
+        self.flight_id = new_flight_id()
 
     async def open(self) -> None:
         f = self.f
         loop = asyncio.get_running_loop()
         gl_sid = f.spec[f.layout.generating_leader].system_id
         for lid in f.layout.leaders[1:]:
-            filt = RateFilter(f.key, gl_sid, f.mission_clock)
+            filt = RateFilter(f.key, gl_sid, f.mission_clock, flight_id=self.flight_id,
+                              max_rate_hz=f.settings.rate_hz)
             tr, _ = await loop.create_datagram_endpoint(
                 lambda filt=filt, lid=lid: RateReceiverProtocol(
                     filt, lambda r, lid=lid: self.deliver(lid, r)),
@@ -46,7 +55,9 @@ class SwarmNetwork:
         self.sock, _ = await loop.create_datagram_endpoint(
             asyncio.DatagramProtocol, local_addr=("127.0.0.1", 0))
         self.tlog = f.log.tlog("swarm-rate").write
-        self.sender = RateSender(f.key, gl_sid)
+        self.sender = RateSender(f.key, gl_sid, flight_id=self.flight_id)
+        f.event("swarm-network", flight_id=f"{self.flight_id:016x}",
+                receivers=sorted(self.receivers))
 
     def deliver(self, lid: str, r: ReceivedRate) -> None:
         agent = self.f.agents.get(lid)

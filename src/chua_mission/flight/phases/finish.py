@@ -62,8 +62,10 @@ def summary(f: Flight, complete: bool, error: str | None = None) -> dict[str, An
     lat = np.array(f.latency) * 1e3
     per = np.diff(np.array(f.period_starts)) * 1e3 if len(f.period_starts) > 2 \
         else np.array([])
+    degraded = degradations(f)
     return {
-        "complete": complete,
+        "complete": complete and not degraded,
+        "degraded": degraded,
         "error": error,
         "mission": m.name,
         "fleet": f.fleet.name,
@@ -82,6 +84,25 @@ def summary(f: Flight, complete: bool, error: str | None = None) -> dict[str, An
         [list(map(float, p)) for p in f.read_back],
         "duration_s": f.rows["t"][-1] if f.rows["t"] else 0.0,
     }
+
+
+RATE_STALE_DEGRADED_S = 0.5  # s of leader-time without the rate that makes a flight degraded
+
+
+def degradations(f: Flight) -> list[str]:
+    """Why the flight, even if it reached the goal, did not fly as planned (empty: it did)."""
+    out = []
+    if f.aborted:
+        out.append(f"transit aborted: {f.aborted}")
+    for aid, why in f.failed.items():
+        out.append(f"{f.who(aid)} failed: {why}")
+    stale_s = f.counters["rate_stale_periods"] * f.period
+    if stale_s > RATE_STALE_DEGRADED_S:
+        out.append(f"leaders flew {stale_s:.2f} s (leader-seconds) without the rate (stale "
+                   f"beyond {f.settings.rate_timeout_s:g} s): feedforward dropped")
+    if f.forced:
+        out.append("flown with --force although `chua-mission check` failed")
+    return out
 
 
 def pct(a: np.ndarray) -> dict[str, float | None]:

@@ -205,6 +205,8 @@ def _log_period(f: Flight, ids, sids, nl, lc, kinds, P, V, CMD, E, en) -> None:
         if j < nl:
             c = lc[j]
             rate = "%.6f" % c.sdot_applied  # noqa: UP031
+            if c.rate_stale:
+                f.counters["rate_stale_periods"] += 1
             if c.rate_stale != ("rate-stale" in flags):
                 if c.rate_stale:
                     flags.add("rate-stale")
