@@ -1,7 +1,18 @@
 """Phase 2, upload: the two endpoints to the generating leader's autopilot, read back.
 
-p_s and p_goal travel as a two-item mission (MISSION_ITEM_INT, mission protocol upload then
-download); leader 1's agent is built on what was read back, nothing else.
+p_s and p_goal travel as mission items (MISSION_ITEM_INT, mission protocol upload then
+download); leader 1's agent is built on what was read back, nothing else. The round trip
+follows each autopilot family's real semantics:
+
+- PX4 stores the items as sent: the mission is [p_s, p_goal] at seq 0, 1.
+- ArduPilot keeps HOME as mission item 0 (whatever is uploaded at seq 0 is replaced by the
+  home position), so the mission is [home placeholder, p_s, p_goal] and the endpoints are
+  items 1 and 2 of the download; it reports MAV_FRAME_GLOBAL_RELATIVE_ALT (3) for what was
+  sent as MAV_FRAME_GLOBAL_RELATIVE_ALT_INT (6), the same frame (the _INT names are
+  deprecated aliases in MISSION_ITEM_INT).
+
+An endpoint is the same when command, frame (up to those aliases) and the degE7 latitude
+and longitude are identical and the altitude agrees to 1 cm (float32 on the wire).
 """
 
 from __future__ import annotations
@@ -9,23 +20,54 @@ from __future__ import annotations
 import numpy as np
 
 from chua_mission.flight.state import Flight, FlightRefused
+from chua_mission.mavlink.dialect import mavlink
 from chua_mission.mavlink.mission import MissionDownloader, MissionItem, MissionUploader
+
+_FRAME_ALIAS = {  # MAV_FRAME_*_INT -> the frame it is an alias of in MISSION_ITEM_INT
+    mavlink.MAV_FRAME_GLOBAL_INT: mavlink.MAV_FRAME_GLOBAL,
+    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT: mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+}
+
+
+def same_endpoint(sent: MissionItem, back: MissionItem) -> bool:
+    return (sent.command == back.command
+            and _FRAME_ALIAS.get(sent.frame, sent.frame) == _FRAME_ALIAS.get(back.frame,
+                                                                             back.frame)
+            and (sent.x, sent.y) == (back.x, back.y) and abs(sent.z - back.z) < 0.01)
+
+
+def mission_items(flavour: str, endpoints: list[MissionItem]) -> tuple[list[MissionItem], int]:
+    """(items to upload, index of the first endpoint in the download) for ``flavour``."""
+    if flavour == "ardupilot":
+        home = MissionItem.waypoint(0, endpoints[0].lat_deg, endpoints[0].lon_deg, 0.0)
+        shifted = [MissionItem.waypoint(i + 1, it.lat_deg, it.lon_deg, it.z)
+                   for i, it in enumerate(endpoints)]
+        return [home, *shifted], 1
+    return list(endpoints), 0
 
 
 async def upload_endpoints(f: Flight) -> None:
     f.phase = "upload"
     gl = f.layout.generating_leader
     link = f.links[gl]
-    items = [MissionItem.waypoint(i, *f.world.plane_to_latlon(p), f.world.altitude)
-             for i, p in enumerate((f.p_s, f.p_goal))]
+    ends = [MissionItem.waypoint(i, *f.world.plane_to_latlon(p), f.world.altitude)
+            for i, p in enumerate((f.p_s, f.p_goal))]
+    flavour = f.flavour.get(gl, "px4")
+    items, first = mission_items(flavour, ends)
     await link.run_machine(MissionUploader(items, target_system=link.system_id))
     back = await link.run_machine(MissionDownloader(target_system=link.system_id))
-    if len(back) != 2 or not all(a.same_as(b) for a, b in zip(items, back, strict=False)):
-        raise FlightRefused(f"{f.who(gl)}: the mission read back ({len(back)} items) differs "
-                            "from the endpoints uploaded")
-    pts = [f.world.latlon_to_plane(it.lat_deg, it.lon_deg) for it in back]
+    got = list(back[first:first + 2])
+    if len(back) != len(items) or not all(same_endpoint(a, b) for a, b in zip(ends, got,
+                                                                              strict=False)):
+        raise FlightRefused(
+            f"{f.who(gl)}: the mission read back ({len(back)} items: "
+            + ", ".join(f"seq {b.seq} frame {b.frame} ({b.x}, {b.y}, {b.z:.2f})" for b in back)
+            + f") differs from the {len(items)} uploaded ({flavour} semantics: endpoints at "
+            f"seq {first}, {first + 1})")
+    pts = [f.world.latlon_to_plane(it.lat_deg, it.lon_deg) for it in got]
     f.read_back = (pts[0], pts[1])
-    f.event("endpoints", uploaded=[f.p_s, f.p_goal], read_back=pts,
-            items=[(it.x, it.y, it.z) for it in back])
+    f.event("endpoints", uploaded=[f.p_s, f.p_goal], read_back=pts, flavour=flavour,
+            items=[(it.seq, it.frame, it.x, it.y, it.z) for it in back])
     f.say(f"endpoints uploaded to {gl} and read back: D = "
           f"{float(np.linalg.norm(pts[1] - pts[0])):.3f} m")
