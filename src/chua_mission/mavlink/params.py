@@ -46,6 +46,7 @@ from chua_mission.mavlink.machines import Event, Machine, Output, addressed_to
 PARAM_TIMEOUT = 1.5
 PARAM_RETRIES = 5
 REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
+INT32 = mavlink.MAV_PARAM_TYPE_INT32
 
 
 def f32(v: float) -> float:
@@ -257,15 +258,22 @@ class ParamWriter(_ParamClient):
 
     def __init__(self, name: str, value: float, *, target_system: int,
                  target_component: int = 1, timeout: float = PARAM_TIMEOUT,
-                 retries: int = PARAM_RETRIES) -> None:  # fmt: skip
+                 retries: int = PARAM_RETRIES, param_type: int = REAL32) -> None:  # fmt: skip
         super().__init__(target_system, target_component, timeout, retries)
         param_id_bytes(name)
-        self.name, self.value = name, f32(value)
+        self.name, self.param_type = name, param_type
+        # INT32: the integer travels bit for bit in the float field (PX4's encoding)
+        self.value = float(int(value)) if param_type == INT32 else f32(value)
+
+    def _wire(self) -> float:
+        if self.param_type == INT32:
+            return struct.unpack("<f", struct.pack("<i", int(self.value)))[0]
+        return self.value
 
     def _msg(self) -> Any:
         return mavlink.MAVLink_param_set_message(
-            self.target_system, self.target_component, param_id_bytes(self.name), self.value,
-            REAL32,
+            self.target_system, self.target_component, param_id_bytes(self.name), self._wire(),
+            self.param_type,
         )  # fmt: skip
 
     def receive(self, msg: Any, now: float) -> Output:
@@ -273,6 +281,8 @@ class ParamWriter(_ParamClient):
         if not self._values(msg) or _name(msg) != self.name:
             return out
         echoed = f32(msg.param_value)
+        if self.param_type == INT32 and msg.param_type == INT32:
+            echoed = float(struct.unpack("<i", struct.pack("<f", msg.param_value))[0])
         if echoed != self.value:
             return self._fail(out, f"{self.name}: vehicle kept {echoed:g}, not {self.value:g}")
         return self._complete(out, echoed)

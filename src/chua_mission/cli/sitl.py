@@ -1,0 +1,102 @@
+"""``chua-mission sitl``: start, prepare and stop a fleet of SITL autopilots for a mission."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+from pathlib import Path
+
+from chua_mission.errors import ConfigError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "sitl", help="start/stop PX4 SIH or ArduCopter SITL instances for a mission (your "
+        "own binaries) and write the fleet file `fly` needs",
+        description="Start one SITL autopilot per agent of MISSION on 127.0.0.1, make them "
+        "flyable without RC, wait until each reports its position, and write the fleet file; "
+        "then `chua-mission fly MISSION --fleet FLEET`. `stop` ends what `start` started.")
+    ss = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    st = ss.add_parser("start", help="start a fleet for MISSION")
+    st.add_argument("mission", help="mission file (TOML): one instance per agent")
+    st.add_argument("--autopilot", choices=("px4", "ardupilot", "mixed"), default="px4",
+                    help="px4 (PX4 SIH), ardupilot (ArduCopter SITL) or mixed (PX4 and "
+                    "ArduCopter alternating, leaders first); default px4")
+    st.add_argument("--px4", metavar="PATH", help="the PX4 SITL binary (build/px4_sitl_default"
+                    "/bin/px4); its ROMFS is ../etc beside it unless --px4-rootfs")
+    st.add_argument("--px4-rootfs", metavar="DIR", help="PX4's ROMFS folder (etc)")
+    st.add_argument("--arducopter", metavar="PATH", help="the ArduCopter SITL binary "
+                    "(build/sitl/bin/arducopter)")
+    st.add_argument("--ardupilot-defaults", metavar="FILE", action="append",
+                    help="ArduCopter defaults file(s) (repeatable; default copter.parm beside "
+                    "the binary)")
+    st.add_argument("--fleet-out", metavar="FILE", required=True,
+                    help="where to write the fleet file of the started instances")
+    st.add_argument("--run-dir", metavar="DIR", default="sitl-run",
+                    help="instance folders, logs and recorded PIDs (default ./sitl-run)")
+    st.add_argument("--px4-profile", default="px4-multicopter",
+                    help="vehicle profile for PX4 agents (default px4-multicopter)")
+    st.add_argument("--ardupilot-profile", default="ardupilot-copter",
+                    help="vehicle profile for ArduCopter agents (default ardupilot-copter)")
+    st.add_argument("--fresh", action="store_true",
+                    help="forget saved parameters/eeprom of earlier runs in the run directory")
+    st.add_argument("--no-wait", action="store_true",
+                    help="do not wait for the instances to be ready (ArduCopter ~41 s)")
+    sp = ss.add_parser("stop", help="stop the fleet recorded in the run directory")
+    sp.add_argument("--run-dir", metavar="DIR", default="sitl-run")
+    sa = ss.add_parser("status", help="list the recorded instances")
+    sa.add_argument("--run-dir", metavar="DIR", default="sitl-run")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from chua_mission import sitl
+
+    if args.action == "stop":
+        n = sitl.stop(args.run_dir)
+        print(f"stopped {n} SITL instance(s) recorded in {args.run_dir}")
+        return 0
+    if args.action == "status":
+        rows = sitl.recorded(args.run_dir)
+        if not rows:
+            print(f"no SITL instances recorded in {args.run_dir}")
+        alive = set(sitl.running(args.run_dir))
+        for pid, kind, i, sid in rows:
+            print(f"{kind} instance {i} pid {pid} system {sid}: "
+                  f"{'running' if pid in alive else 'dead'}")
+        return 0
+    from chua_mission.mission import load_mission
+    from chua_mission.profiles import resolve_profile
+
+    mission = load_mission(args.mission)
+    agents = sitl.mission_agents(mission)
+    out = Path(args.fleet_out)
+    if out.is_dir():
+        raise ConfigError("--fleet-out", str(out), "is a directory: give a file name")
+    profiles = {"px4": args.px4_profile, "ardupilot": args.ardupilot_profile}
+    for kind, name in profiles.items():
+        resolve_profile(name)  # a bad profile name fails now, before anything starts
+        del kind
+    kinds = ([args.autopilot] * len(agents) if args.autopilot != "mixed"
+             else ["px4" if k % 2 == 0 else "ardupilot" for k in range(len(agents))])
+    insts = sitl.start(kinds, args.run_dir, px4=args.px4, px4_rootfs=args.px4_rootfs,
+                       arducopter=args.arducopter, ardupilot_defaults=args.ardupilot_defaults,
+                       fresh=args.fresh)
+    for inst in insts:
+        print(f"{inst.kind} instance {inst.index} pid {inst.pid} system {inst.system_id} "
+              f"home {inst.home[0]:.7f} {inst.home[1]:.7f} {inst.home[2]:.1f} "
+              f"{inst.connection}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(sitl.fleet_toml(f"sitl-{mission.name}", agents, insts, profiles))
+    print(f"fleet file: {out}")
+    if not args.no_wait:
+        print("waiting for every instance to report its position "
+              "(ArduCopter boots on its first connection, ~41 s) ...")
+        try:
+            asyncio.run(sitl.prepare(insts, say=print))
+        except BaseException:
+            sitl.stop(args.run_dir)
+            raise
+    print(f"ready: chua-mission fly {args.mission} --fleet {out}   "
+          f"(stop with: chua-mission sitl stop --run-dir {args.run_dir})")
+    return 0

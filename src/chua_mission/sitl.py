@@ -1,0 +1,330 @@
+"""Start and stop fleets of real autopilots in SITL (PX4 SIH, ArduCopter) for ``fly``.
+
+The user brings the binaries (a PX4 ``px4`` built for ``px4_sitl`` with its ROMFS ``etc``
+folder; an ArduCopter SITL ``arducopter`` with a defaults file such as ``copter.parm``). For a
+mission of N agents, :func:`start` launches N instances on 127.0.0.1 (instance I: system id
+I+1, home ``grid_m * (I % 5)`` m east and ``grid_m * (I // 5)`` m south of the base point),
+records their PIDs in the run directory, and :func:`fleet_toml` writes the fleet file that
+``fly`` (and ``emulate``) read. :func:`prepare` makes them flyable without RC (PX4: the
+parameters below, over MAVLink) and waits until each reports LOCAL_POSITION_NED.
+
+Ports (fixed by the autopilots):
+
+- PX4 instance I streams its offboard-API link to UDP 14540+I and listens on 14580+I; it
+  keeps the first client that ever sent to 14580+I for its lifetime, so the fleet connects
+  with ``udpin:127.0.0.1:14540+I`` and nothing else may talk to 14580+I. PX4 allows I <= 9.
+- ArduCopter instance I serves MAVLink on TCP 5760+10 I (one client at a time); it boots when
+  its first client connects, and its pre-arm checks pass ~23 s (LOCAL_POSITION_NED ~41 s)
+  after that.
+
+A PX4 binary folder whose ``px4-*`` command links were flattened into plain files (a copy that
+did not keep symlinks, or a read-only share) is shadowed in the run directory by real links.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from chua_mission.errors import ConfigError
+
+KINDS = ("px4", "ardupilot")
+BASE = (47.397742, 8.545594, 488.0)  # PX4's default SITL home
+EARTH_R = 6378137.0
+# PX4 parameters for flying without RC or a GCS failsafe (INT32 unless noted)
+PX4_PARAMS = {"COM_RC_IN_MODE": 4, "COM_OBL_RC_ACT": 5, "NAV_DLL_ACT": 0, "NAV_RCL_ACT": 0}
+PX4_REAL_PARAMS = {"MIS_TAKEOFF_ALT": 10.0}
+
+
+# Each instance runs under a parent that waits for it (its PID is the one recorded; the
+# instance is in its process group): ArduCopter SITL exits when it finds itself orphaned, which
+# it checks when a client connects (seen here: an instance whose starter had exited died at the
+# next connection).
+_WAITER = "import subprocess, sys; sys.exit(subprocess.call(sys.argv[1:], restore_signals=False))"
+
+
+@dataclass(frozen=True)
+class Instance:
+    kind: str  # px4 | ardupilot
+    index: int  # instance number I (per kind)
+    system_id: int
+    pid: int
+    home: tuple[float, float, float]  # lat deg, lon deg, alt m AMSL
+    directory: str
+
+    @property
+    def connection(self) -> str:
+        if self.kind == "px4":
+            return f"udpin:127.0.0.1:{14540 + self.index}"
+        return f"tcp:127.0.0.1:{5760 + 10 * self.index}"
+
+
+def home_of(index: int, base=BASE, grid_m: float = 20.0) -> tuple[float, float, float]:
+    east, north = grid_m * (index % 5), -grid_m * (index // 5)
+    lat = base[0] + math.degrees(north / EARTH_R)
+    lon = base[1] + math.degrees(east / (EARTH_R * math.cos(math.radians(base[0]))))
+    return (round(lat, 7), round(lon, 7), base[2])
+
+
+def _need_file(path: str | Path, what: str, executable: bool = False) -> Path:
+    p = Path(path).expanduser()
+    if not p.is_file():
+        raise ConfigError(what, str(path), "must be an existing file")
+    if executable and not os.access(p, os.X_OK):
+        raise ConfigError(what, str(path), "must be executable")
+    return p.resolve()
+
+
+def _px4_bin(binary: Path, run_dir: Path) -> Path:
+    """The px4 binary to run: ``binary`` itself if its ``px4-*`` command links work, else a
+    shadow folder in ``run_dir`` of symlinks (px4, px4-<module> -> px4, px4-alias.sh)."""
+    links = [p for p in binary.parent.glob("px4-*") if p.name != "px4-alias.sh"]
+    if all(os.access(p, os.X_OK) for p in links):
+        return binary
+    shadow = run_dir / "px4-bin"
+    shadow.mkdir(parents=True, exist_ok=True)
+    for target, name in [(binary, "px4"), (binary.parent / "px4-alias.sh", "px4-alias.sh")]:
+        link = shadow / name
+        if not link.is_symlink():
+            link.symlink_to(target)
+    for p in links:
+        link = shadow / p.name
+        if not link.is_symlink():
+            link.symlink_to("px4")
+    return shadow / "px4"
+
+
+def start(kinds: list[str], run_dir: str | Path, *, px4: str | None = None,
+          px4_rootfs: str | None = None, arducopter: str | None = None,
+          ardupilot_defaults: list[str] | None = None, fresh: bool = False, base=BASE,
+          grid_m: float = 20.0) -> list[Instance]:
+    """Start one instance per entry of ``kinds``: PX4 instance I is system I+1, ArduCopter
+    instance J system (number of PX4 instances) + J + 1."""
+    run = Path(run_dir).resolve()
+    for k in kinds:
+        if k not in KINDS:
+            raise ConfigError("autopilot", k, f"must be one of {', '.join(KINDS)}")
+    n_px4 = kinds.count("px4")
+    if n_px4 > 10:
+        raise ConfigError("autopilot", f"{n_px4} PX4 instances", "PX4 SITL gives distinct "
+                          "client ports to instances 0..9 only (at most 10)")
+    if running(run):
+        raise ConfigError("--run-dir", str(run), "a SITL fleet recorded there is still "
+                          "running: `chua-mission sitl stop` it first")
+    if n_px4:
+        px4_path = _need_file(px4 or "", "--px4", executable=True)
+        rootfs = Path(px4_rootfs) if px4_rootfs else px4_path.parent.parent / "etc"
+        if not (rootfs / "init.d-posix" / "rcS").is_file():
+            raise ConfigError("--px4-rootfs", str(rootfs), "must be PX4's ROMFS folder (with "
+                              "init.d-posix/rcS); default: ../etc beside the binary")
+    if n_px4 < len(kinds):
+        ap_path = _need_file(arducopter or "", "--arducopter", executable=True)
+        defaults = [str(_need_file(d, "--ardupilot-defaults")) for d in
+                    (ardupilot_defaults or [str(ap_path.parent / "copter.parm")])]
+    run.mkdir(parents=True, exist_ok=True)
+    out: list[Instance] = []
+    counts = {"px4": 0, "ardupilot": 0}
+    try:
+        for kind in kinds:
+            i = counts[kind]
+            counts[kind] += 1
+            # PX4 instance I is system I+1 (its startup script's rule); ArduCopter's follow
+            sid = i + 1 if kind == "px4" else n_px4 + i + 1
+            home = home_of(len(out), base, grid_m)
+            d = run / f"{kind}-{i}"
+            d.mkdir(parents=True, exist_ok=True)
+            env = dict(os.environ)
+            if kind == "px4":
+                if fresh:
+                    for p in [*d.glob("parameters*.bson"), d / "dataman", d / "eeprom"]:
+                        with contextlib.suppress(FileNotFoundError, IsADirectoryError):
+                            p.unlink()
+                env.update(PX4_SYS_AUTOSTART=env.get("PX4_SYS_AUTOSTART", "10040"),
+                           PX4_SIMULATOR="sihsim",
+                           PX4_SIM_MODEL=env.get("PX4_SIM_MODEL", "sihsim_quadx"),
+                           PX4_HOME_LAT=str(home[0]), PX4_HOME_LON=str(home[1]),
+                           PX4_HOME_ALT=str(home[2]))
+                argv = [str(_px4_bin(px4_path, run)), "-i", str(i), "-d", str(rootfs.resolve())]
+            else:
+                argv = [str(ap_path), "--model", "+", "--speedup", "1", "-I", str(i), "--sysid",
+                        str(sid), "--defaults", ",".join(defaults),
+                        "--home", f"{home[0]},{home[1]},{home[2]},0"] + (["--wipe"] if fresh
+                                                                          else [])
+            with open(d / "out.log", "ab") as log:
+                proc = subprocess.Popen([sys.executable, "-c", _WAITER, *argv], cwd=d, env=env, stdin=subprocess.DEVNULL,
+                                        stdout=log, stderr=subprocess.STDOUT,
+                                        start_new_session=True,
+                                        # keep SIGPIPE ignored (Python's setting): ArduCopter
+                                        # SITL writing to a client that closed its TCP link
+                                        # dies of SIGPIPE otherwise
+                                        restore_signals=False)
+            inst = Instance(kind, i, sid, proc.pid, home, str(d))
+            out.append(inst)
+            with open(run / "pids", "a") as fh:
+                fh.write(f"{inst.pid} {kind} {i} {sid}\n")
+        deadline = time.monotonic() + 1.0
+        while time.monotonic() < deadline:  # an instance that cannot start exits at once
+            dead = [x for x in out if not _alive(x.pid)]
+            if dead:
+                tail = Path(dead[0].directory, "out.log").read_text(errors="replace")[-600:]
+                raise ConfigError(f"{dead[0].kind} instance {dead[0].index}", dead[0].pid,
+                                  f"exited at start; the end of its log:\n{tail}")
+            time.sleep(0.1)
+    except BaseException:
+        stop(run)
+        raise
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    with contextlib.suppress(OSError):
+        if Path(f"/proc/{pid}/stat").read_text().split()[2] == "Z":
+            os.waitpid(pid, os.WNOHANG)
+            return False
+    return True
+
+
+def recorded(run_dir: str | Path) -> list[tuple[int, str, int, int]]:
+    f = Path(run_dir) / "pids"
+    if not f.is_file():
+        return []
+    rows = []
+    for line in f.read_text().splitlines():
+        pid, kind, i, sid = line.split()
+        rows.append((int(pid), kind, int(i), int(sid)))
+    return rows
+
+
+def running(run_dir: str | Path) -> list[int]:
+    return [pid for pid, *_ in recorded(run_dir) if _alive(pid)]
+
+
+def stop(run_dir: str | Path, grace_s: float = 2.0) -> int:
+    """TERM every recorded instance (its process group), KILL what is left after
+    ``grace_s``; returns how many were running."""
+    pids = running(run_dir)
+    for pid in pids:
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(pid, signal.SIGTERM)
+    deadline = time.monotonic() + grace_s
+    while time.monotonic() < deadline and any(_alive(p) for p in pids):
+        time.sleep(0.05)
+    for pid in pids:
+        if _alive(pid):
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(pid, signal.SIGKILL)
+    with contextlib.suppress(FileNotFoundError):
+        (Path(run_dir) / "pids").unlink()
+    return len(pids)
+
+
+async def prepare(instances: list[Instance], timeout_s: float = 90.0,
+                  say=lambda s: None) -> None:
+    """Wait for every instance's HEARTBEAT and LOCAL_POSITION_NED; PX4: set the no-RC
+    parameters (saved in the instance's parameters.bson). Connections are closed after, so
+    ``fly`` can take ArduCopter's one-client TCP port."""
+    from chua_mission.flight.vehicle import VehicleLink
+    from chua_mission.mavlink.params import INT32, REAL32, ParamWriter
+
+    async def one(inst: Instance) -> None:
+        link = VehicleLink(f"{inst.kind}-{inst.index}", inst.connection, inst.system_id)
+        t0 = time.monotonic()
+        for _ in range(int(timeout_s / 0.5)):  # the TCP port opens once SITL is up
+            try:
+                await link.open()
+                break
+            except OSError:
+                await asyncio.sleep(0.5)
+        else:
+            raise ConfigError(f"{inst.kind} instance {inst.index}", inst.connection,
+                              f"did not accept a connection within {timeout_s:g} s")
+        try:
+            hb = mavlink_heartbeat()
+            link.send(hb)
+            task = asyncio.ensure_future(_heartbeats(link, hb))
+            try:
+                await link.wait_for(lambda t: t.heartbeat is not None,
+                                    max(timeout_s - (time.monotonic() - t0), 1.0), "HEARTBEAT")
+                # ArduCopter streams nothing it was not asked for (unused params 0)
+                link.send(mavlink_command(inst.system_id, MSG_INTERVAL, (32.0, 1e5)))
+                left = timeout_s - (time.monotonic() - t0)
+                await link.wait_for(lambda t: t.heartbeat is not None and t.local is not None,
+                                    max(left, 1.0), "HEARTBEAT and LOCAL_POSITION_NED")
+                if inst.kind == "px4":
+                    for name, value in PX4_PARAMS.items():
+                        await link.run_machine(ParamWriter(name, value, param_type=INT32,
+                                                           target_system=inst.system_id))
+                    for name, value in PX4_REAL_PARAMS.items():
+                        await link.run_machine(ParamWriter(name, value, param_type=REAL32,
+                                                           target_system=inst.system_id))
+            finally:
+                task.cancel()
+        finally:
+            link.close()
+        say(f"{inst.kind} instance {inst.index} (system {inst.system_id}) ready after "
+            f"{time.monotonic() - t0:.1f} s")
+
+    res = await asyncio.gather(*[one(i) for i in instances], return_exceptions=True)
+    errs = [str(r) for r in res if isinstance(r, BaseException)]
+    if errs:
+        raise ConfigError("sitl", "prepare", "; ".join(errs))
+
+
+MSG_INTERVAL = 511  # MAV_CMD_SET_MESSAGE_INTERVAL
+
+
+def mavlink_command(target: int, command: int, params: tuple[float, ...]):
+    from chua_mission.flight.commands import command_long
+
+    return command_long(target, command, params)
+
+
+def mavlink_heartbeat():
+    from chua_mission.mavlink.dialect import mavlink
+
+    return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
+                                             0, 0, mavlink.MAV_STATE_ACTIVE, 3)
+
+
+async def _heartbeats(link, hb) -> None:
+    while True:
+        await asyncio.sleep(1.0)
+        link.send(hb)
+
+
+def fleet_toml(name: str, agents: list[tuple[str, int, int | None]],
+               instances: list[Instance], profiles: dict[str, str]) -> str:
+    """A fleet file: agent k (role, cluster, follower) flown by instance k."""
+    lines = [f"# SITL fleet started by `chua-mission sitl start` ({len(instances)} instances)",
+             "", "[fleet]", f'name = "{name}"', ""]
+    for (role, cluster, follower), inst in zip(agents, instances, strict=True):
+        lines += ["[[agent]]", f'role = "{role}"', f"cluster = {cluster}"]
+        if follower is not None:
+            lines.append(f"follower = {follower}")
+        lines += [f"system_id = {inst.system_id}", f'connection = "{inst.connection}"',
+                  f'profile = "{profiles[inst.kind]}"', ""]
+    return "\n".join(lines)
+
+
+def mission_agents(mission) -> list[tuple[str, int, int | None]]:
+    """(role, cluster, follower) of every agent: leaders (L1 generating) then followers."""
+    out: list[tuple[str, int, int | None]] = [
+        ("generating-leader" if i == 1 else "leader", i, None)
+        for i in range(1, mission.n_clusters + 1)]
+    out += [("follower", i, l) for i in range(1, mission.n_clusters + 1)
+            for l in range(1, mission.n_followers + 1)]  # noqa: E741
+    return out
