@@ -1,0 +1,124 @@
+"""Flight control of the emulated vehicle: failsafes, the per-axis control law, landing.
+
+:class:`Control` is a mixin of :class:`~chua_mission.emulator.vehicle.Vehicle`. Per axis, an
+axis given a position or velocity is velocity-tracked (v_cmd = v_sp + K_P (p_sp - p)), either
+kinematically or by a first-order loop a = a_ff + k (v_cmd - v); an axis given acceleration
+only integrates it (``dynamics.PointMass``). Hold, takeoff and land use the same loops with the
+autopilot's own targets.
+"""
+
+from __future__ import annotations
+
+import math
+
+from chua_mission.emulator.setpoints import Setpoint
+from chua_mission.mavlink.dialect import mavlink as mav
+
+K_P = 1.0  # 1/s, position loop gain of hold, takeoff, land and position setpoints
+TAKEOFF_SPEED = 1.5  # m/s, MPC_TKO_SPEED (PX4) / ArduCopter's default climb
+LAND_SPEED = 0.7  # m/s, MPC_LAND_SPEED
+AUTO_XY_SPEED = 5.0  # m/s, horizontal speed limit of hold
+
+
+class Control:
+    """Failsafes and control law of a :class:`~chua_mission.emulator.vehicle.Vehicle` (mixin)."""
+
+    def _failsafes(self) -> None:
+        if self.mode != "offboard":
+            return
+        if not self.monitor.lost(self.t):
+            return
+        if self.flavour == "px4":
+            self.counters.offboard_losses += 1
+            self.statustexts.append("Offboard lost: holding")
+            self.outbox.append(mav.MAVLink_statustext_message(
+                mav.MAV_SEVERITY_WARNING, b"Failsafe: offboard lost, holding", 0, 0))
+            self._enter("hold" if self.armed else "idle")
+        elif self.setpoint is not None and self.setpoint.times_out and \
+                self.setpoint.kind != "stop":
+            self.counters.offboard_losses += 1
+            self.statustexts.append("Guided timeout: stopping")
+            p = self.body.p
+            self.setpoint = Setpoint("stop", (p[0], p[1], p[2]), (0.0, 0.0, 0.0),
+                                     (None, None, None))
+
+    def _control(self) -> None:
+        body = self.body
+        dt = self.dt
+        if not self.armed:
+            body.stop()
+            return
+        mode = self.mode
+        if mode == "offboard":
+            sp = self.setpoint
+            if sp is None:  # no setpoint yet: coast on the initial velocity
+                body.step_acceleration(0.0, 0.0, 0.0, dt, self.limits)
+                return
+            self._fly(sp.pos, sp.vel, sp.acc, math.inf, math.inf, math.inf)
+            if sp.yaw_rate is not None and sp.yaw is None:
+                self.yaw = (self.yaw + sp.yaw_rate * dt + math.pi) % (2 * math.pi) - math.pi
+            return
+        if mode == "idle":
+            if self.landed:
+                body.stop()
+                return
+            mode = "hold"
+        tgt = self.target
+        if mode in ("hold", "posctl", "brake"):
+            self._fly(tuple(tgt), (0.0, 0.0, 0.0), (None, None, None), AUTO_XY_SPEED,
+                      TAKEOFF_SPEED, LAND_SPEED * 2)
+        elif mode == "takeoff":
+            self._fly(tuple(tgt), (0.0, 0.0, 0.0), (None, None, None), AUTO_XY_SPEED,
+                      TAKEOFF_SPEED, LAND_SPEED * 2)
+        elif mode == "land":
+            self._fly((tgt[0], tgt[1], None), (0.0, 0.0, LAND_SPEED), (None, None, None),
+                      AUTO_XY_SPEED, TAKEOFF_SPEED, LAND_SPEED)
+
+    def _fly(self, pos: tuple, vel: tuple, acc: tuple, xy_max: float, up_max: float,
+             dn_max: float) -> None:
+        """Per-axis control law of the module docstring, then one dynamics step."""
+        p = self.body.p
+        v = self.body.v
+        vcmd: list[float | None] = [None, None, None]
+        a = [0.0, 0.0, 0.0]
+        for i in range(3):
+            pi, vi, ai = pos[i], vel[i], acc[i]
+            if pi is not None or vi is not None:
+                c = 0.0 if vi is None else vi
+                if pi is not None:
+                    c += K_P * (pi - p[i])
+                vcmd[i] = c
+            if ai is not None:
+                a[i] = ai
+        # autopilot mode speed limits on the commanded velocity
+        if xy_max != math.inf and vcmd[0] is not None and vcmd[1] is not None:
+            n = math.hypot(vcmd[0], vcmd[1])
+            if n > xy_max:
+                vcmd[0] *= xy_max / n
+                vcmd[1] *= xy_max / n
+        if vcmd[2] is not None:
+            vcmd[2] = min(max(vcmd[2], -up_max), dn_max)
+        if self.kinematic:
+            kin = vcmd
+        else:
+            kin = [None, None, None]
+            for i in range(3):
+                if vcmd[i] is not None:
+                    a[i] += self.k_v * (vcmd[i] - v[i])
+        self.body.step(a, kin, self.dt, self.limits)
+
+    def _landing_check(self) -> None:
+        if self.mode == "takeoff":
+            if abs(self.body.p[2] - self.target[2]) < 0.05:
+                if self.flavour == "px4":
+                    self._enter("hold")
+                else:
+                    p = self.body.p
+                    self.mode = "offboard"
+                    self.monitor.setpoint(self.t)
+                    self.setpoint = Setpoint("position", (p[0], p[1], self.target[2]),
+                                             (None, None, None), (None, None, None))
+        elif self.mode == "land" and self.body.p[2] >= 0.0:
+            self.body.stop()
+            self._disarm()  # PX4 and ArduCopter disarm on their own after landing
+

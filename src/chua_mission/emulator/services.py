@@ -1,0 +1,69 @@
+"""Mission and parameter services of the emulated vehicle: glue to the shared machines.
+
+:class:`Services` is a mixin of :class:`~chua_mission.emulator.vehicle.Vehicle`: the
+parameter set a vehicle starts with, what a changed parameter does to the emulated behaviour
+(limits, offboard loss timeout), and what the vehicle sends after the mission machine
+(``mavlink.mission.MissionServer``) has spoken (fault ``wrong-sequence`` of uploads, and
+MISSION_CURRENT after a stored or cleared plan).
+"""
+
+from __future__ import annotations
+
+import math
+
+from chua_mission.emulator.dynamics import Limits
+from chua_mission.emulator.flavour import (
+    AP_LIVE_PARAMS,
+    DEFAULT_TAKEOFF_ALT,
+    PX4_LIVE_PARAMS,
+    TIMER_EPS,
+)
+from chua_mission.mavlink.dialect import mavlink as mav
+from chua_mission.mavlink.mission import MissionCleared, MissionStored
+
+# fault names of config.FaultConfig.mission -> the shared MissionServer's
+MISSION_FAULT_NAMES = {"no-response": "no_response", "first-response-dropped": "drop_first",
+                       "wrong-sequence": "wrong_seq", "error-ack": "error_ack",
+                       "missing-final-ack": "no_final_ack"}
+
+
+class Services:
+    """Mission and parameter glue of a :class:`~chua_mission.emulator.vehicle.Vehicle` (mixin)."""
+
+    def _initial_params(self) -> dict[str, float]:
+        values = dict(self.profile.parameters)
+        if self.flavour == "px4":
+            values.setdefault("COM_OF_LOSS_T", self.profile.offboard_loss_timeout_s)
+            values.setdefault("MIS_TAKEOFF_ALT", DEFAULT_TAKEOFF_ALT)
+        else:
+            values.setdefault("GUID_TIMEOUT", self.profile.offboard_loss_timeout_s)
+        return values
+
+    def _param_changed(self, name: str, value: float) -> None:
+        if name in ("COM_OF_LOSS_T", "GUID_TIMEOUT") and value > 0:
+            self.monitor.loss_timeout_s = value + TIMER_EPS
+            if self.flavour == "ardupilot":
+                self.monitor.max_gap = value + TIMER_EPS
+        live = PX4_LIVE_PARAMS if self.flavour == "px4" else AP_LIVE_PARAMS
+        if name in live:
+            attr, scale = live[name]
+            fields = dict(self.limits.__dict__)
+            fields[attr] = value * scale if value > 0 else math.inf
+            self.limits = Limits(**fields)
+
+    def _mission_output(self, out) -> None:
+        if self._wrong_request_pending:
+            # fault wrong-sequence, uploads (MockLink's FailWriteRequest0IncorrectSequence):
+            # the first item request of the upload asks for the next item instead
+            for i, m in enumerate(out.send):
+                if m.get_type() == "MISSION_REQUEST_INT":
+                    out.send[i] = mav.MAVLink_mission_request_int_message(
+                        m.target_system, m.target_component, m.seq + 1, m.mission_type)
+                    self._wrong_request_pending = False
+                    break
+        self.outbox.extend(out.send)
+        for ev in out.events:
+            self.mission_events.append(ev)
+            if isinstance(ev, MissionStored | MissionCleared):
+                self.outbox.append(self.mission.mission_current_msg())
+
