@@ -2,9 +2,9 @@
 
 Modules: ``config`` (VehicleConfig, FaultConfig, fleet files), ``dynamics`` (saturated double
 integrator), ``setpoints`` (what an autopilot flies from SET_POSITION_TARGET_LOCAL_NED),
-``vehicle`` (the sans-IO vehicle, with ``commands``, ``control``,
-``services``, ``telemetry`` and ``flavour``), ``clock`` (real time and lockstep), ``fleet`` (N vehicles
-on UDP in one asyncio process; its hot-path codec is ``chua_mission.mavlink.fastcodec``).
+``vehicle`` (the sans-IO vehicle, with ``commands``, ``control``, ``services``, ``telemetry``
+and ``flavour``), ``clock`` (real time and lockstep), ``fleet`` (N vehicles on UDP in one
+asyncio process; its hot-path codec is ``chua_mission.mavlink.fastcodec``).
 
 Public API::
 
