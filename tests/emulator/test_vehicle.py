@@ -104,21 +104,7 @@ def stream(v: Vehicle, n: int, mask=VEL_ONLY, every: int = 1, **kw):
         v.step()
 
 
-def test_px4_offboard_entry_needs_more_than_a_second_at_2hz():
-    v = Vehicle(VehicleConfig(profile=PX4))
-    stream(v, 45)  # 0.9 s
-    v.take()
-    v.receive(cmd(1, mav.MAV_CMD_DO_SET_MODE, 1, 6, 0), 0.0)
-    assert acks(v)[0].result == mav.MAV_RESULT_TEMPORARILY_REJECTED
-    stream(v, 15)  # 1.2 s of stream
-    v.receive(cmd(1, mav.MAV_CMD_DO_SET_MODE, 1, 6, 0), 0.0)
-    assert acks(v)[0].result == mav.MAV_RESULT_ACCEPTED and v.custom_mode == PX4_OFFBOARD
-    # 1 Hz is not a stream
-    w = Vehicle(VehicleConfig(profile=PX4))
-    stream(w, 150, every=50)
-    w.take()
-    w.receive(cmd(1, mav.MAV_CMD_DO_SET_MODE, 1, 6, 0), 0.0)
-    assert acks(w)[0].result == mav.MAV_RESULT_TEMPORARILY_REJECTED
+# PX4's OFFBOARD entry rule (a setpoint within COM_OF_LOSS_T): test_flavours.py
 
 
 def test_px4_offboard_loss_goes_to_hold_after_com_of_loss_t():

@@ -15,6 +15,7 @@ from typing import Any
 from chua_mission.emulator.config import DEFAULT_STREAM_RATES_HZ
 from chua_mission.emulator.flavour import (
     AP_BRAKE,
+    AP_COMPARED_PARAMS,
     AP_GUIDED,
     AP_LAND,
     AP_LOITER,
@@ -35,6 +36,7 @@ from chua_mission.mavlink.command import command_ack_msg, command_params
 from chua_mission.mavlink.dialect import mavlink as mav
 
 Msg = Any
+MAX_TAKEOFF_ALT_M = 10_000.0  # m above home: NAV_TAKEOFF beyond this is DENIED
 
 
 class Commands:
@@ -44,6 +46,14 @@ class Commands:
         self.counters.commands += 1
         cmd = msg.command
         faults = self.config.faults
+        if faults.fpe_trap and self.flavour == "ardupilot":
+            params = command_params(msg)
+            if any(params[i - 1] != params[i - 1] for i in AP_COMPARED_PARAMS.get(cmd, ())):
+                # ArduCopter SITL with SIM_FLOAT_EXCEPT 1: "Floating point exception -
+                # aborting", no COMMAND_ACK, the process is gone (sitl/README.md Quirks)
+                self.crash(f"floating point exception: NaN in a compared param of command "
+                           f"{cmd}")
+                return
         peer = _src(msg)
         for _due, pending, _ in self._in_progress:
             if (pending.command == cmd and _src(pending) == peer
@@ -105,7 +115,15 @@ class Commands:
         if cmd == mav.MAV_CMD_DO_SET_MODE:
             return self._set_mode(p(msg, 1), p(msg, 2), p(msg, 3)), []
         if cmd == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
+            if self.flavour == "ardupilot" and not p(msg, 3) == 0.0:
+                # ArduPilot GCS_Common handle_command_set_message_interval: param3 (response
+                # target) must be 0, `if (!is_zero(packet.param3)) return DENIED`; NaN is not
+                # zero; param4..7 are ignored (measured on ArduCopter SITL, no-fpe.parm)
+                return mav.MAV_RESULT_DENIED, []
             mid = int(p(msg, 1))
+            if mid == mav.MAVLINK_MSG_ID_HEARTBEAT and self.flavour == "px4":
+                # PX4 (measured on SIH): HEARTBEAT stays at 1 Hz on the client link, FAILED
+                return mav.MAV_RESULT_FAILED, []
             if mid not in STREAM_NAMES:
                 return mav.MAV_RESULT_DENIED, []
             us = p(msg, 2)
@@ -144,7 +162,10 @@ class Commands:
 
     def _arm(self, arm: bool, force: bool) -> int:
         if arm:
-            self.armed = True
+            if not self.armed:
+                self.armed = True
+                self.land_complete = self.landed
+                self._ground_since = self.t  # ArduCopter's auto-disarm timer starts
             return mav.MAV_RESULT_ACCEPTED
         if not self.armed:
             return mav.MAV_RESULT_ACCEPTED
@@ -155,6 +176,7 @@ class Commands:
 
     def _disarm(self) -> None:
         self.armed = False
+        self.land_complete = self.landed
         if self.mode in ("takeoff", "land", "hold"):
             self.mode = "idle"
 
@@ -162,15 +184,19 @@ class Commands:
         if not self.armed:
             return mav.MAV_RESULT_TEMPORARILY_REJECTED
         if self.flavour == "px4":
-            if math.isnan(alt_param):
+            if math.isnan(alt_param):  # PX4: NaN = MIS_TAKEOFF_ALT (MAV_CMD_NAV_TAKEOFF spec)
                 rel = float(self.params.values.get("MIS_TAKEOFF_ALT", DEFAULT_TAKEOFF_ALT))
             else:
                 rel = alt_param - self.home.alt_m  # PX4: param7 is AMSL
         else:
             if self.mode != "offboard":
                 return mav.MAV_RESULT_TEMPORARILY_REJECTED  # ArduCopter: GUIDED only
-            rel = alt_param if math.isfinite(alt_param) else DEFAULT_TAKEOFF_ALT
-        if not rel > 0:
+            rel = alt_param  # ArduCopter: param7 is the altitude above home, required
+        # finite, above the vehicle, and at most MAX_TAKEOFF_ALT_M above home (the emulator's
+        # own plausibility bound: +inf or 1e30 m would climb forever)
+        if not (math.isfinite(rel) and 0 < rel <= MAX_TAKEOFF_ALT_M):
+            self.statustexts.append(f"Takeoff altitude {rel!r} m above home refused: must be "
+                                    f"finite, > 0 and <= {MAX_TAKEOFF_ALT_M:g} m")
             return mav.MAV_RESULT_DENIED
         p = self.body.p
         self.target = [p[0], p[1], -rel]

@@ -64,6 +64,9 @@ class FaultConfig:
     link_loss: fraction 0..1 of datagrams dropped in each direction (seeded).
     link_latency_s: s, one-way delay of every datagram in each direction (wall time).
     outage: (start, end) s of vehicle time during which nothing gets through either way.
+    fpe_trap: ArduPilot flavour only: model ArduCopter SITL's floating-point-exception traps
+      (SIM_FLOAT_EXCEPT 1): a NaN in a param its command handler compares ends the vehicle
+      (no ACK, silent from then on). Off: the flight-controller behaviour (NaN compares false).
     """
 
     mission: str | None = None
@@ -73,6 +76,7 @@ class FaultConfig:
     link_loss: float = 0.0
     link_latency_s: float = 0.0
     outage: tuple[float, float] | None = None
+    fpe_trap: bool = False
 
     def __post_init__(self) -> None:
         if self.mission is not None and self.mission not in MISSION_FAULTS:
@@ -206,12 +210,12 @@ def parse_fault(text: str, base: FaultConfig = NO_FAULTS, source: str = "--fault
     """Add one ``KIND=VALUE`` fault to ``base``.
 
     Accepted: ``mission=<mode>``, ``command=<mode>[@CMD[,CMD...]]``, ``loss=<percent>``,
-    ``latency=<ms>``, ``outage=<start_s>:<end_s>``, ``in-progress=<s>``.
+    ``latency=<ms>``, ``outage=<start_s>:<end_s>``, ``in-progress=<s>``, ``fpe=trap|off``.
     """
     kind, sep, value = text.partition("=")
     if not sep:
         raise ConfigError(source, text, "must be KIND=VALUE with KIND one of mission, command, "
-                          "loss, latency, outage, in-progress")
+                          "loss, latency, outage, in-progress, fpe")
     try:
         if kind == "mission":
             return replace(base, mission=value)
@@ -228,12 +232,16 @@ def parse_fault(text: str, base: FaultConfig = NO_FAULTS, source: str = "--fault
         if kind == "outage":
             start, _, end = value.partition(":")
             return replace(base, outage=(float(start), float(end)))
+        if kind == "fpe":
+            if value not in ("trap", "off"):
+                raise ConfigError(source, text, "fpe must be 'trap' or 'off'")
+            return replace(base, fpe_trap=value == "trap")
     except ConfigError as exc:
         raise ConfigError(source, text, exc.rule) from None
     except ValueError:
         raise ConfigError(source, text, "has a value that is not a number") from None
     raise ConfigError(source, text, "KIND must be one of mission, command, loss, latency, "
-                      "outage, in-progress")
+                      "outage, in-progress, fpe")
 
 
 def parse_faults(items: list[str] | tuple[str, ...], source: str = "--fault") -> FaultConfig:

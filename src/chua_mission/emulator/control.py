@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 
+from chua_mission.emulator.flavour import AP_AIRBORNE_M, AP_DISARM_DELAY_S, AP_LOITER_DESCENT
 from chua_mission.emulator.setpoints import Setpoint
 from chua_mission.mavlink.dialect import mavlink as mav
 
@@ -49,6 +50,13 @@ class Control:
             body.stop()
             return
         mode = self.mode
+        ardupilot = self.flavour == "ardupilot"
+        if ardupilot and self.land_complete and mode != "takeoff":
+            # ArduCopter on the ground (land complete): GUIDED, LOITER, BRAKE do not lift it
+            # (ModeGuided::run -> make_safe_ground_handling); only a takeoff does
+            body.stop()
+            body.p[2] = 0.0
+            return
         if mode == "offboard":
             sp = self.setpoint
             if sp is None:  # no setpoint yet: coast on the initial velocity
@@ -64,7 +72,13 @@ class Control:
                 return
             mode = "hold"
         tgt = self.target
-        if mode in ("hold", "posctl", "brake"):
+        if mode == "hold" and ardupilot:
+            # ArduCopter LOITER without RC: SITL's throttle (RC3 = 1000) is at minimum, the
+            # pilot's climb rate is the maximum descent: it descends, lands and auto-disarms
+            # (measured on SITL: within about a minute from 10 m)
+            self._fly((tgt[0], tgt[1], None), (0.0, 0.0, AP_LOITER_DESCENT), (None, None, None),
+                      AUTO_XY_SPEED, TAKEOFF_SPEED, AP_LOITER_DESCENT)
+        elif mode in ("hold", "posctl", "brake"):
             self._fly(tuple(tgt), (0.0, 0.0, 0.0), (None, None, None), AUTO_XY_SPEED,
                       TAKEOFF_SPEED, LAND_SPEED * 2)
         elif mode == "takeoff":
@@ -121,4 +135,24 @@ class Control:
         elif self.mode == "land" and self.body.p[2] >= 0.0:
             self.body.stop()
             self._disarm()  # PX4 and ArduCopter disarm on their own after landing
+        if self.flavour == "ardupilot" and self.armed:
+            self._ardupilot_land_detector()
 
+    def _ardupilot_land_detector(self) -> None:
+        """ArduCopter: land complete until a takeoff climb passes AP_AIRBORNE_M; again at
+        touchdown; armed and land complete for DISARM_DELAY s -> "Disarming motors"."""
+        p = self.body.p
+        if self.land_complete:
+            if self.mode == "takeoff" and -p[2] > AP_AIRBORNE_M:
+                self.land_complete = False
+            else:
+                delay = float(self.params.values.get("DISARM_DELAY", AP_DISARM_DELAY_S))
+                if delay > 0 and self.t - self._ground_since >= delay - 1e-9:
+                    self.statustexts.append("Disarming motors")
+                    self.outbox.append(mav.MAVLink_statustext_message(
+                        mav.MAV_SEVERITY_INFO, b"Disarming motors", 0, 0))
+                    self._disarm()
+        elif p[2] >= 0.0 and self.body.v[2] >= 0.0 and self.mode != "takeoff":
+            self.land_complete = True  # touched down (LOITER descent, GUIDED descent)
+            self._ground_since = self.t
+            self.body.stop()

@@ -4,7 +4,8 @@
 parameter set a vehicle starts with, what a changed parameter does to the emulated behaviour
 (limits, offboard loss timeout), and what the vehicle sends after the mission machine
 (``mavlink.mission.MissionServer``) has spoken (fault ``wrong-sequence`` of uploads, and
-MISSION_CURRENT after a stored or cleared plan).
+MISSION_CURRENT after a stored or cleared plan); an ArduPilot vehicle stores an uploaded plan
+as ArduPilot does (HOME at seq 0, frames as it reports them: ``flavour.ardupilot_stored_mission``).
 """
 
 from __future__ import annotations
@@ -13,11 +14,14 @@ import math
 
 from chua_mission.emulator.dynamics import Limits
 from chua_mission.emulator.flavour import (
+    AP_DISARM_DELAY_S,
     AP_LIVE_PARAMS,
     DEFAULT_TAKEOFF_ALT,
     PX4_LIVE_PARAMS,
     TIMER_EPS,
+    ardupilot_stored_mission,
 )
+from chua_mission.mavlink import frames
 from chua_mission.mavlink.dialect import mavlink as mav
 from chua_mission.mavlink.mission import MissionCleared, MissionStored
 
@@ -37,13 +41,13 @@ class Services:
             values.setdefault("MIS_TAKEOFF_ALT", DEFAULT_TAKEOFF_ALT)
         else:
             values.setdefault("GUID_TIMEOUT", self.profile.offboard_loss_timeout_s)
+            values.setdefault("DISARM_DELAY", AP_DISARM_DELAY_S)  # ArduCopter auto-disarm, s
         return values
 
     def _param_changed(self, name: str, value: float) -> None:
         if name in ("COM_OF_LOSS_T", "GUID_TIMEOUT") and value > 0:
             self.monitor.loss_timeout_s = value + TIMER_EPS
-            if self.flavour == "ardupilot":
-                self.monitor.max_gap = value + TIMER_EPS
+            self.monitor.max_gap = value + TIMER_EPS
         live = PX4_LIVE_PARAMS if self.flavour == "px4" else AP_LIVE_PARAMS
         if name in live:
             attr, scale = live[name]
@@ -63,6 +67,14 @@ class Services:
                     break
         self.outbox.extend(out.send)
         for ev in out.events:
+            if (isinstance(ev, MissionStored) and self.flavour == "ardupilot"
+                    and ev.mission_type == mav.MAV_MISSION_TYPE_MISSION):
+                # ArduPilot keeps HOME as item 0 and converts frames/altitudes on storage
+                h = self.home
+                stored = ardupilot_stored_mission(ev.items, (
+                    frames.deg_to_e7(h.lat_deg), frames.deg_to_e7(h.lon_deg), h.alt_m))
+                self.mission.plans[ev.mission_type] = stored
+                ev = MissionStored(ev.mission_type, stored)
             self.mission_events.append(ev)
             if isinstance(ev, MissionStored | MissionCleared):
                 self.outbox.append(self.mission.mission_current_msg())

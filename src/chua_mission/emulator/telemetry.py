@@ -68,6 +68,8 @@ class Telemetry:
 
     def initial_messages(self) -> list[Msg]:
         """What a vehicle sends when a client first appears: a heartbeat and its state."""
+        if self.crashed:
+            return []
         out = [self._heartbeat()]
         for mid in (mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
                     mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT):

@@ -65,6 +65,7 @@ from chua_mission.emulator.flavour import (  # noqa: F401 (re-exported for tests
     TIMER_EPS,
     custom_mode,
     px4_custom_mode,
+    px4_offboard_monitor,
 )
 from chua_mission.emulator.services import MISSION_FAULT_NAMES, Services
 from chua_mission.emulator.setpoints import STOP, Setpoint, classify_ardupilot, classify_px4
@@ -119,6 +120,11 @@ class Vehicle(Commands, Control, Services, Telemetry):
 
         # mode state
         self.armed = config.start_mode != "landed"
+        self.crashed = False  # the process is gone (fault fpe=trap): silent, deaf
+        # ArduCopter's land detector: True on the ground; while armed and land complete for
+        # DISARM_DELAY the vehicle disarms itself, and GUIDED setpoints do not move it
+        self.land_complete = config.start_mode == "landed"
+        self._ground_since = 0.0  # vehicle time (s) land_complete became true while armed
         self.mode = {"landed": "idle", "hold": "hold", "offboard": "offboard"}[config.start_mode]
         self.setpoint: Setpoint | None = None  # the one being flown in offboard/GUIDED
         self.target: list[float] = list(self.body.p)  # hold/takeoff/land target (NED m)
@@ -129,7 +135,7 @@ class Vehicle(Commands, Control, Services, Telemetry):
         # offboard stream tracking in vehicle time (s): PX4 entry rule and COM_OF_LOSS_T, or
         # ArduPilot's GUID_TIMEOUT (shared rules of mavlink/offboard.py)
         timeout = self.offboard_loss_timeout_s + TIMER_EPS
-        self.monitor = (offboard.px4_offboard_monitor(timeout) if self.flavour == "px4"
+        self.monitor = (px4_offboard_monitor(timeout) if self.flavour == "px4"
                         else offboard.ardupilot_guided_monitor(timeout))
         if self.mode == "offboard":
             self.monitor.setpoint(0.0)  # the loss timer runs from t = 0
@@ -180,14 +186,16 @@ class Vehicle(Commands, Control, Services, Telemetry):
         values = self.params.values
         return float(values.get(name, self.profile.offboard_loss_timeout_s))
 
-    MODES = ("idle", "hold", "takeoff", "land", "offboard")
+    MODES = ("idle", "hold", "takeoff", "land", "offboard", "brake")
 
     def force_mode(self, mode: str) -> None:
         """Put the vehicle in ``mode`` now, as a pilot or failsafe would (tests of a client's
         reaction: a vehicle leaving offboard mid-flight). ``mode``: one of :attr:`MODES`
-        (offboard = PX4 OFFBOARD / ArduPilot GUIDED, hold = AUTO.LOITER / LOITER)."""
-        if mode not in self.MODES:
-            raise ValueError(f"mode = {mode!r}: must be one of {', '.join(self.MODES)}")
+        (offboard = PX4 OFFBOARD / ArduPilot GUIDED, hold = AUTO.LOITER / LOITER, brake =
+        ArduCopter BRAKE only)."""
+        if mode not in self.MODES or (mode == "brake" and self.flavour != "ardupilot"):
+            raise ValueError(f"mode = {mode!r}: must be one of {', '.join(self.MODES)} "
+                             "(brake: ArduPilot only)")
         self._enter(mode)
 
     def force_disarm(self) -> None:
@@ -197,13 +205,21 @@ class Vehicle(Commands, Control, Services, Telemetry):
     def take(self) -> list[Msg]:
         """Messages waiting to be sent (and empties the outbox)."""
         out, self.outbox = self.outbox, []
-        return out
+        return [] if self.crashed else out
+
+    def crash(self, reason: str) -> None:
+        """The autopilot process dies: nothing is sent or handled from now on."""
+        self.crashed = True
+        self.statustexts.append(f"crashed: {reason}")
+        self.outbox = []
 
     # ------------------------------------------------------------------ parameters
     # ------------------------------------------------------------------ input
     def receive(self, msg: Msg, now: float) -> None:
         """Handle one decoded message from a client; ``now`` is wall time (s)."""
         self.counters.received += 1
+        if self.crashed:
+            return
         target = getattr(msg, "target_system", 0)
         if target not in (0, self.system_id):
             self.counters.ignored_other_target += 1
@@ -259,14 +275,24 @@ class Vehicle(Commands, Control, Services, Telemetry):
                 self.setpoint = sp
             if sp.yaw is not None:
                 self.yaw = sp.yaw
+            if self.mode == "takeoff" and self.flavour == "ardupilot":
+                # ArduCopter GUIDED: a setpoint (or an unusable mask, which re-inits GUIDED)
+                # replaces the takeoff: the climb is abandoned where it is; on the ground it
+                # stays there (measured on ArduCopter SITL: altitude 0.01 m, disarmed 10 s
+                # after arming)
+                self.mode = "offboard"
+                self.statustexts.append("Takeoff cancelled by a GUIDED setpoint")
 
     def offboard_ready(self) -> bool:
-        """PX4: setpoints streaming for more than 1 s with no gap over 0.5 s (>= 2 Hz)."""
+        """PX4: a valid setpoint arrived within the last COM_OF_LOSS_T (as measured)."""
         return self.monitor.can_enter(self.t)
 
     # ------------------------------------------------------------------ time
     def step(self) -> None:
         """Advance one control period: failsafes, control, dynamics, then due streams."""
+        if self.crashed:
+            self.tick += 1
+            return
         self._apply_pending()
         self._failsafes()
         self._control()
@@ -278,6 +304,8 @@ class Vehicle(Commands, Control, Services, Telemetry):
     # ------------------------------------------------------------------ protocol timers
     def poll(self, now: float) -> None:
         """Wall-clock protocol timers: mission retries, delayed command results."""
+        if self.crashed:
+            return
         deadline = self.mission.deadline
         if deadline is not None and now >= deadline:
             self._mission_output(self.mission.poll(now))
