@@ -30,7 +30,7 @@ SMI = mav.MAV_CMD_SET_MESSAGE_INTERVAL
 
 
 def from_client(msg, sysid: int = 255, compid: int = 190):
-    msg._header = mav.MAVLink_header(msg.id, 0, 0, 0, sysid, compid)
+    msg._header = mav.MAVLink_header(msg.id, srcSystem=sysid, srcComponent=compid)
     return msg
 
 

@@ -1,8 +1,9 @@
 """N emulated vehicles in one asyncio process, each on its own UDP port (``async with Fleet``).
 
 Like PX4 SITL: vehicle i listens on its port (``base_port + i`` from the CLI, OS-chosen in
-tests), answers every address that has sent it a datagram, and can also push to fixed
-addresses (``VehicleConfig.push_to``, like PX4's 14540 + i for the offboard API). Each
+tests), answers the addresses that have sent it a valid MAVLink frame, and can also push to
+fixed addresses (``VehicleConfig.push_to``, like PX4's 14540 + i for the offboard API); each
+address gets each frame once (``peers.PeerTable``: the learning and eviction rule). Each
 vehicle is one :class:`asyncio.DatagramProtocol` (:class:`EmulatedVehicle`) around the
 sans-IO :class:`~chua_mission.emulator.vehicle.Vehicle`; this module only moves bytes:
 
@@ -16,6 +17,9 @@ sans-IO :class:`~chua_mission.emulator.vehicle.Vehicle`; this module only moves 
 - out: ``Vehicle.take()`` -> pack once (signed when a key is configured), the frames of one
   step packed together into datagrams of at most MAX_DATAGRAM bytes -> sendto every peer and
   push address (loss and latency applied per datagram).
+
+Isolation: a vehicle whose step, timers or packing raise is silenced alone (``guarded``:
+logged once, ``EmulatedVehicle.failed`` says why, ``stats.step_errors``); the loops go on.
 
 Real time (:class:`~chua_mission.emulator.clock.RealTimeClock`): one task steps every vehicle
 at absolute deadlines t0 + k period. Lockstep: vehicles step only on setpoints; a slow task
@@ -39,8 +43,10 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
+from chua_mission.emulator import peers
 from chua_mission.emulator.clock import Clock, make_clock
 from chua_mission.emulator.config import VehicleConfig
+from chua_mission.emulator.peers import PeerTable
 from chua_mission.emulator.vehicle import Vehicle
 from chua_mission.mavlink.dialect import mavlink as mav
 from chua_mission.mavlink.dialect import new_codec
@@ -51,7 +57,7 @@ from chua_mission.mavlink.signing import SignatureFilter, SigningCounts, enable_
 from chua_mission.mavlink.signing import signing_timestamp as _signing_timestamp
 
 log = logging.getLogger(__name__)
-MAX_PEERS = 8
+MAX_PEERS = peers.MAX_PEERS
 MAX_DATAGRAM = 1200  # bytes of MAVLink frames per UDP datagram sent
 LOCKSTEP_TIMER_S = 0.05  # s, wall period of protocol timers in lockstep
 _MSGID_SETPOINT = mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
@@ -70,6 +76,7 @@ class LinkStats:
     bytes_out: int = 0
     dropped_in: int = 0  # by injected loss or outage
     handler_errors: int = 0  # messages whose handling raised (logged once)
+    step_errors: int = 0  # a step/poll/send raised: the vehicle was silenced (logged)
     dropped_out: int = 0
     framing: FramingStats = field(default_factory=FramingStats)  # garbage_bytes, malformed..
     signing: SigningCounts | None = None  # accepted, unsigned_allowed, unsigned,
@@ -89,8 +96,9 @@ class EmulatedVehicle(asyncio.DatagramProtocol):
         self.vehicle = Vehicle(config)
         self.system_id = config.system_id
         self.stats = LinkStats()
-        self.peers: dict[tuple[str, int], None] = {}
-        self.push_to = tuple(config.push_to)
+        self.peers = PeerTable(tuple(config.push_to))
+        self.push_to = self.peers.push_to
+        self.failed: str | None = None  # why this vehicle was silenced (an internal error)
         self.transport: asyncio.DatagramTransport | None = None
         self.port = 0
         self._codec = new_codec(config.system_id, 1)
@@ -146,11 +154,6 @@ class EmulatedVehicle(asyncio.DatagramProtocol):
         st = self.stats
         st.datagrams_in += 1
         st.bytes_in += len(data)
-        if addr not in self.peers:
-            if len(self.peers) >= MAX_PEERS:
-                self.peers.pop(next(iter(self.peers)))
-            self.peers[addr] = None
-            self._send_to([addr], self.vehicle.initial_messages())
         lost = self._in_outage() or (self._loss > 0 and self._link_rng.random() < self._loss)
         if lost:
             st.dropped_in += 1
@@ -173,9 +176,14 @@ class EmulatedVehicle(asyncio.DatagramProtocol):
         v = self.vehicle
         now = self.clock.now()
         lockstep = self.clock.lockstep
+        valid = False
         for msg in self._parse(data):
             if self._sig is not None and not self._sig.accept(msg):
                 continue  # unsigned, forged or replayed: not a client's setpoint, no tick
+            if not valid:
+                valid = True  # a CRC-checked (and, with a key, signed) frame: a real peer
+                if self.peers.heard_from(addr, now):
+                    self._send_to([addr], v.initial_messages())
             try:
                 v.receive(msg, now)
             except Exception:  # a message the vehicle cannot handle must not stop the link
@@ -186,29 +194,43 @@ class EmulatedVehicle(asyncio.DatagramProtocol):
                                   "stats.handler_errors, reported once)", self.system_id,
                                   msg.get_type())
             if lockstep and msg.get_msgId() == _MSGID_SETPOINT and v.is_setpoint_for_me(msg):
-                v.step()
+                self.guarded(v.step)
         self.flush()
+
+    def guarded(self, fn, *args) -> None:
+        """Run one step/flush/poll of this vehicle; an exception silences this vehicle only
+        (logged once, ``failed`` says why), never the fleet's loop or another vehicle."""
+        if self.failed is not None:
+            return
+        try:
+            fn(*args)
+        except Exception as exc:
+            self.failed = f"{type(exc).__name__}: {exc}"
+            self.stats.step_errors += 1
+            log.exception("vehicle %d: internal error, vehicle silenced (the others go on)",
+                          self.system_id)
+            self.vehicle.crash(self.failed)
 
     def _lockstep_lost(self, data: bytes, addr: tuple[str, int]) -> None:
         """A datagram lost to a link fault still ends its period in lockstep."""
         v = self.vehicle
         for msg in self._parse(data):
             if msg.get_msgId() == _MSGID_SETPOINT and v.is_setpoint_for_me(msg):
-                v.step()
+                self.guarded(v.step)
         self.flush()
 
     # ------------------------------------------------------------------ output
     def flush(self) -> None:
         """Send what the vehicle has queued to every peer and push address."""
         msgs = self.vehicle.take()
-        if msgs:
-            self._send_to(None, msgs)
+        if msgs and self.failed is None:
+            self.guarded(self._send_to, None, msgs)
 
     def _send_to(self, addrs: Iterable[tuple[str, int]] | None, msgs: list[Any]) -> None:
         tr = self.transport
         if tr is None or tr.is_closing():
             return
-        targets = list(self.peers) + list(self.push_to) if addrs is None else list(addrs)
+        targets = self.peers.targets if addrs is None else list(addrs)
         if not targets:
             return
         st = self.stats
@@ -251,11 +273,11 @@ class EmulatedVehicle(asyncio.DatagramProtocol):
     def advance(self, periods: int = 1) -> None:
         """Step the vehicle ``periods`` periods now (in process; lockstep tests)."""
         for _ in range(periods):
-            self.vehicle.step()
+            self.guarded(self.vehicle.step)
         self.flush()
 
     def poll(self, now: float) -> None:
-        self.vehicle.poll(now)
+        self.guarded(self.vehicle.poll, now)
         if self.clock.lockstep and now - self._last_heartbeat_wall >= 1.0:
             self.vehicle.outbox.append(self.vehicle._heartbeat())
         self.flush()
@@ -366,12 +388,15 @@ class Fleet:
                 due = t0 + (core.tick + 1) * core.dt
                 n = 0
                 while due <= now_loop + 1e-4 and n < 5:
-                    core.step()
+                    if v.failed is None:
+                        v.guarded(core.step)
+                    else:
+                        core.tick += 1  # a silenced vehicle's clock still runs
                     n += 1
                     due += core.dt
                 if n == 5 and due <= now_loop:  # far behind (suspended?): resynchronise
                     core.tick = int((now_loop - t0) / core.dt)
-                core.poll(now)
+                v.guarded(core.poll, now)
                 v.flush()
 
     async def _lockstep_timers(self) -> None:

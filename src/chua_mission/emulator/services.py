@@ -44,6 +44,23 @@ class Services:
             values.setdefault("DISARM_DELAY", AP_DISARM_DELAY_S)  # ArduCopter auto-disarm, s
         return values
 
+    def _param_valid(self, name: str, value: float) -> bool:
+        """PARAM_SET rule (the emulator's own; PX4 echoes the unchanged value of a refused
+        set): every value finite; a speed/acceleration limit or an offboard timeout > 0 (a
+        limit <= 0 would remove the limit); DISARM_DELAY >= 0 (0: no auto-disarm);
+        MIS_TAKEOFF_ALT in (0, 10 km]."""
+        ok = math.isfinite(value)
+        live = PX4_LIVE_PARAMS if self.flavour == "px4" else AP_LIVE_PARAMS
+        if name in live or name in ("COM_OF_LOSS_T", "GUID_TIMEOUT"):
+            ok = ok and value > 0
+        elif name == "DISARM_DELAY":
+            ok = ok and value >= 0
+        elif name == "MIS_TAKEOFF_ALT":
+            ok = ok and 0 < value <= 10_000.0
+        if not ok:
+            self.statustexts.append(f"PARAM_SET {name} = {value!r} refused: out of range")
+        return ok
+
     def _param_changed(self, name: str, value: float) -> None:
         if name in ("COM_OF_LOSS_T", "GUID_TIMEOUT") and value > 0:
             self.monitor.loss_timeout_s = value + TIMER_EPS

@@ -7,7 +7,8 @@ an accepted message into a :class:`Setpoint` with the values of the fields used.
 PX4 (mavlink_receiver handle_message_set_position_target_local_ned + PositionControl input
 check): each axis is controlled by whatever of position, velocity and acceleration it is given;
 a setpoint is valid when every axis has at least one of them, x and y carry the same
-components (they come in pairs), the force bit is clear and every used value is finite.
+components (they come in pairs), the force bit is clear and every used value is finite (and,
+the emulator's own rule, within ``envelope.py``'s plausibility bounds).
 Anything else is ignored: it is not a setpoint and does not keep offboard alive.
 
 ArduPilot Copter GUIDED (GCS_MAVLINK_Copter::handle_message_set_position_target_local_ned):
@@ -22,6 +23,7 @@ import functools
 import math
 from dataclasses import dataclass
 
+from chua_mission.emulator.envelope import plausible
 from chua_mission.mavlink import offboard
 
 MAV_FRAME_LOCAL_NED = 1
@@ -57,10 +59,9 @@ def _values(use, msg) -> Setpoint | None:
     pos = (msg.x if p[0] else None, msg.y if p[1] else None, msg.z if p[2] else None)
     vel = (msg.vx if v[0] else None, msg.vy if v[1] else None, msg.vz if v[2] else None)
     acc = (msg.afx if a[0] else None, msg.afy if a[1] else None, msg.afz if a[2] else None)
+    if not plausible(pos, vel, acc):  # non-finite, or beyond envelope.py's bounds
+        return None
     isfinite = math.isfinite
-    for x in pos + vel + acc:
-        if x is not None and not isfinite(x):
-            return None
     yaw = msg.yaw if use.yaw and isfinite(msg.yaw) else None
     rate = msg.yaw_rate if use.yaw_rate and isfinite(msg.yaw_rate) else None
     return Setpoint(_kind(use), pos, vel, acc, yaw, rate)

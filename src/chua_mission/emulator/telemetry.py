@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from chua_mission.emulator.envelope import int32
 from chua_mission.emulator.flavour import AP_VERSION, PX4_VERSION
 from chua_mission.mavlink import frames
 from chua_mission.mavlink.dialect import mavlink as mav
@@ -163,9 +164,11 @@ class Telemetry:
         lon = g0[1] + jac[1][0] * d[0] + jac[1][1] * d[1] + jac[1][2] * d[2]
         alt = g0[2] + jac[2][0] * d[0] + jac[2][1] * d[1] + jac[2][2] * d[2]
         hdg = int(round(math.degrees(self.yaw) % 360.0 * 100.0)) % 36000
+        lat = min(max(lat, -90.0), 90.0)
+        lon = (lon + 180.0) % 360.0 - 180.0
         return mav.MAVLink_global_position_int_message(
-            self._time_boot_ms(), int(round(lat * 1e7)), int(round(lon * 1e7)),
-            int(round(alt * 1000.0)), int(round(-q[2] * 1000.0)),
+            self._time_boot_ms(), int32(lat * 1e7), int32(lon * 1e7),
+            int32(alt * 1000.0), int32(-q[2] * 1000.0),
             _cms(v[0]), _cms(v[1]), _cms(v[2]), hdg)
 
 
@@ -189,4 +192,6 @@ def _geo_reference(q: tuple[float, float, float], home: frames.GeoOrigin) -> tup
 
 
 def _cms(v: float) -> int:
+    if not math.isfinite(v):
+        return 0
     return max(-32768, min(32767, int(round(v * 100.0))))

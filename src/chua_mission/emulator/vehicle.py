@@ -51,6 +51,7 @@ from chua_mission.emulator.commands import Commands
 from chua_mission.emulator.config import DEFAULT_STREAM_RATES_HZ, VehicleConfig
 from chua_mission.emulator.control import Control
 from chua_mission.emulator.dynamics import Limits, PointMass
+from chua_mission.emulator.envelope import clamp_state
 from chua_mission.emulator.flavour import (  # noqa: F401 (re-exported for tests and users)
     AP_BRAKE,
     AP_GUIDED,
@@ -67,6 +68,7 @@ from chua_mission.emulator.flavour import (  # noqa: F401 (re-exported for tests
     px4_custom_mode,
     px4_offboard_monitor,
 )
+from chua_mission.emulator.ftp import ftp_reply
 from chua_mission.emulator.services import MISSION_FAULT_NAMES, Services
 from chua_mission.emulator.setpoints import STOP, Setpoint, classify_ardupilot, classify_px4
 from chua_mission.emulator.telemetry import STREAM_IDS, Telemetry
@@ -131,7 +133,8 @@ class Vehicle(Commands, Control, Services, Telemetry):
         self._latency_ticks = int(round(config.latency_s / self.dt))
         self._pending: deque[tuple[int, Setpoint]] = deque()
         # services
-        self.params = ParamServer(self._initial_params(), system_id=self.system_id)
+        self.params = ParamServer(self._initial_params(), system_id=self.system_id,
+                                  validate=self._param_valid, param_error=True)
         # offboard stream tracking in vehicle time (s): PX4 entry rule and COM_OF_LOSS_T, or
         # ArduPilot's GUID_TIMEOUT (shared rules of mavlink/offboard.py)
         timeout = self.offboard_loss_timeout_s + TIMER_EPS
@@ -240,6 +243,12 @@ class Vehicle(Commands, Control, Services, Telemetry):
             for ev in out.events:
                 if isinstance(ev, ParamChanged):
                     self._param_changed(ev.name, ev.value)
+        elif kind == "FILE_TRANSFER_PROTOCOL":
+            if msg.target_component in (0, 1) and msg.target_network == 0:
+                reply = ftp_reply(msg.payload)
+                if reply is not None:
+                    self.outbox.append(mav.MAVLink_file_transfer_protocol_message(
+                        0, msg.get_srcSystem(), msg.get_srcComponent(), list(reply)))
         elif kind == "TIMESYNC" and msg.tc1 == 0:
             self.outbox.append(mav.MAVLink_timesync_message(int(self.t * 1e9), msg.ts1))
 
@@ -296,6 +305,10 @@ class Vehicle(Commands, Control, Services, Telemetry):
         self._apply_pending()
         self._failsafes()
         self._control()
+        if not clamp_state(self.body.p, self.body.v):
+            self.crash("state not finite")  # cannot happen with the bounds; never pack NaN
+            self.tick += 1
+            return
         self.tick += 1
         self.counters.steps += 1
         self._landing_check()

@@ -30,6 +30,8 @@ Rules followed (section of the spec page in brackets):
   MAV_MISSION_UNSUPPORTED); legacy MISSION_ITEM (float lat/lon) is accepted and converted.
 - Messages whose target_system/target_component is neither ours nor 0 are ignored; clients only
   listen to their target system.
+- [Mission Types] MISSION_COUNT / MISSION_REQUEST_LIST / MISSION_CLEAR_ALL of a mission_type
+  other than MISSION, FENCE, RALLY (and ALL for a clear) get MISSION_ACK MAV_MISSION_UNSUPPORTED.
 
 Public API::
 
@@ -92,6 +94,9 @@ MISSION_RETRIES = 5  # spec "Retries (max)"
 MISSION_FAULTS = ("no_response", "drop_first", "wrong_seq", "error_ack", "no_final_ack")
 
 _ACCEPTED = mavlink.MAV_MISSION_ACCEPTED
+_PLAN_TYPES = (mavlink.MAV_MISSION_TYPE_MISSION, mavlink.MAV_MISSION_TYPE_FENCE,
+               mavlink.MAV_MISSION_TYPE_RALLY)
+_TYPE_ALL = mavlink.MAV_MISSION_TYPE_ALL
 _GLOBAL_INT_FRAMES = {
     mavlink.MAV_FRAME_GLOBAL,
     mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
@@ -690,6 +695,11 @@ class MissionServer:
         mtype = _mtype(msg)
         out = Output()
         new_op: str | None = None
+        if t in ("MISSION_COUNT", "MISSION_REQUEST_LIST", "MISSION_CLEAR_ALL") and not (
+            mtype in _PLAN_TYPES or (t == "MISSION_CLEAR_ALL" and mtype == _TYPE_ALL)
+        ):  # [Mission Types] a type the vehicle does not know: MAV_MISSION_UNSUPPORTED
+            out.send.append(self._ack(peer, mavlink.MAV_MISSION_UNSUPPORTED, mtype))
+            return out
         if t == "MISSION_COUNT":
             new_op = t
             a = self.active

@@ -17,7 +17,9 @@ Public API::
 
     PARAM_TIMEOUT = 1.5; PARAM_RETRIES = 5
     ParamServer(params: Mapping[str, float], *, system_id, component_id=1,
-                validate: Callable[[str, float], bool] | None = None)
+                validate: Callable[[str, float], bool] | None = None, param_error=False)
+        # a refused set (NaN, or validate False) echoes the unchanged value; with
+        # param_error also PARAM_ERROR MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE (development.xml)
         .receive(msg, now) -> Output; .poll(now) -> Output (no timers); .deadline None
         .values: dict[str, float] (ordered, float32-rounded); .get(name); .set(name, value)
     ParamChanged(Event): name, value            # a PARAM_SET changed a value
@@ -83,6 +85,7 @@ class ParamServer:
         system_id: int,
         component_id: int = 1,
         validate: Callable[[str, float], bool] | None = None,
+        param_error: bool = False,
     ) -> None:
         for name in params:
             param_id_bytes(name)
@@ -90,6 +93,7 @@ class ParamServer:
         self._names = list(self.values)
         self.own = (system_id, component_id)
         self.validate = validate
+        self.param_error = param_error
         self.deadline: float | None = None
 
     def get(self, name: str) -> float:
@@ -132,7 +136,13 @@ class ParamServer:
                     if value != self.values[name]:
                         self.values[name] = value
                         out.events.append(ParamChanged(name, value))
-                out.send.append(self.value_msg(name))
+                    out.send.append(self.value_msg(name))
+                else:
+                    out.send.append(self.value_msg(name))  # the unchanged value, as PX4
+                    if self.param_error:
+                        out.send.append(mavlink.MAVLink_param_error_message(
+                            msg.get_srcSystem(), msg.get_srcComponent(), param_id_bytes(name),
+                            self._names.index(name), mavlink.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE))
         return out
 
 
