@@ -277,3 +277,23 @@ def test_landed_vehicle_takeoff_still_works_on_both_flavours():
     assert px4.position_ned[2] == pytest.approx(-10.0, abs=0.1)
     assert ap.position_ned[2] == pytest.approx(-10.0, abs=0.1) and ap.armed
     assert math.isfinite(ap.position_ned[0])
+
+
+def test_ardupilot_ignores_setpoints_in_other_frames_so_lockstep_can_tick_a_takeoff():
+    """ArduCopter handles SET_POSITION_TARGET_LOCAL_NED only in local/body frames; one in a
+    global frame is dropped before GUIDED sees it, so it neither cancels a takeoff nor moves
+    the vehicle - but in lockstep it still ends the period (clock.py)."""
+    v = armed_guided()
+    assert ack_of(v, cmd(mav.MAV_CMD_NAV_TAKEOFF, *[0.0] * 6, 5.0)) == mav.MAV_RESULT_ACCEPTED
+    tick = from_client(mav.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, mav.MAV_FRAME_GLOBAL_INT, 0b111111111111, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0))
+    for _ in range(500):
+        v.receive(tick, 0.0)
+        assert v.is_setpoint_for_me(tick)
+        v.step()
+    assert v.position_ned[2] == pytest.approx(-5.0, abs=0.1) and v.armed
+    # an all-ignored mask in LOCAL_NED is an invalid GUIDED target: it re-inits GUIDED (stop)
+    w = armed_guided()
+    ack_of(w, cmd(mav.MAV_CMD_NAV_TAKEOFF, *[0.0] * 6, 5.0))
+    w.receive(sp(mask=0b111111111111), 0.0)
+    assert w.mode == "offboard"  # the takeoff is cancelled

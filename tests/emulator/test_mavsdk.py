@@ -82,7 +82,7 @@ async def test_mavsdk_connects_arms_missions_and_flies_offboard():
 
             # offboard with velocity setpoints: MAVSDK streams them at 20 Hz
             await off.set_velocity_ned(VelocityNedYaw(1.0, 0.0, 0.0, 0.0))
-            await until(ev.vehicle.offboard_ready)  # PX4: > 1 s of setpoints at >= 2 Hz
+            await until(ev.vehicle.offboard_ready)  # PX4: a setpoint within COM_OF_LOSS_T
             await off.start()
             await first(tel.subscribe_flight_mode(), lambda m: m == FlightMode.OFFBOARD)
             assert await tel.armed()

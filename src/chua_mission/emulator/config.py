@@ -324,3 +324,20 @@ def load_fleet(path: str | Path) -> list[VehicleConfig]:
     if len(set(ids)) != len(ids):
         raise ConfigError("vehicle.system_id", ids, "must be unique", src)
     return out
+
+
+def numbered_configs(count: int, base: VehicleConfig | None = None, *, base_port: int = 0,
+                     client_port: int | None = None, shared_client_port: bool = False,
+                     client_host: str = "127.0.0.1") -> list[VehicleConfig]:
+    """``count`` vehicles like ``base``: vehicle i gets system id i+1, port base_port + i (or
+    0 = OS-chosen when base_port is 0) and, with ``client_port``, pushes to client_port + i
+    (or to client_port itself when ``shared_client_port``)."""
+    base = base or VehicleConfig()
+    out = []
+    for i in range(count):
+        push = ()
+        if client_port is not None:
+            push = ((client_host, client_port if shared_client_port else client_port + i),)
+        out.append(replace(base, system_id=i + 1, port=base_port + i if base_port else 0,
+                           push_to=push, seed=base.seed + i))
+    return out

@@ -40,12 +40,12 @@ import asyncio
 import logging
 import random
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 from chua_mission.emulator import peers
 from chua_mission.emulator.clock import Clock, make_clock
-from chua_mission.emulator.config import VehicleConfig
+from chua_mission.emulator.config import VehicleConfig, numbered_configs  # noqa: F401
 from chua_mission.emulator.peers import PeerTable
 from chua_mission.emulator.vehicle import Vehicle
 from chua_mission.mavlink.dialect import mavlink as mav
@@ -405,20 +405,3 @@ class Fleet:
             now = self.clock.now()
             for v in self.vehicles:
                 v.poll(now)
-
-
-def numbered_configs(count: int, base: VehicleConfig | None = None, *, base_port: int = 0,
-                     client_port: int | None = None, shared_client_port: bool = False,
-                     client_host: str = "127.0.0.1") -> list[VehicleConfig]:
-    """``count`` vehicles like ``base``: vehicle i gets system id i+1, port base_port + i (or
-    0 = OS-chosen when base_port is 0) and, with ``client_port``, pushes to client_port + i
-    (or to client_port itself when ``shared_client_port``)."""
-    base = base or VehicleConfig()
-    out = []
-    for i in range(count):
-        push = ()
-        if client_port is not None:
-            push = ((client_host, client_port if shared_client_port else client_port + i),)
-        out.append(replace(base, system_id=i + 1, port=base_port + i if base_port else 0,
-                           push_to=push, seed=base.seed + i))
-    return out

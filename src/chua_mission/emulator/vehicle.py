@@ -26,18 +26,25 @@ What it shows (PX4 flavour; ArduPilot differences in brackets):
   ``mavlink.mission.MissionServer`` and ``mavlink.params.ParamServer``; command retries:
   ``mavlink.command.CommandDeduplicator``; offboard timing and type_mask rules:
   ``mavlink.offboard``.
-- SET_POSITION_TARGET_LOCAL_NED: type_mask rules in ``setpoints.py``. PX4 enters OFFBOARD only
-  when valid setpoints have streamed for more than 1 s at 2 Hz or more (no gap over 0.5 s) and
-  falls back to AUTO_LOITER (hold) when none arrives for COM_OF_LOSS_T [GUIDED is entered at
-  any time; a velocity or acceleration target older than GUID_TIMEOUT stops the vehicle, which
-  stays in GUIDED].
+- SET_POSITION_TARGET_LOCAL_NED: type_mask rules in ``setpoints.py``. PX4 (as measured on
+  PX4 SIH) accepts OFFBOARD when a valid setpoint arrived within the last COM_OF_LOSS_T
+  (TEMPORARILY_REJECTED otherwise) and falls back to AUTO_LOITER (hold) when none arrives for
+  COM_OF_LOSS_T [GUIDED is entered at any time; a velocity or acceleration target older than
+  GUID_TIMEOUT stops the vehicle, which stays in GUIDED; a setpoint during a NAV_TAKEOFF
+  cancels it, and on the ground the vehicle stays there].
+- [ArduCopter, as measured in SITL and read in its source: SET_MESSAGE_INTERVAL needs param3
+  = 0; HOME is mission item 0 and frames read back as it stores them; auto-disarm
+  DISARM_DELAY after arming while on the ground; LOITER without RC descends and lands; the
+  optional fault ``fpe=trap`` models SITL's floating-point traps (``flavour.py``)].
+- FILE_TRANSFER_PROTOCOL answered at once (``ftp.py``: no files); hostile values bounded
+  (``envelope.py``).
 - messages whose target_system is neither 0 nor this vehicle's are ignored.
 
 The vehicle is one class in five modules, one concept each: this module (state, input
 dispatch, setpoints, the step), ``commands.py`` (COMMAND_LONG/INT and modes), ``control.py``
 (failsafes and the control law over ``dynamics.py``), ``services.py`` (mission and parameter
 glue), ``telemetry.py`` (HEARTBEAT and streams); ``flavour.py`` holds the PX4 and ArduCopter
-mode numbers and constants.
+mode numbers, constants and measured rules.
 """
 
 from __future__ import annotations
