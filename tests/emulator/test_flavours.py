@@ -297,3 +297,24 @@ def test_ardupilot_ignores_setpoints_in_other_frames_so_lockstep_can_tick_a_take
     ack_of(w, cmd(mav.MAV_CMD_NAV_TAKEOFF, *[0.0] * 6, 5.0))
     w.receive(sp(mask=0b111111111111), 0.0)
     assert w.mode == "offboard"  # the takeoff is cancelled
+
+
+def test_ardupilot_drops_setpoints_outside_guided_and_enters_guided_holding():
+    v = airborne(AP_BRAKE)
+    run(v, 1.0, every=1, vel=(2.0, 0.0, 0.0))  # in BRAKE: dropped, never flown later
+    assert v.counters.setpoints_rejected == 50
+    assert ack_of(v, cmd(mav.MAV_CMD_DO_SET_MODE, 1, AP_GUIDED)) == mav.MAV_RESULT_ACCEPTED
+    run(v, 1.0)
+    assert v.position_ned == pytest.approx((3, 4, -10), abs=0.05)  # GUIDED starts in hold
+    run(v, 1.0, every=1, vel=(2.0, 0.0, 0.0))
+    assert v.velocity_ned[0] > 1.5  # setpoints in GUIDED are flown
+
+
+def test_ardupilot_guided_requested_again_during_the_takeoff_does_not_cancel_it():
+    v = armed_guided()
+    ack_of(v, cmd(mav.MAV_CMD_NAV_TAKEOFF, *[0.0] * 6, 5.0))
+    run(v, 1.0)
+    assert ack_of(v, cmd(mav.MAV_CMD_DO_SET_MODE, 1, AP_GUIDED)) == mav.MAV_RESULT_ACCEPTED
+    assert v.mode == "takeoff"
+    run(v, 8.0)
+    assert v.position_ned[2] == pytest.approx(-5.0, abs=0.1)

@@ -229,7 +229,8 @@ class Commands:
                 return mav.MAV_RESULT_ACCEPTED
             return mav.MAV_RESULT_DENIED
         if main == AP_GUIDED:
-            self._enter("offboard")
+            if self.mode not in ("offboard", "takeoff"):  # Copter::set_mode: same mode, no-op
+                self._enter("offboard")
             return mav.MAV_RESULT_ACCEPTED
         if main in (AP_LOITER, AP_BRAKE):
             self._enter(("hold" if main == AP_LOITER else "brake") if self.armed else "idle")
@@ -248,10 +249,11 @@ class Commands:
             self.target = [p[0], p[1], p[2]]
         elif mode == "land":
             self.target = [p[0], p[1], 0.0]
-        elif mode == "offboard":
-            if self.flavour == "ardupilot" and (self.setpoint is None
-                                                or self.setpoint.kind == "stop"):
-                self.setpoint = Setpoint("stop", tuple(p), (0.0, 0.0, 0.0), (None, None, None))
+        elif mode == "offboard" and self.flavour == "ardupilot" and self.mode not in (
+                "offboard", "takeoff"):
+            # entering GUIDED (ModeGuided::init): hold where it is until a setpoint arrives
+            self.setpoint = Setpoint("stop", tuple(p), (0.0, 0.0, 0.0), (None, None, None))
+            self._pending.clear()
         self.mode = mode
 
 

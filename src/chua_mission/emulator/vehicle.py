@@ -268,6 +268,11 @@ class Vehicle(Commands, Control, Services, Telemetry):
     # ------------------------------------------------------------------ setpoints
     def _on_setpoint(self, msg: Msg) -> None:
         self.counters.setpoints += 1
+        if self.flavour == "ardupilot" and self.mode not in ("offboard", "takeoff"):
+            # ArduCopter handle_message_set_position_target_local_ned: "exit if vehicle is
+            # not in Guided mode or Auto-Guided mode" - dropped before anything else
+            self.counters.setpoints_rejected += 1
+            return
         sp = self._classify(msg)
         if sp is None:
             self.counters.setpoints_rejected += 1
