@@ -1,0 +1,98 @@
+"""Mission and parameter services of the emulated vehicle: glue to the shared machines.
+
+:class:`Services` is a mixin of :class:`~chua_mission.emulator.vehicle.Vehicle`: the
+parameter set a vehicle starts with, what a changed parameter does to the emulated behaviour
+(limits, offboard loss timeout), and what the vehicle sends after the mission machine
+(``mavlink.mission.MissionServer``) has spoken (fault ``wrong-sequence`` of uploads, and
+MISSION_CURRENT after a stored or cleared plan); an ArduPilot vehicle stores an uploaded plan
+as ArduPilot does (HOME at seq 0, frames as it reports them: ``flavour.ardupilot_stored_mission``).
+"""
+
+from __future__ import annotations
+
+import math
+
+from chua_mission.emulator.dynamics import Limits
+from chua_mission.emulator.flavour import (
+    AP_DISARM_DELAY_S,
+    AP_LIVE_PARAMS,
+    DEFAULT_TAKEOFF_ALT,
+    PX4_LIVE_PARAMS,
+    TIMER_EPS,
+    ardupilot_stored_mission,
+)
+from chua_mission.mavlink import frames
+from chua_mission.mavlink.dialect import mavlink as mav
+from chua_mission.mavlink.mission import MissionCleared, MissionStored
+
+# fault names of config.FaultConfig.mission -> the shared MissionServer's
+MISSION_FAULT_NAMES = {"no-response": "no_response", "first-response-dropped": "drop_first",
+                       "wrong-sequence": "wrong_seq", "error-ack": "error_ack",
+                       "missing-final-ack": "no_final_ack"}
+
+
+class Services:
+    """Mission and parameter glue of a :class:`~chua_mission.emulator.vehicle.Vehicle` (mixin)."""
+
+    def _initial_params(self) -> dict[str, float]:
+        values = dict(self.profile.parameters)
+        if self.flavour == "px4":
+            values.setdefault("COM_OF_LOSS_T", self.profile.offboard_loss_timeout_s)
+            values.setdefault("MIS_TAKEOFF_ALT", DEFAULT_TAKEOFF_ALT)
+        else:
+            values.setdefault("GUID_TIMEOUT", self.profile.offboard_loss_timeout_s)
+            values.setdefault("DISARM_DELAY", AP_DISARM_DELAY_S)  # ArduCopter auto-disarm, s
+        return values
+
+    def _param_valid(self, name: str, value: float) -> bool:
+        """PARAM_SET rule (the emulator's own; PX4 echoes the unchanged value of a refused
+        set): every value finite; a speed/acceleration limit or an offboard timeout > 0 (a
+        limit <= 0 would remove the limit); DISARM_DELAY >= 0 (0: no auto-disarm);
+        MIS_TAKEOFF_ALT in (0, 10 km]."""
+        ok = math.isfinite(value)
+        live = PX4_LIVE_PARAMS if self.flavour == "px4" else AP_LIVE_PARAMS
+        if name in live or name in ("COM_OF_LOSS_T", "GUID_TIMEOUT"):
+            ok = ok and value > 0
+        elif name == "DISARM_DELAY":
+            ok = ok and value >= 0
+        elif name == "MIS_TAKEOFF_ALT":
+            ok = ok and 0 < value <= 10_000.0
+        if not ok:
+            self.statustexts.append(f"PARAM_SET {name} = {value!r} refused: out of range")
+        return ok
+
+    def _param_changed(self, name: str, value: float) -> None:
+        if name in ("COM_OF_LOSS_T", "GUID_TIMEOUT") and value > 0:
+            self.monitor.loss_timeout_s = value + TIMER_EPS
+            self.monitor.max_gap = value + TIMER_EPS
+        live = PX4_LIVE_PARAMS if self.flavour == "px4" else AP_LIVE_PARAMS
+        if name in live:
+            attr, scale = live[name]
+            fields = dict(self.limits.__dict__)
+            fields[attr] = value * scale if value > 0 else math.inf
+            self.limits = Limits(**fields)
+
+    def _mission_output(self, out) -> None:
+        if self._wrong_request_pending:
+            # fault wrong-sequence, uploads (MockLink's FailWriteRequest0IncorrectSequence):
+            # the first item request of the upload asks for the next item instead
+            for i, m in enumerate(out.send):
+                if m.get_type() == "MISSION_REQUEST_INT":
+                    out.send[i] = mav.MAVLink_mission_request_int_message(
+                        m.target_system, m.target_component, m.seq + 1, m.mission_type)
+                    self._wrong_request_pending = False
+                    break
+        self.outbox.extend(out.send)
+        for ev in out.events:
+            if (isinstance(ev, MissionStored) and self.flavour == "ardupilot"
+                    and ev.mission_type == mav.MAV_MISSION_TYPE_MISSION):
+                # ArduPilot keeps HOME as item 0 and converts frames/altitudes on storage
+                h = self.home
+                stored = ardupilot_stored_mission(ev.items, (
+                    frames.deg_to_e7(h.lat_deg), frames.deg_to_e7(h.lon_deg), h.alt_m))
+                self.mission.plans[ev.mission_type] = stored
+                ev = MissionStored(ev.mission_type, stored)
+            self.mission_events.append(ev)
+            if isinstance(ev, MissionStored | MissionCleared):
+                self.outbox.append(self.mission.mission_current_msg())
+
