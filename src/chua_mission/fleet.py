@@ -6,6 +6,8 @@ number, MAVLink system id, connection string and vehicle profile::
     [fleet]
     name = "paper-30-sitl"
     profile = "px4-multicopter"          # default profile (a vehicles/ name or a path)
+    port_offset = 0                      # added to every port below (fly/emulate
+                                         # --port-offset N replaces it)
 
     [[agent]]
     role = "generating-leader"           # generating-leader | leader | follower
@@ -21,6 +23,11 @@ number, MAVLink system id, connection string and vehicle profile::
     connection = "udpout:10.0.0.5:14580"
     profile = "vehicles/ardupilot-copter.toml"
 
+    [agent.emulator]                     # read by `chua-mission emulate` only (see
+    initial_position_ned = [0, 2, 0]     # chua_mission.emulator.config)
+
+An ``[emulator]`` table holds emulator defaults for every agent; ``fly`` ignores both.
+
 Every failure is a :class:`~chua_mission.errors.ConfigError` naming the field, the value and
 the rule (``fleet.toml: agent[3].system_id = 1: duplicates agent[0]``).
 """
@@ -28,7 +35,7 @@ the rule (``fleet.toml: agent[3].system_id = 1: duplicates agent[0]``).
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from chua_mission.errors import ConfigError
@@ -54,6 +61,30 @@ def validate_connection(text: str) -> str:
     return text
 
 
+def connection_port(text: str) -> int | None:
+    """The port of a UDP or TCP connection string (None for serial)."""
+    m = _CONNECTION_RE.match(text)
+    if not m:
+        return None
+    port = m.group("port") or m.group("tport")
+    return None if port is None else int(port)
+
+
+def shift_port(text: str, offset: int) -> str:
+    """``udpin:0.0.0.0:14540`` + 100 -> ``udpin:0.0.0.0:14640``; serial links unchanged.
+
+    Raises ValueError when the shifted port leaves 1..65535.
+    """
+    port = connection_port(text)
+    if not port or offset == 0:  # serial, or udpin port 0 (OS-chosen)
+        return text
+    new = port + offset
+    if not 1 <= new <= 65535:
+        raise ValueError(f"port {port} + offset {offset} = {new} is outside 1..65535")
+    head, _, _ = text.rpartition(":")
+    return f"{head}:{new}"
+
+
 @dataclass(frozen=True)
 class FleetAgent:
     """One vehicle of the fleet and the agent it flies."""
@@ -65,6 +96,7 @@ class FleetAgent:
     system_id: int
     connection: str
     profile: VehicleProfile
+    emulator: dict = field(default_factory=dict, compare=False)  # [agent.emulator], raw
 
     @property
     def is_leader(self) -> bool:
@@ -78,6 +110,8 @@ class Fleet:
     name: str
     agents: tuple[FleetAgent, ...]
     source: str | None = None
+    emulator: dict = field(default_factory=dict, compare=False)  # [emulator], raw
+    port_offset: int = 0  # already applied to every agent's connection
 
     def by_id(self) -> dict[str, FleetAgent]:
         return {a.agent_id: a for a in self.agents}
@@ -104,14 +138,24 @@ class Fleet:
                               f"{followers_per_cluster} followers)", self.source)
 
 
-def load_fleet(path: str | Path) -> Fleet:
-    """Load and validate a fleet file."""
+def load_fleet(path: str | Path, port_offset: int | None = None) -> Fleet:
+    """Load and validate a fleet file.
+
+    port_offset: added to the port of every UDP/TCP connection (None: the file's
+    ``[fleet] port_offset``, default 0), so a whole fleet moves in one word.
+    """
     src = str(path)
     root = Table(load_toml(path), "", src)
-    root.reject_unknown({"fleet", "agent"})
+    root.reject_unknown({"fleet", "agent", "emulator"})
     head = root.table("fleet", required=False)
-    head.reject_unknown({"name", "profile"})
+    head.reject_unknown({"name", "profile", "port_offset"})
     name = head.str("name", Path(path).stem)
+    if port_offset is None:
+        port_offset = head.int("port_offset", 0, ge=-65535, le=65535)
+        offset_field = head.field("port_offset")
+    else:
+        offset_field = "--port-offset"
+    emulator = dict(root.table("emulator", required=False).data)
     base = Path(path).resolve().parent
     default_profile = head.str("profile", None)
     cache: dict[str, VehicleProfile] = {}
@@ -123,7 +167,8 @@ def load_fleet(path: str | Path) -> Fleet:
     if not entries:
         raise root.error("agent", [], "must list at least one agent")
     for k, t in enumerate(entries):
-        t.reject_unknown({"role", "cluster", "follower", "system_id", "connection", "profile"})
+        t.reject_unknown({"role", "cluster", "follower", "system_id", "connection", "profile",
+                          "emulator"})
         role = t.str("role", choices=ROLES)
         cluster = t.int("cluster", ge=1)
         if role == "follower":
@@ -146,6 +191,11 @@ def load_fleet(path: str | Path) -> Fleet:
             validate_connection(conn)
         except ValueError as exc:
             raise t.error("connection", conn, str(exc)) from None
+        try:
+            conn = shift_port(conn, port_offset)
+        except ValueError as exc:
+            raise ConfigError(offset_field, port_offset, f"{t.field('connection')}: {exc}",
+                              src) from None
         prof_name = t.str("profile", default_profile)
         if prof_name is None:
             raise t.error("profile", None, "is required (here or as fleet.profile)")
@@ -159,7 +209,9 @@ def load_fleet(path: str | Path) -> Fleet:
             raise t.error("connection", conn, f"duplicates agent[{seen_conn[conn]}] (only a "
                           "udpin port may be shared by several vehicles)")
         seen_sid[sid], seen_id[aid], seen_conn[conn] = k, k, k
-        agents.append(FleetAgent(aid, role, cluster, follower, sid, conn, cache[prof_name]))
+        emu = dict(t.table("emulator", required=False).data)
+        agents.append(FleetAgent(aid, role, cluster, follower, sid, conn, cache[prof_name],
+                                 emu))
     if not any(a.role == "generating-leader" for a in agents):
         raise root.error("agent", "role", "exactly one agent must be the generating-leader")
-    return Fleet(name, tuple(agents), src)
+    return Fleet(name, tuple(agents), src, emulator, port_offset)

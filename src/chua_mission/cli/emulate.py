@@ -8,14 +8,15 @@ import signal
 import sys
 from dataclasses import replace
 
+from chua_mission.cli.paths import check_input
 from chua_mission.emulator.config import (
     DEFAULT_BASE_PORT,
     DEFAULT_STREAM_RATES_HZ,
     VehicleConfig,
-    load_fleet,
     parse_fault,
     parse_faults,
     parse_signing_key,
+    read_fleet_file,
 )
 from chua_mission.emulator.fleet import Fleet
 from chua_mission.errors import ConfigError
@@ -34,14 +35,26 @@ def register(sub: argparse._SubParsersAction) -> None:
         "emulate", help="start N emulated MAVLink vehicles (PX4 or ArduPilot flavour)",
         description="Start emulated double-integrator vehicles that MAVLink clients "
                     "(MAVSDK, MAVProxy, QGroundControl, pymavlink) can connect to and fly. "
-                    "Vehicle i has system id i+1 and listens on UDP BASE_PORT+i; it answers "
-                    "whoever talks to it. Prints one line per vehicle, runs until Ctrl-C.")
+                    "With --count N, vehicle k = 1..N has system id k and listens on UDP "
+                    "BASE_PORT+k-1. With --fleet FILE (the file `fly --fleet` reads), exactly "
+                    "the vehicles it names start, each where its connection says: "
+                    "udpout:H:P -> the vehicle listens on H:P; udpin:H:P -> the vehicle sends "
+                    "to P. Each answers whoever talks to it. Prints one line per vehicle, "
+                    "runs until Ctrl-C.")
     p.add_argument("--count", type=int, default=None,
                    help="number of vehicles (default 1, or the fleet file's)")
-    p.add_argument("--fleet", help="fleet TOML file with per-vehicle settings")
-    p.add_argument("--base-port", type=int, default=DEFAULT_BASE_PORT,
-                   help=f"UDP port of vehicle 1 (default {DEFAULT_BASE_PORT}); 0 = OS-chosen")
-    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default loopback)")
+    p.add_argument("--fleet", metavar="FILE",
+                   help="fleet file ([[agent]] per vehicle, as for `fly --fleet`; optional "
+                   "[agent.emulator] keys: initial position, faults, noise, ...)")
+    p.add_argument("--port-offset", type=int, default=None, metavar="N",
+                   help="add N to every port of the fleet file (default its [fleet] "
+                   "port_offset, 0)")
+    p.add_argument("--base-port", type=int, default=None,
+                   help=f"UDP port of vehicle 1 with --count (default {DEFAULT_BASE_PORT}); "
+                   "0 = OS-chosen")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="address to listen on (default loopback; a fleet's udpout "
+                   "connections name their own)")
     p.add_argument("--client-port", type=int, default=None,
                    help="also push to 127.0.0.1:CLIENT_PORT+i, like PX4 SITL's 14540+i")
     p.add_argument("--shared-client-port", action="store_true",
@@ -65,8 +78,12 @@ def build_configs(args: argparse.Namespace) -> list[VehicleConfig]:
     """The vehicle configurations the arguments describe (ConfigError on bad input)."""
     if args.count is not None and not 1 <= args.count <= 250:
         raise ConfigError("--count", args.count, "must be in 1..250")
-    if not 0 <= args.base_port <= 65535:
-        raise ConfigError("--base-port", args.base_port, "must be in 0..65535")
+    base_port = DEFAULT_BASE_PORT if args.base_port is None else args.base_port
+    if not 0 <= base_port <= 65535:
+        raise ConfigError("--base-port", base_port, "must be in 0..65535")
+    if args.port_offset is not None and not args.fleet:
+        raise ConfigError("--port-offset", args.port_offset, "needs --fleet (with --count, "
+                          "use --base-port)")
     if args.client_port is not None and not 1 <= args.client_port <= 65535:
         raise ConfigError("--client-port", args.client_port, "must be in 1..65535")
     if args.shared_client_port and args.client_port is None:
@@ -99,11 +116,23 @@ def build_configs(args: argparse.Namespace) -> list[VehicleConfig]:
         ids, spec = _fault_target(text)
         for sid in ids:
             per_vehicle.setdefault(sid, []).append(spec)
+    bound = False
+    args.labels = ()
     if args.fleet:
-        configs = load_fleet(args.fleet)
+        ff = read_fleet_file(check_input(args.fleet, "--fleet"), args.port_offset, args.host)
+        if ff.warning:
+            print(f"chua-mission emulate: warning: {args.fleet}: {ff.warning}",
+                  file=sys.stderr)
+        configs, bound, args.labels = list(ff.configs), ff.bound, ff.labels
         if args.count is not None and args.count != len(configs):
             raise ConfigError("--count", args.count,
                               f"the fleet file {args.fleet} has {len(configs)} vehicles")
+        if bound and args.base_port is not None:
+            raise ConfigError("--base-port", args.base_port, "the fleet file's connections "
+                              "set the ports: move them with --port-offset")
+        if bound and args.client_port is not None:
+            raise ConfigError("--client-port", args.client_port, "the fleet file's udpin "
+                              "connections set where each vehicle sends")
     else:
         configs = [VehicleConfig(system_id=i + 1, seed=i) for i in range(args.count or 1)]
     out = []
@@ -115,12 +144,13 @@ def build_configs(args: argparse.Namespace) -> list[VehicleConfig]:
             for text in mine:
                 faults = parse_fault(text, faults)
             kw["faults"] = faults
-        port = args.base_port + i if args.base_port else 0
-        if port > 65535:
-            raise ConfigError("--base-port", args.base_port,
-                              f"vehicle {i + 1} would need port {port} > 65535")
-        kw["port"] = cfg.port or port
-        kw["host"] = args.host
+        if not bound:
+            port = base_port + i if base_port else 0
+            if port > 65535:
+                raise ConfigError("--base-port", base_port,
+                                  f"vehicle {i + 1} would need port {port} > 65535")
+            kw["port"] = cfg.port or port
+            kw["host"] = args.host
         if rates:
             kw["stream_rates_hz"] = {**cfg.stream_rates_hz, **rates}
         if args.client_port is not None:
@@ -146,7 +176,8 @@ def _fault_target(text: str) -> tuple[list[int | None], str]:
     return [None], text
 
 
-async def serve(configs: list[VehicleConfig], lockstep: bool) -> int:
+async def serve(configs: list[VehicleConfig], lockstep: bool,
+                labels: tuple[str, ...] = ()) -> int:
     loop = asyncio.get_running_loop()
     stop = asyncio.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -156,15 +187,20 @@ async def serve(configs: list[VehicleConfig], lockstep: bool) -> int:
         try:
             await fleet.start()
         except OSError as exc:
-            print(f"chua-mission emulate: error: {exc.strerror or exc}", file=sys.stderr)
+            ports = ", ".join(f"{c.host}:{c.port}" for c in configs if c.port)
+            print(f"chua-mission emulate: error: cannot listen ({exc.strerror or exc})"
+                  + (f" on one of {ports}: move the fleet with --port-offset N or "
+                     "--base-port P" if ports else ""), file=sys.stderr)
             return 2
         try:
             clock = "lockstep" if lockstep else "real time"
-            for v in fleet.vehicles:
+            for k, v in enumerate(fleet.vehicles):
                 core = v.vehicle
                 push = "".join(f" push {h}:{p}" for h, p in v.push_to)
-                print(f"vehicle {v.system_id}: sysid {v.system_id} {v.connection_string} "
-                      f"({core.flavour}, {core.profile.name}, {clock}{push})", flush=True)
+                agent = f" agent {labels[k]}" if k < len(labels) else ""
+                print(f"vehicle {k + 1}: sysid {v.system_id} {v.connection_string} "
+                      f"({core.flavour}, {core.profile.name}, {clock}{push}){agent}",
+                      flush=True)
             print(f"emulating {len(fleet)} vehicle(s); Ctrl-C to stop", flush=True)
             await stop.wait()
         finally:
@@ -178,4 +214,4 @@ async def serve(configs: list[VehicleConfig], lockstep: bool) -> int:
 
 def run(args: argparse.Namespace) -> int:
     configs = build_configs(args)
-    return asyncio.run(serve(configs, args.lockstep))
+    return asyncio.run(serve(configs, args.lockstep, args.labels))

@@ -9,6 +9,7 @@ import time
 
 import numpy as np
 
+from chua_mission.cli.paths import check_input, check_output_dir
 from chua_mission.errors import ConfigError
 
 
@@ -20,6 +21,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "stop at the goal, hold (or land) and leave a log directory.")
     p.add_argument("mission", help="mission file (TOML)")
     p.add_argument("--fleet", required=True, help="fleet file (TOML), one [[agent]] per vehicle")
+    p.add_argument("--port-offset", type=int, default=None, metavar="N",
+                   help="add N to every port of the fleet's connections (default the fleet's "
+                   "[fleet] port_offset, 0)")
     p.add_argument("--log-dir", default=None, metavar="DIR",
                    help="log directory (default flight-logs/<mission>-<time>)")
     p.add_argument("--force", action="store_true",
@@ -82,8 +86,13 @@ def run(args: argparse.Namespace) -> int:
             key = b""
         if len(key) != 32:
             raise ConfigError("--key", "<hidden>", "must be 64 hexadecimal digits (32 bytes)")
+    check_input(args.mission, "mission")
+    check_input(args.fleet, "--fleet")
+    check_output_dir(args.log_dir, "--log-dir")
+    if args.port_offset is not None and not -65535 <= args.port_offset <= 65535:
+        raise ConfigError("--port-offset", args.port_offset, "must be in -65535..65535")
     mission = load_mission(args.mission)
-    fleet = load_fleet(args.fleet)
+    fleet = load_fleet(args.fleet, args.port_offset)
     fleet.check_matches(mission.n_clusters, mission.n_followers)
     world = load_world(mission)
     start = args.start

@@ -3,14 +3,15 @@
 A :class:`VehicleConfig` says everything one emulated vehicle needs: system id, autopilot
 flavour (PX4 or ArduPilot Copter), vehicle profile (limits, parameters, velocity loop), home,
 initial state, control period, link behaviour and faults. :func:`parse_fault` reads the
-``--fault`` strings of ``chua-mission emulate`` and :func:`load_fleet` reads a fleet TOML file
-(``vehicles/fleets/*.toml``); both raise :class:`~chua_mission.errors.ConfigError` naming the
-field, the value and the rule.
+``--fault`` strings of ``chua-mission emulate`` and :func:`read_fleet_file` reads a fleet TOML
+file (the one ``fly`` reads, ``missions/fleets/*.toml``); both raise
+:class:`~chua_mission.errors.ConfigError` naming the field, the value and the rule.
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -219,8 +220,11 @@ def parse_fault(text: str, base: FaultConfig = NO_FAULTS, source: str = "--fault
             mode, _, ids = value.partition("@")
             cmd_ids = tuple(int(c) for c in ids.split(",")) if ids else ()
             return replace(base, command=mode, command_ids=cmd_ids)
-        if kind == "loss":
-            return replace(base, link_loss=float(value) / 100.0)
+        if kind == "loss":  # PERCENT on the command line and in files
+            pct = float(value)
+            if not 0.0 <= pct <= 100.0:
+                raise ConfigError(source, text, "loss is a percentage in [0, 100]")
+            return replace(base, link_loss=pct / 100.0)
         if kind == "latency":
             return replace(base, link_latency_s=float(value) / 1000.0)
         if kind == "in-progress":
@@ -298,8 +302,113 @@ def _vehicle_from_table(t: Table, base: VehicleConfig, folder: Path) -> VehicleC
         raise ConfigError(t.field(exc.field), exc.value, exc.rule, t.source) from None
 
 
-def load_fleet(path: str | Path) -> list[VehicleConfig]:
-    """Read an emulated fleet file: ``[defaults]`` and one ``[[vehicle]]`` table per vehicle.
+# keys of [emulator] and [agent.emulator] in a fly fleet file: the agent gives the system id,
+# the profile and (through its connection) the port
+AGENT_EMULATOR_KEYS = _VEHICLE_KEYS - {"system_id", "profile", "port"}
+
+
+@dataclass(frozen=True)
+class FleetFile:
+    """What a fleet file asks the emulator for.
+
+    configs: one VehicleConfig per vehicle, in file order; bound: True when the file's
+    connections fixed every port (a fly fleet, ``[[agent]]``), False for the old
+    ``[[vehicle]]`` format whose ports come from ``--base-port``; warning: a deprecation
+    notice to show the user, or None.
+    """
+
+    configs: tuple[VehicleConfig, ...]
+    bound: bool
+    warning: str | None = None
+    labels: tuple[str, ...] = ()  # the agent each vehicle flies (L1, F1.2, ...), fly format
+
+
+DEPRECATED_VEHICLE_FORMAT = (
+    "the [[vehicle]] fleet format is deprecated and will be removed in the next release: "
+    "write the fleet `chua-mission fly` reads ([[agent]] with role, cluster, system_id, "
+    "connection, profile; emulator-only keys in [agent.emulator]), see docs/formats.md")
+
+
+def binding(connection: str, field_name: str = "connection", source: str | None = None,
+            host: str = "127.0.0.1") -> tuple[str, int, tuple[tuple[str, int], ...]]:
+    """Where the emulated vehicle of a fly connection string listens and whom it pushes to.
+
+    The connection string says what the *client* (``fly``) does; the vehicle does the other
+    half: ``udpout:H:P`` (the client sends to H:P) -> the vehicle listens on H:P;
+    ``udpin:H:P`` or ``udp:H:P`` (the client listens on P, as for PX4 SITL's 14540+i) -> the
+    vehicle listens on an OS-chosen port of ``host`` and pushes to H:P (127.0.0.1 when H is
+    0.0.0.0). Returns (listen host, listen port, push_to). TCP and serial links cannot be
+    emulated (the emulator serves UDP): a ConfigError says so.
+    """
+    kind, _, rest = connection.partition(":")
+    addr, _, port_text = rest.rpartition(":")
+    if kind in ("udpin", "udpout", "udp") and addr and port_text.isdigit():
+        port = int(port_text)
+        if kind == "udpout":
+            return addr, port, ()
+        if port == 0:
+            raise ConfigError(field_name, connection, "udpin port 0 (OS-chosen) gives the "
+                              "emulated vehicle no address to push to", source)
+        target = "127.0.0.1" if addr in ("0.0.0.0", "::", "") else addr
+        return host, 0, ((target, port),)
+    raise ConfigError(field_name, connection, "the emulator serves UDP only: use udpout:HOST:"
+                      "PORT (the vehicle listens on PORT) or udpin:HOST:PORT (the vehicle "
+                      "sends to PORT); TCP and serial links need a real autopilot or SITL",
+                      source)
+
+
+def _agent_fleet(path: str | Path, port_offset: int | None, host: str) -> FleetFile:
+    from chua_mission.fleet import load_fleet as load_fly_fleet
+
+    fleet = load_fly_fleet(path, port_offset)
+    src = str(path)
+    folder = Path(path).resolve().parent
+    defaults = Table(fleet.emulator, "emulator", src)
+    defaults.reject_unknown(AGENT_EMULATOR_KEYS)
+    out = []
+    for k, agent in enumerate(fleet.agents):
+        t = Table(agent.emulator, f"agent[{k}].emulator", src)
+        t.reject_unknown(AGENT_EMULATOR_KEYS)
+        lhost, lport, push = binding(agent.connection, f"agent[{k}].connection", src, host)
+        base = VehicleConfig(system_id=agent.system_id, profile=agent.profile,
+                             seed=agent.system_id, host=lhost, port=lport, push_to=push)
+        base = _vehicle_from_table(defaults, base, folder)
+        out.append(_vehicle_from_table(t, base, folder))
+    return FleetFile(tuple(out), True, None, tuple(a.agent_id for a in fleet.agents))
+
+
+def read_fleet_file(path: str | Path, port_offset: int | None = None,
+                    host: str = "127.0.0.1") -> FleetFile:
+    """Read a fleet file for the emulator: the fly format, or the deprecated one.
+
+    The fly format (``[[agent]]``, :mod:`chua_mission.fleet`) gives exactly the vehicles
+    ``fly`` will connect to, each bound where its connection says (:func:`binding`), with
+    ``[emulator]`` defaults and ``[agent.emulator]`` keys (:data:`AGENT_EMULATOR_KEYS`);
+    port_offset as in :func:`chua_mission.fleet.load_fleet`. The ``[[vehicle]]`` format of
+    release 0.1 is still read, with a deprecation warning.
+    """
+    data = load_toml(path)
+    if "agent" in data:
+        return _agent_fleet(path, port_offset, host)
+    if "vehicle" not in data:
+        raise ConfigError("agent", None, "a fleet file needs [[agent]] tables (one per "
+                          "vehicle; see docs/formats.md)", str(path))
+    if port_offset:
+        raise ConfigError("--port-offset", port_offset, "needs a fleet file in the [[agent]] "
+                          "format (this one is [[vehicle]]: use --base-port)", str(path))
+    return FleetFile(tuple(_vehicle_fleet(path)), False, DEPRECATED_VEHICLE_FORMAT)
+
+
+def load_fleet(path: str | Path, port_offset: int | None = None) -> list[VehicleConfig]:
+    """The vehicle configs of a fleet file (:func:`read_fleet_file`; warns on the old format)."""
+    ff = read_fleet_file(path, port_offset)
+    if ff.warning:
+        warnings.warn(ff.warning, FutureWarning, stacklevel=2)
+    return list(ff.configs)
+
+
+def _vehicle_fleet(path: str | Path) -> list[VehicleConfig]:
+    """Read the deprecated fleet format: ``[defaults]`` and one ``[[vehicle]]`` per vehicle.
 
     Vehicle i (0-based) gets system id i+1 unless it names one; ``profile`` is a profile
     name under ``vehicles/`` or a path relative to the fleet file.
