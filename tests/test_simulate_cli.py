@@ -135,7 +135,7 @@ def test_job_failure_exits_1(tmp_path, capsys):
     (["--kappa", "1.2"], "--kappa = 1.2: must satisfy 0 <= kappa < 1"),
     (["--trials", "0"], "--trials = 0"),
     (["--save", "out.txt"], "--save = 'out.txt': must end in .npz"),
-    (["--json", "/nonexistent/dir/o.json"], "--json"),
+    (["--json", PAPER + "/o.json"], "--json"),  # under a file, not a directory
     (["--save-every", "0"], "--save-every = 0"),
     (["--seed", "-3"], "--seed = -3"),
     (["--explicit"], "[initial]"),

@@ -23,7 +23,7 @@ import numpy as np
 
 from chua_mission.emulator.config import VehicleConfig
 from chua_mission.emulator.fleet import Fleet as EmulatedFleet
-from chua_mission.fleet import Fleet, FleetAgent
+from chua_mission.fleet import Fleet, FleetAgent, fleet_toml
 from chua_mission.flight.log import FlightLog
 from chua_mission.flight.runner import Runner, new_key
 from chua_mission.flight.world import FlightSettings, World
@@ -138,6 +138,8 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
                        for (aid, role, cluster, follower), c, conn
                        in zip(roles, configs, conns, strict=True))
         fleet = Fleet(f"embedded-{'lockstep' if lockstep else 'realtime'}", agents)
+        (log.dir / "fleet.toml").write_text(fleet_toml(fleet, "the demo's embedded emulated "
+                                                       "fleet, as flown (OS-chosen ports)"))
         runner = Runner(mission, fleet, world, settings, log, p_s=p_s, p_goal=p_goal,
                         key=new_key(), lockstep=lockstep, horizon=horizon,
                         status=status, print_fn=print_fn, **runner_kw)

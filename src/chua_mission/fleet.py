@@ -215,3 +215,31 @@ def load_fleet(path: str | Path, port_offset: int | None = None) -> Fleet:
     if not any(a.role == "generating-leader" for a in agents):
         raise root.error("agent", "role", "exactly one agent must be the generating-leader")
     return Fleet(name, tuple(agents), src, emulator, port_offset)
+
+
+def fleet_toml(fleet: Fleet, comment: str | None = None) -> str:
+    """The fleet as a fleet file :func:`load_fleet` reads back (e.g. the demo's embedded fleet
+    written into its log). Profiles are written by name when shipped, else by path."""
+    from chua_mission.profiles import builtin_profile_path
+
+    def prof(p: VehicleProfile) -> str:
+        try:
+            shipped = builtin_profile_path(p.name)
+            if p.source is None or Path(p.source).resolve() == Path(shipped).resolve():
+                return p.name
+        except (ConfigError, OSError, ValueError):
+            pass
+        return str(p.source or p.name)
+
+    def q(text: str) -> str:
+        return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+    lines = [f"# {line}" for line in (comment or "").splitlines()]
+    lines += ["[fleet]", f"name = {q(fleet.name)}", ""]
+    for a in fleet.agents:
+        lines += ["[[agent]]", f"role = {q(a.role)}", f"cluster = {a.cluster}"]
+        if a.follower is not None:
+            lines.append(f"follower = {a.follower}")
+        lines += [f"system_id = {a.system_id}", f"connection = {q(a.connection)}",
+                  f"profile = {q(prof(a.profile))}", ""]
+    return "\n".join(lines)

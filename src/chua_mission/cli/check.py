@@ -10,6 +10,7 @@ import math
 import sys
 from pathlib import Path
 
+from chua_mission.cli.paths import check_input, check_output_file, check_profile
 from chua_mission.errors import ConfigError
 
 STATUS_STYLE = {"PASS": "green", "WARN": "yellow", "FAIL": "bold red"}
@@ -45,8 +46,9 @@ def _validate(args: argparse.Namespace) -> None:
         raise ConfigError("--rate", args.rate, "must be a number > 0 (Hz)")
     if args.latency is not None and not (math.isfinite(args.latency) and args.latency >= 0):
         raise ConfigError("--latency", args.latency, "must be a number >= 0 (s)")
-    if args.json and args.json != "-" and not Path(args.json).parent.exists():
-        raise ConfigError("--json", args.json, "directory does not exist")
+    check_input(args.mission, "mission")
+    check_profile(args.vehicle, "--vehicle")
+    check_output_file(args.json, "--json", stdout_ok=True)  # creates missing parent folders
 
 
 def _fmt(x: float) -> str:

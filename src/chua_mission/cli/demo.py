@@ -7,6 +7,7 @@ import asyncio
 import time
 from pathlib import Path
 
+from chua_mission.cli.paths import check_input, check_output_dir, check_profile
 from chua_mission.errors import ConfigError
 
 DEFAULT_MISSION = "missions/paper-30.toml"
@@ -35,6 +36,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="control rate (default the mission's [flight] rate_hz, 50 Hz)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="fly this many seconds of mission time (default the mission's T)")
+    p.add_argument("--force", action="store_true",
+                   help="fly even if `chua-mission check` fails on the profile (logged)")
     p.set_defaults(func=run)
 
 
@@ -51,6 +54,7 @@ def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
     from chua_mission.demo import compare, run_demo
+    from chua_mission.flight.runner import FlightRefused
     from chua_mission.flight.world import load_flight_settings
     from chua_mission.mission import load_mission
 
@@ -61,6 +65,9 @@ def run(args: argparse.Namespace) -> int:
     if args.duration is not None and not args.duration > 0:
         raise ConfigError("--duration", args.duration, "must be > 0 s")
     path = _mission_path(args.mission)
+    check_input(path, "mission")
+    check_profile(args.profile, "--profile")
+    check_output_dir(args.log_dir, "--log-dir")
     mission = load_mission(path)
     settings = load_flight_settings(mission, rate_hz=args.rate)
     log_dir = args.log_dir or f"flight-logs/demo-{mission.name}-{time.strftime('%Y%m%d-%H%M%S')}"
@@ -104,7 +111,10 @@ def run(args: argparse.Namespace) -> int:
         result = asyncio.run(run_demo(mission, trial=args.seed, lockstep=not args.realtime,
                                       log_dir=log_dir, profile=args.profile, settings=settings,
                                       mission_path=path, status=status, print_fn=say,
-                                      T=args.duration))
+                                      T=args.duration, force=args.force))
+    except FlightRefused as exc:
+        print(f"chua-mission demo: refused: {exc} (log: {log_dir})")
+        return 1
     finally:
         if live is not None:
             live.stop()

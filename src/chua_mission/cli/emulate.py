@@ -8,7 +8,7 @@ import signal
 import sys
 from dataclasses import replace
 
-from chua_mission.cli.paths import check_input
+from chua_mission.cli.paths import check_input, check_profile
 from chua_mission.emulator.config import (
     DEFAULT_BASE_PORT,
     DEFAULT_STREAM_RATES_HZ,
@@ -92,6 +92,7 @@ def build_configs(args: argparse.Namespace) -> list[VehicleConfig]:
         raise ConfigError("--period", args.period, "must be > 0 s")
     common: dict = {}
     if args.profile:
+        check_profile(args.profile, "--profile")
         common["profile"] = resolve_profile(args.profile, field="--profile")
     if args.flavour:
         common["flavour"] = args.flavour

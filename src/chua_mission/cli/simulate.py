@@ -22,6 +22,11 @@ from typing import Any
 
 import numpy as np
 
+from chua_mission.cli.paths import (
+    check_input,
+    check_output_dir,
+    check_output_file,
+)
 from chua_mission.errors import ConfigError
 from chua_mission.mission import load_mission
 
@@ -78,17 +83,15 @@ def _validate(args: argparse.Namespace, mission) -> None:
     if args.save_every > mission.n_steps:
         raise ConfigError("--save-every", args.save_every,
                           f"must be <= the number of steps ({mission.n_steps})")
-    for opt, val in (("--json", args.json), ("--save", args.save)):
-        if val and val != "-" and not Path(val).parent.exists():
-            raise ConfigError(opt, val, "directory does not exist")
     if args.save and not args.save.endswith(".npz"):
         raise ConfigError("--save", args.save, "must end in .npz")
     if args.explicit and mission.initial is None:
         raise ConfigError("--explicit", True, "the mission has no [initial] table")
     if args.explicit and args.trials is not None:
         raise ConfigError("--trials", args.trials, "cannot be combined with --explicit")
-    if args.figures and Path(args.figures).exists() and not Path(args.figures).is_dir():
-        raise ConfigError("--figures", args.figures, "exists and is not a directory")
+    check_output_dir(args.figures, "--figures")
+    check_output_file(args.json, "--json", stdout_ok=True)  # creates missing parent folders
+    check_output_file(args.save, "--save")
 
 
 @contextmanager
@@ -247,7 +250,7 @@ def run(args: argparse.Namespace) -> int:
         timing_summary,
     )
 
-    mission = load_mission(args.mission)
+    mission = load_mission(check_input(args.mission, "mission"))
     _validate(args, mission)
     if args.kappa is not None:  # band and windows follow the chaotic runs' kappa
         mission = mission.replace(kappa=args.kappa)

@@ -3,7 +3,7 @@
 Layout of a log directory (DESIGN rule 7: written as it goes, so a crash leaves it readable)::
 
     <dir>/mission.toml          the mission file used (copied byte for byte)
-    <dir>/fleet.toml            the fleet file used (copied; absent for `demo`'s embedded fleet)
+    <dir>/fleet.toml            the fleet file used (copied; `demo` writes its embedded fleet)
     <dir>/links/<name>.tlog     every MAVLink packet sent or received on that link, in the
                                 pymavlink/MAVProxy .tlog format: 8-byte big-endian microseconds
                                 since the Unix epoch, then the raw packet bytes

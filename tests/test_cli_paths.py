@@ -1,0 +1,114 @@
+"""Bad paths (issue 11, item 8): a directory or a binary file given as a mission, fleet,
+profile or output is a clear exit-2 error naming the option, the path and the rule, before any
+long work; missing parent directories of output files are created."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import pytest
+
+from chua_mission.cli import main
+from chua_mission.cli.paths import check_input, check_output_file
+from chua_mission.errors import ConfigError
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL = str(ROOT / "tests" / "flight" / "small.toml")
+MISSIONS = str(ROOT / "missions")
+BINARY = "/bin/ls" if Path("/bin/ls").is_file() else None
+
+
+@pytest.fixture
+def binary(tmp_path) -> str:
+    p = tmp_path / "blob.toml"
+    p.write_bytes(bytes(range(256)) * 4)
+    return str(p)
+
+
+def run(capsys, *argv: str) -> tuple[int, str]:
+    t0 = time.perf_counter()
+    rc = main(list(argv))
+    assert time.perf_counter() - t0 < 5, "the path error came after long work"
+    return rc, capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv, field", [
+    (["simulate", MISSIONS], "mission"),
+    (["check", MISSIONS, "--vehicle", "px4-multicopter"], "mission"),
+    (["check", SMALL, "--vehicle", str(ROOT / "vehicles")], "--vehicle"),
+    (["fly", SMALL, "--fleet", str(ROOT / "missions" / "fleets")], "--fleet"),
+    (["fly", MISSIONS, "--fleet", str(ROOT / "missions" / "fleets" / "paper-30-emulated.toml")],
+     "mission"),
+    (["emulate", "--fleet", str(ROOT / "vehicles" / "fleets")], "--fleet"),
+    (["emulate", "--profile", str(ROOT / "vehicles")], "--profile"),
+    (["demo", MISSIONS], "mission"),
+])
+def test_a_directory_as_an_input_is_exit_2_naming_the_option(capsys, argv, field):
+    rc, err = run(capsys, *argv)
+    assert rc == 2
+    assert f"{field} = " in err and "is a directory: give a TOML file" in err
+    assert "Traceback" not in err
+
+
+@pytest.mark.parametrize("make_argv, field", [
+    (lambda b: ["simulate", b], "mission"),
+    (lambda b: ["check", SMALL, "--vehicle", b], "--vehicle"),
+    (lambda b: ["fly", SMALL, "--fleet", b], "--fleet"),
+    (lambda b: ["emulate", "--fleet", b], "--fleet"),
+    (lambda b: ["emulate", "--profile", b], "--profile"),
+    (lambda b: ["demo", SMALL, "--profile", b], "--profile"),
+])
+def test_a_binary_file_as_an_input_is_exit_2(capsys, binary, make_argv, field):
+    rc, err = run(capsys, *make_argv(binary))
+    assert rc == 2
+    assert f"{field} = '{binary}': is a binary file, not a TOML text file" in err
+
+
+@pytest.mark.skipif(BINARY is None, reason="no /bin/ls on this system")
+def test_simulate_bin_ls_is_exit_2(capsys):
+    rc, err = run(capsys, "simulate", BINARY)
+    assert rc == 2 and "mission = '/bin/ls': is a binary file" in err
+
+
+@pytest.mark.parametrize("argv, field", [
+    (["simulate", SMALL, "--json", MISSIONS], "--json"),
+    (["check", SMALL, "--vehicle", "emulated-ideal", "--json", MISSIONS], "--json"),
+])
+def test_a_directory_as_an_output_file_fails_before_the_work(capsys, argv, field):
+    rc, err = run(capsys, *argv)
+    assert rc == 2 and f"{field} = " in err and "is a directory: give a file name" in err
+
+
+def test_an_output_directory_that_is_a_file_is_refused(capsys, tmp_path):
+    f = tmp_path / "plain"
+    f.write_text("x")
+    for argv, field in ((["simulate", SMALL, "--figures", str(f)], "--figures"),
+                        (["demo", SMALL, "--log-dir", str(f)], "--log-dir")):
+        rc, err = run(capsys, *argv)
+        assert rc == 2 and f"{field} = '{f}': exists and is not a directory" in err
+    d = tmp_path / "d.npz"
+    d.mkdir()
+    rc, err = run(capsys, "simulate", SMALL, "--save", str(d))
+    assert rc == 2 and f"--save = '{d}': is a directory: give a file name" in err
+    rc, err = run(capsys, "simulate", SMALL, "--json", str(f / "x.json"))
+    assert rc == 2 and f"{f} is a file, not a directory" in err
+
+
+def test_output_files_parent_directories_are_created(tmp_path, capsys):
+    out = tmp_path / "out" / "deeper"
+    rc = main(["simulate", SMALL, "--trials", "1", "--quiet", "--json",
+               str(out / "s.json"), "--save", str(out / "s.npz")])
+    assert rc in (0, 1)
+    assert json.loads((out / "s.json").read_text())["mission"] == "small-6"
+    assert (out / "s.npz").stat().st_size > 0
+
+
+def test_check_input_accepts_text_and_names_missing_files(tmp_path):
+    good = tmp_path / "ok.toml"
+    good.write_text("# ünïcode is text\n" + "x = 1\n" * 3000)
+    assert check_input(good, "mission") == str(good)
+    with pytest.raises(ConfigError, match=r"mission = '.*nope.toml': does not exist"):
+        check_input(tmp_path / "nope.toml", "mission")
+    assert check_output_file("-", "--json", stdout_ok=True) == "-"
