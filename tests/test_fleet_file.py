@@ -166,5 +166,9 @@ def test_fly_flies_the_fleet_emulate_starts_from_the_same_file_with_an_offset(tm
         emu.terminate()
         emu.wait(10)
     assert out.returncode == 0, out.stdout + out.stderr
+    line = next(x for x in out.stdout.splitlines() if x.startswith("T_A = "))
+    assert re.fullmatch(r"T_A = [\d.]+ s, T_g = [\d.]+ s, follower peak = [\d.e+-]+ m, all "
+                        r"inside at ([\d.]+ s|-); log: .*", line), line
+    assert not re.search(r"\d\.\d{7,}", line), line  # 4 significant digits, not 16
     s = json.loads((tmp_path / "log" / "summary.json").read_text())
     assert s["complete"] and s["metrics"]["T_g"] is not None and not s["failed_vehicles"]

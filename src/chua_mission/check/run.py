@@ -53,7 +53,7 @@ CHUNK_TRIALS = 16  # trials simulated together (peak RSS ~350 MB for paper-30, a
 PX4_MIN_OFFBOARD_HZ = 2.0  # PX4 leaves offboard below 2 Hz of setpoints
 DIVERGED_FACTOR = 10.0  # a sampled run whose error ends 10x above its initial error diverged
 
-Progress = Callable[[str], None]
+Progress = Callable[[str, "float | None"], None]  # (stage, fraction of the work done or None)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -513,7 +513,9 @@ def run_check(mission: Mission, profile: VehicleProfile, *, trials: int | None =
     trials: ensemble size (default the mission's ``trials.count``); rate_hz, latency_s: the
     setpoint rate and latency of the sampled-data run and the stability analysis (default
     the profile's); wire_size: ``(msg_name, signed) -> bytes`` of one MAVLink frame (default
-    computed from pymavlink's message definitions and the chua dialect XML). Returns a
+    computed from pymavlink's message definitions and the chua dialect XML); progress:
+    optional ``f(stage, fraction)``, told each stage and the fraction of the work done (0..1,
+    or None). Returns a
     :class:`CheckReport`; ``report.ok`` is False when any check FAILs.
     """
     t0 = time.perf_counter()
@@ -526,7 +528,7 @@ def run_check(mission: Mission, profile: VehicleProfile, *, trials: int | None =
     if trials is not None and (isinstance(trials, bool) or int(trials) != trials or trials < 1):
         raise ConfigError("trials", trials, "must be an integer >= 1")
     wire_size = wire_size or default_wire_size
-    say = progress or (lambda _msg: None)
+    say = progress or (lambda _msg, _done: None)
     notes = []
 
     init = _ensemble(mission, trials)
@@ -534,9 +536,12 @@ def run_check(mission: Mission, profile: VehicleProfile, *, trials: int | None =
     results: list[CheckResult] = []
     for lo in range(0, R, CHUNK_TRIALS):  # bounded memory for large ensembles
         hi = min(R, lo + CHUNK_TRIALS)
-        say(f"trials {lo + 1}-{hi} of {R}")
+        def chunk_say(msg: str, f: float | None, lo: int = lo, hi: int = hi) -> None:
+            say(msg, None if f is None else (lo + (hi - lo) * f) / R)  # f: of this chunk
+
+        chunk_say(f"trials {lo + 1}-{hi} of {R}", 0.0)
         part = _simulated_checks(mission, profile, init.select(slice(lo, hi)), rate_hz,
-                                 latency_s, say)
+                                 latency_s, chunk_say)
         part = [r if r.where.trial is None else dataclasses.replace(
             r, where=dataclasses.replace(r.where, trial=r.where.trial + lo)) for r in part]
         results = part if not results else _merge(results, part)
@@ -544,6 +549,7 @@ def run_check(mission: Mission, profile: VehicleProfile, *, trials: int | None =
     results += _link_checks(mission, profile, rate_hz, wire_size)
     results.append(_setpoint_types_check(mission, profile))
     results.append(_geometry_check(mission))
+    say("done", 1.0)
     if profile.flavour == "px4" and mission.n_followers:
         notes.append("PX4 does not limit offboard acceleration setpoints by MPC_ACC_HOR_MAX "
                      "(PX4 issue 18033): the follower acceleration check is the only limit")
@@ -561,8 +567,10 @@ def _simulated_checks(mission: Any, profile: VehicleProfile, init: InitialState,
     results: list[CheckResult] = []
     R = init.n_runs
     every = max(1, int(round(0.1 / mission.dt)))  # record the ideal run every ~100 ms
-    say(f"ideal run: {R} trials, RK4 dt = {mission.dt:g} s, T = {mission.T:g} s")
-    res = simulate(mission, init, record_every=every)
+    stage = f"ideal run: {R} trials, RK4 dt = {mission.dt:g} s, T = {mission.T:g} s"
+    say(stage, 0.0)
+    res = simulate(mission, init, record_every=every,
+                   progress=lambda k, K: say(stage, 0.5 * k / K))  # ~half of the time
     D = mission.D
     T_g = np.where(np.isnan(res.metrics["T_g"]), np.inf, res.metrics["T_g"])
     if mission.brake_distance > 0:
@@ -587,7 +595,7 @@ def _simulated_checks(mission: Any, profile: VehicleProfile, init: InitialState,
     results.append(_separation_check(ctx, profile, "ideal", dmin, pairs, t_rec))
     results.append(_windows_check(mission, res))
 
-    say(f"sampled-data run: {rate_hz:g} Hz, {latency_s * 1e3:g} ms latency")
+    say(f"sampled-data run: {rate_hz:g} Hz, {latency_s * 1e3:g} ms latency", 0.5)
     setup = _sampled_setup(mission, res, init)
     ref = _reference_on_grid(res, rate_hz, mission.T)
     srun = simulate_sampled(setup, mission.T, rate_hz, latency_s, reference=ref,

@@ -8,9 +8,11 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 
 from chua_mission.cli.paths import check_input, check_output_file, check_profile
+from chua_mission.cli.progress import num
 from chua_mission.errors import ConfigError
 
 STATUS_STYLE = {"PASS": "green", "WARN": "yellow", "FAIL": "bold red"}
@@ -36,6 +38,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--latency", type=float, default=None, metavar="S",
                    help="setpoint latency, s (default: the profile's)")
     p.add_argument("--quiet", action="store_true", help="no table, only the verdict line")
+    p.add_argument("--progress", choices=("auto", "on", "off"), default="auto",
+                   help="progress bar on stderr (auto: when stderr is a terminal)")
     p.set_defaults(func=run)
 
 
@@ -51,15 +55,31 @@ def _validate(args: argparse.Namespace) -> None:
     check_output_file(args.json, "--json", stdout_ok=True)  # creates missing parent folders
 
 
+@contextmanager
+def progress_bar(enabled: bool, label: str):
+    """Yield a ``progress(stage, fraction)`` callback drawing a rich bar on stderr (or None)."""
+    if not enabled:
+        yield None
+        return
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(TextColumn("{task.description}"), BarColumn(),
+                  TextColumn("{task.percentage:>5.1f}%"), TextColumn("[dim]{task.fields[stage]}"),
+                  TimeElapsedColumn(), console=Console(file=sys.stderr), transient=True) as bar:
+        task = bar.add_task(label, total=1.0, stage="")
+
+        def update(stage: str, fraction: float | None) -> None:
+            if fraction is None:
+                bar.update(task, stage=stage)
+            else:
+                bar.update(task, stage=stage, completed=min(1.0, max(0.0, fraction)))
+
+        yield update
+
+
 def _fmt(x: float) -> str:
-    if x is None or (isinstance(x, float) and math.isnan(x)):
-        return "-"
-    if math.isinf(x):
-        return "inf" if x > 0 else "-inf"
-    a = abs(x)
-    if a != 0 and (a >= 1e5 or a < 1e-3):
-        return f"{x:.3g}"
-    return f"{x:.3f}" if a < 100 else f"{x:.1f}"
+    return "-" if x is None else num(x)  # 4 significant digits
 
 
 def print_report(report, file=None) -> None:
@@ -102,8 +122,10 @@ def run(args: argparse.Namespace) -> int:
         warnings.simplefilter("ignore", UserWarning)  # eq:geom is reported as a check
         mission = load_mission(args.mission)
     profile = resolve_profile(args.vehicle, field="--vehicle")
-    report = run_check(mission, profile, trials=args.trials, rate_hz=args.rate,
-                       latency_s=args.latency)
+    show = args.progress == "on" or (args.progress == "auto" and sys.stderr.isatty())
+    with progress_bar(show, f"checking {mission.name} on {profile.name}") as cb:
+        report = run_check(mission, profile, trials=args.trials, rate_hz=args.rate,
+                           latency_s=args.latency, progress=cb)
     if not args.quiet and args.json != "-":
         print_report(report)
     if args.json:

@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 from chua_mission.cli.paths import check_input, check_output_dir, check_profile
+from chua_mission.cli.progress import num, transit_bar
 from chua_mission.errors import ConfigError
 
 DEFAULT_MISSION = "missions/paper-30.toml"
@@ -89,19 +90,7 @@ def run(args: argparse.Namespace) -> int:
 
     else:
         # Lockstep runs take tens of seconds: show mission time against the horizon.
-        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-        horizon = args.duration or mission.T
-        live = Progress(TextColumn("[progress.description]{task.description}"), BarColumn(),
-                        TextColumn("{task.fields[info]}"), TimeElapsedColumn(),
-                        console=console, transient=True, disable=not console.is_terminal)
-        task = live.add_task("flying (lockstep)", total=horizon, info="")
-        live.start()
-
-        def status(runner) -> None:  # noqa: F811
-            live.update(task, completed=min(runner.t, horizon),
-                        info=f"t = {runner.t:6.1f} s  sdot = {runner.rate_now:4.2f} m/s  "
-                        f"route {100 * runner.progress:5.1f} %")
+        live, status = transit_bar(console, args.duration or mission.T, "flying (lockstep)")
 
     def say(text: str) -> None:
         console.print(f"[dim]{text}[/dim]" if live is None else text)
@@ -134,11 +123,7 @@ def _ms(x) -> str:
 
 
 def _fmt(x) -> str:
-    if x is None:
-        return "-"
-    if isinstance(x, bool):
-        return "yes" if x else "no"
-    return f"{x:.4g}"
+    return num(x)
 
 
 def comparison_table(rows, mission, result, settings):

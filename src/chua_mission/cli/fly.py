@@ -10,6 +10,7 @@ import time
 import numpy as np
 
 from chua_mission.cli.paths import check_input, check_output_dir
+from chua_mission.cli.progress import qty, transit_bar
 from chua_mission.errors import ConfigError
 
 
@@ -67,7 +68,16 @@ def endpoints(mission, world, bearing_deg: float | None) -> tuple[np.ndarray, np
     return goal + mission.D * np.array([math.cos(b), math.sin(b)]), goal
 
 
+def summary_line(summary: dict) -> str:
+    """``T_A = 42.44 s, T_g = 63.50 s, follower peak = 0.1053 m, all inside at 47.70 s``."""
+    m = summary.get("metrics", {})
+    return (f"T_A = {qty(m.get('T_A'), 's')}, T_g = {qty(m.get('T_g'), 's')}, follower peak = "
+            f"{qty(m.get('follower_peak'), 'm')}, all inside at {qty(m.get('all_inside'), 's')}")
+
+
 def run(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
     from chua_mission.fleet import load_fleet
     from chua_mission.flight.log import FlightLog
     from chua_mission.flight.runner import FlightRefused, Runner, new_key
@@ -108,17 +118,22 @@ def run(args: argparse.Namespace) -> int:
         xi0 = trial_state(mission, args.seed).xi0[0]
     log_dir = args.log_dir or f"flight-logs/{mission.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     log = FlightLog(log_dir, args.mission, args.fleet)
+    console = Console()
+    horizon = settings.max_time_s or mission.T
+    bar, status = transit_bar(console, horizon, "transit (lockstep)" if args.lockstep
+                              else "transit")
     runner = Runner(mission, fleet, world, settings, log, p_s=p_s, p_goal=p_goal, key=key,
                     lockstep=args.lockstep, airborne=args.airborne, land=args.land,
-                    force=args.force, print_fn=print)
+                    force=args.force, print_fn=print, status=status)
     try:
         result = asyncio.run(runner.run(xi0))
     except FlightRefused as exc:
+        bar.stop()
         print(f"chua-mission fly: refused: {exc} (log: {log_dir})")
         return 1
-    m = result.summary["metrics"]
-    print(f"T_A = {m.get('T_A')} s, T_g = {m.get('T_g')} s, follower peak = "
-          f"{m.get('follower_peak')} m, all inside at {m.get('all_inside')} s; log: {log_dir}")
+    finally:
+        bar.stop()
+    print(summary_line(result.summary) + f"; log: {log_dir}")
     if result.summary["failed_vehicles"]:
         for aid, why in result.summary["failed_vehicles"].items():
             print(f"  {aid}: {why}")
