@@ -15,7 +15,9 @@ import pytest
 from chua_mission.emulator.config import VehicleConfig
 from chua_mission.emulator.fleet import Fleet
 
-pytest.importorskip("MAVProxy")
+pytest.importorskip(
+    "MAVProxy", reason="MAVProxy is not installed: pip install -e '.[test,mavproxy]' (its own "
+    "extra, as it brings opencv and vtk; .ci/run installs it)")
 
 EXPECTED = ("Detected vehicle 1:1", "online system 1", "Received", "ARMED")
 
