@@ -350,6 +350,8 @@ def _ideal_separation(res: SimResult) -> tuple[np.ndarray, np.ndarray]:
     R, Kr = res.leader_pos.shape[:2]
     allpos = np.concatenate([res.leader_pos, res.follower_pos.reshape(R, Kr, -1, 2)], axis=2)
     n = allpos.shape[2]
+    if n < 2:  # one vehicle: no pair to separate
+        return np.full((R, Kr), np.inf), np.zeros((R, Kr, 2), dtype=np.int64)
     iu = np.triu_indices(n, k=1)
     dmin = np.empty((R, Kr))
     arg = np.empty((R, Kr), dtype=np.int64)
@@ -599,6 +601,7 @@ def _simulated_checks(mission: Any, profile: VehicleProfile, init: InitialState,
     setup = _sampled_setup(mission, res, init)
     ref = _reference_on_grid(res, rate_hz, mission.T)
     srun = simulate_sampled(setup, mission.T, rate_hz, latency_s, reference=ref,
+                            separation=mission.n_agents > 1,  # one vehicle: no pair
                             separation_every=max(1, int(round(rate_hz / 25.0))))
     results += _sampled_checks(ctx, profile, mission, srun, err_budget)
     results += _divergence_check(ctx, srun)
