@@ -143,7 +143,8 @@ def comparison_table(rows, mission, result, settings):
     for k, a, b, d, ok in rows:
         mark = "" if ok is None else ("[green]yes[/green]" if ok else "[red]NO[/red]")
         u = units.get(k, "")
-        t.add_row(f"{k} ({u})" if u else k, _fmt(a), _fmt(b), _fmt(d), mark)
+        t.add_row(f"{k} ({u})" if u else k, _fmt(a), _fmt(b),
+                  "-" if d is None else f"{d:.4g}", mark)
     return t
 
 
