@@ -93,10 +93,16 @@ def test_follower_number_required_and_generating_leader_required(tmp_path):
 
 
 def test_shipped_fleets_load():
-    root = Path(__file__).resolve().parents[2] / "missions" / "fleets"
-    files = sorted(root.glob("*.toml"))
+    from chua_mission.mission import load_mission
+
+    missions = Path(__file__).resolve().parents[2] / "missions"
+    files = sorted((missions / "fleets").glob("*.toml"))
     assert files, "no example fleet files shipped"
+    stems = sorted((m.stem for m in missions.glob("*.toml")), key=len, reverse=True)
     for f in files:
         fleet = load_fleet(f)
-        assert len(fleet.agents) == 30
-        fleet.check_matches(3, 9)
+        # each fleet flies the mission whose name starts its own (paper-30-px4-sitl: paper-30)
+        stem = next(s for s in stems if f.stem.startswith(s))
+        m = load_mission(missions / f"{stem}.toml")
+        assert len(fleet.agents) == m.n_agents
+        fleet.check_matches(m.n_clusters, m.n_followers)
