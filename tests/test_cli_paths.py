@@ -112,3 +112,12 @@ def test_check_input_accepts_text_and_names_missing_files(tmp_path):
     with pytest.raises(ConfigError, match=r"mission = '.*nope.toml': does not exist"):
         check_input(tmp_path / "nope.toml", "mission")
     assert check_output_file("-", "--json", stdout_ok=True) == "-"
+
+
+def test_a_binary_profile_named_inside_a_fleet_file_is_exit_2(tmp_path, binary, capsys):
+    fleet = tmp_path / "fleet.toml"
+    fleet.write_text(f'[[agent]]\nrole = "generating-leader"\ncluster = 1\nsystem_id = 1\n'
+                     f'connection = "udpout:127.0.0.1:9"\nprofile = "{binary}"\n')
+    for argv in (["fly", SMALL, "--fleet", str(fleet)], ["emulate", "--fleet", str(fleet)]):
+        rc, err = run(capsys, *argv)
+        assert rc == 2 and "is a binary file, not a TOML text file" in err, err

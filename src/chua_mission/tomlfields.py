@@ -25,6 +25,10 @@ def load_toml(path: str | Path) -> dict[str, Any]:
             return tomllib.load(fh)
     except FileNotFoundError:
         raise ConfigError("file", str(p), "does not exist") from None
+    except IsADirectoryError:
+        raise ConfigError("file", str(p), "is a directory, not a TOML file") from None
+    except UnicodeDecodeError:
+        raise ConfigError("file", str(p), "is a binary file, not a TOML text file") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError("file", str(p), f"is not valid TOML ({exc})") from None
 
