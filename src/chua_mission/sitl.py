@@ -159,8 +159,9 @@ def start(kinds: list[str], run_dir: str | Path, *, px4: str | None = None,
                         "--home", f"{home[0]},{home[1]},{home[2]},0"] + (["--wipe"] if fresh
                                                                           else [])
             with open(d / "out.log", "ab") as log:
-                proc = subprocess.Popen([sys.executable, "-c", _WAITER, *argv], cwd=d, env=env, stdin=subprocess.DEVNULL,
-                                        stdout=log, stderr=subprocess.STDOUT,
+                proc = subprocess.Popen([sys.executable, "-c", _WAITER, *argv], cwd=d,
+                                        env=env, stdin=subprocess.DEVNULL, stdout=log,
+                                        stderr=subprocess.STDOUT,
                                         start_new_session=True,
                                         # keep SIGPIPE ignored (Python's setting): ArduCopter
                                         # SITL writing to a client that closed its TCP link

@@ -196,7 +196,8 @@ def test_vehicle_answers_ftp_to_the_sender():
 # ----------------------------------------------------------------------- peer table
 def test_peer_table_dedupes_push_targets_and_learned_peers():
     t = PeerTable((("127.0.0.1", 14540),))
-    assert not t.heard_from(("127.0.0.1", 14540), 0.0)  # the push target replying
+    assert t.heard_from(("127.0.0.1", 14540), 0.0)  # the push target replying: greeted once
+    assert not t.heard_from(("127.0.0.1", 14540), 1.0)  # and only once
     assert t.targets == [("127.0.0.1", 14540)]
     assert t.heard_from(("127.0.0.1", 5000), 0.0)
     assert t.targets == [("127.0.0.1", 14540), ("127.0.0.1", 5000)]

@@ -93,13 +93,13 @@ def test_follower_number_required_and_generating_leader_required(tmp_path):
 
 
 def test_shipped_fleets_load():
-    root = Path(__file__).resolve().parents[2] / "missions" / "fleets"
-    files = sorted(root.glob("*.toml"))
-    assert files, "no example fleet files shipped"
+    """Every shipped fleet loads and flies at least one shipped mission."""
     from chua_mission.mission import load_mission
 
-    missions = [load_mission(m) for m in sorted((root.parent).rglob("*.toml"))
-                if "fleets" not in m.parts]
+    root = Path(__file__).resolve().parents[2] / "missions"
+    files = sorted((root / "fleets").glob("*.toml"))
+    assert files, "no example fleet files shipped"
+    missions = [load_mission(m) for m in sorted(root.rglob("*.toml")) if "fleets" not in m.parts]
     for f in files:
         fleet = load_fleet(f)
         fits = []
@@ -110,3 +110,4 @@ def test_shipped_fleets_load():
                 continue
             fits.append(m.name)
         assert fits, f"{f.name} flies none of the shipped missions"
+

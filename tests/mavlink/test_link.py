@@ -222,10 +222,9 @@ async def test_command_over_udp_with_signing_and_dedup() -> None:
         enable_signing(forged, bytes(32))
         for c in (plain, forged):
             gcs.send_bytes(c.command_long_encode(1, 1, 400, 0, 0, 0, 0, 0, 0, 0, 0).pack(c))
-        nan = float("nan")
         # a genuine retransmission (signed, confirmation 1): answered again, not re-executed
         gcs.send(
-            mavlink.MAVLink_command_long_message(1, 1, 400, 1, 1, nan, nan, nan, nan, nan, nan)
+            mavlink.MAVLink_command_long_message(1, 1, 400, 1, 1, 0, 0, 0, 0, 0, 0)
         )
         await asyncio.wait_for(second.wait(), 5)  # sent last; loopback keeps order
         s = vehicle.stats.signing
@@ -234,7 +233,7 @@ async def test_command_over_udp_with_signing_and_dedup() -> None:
         assert executed == [400] and dedup.duplicates == 1
         # the same command sent anew (confirmation 0) is a new command: executed again
         gcs.send(
-            mavlink.MAVLink_command_long_message(1, 1, 400, 0, 1, nan, nan, nan, nan, nan, nan)
+            mavlink.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
         )
         await asyncio.wait_for(third.wait(), 5)
         assert executed == [400, 400] and dedup.duplicates == 1

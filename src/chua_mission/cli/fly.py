@@ -9,6 +9,8 @@ import time
 
 import numpy as np
 
+from chua_mission.cli.paths import check_input, check_output_dir
+from chua_mission.cli.progress import qty, transit_bar
 from chua_mission.errors import ConfigError
 
 
@@ -20,6 +22,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "stop at the goal, hold (or land) and leave a log directory.")
     p.add_argument("mission", help="mission file (TOML)")
     p.add_argument("--fleet", required=True, help="fleet file (TOML), one [[agent]] per vehicle")
+    p.add_argument("--port-offset", type=int, default=None, metavar="N",
+                   help="add N to every port of the fleet's connections (default the fleet's "
+                   "[fleet] port_offset, 0)")
     p.add_argument("--log-dir", default=None, metavar="DIR",
                    help="log directory (default flight-logs/<mission>-<time>)")
     p.add_argument("--force", action="store_true",
@@ -63,7 +68,16 @@ def endpoints(mission, world, bearing_deg: float | None) -> tuple[np.ndarray, np
     return goal + mission.D * np.array([math.cos(b), math.sin(b)]), goal
 
 
+def summary_line(summary: dict) -> str:
+    """``T_A = 42.44 s, T_g = 63.50 s, follower peak = 0.1053 m, all inside at 47.70 s``."""
+    m = summary.get("metrics", {})
+    return (f"T_A = {qty(m.get('T_A'), 's')}, T_g = {qty(m.get('T_g'), 's')}, follower peak = "
+            f"{qty(m.get('follower_peak'), 'm')}, all inside at {qty(m.get('all_inside'), 's')}")
+
+
 def run(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
     from chua_mission.fleet import load_fleet
     from chua_mission.flight.log import FlightLog
     from chua_mission.flight.runner import FlightRefused, Runner, new_key
@@ -82,8 +96,13 @@ def run(args: argparse.Namespace) -> int:
             key = b""
         if len(key) != 32:
             raise ConfigError("--key", "<hidden>", "must be 64 hexadecimal digits (32 bytes)")
+    check_input(args.mission, "mission")
+    check_input(args.fleet, "--fleet")
+    check_output_dir(args.log_dir, "--log-dir")
+    if args.port_offset is not None and not -65535 <= args.port_offset <= 65535:
+        raise ConfigError("--port-offset", args.port_offset, "must be in -65535..65535")
     mission = load_mission(args.mission)
-    fleet = load_fleet(args.fleet)
+    fleet = load_fleet(args.fleet, args.port_offset)
     fleet.check_matches(mission.n_clusters, mission.n_followers)
     world = load_world(mission)
     start = args.start
@@ -99,17 +118,24 @@ def run(args: argparse.Namespace) -> int:
         xi0 = trial_state(mission, args.seed).xi0[0]
     log_dir = args.log_dir or f"flight-logs/{mission.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     log = FlightLog(log_dir, args.mission, args.fleet)
+    console = Console()
+    horizon = settings.max_time_s or mission.T
+    bar, status = transit_bar(console, horizon, "transit (lockstep)" if args.lockstep
+                              else "transit")
     runner = Runner(mission, fleet, world, settings, log, p_s=p_s, p_goal=p_goal, key=key,
                     lockstep=args.lockstep, airborne=args.airborne, land=args.land,
-                    force=args.force, print_fn=print)
+                    force=args.force, print_fn=print, status=status)
     try:
         result = asyncio.run(runner.run(xi0))
     except FlightRefused as exc:
+        bar.stop()
         print(f"chua-mission fly: refused: {exc} (log: {log_dir})")
         return 1
-    m = result.summary["metrics"]
-    print(f"T_A = {m.get('T_A')} s, T_g = {m.get('T_g')} s, follower peak = "
-          f"{m.get('follower_peak')} m, all inside at {m.get('all_inside')} s; log: {log_dir}")
+    finally:
+        bar.stop()
+    print(summary_line(result.summary) + f"; log: {log_dir}")
     for why in result.summary.get("degraded", []):
         print(f"  degraded: {why}")
+    if not result.ok:
+        print("chua-mission fly: the flight did not complete as planned (exit 1)")
     return 0 if result.ok else 1

@@ -39,6 +39,7 @@ class PeerTable:
         self.refused = 0  # newcomers not learned because the table was full of live peers
         self.evicted = 0
         self._targets: list[Addr] | None = None
+        self._greeted: set[Addr] = set()  # push targets that have answered
 
     def __contains__(self, addr: Addr) -> bool:
         return addr in self.heard or addr in self.push_to
@@ -56,7 +57,12 @@ class PeerTable:
             self.heard[addr] = now
             return False
         if addr in self.push_to:
-            return False
+            # a client answering from a push target is greeted once, like a new peer (a
+            # lockstep vehicle sends its state in that greeting, not on a timer)
+            if addr in self._greeted:
+                return False
+            self._greeted.add(addr)
+            return True
         if len(self.heard) >= self.capacity:
             oldest = min(self.heard, key=self.heard.__getitem__)
             if now - self.heard[oldest] < self.stale_s:

@@ -12,7 +12,8 @@ A vehicle already armed and at the altitude (a second flight after a hold) is no
 take off again. ``--airborne`` flights skip the phase but refuse any vehicle not armed.
 
 Lockstep emulators advance one period per setpoint; there the climb is paced by setpoints that
-ignore every field (type_mask 0xDFF: no target), which no real autopilot is sent.
+carry no target (every field ignored, in MAV_FRAME_GLOBAL_INT, a frame ArduCopter's
+SET_POSITION_TARGET_LOCAL_NED handler drops), which no real autopilot is sent.
 """
 
 from __future__ import annotations
@@ -28,6 +29,13 @@ from chua_mission.mavlink.dialect import mavlink
 TAKEOFF_LIMIT_S = 120.0
 CLIMB_DONE_M_S = 0.3  # m/s, vertical speed below which the climb is over
 MASK_NO_TARGET = offboard.type_mask()  # every field ignored: a lockstep tick, not a setpoint
+
+
+def lockstep_tick(time_boot_ms: int, target: int) -> Any:
+    """A SET_POSITION_TARGET_LOCAL_NED that is no setpoint: it only paces a lockstep vehicle."""
+    return mavlink.MAVLink_set_position_target_local_ned_message(
+        time_boot_ms & 0xFFFFFFFF, target, 1, mavlink.MAV_FRAME_GLOBAL_INT, MASK_NO_TARGET,
+        0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
 
 
 def _up(f: Flight, aid: str) -> tuple[float, float]:
@@ -79,8 +87,7 @@ async def takeoff(f: Flight) -> None:
     def no_setpoints() -> dict[str, Any]:
         if not f.lockstep:
             return {}
-        return {a: cmd.setpoint(f.ms(), f.links[a].system_id, MASK_NO_TARGET)
-                for a in f.active()}
+        return {a: lockstep_tick(f.ms(), f.links[a].system_id) for a in f.active()}
 
     try:
         await f.ticks_until(done, TAKEOFF_LIMIT_S, "reach the mission altitude", no_setpoints)
