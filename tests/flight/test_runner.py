@@ -378,3 +378,22 @@ async def test_airborne_start_refuses_vehicles_that_are_on_the_ground(tmp_path):
                                             r"\(system 4\)"):
         await run_demo(small(), trial=2, log_dir=tmp_path / "log", T=2.0, ideal=False,
                        configure=configure, check=False)
+
+
+async def test_a_diverging_follower_aborts_the_transit_and_the_flight_is_not_complete(tmp_path):
+    # 0.3 s of actuation latency on one follower (ArduCopter SITL's loop lag is 0.3-0.5 s)
+    # makes its spring-damper loop (k_p = c_p = 20) unstable: the guard must stop the swarm
+    def configure(cfgs):
+        out = list(cfgs)
+        out[4] = replace(out[4], latency_s=0.3)  # F2.1 (L1, L2, F1.1, F1.2, F2.1, F2.2)
+        return out
+
+    res = await run_demo(small(), trial=2, log_dir=tmp_path / "log", T=20.0, ideal=False,
+                         configure=configure)
+    ev = [e for e in events(res.log_dir) if e["event"] == "abort"]
+    assert ev and ev[0]["reason"].startswith("F2.1 "), [e["event"] for e in events(res.log_dir)]
+    assert not res.flight["complete"]
+    assert any("aborted" in d for d in res.flight["degraded"])
+    assert res.flight["duration_s"] < 20.0  # stopped before the horizon
+    kinds = [e["event"] for e in events(res.log_dir)]
+    assert "hold" in kinds  # every vehicle sent to hold after the abort

@@ -60,6 +60,7 @@ class FlightSettings:
     start: str = "perturbed"
     station_tolerance_m: float = 0.5  # m
     takeoff_tolerance_m: float = 1.0  # m (PX4 SIH's EKF altitude wanders ~0.5 m in hover)
+    abort_error_m: float = 0.0  # m, divergence bound of the transit; 0 = max(5 m, R_A / 2)
     acquire_timeout_s: float = 120.0  # s
     settle_s: float = 5.0  # s
     max_time_s: float = 0.0  # s, 0 = the mission's T
@@ -150,6 +151,7 @@ def load_flight_settings(mission: Any, **overrides: Any) -> FlightSettings:
         start=t.str("start", d.start, choices=STARTS),
         station_tolerance_m=t.float("station_tolerance_m", d.station_tolerance_m, gt=0),
         takeoff_tolerance_m=t.float("takeoff_tolerance_m", d.takeoff_tolerance_m, gt=0),
+        abort_error_m=t.float("abort_error_m", d.abort_error_m, ge=0),
         acquire_timeout_s=t.float("acquire_timeout_s", d.acquire_timeout_s, gt=0),
         settle_s=t.float("settle_s", d.settle_s, ge=0),
         max_time_s=t.float("max_time_s", d.max_time_s, ge=0),

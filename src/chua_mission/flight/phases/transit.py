@@ -36,6 +36,18 @@ def build(f: Flight) -> None:
                             f.settings.rate_timeout_s)
 
 
+DIVERGENCE_HOLD_S = 1.0  # s beyond the bound before the transit is aborted
+
+
+def divergence_bound(f: Flight) -> float:
+    """Formation error (m) beyond which the transit is aborted: ``[flight] abort_error_m``,
+    else max(5 m, R_A / 2) (the area's radius: an agent that far from its slot has left
+    the formation; the paper's mission stays within 1.2 m, its SITL short mission 3 m)."""
+    if f.settings.abort_error_m > 0:
+        return f.settings.abort_error_m
+    return max(5.0, 0.5 * f.mission.R_A)
+
+
 async def transit(f: Flight) -> None:
     f.phase = "transit"
     build(f)
@@ -85,7 +97,15 @@ async def _loop(f: Flight) -> None:
     active = f.active()
     sends_all = len(active) == n
     kinds = ["velocity"] * nl + ["velocity+acceleration" if x else "acceleration" for x in ff]
+    bound = divergence_bound(f)
+    over_since: float | None = None
     while True:
+        if not f.lockstep:
+            # real time: the reference and the rate advance with elapsed time, not one nominal
+            # period per tick (a late tick would otherwise slow the mission clock down)
+            while sample.time < f.t - 0.5 * f.period:
+                sample = gl.advance(f.period)
+                f.counters["reference_catch_up"] += 1
         f.period_starts.append(time.perf_counter())
         t_start_mono = time.monotonic()
         f.gate.snapshot(ids)
@@ -116,6 +136,19 @@ async def _loop(f: Flight) -> None:
         lerr, ferr = float(en[:nl].max()), float(en[nl:].max()) if n > nl else 0.0
         d2 = np.sum((P[:, :2] - goal) ** 2, axis=1)
         inside = bool(np.all(d2 <= RA2))
+        # divergence guard: an agent beyond the bound for DIVERGENCE_HOLD_S aborts the transit
+        live = en if sends_all else np.where([a in active for a in ids], en, 0.0)
+        worst = int(np.argmax(live))  # failed vehicles hold where they are: not counted
+        if live[worst] > bound:
+            over_since = f.t if over_since is None else over_since
+            if f.t - over_since >= DIVERGENCE_HOLD_S:
+                f.aborted = (f"{ids[worst]} formation error {en[worst]:.3g} m beyond the "
+                             f"divergence bound {bound:.3g} m for {DIVERGENCE_HOLD_S:g} s")
+                f.event("abort", reason=f.aborted, errors=dict(zip(ids, en.tolist())))
+                f.say(f"ABORT: {f.aborted}: every vehicle holds")
+                break
+        else:
+            over_since = None
         # setpoints: horizontal from the laws, vertical holding the altitude (ENU -> NED)
         ez = alt - P[:, 2]
         SP = np.empty((n, 3))

@@ -1,0 +1,114 @@
+"""Real autopilots in SITL: fleets started with `chua-mission sitl` from the binaries in the
+folder named by the environment variable CHUA_SITL (``.ci/run`` sets it to ``../shared/sitl``
+when that exists). The folder holds ``px4/bin/px4`` (with ``px4/etc``) and
+``ardupilot/arducopter`` (with ``copter.parm`` and ``no-fpe.parm``). Without it every test
+here is skipped, with a message naming the variable.
+
+One PX4 SIH fleet and one ArduCopter SITL fleet of three each serve the whole session (PX4
+instance numbers are machine-wide; ArduCopter takes ~41 s to be ready); the flights run one
+after the other on them, each through the real command line.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+VAR = "CHUA_SITL"
+
+
+def _sitl_dir() -> Path:
+    value = os.environ.get(VAR)
+    if not value:
+        pytest.skip(f"real-autopilot SITL tests: set {VAR} to a folder with px4/bin/px4 and "
+                    "ardupilot/arducopter (e.g. the project's shared/sitl) to run them")
+    d = Path(value).expanduser().resolve()
+    need = [d / "px4" / "bin" / "px4", d / "ardupilot" / "arducopter"]
+    missing = [str(p) for p in need if not p.is_file()]
+    if missing:
+        pytest.skip(f"{VAR}={value}: missing {', '.join(missing)}")
+    return d
+
+
+@pytest.fixture(scope="session")
+def sitl_dir() -> Path:
+    return _sitl_dir()
+
+
+class Fleet:
+    def __init__(self, kind: str, instances, run_dir: Path) -> None:
+        self.kind, self.instances, self.run_dir = kind, instances, run_dir
+
+
+def _start(kind: str, n: int, sitl: Path, run_dir: Path) -> Fleet:
+    from chua_mission import sitl as launcher
+
+    ap = sitl / "ardupilot"
+    insts = launcher.start([kind] * n, run_dir, px4=str(sitl / "px4" / "bin" / "px4"),
+                           arducopter=str(ap / "arducopter"),
+                           ardupilot_defaults=[str(ap / "copter.parm"), str(ap / "no-fpe.parm")],
+                           fresh=True)
+    try:
+        asyncio.run(launcher.prepare(insts, timeout_s=120.0))
+    except BaseException:
+        launcher.stop(run_dir)
+        raise
+    return Fleet(kind, insts, run_dir)
+
+
+@pytest.fixture(scope="session")
+def px4_fleet(sitl_dir, tmp_path_factory):
+    from chua_mission import sitl as launcher
+
+    run = tmp_path_factory.mktemp("sitl-px4")
+    fleet = _start("px4", 3, sitl_dir, run)
+    yield fleet
+    launcher.stop(run)
+
+
+@pytest.fixture(scope="session")
+def ardupilot_fleet(sitl_dir, tmp_path_factory):
+    from chua_mission import sitl as launcher
+
+    run = tmp_path_factory.mktemp("sitl-ardupilot")
+    fleet = _start("ardupilot", 3, sitl_dir, run)
+    yield fleet
+    launcher.stop(run)
+
+
+PROFILES = {"px4": "px4-multicopter", "ardupilot": "ardupilot-copter"}
+
+
+def fleet_file(path: Path, mission: Path, instances) -> Path:
+    from chua_mission import sitl as launcher
+    from chua_mission.mission import load_mission
+
+    m = load_mission(mission)
+    path.write_text(launcher.fleet_toml(f"test-{m.name}", launcher.mission_agents(m),
+                                        list(instances), PROFILES))
+    return path
+
+
+def fly(mission: Path, fleet: Path, log_dir: Path, *extra: str, timeout: float = 400.0,
+        background: bool = False):
+    argv = [sys.executable, "-m", "chua_mission", "fly", str(mission), "--fleet", str(fleet),
+            "--log-dir", str(log_dir), *extra]
+    if background:
+        return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                text=True)
+    return subprocess.run(argv, capture_output=True, text=True, timeout=timeout)
+
+
+def summary(log_dir: Path) -> dict:
+    return json.loads((log_dir / "summary.json").read_text())
+
+
+def events(log_dir: Path) -> list[dict]:
+    return [json.loads(x) for x in (log_dir / "events.jsonl").read_text().splitlines() if x]
