@@ -1,0 +1,108 @@
+"""Fly real PX4 SIH and ArduCopter SITL fleets end to end through `chua-mission fly`.
+
+Each flight: connect, upload and read back the endpoints, check, arm, take off (or skip it
+when already flying), OFFBOARD/GUIDED, acquire, transit, hold. Flights on different fleets
+run side by side to keep the wall time down. See conftest.py for the fleets.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from pathlib import Path
+
+import pytest
+
+from .conftest import ROOT, events, fleet_file, fly, summary
+
+pytestmark = pytest.mark.slow
+THREE = ROOT / "missions" / "sitl" / "3L-40m.toml"
+CLUSTER = ROOT / "missions" / "sitl" / "1L2F-40m.toml"
+PHASES = ("connected", "endpoints", "check", "offboard", "arrived", "hold")
+
+
+def _flown(proc, log: Path) -> dict:
+    out, _ = proc.communicate(timeout=400)
+    s = summary(log)
+    s["_out"], s["_rc"] = out, proc.returncode
+    return s
+
+
+def _assert_every_phase(s: dict, log: Path) -> None:
+    kinds = [e["event"] for e in events(log)]
+    for phase in PHASES:
+        assert phase in kinds, f"{phase} missing in {log}: {kinds}\n{s['_out']}"
+    assert s["_rc"] == 0 and s["complete"], s["_out"]
+    m = s["metrics"]
+    assert m["T_g"] is not None and m["all_inside"] is not None
+    assert not m["left_after_inside"]
+
+
+def test_three_leaders_on_px4_and_on_arducopter(px4_fleet, ardupilot_fleet, tmp_path):
+    runs = {}
+    for fleet in (px4_fleet, ardupilot_fleet):
+        ff = fleet_file(tmp_path / f"{fleet.kind}.toml", THREE, fleet.instances)
+        log = tmp_path / f"log-{fleet.kind}"
+        runs[fleet.kind] = (fly(THREE, ff, log, background=True), log)
+    for kind, (proc, log) in runs.items():
+        s = _flown(proc, log)
+        _assert_every_phase(s, log)
+        # the read-back endpoints are the uploaded ones (HOME at seq 0 on ArduPilot)
+        ev = next(e for e in events(log) if e["event"] == "endpoints")
+        for up, back in zip(ev["uploaded"], ev["read_back"], strict=True):
+            assert max(abs(a - b) for a, b in zip(up, back, strict=True)) < 0.02, (kind, ev)
+        assert s["metrics"]["leader_err_after_arrival"] < 5.0, (kind, s["metrics"])
+
+
+def test_a_mixed_fleet_px4_arducopter_px4(px4_fleet, ardupilot_fleet, tmp_path):
+    insts = [px4_fleet.instances[0], ardupilot_fleet.instances[1], px4_fleet.instances[2]]
+    ff = fleet_file(tmp_path / "mixed.toml", THREE, insts)
+    log = tmp_path / "log"
+    s = _flown(fly(THREE, ff, log, background=True), log)
+    _assert_every_phase(s, log)
+    flavours = {e["agent"]: e["flavour"] for e in events(log) if e["event"] == "connected"}
+    assert flavours == {"L1": "px4", "L2": "ardupilot", "L3": "px4"}
+
+
+def test_a_cluster_with_followers_never_reports_a_divergence_as_complete(
+        px4_fleet, ardupilot_fleet, tmp_path):
+    runs = {}
+    for fleet in (px4_fleet, ardupilot_fleet):
+        ff = fleet_file(tmp_path / f"{fleet.kind}.toml", CLUSTER, fleet.instances)
+        log = tmp_path / f"log-{fleet.kind}"
+        runs[fleet.kind] = (fly(CLUSTER, ff, log, "--force", background=True), log)
+    for kind, (proc, log) in runs.items():
+        s = _flown(proc, log)
+        kinds = [e["event"] for e in events(log)]
+        assert "offboard" in kinds and "hold" in kinds, (kind, kinds, s["_out"])
+        peak = s["metrics"].get("follower_peak")
+        if s["complete"]:
+            assert s["_rc"] == 0 and peak is not None and peak < 5.0, (kind, s["metrics"])
+        else:  # diverged: the guard aborted it, every vehicle held, exit 1
+            assert s["_rc"] == 1 and "abort" in kinds, (kind, s["degraded"], s["_out"])
+
+
+def test_killing_a_vehicle_mid_flight_fails_it_and_degrades_the_flight(px4_fleet, tmp_path):
+    ff = fleet_file(tmp_path / "px4.toml", THREE, px4_fleet.instances)
+    log = tmp_path / "log"
+    proc = fly(THREE, ff, log, background=True)
+    victim = px4_fleet.instances[2]  # L3
+    deadline = time.monotonic() + 200
+    traj = log / "trajectory.csv"
+    while time.monotonic() < deadline:  # wait until the transit is 8 s old
+        if traj.is_file():
+            lines = traj.read_text().splitlines()
+            if len(lines) > 1 and float(lines[-1].split(",")[0]) > 8.0:
+                break
+        if proc.poll() is not None:
+            pytest.fail(f"the flight ended before the kill: {proc.communicate()[0]}")
+        time.sleep(0.2)
+    else:
+        pytest.fail("the transit never reached 8 s")
+    os.killpg(victim.pid, signal.SIGKILL)
+    s = _flown(proc, log)
+    assert s["_rc"] == 1 and not s["complete"], s["_out"]
+    assert list(s["failed_vehicles"]) == ["L3"], s["failed_vehicles"]
+    assert "telemetry stale" in s["failed_vehicles"]["L3"]
+    assert any("L3" in d for d in s["degraded"])
