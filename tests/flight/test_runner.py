@@ -125,10 +125,12 @@ async def test_stale_telemetry_marks_the_vehicle_and_the_others_continue(tmp_pat
         out[k] = replace(out[k], faults=FaultConfig(outage=(4.0, 1000.0)))
         return out
 
+    settings = replace(load_flight_settings(small()), on_failure="continue")
     res = await run_demo(small(), trial=2, log_dir=tmp_path / "log", T=10.0, ideal=False,
-                         configure=configure)
+                         configure=configure, settings=settings)
     failed = res.flight["failed_vehicles"]
     assert list(failed) == ["F2.2"] and "telemetry stale" in failed["F2.2"]
+    assert "continue-without" in [e["event"] for e in events(res.log_dir)]
     # a flight with a failed vehicle is degraded, never complete (issue 11)
     assert not res.flight["complete"]
     assert any("F2.2" in d and "failed" in d for d in res.flight["degraded"])
@@ -361,11 +363,29 @@ async def test_losing_the_generating_leader_makes_every_leader_hold(tmp_path):
     res = await run_demo(small(), trial=2, log_dir=tmp_path / "log", T=5.0, ideal=False,
                          during=during)
     assert "left offboard" in res.flight["failed_vehicles"]["L1"]
-    t_fail = next(e["t"] for e in events(res.log_dir) if e["event"] == "vehicle-failed")
-    l2 = rows_of(res.log_dir, "L2")
-    before = [float(r["rate"]) for r in l2 if float(r["t"]) < t_fail]
-    after = [float(r["rate"]) for r in l2 if float(r["t"]) > t_fail + 0.05]
-    assert min(before) > 0.5 and after and max(after) == 0.0
+    # the reference has lost its generator: the swarm holds (whatever the failure policy:
+    # "continue" refuses a failed generating leader), the flight is not complete
+    ab = [e for e in events(res.log_dir) if e["event"] == "abort"]
+    assert ab and "L1" in ab[0]["reason"]
+    assert "hold" in [e["event"] for e in events(res.log_dir)]
+    assert not res.flight["complete"]
+
+
+async def test_continue_policy_refuses_to_go_on_without_the_generating_leader(tmp_path):
+    ports = {}
+
+    async def during(emu, runner):
+        for v in emu.vehicles:
+            ports[v.system_id] = v.port
+        await wait_until(lambda: runner.phase == "transit" and runner.t > 2.0)
+        await send_command(ports[1], 1, mavlink.MAV_CMD_DO_SET_MODE, 1.0, 4.0, 3.0)
+        await asyncio.sleep(3600)
+
+    settings = replace(load_flight_settings(small()), on_failure="continue")
+    res = await run_demo(small(), trial=2, log_dir=tmp_path / "log", T=5.0, ideal=False,
+                         during=during, settings=settings)
+    ab = [e for e in events(res.log_dir) if e["event"] == "abort"]
+    assert ab and "cannot continue" in ab[0]["reason"], ab
 
 
 async def test_airborne_start_refuses_vehicles_that_are_on_the_ground(tmp_path):
@@ -397,3 +417,32 @@ async def test_a_diverging_follower_aborts_the_transit_and_the_flight_is_not_com
     assert res.flight["duration_s"] < 20.0  # stopped before the horizon
     kinds = [e["event"] for e in events(res.log_dir)]
     assert "hold" in kinds  # every vehicle sent to hold after the abort
+
+
+async def test_by_default_a_failed_vehicle_holds_the_whole_swarm(tmp_path):
+    def configure(cfgs):
+        out = list(cfgs)
+        out[5] = replace(out[5], faults=FaultConfig(outage=(4.0, 1000.0)))  # F2.2
+        return out
+
+    res = await run_demo(small(), trial=2, log_dir=tmp_path / "log", T=10.0, ideal=False,
+                         configure=configure)
+    assert list(res.flight["failed_vehicles"]) == ["F2.2"]
+    ab = [e for e in events(res.log_dir) if e["event"] == "abort"]
+    assert ab and "hold-all" in ab[0]["reason"]
+    assert not res.flight["complete"] and res.flight["duration_s"] < 5.0
+
+
+async def test_continue_is_refused_when_the_rest_would_lose_its_anchor(tmp_path):
+    # small.toml: followers 1-2 per cluster, follower 1 anchored; losing F2.1 leaves F2.2
+    # without an anchored follower in its component, so the swarm holds even on "continue"
+    def configure(cfgs):
+        out = list(cfgs)
+        out[4] = replace(out[4], faults=FaultConfig(outage=(4.0, 1000.0)))  # F2.1
+        return out
+
+    settings = replace(load_flight_settings(small()), on_failure="continue")
+    res = await run_demo(small(), trial=2, log_dir=tmp_path / "log", T=10.0, ideal=False,
+                         configure=configure, settings=settings)
+    ab = [e for e in events(res.log_dir) if e["event"] == "abort"]
+    assert ab and "cannot continue" in ab[0]["reason"], ab

@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -162,6 +162,19 @@ class GeneratingLeader:
         self._seq += 1
         return RateSample(self._reference.t, self._seq, _wire(self._reference.period_rate()),
                           self._reference.arrived)
+
+
+def drop_neighbour(agent: Any, j: str) -> None:
+    """Remove neighbour ``j`` (a failed vehicle) from ``agent``'s law: its relation, offset
+    and weight leave the sums (the failure policy ``continue``, on graphs checked to stay
+    connected and anchored without it)."""
+    keep = [n != j for n in agent._nbrs]
+    if all(keep):
+        return
+    offsets = "_rho_diff" if hasattr(agent, "_rho_diff") else "_sigma_diff"
+    agent._nbrs = tuple(n for n, k in zip(agent._nbrs, keep, strict=True) if k)
+    setattr(agent, offsets, getattr(agent, offsets)[np.array(keep)])
+    agent._weights = agent._weights[np.array(keep)]
 
 
 class Leader:

@@ -87,17 +87,23 @@ class MeasurementProvider:
     record only the relations Table info allows for that agent.
     """
 
-    __slots__ = ("layout",)
+    __slots__ = ("layout", "dropped")
 
     def __init__(self, layout: SwarmLayout):
         self.layout = layout
+        self.dropped: frozenset[str] = frozenset()  # failed agents the others no longer see
+
+    def drop(self, agent: str) -> None:
+        """``agent`` failed and left the formation: nobody measures it any more."""
+        self.dropped = self.dropped | {agent}
 
     def leader_relations(self, agent: str, positions: Mapping[str, np.ndarray]
                          ) -> LeaderRelations:
         """p_i - p_j for the leader neighbours j of leader ``agent``."""
         p_i = positions[agent]
         return LeaderRelations({j: p_i - positions[j]
-                                for j in self.layout.leader_weights[agent]})
+                                for j in self.layout.leader_weights[agent]
+                                if j not in self.dropped})
 
     def own_position(self, agent: str, positions: Mapping[str, np.ndarray]) -> np.ndarray:
         """The generating leader's own position in the waypoint frame (Table info, L1 only)."""
@@ -109,7 +115,7 @@ class MeasurementProvider:
                            velocities: Mapping[str, np.ndarray]) -> FollowerRelations:
         """Relations of follower ``agent`` to its follower neighbours and (if anchored) leader."""
         q, w = positions[agent], velocities[agent]
-        nbrs = self.layout.follower_weights[agent]
+        nbrs = [m for m in self.layout.follower_weights[agent] if m not in self.dropped]
         lead = self.layout.anchor_of[agent]
         return FollowerRelations(
             {m: q - positions[m] for m in nbrs},

@@ -46,6 +46,7 @@ from chua_mission.tomlfields import Table
 
 DEFAULT_ORIGIN = (47.397742, 8.545594, 488.0)  # PX4 SITL's default home, deg, deg, m AMSL
 FAILSAFES = ("hold", "land")
+ON_FAILURE = ("hold-all", "continue")
 STARTS = ("perturbed", "acquire")
 
 
@@ -57,6 +58,7 @@ class FlightSettings:
     rate_timeout_s: float = 0.1  # s
     telemetry_timeout_s: float = 0.5  # s
     failsafe: str = "hold"
+    on_failure: str = "hold-all"  # a vehicle failed in the transit: the swarm holds, or continue
     start: str = "perturbed"
     station_tolerance_m: float = 0.5  # m
     takeoff_tolerance_m: float = 1.0  # m (PX4 SIH's EKF altitude wanders ~0.5 m in hover)
@@ -148,6 +150,7 @@ def load_flight_settings(mission: Any, **overrides: Any) -> FlightSettings:
         rate_timeout_s=t.float("rate_timeout_s", d.rate_timeout_s, gt=0),
         telemetry_timeout_s=t.float("telemetry_timeout_s", d.telemetry_timeout_s, gt=0),
         failsafe=t.str("failsafe", d.failsafe, choices=FAILSAFES),
+        on_failure=t.str("on_failure", d.on_failure, choices=ON_FAILURE),
         start=t.str("start", d.start, choices=STARTS),
         station_tolerance_m=t.float("station_tolerance_m", d.station_tolerance_m, gt=0),
         takeoff_tolerance_m=t.float("takeoff_tolerance_m", d.takeoff_tolerance_m, gt=0),

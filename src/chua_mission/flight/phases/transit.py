@@ -20,7 +20,7 @@ import time
 import numpy as np
 
 from chua_mission.flight import commands as cmd
-from chua_mission.flight.agents import GeneratingLeader, build_agents
+from chua_mission.flight.agents import GeneratingLeader, build_agents, drop_neighbour
 from chua_mission.flight.reference import ReferenceGenerator
 from chua_mission.flight.safety import watch
 from chua_mission.flight.state import K_ALT_D, K_ALT_P, K_ALT_V, Flight
@@ -36,13 +36,41 @@ def build(f: Flight) -> None:
                             f.settings.rate_timeout_s)
 
 
+def apply_failure_policy(f: Flight, new: list[str]) -> str | None:
+    """Vehicles ``new`` just failed. ``hold-all``: the reason to abort the transit.
+    ``continue``: drop them from their neighbours' laws if the remaining leader graph stays
+    connected and every follower component anchored (model.graphs.reduce_graphs), else the
+    reason to abort."""
+    names = ", ".join(f"{a} ({f.failed[a]})" for a in new)
+    if f.settings.on_failure == "hold-all":
+        return f"{names} failed: failure policy hold-all"
+    from chua_mission.model.graphs import reduce_graphs
+
+    lay, m = f.layout, f.mission
+    fl = [lay.index_of[a] - 1 for a in f.failed if a in lay.leaders]
+    ff = [(lay.cluster_of[a] - 1, lay.index_of[a] - 1) for a in f.failed if a in lay.followers]
+    red = reduce_graphs(m.leader_graph, m.follower_graph, m.gamma_array, fl, ff)
+    if not red.ok:
+        return f"{names} failed and the rest cannot continue: {'; '.join(red.reasons)}"
+    for a in new:
+        f.provider.drop(a)
+        for agent in f.agents.values():
+            drop_neighbour(agent, a)
+    f.event("continue-without", agents=new)
+    f.say(f"{names} failed: the others continue without it (graphs still connected and "
+          "anchored)")
+    return None
+
+
 DIVERGENCE_HOLD_S = 1.0  # s beyond the bound before the transit is aborted
 
 
 def divergence_bound(f: Flight) -> float:
     """Formation error (m) beyond which the transit is aborted: ``[flight] abort_error_m``,
-    else max(5 m, R_A / 2) (the area's radius: an agent that far from its slot has left
-    the formation; the paper's mission stays within 1.2 m, its SITL short mission 3 m)."""
+    else max(5 m, R_A / 2) (half the area's radius: an agent that far from its slot has left
+    the formation; the paper's mission stays within 1.2 m, its SITL short mission 3 m). The
+    loop raises it to 1.5 x the error at the transit's first period + 1 m (a perturbed start
+    is a transient, not a divergence)."""
     if f.settings.abort_error_m > 0:
         return f.settings.abort_error_m
     return max(5.0, 0.5 * f.mission.R_A)
@@ -99,6 +127,7 @@ async def _loop(f: Flight) -> None:
     kinds = ["velocity"] * nl + ["velocity+acceleration" if x else "acceleration" for x in ff]
     bound = divergence_bound(f)
     over_since: float | None = None
+    ticks0 = f.counters["ticks"]
     while True:
         if not f.lockstep:
             # real time: the reference and the rate advance with elapsed time, not one nominal
@@ -137,6 +166,8 @@ async def _loop(f: Flight) -> None:
         d2 = np.sum((P[:, :2] - goal) ** 2, axis=1)
         inside = bool(np.all(d2 <= RA2))
         # divergence guard: an agent beyond the bound for DIVERGENCE_HOLD_S aborts the transit
+        if f.counters["ticks"] == ticks0:  # the start's own error is no divergence: a stable
+            bound = max(bound, 1.5 * float(en.max()) + 1.0)  # loop only shrinks it
         live = en if sends_all else np.where([a in active for a in ids], en, 0.0)
         worst = int(np.argmax(live))  # failed vehicles hold where they are: not counted
         if live[worst] > bound:
@@ -222,8 +253,15 @@ async def _loop(f: Flight) -> None:
         f.update_time()
         watch(f)
         if len(f.failed) != n - len(active):
+            new = sorted(set(active) - f.active())
             active = f.active()
             sends_all = len(active) == n
+            why = apply_failure_policy(f, new)
+            if why is not None:
+                f.aborted = why
+                f.event("abort", reason=why)
+                f.say(f"ABORT: {why}: every vehicle holds")
+                break
 
 
 def _log_period(f: Flight, ids, sids, nl, lc, kinds, P, V, CMD, E, en) -> None:
