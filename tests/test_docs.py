@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 SHELL_LANGS = {"sh", "console", "bash"}
 REPO_PATH = re.compile(r"^(missions|vehicles|docs|tests|benchmarks|src|\.ci)/[\w./-]*$")
-OUTPUT_OPTIONS = {"--json", "--save", "--figures", "--log-dir"}
+OUTPUT_OPTIONS = {"--json", "--save", "--figures", "--log-dir", "--fleet-out"}
 PLACEHOLDER = re.compile(r"^[A-Z][A-Z0-9_.]*$")  # MISSION, FLEET, PROFILE, PATH.npz ...
 
 
@@ -96,8 +96,13 @@ def test_documented_command_parses_and_its_files_exist(page, argv):
     except SystemExit as exc:
         pytest.fail(f"{page}: `chua-mission {' '.join(argv)}` does not parse (exit {exc.code})")
     assert getattr(args, "func", None) or "--version" in argv or "--help" in argv
+    # files a command of the same page writes (`sitl start --fleet-out F`, then `fly --fleet F`)
+    made = {a[j + 1] for pg, a in all_commands() if pg == page
+            for j in range(len(a) - 1) if a[j] in OUTPUT_OPTIONS}
     for i, word in enumerate(argv):
-        if i and argv[i - 1] in OUTPUT_OPTIONS or PLACEHOLDER.match(word):
+        if i and argv[i - 1] in OUTPUT_OPTIONS or PLACEHOLDER.match(word) or word in made:
+            continue
+        if word.startswith("~/"):  # the user's own builds (PX4, ArduPilot)
             continue
         if REPO_PATH.match(word) or word.endswith(".toml"):
             assert (ROOT / word).exists(), f"{page}: `{word}` does not exist"
