@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from chua_mission.errors import ConfigError
+from chua_mission.model.response import ResponseModel
 from chua_mission.tomlfields import Table, load_toml
 
 FLAVOURS = ("px4", "ardupilot", "emulated")
@@ -50,6 +51,10 @@ class VehicleProfile:
     parameters: dict[str, float] = field(default_factory=dict)  # autopilot names -> values
     telemetry_rate_hz: float | None = None  # Hz, position/attitude streams; None: setpoint rate
     source: str | None = None
+    # identified horizontal inner loop ([response]; default: the emulator's first-order loop)
+    response: ResponseModel = field(default_factory=ResponseModel)
+    response_data: str | None = None  # step-test CSV the response was fitted from
+    response_free: tuple[str, ...] = ()  # parameters the fit left free (the rest fixed)
 
     @property
     def finite_jerk(self) -> bool:
@@ -61,7 +66,7 @@ def load_profile(path: str | Path) -> VehicleProfile:
     src = str(path)
     root = Table(load_toml(path), "", src)
     root.reject_unknown({"profile", "limits", "offboard", "link", "safety", "emulator",
-                         "parameters"})
+                         "parameters", "response"})
     prof = root.table("profile")
     lim = root.table("limits")
     off = root.table("offboard")
@@ -77,6 +82,8 @@ def load_profile(path: str | Path) -> VehicleProfile:
         if t not in SETPOINT_TYPES:
             raise off.error("setpoint_types", t, f"must be one of {', '.join(SETPOINT_TYPES)}")
     jerk = lim.float("jerk_max", None, gt=0, allow_inf=True)
+    k_v = emu.float("velocity_loop_gain", 4.0, gt=0)
+    response, data, free = _load_response(root, k_v)
     parameters = {}
     for key in params.data:
         parameters[key] = params.float(key, allow_inf=False)
@@ -98,11 +105,47 @@ def load_profile(path: str | Path) -> VehicleProfile:
         acceleration_as_velocity_feedforward=off.bool(
             "acceleration_as_velocity_feedforward", False),
         velocity_tracking=emu.str("velocity_tracking", "first-order", choices=VELOCITY_TRACKING),
-        velocity_loop_gain=emu.float("velocity_loop_gain", 4.0, gt=0),
+        velocity_loop_gain=response.velocity_loop_gain,
         parameters=parameters,
         telemetry_rate_hz=link.float("telemetry_rate_hz", None, gt=0),
         source=src,
+        response=response,
+        response_data=data,
+        response_free=free,
     )
+
+
+RESPONSE_FIELDS = {  # TOML key -> (ResponseModel field, rule kwargs, unit)
+    "dead_time_s": ("dead_time_s", {"ge": 0, "le": 2.0}),
+    "velocity_loop_gain_per_s": ("velocity_loop_gain", {"gt": 0, "le": 100.0}),
+    "drag_per_s": ("drag_per_s", {"ge": 0, "le": 20.0}),
+    "acceleration_ff_gain": ("acceleration_ff_gain", {"ge": 0, "le": 5.0}),
+    "acceleration_gain": ("acceleration_gain", {"ge": 0, "le": 5.0}),
+    "acc_max_mps2": ("acc_max", {"gt": 0, "allow_inf": True}),
+    "jerk_max_mps3": ("jerk_max", {"gt": 0, "allow_inf": True}),
+}
+
+
+def _load_response(root: Table, k_v: float) -> tuple[ResponseModel, str | None, tuple[str, ...]]:
+    """The ``[response]`` table: the identified inner loop of
+    :mod:`chua_mission.model.response`. Every key is optional; a profile without the table
+    gets a delay-free first-order loop of the ``[emulator]`` velocity_loop_gain (what the
+    emulator flew before identified models), and no drag, unit gains and no limits."""
+    from chua_mission.model.response import PARAMS
+
+    tab = root.table("response", required=False)
+    tab.reject_unknown(set(RESPONSE_FIELDS) | {"data", "fit_free", "note"})
+    kw: dict[str, float] = {"velocity_loop_gain": k_v}
+    for key, (name, rule) in RESPONSE_FIELDS.items():
+        if tab.has(key):
+            kw[name] = tab.float(key, **rule)
+    if tab.has("note"):
+        tab.str("note")
+    data = tab.str("data", None)
+    free = tab.raw("fit_free", [])
+    if not isinstance(free, list) or any(f not in PARAMS[1:] for f in free):
+        raise tab.error("fit_free", free, f"must be an array of names from {', '.join(PARAMS[1:])}")
+    return ResponseModel(**kw), data, tuple(free)
 
 
 def builtin_profile_path(name: str) -> Path:
@@ -127,3 +170,24 @@ def resolve_profile(name: str, base: Path | None = None, source: str | None = No
             return load_profile(c)
     raise ConfigError(field, name, "no such vehicle profile (a path to a .toml file or a name "
                       "under vehicles/)", source)
+
+
+def format_response(model: ResponseModel, data: str | None = None,
+                    free: tuple[str, ...] = (), note: str | None = None) -> str:
+    """The ``[response]`` TOML table for ``model`` (what ``chua-mission identify`` writes)."""
+    lines = ["[response]"]
+    if note:
+        lines.append(f'note = "{note}"')
+    units = {"dead_time_s": "s", "velocity_loop_gain_per_s": "1/s, velocity loop bandwidth",
+             "drag_per_s": "1/s, linear drag", "acceleration_ff_gain": "on feedforward",
+             "acceleration_gain": "on acceleration-only setpoints",
+             "acc_max_mps2": "m/s^2", "jerk_max_mps3": "m/s^3"}
+    for key, (name, _) in RESPONSE_FIELDS.items():
+        x = getattr(model, name)
+        val = "inf" if math.isinf(x) else f"{x:.4g}"
+        lines.append(f"{key} = {val:<10s} # {units[key]}")
+    if data:
+        lines.append(f'data = "{data}"')
+    if free:
+        lines.append("fit_free = [" + ", ".join(f'"{f}"' for f in free) + "]")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,100 @@
+"""The identified vehicle models: the fit, the shipped profiles and their data (issue 10)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from chua_mission.errors import ConfigError
+from chua_mission.model.identify import evaluate, fit_response, parse_steps, tolerance
+from chua_mission.model.response import ResponseModel
+from chua_mission.profiles import load_profile, resolve_profile
+
+VEHICLES = Path(__file__).resolve().parents[2] / "vehicles"
+SHIPPED = ("px4-sih", "arducopter-sitl")
+
+
+def _series(name: str):
+    prof = resolve_profile(name)
+    return prof, parse_steps((VEHICLES / prof.response_data).read_text(), prof.response_data)
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_refit_of_the_shipped_data_gives_the_shipped_numbers(name):
+    prof, series = _series(name)
+    assert prof.response_free, "the profile names the parameters its fit left free"
+    fixed = {k: getattr(prof.response, k) for k in ("drag_per_s", "acc_max", "jerk_max")
+             if k not in prof.response_free}
+    fit = fit_response(series, prof.response_free, fixed)
+    assert fit.model.dead_time_s == pytest.approx(prof.response.dead_time_s, abs=1e-9)
+    for k in prof.response_free:
+        assert getattr(fit.model, k) == pytest.approx(getattr(prof.response, k), rel=2e-3), k
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_model_reproduces_every_sample(name):
+    prof, series = _series(name)
+    res = evaluate(prof.response, series)
+    err = np.abs(res.predicted - series.v)
+    bad = np.flatnonzero(err > tolerance(series.v))
+    assert bad.size == 0, [(series.phase[i], series.phase_t[i], series.v[i],
+                            round(float(res.predicted[i]), 3)) for i in bad]
+    # and the 2 m/s step itself from 0.3 s on, where the speed is >= 0.3 m/s: 10 % of the speed
+    # within 11 % (ArduCopter's jerk-limited S-curve is the one place a first-order loop strains)
+    step = np.array([p == "vel_step" for p in series.phase]) & (series.phase_t >= 0.3)
+    rel = err[step] / np.abs(series.v[step])
+    assert rel.max() < 0.11, rel.max()
+
+
+def test_pure_first_order_without_delay_does_not_pass_on_px4():
+    """A fit that is wrong (no dead time, no drag, unit gains) must fail the tolerance: the
+    test of the shipped model can fail."""
+    _, series = _series("px4-sih")
+    fit = fit_response(series, ["velocity_loop_gain"], dead_times=[0.0])
+    assert not fit.within_tolerance
+    assert fit.worst_error > 0.5
+
+
+def test_px4_needs_drag_and_arducopter_does_not():
+    px4 = resolve_profile("px4-sih").response
+    ap = resolve_profile("arducopter-sitl").response
+    assert 0.7 < px4.steady_state_gain < 0.85  # PX4 reaches ~1.6 of 2 m/s
+    assert ap.steady_state_gain == 1.0
+    assert ap.acceleration_gain == pytest.approx(0.95, abs=0.05)  # measured 0.99 m/s^2
+    assert px4.acceleration_gain / px4.drag_per_s < 1.2  # drag-limited acceleration-only
+
+
+def test_old_profiles_get_the_delay_free_first_order_loop():
+    prof = resolve_profile("px4-multicopter")
+    assert prof.response == ResponseModel(velocity_loop_gain=prof.velocity_loop_gain)
+    assert prof.response.dead_time_s == 0.0 and math.isinf(prof.response.acc_max)
+
+
+@pytest.mark.parametrize("line,field,rule", [
+    ("dead_time_s = -0.1", "response.dead_time_s", ">= 0"),
+    ("velocity_loop_gain_per_s = 0", "response.velocity_loop_gain_per_s", "> 0"),
+    ("drag_per_s = \"x\"", "response.drag_per_s", "must be a number"),
+    ("acc_max_mps2 = 0", "response.acc_max_mps2", "> 0"),
+    ("dead_tme_s = 0.1", "response.dead_tme_s", "not a known field"),
+    ("fit_free = [\"bogus\"]", "response.fit_free", "must be an array of names"),
+])
+def test_bad_response_fields_name_field_value_rule(tmp_path, line, field, rule):
+    text = (VEHICLES / "px4-multicopter.toml").read_text() + f"\n[response]\n{line}\n"
+    p = tmp_path / "p.toml"
+    p.write_text(text)
+    with pytest.raises(ConfigError) as exc:
+        load_profile(p)
+    msg = str(exc.value)
+    assert field in msg and rule in msg
+
+
+def test_parse_steps_rejects_bad_rows():
+    with pytest.raises(ConfigError, match="columns"):
+        parse_steps("a,b\n1,2\n")
+    text = (VEHICLES / "data" / "px4-sih-steps.csv").read_text().replace(
+        "vel_step,5,0.3,0.3,2,,", "vel_step,5,0.3,0.3,2x,,", 1)
+    with pytest.raises(ConfigError, match="vsp_mps.*must be a number"):
+        parse_steps(text)
