@@ -12,7 +12,12 @@ reduces, once per period dt, to one of two updates:
       v+ = sat_v(v_cmd);  p+ = p + v+ dt.
 
 A velocity setpoint tracked by a first-order inner loop of bandwidth k (1/s) is the first
-update with a = k (v_sp - v) evaluated at the start of the period.
+update with a = k (v_sp - v) evaluated at the start of the period. Horizontally that loop is
+the profile's identified response (:class:`InnerLoop`, model in
+:mod:`chua_mission.model.response`): the setpoints pass a delay line of the dead time, the
+loop's acceleration is k (v_sp - v) + g_ff a_sp (or g_acc a_sp for acceleration only),
+saturated in norm at acc_max and rate-limited in norm by jerk_max, and linear drag -c v is
+added; the same Euler step as the model's, so the emulator's velocity is the model's.
 
 Saturation (profile limits): horizontal acceleration norm <= xy_acc_max, |a_down| <=
 z_acc_max; horizontal speed <= xy_vel_max, -z_vel_max_up <= v_down <= z_vel_max_dn. The
@@ -24,7 +29,10 @@ Plain Python floats, not numpy: one vehicle's 3-vectors are far too small for nu
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
+
+from chua_mission.model.response import ResponseModel
 
 
 @dataclass(frozen=True)
@@ -125,3 +133,44 @@ class PointMass:
             self.p[2] = 0.0
             if self.v[2] > 0.0:
                 self.v[2] = 0.0
+
+
+class InnerLoop:
+    """Horizontal inner loop of one vehicle: the identified response (module docstring).
+
+    ``horizontal(vcmd_n, vcmd_e, a_n, a_e, v)`` takes this period's velocity command per
+    axis (None: acceleration only) and acceleration setpoint (0 where none), m/s and m/s^2,
+    and returns the horizontal acceleration (north, east) m/s^2 to hold over the period.
+    """
+
+    __slots__ = ("model", "dt", "delay", "line", "a")
+
+    def __init__(self, model: ResponseModel, dt: float):
+        self.model = model
+        self.dt = dt
+        self.delay = int(round(model.dead_time_s / dt))
+        # before any setpoint arrives the vehicle was holding: velocity 0
+        self.line: deque[tuple[float | None, float | None, float, float]] = deque(
+            [(0.0, 0.0, 0.0, 0.0)] * self.delay)
+        self.a = [0.0, 0.0]  # m/s^2, the loop's acceleration (jerk-limited state)
+
+    def horizontal(self, vcmd_n: float | None, vcmd_e: float | None, a_n: float, a_e: float,
+                   v: list[float]) -> tuple[float, float]:
+        m = self.model
+        self.line.append((vcmd_n, vcmd_e, a_n, a_e))
+        vn_sp, ve_sp, an_sp, ae_sp = self.line.popleft()
+        k = m.velocity_loop_gain
+        dn = m.acceleration_gain * an_sp if vn_sp is None else \
+            k * (vn_sp - v[0]) + m.acceleration_ff_gain * an_sp
+        de = m.acceleration_gain * ae_sp if ve_sp is None else \
+            k * (ve_sp - v[1]) + m.acceleration_ff_gain * ae_sp
+        dn, de = _sat_xy(dn, de, m.acc_max)
+        a = self.a
+        if m.jerk_max == math.inf:
+            a[0], a[1] = dn, de
+        else:
+            jn, je = _sat_xy(dn - a[0], de - a[1], m.jerk_max * self.dt)
+            a[0] += jn
+            a[1] += je
+        c = m.drag_per_s
+        return a[0] - c * v[0], a[1] - c * v[1]

@@ -49,7 +49,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from chua_mission.emulator.config import DEFAULT_STREAM_RATES_HZ, VehicleConfig
-from chua_mission.emulator.dynamics import Limits, PointMass
+from chua_mission.emulator.dynamics import InnerLoop, Limits, PointMass
 from chua_mission.emulator.setpoints import STOP, Setpoint, classify_ardupilot, classify_px4
 from chua_mission.mavlink import frames, offboard
 from chua_mission.mavlink.command import CommandDeduplicator, command_ack_msg, command_params
@@ -162,6 +162,7 @@ class Vehicle:
                              prof.xy_acc_max, prof.z_acc_max)
         self.kinematic = prof.velocity_tracking == "kinematic"
         self.k_v = prof.velocity_loop_gain
+        self.loop = InnerLoop(prof.response, self.dt)  # identified horizontal response
         self.home = frames.GeoOrigin(*config.home)
         self.yaw = 0.0
         self.rng = random.Random(config.seed)
@@ -638,9 +639,9 @@ class Vehicle:
             kin = vcmd
         else:
             kin = [None, None, None]
-            for i in range(3):
-                if vcmd[i] is not None:
-                    a[i] += self.k_v * (vcmd[i] - v[i])
+            a[0], a[1] = self.loop.horizontal(vcmd[0], vcmd[1], a[0], a[1], v)
+            if vcmd[2] is not None:
+                a[2] += self.k_v * (vcmd[2] - v[2])
         self.body.step(a, kin, self.dt, self.limits)
 
     def _landing_check(self) -> None:
