@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from chua_mission.check import stability
+from chua_mission.check import inner, stability
 from chua_mission.check.limits import (
     Stream,
     WireSize,
@@ -52,6 +52,7 @@ LINK_WARN_FRACTION = 0.5  # WARN when a link is more than half full
 CHUNK_TRIALS = 16  # trials simulated together (peak RSS ~350 MB for paper-30, any count)
 PX4_MIN_OFFBOARD_HZ = 2.0  # PX4 leaves offboard below 2 Hz of setpoints
 DIVERGED_FACTOR = 10.0  # a sampled run whose error ends 10x above its initial error diverged
+DIVERGED_FLOOR_M = 0.1  # m, initial errors below this count as this (formations acquired at rest)
 
 Progress = Callable[[str], None]
 
@@ -375,11 +376,13 @@ def _station_spacing(mission: Any) -> float:
 # Static checks
 
 
-def _stability_checks(mission: Any, rate_hz: float, latency_s: float) -> list[CheckResult]:
+def _stability_checks(mission: Any, profile: VehicleProfile, rate_hz: float,
+                      latency_s: float) -> list[CheckResult]:
+    """Spectral radius of each loop as the profile flies it (:mod:`chua_mission.check.inner`),
+    ``latency_s`` the whole delay; an unstable loop says what would make it stable."""
     out = []
-    loops = [stability.leader_loop(mission.M_L)]
-    if mission.n_followers:
-        loops.append(stability.follower_loop(mission.K_F, mission.C_F))
+    loops = inner.loops(mission.M_L, mission.K_F if mission.n_followers else None,
+                        mission.C_F, profile, rate_hz)
     for loop in loops:
         a = stability.analyse(loop, rate_hz, latency_s)
         if not a.stable:
@@ -400,6 +403,8 @@ def _stability_checks(mission: Any, rate_hz: float, latency_s: float) -> list[Ch
                   f"gains {a.radius_margin:.3f}; slowest decay {decay:.3f} 1/s (ideal "
                   f"{-a.continuous_abscissa:.3f} 1/s); largest eigenvalue of "
                   f"{'M_L' if loop.name == 'leader' else 'C_F'} {eig:.1f} 1/s")
+        if not a.stable:
+            detail += "; " + inner.suggest(mission, profile, loop.name, rate_hz, latency_s).text
         out.append(CheckResult(f"stability_{loop.name}",
                                f"sampled-data stability, {loop.name} loop (spectral radius)",
                                "static", a.radius, 1.0, "", status,
@@ -529,6 +534,17 @@ def run_check(mission: Mission, profile: VehicleProfile, *, trials: int | None =
     say = progress or (lambda _msg: None)
     notes = []
 
+    dl = inner.delay(profile, rate_hz, latency_s)
+    if inner.identified(profile):
+        r = profile.response
+        notes.append(
+            f"{profile.name}: identified inner loop (dead time {r.dead_time_s:g} s, velocity "
+            f"loop {r.velocity_loop_gain:.3g} 1/s, drag {r.drag_per_s:.3g} 1/s, feedforward "
+            f"gain {r.acceleration_ff_gain:.3g}, acceleration gain {r.acceleration_gain:.3g}) "
+            f"in the stability analysis and the sampled-data run; followers flown as "
+            + ("velocity one period ahead with acceleration feedforward"
+               if inner.follower_velocity_ff(profile) else "acceleration setpoints")
+            + f"; delay from a sample to its effect: {dl.text()}")
     init = _ensemble(mission, trials)
     R = init.n_runs
     results: list[CheckResult] = []
@@ -536,18 +552,18 @@ def run_check(mission: Mission, profile: VehicleProfile, *, trials: int | None =
         hi = min(R, lo + CHUNK_TRIALS)
         say(f"trials {lo + 1}-{hi} of {R}")
         part = _simulated_checks(mission, profile, init.select(slice(lo, hi)), rate_hz,
-                                 latency_s, say)
+                                 dl.total, say)
         part = [r if r.where.trial is None else dataclasses.replace(
             r, where=dataclasses.replace(r.where, trial=r.where.trial + lo)) for r in part]
         results = part if not results else _merge(results, part)
-    results += _stability_checks(mission, rate_hz, latency_s)
+    results += _stability_checks(mission, profile, rate_hz, dl.total)
     results += _link_checks(mission, profile, rate_hz, wire_size)
     results.append(_setpoint_types_check(mission, profile))
     results.append(_geometry_check(mission))
     if profile.flavour == "px4" and mission.n_followers:
         notes.append("PX4 does not limit offboard acceleration setpoints by MPC_ACC_HOR_MAX "
                      "(PX4 issue 18033): the follower acceleration check is the only limit")
-    if profile.acceleration_as_velocity_feedforward:
+    if profile.acceleration_as_velocity_feedforward and not inner.identified(profile):
         notes.append(f"{profile.name}: followers are flown as velocity setpoints with the "
                      "acceleration as feedforward; the checks model the paper's ideal inner "
                      "loops (kinematic leaders, double-integrator followers)")
@@ -591,7 +607,9 @@ def _simulated_checks(mission: Any, profile: VehicleProfile, init: InitialState,
     setup = _sampled_setup(mission, res, init)
     ref = _reference_on_grid(res, rate_hz, mission.T)
     srun = simulate_sampled(setup, mission.T, rate_hz, latency_s, reference=ref,
-                            separation_every=max(1, int(round(rate_hz / 25.0))))
+                            separation_every=max(1, int(round(rate_hz / 25.0))),
+                            response=profile.response if inner.identified(profile) else None,
+                            follower_velocity_ff=inner.follower_velocity_ff(profile))
     results += _sampled_checks(ctx, profile, mission, srun, err_budget)
     results += _divergence_check(ctx, srun)
     return results
@@ -655,11 +673,12 @@ def _divergence_check(ctx: _Context, run: SampledRun) -> list[CheckResult]:
     fe, le = run.follower_err, run.leader_err  # (K, R)
     start = np.maximum(fe[0], le[0])
     end = np.nan_to_num(np.maximum(fe[-1], le[-1]), nan=np.inf)
-    ratio = end / np.maximum(start, 1e-3)
+    ratio = end / np.maximum(start, DIVERGED_FLOOR_M)
     j = int(np.argmax(ratio))
     val = float(ratio[j])
     status = Status.FAIL if val > DIVERGED_FACTOR or not math.isfinite(val) else Status.PASS
     return [CheckResult(
         "sampled_settles", "sampled-data run settles (final / initial error)", "sampled", val,
         DIVERGED_FACTOR, "", status, ctx.where(None, float(run.t[-1]), j),
-        f"final error {float(end[j]):.3g} m, initial {float(start[j]):.3g} m (floor 1 mm)")]
+        f"final error {float(end[j]):.3g} m, initial {float(start[j]):.3g} m (floor "
+        f"{DIVERGED_FLOOR_M:g} m)")]

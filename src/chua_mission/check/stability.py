@@ -26,7 +26,9 @@ loops are.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -112,33 +114,76 @@ class Loop:
     A: Array
     B: Array
     F: Array
+    # F as a function of (rate_hz, gain) where it depends on the period (velocity setpoints one
+    # period ahead); None: gain * F
+    F_of: Callable[[float, float], Array] | None = None
+
+    def feedback(self, rate_hz: float, gain: float = 1.0) -> Array:
+        return gain * self.F if self.F_of is None else self.F_of(rate_hz, gain)
 
     def radius(self, rate_hz: float, latency_s: float, gain: float = 1.0) -> float:
         """Spectral radius of the sampled loop at ``rate_hz`` with ``latency_s``, gains scaled."""
-        return spectral_radius(closed_loop_matrix(self.A, self.B, gain * self.F,
+        return spectral_radius(closed_loop_matrix(self.A, self.B, self.feedback(rate_hz, gain),
                                                   1.0 / rate_hz, latency_s))
 
     def continuous_abscissa(self) -> float:
         """Largest real part of the ideal continuous closed-loop eigenvalues (1/s, < 0)."""
-        return float(np.max(np.linalg.eigvals(self.A - self.B @ self.F).real))
+        F = self.feedback(math.inf)
+        return float(np.max(np.linalg.eigvals(self.A - self.B @ F).real))
 
 
-def leader_loop(M_L: Array) -> Loop:
-    """eq:leader_error sampled: kinematic leaders, velocity command ``-M_L p~`` (one axis)."""
+def leader_loop(M_L: Array, k: float | None = None, c: float = 0.0) -> Loop:
+    """eq:leader_error sampled, one axis. Kinematic leaders (``k`` None): ``A = 0, B = I,
+    F = M_L``. Behind an identified first-order velocity loop of bandwidth ``k`` (1/s) with
+    drag ``c`` (1/s) (:mod:`chua_mission.model.response`): the state is ``(p~, v~)`` with
+    ``v~' = k (u - v~) - c v~`` and ``u = -M_L p~`` (the feedforward u sdot is an input, not
+    part of the loop)."""
     M_L = np.asarray(M_L, dtype=float)
     n = M_L.shape[0]
-    return Loop("leader", np.zeros((n, n)), np.eye(n), M_L)
+    if k is None:
+        return Loop("leader", np.zeros((n, n)), np.eye(n), M_L)
+    eye, zero = np.eye(n), np.zeros((n, n))
+    A = np.block([[zero, eye], [zero, -(k + c) * eye]])
+    B = np.vstack([zero, k * eye])
+    return Loop("leader", A, B, np.hstack([M_L, zero]))
 
 
-def follower_loop(K_F: Array, C_F: Array) -> Loop:
-    """eq:follower_state sampled: double-integrator followers, ``a = -K_F e - C_F edot``."""
+def follower_loop(K_F: Array, C_F: Array, response: Any = None,
+                  velocity_ff_period: float | None = None) -> Loop:
+    """eq:follower_state sampled, one axis, ``a = -K_F e - C_F edot``.
+
+    ``response`` None: ideal double-integrator followers. Otherwise a
+    :class:`~chua_mission.model.response.ResponseModel` and how the command is flown:
+
+    * ``velocity_ff_period`` None, acceleration-only setpoints:
+      ``edot' = g_acc a - c edot`` (drag c, acceleration gain g_acc);
+    * ``velocity_ff_period`` h: velocity setpoint one period ahead, ``v_sp = edot + h a``, with
+      ``a`` as feedforward (what the runner sends when the profile says
+      acceleration_as_velocity_feedforward): ``edot' = k (v_sp - edot) + g_ff a - c edot``.
+
+    The leader's motion enters as an input only (the error coordinates drop it).
+    """
     K_F = np.asarray(K_F, dtype=float)
     C_F = np.asarray(C_F, dtype=float)
     n = K_F.shape[0]
-    A = np.zeros((2 * n, 2 * n))
-    A[:n, n:] = np.eye(n)
-    B = np.vstack([np.zeros((n, n)), np.eye(n)])
-    return Loop("follower", A, B, np.hstack([K_F, C_F]))
+    eye, zero = np.eye(n), np.zeros((n, n))
+    F_a = np.hstack([K_F, C_F])
+    if response is None:
+        A = np.block([[zero, eye], [zero, zero]])
+        return Loop("follower", A, np.vstack([zero, eye]), F_a)
+    k, c = response.velocity_loop_gain, response.drag_per_s
+    if velocity_ff_period is None:
+        A = np.block([[zero, eye], [zero, -c * eye]])
+        return Loop("follower", A, np.vstack([zero, response.acceleration_gain * eye]), F_a)
+    A = np.block([[zero, eye], [zero, -(k + c) * eye]])
+    B = np.block([[zero, zero], [k * eye, response.acceleration_ff_gain * eye]])  # (v_sp, a)
+    pass_v = np.hstack([zero, eye])
+
+    def F_of(rate_hz: float, gain: float) -> Array:
+        h = 1.0 / rate_hz  # v_sp = edot + h a = -(h F_a - [0 I]) x
+        return np.vstack([gain * h * F_a - pass_v, gain * F_a])
+
+    return Loop("follower", A, B, F_of(1.0 / velocity_ff_period, 1.0), F_of)
 
 
 def lowest_stable_rate(loop: Loop, latency_s: float, gain: float = 1.0,

@@ -10,6 +10,15 @@ exactly (leaders: p += v dt; followers: q += w dt + a dt^2 / 2, w += a dt). The 
 (oscillator and s) is integrated with classical RK4 at a step that divides h, the rate being
 evaluated by :func:`chua_mission.model.schedule.rate` at every stage, as in the ideal model.
 
+With an identified inner loop (``response``, :mod:`chua_mission.model.response`, its linear
+part: dead time in the latency, first-order velocity loop, drag, feedforward and acceleration
+gains; not its acceleration and jerk limits) the vehicles are what the flight commands:
+leaders track their velocity command through ``v' = k (v_cmd - v) - c v``; followers either
+get the acceleration alone (``w' = g_acc a - c w``) or, flown as velocity one period ahead with
+the acceleration as feedforward, ``w' = k (w_k + h a - w) + g_ff a - c w``. Each segment with a
+held input is integrated exactly (first-order exponentials). The followers then measure the
+leaders' actual velocity, not their command.
+
 The laws are the model's stacked laws (:mod:`chua_mission.model.laws`, DESIGN rule 1); this
 module only decides when they are evaluated and when their outputs act.
 
@@ -27,6 +36,7 @@ import numpy as np
 from chua_mission.model.formation import reference as route_point
 from chua_mission.model.laws import followers_acceleration_stacked, leaders_velocity_stacked
 from chua_mission.model.oscillator import ChuaParams, ChuaStepper
+from chua_mission.model.response import ResponseModel
 from chua_mission.model.schedule import RateParams, rate
 
 
@@ -102,6 +112,16 @@ def _reference_stepper(chua: ChuaParams, params: RateParams, dt: float):
     return step
 
 
+def _first_order(x: np.ndarray, v: np.ndarray, lam: float, b: np.ndarray, T: float
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Exact solution over T of x' = v, v' = b - lam v with b held: (x(T), v(T))."""
+    if lam <= 0.0:
+        return x + v * T + 0.5 * b * T * T, v + b * T
+    vt = b / lam
+    e = math.exp(-lam * T)
+    return x + vt * T + (v - vt) * (1.0 - e) / lam, vt + (v - vt) * e
+
+
 def _norms(x: np.ndarray) -> np.ndarray:
     """Euclidean norms over the last axis (planar vectors)."""
     return np.sqrt(x[..., 0] * x[..., 0] + x[..., 1] * x[..., 1])
@@ -119,7 +139,9 @@ def _pairwise_min(x: np.ndarray, iu: tuple[np.ndarray, np.ndarray]
 def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: float,
                      dt_max: float = 0.005, separation: bool = True,
                      separation_every: int = 1,
-                     reference: tuple[np.ndarray, np.ndarray] | None = None) -> SampledRun:
+                     reference: tuple[np.ndarray, np.ndarray] | None = None,
+                     response: ResponseModel | None = None,
+                     follower_velocity_ff: bool = False) -> SampledRun:
     """Run the sampled-data loop for ``T`` seconds at ``rate_hz`` with ``latency_s`` delay.
 
     The vehicles are at rest before t = 0: until the first command takes effect
@@ -128,7 +150,9 @@ def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: f
     samples (the rest are NaN). ``reference``: optional ``(s, sdot)`` at the sample instants,
     each (K, trials) with K = floor(T * rate_hz) + 1, e.g. taken from an ideal run on a grid
     that contains the samples (the reference runs open loop, so it is the same in both);
-    otherwise the oscillator and s are integrated here. Returns a :class:`SampledRun`.
+    otherwise the oscillator and s are integrated here. ``response``: the identified inner
+    loop (module docstring; None: kinematic leaders, double-integrator followers) and
+    ``follower_velocity_ff`` how followers are flown. Returns a :class:`SampledRun`.
     """
     if rate_hz <= 0 or latency_s < 0 or T <= 0:
         raise ValueError(f"need rate_hz > 0, latency_s >= 0, T > 0 (got {rate_hz}, "
@@ -171,7 +195,9 @@ def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: f
     out_sep = np.full((K, trials), np.nan) if separation else None
     out_pair = np.zeros((K, trials, 2), dtype=np.int32) if separation else None
 
-    queue: deque[tuple[np.ndarray, np.ndarray]] = deque()
+    queue: deque[tuple[np.ndarray, np.ndarray, np.ndarray]] = deque()
+    vl = np.zeros_like(p)  # leaders' actual velocity (inner loop), at rest before t = 0
+    applied_vf = np.zeros_like(q)  # follower velocity setpoint acting now (velocity ff)
     applied_v = np.zeros_like(p)  # leader velocity acting now, (trials, N_L, 2)
     applied_a = np.zeros_like(q)  # follower acceleration acting now
     prev_a = np.zeros_like(q)  # the followers are not accelerating before t = 0
@@ -187,15 +213,15 @@ def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: f
         r = route_point(s, st.p_s, st.u)  # (trials, 2)
         v_cmd = leaders_velocity_stacked(p, r, st.sigma, st.u, sdot, st.M_L)  # (trials, N_L, 2)
         # the leader velocity a follower measures at t_k: the command acting just after t_k
-        pdot_now = applied_v
-        if tau_r == 0.0:
+        pdot_now = vl if response is not None else applied_v
+        if tau_r == 0.0 and response is None:
             idx = len(queue) - d  # index c_{k-d} will have once c_k is queued
             if idx == len(queue):
                 pdot_now = v_cmd
             elif idx >= 0:
                 pdot_now = queue[idx][0]
         a_cmd = followers_acceleration_stacked(q, w, p, pdot_now, st.rho, st.K_F, st.C_F)
-        queue.append((v_cmd, a_cmd))
+        queue.append((v_cmd, a_cmd, w + h * a_cmd))
 
         # records at t_k
         out_s[k] = s
@@ -232,12 +258,23 @@ def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: f
             [(h, len(queue) - 1 - d)]
         for length, idx in segments:
             if idx is not None and idx >= 0:
-                applied_v, applied_a = queue[idx]
+                applied_v, applied_a, applied_vf = queue[idx]
             if length <= 0:
                 continue
-            p = p + applied_v * length
-            q = q + w * length + 0.5 * applied_a * length * length
-            w = w + applied_a * length
+            if response is None:
+                p = p + applied_v * length
+                q = q + w * length + 0.5 * applied_a * length * length
+                w = w + applied_a * length
+                continue
+            m = response
+            lam = m.velocity_loop_gain + m.drag_per_s
+            p, vl = _first_order(p, vl, lam, m.velocity_loop_gain * applied_v, length)
+            if follower_velocity_ff:
+                b = m.velocity_loop_gain * applied_vf + m.acceleration_ff_gain * applied_a
+                q, w = _first_order(q, w, lam, b, length)
+            else:
+                q, w = _first_order(q, w, m.drag_per_s, m.acceleration_gain * applied_a,
+                                    length)
         while len(queue) > d + 1:
             queue.popleft()
         if reference is None:

@@ -1,0 +1,111 @@
+"""The check models what it flies: identified inner loops, the delay, the rate (issue 10)."""
+
+from __future__ import annotations
+
+import dataclasses
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from chua_mission.check import Status, inner, run_check, stability
+from chua_mission.mission import load_mission
+from chua_mission.model.response import ResponseModel
+from chua_mission.profiles import resolve_profile
+
+MISSIONS = Path(__file__).resolve().parents[2] / "missions"
+
+
+def _mission(name: str):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        return load_mission(MISSIONS / f"{name}.toml")
+
+
+@pytest.fixture(scope="module")
+def m1l2f():
+    return _mission("sitl-1L2F-40m")
+
+
+def test_ideal_loops_pass_at_20_ms_and_the_follower_loop_fails_at_80_ms(m1l2f):
+    """What the check said before it knew the inner loop (the issue's starting point)."""
+    prof = resolve_profile("ardupilot-copter")
+    assert not inner.identified(prof)
+    rep = run_check(m1l2f, prof, trials=1)
+    assert rep.ok, [r.name for r in rep.failures]
+    slow = run_check(m1l2f, prof, trials=1, latency_s=0.08)
+    f = slow.get("stability_follower")
+    assert f.status is Status.FAIL and 1.05 <= f.value <= 1.07
+    assert slow.get("stability_leader").status is Status.PASS
+
+
+def test_arducopter_sitl_model_fails_the_follower_loop_and_says_what_would_fly(m1l2f):
+    prof = resolve_profile("arducopter-sitl")
+    rep = run_check(m1l2f, prof, trials=1)
+    assert not rep.ok
+    f = rep.get("stability_follower")
+    assert f.status is Status.FAIL and f.value > 1.05
+    assert rep.get("stability_leader").status is Status.PASS
+    assert "to make the follower loop stable: scale K_F and C_F by" in f.detail
+    assert rep.get("sampled_settles").status is Status.FAIL  # the ensemble diverges too
+    assert any("vehicle dead time 160 ms" in n for n in rep.notes)
+
+    tau = inner.delay(prof, 50.0, prof.latency_s).total
+    assert tau == pytest.approx(0.02 + 0.02 + 0.16)
+    sug = inner.suggest(m1l2f, prof, "follower", 50.0, tau)
+    assert sug.gain_scale is not None and 0.1 < sug.gain_scale < 0.5
+    assert sug.rate_hz is None  # no rate helps: the delay dominates
+    g = m1l2f.gains
+    s = sug.gain_scale
+    fixed = m1l2f.replace(gains=dataclasses.replace(g, k_s=g.k_s * s, c_s=g.c_s * s,
+                                                    k_p=g.k_p * s, c_p=g.c_p * s))
+    ok = run_check(fixed, prof, trials=1)
+    assert ok.get("stability_follower").value < 1.0
+    assert ok.ok, [(r.name, r.value) for r in ok.failures]
+
+
+def test_three_leaders_fly_on_both_identified_models():
+    m = _mission("sitl-3L-40m")
+    for name in ("arducopter-sitl", "px4-sih"):
+        rep = run_check(m, resolve_profile(name), trials=1)
+        assert rep.ok, (name, [(r.name, r.value) for r in rep.failures])
+
+
+def test_default_response_follower_loop_is_the_ideal_one():
+    K = np.array([[28.0, -8.0], [-8.0, 28.0]])
+    C = np.array([[16.0, -8.0], [-8.0, 16.0]])
+    ideal = stability.follower_loop(K, C)
+    same = stability.follower_loop(K, C, ResponseModel())
+    assert same.radius(50, 0.04) == pytest.approx(ideal.radius(50, 0.04), abs=1e-12)
+    # a fast velocity loop approaches the kinematic leader
+    M = np.array([[1.0, -0.5], [-0.5, 1.5]])
+    assert stability.leader_loop(M, 500.0).radius(50, 0.04) == pytest.approx(
+        stability.leader_loop(M).radius(50, 0.04), abs=2e-3)
+    # a slow one with dead time is less stable than the ideal loop at the same delay
+    assert stability.leader_loop(M, 2.0).radius(50, 0.2) > stability.leader_loop(M).radius(
+        50, 0.2)
+
+
+def test_velocity_feedforward_loop_depends_on_the_rate():
+    K = np.array([[20.0]])
+    C = np.array([[8.0]])
+    r = ResponseModel(0.2, 2.0, 0.5, 0.4, 0.6)
+    lp = stability.follower_loop(K, C, r, velocity_ff_period=0.02)
+    assert not np.allclose(lp.feedback(50.0), lp.feedback(10.0))
+    assert lp.feedback(50.0, 0.5)[1] == pytest.approx(0.5 * np.hstack([K, C])[0])
+
+
+def test_sampled_run_with_a_fast_ideal_response_matches_the_ideal_sampled_run(m1l2f):
+    from chua_mission.check.run import _ensemble, _sampled_setup
+    from chua_mission.model.sampled import simulate_sampled
+    from chua_mission.model.simulation import simulate
+
+    m = m1l2f.replace(T=20.0)
+    init = _ensemble(m, 1)
+    res = simulate(m, init, record_every=20)
+    setup = _sampled_setup(m, res, init)
+    a = simulate_sampled(setup, m.T, 50.0, 0.02)
+    b = simulate_sampled(setup, m.T, 50.0, 0.02, response=ResponseModel(velocity_loop_gain=1e4))
+    np.testing.assert_allclose(b.follower_err, a.follower_err, atol=2e-3)
+    np.testing.assert_allclose(b.leader_err, a.leader_err, atol=2e-3)
