@@ -55,6 +55,7 @@ class VehicleProfile:
     response: ResponseModel = field(default_factory=ResponseModel)
     response_data: str | None = None  # step-test CSV the response was fitted from
     response_free: tuple[str, ...] = ()  # parameters the fit left free (the rest fixed)
+    response_identified: bool = False  # the profile has a [response] table
 
     @property
     def finite_jerk(self) -> bool:
@@ -112,6 +113,7 @@ def load_profile(path: str | Path) -> VehicleProfile:
         response=response,
         response_data=data,
         response_free=free,
+        response_identified=root.has("response"),
     )
 
 

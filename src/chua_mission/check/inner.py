@@ -48,8 +48,8 @@ class Delay:
 
 
 def identified(profile: VehicleProfile) -> bool:
-    return profile.response_data is not None or profile.response_free != () or \
-        profile.response.dead_time_s > 0
+    """True when the profile has a ``[response]`` table (its inner loop is modelled)."""
+    return profile.response_identified
 
 
 def delay(profile: VehicleProfile, rate_hz: float, latency_s: float) -> Delay:

@@ -141,6 +141,10 @@ def run(args: argparse.Namespace) -> int:
                           f"{rec.flavour}")
     comment = (f"# Identified by chua-mission identify from {csv_path.name} (model in "
                "chua_mission/model/response.py)\n")
+    if math.isfinite(m.acc_max) and m.acc_max > base.xy_acc_max:
+        say(f"note: the fitted acc_max {m.acc_max:.3g} m/s^2 is above the base profile's "
+            f"limits.xy_acc_max {base.xy_acc_max:g} m/s^2, at which the emulator saturates: "
+            "raise it in the written profile to emulate the measured response")
     out.write_text(profile_text(Path(base.source).read_text(), args.name or out.stem,
                                 format_response(m, csv_path.name, FREE[rec.flavour]), comment))
     load_profile(out)  # what we wrote must load

@@ -71,6 +71,7 @@ class StepTestSettings:
     connect_timeout_s: float = 30.0
     takeoff_timeout_s: float = 90.0
     arm_timeout_s: float = 40.0  # ArduCopter's pre-arm checks need ~23 s after boot
+    position_timeout_s: float = 60.0  # until LOCAL_POSITION_NED flows (EKF origin set)
 
     def phases(self) -> list[tuple[str, float, str]]:
         return [(n, d * self.duration_scale, k) for n, d, k in STEPTEST]
@@ -181,8 +182,10 @@ async def _fly(link: VehicleLink, st: StepTestSettings, say: Say) -> StepRecord:
     await _command(link, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
                    _zeros(MSG_LOCAL, 1e6 / st.rate_hz))
     await _command(link, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, _zeros(MSG_GLOBAL, 2e5))
-    await link.wait_for(lambda t: t.local is not None and t.global_pos is not None, 10.0,
-                        "LOCAL_POSITION_NED and GLOBAL_POSITION_INT (position estimate ready?)")
+    await link.wait_for(lambda t: t.local is not None and t.global_pos is not None,
+                        st.position_timeout_s, "LOCAL_POSITION_NED and GLOBAL_POSITION_INT "
+                        "(is the position estimate ready? ArduCopter SITL needs ~41 s after "
+                        "its first client)")
     link.on_local = lambda lk: rec.samples.append(
         (lk.telemetry.local_at, lk.telemetry.local.x, lk.telemetry.local.y,
          lk.telemetry.local.z, lk.telemetry.local.vx, lk.telemetry.local.vy,
