@@ -40,12 +40,13 @@ def main() -> None:
         series = parse_steps((VEHICLES / prof.response_data).read_text())
         fixed = {k: getattr(prof.response, k) for k in ("drag_per_s", "acc_max", "jerk_max")
                  if k not in prof.response_free}
-        w, c = timed(lambda: fit_response(series, prof.response_free, fixed), args.repeat)
+        w, c = timed(lambda s=series, f=prof.response_free, x=fixed: fit_response(s, f, x),
+                     args.repeat)
         print(f"{name}: fit_response ({len(prof.response_free)} free + dead time, "
               f"{series.t.size} samples): {w:.2f} s wall, {c:.2f} s CPU")
         sp = series.setpoints(FIT_DT)
         P = prof.response.as_vector()[None]
-        w, c = timed(lambda: simulate(P, sp, 0.0), max(3, args.repeat))
+        w, c = timed(lambda P=P, sp=sp: simulate(P, sp, 0.0), max(3, args.repeat))
         print(f"{name}: one simulation ({sp.vsp.size} steps): {w * 1e3:.1f} ms wall, "
               f"{c * 1e3:.1f} ms CPU")
 
