@@ -125,6 +125,7 @@ RESPONSE_FIELDS = {  # TOML key -> (ResponseModel field, rule kwargs, unit)
     "acceleration_gain": ("acceleration_gain", {"ge": 0, "le": 5.0}),
     "acc_max_mps2": ("acc_max", {"gt": 0, "allow_inf": True}),
     "jerk_max_mps3": ("jerk_max", {"gt": 0, "allow_inf": True}),
+    "acceleration_drag_per_s": ("acceleration_drag_per_s", {"ge": 0, "le": 20.0}),
 }
 
 
@@ -183,9 +184,12 @@ def format_response(model: ResponseModel, data: str | None = None,
     units = {"dead_time_s": "s", "velocity_loop_gain_per_s": "1/s, velocity loop bandwidth",
              "drag_per_s": "1/s, linear drag", "acceleration_ff_gain": "on feedforward",
              "acceleration_gain": "on acceleration-only setpoints",
-             "acc_max_mps2": "m/s^2", "jerk_max_mps3": "m/s^3"}
+             "acc_max_mps2": "m/s^2", "jerk_max_mps3": "m/s^3",
+             "acceleration_drag_per_s": "1/s, drag under acceleration-only setpoints"}
     for key, (name, _) in RESPONSE_FIELDS.items():
         x = getattr(model, name)
+        if x is None:  # c_acc = c
+            continue
         val = "inf" if math.isinf(x) else f"{x:.4g}"
         lines.append(f"{key} = {val:<10s} # {units[key]}")
     if data:

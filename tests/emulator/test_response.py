@@ -57,7 +57,7 @@ def test_emulated_vehicle_reproduces_the_sitl_step_test(name):
 
 
 def test_inner_loop_steps_exactly_as_the_model():
-    m = ResponseModel(0.1, 2.5, 0.4, 0.9, 0.8, 2.0, 6.0)
+    m = ResponseModel(0.1, 2.5, 0.4, 0.9, 0.8, 2.0, 6.0, acceleration_drag_per_s=1.3)
     rng = np.random.default_rng(3)
     K = 300
     vsp = np.repeat(rng.uniform(-2, 2, K // 30), 30)

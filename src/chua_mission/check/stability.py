@@ -156,7 +156,7 @@ def follower_loop(K_F: Array, C_F: Array, response: Any = None,
     :class:`~chua_mission.model.response.ResponseModel` and how the command is flown:
 
     * ``velocity_ff_period`` None, acceleration-only setpoints:
-      ``edot' = g_acc a - c edot`` (drag c, acceleration gain g_acc);
+      ``edot' = g_acc a - c_acc edot`` (drag c_acc, acceleration gain g_acc);
     * ``velocity_ff_period`` h: velocity setpoint one period ahead, ``v_sp = edot + h a``, with
       ``a`` as feedforward (what the runner sends when the profile says
       acceleration_as_velocity_feedforward): ``edot' = k (v_sp - edot) + g_ff a - c edot``.
@@ -173,7 +173,7 @@ def follower_loop(K_F: Array, C_F: Array, response: Any = None,
         return Loop("follower", A, np.vstack([zero, eye]), F_a)
     k, c = response.velocity_loop_gain, response.drag_per_s
     if velocity_ff_period is None:
-        A = np.block([[zero, eye], [zero, -c * eye]])
+        A = np.block([[zero, eye], [zero, -response.acc_drag * eye]])
         return Loop("follower", A, np.vstack([zero, response.acceleration_gain * eye]), F_a)
     A = np.block([[zero, eye], [zero, -(k + c) * eye]])
     B = np.block([[zero, zero], [k * eye, response.acceleration_ff_gain * eye]])  # (v_sp, a)

@@ -22,6 +22,8 @@ from chua_mission.errors import ChuaMissionError, ConfigError
 BASE = {"px4": "px4-multicopter", "ardupilot": "ardupilot-copter"}
 # what the fit leaves free per flavour: PX4 SIH shows drag; ArduCopter's shaping shows
 # acceleration and jerk limits and no drag
+# (a separate acceleration_drag_per_s fits PX4 SIH's acceleration-only phase better, rms 0.085
+# instead of 0.095 m/s, but puts the step's onset 20 % off: left tied to drag_per_s)
 FREE = {"px4": ("velocity_loop_gain", "drag_per_s", "acceleration_ff_gain",
                 "acceleration_gain"),
         "ardupilot": ("velocity_loop_gain", "acceleration_ff_gain", "acceleration_gain",
@@ -131,9 +133,10 @@ def run(args: argparse.Namespace) -> int:
     fit = fit_response(series, FREE[rec.flavour])
     m = fit.model
     say(f"dead time {m.dead_time_s:.3f} s, velocity loop {m.velocity_loop_gain:.3f} 1/s, drag "
-        f"{m.drag_per_s:.3f} 1/s, feedforward gain {m.acceleration_ff_gain:.3f}, acceleration "
-        f"gain {m.acceleration_gain:.3f}, acc_max {m.acc_max:.3g} m/s^2, jerk_max "
-        f"{m.jerk_max:.3g} m/s^3; rms error {fit.rms:.3f} m/s, worst {fit.worst_error:.3f} m/s"
+        f"{m.drag_per_s:.3f} 1/s (acceleration only {m.acc_drag:.3f}), feedforward gain "
+        f"{m.acceleration_ff_gain:.3f}, acceleration gain {m.acceleration_gain:.3f}, acc_max "
+        f"{m.acc_max:.3g} m/s^2, jerk_max {m.jerk_max:.3g} m/s^3; rms error {fit.rms:.3f} "
+        f"m/s, worst {fit.worst_error:.3f} m/s"
         + ("" if fit.within_tolerance else " (OUTSIDE the tolerance max(10 %, 0.2 m/s))"))
     base = resolve_profile(args.base or BASE[rec.flavour], field="--base")
     if base.flavour != rec.flavour:

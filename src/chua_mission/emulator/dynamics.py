@@ -17,7 +17,8 @@ the profile's identified response (:class:`InnerLoop`, model in
 :mod:`chua_mission.model.response`): the setpoints pass a delay line of the dead time, the
 loop's acceleration is k (v_sp - v) + g_ff a_sp (or g_acc a_sp for acceleration only),
 saturated in norm at acc_max and rate-limited in norm by jerk_max, and linear drag -c v is
-added; the same Euler step as the model's, so the emulator's velocity is the model's.
+added (c_acc on an axis given acceleration only); the same Euler step as the model's, so
+the emulator's velocity is the model's.
 
 Saturation (profile limits): horizontal acceleration norm <= xy_acc_max, |a_down| <=
 z_acc_max; horizontal speed <= xy_vel_max, -z_vel_max_up <= v_down <= z_vel_max_dn. The
@@ -172,5 +173,6 @@ class InnerLoop:
             jn, je = _sat_xy(dn - a[0], de - a[1], m.jerk_max * self.dt)
             a[0] += jn
             a[1] += je
-        c = m.drag_per_s
-        return a[0] - c * v[0], a[1] - c * v[1]
+        cn = m.acc_drag if vn_sp is None else m.drag_per_s
+        ce = m.acc_drag if ve_sp is None else m.drag_per_s
+        return a[0] - cn * v[0], a[1] - ce * v[1]

@@ -215,6 +215,7 @@ BOUNDS = {  # (low, high, start) of each parameter in the fit
     "acceleration_gain": (0.0, 3.0, 0.8),
     "acc_max": (0.3, 20.0, 3.0),
     "jerk_max": (0.3, 100.0, 6.0),
+    "acceleration_drag_per_s": (0.0, 5.0, 0.5),
 }
 FREE_DEFAULT = ("velocity_loop_gain", "drag_per_s", "acceleration_ff_gain",
                 "acceleration_gain")
@@ -270,6 +271,10 @@ def fit_response(series: StepSeries, free: Sequence[str] = FREE_DEFAULT,
             raise ConfigError("fixed", name, f"must be one of {', '.join(PARAMS)}")
         base[PARAMS.index(name)] = val
     cols = [PARAMS.index(n) for n in free]
+    # c_acc follows c unless it is free or fixed on its own
+    tie_cacc = "acceleration_drag_per_s" not in free and \
+        "acceleration_drag_per_s" not in (fixed or {})
+    i_c, i_ca = PARAMS.index("drag_per_s"), PARAMS.index("acceleration_drag_per_s")
     lo = np.array([BOUNDS[n][0] for n in free])
     hi = np.array([BOUNDS[n][1] for n in free])
     start = np.array([BOUNDS[n][2] if n not in (fixed or {}) else (fixed or {})[n]
@@ -288,12 +293,16 @@ def fit_response(series: StepSeries, free: Sequence[str] = FREE_DEFAULT,
             P = np.tile(base, (X.shape[0], 1))
             P[:, 0] = L
             P[:, cols] = X
+            if tie_cacc:
+                P[:, i_ca] = P[:, i_c]
             return simulate(P, sp, v0)[idx].T - series.v[None]
 
         x, cost = _lm(fun, x0, lo, hi)
         vec = base.copy()
         vec[0] = L
         vec[cols] = x
+        if tie_cacc:
+            vec[i_ca] = vec[i_c]
         tried[round(L, 9)] = (cost, vec)
         return x
 

@@ -7,13 +7,16 @@ SET_POSITION_TARGET_LOCAL_NED (the model `chua-mission identify` fits and the em
     a_des     = k (v_sp - v) + g_ff a_sp      velocity given (a_sp: feedforward, may be 0)
     a_des     = g_acc a_sp                    acceleration only
     a' = clip(sat(a_des, a_max) - a, +-j_max)  acceleration limit a_max, jerk limit j_max
-    v' = a - c v                               linear drag c (1/s)
+    v' = a - c v                               linear drag c (1/s); c_acc under
+                                               acceleration-only setpoints
     p' = v
 
 k (1/s) is the bandwidth of the first-order velocity loop (time constant 1/k); with drag the
 steady-state velocity gain of a velocity step is k / (k + c) and its time constant
 1 / (k + c); acceleration-only setpoints settle at v = g_acc a_sp / c (drag-limited, as PX4 SIH
-shows). Without limits (a_max = j_max = inf) a is a_des itself.
+shows). The drag seen under acceleration-only setpoints, c_acc, defaults to c; PX4 shows
+more there (its velocity loop's integrator cancels part of the drag when it runs). Without
+limits (a_max = j_max = inf) a is a_des itself.
 
 Discretization: forward Euler at the step ``dt`` (the emulator's period, 0.02 s at 50 Hz), the
 delay rounded to whole steps, exactly as :class:`chua_mission.emulator.dynamics.InnerLoop`
@@ -41,6 +44,13 @@ class ResponseModel:
     acceleration_gain: float = 1.0  # g_acc: gain on acceleration-only setpoints
     acc_max: float = math.inf  # m/s^2, a_max: acceleration the loop commands at most
     jerk_max: float = math.inf  # m/s^3, j_max: rate limit of that acceleration
+    acceleration_drag_per_s: float | None = None  # 1/s, c_acc; None: drag_per_s
+
+    @property
+    def acc_drag(self) -> float:
+        """Drag under acceleration-only setpoints, c_acc (1/s)."""
+        return self.drag_per_s if self.acceleration_drag_per_s is None else \
+            self.acceleration_drag_per_s
 
     @property
     def velocity_time_constant_s(self) -> float:
@@ -55,15 +65,16 @@ class ResponseModel:
     def as_vector(self) -> np.ndarray:
         return np.array([self.dead_time_s, self.velocity_loop_gain, self.drag_per_s,
                          self.acceleration_ff_gain, self.acceleration_gain, self.acc_max,
-                         self.jerk_max])
+                         self.jerk_max, self.acc_drag])
 
 
 PARAMS = ("dead_time_s", "velocity_loop_gain", "drag_per_s", "acceleration_ff_gain",
-          "acceleration_gain", "acc_max", "jerk_max")
+          "acceleration_gain", "acc_max", "jerk_max", "acceleration_drag_per_s")
 
 
 def from_vector(x: np.ndarray) -> ResponseModel:
-    return ResponseModel(*(float(v) for v in x))
+    v = [float(e) for e in x]
+    return ResponseModel(*v[:7], acceleration_drag_per_s=None if v[7] == v[2] else v[7])
 
 
 @dataclass(frozen=True)
@@ -80,12 +91,12 @@ class Setpoints:
 def simulate(P: np.ndarray, sp: Setpoints, v0: float = 0.0) -> np.ndarray:
     """Velocity at every grid point for a batch of models.
 
-    P: (B, 7) rows of :data:`PARAMS`; sp: the setpoints; v0: initial velocity (m/s). Before
+    P: (B, 8) rows of :data:`PARAMS`; sp: the setpoints; v0: initial velocity (m/s). Before
     the first delayed setpoint acts, the vehicle tracks velocity 0 (it was holding).
     Returns (K, B) velocities, m/s, the velocity after each step.
     """
     P = np.atleast_2d(np.asarray(P, dtype=float))
-    L, k, c, gff, gacc, amax, jmax = P.T
+    L, k, c, gff, gacc, amax, jmax, cacc = P.T
     dt = sp.dt
     B, K = P.shape[0], sp.vsp.size
     d = np.round(L / dt).astype(int)  # (B,) delay in steps
@@ -103,6 +114,6 @@ def simulate(P: np.ndarray, sp: Setpoints, v0: float = 0.0) -> np.ndarray:
         a_des = np.where(hv, k * (vs - v) + gff * acc, gacc * acc)
         a_des = np.clip(a_des, -amax, amax)
         a = a + np.clip(a_des - a, -jstep, jstep)
-        v = v + (a - c * v) * dt
+        v = v + (a - np.where(hv, c, cacc) * v) * dt
         out[i] = v
     return out

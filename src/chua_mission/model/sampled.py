@@ -14,7 +14,7 @@ With an identified inner loop (``response``, :mod:`chua_mission.model.response`,
 part: dead time in the latency, first-order velocity loop, drag, feedforward and acceleration
 gains; not its acceleration and jerk limits) the vehicles are what the flight commands:
 leaders track their velocity command through ``v' = k (v_cmd - v) - c v``; followers either
-get the acceleration alone (``w' = g_acc a - c w``) or, flown as velocity one period ahead with
+get the acceleration alone (``w' = g_acc a - c_acc w``) or, flown as velocity one period ahead with
 the acceleration as feedforward, ``w' = k (w_k + h a - w) + g_ff a - c w``. Each segment with a
 held input is integrated exactly (first-order exponentials). The followers then measure the
 leaders' actual velocity, not their command.
@@ -273,7 +273,7 @@ def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: f
                 b = m.velocity_loop_gain * applied_vf + m.acceleration_ff_gain * applied_a
                 q, w = _first_order(q, w, lam, b, length)
             else:
-                q, w = _first_order(q, w, m.drag_per_s, m.acceleration_gain * applied_a,
+                q, w = _first_order(q, w, m.acc_drag, m.acceleration_gain * applied_a,
                                     length)
         while len(queue) > d + 1:
             queue.popleft()
