@@ -109,3 +109,20 @@ def test_sampled_run_with_a_fast_ideal_response_matches_the_ideal_sampled_run(m1
     b = simulate_sampled(setup, m.T, 50.0, 0.02, response=ResponseModel(velocity_loop_gain=1e4))
     np.testing.assert_allclose(b.follower_err, a.follower_err, atol=2e-3)
     np.testing.assert_allclose(b.leader_err, a.leader_err, atol=2e-3)
+
+
+def test_the_sitl_guide_mission_fails_on_arducopter_sitl_and_the_suggestion_flies():
+    """missions/sitl/1L2F-40m.toml, the mission flown on the real SITL (issue 10)."""
+    m = load_mission(MISSIONS / "sitl" / "1L2F-40m.toml")
+    prof = resolve_profile("arducopter-sitl")
+    rep = run_check(m, prof, trials=1)
+    f = rep.get("stability_follower")
+    assert f.status is Status.FAIL and "to make the follower loop stable" in f.detail
+    tau = inner.delay(prof, 50.0, prof.latency_s).total
+    s = inner.suggest(m, prof, "follower", 50.0, tau).gain_scale
+    g = m.gains
+    fixed = m.replace(gains=dataclasses.replace(g, k_s=g.k_s * s, c_s=g.c_s * s,
+                                                k_p=g.k_p * s, c_p=g.c_p * s))
+    ok = run_check(fixed, prof, trials=1)
+    assert ok.get("stability_follower").value < 1.0
+    assert ok.get("sampled_settles").status is Status.PASS

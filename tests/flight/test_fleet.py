@@ -93,10 +93,21 @@ def test_follower_number_required_and_generating_leader_required(tmp_path):
 
 
 def test_shipped_fleets_load():
-    root = Path(__file__).resolve().parents[2] / "missions" / "fleets"
-    files = sorted(root.glob("*.toml"))
+    """Every shipped fleet loads and flies at least one shipped mission."""
+    from chua_mission.mission import load_mission
+
+    root = Path(__file__).resolve().parents[2] / "missions"
+    files = sorted((root / "fleets").glob("*.toml"))
     assert files, "no example fleet files shipped"
+    missions = [load_mission(m) for m in sorted(root.rglob("*.toml")) if "fleets" not in m.parts]
     for f in files:
         fleet = load_fleet(f)
-        assert len(fleet.agents) == 30
-        fleet.check_matches(3, 9)
+        fits = []
+        for m in missions:
+            try:
+                fleet.check_matches(m.n_clusters, m.n_followers)
+            except ConfigError:
+                continue
+            fits.append(m.name)
+        assert fits, f"{f.name} flies none of the shipped missions"
+

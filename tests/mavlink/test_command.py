@@ -73,14 +73,16 @@ def run(client, vehicle, up=None, down=None):
     )
 
 
-def test_command_long_accepted_with_nan_unused_params() -> None:
+def test_command_long_pads_unused_params_with_zero() -> None:
+    # 0 is the spec's value of a reserved param; ArduPilot denies NaN in SET_MESSAGE_INTERVAL
+    # param3 (and SITL traps it), measured on ArduCopter SITL
     v = Vehicle()
     c = CommandClient(ARM, [1.0], target_system=1)
     c_ev, _, t = run(c, v)
     assert c_ev == [Completed("command MAV_CMD_COMPONENT_ARM_DISARM", CommandAck(ARM, 0))]
     assert c.result.result == mavlink.MAV_RESULT_ACCEPTED and t == 0.0
     ((cmd, params),) = v.executed
-    assert params[0] == 1.0 and all(math.isnan(p) for p in params[1:])
+    assert params[0] == 1.0 and all(p == 0.0 for p in params[1:])
 
 
 def test_lost_ack_retried_with_incrementing_confirmation_and_not_reexecuted() -> None:

@@ -7,6 +7,8 @@ import asyncio
 import time
 from pathlib import Path
 
+from chua_mission.cli.paths import check_input, check_output_dir, check_profile
+from chua_mission.cli.progress import num, transit_bar
 from chua_mission.errors import ConfigError
 
 DEFAULT_MISSION = "missions/paper-30.toml"
@@ -35,6 +37,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="control rate (default the mission's [flight] rate_hz, 50 Hz)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="fly this many seconds of mission time (default the mission's T)")
+    p.add_argument("--force", action="store_true",
+                   help="fly even if `chua-mission check` fails on the profile (logged)")
     p.set_defaults(func=run)
 
 
@@ -51,6 +55,7 @@ def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
     from chua_mission.demo import compare, run_demo
+    from chua_mission.flight.runner import FlightRefused
     from chua_mission.flight.world import load_flight_settings
     from chua_mission.mission import load_mission
 
@@ -61,6 +66,9 @@ def run(args: argparse.Namespace) -> int:
     if args.duration is not None and not args.duration > 0:
         raise ConfigError("--duration", args.duration, "must be > 0 s")
     path = _mission_path(args.mission)
+    check_input(path, "mission")
+    check_profile(args.profile, "--profile")
+    check_output_dir(args.log_dir, "--log-dir")
     mission = load_mission(path)
     settings = load_flight_settings(mission, rate_hz=args.rate)
     log_dir = args.log_dir or f"flight-logs/demo-{mission.name}-{time.strftime('%Y%m%d-%H%M%S')}"
@@ -82,19 +90,7 @@ def run(args: argparse.Namespace) -> int:
 
     else:
         # Lockstep runs take tens of seconds: show mission time against the horizon.
-        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-        horizon = args.duration or mission.T
-        live = Progress(TextColumn("[progress.description]{task.description}"), BarColumn(),
-                        TextColumn("{task.fields[info]}"), TimeElapsedColumn(),
-                        console=console, transient=True, disable=not console.is_terminal)
-        task = live.add_task("flying (lockstep)", total=horizon, info="")
-        live.start()
-
-        def status(runner) -> None:  # noqa: F811
-            live.update(task, completed=min(runner.t, horizon),
-                        info=f"t = {runner.t:6.1f} s  sdot = {runner.rate_now:4.2f} m/s  "
-                        f"route {100 * runner.progress:5.1f} %")
+        live, status = transit_bar(console, args.duration or mission.T, "flying (lockstep)")
 
     def say(text: str) -> None:
         console.print(f"[dim]{text}[/dim]" if live is None else text)
@@ -104,7 +100,10 @@ def run(args: argparse.Namespace) -> int:
         result = asyncio.run(run_demo(mission, trial=args.seed, lockstep=not args.realtime,
                                       log_dir=log_dir, profile=args.profile, settings=settings,
                                       mission_path=path, status=status, print_fn=say,
-                                      T=args.duration))
+                                      T=args.duration, force=args.force))
+    except FlightRefused as exc:
+        print(f"chua-mission demo: refused: {exc} (log: {log_dir})")
+        return 1
     finally:
         if live is not None:
             live.stop()
@@ -124,11 +123,7 @@ def _ms(x) -> str:
 
 
 def _fmt(x) -> str:
-    if x is None:
-        return "-"
-    if isinstance(x, bool):
-        return "yes" if x else "no"
-    return f"{x:.4g}"
+    return num(x)
 
 
 def comparison_table(rows, mission, result, settings):
@@ -148,7 +143,8 @@ def comparison_table(rows, mission, result, settings):
     for k, a, b, d, ok in rows:
         mark = "" if ok is None else ("[green]yes[/green]" if ok else "[red]NO[/red]")
         u = units.get(k, "")
-        t.add_row(f"{k} ({u})" if u else k, _fmt(a), _fmt(b), _fmt(d), mark)
+        t.add_row(f"{k} ({u})" if u else k, _fmt(a), _fmt(b),
+                  "-" if d is None else f"{d:.4g}", mark)
     return t
 
 

@@ -3,15 +3,24 @@
 Layout of a log directory (DESIGN rule 7: written as it goes, so a crash leaves it readable)::
 
     <dir>/mission.toml          the mission file used (copied byte for byte)
-    <dir>/fleet.toml            the fleet file used (copied; absent for `demo`'s embedded fleet)
-    <dir>/links/<name>.tlog     every MAVLink packet sent or received on that link, in the
-                                pymavlink/MAVProxy .tlog format: 8-byte big-endian microseconds
-                                since the Unix epoch, then the raw packet bytes
+    <dir>/fleet.toml            the fleet file used (copied; `demo` writes its embedded fleet)
+    <dir>/links/<name>.tlog     every MAVLink frame sent or received on that link, in the
+                                pymavlink/MAVProxy .tlog format: one record per *frame* (8-byte
+                                big-endian microseconds since the Unix epoch, then the frame's
+                                bytes), so pymavlink's reader and mavlogdump.py see every
+                                message; a datagram holding several frames is split into them,
+                                and bytes that are not a valid frame (garbage, bad CRC) are not
+                                written but counted (TlogWriter.garbage_bytes / .malformed;
+                                the link's own LinkStats count them too). See docs/tlogs.md.
     <dir>/trajectory.csv        one row per agent per control period (header below), flushed
                                 every period
     <dir>/events.jsonl          one JSON object per event (refusals, faults, mode changes)
     <dir>/summary.json          per-run metrics (same as `simulate`), written at the end and
-                                rewritten by a crash handler with ``"complete": false``
+                                rewritten by a crash handler with ``"complete": false``; if
+                                the runner never wrote one (Ctrl-C during start-up),
+                                :meth:`FlightLog.close` writes a minimal one:
+                                ``{"complete": false, "error": "interrupted before ...",
+                                "phase": ..., "events": n}``
 
 Signing keys are never written: the .tlog holds packets as they travel (signature bytes
 included, as MAVProxy writes them), and no key, passphrase or key file path goes into any file.
@@ -19,6 +28,7 @@ included, as MAVProxy writes them), and no key, passphrase or key file path goes
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import shutil
@@ -47,9 +57,14 @@ _ROW = "%.6f,%s,%d,%.6f,%.6f,%.6f,%.6f,%.6f,%s,%.6f,%.6f,%.6f,%.6f,%s,%s"
 
 
 class TlogWriter:
-    """Append-only .tlog: ``>Q`` microsecond timestamp then the raw packet, flushed often."""
+    """Append-only .tlog: ``>Q`` microsecond timestamp then one MAVLink frame, flushed often.
 
-    __slots__ = ("path", "_fh", "_clock", "_pending", "packets")
+    ``write(frame)`` writes bytes known to be exactly one frame (what we packed, or a frame a
+    framer cut out); ``write_datagram(data)`` splits a received datagram into its frames with
+    :class:`~chua_mission.mavlink.link.Framer` and writes only those, counting the rest.
+    """
+
+    __slots__ = ("path", "_fh", "_clock", "_pending", "packets", "_framer")
 
     def __init__(self, path: str | Path, clock=time.time):
         self.path = Path(path)
@@ -58,6 +73,33 @@ class TlogWriter:
         self._clock = clock
         self._pending = 0
         self.packets = 0
+        self._framer: Any = None
+
+    def write_datagram(self, data: bytes, t: float | None = None) -> int:
+        """Write every valid frame of one datagram as its own record; returns how many.
+        Garbage, frames with a bad CRC and frames of message ids outside the dialect are
+        not written (counted in :attr:`garbage_bytes`, :attr:`malformed`, :attr:`unknown`)."""
+        if self._framer is None:
+            from chua_mission.mavlink.link import Framer
+
+            self._framer = Framer()
+        msgs = self._framer.feed_datagram(data)
+        ts = self._clock() if t is None else t
+        for m in msgs:
+            self.write(m.get_msgbuf(), ts)
+        return len(msgs)
+
+    @property
+    def garbage_bytes(self) -> int:
+        return 0 if self._framer is None else self._framer.stats.garbage_bytes
+
+    @property
+    def malformed(self) -> int:
+        return 0 if self._framer is None else self._framer.stats.malformed_frames
+
+    @property
+    def unknown(self) -> int:
+        return 0 if self._framer is None else self._framer.stats.unknown
 
     def write(self, packet: bytes, t: float | None = None) -> None:
         ts = int((self._clock() if t is None else t) * 1e6)
@@ -126,6 +168,9 @@ class FlightLog:
         self._events_fh = (self.dir / "events.jsonl").open("a", buffering=1)
         self._tlogs: dict[str, TlogWriter] = {}
         self.rows = 0
+        self.events = 0
+        self.last_event: str | None = None
+        self.summary_written = False
 
     def tlog(self, name: str) -> TlogWriter:
         if name not in self._tlogs:
@@ -155,12 +200,15 @@ class FlightLog:
         rec = {"t": t, "wall": time.time(), "event": kind}
         rec.update(fields)
         self._events_fh.write(json.dumps(rec, default=_json_default) + "\n")
+        self.events += 1
+        self.last_event = kind
 
     def write_summary(self, summary: dict[str, Any]) -> Path:
         path = self.dir / "summary.json"
         tmp = path.with_suffix(".json.tmp")
         tmp.write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
         tmp.replace(path)
+        self.summary_written = True
         return path
 
     def flush(self) -> None:
@@ -168,7 +216,27 @@ class FlightLog:
         for t in self._tlogs.values():
             t.flush()
 
-    def close(self) -> None:
+    def __enter__(self) -> FlightLog:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self, phase: str | None = None) -> None:
+        """Flush and close every file. If no summary was written (the runner was interrupted
+        before it got there), write a minimal one first, so a log directory always has a
+        summary.json: ``complete: false`` and an ``error`` naming how far the flight got
+        (``phase``, else the last event written)."""
+        if not self.summary_written:
+            where = phase or self.last_event
+            err = (f"interrupted before the flight finished (phase {where!r})" if where
+                   else "interrupted before any event was logged")
+            with contextlib.suppress(OSError):
+                self.write_summary({"complete": False, "error": err, "phase": phase,
+                                    "last_event": self.last_event, "events": self.events,
+                                    "trajectory_rows": self.rows,
+                                    "tlog_packets": {n: t.packets
+                                                     for n, t in self._tlogs.items()}})
         for t in self._tlogs.values():
             t.close()
         if not self._traj_fh.closed:

@@ -17,7 +17,9 @@ Public API::
 
     PARAM_TIMEOUT = 1.5; PARAM_RETRIES = 5
     ParamServer(params: Mapping[str, float], *, system_id, component_id=1,
-                validate: Callable[[str, float], bool] | None = None)
+                validate: Callable[[str, float], bool] | None = None, param_error=False)
+        # a refused set (NaN, or validate False) echoes the unchanged value; with
+        # param_error also PARAM_ERROR MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE (development.xml)
         .receive(msg, now) -> Output; .poll(now) -> Output (no timers); .deadline None
         .values: dict[str, float] (ordered, float32-rounded); .get(name); .set(name, value)
     ParamChanged(Event): name, value            # a PARAM_SET changed a value
@@ -46,6 +48,7 @@ from chua_mission.mavlink.machines import Event, Machine, Output, addressed_to
 PARAM_TIMEOUT = 1.5
 PARAM_RETRIES = 5
 REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
+INT32 = mavlink.MAV_PARAM_TYPE_INT32
 
 
 def f32(v: float) -> float:
@@ -83,6 +86,7 @@ class ParamServer:
         system_id: int,
         component_id: int = 1,
         validate: Callable[[str, float], bool] | None = None,
+        param_error: bool = False,
     ) -> None:
         for name in params:
             param_id_bytes(name)
@@ -90,6 +94,7 @@ class ParamServer:
         self._names = list(self.values)
         self.own = (system_id, component_id)
         self.validate = validate
+        self.param_error = param_error
         self.deadline: float | None = None
 
     def get(self, name: str) -> float:
@@ -132,7 +137,13 @@ class ParamServer:
                     if value != self.values[name]:
                         self.values[name] = value
                         out.events.append(ParamChanged(name, value))
-                out.send.append(self.value_msg(name))
+                    out.send.append(self.value_msg(name))
+                else:
+                    out.send.append(self.value_msg(name))  # the unchanged value, as PX4
+                    if self.param_error:
+                        out.send.append(mavlink.MAVLink_param_error_message(
+                            msg.get_srcSystem(), msg.get_srcComponent(), param_id_bytes(name),
+                            self._names.index(name), mavlink.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE))
         return out
 
 
@@ -257,15 +268,22 @@ class ParamWriter(_ParamClient):
 
     def __init__(self, name: str, value: float, *, target_system: int,
                  target_component: int = 1, timeout: float = PARAM_TIMEOUT,
-                 retries: int = PARAM_RETRIES) -> None:  # fmt: skip
+                 retries: int = PARAM_RETRIES, param_type: int = REAL32) -> None:  # fmt: skip
         super().__init__(target_system, target_component, timeout, retries)
         param_id_bytes(name)
-        self.name, self.value = name, f32(value)
+        self.name, self.param_type = name, param_type
+        # INT32: the integer travels bit for bit in the float field (PX4's encoding)
+        self.value = float(int(value)) if param_type == INT32 else f32(value)
+
+    def _wire(self) -> float:
+        if self.param_type == INT32:
+            return struct.unpack("<f", struct.pack("<i", int(self.value)))[0]
+        return self.value
 
     def _msg(self) -> Any:
         return mavlink.MAVLink_param_set_message(
-            self.target_system, self.target_component, param_id_bytes(self.name), self.value,
-            REAL32,
+            self.target_system, self.target_component, param_id_bytes(self.name), self._wire(),
+            self.param_type,
         )  # fmt: skip
 
     def receive(self, msg: Any, now: float) -> Output:
@@ -273,6 +291,8 @@ class ParamWriter(_ParamClient):
         if not self._values(msg) or _name(msg) != self.name:
             return out
         echoed = f32(msg.param_value)
+        if self.param_type == INT32 and msg.param_type == INT32:
+            echoed = float(struct.unpack("<i", struct.pack("<f", msg.param_value))[0])
         if echoed != self.value:
             return self._fail(out, f"{self.name}: vehicle kept {echoed:g}, not {self.value:g}")
         return self._complete(out, echoed)

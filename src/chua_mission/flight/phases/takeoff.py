@@ -1,0 +1,110 @@
+"""Phase 4, takeoff: arm every vehicle and climb to the mission altitude.
+
+PX4: arm, then MAV_CMD_NAV_TAKEOFF to the mission altitude (AMSL). ArduCopter: GUIDED first,
+arm, NAV_TAKEOFF to the altitude above home. No setpoint is sent while a vehicle climbs: on
+ArduCopter a setpoint in GUIDED cancels the takeoff (the vehicle stays on the ground and
+disarms 10 s after arming, measured on ArduCopter SITL); PX4's AUTO.TAKEOFF ignores them.
+The phase ends when every vehicle is within ``takeoff_tolerance_m`` of the altitude and
+climbing slower than 0.3 m/s (120 s at most); a vehicle that disarms or lands on the way
+refuses the flight at once, with what its autopilot said (STATUSTEXT).
+
+A vehicle already armed and at the altitude (a second flight after a hold) is not asked to
+take off again. ``--airborne`` flights skip the phase but refuse any vehicle not armed.
+
+Lockstep emulators advance one period per setpoint; there the climb is paced by setpoints that
+carry no target (every field ignored, in MAV_FRAME_GLOBAL_INT, a frame ArduCopter's
+SET_POSITION_TARGET_LOCAL_NED handler drops), which no real autopilot is sent.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Any
+
+from chua_mission.flight import commands as cmd
+from chua_mission.flight.state import Flight, FlightRefused
+from chua_mission.mavlink import offboard
+from chua_mission.mavlink.dialect import mavlink
+
+TAKEOFF_LIMIT_S = 120.0
+CLIMB_DONE_M_S = 0.3  # m/s, vertical speed below which the climb is over
+MASK_NO_TARGET = offboard.type_mask()  # every field ignored: a lockstep tick, not a setpoint
+
+
+def lockstep_tick(time_boot_ms: int, target: int) -> Any:
+    """A SET_POSITION_TARGET_LOCAL_NED that is no setpoint: it only paces a lockstep vehicle."""
+    return mavlink.MAVLink_set_position_target_local_ned_message(
+        time_boot_ms & 0xFFFFFFFF, target, 1, mavlink.MAV_FRAME_GLOBAL_INT, MASK_NO_TARGET,
+        0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+
+
+def _up(f: Flight, aid: str) -> tuple[float, float]:
+    """(height above the mission origin, vertical speed up) of a vehicle."""
+    _, up, vel = f.state(aid)
+    return up, float(vel[2])
+
+
+def at_altitude(f: Flight, aid: str) -> bool:
+    if f.links[aid].telemetry.local is None:
+        return False
+    up, vz = _up(f, aid)
+    return abs(up - f.world.altitude) < f.settings.takeoff_tolerance_m and abs(vz) < CLIMB_DONE_M_S
+
+
+async def takeoff(f: Flight) -> None:
+    f.phase = "takeoff"
+    f.say(f"arming and taking off to {f.world.altitude:g} m ...")
+    flying = {a for a in f.active() if f.links[a].telemetry.armed and at_altitude(f, a)}
+    if flying:
+        f.event("takeoff-skipped", agents=sorted(flying), reason="armed at the altitude")
+    climbing = f.active() - flying
+
+    async def one(aid: str) -> None:
+        fl = f.flavour[aid]
+        if fl == "ardupilot":
+            await f.command(aid, mavlink.MAV_CMD_DO_SET_MODE, cmd.set_mode_params(fl, "offboard"))
+        await f.command(aid, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
+        alt = (f.world.altitude - f.frames[aid].up if fl == "ardupilot"
+               else f.world.origin.alt_m + f.world.altitude)
+        await f.command(aid, mavlink.MAV_CMD_NAV_TAKEOFF, cmd.takeoff_params(fl, alt))
+        armed.add(aid)
+
+    armed: set[str] = set()  # NAV_TAKEOFF accepted
+    seen_armed: set[str] = set()  # and a HEARTBEAT showed it armed since
+    task = asyncio.ensure_future(f.on_all({a: one(a) for a in climbing}))
+
+    def done() -> bool:
+        if task.done() and task.exception() is not None:
+            raise task.exception()
+        for a in armed:
+            if f.links[a].telemetry.armed:
+                seen_armed.add(a)
+            elif a in seen_armed:  # armed in a HEARTBEAT after the ACK, now disarmed
+                said = "; ".join(f.links[a].telemetry.statustext[-3:]) or "no STATUSTEXT"
+                raise FlightRefused(f"{f.who(a)}: disarmed during the takeoff (it said: {said})")
+        return task.done() and all(at_altitude(f, a) for a in f.active())
+
+    def no_setpoints() -> dict[str, Any]:
+        if not f.lockstep:
+            return {}
+        return {a: lockstep_tick(f.ms(), f.links[a].system_id) for a in f.active()}
+
+    try:
+        await f.ticks_until(done, TAKEOFF_LIMIT_S, "reach the mission altitude", no_setpoints)
+    except FlightRefused as exc:
+        low = [f"{f.who(a)} at {_up(f, a)[0]:.2f} m" for a in f.active()
+               if f.links[a].telemetry.local is not None and not at_altitude(f, a)]
+        if low and "within" in str(exc):
+            raise FlightRefused(f"{exc} (tolerance {f.settings.takeoff_tolerance_m:g} m): "
+                                + ", ".join(low[:5])) from None
+        raise
+    await task
+    f.event("takeoff", heights={a: _up(f, a)[0] for a in f.active()})
+
+
+def require_airborne(f: Flight) -> None:
+    """``--airborne``: every vehicle must already be armed (and flying)."""
+    grounded = [f.who(a) for a in f.active() if not f.links[a].telemetry.armed]
+    if grounded:
+        raise FlightRefused("--airborne, but not armed and flying: " + ", ".join(grounded[:5])
+                            + (" ..." if len(grounded) > 5 else ""))
