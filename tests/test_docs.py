@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 SHELL_LANGS = {"sh", "console", "bash"}
 REPO_PATH = re.compile(r"^(missions|vehicles|docs|tests|benchmarks|src|\.ci)/[\w./-]*$")
-OUTPUT_OPTIONS = {"--json", "--save", "--figures", "--log-dir"}
+OUTPUT_OPTIONS = {"--json", "--save", "--figures", "--log-dir", "--profile-out"}
 PLACEHOLDER = re.compile(r"^[A-Z][A-Z0-9_.]*$")  # MISSION, FLEET, PROFILE, PATH.npz ...
 
 
