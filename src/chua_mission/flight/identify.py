@@ -270,8 +270,8 @@ async def _takeoff(link: VehicleLink, fl: str, st: StepTestSettings, alt: Callab
                        5.0)
         await _command(link, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, _zeros(1.0),
                        st.arm_timeout_s)
-        await _command(link, mavlink.MAV_CMD_NAV_TAKEOFF, _zeros(0, 0, 0, 0, 0, 0,
-                                                                 st.altitude_m))
+        await _command(link, mavlink.MAV_CMD_NAV_TAKEOFF,
+                       cmd.takeoff_params(fl, st.altitude_m))
     else:
         g = tel.global_pos
         home_amsl = (g.alt - g.relative_alt) * 1e-3
@@ -279,9 +279,8 @@ async def _takeoff(link: VehicleLink, fl: str, st: StepTestSettings, alt: Callab
             "AMSL) ...")
         await _command(link, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, _zeros(1.0),
                        st.arm_timeout_s)
-        nan = math.nan  # PX4: NaN latitude/longitude/yaw = here
-        await _command(link, mavlink.MAV_CMD_NAV_TAKEOFF,
-                       (nan, 0.0, 0.0, nan, nan, nan, home_amsl + st.altitude_m))
+        await _command(link, mavlink.MAV_CMD_NAV_TAKEOFF,  # NaN yaw/lat/lon: here
+                       cmd.takeoff_params(fl, home_amsl + st.altitude_m))
     t_end = time.monotonic() + st.takeoff_timeout_s
     last = -1.0
     while alt() < st.altitude_m - 0.3:
