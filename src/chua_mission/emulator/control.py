@@ -2,9 +2,10 @@
 
 :class:`Control` is a mixin of :class:`~chua_mission.emulator.vehicle.Vehicle`. Per axis, an
 axis given a position or velocity is velocity-tracked (v_cmd = v_sp + K_P (p_sp - p)), either
-kinematically or by a first-order loop a = a_ff + k (v_cmd - v); an axis given acceleration
-only integrates it (``dynamics.PointMass``). Hold, takeoff and land use the same loops with the
-autopilot's own targets.
+kinematically or by a first-order loop a = a_ff + k (v_cmd - v) (horizontally the profile's
+identified response, ``dynamics.InnerLoop``: dead time, drag, gains, limits); an axis given
+acceleration only integrates it (``dynamics.PointMass``). Hold, takeoff and land use the same
+loops with the autopilot's own targets.
 """
 
 from __future__ import annotations
@@ -116,9 +117,10 @@ class Control:
             kin = vcmd
         else:
             kin = [None, None, None]
-            for i in range(3):
-                if vcmd[i] is not None:
-                    a[i] += self.k_v * (vcmd[i] - v[i])
+            # horizontal: the profile's identified response (dynamics.InnerLoop)
+            a[0], a[1] = self.loop.horizontal(vcmd[0], vcmd[1], a[0], a[1], v)
+            if vcmd[2] is not None:
+                a[2] += self.k_v * (vcmd[2] - v[2])
         self.body.step(a, kin, self.dt, self.limits)
 
     def _landing_check(self) -> None:

@@ -57,7 +57,7 @@ from typing import Any
 from chua_mission.emulator.commands import Commands
 from chua_mission.emulator.config import DEFAULT_STREAM_RATES_HZ, VehicleConfig
 from chua_mission.emulator.control import Control
-from chua_mission.emulator.dynamics import Limits, PointMass
+from chua_mission.emulator.dynamics import InnerLoop, Limits, PointMass
 from chua_mission.emulator.envelope import clamp_state
 from chua_mission.emulator.flavour import (  # noqa: F401 (re-exported for tests and users)
     AP_BRAKE,
@@ -119,6 +119,7 @@ class Vehicle(Commands, Control, Services, Telemetry):
                              prof.xy_acc_max, prof.z_acc_max)
         self.kinematic = prof.velocity_tracking == "kinematic"
         self.k_v = prof.velocity_loop_gain
+        self.loop = InnerLoop(prof.response, self.dt)  # identified horizontal response
         self.home = frames.GeoOrigin(*config.home)
         self.yaw = 0.0
         self.rng = random.Random(config.seed)
