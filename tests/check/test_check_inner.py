@@ -25,7 +25,7 @@ def _mission(name: str):
 
 @pytest.fixture(scope="module")
 def m1l2f():
-    return _mission("sitl-1L2F-40m")
+    return _mission("sitl/1L2F-40m-cp8")
 
 
 def test_ideal_loops_pass_at_20_ms_and_the_follower_loop_fails_at_80_ms(m1l2f):
@@ -66,7 +66,7 @@ def test_arducopter_sitl_model_fails_the_follower_loop_and_says_what_would_fly(m
 
 
 def test_three_leaders_fly_on_both_identified_models():
-    m = _mission("sitl-3L-40m")
+    m = _mission("sitl/3L-40m")
     for name in ("arducopter-sitl", "px4-sih"):
         rep = run_check(m, resolve_profile(name), trials=1)
         assert rep.ok, (name, [(r.name, r.value) for r in rep.failures])

@@ -83,7 +83,7 @@ def ardupilot_fleet(sitl_dir, tmp_path_factory):
     launcher.stop(run)
 
 
-PROFILES = {"px4": "px4-multicopter", "ardupilot": "ardupilot-copter"}
+PROFILES = {"px4": "px4-sih", "ardupilot": "arducopter-sitl"}  # identified on these builds
 
 
 def fleet_file(path: Path, mission: Path, instances) -> Path:

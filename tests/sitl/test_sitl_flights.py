@@ -19,6 +19,7 @@ from .conftest import ROOT, events, fleet_file, fly, summary
 pytestmark = pytest.mark.slow
 THREE = ROOT / "missions" / "sitl" / "3L-40m.toml"
 CLUSTER = ROOT / "missions" / "sitl" / "1L2F-40m.toml"
+TUNED = ROOT / "missions" / "sitl" / "1L2F-40m-tuned.toml"
 PHASES = ("connected", "endpoints", "check", "offboard", "arrived", "hold")
 
 
@@ -65,22 +66,30 @@ def test_a_mixed_fleet_px4_arducopter_px4(px4_fleet, ardupilot_fleet, tmp_path):
     assert flavours == {"L1": "px4", "L2": "ardupilot", "L3": "px4"}
 
 
-def test_a_cluster_with_followers_never_reports_a_divergence_as_complete(
+def test_a_cluster_with_the_checked_gains_flies_on_px4_and_on_arducopter(
         px4_fleet, ardupilot_fleet, tmp_path):
     runs = {}
     for fleet in (px4_fleet, ardupilot_fleet):
-        ff = fleet_file(tmp_path / f"{fleet.kind}.toml", CLUSTER, fleet.instances)
+        ff = fleet_file(tmp_path / f"{fleet.kind}.toml", TUNED, fleet.instances)
         log = tmp_path / f"log-{fleet.kind}"
-        runs[fleet.kind] = (fly(CLUSTER, ff, log, "--force", background=True), log)
+        runs[fleet.kind] = (fly(TUNED, ff, log, background=True), log)
     for kind, (proc, log) in runs.items():
         s = _flown(proc, log)
-        kinds = [e["event"] for e in events(log)]
-        assert "offboard" in kinds and "hold" in kinds, (kind, kinds, s["_out"])
-        peak = s["metrics"].get("follower_peak")
-        if s["complete"]:
-            assert s["_rc"] == 0 and peak is not None and peak < 5.0, (kind, s["metrics"])
-        else:  # diverged: the guard aborted it, every vehicle held, exit 1
-            assert s["_rc"] == 1 and "abort" in kinds, (kind, s["degraded"], s["_out"])
+        _assert_every_phase(s, log)
+        assert s["metrics"]["follower_peak"] < 1.5, (kind, s["metrics"])
+
+
+def test_followers_that_diverge_are_aborted_never_complete(ardupilot_fleet, tmp_path):
+    # the paper-like follower gains that `check --vehicle arducopter-sitl` fails: forced
+    ff = fleet_file(tmp_path / "ardupilot.toml", CLUSTER, ardupilot_fleet.instances)
+    log = tmp_path / "log"
+    s = _flown(fly(CLUSTER, ff, log, "--force", background=True), log)
+    kinds = [e["event"] for e in events(log)]
+    assert "offboard" in kinds and "hold" in kinds, (kinds, s["_out"])
+    if s["complete"]:  # flew after all: then it must really have kept the formation
+        assert s["_rc"] == 0 and s["metrics"]["follower_peak"] < 5.0, s["metrics"]
+    else:  # diverged: the guard aborted it, every vehicle held, exit 1
+        assert s["_rc"] == 1 and "abort" in kinds, (s["degraded"], s["_out"])
 
 
 def test_killing_a_vehicle_mid_flight_fails_it_and_degrades_the_flight(px4_fleet, tmp_path):

@@ -34,10 +34,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                     help="where to write the fleet file of the started instances")
     st.add_argument("--run-dir", metavar="DIR", default="sitl-run",
                     help="instance folders, logs and recorded PIDs (default ./sitl-run)")
-    st.add_argument("--px4-profile", default="px4-multicopter",
-                    help="vehicle profile for PX4 agents (default px4-multicopter)")
-    st.add_argument("--ardupilot-profile", default="ardupilot-copter",
-                    help="vehicle profile for ArduCopter agents (default ardupilot-copter)")
+    st.add_argument("--px4-profile", default="px4-sih",
+                    help="vehicle profile for PX4 agents (default px4-sih, identified on PX4 SIH)")
+    st.add_argument("--ardupilot-profile", default="arducopter-sitl",
+                    help="vehicle profile for ArduCopter agents (default arducopter-sitl, "
+                    "identified on ArduCopter SITL)")
     st.add_argument("--fresh", action="store_true",
                     help="forget saved parameters/eeprom of earlier runs in the run directory")
     st.add_argument("--no-wait", action="store_true",
