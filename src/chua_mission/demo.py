@@ -97,7 +97,8 @@ def emulated_fleet(mission: Any, init: InitialState, world: World, profile: Vehi
 
 
 async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
-                   log_dir: str | Path = "flight-logs/demo", profile: str = "emulated-ideal",
+                   log_dir: str | Path = "flight-logs/demo",
+                   profile: str | VehicleProfile = "emulated-ideal",
                    settings: FlightSettings | None = None, world: World | None = None,
                    horizon: bool = True, mission_path: str | Path | None = None,
                    status=None, print_fn=None, T: float | None = None,
@@ -116,7 +117,8 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
     world = world or load_world(mission)
     if T is not None:
         settings = replace(settings, max_time_s=T)
-    prof = resolve_profile(profile, field="--profile")
+    prof = (profile if isinstance(profile, VehicleProfile)
+            else resolve_profile(profile, field="--profile"))
     init = trial_state(mission, trial)
     b = float(init.bearing[0])
     p_goal = mission.goal_array

@@ -25,6 +25,7 @@ SETPOINT_TYPES = (
     "velocity+acceleration",
 )
 VELOCITY_TRACKING = ("kinematic", "first-order")
+SETPOINT_MODES = ("paper", "tracking", "tracking-leaders")
 
 
 @dataclass(frozen=True)
@@ -46,6 +47,11 @@ class VehicleProfile:
     link_capacity_Bps: float  # bytes/s per vehicle link
     safety_radius_m: float  # m, radius of the disc each vehicle must keep clear
     acceleration_as_velocity_feedforward: bool = False
+    # "paper": the laws' velocity (leaders) / acceleration (followers) commands as they are;
+    # "tracking": each command integrated into a position target sent with its velocity (and
+    # acceleration) as feedforward, so the autopilot's own position loop removes what its
+    # velocity loop leaves (drag, steady-state gain < 1)
+    setpoints: str = "paper"
     velocity_tracking: str = "first-order"  # emulator inner velocity loop
     velocity_loop_gain: float = 4.0  # 1/s, emulator first-order velocity loop bandwidth
     parameters: dict[str, float] = field(default_factory=dict)  # autopilot names -> values
@@ -105,6 +111,7 @@ def load_profile(path: str | Path) -> VehicleProfile:
         safety_radius_m=safety.float("radius_m", ge=0),
         acceleration_as_velocity_feedforward=off.bool(
             "acceleration_as_velocity_feedforward", False),
+        setpoints=off.str("setpoints", "paper", choices=SETPOINT_MODES),
         velocity_tracking=emu.str("velocity_tracking", "first-order", choices=VELOCITY_TRACKING),
         velocity_loop_gain=response.velocity_loop_gain,
         parameters=parameters,

@@ -23,8 +23,10 @@ from chua_mission.flight import commands as cmd
 from chua_mission.flight.agents import GeneratingLeader, build_agents, drop_neighbour
 from chua_mission.flight.reference import ReferenceGenerator
 from chua_mission.flight.safety import watch
+from chua_mission.flight.setpoints import Tracking
 from chua_mission.flight.state import K_ALT_D, K_ALT_P, K_ALT_V, Flight
 from chua_mission.mavlink import frames
+from chua_mission.mavlink.offboard import MASK_POS_VEL, MASK_POS_VEL_ACC
 
 
 def build(f: Flight) -> None:
@@ -125,6 +127,14 @@ async def _loop(f: Flight) -> None:
     active = f.active()
     sends_all = len(active) == n
     kinds = ["velocity"] * nl + ["velocity+acceleration" if x else "acceleration" for x in ff]
+    # tracking: every agent; tracking-leaders: leaders only (followers keep the paper's)
+    trk = [f.spec[a].profile.setpoints == "tracking"
+           or (j < nl and f.spec[a].profile.setpoints == "tracking-leaders")
+           for j, a in enumerate(ids)]
+    tracker = Tracking(nl, f.period) if any(trk) else None
+    for j, t_ in enumerate(trk):
+        if t_:
+            kinds[j] = "position+velocity" if j < nl else "position+velocity+acceleration"
     bound = divergence_bound(f)
     over_since: float | None = None
     ticks0 = f.counters["ticks"]
@@ -175,7 +185,7 @@ async def _loop(f: Flight) -> None:
             if f.t - over_since >= DIVERGENCE_HOLD_S:
                 f.aborted = (f"{ids[worst]} formation error {en[worst]:.3g} m beyond the "
                              f"divergence bound {bound:.3g} m for {DIVERGENCE_HOLD_S:g} s")
-                f.event("abort", reason=f.aborted, errors=dict(zip(ids, en.tolist())))
+                f.event("abort", reason=f.aborted, errors=dict(zip(ids, en.tolist(), strict=True)))
                 f.say(f"ABORT: {f.aborted}: every vehicle holds")
                 break
         else:
@@ -193,12 +203,30 @@ async def _loop(f: Flight) -> None:
             VT[:, :2] = V[nl:, :2] + CMD[nl:] * f.period
             VT[:, 2] = K_ALT_V * ez[nl:]
             VTN = frames.enu_to_ned(VT).tolist()
+        if tracker is not None:
+            XT, WT = tracker.step(P[:, :2], V[:, :2], CMD)  # (n, 2) virtual targets
+            PT = np.empty((n, 3))
+            PT[:, :2] = XT - offs[:, :2]
+            PT[:, 2] = alt - offs[:, 2]
+            PTN = frames.enu_to_ned(PT).tolist()
+            WT3 = np.zeros((n, 3))
+            WT3[:, :2] = WT
+            WTN = frames.enu_to_ned(WT3).tolist()
+            AT3 = np.zeros((n, 3))
+            AT3[nl:, :2] = CMD[nl:]
+            ATN = frames.enu_to_ned(AT3).tolist()
         ms = f.ms()
         fut = f.gate.arm(active)
         for j in range(n):
             if not sends_all and ids[j] not in active:
                 continue
-            if j < nl:
+            if trk[j]:
+                if j < nl:
+                    links[j].send_setpoint(ms, MASK_POS_VEL, pos=PTN[j], vel=WTN[j])
+                else:
+                    links[j].send_setpoint(ms, MASK_POS_VEL_ACC, pos=PTN[j], vel=WTN[j],
+                                           acc=ATN[j])
+            elif j < nl:
                 links[j].send_setpoint(ms, cmd.MASK_VELOCITY, vel=SPN[j])
             elif ff[j - nl]:
                 links[j].send_setpoint(ms, cmd.MASK_VELOCITY_ACCELERATION, vel=VTN[j - nl],

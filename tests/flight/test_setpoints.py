@@ -1,0 +1,58 @@
+"""Tracking setpoints: the laws' commands integrated into position targets (issue 10)."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+from chua_mission.demo import run_demo
+from chua_mission.flight.log import read_trajectory
+from chua_mission.flight.setpoints import Tracking
+from chua_mission.mission import load_mission
+from chua_mission.profiles import resolve_profile
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_tracking_integrates_leader_velocity_and_follower_acceleration_exactly():
+    tr = Tracking(nl=1, period=0.1)
+    P = np.array([[0.0, 0.0], [5.0, 0.0]])
+    V = np.array([[0.0, 0.0], [1.0, 0.0]])
+    CMD = np.array([[2.0, 0.0], [0.0, 1.0]])  # leader 2 m/s east, follower 1 m/s^2 north
+    x, w = tr.step(P, V, CMD)
+    assert np.allclose(x[0], [0.2, 0.0]) and np.allclose(w[0], [2.0, 0.0])
+    assert np.allclose(x[1], [5.0 + 0.1, 0.5 * 0.01]) and np.allclose(w[1], [1.0, 0.1])
+    x, w = tr.step(P, V, CMD)  # integrates its own state, not the measured one
+    assert np.allclose(x[0], [0.4, 0.0])
+    assert np.allclose(x[1], [5.0 + 0.1 + 0.1, 0.005 + 0.1 * 0.1 + 0.005])
+
+
+def test_tracking_targets_stay_within_reach_of_the_measured_state():
+    tr = Tracking(nl=1, period=1.0, max_lead_m=2.0, max_lead_m_s=1.5)
+    P = np.zeros((2, 2))
+    V = np.zeros((2, 2))
+    for _ in range(10):  # the vehicles never move: the targets must not run away
+        x, w = tr.step(P, V, np.array([[5.0, 0.0], [3.0, 0.0]]))
+    assert np.hypot(*x[0]) <= 2.0 + 1e-12 and np.hypot(*x[1]) <= 2.0 + 1e-12
+    assert np.hypot(*w[1]) <= 1.5 + 1e-12
+
+
+async def test_tracking_leaders_remove_px4_sih_s_velocity_deficit(tmp_path):
+    """On the emulator flying PX4 SIH's identified loop (steady-state gain 0.78), velocity
+    setpoints leave the leaders metres behind their slots; position + velocity targets do not."""
+    m = load_mission(ROOT / "missions" / "sitl" / "3L-40m.toml")
+    base = resolve_profile("px4-sih")
+    worst = {}
+    for mode in ("paper", "tracking-leaders"):
+        prof = dataclasses.replace(base, setpoints=mode)
+        res = await run_demo(m, log_dir=tmp_path / mode, T=30.0, ideal=False, profile=prof,
+                             check=False)
+        rows = read_trajectory(Path(res.log_dir) / "trajectory.csv")
+        err = [np.hypot(float(r["ex"]), float(r["ey"])) for r in rows]
+        kinds = {r["setpoint_type"] for r in rows}
+        assert kinds == ({"velocity"} if mode == "paper" else {"position+velocity"})
+        worst[mode] = max(err)
+    assert worst["paper"] > 1.0, worst
+    assert worst["tracking-leaders"] < 0.5 * worst["paper"], worst
