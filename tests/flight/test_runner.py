@@ -350,15 +350,16 @@ async def test_a_vehicle_on_a_tcp_link_flies_with_the_others(tmp_path):
     assert tl.stat().st_size > 10_000  # the TCP link is logged too
 
 
-async def test_losing_the_generating_leader_makes_every_leader_hold(tmp_path):
-    ports = {}
+async def _l1_leaves_offboard_at_2_s(emu, runner):
+    """``during`` of run_demo: 2 s into the transit, switch L1 (system 1) out of offboard."""
+    ports = {v.system_id: v.port for v in emu.vehicles}
+    await wait_until(lambda: runner.phase == "transit" and runner.t > 2.0)
+    await send_command(ports[1], 1, mavlink.MAV_CMD_DO_SET_MODE, 1.0, 4.0, 3.0)
+    await asyncio.sleep(3600)
 
-    async def during(emu, runner):
-        for v in emu.vehicles:
-            ports[v.system_id] = v.port
-        await wait_until(lambda: runner.phase == "transit" and runner.t > 2.0)
-        await send_command(ports[1], 1, mavlink.MAV_CMD_DO_SET_MODE, 1.0, 4.0, 3.0)
-        await asyncio.sleep(3600)
+
+async def test_losing_the_generating_leader_makes_every_leader_hold(tmp_path):
+    during = _l1_leaves_offboard_at_2_s
 
     res = await run_demo(small(), trial=2, log_dir=tmp_path / "log", T=5.0, ideal=False,
                          during=during)
@@ -372,14 +373,7 @@ async def test_losing_the_generating_leader_makes_every_leader_hold(tmp_path):
 
 
 async def test_continue_policy_refuses_to_go_on_without_the_generating_leader(tmp_path):
-    ports = {}
-
-    async def during(emu, runner):
-        for v in emu.vehicles:
-            ports[v.system_id] = v.port
-        await wait_until(lambda: runner.phase == "transit" and runner.t > 2.0)
-        await send_command(ports[1], 1, mavlink.MAV_CMD_DO_SET_MODE, 1.0, 4.0, 3.0)
-        await asyncio.sleep(3600)
+    during = _l1_leaves_offboard_at_2_s
 
     settings = replace(load_flight_settings(small()), on_failure="continue")
     res = await run_demo(small(), trial=2, log_dir=tmp_path / "log", T=5.0, ideal=False,

@@ -63,24 +63,21 @@ def _start(kind: str, n: int, sitl: Path, run_dir: Path) -> Fleet:
     return Fleet(kind, insts, run_dir)
 
 
-@pytest.fixture(scope="session")
-def px4_fleet(sitl_dir, tmp_path_factory):
-    from chua_mission import sitl as launcher
+def _fleet_fixture(kind: str):
+    @pytest.fixture(scope="session")
+    def fixture(sitl_dir, tmp_path_factory):
+        from chua_mission import sitl as launcher
 
-    run = tmp_path_factory.mktemp("sitl-px4")
-    fleet = _start("px4", 3, sitl_dir, run)
-    yield fleet
-    launcher.stop(run)
+        run = tmp_path_factory.mktemp(f"sitl-{kind}")
+        fleet = _start(kind, 3, sitl_dir, run)
+        yield fleet
+        launcher.stop(run)
+
+    return fixture
 
 
-@pytest.fixture(scope="session")
-def ardupilot_fleet(sitl_dir, tmp_path_factory):
-    from chua_mission import sitl as launcher
-
-    run = tmp_path_factory.mktemp("sitl-ardupilot")
-    fleet = _start("ardupilot", 3, sitl_dir, run)
-    yield fleet
-    launcher.stop(run)
+px4_fleet = _fleet_fixture("px4")
+ardupilot_fleet = _fleet_fixture("ardupilot")
 
 
 PROFILES = {"px4": "px4-sih", "ardupilot": "arducopter-sitl"}  # identified on these builds

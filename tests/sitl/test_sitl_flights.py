@@ -7,12 +7,15 @@ run side by side to keep the wall time down. See conftest.py for the fleets.
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import time
 from pathlib import Path
 
 import pytest
+
+from chua_mission.flight.log import read_trajectory
 
 from .conftest import ROOT, events, fleet_file, fly, summary
 
@@ -40,20 +43,29 @@ def _assert_every_phase(s: dict, log: Path) -> None:
     assert not m["left_after_inside"]
 
 
-def test_three_leaders_on_px4_and_on_arducopter(px4_fleet, ardupilot_fleet, tmp_path):
+def _side_by_side(mission: Path, fleets, tmp_path: Path):
+    """Fly ``mission`` on each fleet at the same time; yield (kind, summary, log dir)."""
     runs = {}
-    for fleet in (px4_fleet, ardupilot_fleet):
-        ff = fleet_file(tmp_path / f"{fleet.kind}.toml", THREE, fleet.instances)
+    for fleet in fleets:
+        ff = fleet_file(tmp_path / f"{fleet.kind}.toml", mission, fleet.instances)
         log = tmp_path / f"log-{fleet.kind}"
-        runs[fleet.kind] = (fly(THREE, ff, log, background=True), log)
+        runs[fleet.kind] = (fly(mission, ff, log, background=True), log)
     for kind, (proc, log) in runs.items():
-        s = _flown(proc, log)
+        yield kind, _flown(proc, log), log
+
+
+def test_three_leaders_on_px4_and_on_arducopter(px4_fleet, ardupilot_fleet, tmp_path):
+    for kind, s, log in _side_by_side(THREE, (px4_fleet, ardupilot_fleet), tmp_path):
         _assert_every_phase(s, log)
         # the read-back endpoints are the uploaded ones (HOME at seq 0 on ArduPilot)
         ev = next(e for e in events(log) if e["event"] == "endpoints")
         for up, back in zip(ev["uploaded"], ev["read_back"], strict=True):
             assert max(abs(a - b) for a, b in zip(up, back, strict=True)) < 0.02, (kind, ev)
-        assert s["metrics"]["leader_err_after_arrival"] < 5.0, (kind, s["metrics"])
+        # leaders track position targets: within 2 m of their slots all the way (measured
+        # 0.78 m on PX4 SIH, 0.34 m on ArduCopter SITL)
+        rows = read_trajectory(log / "trajectory.csv")
+        worst = max(math.hypot(float(r["ex"]), float(r["ey"])) for r in rows)
+        assert worst < 2.0, (kind, worst)
 
 
 def test_a_mixed_fleet_px4_arducopter_px4(px4_fleet, ardupilot_fleet, tmp_path):
@@ -68,13 +80,7 @@ def test_a_mixed_fleet_px4_arducopter_px4(px4_fleet, ardupilot_fleet, tmp_path):
 
 def test_a_cluster_with_the_checked_gains_flies_on_px4_and_on_arducopter(
         px4_fleet, ardupilot_fleet, tmp_path):
-    runs = {}
-    for fleet in (px4_fleet, ardupilot_fleet):
-        ff = fleet_file(tmp_path / f"{fleet.kind}.toml", TUNED, fleet.instances)
-        log = tmp_path / f"log-{fleet.kind}"
-        runs[fleet.kind] = (fly(TUNED, ff, log, background=True), log)
-    for kind, (proc, log) in runs.items():
-        s = _flown(proc, log)
+    for kind, s, log in _side_by_side(TUNED, (px4_fleet, ardupilot_fleet), tmp_path):
         _assert_every_phase(s, log)
         assert s["metrics"]["follower_peak"] < 1.5, (kind, s["metrics"])
 

@@ -135,7 +135,7 @@ class Flight:
         self.progress = 0.0
         self.rate_now = 0.0
         self.counters = {"ticks": 0, "late_ticks": 0, "setpoints": 0, "rate_missing": 0,
-                         "rate_stale_periods": 0, "reference_catch_up": 0}  # leader-periods flown without the rate
+                         "rate_stale_periods": 0, "reference_catch_up": 0}
         self.aborted: str | None = None  # why the transit was aborted (divergence guard)
         self.latency: list[float] = []  # s, newest telemetry used arrived -> setpoints sent
         self.wake: list[float] = []  # s, newest telemetry used arrived -> period starts
