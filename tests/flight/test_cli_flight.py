@@ -150,3 +150,20 @@ def test_ctrl_c_during_fly_holds_every_vehicle_and_leaves_a_readable_log(tmp_pat
     assert "hold" in kinds
     rows = (log / "trajectory.csv").read_text().splitlines()
     assert rows[0].startswith("t,agent") and len(rows) > 6 * 50
+
+
+def test_fly_in_real_time_refuses_a_lockstep_emulator(tmp_path):
+    # issue 11 item 9: it used to fly on the emulator's stopped clock (10.75 ms periods)
+    proc, conns = start_emulator("--count", "6", "--profile", "vehicles/emulated-ideal.toml",
+                                 "--lockstep")
+    try:
+        fleet = fleet_file(tmp_path / "fleet.toml", conns, "emulated-ideal")
+        out = subprocess.run(CLI + ["fly", str(SMALL), "--fleet", str(fleet), "--bearing", "0",
+                                    "--log-dir", str(tmp_path / "log")],
+                             capture_output=True, text=True, timeout=120)
+    finally:
+        proc.terminate()
+        proc.wait(10)
+    assert out.returncode == 1, out.stdout + out.stderr
+    assert "a lockstep emulator? fly it with --lockstep" in out.stdout
+    assert "sent to hold" not in out.stdout or "none sent" in out.stdout

@@ -1,4 +1,8 @@
-"""The in-flight safety watch: stale telemetry, lost offboard or disarm mark a vehicle failed.
+"""The in-flight safety watch: stale or implausible telemetry, lost offboard or a disarm mark a
+vehicle failed.
+
+Implausible: non-finite, or a position/velocity jump beyond what the vehicle's profile limits
+allow between two samples (:mod:`chua_mission.flight.plausibility`, margin 3).
 
 A failed vehicle is reported, logged and sent to its failsafe mode (hold, or land if the
 flight settings say so); the other vehicles continue. Called once per control period.
@@ -12,6 +16,7 @@ import time
 
 from chua_mission.errors import ChuaMissionError
 from chua_mission.flight import commands as cmd
+from chua_mission.flight.plausibility import ProfileLimits, TelemetrySample, plausible
 from chua_mission.flight.state import Flight
 from chua_mission.mavlink.dialect import mavlink
 
@@ -33,12 +38,37 @@ def watch(f: Flight) -> None:
                 reason = f"telemetry stale ({max(age, 0):.2f} s vehicle time)"
         elif now_wall - tel.local_at > f.settings.telemetry_timeout_s:
             reason = f"telemetry stale ({now_wall - tel.local_at:.2f} s)"
+        if reason is None:
+            reason = _implausible(f, aid)
         if reason is None and not tel.armed:
             reason = "disarmed in flight"
         if reason is None and tel.custom_mode != cmd.offboard_mode(f.flavour[aid]):
             reason = f"left offboard (custom_mode {tel.custom_mode:#x})"
         if reason is not None:
             fail(f, aid, reason)
+
+
+PLAUSIBILITY_MARGIN = 3.0
+
+
+def _implausible(f: Flight, aid: str) -> str | None:
+    """Check the vehicle's newest LOCAL_POSITION_NED against the one before (by its own
+    time_boot_ms); the reason if it is not physically possible, else None."""
+    loc = f.links[aid].telemetry.local
+    memo = f.plausibility.get(aid)
+    if memo is not None and memo[0] == loc.time_boot_ms:
+        return None  # no new sample since the last period
+    pos, up, vel = f.state(aid)
+    new = TelemetrySample((float(pos[0]), float(pos[1]), up), tuple(map(float, vel)))
+    if aid not in f.limits:
+        f.limits[aid] = ProfileLimits.from_profile(f.spec[aid].profile,
+                                                   margin=PLAUSIBILITY_MARGIN)
+    prev, dt = (None, 0.0) if memo is None else (memo[1], (loc.time_boot_ms - memo[0]) / 1e3)
+    why = plausible(prev, new, dt, f.limits[aid])
+    if why is None:
+        f.plausibility[aid] = (loc.time_boot_ms, new)
+        return None
+    return f"implausible telemetry: {why}"
 
 
 def fail(f: Flight, aid: str, reason: str) -> None:

@@ -125,6 +125,8 @@ class Flight:
         self.status: dict[str, AgentStatus] = {
             a: AgentStatus(a, self.spec[a].system_id) for a in self.layout.agents}
         self.failed: dict[str, str] = {}  # agent -> reason (failsafe applied)
+        self.plausibility: dict[str, tuple[int, Any]] = {}  # agent -> (time_boot_ms, sample)
+        self.limits: dict[str, Any] = {}  # agent -> plausibility.ProfileLimits
         self.gate = Gate(self.links)
         self.missing: set[str] = set()  # vehicles whose telemetry missed the last period
         self.period = settings.period

@@ -29,6 +29,7 @@ MSG_LOCAL = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 MSG_GLOBAL = mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
 MSG_HOME = mavlink.MAVLINK_MSG_ID_HOME_POSITION
 MSG_SYS_STATUS = mavlink.MAVLINK_MSG_ID_SYS_STATUS
+CLOCK_CHECK_S = 0.5  # s of wall time over which a real-time vehicle's clock must advance
 
 
 def profile_flavour(flavour: str) -> str:
@@ -60,7 +61,12 @@ async def connect(f: Flight) -> None:
     """Wait for every vehicle, check it, request its streams and place it in the plane."""
     f.phase = "connect"
     f.say(f"connecting to {len(f.links)} vehicles ...")
-    await f.on_all({aid: _one(f, aid) for aid in f.links})
+    clocks: dict[str, tuple[float, int]] = {}
+    await f.on_all({aid: _one(f, aid, clocks) for aid in f.links})
+    if not f.lockstep:
+        await asyncio.sleep(max(0.0, CLOCK_CHECK_S - (time.monotonic() - min(
+            t for t, _ in clocks.values()))) if clocks else 0.0)
+        _check_clocks(f, clocks)
     for aid, link in f.links.items():
         f.event("connected", agent=aid, system_id=link.system_id, flavour=f.flavour[aid],
                 connection=link.connection, frame_offset=f.frames[aid].offset,
@@ -68,7 +74,24 @@ async def connect(f: Flight) -> None:
     f.say("all vehicles connected and healthy")
 
 
-async def _one(f: Flight, aid: str) -> None:
+def _check_clocks(f: Flight, clocks: dict[str, tuple[float, int]]) -> None:
+    """Real time: every vehicle's time_boot_ms must advance with the wall clock. A lockstep
+    emulator's does not (it advances one period per setpoint): flying it in real time would
+    run the mission on a clock that is not the vehicles'."""
+    now = time.monotonic()
+    stuck = []
+    for aid, (t0, ms0) in clocks.items():
+        wall = now - t0
+        ms = f.links[aid].telemetry.local.time_boot_ms
+        if wall >= 0.9 * CLOCK_CHECK_S and (ms - ms0) / 1e3 < 0.25 * wall:
+            stuck.append(f"{f.who(aid)} ({(ms - ms0) / 1e3:.3g} s in {wall:.3g} s)")
+    if stuck:
+        raise FlightRefused("vehicle clock not advancing with the wall clock: "
+                            + ", ".join(stuck[:5]) + ": a lockstep emulator? fly it with "
+                            "--lockstep")
+
+
+async def _one(f: Flight, aid: str, clocks: dict[str, tuple[float, int]]) -> None:
     link = f.links[aid]
     await link.wait_for(lambda t: t.heartbeat is not None, f.settings.connect_timeout_s,
                         "HEARTBEAT")
@@ -95,6 +118,7 @@ async def _one(f: Flight, aid: str) -> None:
             raise FlightRefused(f"{f.who(aid)}: {exc} (for {name})") from None
     await link.wait_for(lambda t: t.sys_status is not None and t.local is not None, 5.0,
                         "SYS_STATUS and LOCAL_POSITION_NED")
+    clocks[aid] = (time.monotonic(), link.telemetry.local.time_boot_ms)
     with contextlib.suppress(ProtocolError):
         await link.wait_for(lambda t: t.home is not None and t.pairs, 2.0,
                             "HOME_POSITION and GLOBAL_POSITION_INT")

@@ -24,6 +24,10 @@ async def finish(f: Flight) -> None:
     """Hold every vehicle, then land if asked."""
     mode = "land" if f.land else "hold"
     f.phase = mode
+    if not f.flavour:  # no vehicle ever answered: there is nothing to send anywhere
+        f.event(mode, errors=[], vehicles=[])
+        f.say(f"no vehicle was connected: none sent to {mode}")
+        return
     for a in f.failed:
         link = f.links[a]
         link.send(cmd.command_long(link.system_id, mavlink.MAV_CMD_DO_SET_MODE,

@@ -22,7 +22,7 @@ import numpy as np
 from chua_mission.flight import commands as cmd
 from chua_mission.flight.agents import GeneratingLeader, build_agents, drop_neighbour
 from chua_mission.flight.reference import ReferenceGenerator
-from chua_mission.flight.safety import watch
+from chua_mission.flight.safety import fail, watch
 from chua_mission.flight.setpoints import Tracking
 from chua_mission.flight.state import K_ALT_D, K_ALT_P, K_ALT_V, Flight
 from chua_mission.mavlink import frames
@@ -138,6 +138,7 @@ async def _loop(f: Flight) -> None:
     bound = divergence_bound(f)
     over_since: float | None = None
     ticks0 = f.counters["ticks"]
+    last_tel = np.zeros((n, 6))  # the last finite telemetry of each vehicle (NED)
     while True:
         if not f.lockstep:
             # real time: the reference and the rate advance with elapsed time, not one nominal
@@ -152,6 +153,13 @@ async def _loop(f: Flight) -> None:
         last_arrival = max(lk.telemetry.local_at for lk in links)
         tel = np.array([(lo.x, lo.y, lo.z, lo.vx, lo.vy, lo.vz)
                         for lo in (lk.telemetry.local for lk in links)])  # (n, 6) NED
+        finite = np.isfinite(tel)
+        if not finite.all():  # never let a NaN into the laws: fail the vehicle, reuse its last
+            for j in np.flatnonzero(~finite.all(axis=1)):
+                if ids[j] in active and ids[j] not in f.failed:
+                    fail(f, ids[j], "implausible telemetry: non-finite LOCAL_POSITION_NED")
+            tel = np.where(finite, tel, last_tel)
+        last_tel = tel
         P = frames.ned_to_enu(tel[:, :3]) + offs  # (n, 3) mission frame, up above origin
         V = frames.ned_to_enu(tel[:, 3:])  # (n, 3)
         pos = dict(zip(ids, P[:, :2], strict=True))
