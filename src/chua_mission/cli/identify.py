@@ -86,8 +86,9 @@ def _validate(args: argparse.Namespace) -> None:
     out = Path(args.profile_out)
     if out.suffix != ".toml":
         raise ConfigError("--profile-out", args.profile_out, "must end in .toml")
-    if not out.parent.is_dir():
-        raise ConfigError("--profile-out", args.profile_out, "directory does not exist")
+    from chua_mission.cli.paths import check_output_file
+
+    check_output_file(args.profile_out, "--profile-out")  # a file, its folder made if needed
     from chua_mission.flight.vehicle import parse_connection
 
     parse_connection(args.connection)

@@ -6,8 +6,6 @@ import argparse
 import asyncio
 from pathlib import Path
 
-from chua_mission.errors import ConfigError
-
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -71,9 +69,11 @@ def run(args: argparse.Namespace) -> int:
 
     mission = load_mission(args.mission)
     agents = sitl.mission_agents(mission)
+    from chua_mission.cli.paths import check_input, check_output_file
+
+    check_input(args.mission, "mission")
+    check_output_file(args.fleet_out, "--fleet-out")
     out = Path(args.fleet_out)
-    if out.is_dir():
-        raise ConfigError("--fleet-out", str(out), "is a directory: give a file name")
     profiles = {"px4": args.px4_profile, "ardupilot": args.ardupilot_profile}
     for kind, name in profiles.items():
         resolve_profile(name)  # a bad profile name fails now, before anything starts
