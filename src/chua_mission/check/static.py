@@ -1,0 +1,124 @@
+"""Checks that need no simulation: sampled-data stability, link budget, setpoint types, geometry."""
+
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from chua_mission.check import inner, stability
+from chua_mission.check.limits import Stream, WireSize, link_bytes_per_s
+from chua_mission.check.report import CheckResult, Status, Where
+from chua_mission.profiles import VehicleProfile
+
+LINK_WARN_FRACTION = 0.5  # WARN when a link is more than half full
+PX4_MIN_OFFBOARD_HZ = 2.0  # PX4 leaves offboard below 2 Hz of setpoints
+
+
+def _stability_checks(mission: Any, profile: VehicleProfile, rate_hz: float,
+                      latency_s: float) -> list[CheckResult]:
+    """Spectral radius of each loop as the profile flies it (:mod:`chua_mission.check.inner`),
+    ``latency_s`` the whole delay; an unstable loop says what would make it stable."""
+    out = []
+    loops = inner.loops(mission.M_L, mission.K_F if mission.n_followers else None,
+                        mission.C_F, profile, rate_hz)
+    for loop in loops:
+        a = stability.analyse(loop, rate_hz, latency_s)
+        if not a.stable:
+            status = Status.FAIL
+        elif not a.has_margin:
+            status = Status.WARN
+        else:
+            status = Status.PASS
+        h = 1.0 / rate_hz
+        decay = -math.log(a.radius) / h if 0 < a.radius < 1 else math.nan
+        fm = "none (the latency alone forbids it)" if math.isinf(a.f_margin_hz) else \
+            f"{a.f_margin_hz:.1f} Hz"
+        gains = "M_L" if loop.name == "leader" else "K_F, C_F"
+        eig = (np.linalg.eigvalsh(mission.M_L).max() if loop.name == "leader"
+               else np.linalg.eigvalsh(mission.C_F).max())
+        detail = (f"lowest stable rate {a.f_stable_hz:.1f} Hz; lowest rate with gain margin "
+                  f"{stability.GAIN_MARGIN:g} ({gains} doubled): {fm}; radius with doubled "
+                  f"gains {a.radius_margin:.3f}; slowest decay {decay:.3f} 1/s (ideal "
+                  f"{-a.continuous_abscissa:.3f} 1/s); largest eigenvalue of "
+                  f"{'M_L' if loop.name == 'leader' else 'C_F'} {eig:.1f} 1/s")
+        if not a.stable:
+            detail += "; " + inner.suggest(mission, profile, loop.name, rate_hz, latency_s).text
+        out.append(CheckResult(f"stability_{loop.name}",
+                               f"sampled-data stability, {loop.name} loop (spectral radius)",
+                               "static", a.radius, 1.0, "", status,
+                               Where(None, None, None, None), detail))
+    return out
+
+
+def _link_checks(mission: Any, prof: VehicleProfile, rate_hz: float, wire_size: WireSize
+                 ) -> list[CheckResult]:
+    tele = prof.telemetry_rate_hz or rate_hz
+    common = (
+        Stream("SET_POSITION_TARGET_LOCAL_NED", rate_hz, False, "to vehicle", "setpoints"),
+        Stream("HEARTBEAT", 1.0, False, "to vehicle", "companion heartbeat"),
+        Stream("LOCAL_POSITION_NED", tele, False, "from vehicle", "telemetry"),
+        Stream("GLOBAL_POSITION_INT", tele, False, "from vehicle", "telemetry"),
+        Stream("ATTITUDE", tele, False, "from vehicle", "telemetry"),
+        Stream("HEARTBEAT", 1.0, False, "from vehicle", "telemetry"),
+        Stream("SYS_STATUS", 1.0, False, "from vehicle", "telemetry"),
+        Stream("EXTENDED_SYS_STATE", 1.0, False, "from vehicle", "telemetry"),
+    )
+    rate_msg = Stream("CHUA_RATE", rate_hz, True, "to vehicle", "rate broadcast (signed)")
+    leader = common + (rate_msg,)
+    per_leader = link_bytes_per_s(leader, wire_size)
+    per_follower = link_bytes_per_s(common, wire_size)
+    cap = prof.link_capacity_Bps
+    worst = max(per_leader, per_follower)
+    if worst > cap:
+        status = Status.FAIL
+    elif worst > LINK_WARN_FRACTION * cap:
+        status = Status.WARN
+    else:
+        status = Status.PASS
+    sizes = ", ".join(f"{s.msg} {wire_size(s.msg, s.signed)} B x {s.rate_hz:g} Hz"
+                      for s in leader if s.rate_hz > 1.0)
+    out = [CheckResult("link_budget", "link budget (busiest link: a leader)", "static",
+                       worst, cap, "B/s", status, Where("leader 1"),
+                       f"leader link {per_leader:.0f} B/s, follower link {per_follower:.0f} B/s "
+                       f"(MAVLink 2 frames: {sizes})")]
+    total = per_leader * mission.n_clusters + per_follower * mission.n_clusters * \
+        mission.n_followers
+    out.append(CheckResult(
+        "link_budget_shared", "link budget if every vehicle shares one channel", "static",
+        total, cap, "B/s", Status.PASS if total <= cap else Status.WARN, Where(),
+        f"{mission.n_agents} vehicles; only a concern when the links share one radio channel"))
+    min_rate = max(1.0 / prof.offboard_loss_timeout_s,
+                   PX4_MIN_OFFBOARD_HZ if prof.flavour == "px4" else 0.0)
+    out.append(CheckResult(
+        "setpoint_rate", "setpoint rate keeps offboard/guided control", "static", rate_hz,
+        min_rate, "Hz", Status.PASS if rate_hz > min_rate else Status.FAIL, Where(),
+        f"offboard-loss timeout {prof.offboard_loss_timeout_s:g} s"
+        + ("; PX4 needs more than 2 Hz" if prof.flavour == "px4" else ""), upper=False))
+    return out
+
+
+FOLLOWER_SETPOINTS = ("acceleration", "velocity+acceleration", "position+velocity+acceleration")
+
+
+def _setpoint_types_check(mission: Any, prof: VehicleProfile) -> CheckResult:
+    """Leaders fly velocity setpoints (eq:leader), followers acceleration (eq:follower_law)."""
+    have = set(prof.setpoint_types)
+    missing = [] if "velocity" in have else ["velocity (leaders)"]
+    if mission.n_followers and not have & set(FOLLOWER_SETPOINTS):
+        missing.append("acceleration, velocity+acceleration or position+velocity+acceleration "
+                       "(followers)")
+    return CheckResult("setpoint_types", "setpoint types the laws need", "static",
+                       float(len(missing)), 0.0, "missing",
+                       Status.FAIL if missing else Status.PASS, Where(),
+                       ("missing: " + "; ".join(missing)) if missing else
+                       f"profile accepts: {', '.join(prof.setpoint_types)}")
+
+
+def _geometry_check(mission: Any) -> CheckResult:
+    rg, ra = mission.R_geom, mission.R_A
+    return CheckResult("geometry", "geometry R_geom < R_A (eq:geom)", "static", rg, ra, "m",
+                       Status.PASS if rg < ra else Status.FAIL, Where(),
+                       "smallest goal-centred disc holding every final station")
