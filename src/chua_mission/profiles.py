@@ -54,6 +54,11 @@ class VehicleProfile:
     setpoints: str = "paper"
     velocity_tracking: str = "first-order"  # emulator inner velocity loop
     velocity_loop_gain: float = 4.0  # 1/s, emulator first-order velocity loop bandwidth
+    # the autopilot's horizontal position estimate wanders about the truth: a first-order
+    # Gauss-Markov error of this standard deviation per axis and correlation time (PX4 SIH's
+    # EKF2: up to ~0.5 m from SIH's true state in hover, ~1 m of drift over a few seconds)
+    estimate_wander_m: float = 0.0  # m
+    estimate_wander_tau_s: float = 3.0  # s
     parameters: dict[str, float] = field(default_factory=dict)  # autopilot names -> values
     telemetry_rate_hz: float | None = None  # Hz, position/attitude streams; None: setpoint rate
     source: str | None = None
@@ -113,6 +118,8 @@ def load_profile(path: str | Path) -> VehicleProfile:
             "acceleration_as_velocity_feedforward", False),
         setpoints=off.str("setpoints", "paper", choices=SETPOINT_MODES),
         velocity_tracking=emu.str("velocity_tracking", "first-order", choices=VELOCITY_TRACKING),
+        estimate_wander_m=emu.float("estimate_wander_m", 0.0, ge=0),
+        estimate_wander_tau_s=emu.float("estimate_wander_tau_s", 3.0, gt=0),
         velocity_loop_gain=response.velocity_loop_gain,
         parameters=parameters,
         telemetry_rate_hz=link.float("telemetry_rate_hz", None, gt=0),

@@ -56,10 +56,24 @@ class Telemetry:
             self._next_heartbeat += 1.0
             if self._next_heartbeat < t:
                 self._next_heartbeat = t + 1.0
+        noise = [0.0, 0.0, 0.0]
         if self.config.position_noise_m > 0:
             s = self.config.position_noise_m
             g = self.rng.gauss
-            self._noise = (g(0.0, s), g(0.0, s), g(0.0, s))
+            noise = [g(0.0, s), g(0.0, s), g(0.0, s)]
+        sw = self.profile.estimate_wander_m
+        if sw > 0:  # first-order Gauss-Markov estimate error, north and east
+            dt = max(t - self._wander_t, 0.0)
+            self._wander_t = t
+            a = math.exp(-dt / self.profile.estimate_wander_tau_s)
+            k = sw * math.sqrt(max(1.0 - a * a, 0.0))
+            w = self._wander
+            w[0] = a * w[0] + k * self.rng.gauss(0.0, 1.0)
+            w[1] = a * w[1] + k * self.rng.gauss(0.0, 1.0)
+            noise[0] += w[0]
+            noise[1] += w[1]
+        if self.config.position_noise_m > 0 or sw > 0:
+            self._noise = tuple(noise)
         for mid, due in self._next_due.items():
             if t >= due:
                 self.outbox.append(self._stream_message(mid))

@@ -167,6 +167,8 @@ class Vehicle(Commands, Control, Services, Telemetry):
             self._set_interval(STREAM_IDS[name], 1.0 / hz if hz > 0 else -1.0)
         self._next_heartbeat = 0.0
         self._noise = (0.0, 0.0, 0.0)
+        self._wander = [0.0, 0.0]  # m, estimate error north, east (profile estimate_wander_m)
+        self._wander_t = 0.0
         self._geo_cache: tuple | None = None
 
     # ------------------------------------------------------------------ public state
