@@ -238,7 +238,9 @@ async def prepare(instances: list[Instance], timeout_s: float = 90.0,
     """Wait for every instance's HEARTBEAT and LOCAL_POSITION_NED; PX4: set the no-RC
     parameters (saved in the instance's parameters.bson). Connections are closed after, so
     ``fly`` can take ArduCopter's one-client TCP port."""
+    from chua_mission.flight import commands as cmd
     from chua_mission.flight.vehicle import VehicleLink
+    from chua_mission.mavlink.dialect import mavlink
     from chua_mission.mavlink.params import INT32, REAL32, ParamWriter
 
     async def one(inst: Instance) -> None:
@@ -254,14 +256,13 @@ async def prepare(instances: list[Instance], timeout_s: float = 90.0,
             raise ConfigError(f"{inst.kind} instance {inst.index}", inst.connection,
                               f"did not accept a connection within {timeout_s:g} s")
         try:
-            hb = mavlink_heartbeat()
-            link.send(hb)
-            task = asyncio.ensure_future(_heartbeats(link, hb))
+            task = asyncio.ensure_future(cmd.heartbeats([link]))
             try:
                 await link.wait_for(lambda t: t.heartbeat is not None,
                                     max(timeout_s - (time.monotonic() - t0), 1.0), "HEARTBEAT")
                 # ArduCopter streams nothing it was not asked for (unused params 0)
-                link.send(mavlink_command(inst.system_id, MSG_INTERVAL, (32.0, 1e5)))
+                link.send(cmd.command_long(inst.system_id, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                                           (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 1e5)))
                 left = timeout_s - (time.monotonic() - t0)
                 await link.wait_for(lambda t: t.heartbeat is not None and t.local is not None,
                                     max(left, 1.0), "HEARTBEAT and LOCAL_POSITION_NED")
@@ -283,28 +284,6 @@ async def prepare(instances: list[Instance], timeout_s: float = 90.0,
     errs = [str(r) for r in res if isinstance(r, BaseException)]
     if errs:
         raise ConfigError("sitl", "prepare", "; ".join(errs))
-
-
-MSG_INTERVAL = 511  # MAV_CMD_SET_MESSAGE_INTERVAL
-
-
-def mavlink_command(target: int, command: int, params: tuple[float, ...]):
-    from chua_mission.flight.commands import command_long
-
-    return command_long(target, command, params)
-
-
-def mavlink_heartbeat():
-    from chua_mission.mavlink.dialect import mavlink
-
-    return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
-                                             0, 0, mavlink.MAV_STATE_ACTIVE, 3)
-
-
-async def _heartbeats(link, hb) -> None:
-    while True:
-        await asyncio.sleep(1.0)
-        link.send(hb)
 
 
 def fleet_toml(name: str, agents: list[tuple[str, int, int | None]],

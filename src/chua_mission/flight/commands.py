@@ -19,6 +19,8 @@ mixes) and ignores yaw and yaw rate.
 
 from __future__ import annotations
 
+import asyncio
+from collections.abc import Iterable
 from typing import Any
 
 from chua_mission.mavlink import offboard
@@ -78,9 +80,25 @@ def mode_name(flavour: str, custom_mode: int) -> str:
 
 
 def setpoint(time_boot_ms: int, target: int, mask: int, pos=(0.0, 0.0, 0.0),
-             vel=(0.0, 0.0, 0.0), acc=(0.0, 0.0, 0.0)) -> Any:
-    """SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED (NED m, m/s, m/s^2)."""
+             vel=(0.0, 0.0, 0.0), acc=(0.0, 0.0, 0.0), frame: int = FRAME_LOCAL_NED) -> Any:
+    """SET_POSITION_TARGET_LOCAL_NED, by default in MAV_FRAME_LOCAL_NED (NED m, m/s, m/s^2)."""
     return mavlink.MAVLink_set_position_target_local_ned_message(
-        time_boot_ms & 0xFFFFFFFF, target, 1, FRAME_LOCAL_NED, mask,
+        time_boot_ms & 0xFFFFFFFF, target, 1, frame, mask,
         float(pos[0]), float(pos[1]), float(pos[2]), float(vel[0]), float(vel[1]),
         float(vel[2]), float(acc[0]), float(acc[1]), float(acc[2]), 0.0, 0.0)
+
+
+def gcs_heartbeat() -> Any:
+    """The HEARTBEAT a ground station sends (MAV_TYPE_GCS, no autopilot, active)."""
+    return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
+                                             0, 0, mavlink.MAV_STATE_ACTIVE, 3)
+
+
+async def heartbeats(links: Iterable[Any], period_s: float = 1.0) -> None:
+    """Send the GCS heartbeat on every link of ``links`` (re-read each time: a dict's values
+    view follows links opened later) at once and then every ``period_s``, until cancelled."""
+    hb = gcs_heartbeat()
+    while True:
+        for link in links:
+            link.send(hb)
+        await asyncio.sleep(period_s)

@@ -127,7 +127,7 @@ async def run_step_test(connection: str, system_id: int, settings: StepTestSetti
     """Fly the step test on the vehicle at ``connection`` (module docstring)."""
     link = VehicleLink("vehicle", connection, system_id)
     await link.open()
-    hb_task = asyncio.create_task(_gcs_heartbeats(link))
+    hb_task = asyncio.create_task(cmd.heartbeats([link]))
     try:
         return await _fly(link, settings, say)
     finally:
@@ -135,14 +135,6 @@ async def run_step_test(connection: str, system_id: int, settings: StepTestSetti
         with contextlib.suppress(asyncio.CancelledError):
             await hb_task
         link.close()
-
-
-async def _gcs_heartbeats(link: VehicleLink) -> None:
-    hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
-                                           0, 0, mavlink.MAV_STATE_ACTIVE, 3)
-    while True:
-        link.send(hb)
-        await asyncio.sleep(1.0)
 
 
 async def _command(link: VehicleLink, command: int, params: tuple[float, ...],

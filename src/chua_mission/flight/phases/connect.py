@@ -16,6 +16,7 @@ import time
 from typing import Any
 
 from chua_mission.errors import ProtocolError
+from chua_mission.flight import commands as cmd
 from chua_mission.flight.state import Flight, FlightRefused
 from chua_mission.flight.vehicle import (
     MAV_AUTOPILOT_ARDUPILOTMEGA,
@@ -45,16 +46,7 @@ async def open_links(f: Flight) -> None:
         link.on_local = lambda lk, aid=aid: f.gate.mark(aid)
         await link.open()
         f.links[aid] = link
-    f.tasks.append(asyncio.create_task(_gcs_heartbeats(f)))
-
-
-async def _gcs_heartbeats(f: Flight) -> None:
-    hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
-                                           0, 0, mavlink.MAV_STATE_ACTIVE, 3)
-    while True:
-        for link in f.links.values():
-            link.send(hb)
-        await asyncio.sleep(1.0)
+    f.tasks.append(asyncio.create_task(cmd.heartbeats(f.links.values())))
 
 
 async def connect(f: Flight) -> None:

@@ -31,13 +31,6 @@ CLIMB_DONE_M_S = 0.3  # m/s, vertical speed below which the climb is over
 MASK_NO_TARGET = offboard.type_mask()  # every field ignored: a lockstep tick, not a setpoint
 
 
-def lockstep_tick(time_boot_ms: int, target: int) -> Any:
-    """A SET_POSITION_TARGET_LOCAL_NED that is no setpoint: it only paces a lockstep vehicle."""
-    return mavlink.MAVLink_set_position_target_local_ned_message(
-        time_boot_ms & 0xFFFFFFFF, target, 1, mavlink.MAV_FRAME_GLOBAL_INT, MASK_NO_TARGET,
-        0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
-
-
 def _up(f: Flight, aid: str) -> tuple[float, float]:
     """(height above the mission origin, vertical speed up) of a vehicle."""
     _, up, vel = f.state(aid)
@@ -87,7 +80,8 @@ async def takeoff(f: Flight) -> None:
     def no_setpoints() -> dict[str, Any]:
         if not f.lockstep:
             return {}
-        return {a: lockstep_tick(f.ms(), f.links[a].system_id) for a in f.active()}
+        return {a: cmd.setpoint(f.ms(), f.links[a].system_id, MASK_NO_TARGET,
+                                frame=mavlink.MAV_FRAME_GLOBAL_INT) for a in f.active()}
 
     try:
         await f.ticks_until(done, TAKEOFF_LIMIT_S, "reach the mission altitude", no_setpoints)

@@ -17,6 +17,8 @@ and longitude are identical and the altitude agrees to 1 cm (float32 on the wire
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from chua_mission.flight.state import Flight, FlightRefused
@@ -40,10 +42,8 @@ def same_endpoint(sent: MissionItem, back: MissionItem) -> bool:
 def mission_items(flavour: str, endpoints: list[MissionItem]) -> tuple[list[MissionItem], int]:
     """(items to upload, index of the first endpoint in the download) for ``flavour``."""
     if flavour == "ardupilot":
-        home = MissionItem.waypoint(0, endpoints[0].lat_deg, endpoints[0].lon_deg, 0.0)
-        shifted = [MissionItem.waypoint(i + 1, it.lat_deg, it.lon_deg, it.z)
-                   for i, it in enumerate(endpoints)]
-        return [home, *shifted], 1
+        home = replace(endpoints[0], seq=0, z=0.0)  # replaced by HOME on the vehicle
+        return [home, *(replace(it, seq=it.seq + 1) for it in endpoints)], 1
     return list(endpoints), 0
 
 
