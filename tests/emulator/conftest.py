@@ -113,3 +113,15 @@ async def client_factory():
 def heartbeat(client: RawClient) -> None:
     client.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID,
                                               0, 0, 0, 3))
+
+
+# sans-IO helpers: a decoded message as if from a client (system 255), a COMMAND_LONG to system 1
+
+def from_client(msg, sysid: int = 255, compid: int = 190):
+    msg._header = mav.MAVLink_header(msg.id, srcSystem=sysid, srcComponent=compid)
+    return msg
+
+
+def cmd(command: int, *params: float):
+    p = list(params) + [0.0] * (7 - len(params))
+    return from_client(mav.MAVLink_command_long_message(1, 1, command, 0, *p))

@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 
 import pytest
-from conftest import NAN, VEL_ONLY
+from conftest import NAN, VEL_ONLY, cmd, from_client
 
 from chua_mission.emulator.config import FaultConfig, VehicleConfig, parse_fault
 from chua_mission.emulator.vehicle import (
@@ -28,15 +28,6 @@ HOME = (47.397742, 8.545594, 488.0)
 LPN = mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 SMI = mav.MAV_CMD_SET_MESSAGE_INTERVAL
 
-
-def from_client(msg, sysid: int = 255, compid: int = 190):
-    msg._header = mav.MAVLink_header(msg.id, srcSystem=sysid, srcComponent=compid)
-    return msg
-
-
-def cmd(command: int, *params: float):
-    p = list(params) + [0.0] * (7 - len(params))
-    return from_client(mav.MAVLink_command_long_message(1, 1, command, 0, *p))
 
 
 def sp(mask: int = VEL_ONLY, vel=(0.0, 0.0, 0.0)):

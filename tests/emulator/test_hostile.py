@@ -7,7 +7,7 @@ import math
 import struct
 
 import pytest
-from conftest import ACC_ONLY, NAN, POS_ONLY, VEL_ONLY
+from conftest import ACC_ONLY, NAN, POS_ONLY, VEL_ONLY, cmd, from_client
 
 from chua_mission.emulator.config import VehicleConfig
 from chua_mission.emulator.envelope import ENVELOPE_ALT_M, ENVELOPE_M, ENVELOPE_SPEED
@@ -25,15 +25,6 @@ IDEAL = load_profile(builtin_profile_path("emulated-ideal"))
 ALL_STREAMS = {name: 50.0 for name in ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "ATTITUDE",
                                        "HOME_POSITION")}
 
-
-def from_client(msg, sysid: int = 255, compid: int = 190):
-    msg._header = mav.MAVLink_header(msg.id, srcSystem=sysid, srcComponent=compid)
-    return msg
-
-
-def cmd(command: int, *params: float):
-    p = list(params) + [0.0] * (7 - len(params))
-    return from_client(mav.MAVLink_command_long_message(1, 1, command, 0, *p))
 
 
 def sp(mask: int, value: float):
