@@ -28,6 +28,14 @@ number, MAVLink system id, connection string and vehicle profile::
 
 An ``[emulator]`` table holds emulator defaults for every agent; ``fly`` ignores both.
 
+Distributed flights (``chua-mission agent`` on each companion computer, ``fly
+--distributed`` on the ground) add, per agent, ``companion`` (the agent's own link to its
+autopilot; default ``connection``) and ``swarm`` (the agent's swarm-network address,
+``HOST:PORT``), and a ``[swarm]`` table: ``gcs = "HOST:PORT"`` (the ground station's swarm
+address), and optionally ``router = "HOST:PORT"`` (everyone exchanges through one MAVLink
+router instead of sending to each other) or ``multicast = "GROUP:PORT"`` with ``interface =
+"ADDRESS"`` (one datagram per message to an IPv4 multicast group). See docs/agents.md.
+
 Every failure is a :class:`~chua_mission.errors.ConfigError` naming the field, the value and
 the rule (``fleet.toml: agent[3].system_id = 1: duplicates agent[0]``).
 """
@@ -37,6 +45,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from chua_mission.errors import ConfigError
 from chua_mission.profiles import VehicleProfile, resolve_profile
@@ -97,6 +106,13 @@ class FleetAgent:
     connection: str
     profile: VehicleProfile
     emulator: dict = field(default_factory=dict, compare=False)  # [agent.emulator], raw
+    companion: str | None = None  # the agent's own link to its autopilot (distributed)
+    swarm: tuple[str, int] | None = None  # the agent's swarm-network address (distributed)
+
+    @property
+    def agent_connection(self) -> str:
+        """How ``chua-mission agent`` reaches this vehicle's autopilot."""
+        return self.companion or self.connection
 
     @property
     def is_leader(self) -> bool:
@@ -112,6 +128,7 @@ class Fleet:
     source: str | None = None
     emulator: dict = field(default_factory=dict, compare=False)  # [emulator], raw
     port_offset: int = 0  # already applied to every agent's connection
+    swarm: SwarmPlan | None = None  # [swarm]: the swarm network of distributed flights
 
     def by_id(self) -> dict[str, FleetAgent]:
         return {a.agent_id: a for a in self.agents}
@@ -138,6 +155,71 @@ class Fleet:
                               f"{followers_per_cluster} followers)", self.source)
 
 
+def parse_address(text: Any) -> tuple[str, int]:
+    """``"HOST:PORT"`` -> (host, port). Raises ValueError with the rule."""
+    if not isinstance(text, str):
+        raise ValueError("must be a string HOST:PORT")
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise ValueError("must be HOST:PORT with a port in 0..65535")
+    return host.strip("[]"), int(port)
+
+
+@dataclass(frozen=True)
+class SwarmPlan:
+    """The ``[swarm]`` table: who sends the swarm network's messages where.
+
+    Mesh (default): every participant binds its own address and sends each message to the
+    participants that keep it. ``router``: everyone sends to the router only (and binds an
+    OS-chosen port); the router forwards to all. ``multicast``: everyone binds the group's
+    port and sends each message once to the group.
+    """
+
+    gcs: tuple[str, int] | None = None
+    router: tuple[str, int] | None = None
+    multicast: tuple[str, int] | None = None
+    interface: str = "0.0.0.0"
+
+
+def _load_swarm(t: Table, offset: int, offset_field: str, src: str) -> SwarmPlan | None:
+    if not t.data:
+        return None
+    t.reject_unknown({"gcs", "router", "multicast", "interface"})
+    vals: dict[str, Any] = {}
+    for k in ("gcs", "router", "multicast"):
+        if t.has(k):
+            vals[k] = _address(t, k, offset, offset_field, src)
+    if "router" in vals and "multicast" in vals:
+        raise t.error("multicast", t.raw("multicast"), "give either router or multicast, "
+                      "not both")
+    if "multicast" in vals:
+        import ipaddress
+
+        try:
+            ok = ipaddress.ip_address(vals["multicast"][0]).is_multicast
+        except ValueError:
+            ok = False
+        if not ok:
+            raise t.error("multicast", t.raw("multicast"), "must be an IPv4 multicast group "
+                          "(224.0.0.0/4) and a port, e.g. 239.77.0.1:14600")
+    return SwarmPlan(vals.get("gcs"), vals.get("router"), vals.get("multicast"),
+                     t.str("interface", "0.0.0.0"))
+
+
+def _address(t: Table, key: str, offset: int, offset_field: str, src: str
+             ) -> tuple[str, int]:
+    try:
+        host, port = parse_address(t.raw(key))
+    except ValueError as exc:
+        raise t.error(key, t.raw(key), str(exc)) from None
+    if port and offset:
+        if not 1 <= port + offset <= 65535:
+            raise ConfigError(offset_field, offset, f"{t.field(key)}: port {port} + offset "
+                              f"{offset} is outside 1..65535", src)
+        port += offset
+    return host, port
+
+
 def load_fleet(path: str | Path, port_offset: int | None = None) -> Fleet:
     """Load and validate a fleet file.
 
@@ -146,7 +228,7 @@ def load_fleet(path: str | Path, port_offset: int | None = None) -> Fleet:
     """
     src = str(path)
     root = Table(load_toml(path), "", src)
-    root.reject_unknown({"fleet", "agent", "emulator"})
+    root.reject_unknown({"fleet", "agent", "emulator", "swarm"})
     head = root.table("fleet", required=False)
     head.reject_unknown({"name", "profile", "port_offset"})
     name = head.str("name", Path(path).stem)
@@ -168,7 +250,7 @@ def load_fleet(path: str | Path, port_offset: int | None = None) -> Fleet:
         raise root.error("agent", [], "must list at least one agent")
     for k, t in enumerate(entries):
         t.reject_unknown({"role", "cluster", "follower", "system_id", "connection", "profile",
-                          "emulator"})
+                          "emulator", "companion", "swarm"})
         role = t.str("role", choices=ROLES)
         cluster = t.int("cluster", ge=1)
         if role == "follower":
@@ -210,11 +292,22 @@ def load_fleet(path: str | Path, port_offset: int | None = None) -> Fleet:
                           "udpin port may be shared by several vehicles)")
         seen_sid[sid], seen_id[aid], seen_conn[conn] = k, k, k
         emu = dict(t.table("emulator", required=False).data)
+        companion = None
+        if t.has("companion"):
+            companion = t.str("companion")
+            try:
+                companion = shift_port(validate_connection(companion), port_offset)
+            except ValueError as exc:
+                raise t.error("companion", companion, str(exc)) from None
+        swarm = _address(t, "swarm", port_offset, offset_field, src) if t.has("swarm") \
+            else None
         agents.append(FleetAgent(aid, role, cluster, follower, sid, conn, cache[prof_name],
-                                 emu))
+                                 emu, companion, swarm))
     if not any(a.role == "generating-leader" for a in agents):
         raise root.error("agent", "role", "exactly one agent must be the generating-leader")
-    return Fleet(name, tuple(agents), src, emulator, port_offset)
+    swarm_plan = _load_swarm(root.table("swarm", required=False), port_offset, offset_field,
+                             src)
+    return Fleet(name, tuple(agents), src, emulator, port_offset, swarm_plan)
 
 
 def fleet_toml(fleet: Fleet, comment: str | None = None) -> str:

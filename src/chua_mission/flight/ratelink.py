@@ -46,16 +46,12 @@ Counters:
 from __future__ import annotations
 
 import asyncio
-import math
 import os
 from collections.abc import Callable
-from dataclasses import dataclass
 
 from chua_mission.flight.inputs import ReceivedRate
+from chua_mission.flight.swarmwire import FilterCounters, SignedSender, SwarmFilter
 from chua_mission.mavlink import dialect
-from chua_mission.mavlink.dialect import new_codec, pack_message
-from chua_mission.mavlink.link import Framer
-from chua_mission.mavlink.signing import SignatureFilter, enable_signing, signing_timestamp
 
 
 def new_flight_id() -> int:
@@ -66,61 +62,28 @@ def new_flight_id() -> int:
             return fid
 
 
-class RateSender:
+class RateSender(SignedSender):
     """Packs and signs CHUA_RATE as the generating leader (its own system id).
 
     ``flight_id``: this flight's id (:func:`new_flight_id`), carried in every frame; the
     receivers of the same flight are built with the same id. 0 = not bound to a flight.
     """
 
-    def __init__(self, key: bytes, system_id: int, component_id: int = 1, link_id: int = 0,
-                 *, flight_id: int = 0):
-        if len(key) != 32:
-            raise ValueError("signing key must be 32 bytes")
-        if not 0 <= flight_id < 2**64:
-            raise ValueError(f"flight_id = {flight_id!r}: must be 0 .. 2**64 - 1")
-        self.codec = new_codec(system_id, component_id)
-        enable_signing(self.codec, key, link_id)
-        self.flight_id = flight_id
-        self.sent = 0
-
     def pack(self, time_s: float, seq: int, sdot: float, arrived: bool = False,
              hold: bool = False) -> bytes:
         flags = (dialect.CHUA_RATE_FLAGS_ARRIVED if arrived else 0) | (
             dialect.CHUA_RATE_FLAGS_HOLD if hold else 0)
-        # the signing timestamp must increase and track wall time (receivers accept new
-        # streams at most a minute old)
-        s = self.codec.signing
-        s.timestamp = max(s.timestamp, signing_timestamp())
-        msg = self.codec.chua_rate_encode(int(round(time_s * 1e6)), seq & 0xFFFFFFFF,
-                                          float(sdot), flags, self.flight_id)
-        self.sent += 1
-        return bytes(pack_message(self.codec, msg))
+        return self._pack(self.codec.chua_rate_encode(int(round(time_s * 1e6)),
+                                                      seq & 0xFFFFFFFF, float(sdot), flags,
+                                                      self.flight_id))
 
 
-@dataclass
-class RateCounters:
-    accepted: int = 0
-    malformed: int = 0
-    unsigned: int = 0
-    bad_signature: int = 0
-    replayed: int = 0
-    wrong_sender: int = 0
-    wrong_flight: int = 0
-    seq_jump: int = 0
-    other: int = 0
-
-    @property
-    def rejected(self) -> int:
-        return (self.malformed + self.unsigned + self.bad_signature + self.replayed
-                + self.wrong_sender + self.wrong_flight + self.seq_jump)
-
-    def as_dict(self) -> dict[str, int]:
-        return dict(self.__dict__)
+RateCounters = FilterCounters
 
 
-class RateFilter:
-    """Verifies signed CHUA_RATE datagrams from one sender system id of one flight (sans-IO).
+class RateFilter(SwarmFilter):
+    """Verifies signed CHUA_RATE datagrams from one sender system id of one flight (sans-IO):
+    a :class:`~chua_mission.flight.swarmwire.SwarmFilter` that takes CHUA_RATE only.
 
     ``flight_id``: the flight's id (the sender's); frames of any other id are ``wrong_flight``.
     ``clock``: the receiver's clock (s), used for receive stamps and the seq-jump bound.
@@ -132,85 +95,11 @@ class RateFilter:
     the flight's rate starts, after the receivers are made).
     """
 
-    SEQ_SLACK_S = 1.0  # s of clock jitter/outage granted on top of the elapsed time
-    SEQ_SLACK = 16  # frames
-
     def __init__(self, key: bytes, sender_system_id: int, clock: Callable[[], float], *,
                  flight_id: int = 0, max_rate_hz: float = 1000.0):
-        if len(key) != 32:
-            raise ValueError("signing key must be 32 bytes")
-        if not (max_rate_hz > 0 and math.isfinite(max_rate_hz)):
-            raise ValueError(f"max_rate_hz = {max_rate_hz!r}: must be a positive number")
         self.sender = sender_system_id
-        self.flight_id = flight_id
-        self.max_rate_hz = float(max_rate_hz)
-        self._clock = clock
-        self._framer = Framer(new_codec(255, 190))  # decoder only: no key in the codec
-        self._signature = SignatureFilter(key, allow_unsigned=())
-        self._last_seq = -1  # as if seq 0 were due when the filter is made (flight start)
-        self._last_at = clock()
-        self._why = ""
-        self.counters = RateCounters()
-
-    def feed(self, data: bytes) -> list[ReceivedRate]:
-        """All frames in one datagram -> accepted rate samples (rejections are counted)."""
-        fs = self._framer.stats
-        garbage, bad, unknown = fs.garbage_bytes, fs.malformed_frames, fs.unknown
-        msgs = self._framer.feed_datagram(data)
-        c = self.counters
-        if fs.malformed_frames != bad:
-            c.malformed += fs.malformed_frames - bad
-        elif fs.garbage_bytes != garbage:
-            c.malformed += 1
-        c.other += fs.unknown - unknown
-        out = []
-        for msg in msgs:
-            rate = self._frame(msg)
-            if rate is not None:
-                out.append(rate)
-        return out
-
-    def _gate(self, msg) -> bool:
-        """The rate's own checks of a frame whose signature verified; pure (no state)."""
-        if msg.get_msgId() != dialect.CHUA_RATE_ID:
-            self._why = "other"
-        elif msg.get_srcSystem() != self.sender:
-            self._why = "wrong_sender"
-        elif msg.flight_id != self.flight_id:
-            self._why = "wrong_flight"
-        elif msg.seq <= self._last_seq:
-            self._why = "replayed"
-        elif msg.seq - self._last_seq > self._allowed_jump():
-            self._why = "seq_jump"
-        else:
-            return True
-        return False
-
-    def _allowed_jump(self) -> float:
-        elapsed = max(0.0, self._clock() - self._last_at)
-        return self.max_rate_hz * (elapsed + self.SEQ_SLACK_S) + self.SEQ_SLACK
-
-    def _frame(self, msg) -> ReceivedRate | None:
-        c = self.counters
-        sc = self._signature.counts
-        unsigned, bad_signature, gated = sc.unsigned, sc.bad_signature, sc.gated
-        if not self._signature.accept(msg, self._gate):
-            if sc.unsigned != unsigned:
-                c.unsigned += 1
-            elif sc.bad_signature != bad_signature:
-                c.bad_signature += 1
-            elif sc.gated != gated:
-                setattr(c, self._why, getattr(c, self._why) + 1)
-            else:
-                c.replayed += 1  # signing timestamp not newer (or a stale new stream)
-            return None
-        now = self._clock()
-        self._last_seq = msg.seq
-        self._last_at = now
-        c.accepted += 1
-        return ReceivedRate(float(msg.sdot), int(msg.seq), msg.time_usec * 1e-6, now,
-                            bool(msg.flags & dialect.CHUA_RATE_FLAGS_ARRIVED),
-                            bool(msg.flags & dialect.CHUA_RATE_FLAGS_HOLD))
+        super().__init__(key, {dialect.CHUA_RATE_ID: {sender_system_id: "rate"}}, clock,
+                         flight_id=flight_id, max_rate_hz=max_rate_hz)
 
 
 class RateReceiverProtocol(asyncio.DatagramProtocol):

@@ -21,6 +21,8 @@ Public API::
                                  # codec.seq (mod 256); the layer's only pack site for sending
     CHUA_RATE_ID                 # 77000, the CHUA_RATE message id
     CHUA_RATE_FLAGS_ARRIVED, CHUA_RATE_FLAGS_HOLD, CHUA_RATE_FLAGS_BRAKING   # flag bits
+    CHUA_STATE_ID, CHUA_CONTROL_ID   # 77001, 77002: an agent's state, the GCS's orders
+                                 # (distributed flights, flight.swarmwire)
     load(cache_dir=None) -> module   # (re)build if needed and import; `mavlink` is load()
     generated_path(cache_dir=None) -> Path   # where the generated module lives
     enum_name(enum, code) -> str     # e.g. enum_name("MAV_RESULT", 4) -> "MAV_RESULT_FAILED";
@@ -176,6 +178,8 @@ CHUA_RATE_ID: int = mavlink.MAVLINK_MSG_ID_CHUA_RATE
 CHUA_RATE_FLAGS_ARRIVED: int = mavlink.CHUA_RATE_FLAGS_ARRIVED
 CHUA_RATE_FLAGS_HOLD: int = mavlink.CHUA_RATE_FLAGS_HOLD
 CHUA_RATE_FLAGS_BRAKING: int = mavlink.CHUA_RATE_FLAGS_BRAKING
+CHUA_STATE_ID: int = mavlink.MAVLINK_MSG_ID_CHUA_STATE
+CHUA_CONTROL_ID: int = mavlink.MAVLINK_MSG_ID_CHUA_CONTROL
 
 
 def new_codec(system_id: int, component_id: int = 1) -> Any:

@@ -1,0 +1,109 @@
+"""From the laws' commands to the setpoint messages each autopilot gets (one implementation for
+the centralised runner, which sends every vehicle's, and for ``chua-mission agent``, which
+sends its own vehicle's).
+
+Per agent, by its profile's ``[offboard] setpoints``:
+
+- ``paper``: leaders a velocity (eq:leader), followers an acceleration (eq:follower_law), or,
+  where the profile says ``acceleration_as_velocity_feedforward``, the velocity one period
+  ahead with the acceleration as feedforward;
+- ``tracking`` (every agent) / ``tracking-leaders`` (leaders only): the command integrated to
+  a position target with its velocity (and acceleration) as feedforward
+  (:class:`~chua_mission.flight.setpoints.Tracking`).
+
+The vertical axis holds the transit altitude: leaders by velocity ``K_ALT_V e``, followers by
+acceleration ``K_ALT_P e - K_ALT_D v_up``. Mission plane ENU in, NED on the wire.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from chua_mission.flight import commands as cmd
+from chua_mission.flight.setpoints import Tracking
+from chua_mission.flight.state import K_ALT_D, K_ALT_P, K_ALT_V
+from chua_mission.mavlink import frames
+from chua_mission.mavlink.offboard import MASK_POS_VEL, MASK_POS_VEL_ACC
+
+
+class Outputs:
+    """The setpoints of agents ``ids`` (``nl`` leaders first), one period at a time.
+
+    spec: agent id -> :class:`~chua_mission.fleet.FleetAgent`; offs: (n, 3) each vehicle's
+    local origin in the mission frame (east, north, up); alt: transit altitude (m above the
+    mission origin); period: control period (s).
+    """
+
+    def __init__(self, ids: Sequence[str], nl: int, spec: dict[str, Any], offs: np.ndarray,
+                 alt: float, period: float) -> None:
+        self.ids, self.nl, self.n = list(ids), nl, len(ids)
+        self.offs, self.alt, self.period = np.asarray(offs, dtype=float), alt, period
+        self.ff = np.array([spec[x].profile.acceleration_as_velocity_feedforward
+                            for x in self.ids[nl:]], dtype=bool)
+        self.kinds = ["velocity"] * nl + ["velocity+acceleration" if x else "acceleration"
+                                          for x in self.ff]
+        # tracking: every agent; tracking-leaders: leaders only (followers keep the paper's)
+        self.trk = [spec[a].profile.setpoints == "tracking"
+                    or (j < nl and spec[a].profile.setpoints == "tracking-leaders")
+                    for j, a in enumerate(self.ids)]
+        self.tracker = Tracking(nl, period) if any(self.trk) else None
+        for j, t_ in enumerate(self.trk):
+            if t_:
+                self.kinds[j] = "position+velocity" if j < nl else \
+                    "position+velocity+acceleration"
+
+    def send(self, links: Sequence[Any], P: np.ndarray, V: np.ndarray, CMD: np.ndarray,
+             ms: int, skip: Sequence[bool] | None = None) -> None:
+        """Send each agent's setpoint on ``links`` (same order as ids). P, V: (n, 3) mission
+        frame; CMD: (n, 2) the laws' commands; skip[j]: send nothing to agent j."""
+        n, nl, ff, alt = self.n, self.nl, self.ff, self.alt
+        ez = alt - P[:, 2]
+        SP = np.empty((n, 3))
+        SP[:, :2] = CMD
+        SP[:nl, 2] = K_ALT_V * ez[:nl]  # leaders: velocity up
+        SP[nl:, 2] = K_ALT_P * ez[nl:] - K_ALT_D * V[nl:, 2]  # followers: acceleration up
+        SPN = frames.enu_to_ned(SP).tolist()
+        VTN = None
+        if ff.any():
+            VT = np.empty((n - nl, 3))
+            VT[:, :2] = V[nl:, :2] + CMD[nl:] * self.period
+            VT[:, 2] = K_ALT_V * ez[nl:]
+            VTN = frames.enu_to_ned(VT).tolist()
+        if self.tracker is not None:
+            XT, WT = self.tracker.step(P[:, :2], V[:, :2], CMD)  # (n, 2) virtual targets
+            PT = np.empty((n, 3))
+            PT[:, :2] = XT - self.offs[:, :2]
+            PT[:, 2] = alt - self.offs[:, 2]
+            PTN = frames.enu_to_ned(PT).tolist()
+            WT3 = np.zeros((n, 3))
+            WT3[:, :2] = WT
+            WTN = frames.enu_to_ned(WT3).tolist()
+            AT3 = np.zeros((n, 3))
+            AT3[nl:, :2] = CMD[nl:]
+            ATN = frames.enu_to_ned(AT3).tolist()
+        trk = self.trk
+        for j in range(n):
+            if skip is not None and skip[j]:
+                continue
+            if trk[j]:
+                if j < nl:
+                    links[j].send_setpoint(ms, MASK_POS_VEL, pos=PTN[j], vel=WTN[j])
+                else:
+                    links[j].send_setpoint(ms, MASK_POS_VEL_ACC, pos=PTN[j], vel=WTN[j],
+                                           acc=ATN[j])
+            elif j < nl:
+                links[j].send_setpoint(ms, cmd.MASK_VELOCITY, vel=SPN[j])
+            elif ff[j - nl]:
+                links[j].send_setpoint(ms, cmd.MASK_VELOCITY_ACCELERATION, vel=VTN[j - nl],
+                                       acc=SPN[j])
+            else:
+                links[j].send_setpoint(ms, cmd.MASK_ACCELERATION, acc=SPN[j])
+
+
+def mission_states(tel: np.ndarray, offs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """LOCAL_POSITION_NED rows (n, 6: x, y, z, vx, vy, vz) and local origins (n, 3) -> (P, V),
+    each (n, 3) in the mission frame (east, north, up above the mission origin)."""
+    return frames.ned_to_enu(tel[:, :3]) + offs, frames.ned_to_enu(tel[:, 3:])

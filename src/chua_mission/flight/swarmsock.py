@@ -1,0 +1,146 @@
+"""The swarm network of a distributed flight on UDP: who sends what where (I/O only).
+
+Participants are the agents (by id) and the ground station (``"gcs"``). Three deployments
+(the fleet's ``[swarm]`` table, :class:`~chua_mission.fleet.SwarmPlan`):
+
+- mesh (default): each participant binds its own ``swarm`` address and sends every message
+  straight to the participants that keep it (:func:`keepers`: the agents whose Table-info row
+  measures the sender, plus the ground station), one datagram each;
+- router: each participant binds an OS-chosen port and sends everything to one MAVLink
+  router (mavlink-router, MAVProxy), which forwards every frame to its other endpoints;
+  receivers keep what their row allows (:class:`~chua_mission.flight.swarmwire.SwarmFilter`);
+- multicast: each participant binds the group's port, joins the group on ``interface`` and
+  sends every message once to the group.
+
+The messages are the same MAVLink frames in every case, so a router needs no knowledge of our
+dialect (MAVLink 2 routing forwards by header).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+import struct
+from collections.abc import Callable, Iterable
+
+from chua_mission.errors import ConfigError
+from chua_mission.fleet import Fleet
+from chua_mission.flight.measure import SwarmLayout
+
+GCS = "gcs"
+
+
+def neighbours(layout: SwarmLayout, aid: str) -> tuple[str, ...]:
+    """The agents whose states ``aid`` measures (its Table-info row)."""
+    if aid in layout.leader_weights:
+        return tuple(layout.leader_weights[aid])
+    lead = layout.anchor_of[aid]
+    return tuple(layout.follower_weights[aid]) + ((lead,) if lead else ())
+
+
+def keepers(layout: SwarmLayout, aid: str) -> tuple[str, ...]:
+    """The agents that measure ``aid`` (the receivers of its state)."""
+    return tuple(a for a in layout.agents if a != aid and aid in neighbours(layout, a))
+
+
+class SwarmSocket(asyncio.DatagramProtocol):
+    """One participant's UDP socket on the swarm network. ``on_datagram(data)`` gets every
+    datagram received; :meth:`send` sends one message to the named participants."""
+
+    def __init__(self, fleet: Fleet, me: str, on_datagram: Callable[[bytes], None],
+                 tlog: Callable[[bytes], None] | None = None,
+                 bind: tuple[str, int] | None = None) -> None:
+        plan = fleet.swarm
+        if plan is None:
+            raise ConfigError("swarm", None, "a distributed flight needs the fleet's [swarm] "
+                              "table (gcs = \"HOST:PORT\", and each agent's swarm address)",
+                              fleet.source)
+        self.plan, self.me = plan, me
+        self.on_datagram, self.tlog = on_datagram, tlog
+        self.addr: dict[str, tuple[str, int]] = {}
+        if plan.gcs is not None:
+            self.addr[GCS] = plan.gcs
+        for a in fleet.agents:
+            if a.swarm is not None:
+                self.addr[a.agent_id] = a.swarm
+        if plan.multicast is not None:
+            self.bind = ("0.0.0.0", plan.multicast[1])
+        elif plan.router is not None:
+            self.bind = (plan.interface if plan.interface != "0.0.0.0" else "127.0.0.1"
+                         if plan.router[0].startswith("127.") else "0.0.0.0", 0)
+        else:
+            if me not in self.addr:
+                field = "swarm.gcs" if me == GCS else f"agent {me}: swarm"
+                raise ConfigError(field, None, "is required in a mesh swarm network (or give "
+                                  "[swarm] router or multicast)", fleet.source)
+            self.bind = self.addr[me]
+        if bind is not None:
+            self.bind = bind
+        self.transport: asyncio.DatagramTransport | None = None
+        self.sent = self.received = self.bytes_out = self.bytes_in = 0
+        self.unreachable: set[str] = set()
+
+    async def open(self) -> None:
+        loop = asyncio.get_running_loop()
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        if self.plan.multicast is not None:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            if hasattr(socket, "SO_REUSEPORT"):
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+        try:
+            sock.bind(self.bind)
+            if self.plan.multicast is not None:
+                iface = socket.inet_aton(self.plan.interface)
+                sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP,
+                                socket.inet_aton(self.plan.multicast[0]) + iface)
+                sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, iface)
+                sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
+                sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL,
+                                struct.pack("b", 1))
+        except OSError as exc:
+            sock.close()
+            raise ConfigError(f"swarm network of {self.me}", f"{self.bind[0]}:{self.bind[1]}",
+                              f"cannot bind or join: {exc}") from None
+        self.transport, _ = await loop.create_datagram_endpoint(lambda: self, sock=sock)
+
+    @property
+    def local_address(self) -> tuple[str, int]:
+        return self.transport.get_extra_info("sockname")[:2]
+
+    def datagram_received(self, data: bytes, addr) -> None:
+        self.received += 1
+        self.bytes_in += len(data)
+        if self.tlog is not None:
+            self.tlog(data)
+        self.on_datagram(data)
+
+    def error_received(self, exc: Exception) -> None:  # ICMP unreachable: a peer not up
+        pass
+
+    def targets(self, to: Iterable[str]) -> list[tuple[str, int]]:
+        if self.plan.multicast is not None:
+            return [self.plan.multicast]
+        if self.plan.router is not None:
+            return [self.plan.router]
+        out = []
+        for name in to:
+            if name in self.addr and name != self.me:
+                out.append(self.addr[name])
+            else:
+                self.unreachable.add(name)
+        return out
+
+    def send(self, data: bytes, to: Iterable[str]) -> None:
+        tr = self.transport
+        if tr is None or tr.is_closing():
+            return
+        if self.tlog is not None:
+            self.tlog(data)
+        for addr in self.targets(to):
+            tr.sendto(data, addr)
+            self.sent += 1
+            self.bytes_out += len(data)
+
+    def close(self) -> None:
+        if self.transport is not None:
+            self.transport.close()
