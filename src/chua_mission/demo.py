@@ -15,7 +15,7 @@ conditions; and returns both summaries and their differences.
 from __future__ import annotations
 
 import asyncio
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +44,7 @@ class DemoResult:
     log_dir: str
     init: InitialState
     trial: int
+    agents: dict[str, Any] = field(default_factory=dict)  # distributed: agent -> its summary
 
 
 def trial_state(mission: Any, trial: int) -> InitialState:
@@ -103,12 +104,16 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
                    horizon: bool = True, mission_path: str | Path | None = None,
                    status=None, print_fn=None, T: float | None = None,
                    configure=None, during=None, ideal: bool = True, reconnect=None,
-                   **runner_kw: Any) -> DemoResult:
+                   distributed: str | None = None, **runner_kw: Any) -> DemoResult:
     """Fly trial ``trial`` on an embedded emulated fleet and simulate it ideally.
 
     configure: optional ``f(list[VehicleConfig]) -> list[VehicleConfig]`` (fault injection);
     during: optional ``async f(emulated_fleet, runner)`` run beside the flight (tests);
     reconnect: optional ``async f(connection strings) -> connection strings`` (bridges);
+    distributed: ``"tasks"`` (one :class:`~chua_mission.flight.onboard.OnboardAgent` per
+    vehicle in this process) or ``"processes"`` (one ``chua-mission agent`` process per
+    vehicle; needs ``mission_path``): the agents fly the transit over a swarm hub on
+    127.0.0.1 (:mod:`chua_mission.swarmdemo`) and the runner starts and watches;
     runner_kw: passed to :class:`Runner` (airborne, land, ...).
     """
     from chua_mission.flight.world import load_flight_settings, load_world
@@ -140,12 +145,23 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
                        for (aid, role, cluster, follower), c, conn
                        in zip(roles, configs, conns, strict=True))
         fleet = Fleet(f"embedded-{'lockstep' if lockstep else 'realtime'}", agents)
+        key = new_key()
+        swarm = None
+        if distributed is not None:
+            from chua_mission.swarmdemo import SwarmDemo
+
+            swarm = await SwarmDemo.start(distributed, mission, mission_path, fleet, world,
+                                          settings, key, trial, init.xi0[0], lockstep,
+                                          log.dir / "agents")
+            fleet = swarm.fleet
+            runner_kw["distributed"] = True
         (log.dir / "fleet.toml").write_text(fleet_toml(fleet, "the demo's embedded emulated "
                                                        "fleet, as flown (OS-chosen ports)"))
         runner = Runner(mission, fleet, world, settings, log, p_s=p_s, p_goal=p_goal,
-                        key=new_key(), lockstep=lockstep, horizon=horizon,
+                        key=key, lockstep=lockstep, horizon=horizon,
                         status=status, print_fn=print_fn, **runner_kw)
-        side = None if during is None else asyncio.ensure_future(during(emu, runner))
+        side = None if during is None else asyncio.ensure_future(
+            during(emu, runner) if swarm is None else during(emu, runner, swarm))
         try:
             result = await runner.run(init.xi0[0])
         finally:
@@ -154,9 +170,12 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
                     side.result()  # re-raise a failure of the side task
                 else:
                     side.cancel()
+            if swarm is not None:
+                await swarm.finish()
     T_ideal = settings.max_time_s or mission.T
     ideal_m = (await asyncio.to_thread(ideal_metrics, mission, init, T_ideal)) if ideal else {}
-    return DemoResult(result.summary, ideal_m, result.log_dir, init, trial)
+    return DemoResult(result.summary, ideal_m, result.log_dir, init, trial,
+                      swarm.results if swarm is not None else {})
 
 
 def compare(flight: dict[str, Any], ideal: dict[str, Any], period: float

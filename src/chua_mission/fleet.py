@@ -327,12 +327,26 @@ def fleet_toml(fleet: Fleet, comment: str | None = None) -> str:
     def q(text: str) -> str:
         return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
+    def addr(a: tuple[str, int]) -> str:
+        return q(f"{a[0]}:{a[1]}")
+
     lines = [f"# {line}" for line in (comment or "").splitlines()]
     lines += ["[fleet]", f"name = {q(fleet.name)}", ""]
+    sw = fleet.swarm
+    if sw is not None:
+        lines.append("[swarm]")
+        lines += [f"{k} = {addr(v)}" for k, v in (("gcs", sw.gcs), ("router", sw.router),
+                                                  ("multicast", sw.multicast)) if v]
+        lines += [f"interface = {q(sw.interface)}", ""]
     for a in fleet.agents:
         lines += ["[[agent]]", f"role = {q(a.role)}", f"cluster = {a.cluster}"]
         if a.follower is not None:
             lines.append(f"follower = {a.follower}")
         lines += [f"system_id = {a.system_id}", f"connection = {q(a.connection)}",
-                  f"profile = {q(prof(a.profile))}", ""]
+                  f"profile = {q(prof(a.profile))}"]
+        if a.companion:
+            lines.append(f"companion = {q(a.companion)}")
+        if a.swarm:
+            lines.append(f"swarm = {addr(a.swarm)}")
+        lines.append("")
     return "\n".join(lines)

@@ -47,10 +47,46 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="acquire: fly every vehicle to its station first (default for fly, "
                    "unless the mission's [flight] start says otherwise); perturbed: start the "
                    "transit from wherever the vehicles are (the paper's perturbed start)")
-    p.add_argument("--key", default=None, metavar="HEX",
-                   help="64-hex-digit mission signing key for CHUA_RATE (default: a fresh "
-                   "random key for this flight; never written to the log)")
+    add_key_arguments(p, required=False)
+    p.add_argument("--distributed", action="store_true",
+                   help="the agents fly the transit: one `chua-mission agent` per vehicle on "
+                   "the fleet's [swarm] network (needs --key or --key-file, the agents' key); "
+                   "this process uploads, checks, takes off, starts and watches")
     p.set_defaults(func=run)
+
+
+def add_key_arguments(p: argparse.ArgumentParser, required: bool) -> None:
+    p.add_argument("--key", default=None, metavar="HEX",
+                   help="64-hex-digit mission signing key for the swarm network's messages "
+                   + ("(this or --key-file is required)" if required else
+                      "(default: a fresh random key for this flight)")
+                   + "; never written to the log")
+    p.add_argument("--key-file", default=None, metavar="FILE",
+                   help="read the key (64 hex digits) from FILE instead")
+
+
+def parse_key(args: argparse.Namespace, required: bool) -> bytes | None:
+    """The 32-byte mission key from --key or --key-file (None when neither is given)."""
+    if args.key is not None and args.key_file is not None:
+        raise ConfigError("--key-file", args.key_file, "give --key or --key-file, not both")
+    text, field = args.key, "--key"
+    if args.key_file is not None:
+        check_input(args.key_file, "--key-file")
+        with open(args.key_file, encoding="utf-8", errors="replace") as fh:
+            text, field = fh.read().strip(), "--key-file"
+    if text is None:
+        if required:
+            raise ConfigError("--key", None, "a distributed flight needs the swarm's shared "
+                              "key: give --key HEX or --key-file FILE (the same on every "
+                              "agent and the ground station)")
+        return None
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        key = b""
+    if len(key) != 32:
+        raise ConfigError(field, "<hidden>", "must be 64 hexadecimal digits (32 bytes)")
+    return key
 
 
 def endpoints(mission, world, bearing_deg: float | None) -> tuple[np.ndarray, np.ndarray]:
@@ -66,6 +102,15 @@ def endpoints(mission, world, bearing_deg: float | None) -> tuple[np.ndarray, np
         raise ConfigError("--bearing", None, "the mission has no [world] deploy point and no "
                           "[initial] bearing_deg: give the route bearing in degrees")
     return goal + mission.D * np.array([math.cos(b), math.sin(b)]), goal
+
+
+def initial_xi0(mission, seed: int) -> np.ndarray:
+    """xi(0): the mission's [initial] xi0, else trial ``seed`` of its recipe."""
+    if mission.initial is not None:
+        return np.array(mission.initial.xi0)
+    from chua_mission.demo import trial_state
+
+    return trial_state(mission, seed).xi0[0]
 
 
 def summary_line(summary: dict) -> str:
@@ -88,14 +133,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--rate", args.rate, "must be > 0 Hz")
     if args.seed < 1:
         raise ConfigError("--seed", args.seed, "must be a trial number >= 1")
-    key = new_key()
-    if args.key is not None:
-        try:
-            key = bytes.fromhex(args.key)
-        except ValueError:
-            key = b""
-        if len(key) != 32:
-            raise ConfigError("--key", "<hidden>", "must be 64 hexadecimal digits (32 bytes)")
+    key = parse_key(args, required=args.distributed) or new_key()
     check_input(args.mission, "mission")
     check_input(args.fleet, "--fleet")
     check_output_dir(args.log_dir, "--log-dir")
@@ -110,12 +148,7 @@ def run(args: argparse.Namespace) -> int:
         start = "acquire"  # real vehicles are not where the paper's perturbed start puts them
     settings = load_flight_settings(mission, rate_hz=args.rate, start=start)
     p_s, p_goal = endpoints(mission, world, args.bearing)
-    if mission.initial is not None:
-        xi0 = np.array(mission.initial.xi0)
-    else:
-        from chua_mission.demo import trial_state
-
-        xi0 = trial_state(mission, args.seed).xi0[0]
+    xi0 = initial_xi0(mission, args.seed)
     log_dir = args.log_dir or f"flight-logs/{mission.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     log = FlightLog(log_dir, args.mission, args.fleet)
     console = Console()
@@ -124,7 +157,8 @@ def run(args: argparse.Namespace) -> int:
                               else "transit")
     runner = Runner(mission, fleet, world, settings, log, p_s=p_s, p_goal=p_goal, key=key,
                     lockstep=args.lockstep, airborne=args.airborne, land=args.land,
-                    force=args.force, print_fn=print, status=status)
+                    force=args.force, print_fn=print, status=status,
+                    distributed=args.distributed)
     try:
         result = asyncio.run(runner.run(xi0))
     except FlightRefused as exc:

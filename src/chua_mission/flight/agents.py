@@ -56,7 +56,8 @@ if TYPE_CHECKING:
 Vec = np.ndarray  # (2,) mission-plane vector, metres or metres per second
 
 __all__ = ["GeneratingLeader", "Leader", "Follower", "LeaderRelations", "FollowerRelations",
-           "ReceivedRate", "LeaderCommand", "FollowerCommand", "RateSample", "build_agents"]
+           "ReceivedRate", "LeaderCommand", "FollowerCommand", "RateSample", "build_agent",
+           "build_agents"]
 
 
 def _wire(sdot: float) -> float:
@@ -284,33 +285,45 @@ class Follower:
         return FollowerCommand(np.asarray(a, dtype=float))
 
 
-def build_agents(layout, sigma: np.ndarray, rho: np.ndarray, gains, reference: ReferenceGenerator,
-                 rate_timeout: float) -> dict[str, GeneratingLeader | Leader | Follower]:
-    """One agent per id of ``layout`` (a :class:`~chua_mission.flight.measure.SwarmLayout`),
-    each handed only its row of Table info.
+def build_agent(layout, aid: str, sigma: np.ndarray, rho: np.ndarray, gains, *,
+                reference: ReferenceGenerator | None = None, u: Vec | None = None,
+                rate_timeout: float = 0.1) -> GeneratingLeader | Leader | Follower:
+    """The agent ``aid`` of ``layout`` (a :class:`~chua_mission.flight.measure.SwarmLayout`),
+    handed only its row of Table info: the generating leader its ``reference`` (built on the
+    endpoints read back from its own autopilot), a leader the route direction ``u``, a
+    follower neither.
 
     sigma: (N_L, 2) leader station offsets, m; rho: (n-1, 2) follower offsets, m; gains: a
-    :class:`chua_mission.model.laws.Gains`; reference: leader 1's generator, built on the
-    endpoints read back from leader 1's autopilot; rate_timeout: s.
+    :class:`chua_mission.model.laws.Gains`; rate_timeout: s.
     """
     sigma = np.asarray(sigma, dtype=float)
     rho = np.asarray(rho, dtype=float)
-    agents: dict[str, GeneratingLeader | Leader | Follower] = {}
-    for lid in layout.leaders:
-        i = layout.index_of[lid] - 1
-        nbrs = layout.leader_weights[lid]
+    if aid in layout.leader_weights:
+        i = layout.index_of[aid] - 1
+        nbrs = layout.leader_weights[aid]
         sdiff = {j: sigma[i] - sigma[layout.index_of[j] - 1] for j in nbrs}
-        if lid == layout.generating_leader:
-            agents[lid] = GeneratingLeader(lid, reference.p_s, reference.p_goal, sigma[i], sdiff,
-                                           nbrs, gains.k_c, gains.k_g, reference)
-        else:
-            agents[lid] = Leader(lid, reference.u.copy(), sdiff, nbrs, gains.k_c, rate_timeout)
-    for fid in layout.followers:
-        ell = layout.index_of[fid] - 1
-        nbrs = layout.follower_weights[fid]
-        rdiff = {m: rho[ell] - rho[layout.index_of[m] - 1] for m in nbrs}
-        g = layout.gamma[fid]
-        agents[fid] = Follower(fid, rdiff, nbrs, gains.k_s, gains.c_s, g,
-                               gains.k_p if g > 0 else 0.0, gains.c_p if g > 0 else 0.0,
-                               rho[ell] if g > 0 else None)
-    return agents
+        if aid == layout.generating_leader:
+            if reference is None:
+                raise ValueError(f"{aid}: the generating leader needs its reference generator")
+            return GeneratingLeader(aid, reference.p_s, reference.p_goal, sigma[i], sdiff,
+                                    nbrs, gains.k_c, gains.k_g, reference)
+        if u is None:
+            raise ValueError(f"{aid}: a leader needs the route direction u")
+        return Leader(aid, np.asarray(u, dtype=float).copy(), sdiff, nbrs, gains.k_c,
+                      rate_timeout)
+    ell = layout.index_of[aid] - 1
+    nbrs = layout.follower_weights[aid]
+    rdiff = {m: rho[ell] - rho[layout.index_of[m] - 1] for m in nbrs}
+    g = layout.gamma[aid]
+    return Follower(aid, rdiff, nbrs, gains.k_s, gains.c_s, g, gains.k_p if g > 0 else 0.0,
+                    gains.c_p if g > 0 else 0.0, rho[ell] if g > 0 else None)
+
+
+def build_agents(layout, sigma: np.ndarray, rho: np.ndarray, gains, reference: ReferenceGenerator,
+                 rate_timeout: float) -> dict[str, GeneratingLeader | Leader | Follower]:
+    """One agent per id of ``layout``, each handed only its row of Table info
+    (:func:`build_agent`); ``reference``: leader 1's generator, built on the endpoints read
+    back from leader 1's autopilot."""
+    return {aid: build_agent(layout, aid, sigma, rho, gains, reference=reference,
+                             u=reference.u, rate_timeout=rate_timeout)
+            for aid in layout.agents}

@@ -94,10 +94,11 @@ def gcs_heartbeat() -> Any:
                                              0, 0, mavlink.MAV_STATE_ACTIVE, 3)
 
 
-async def heartbeats(links: Iterable[Any], period_s: float = 1.0) -> None:
-    """Send the GCS heartbeat on every link of ``links`` (re-read each time: a dict's values
-    view follows links opened later) at once and then every ``period_s``, until cancelled."""
-    hb = gcs_heartbeat()
+async def heartbeats(links: Iterable[Any], period_s: float = 1.0, msg: Any = None) -> None:
+    """Send the GCS heartbeat (or ``msg``) on every link of ``links`` (re-read each time: a
+    dict's values view follows links opened later) at once and then every ``period_s``, until
+    cancelled."""
+    hb = gcs_heartbeat() if msg is None else msg
     while True:
         for link in links:
             link.send(hb)

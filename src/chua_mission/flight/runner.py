@@ -14,7 +14,9 @@ passed to it):
    paper's perturbed start) and hand every vehicle to our setpoints (OFFBOARD / GUIDED);
 6. :mod:`~.phases.transit`: the laws, one period at a time, with the signed CHUA_RATE on the
    swarm network (:mod:`~chua_mission.flight.swarmnet`) and the safety watch
-   (:mod:`~chua_mission.flight.safety`);
+   (:mod:`~chua_mission.flight.safety`); in a distributed flight :mod:`~.phases.distributed`
+   instead: the agents (``chua-mission agent``) fly the laws, this process starts the transit
+   and watches;
 7. :mod:`~.phases.finish`: hold (or land) and the summary.
 
 Everything is logged as it happens (:mod:`chua_mission.flight.log`); on an exception or Ctrl-C
@@ -33,6 +35,7 @@ import numpy as np
 from chua_mission.flight.phases import (
     acquire,
     connect,
+    distributed,
     finish,
     offboard,
     precheck,
@@ -66,7 +69,7 @@ class Runner(Flight):
             await connect.connect(self)
             await upload.upload_endpoints(self)
             precheck.check(self)
-            self.net = SwarmNetwork(self)
+            self.net = distributed.Monitor(self) if self.distributed else SwarmNetwork(self)
             await self.net.open()
             if self.airborne:
                 takeoff.require_airborne(self)
@@ -76,7 +79,7 @@ class Runner(Flight):
                 await acquire.acquire(self)
             else:
                 await offboard.enter_offboard(self, self.hold_setpoints)
-            await transit.transit(self)
+            await (distributed if self.distributed else transit).transit(self)
             await finish.finish(self)
         except (asyncio.CancelledError, KeyboardInterrupt):
             err = "interrupted"

@@ -99,7 +99,8 @@ class Flight:
                  status: Callable[[Flight], None] | None = None,
                  print_fn: Callable[[str], None] | None = None,
                  rate_loss: Callable[[str, float], bool] | None = None,
-                 check: bool = True, check_trials: int | None = None):
+                 check: bool = True, check_trials: int | None = None,
+                 distributed: bool = False):
         self.mission, self.fleet, self.world, self.settings = mission, fleet, world, settings
         self.log = log
         self.p_s = np.asarray(p_s, dtype=float)
@@ -107,6 +108,8 @@ class Flight:
         self.key = key
         self.lockstep, self.airborne, self.land, self.force = lockstep, airborne, land, force
         self.horizon = horizon
+        # the agents fly the transit (`chua-mission agent`); this process starts and watches
+        self.distributed = distributed
         self.status_cb = status
         # swarm-network loss model (tests, what-if runs): (leader id, mission time) -> dropped
         self.rate_loss = rate_loss

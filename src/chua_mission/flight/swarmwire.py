@@ -14,11 +14,16 @@ accepted records out, every rejection counted by cause. Framing is
 :class:`~chua_mission.mavlink.link.Framer`'s and the signature/replay check
 :class:`~chua_mission.mavlink.signing.SignatureFilter`'s, which runs the filter's *gate*
 after the signature verifies and before any replay state moves, so a refused frame changes no
-state and cannot lock out a genuine stream. The gate, per message:
+state and cannot lock out a genuine stream. A signed HEARTBEAT (an agent announcing itself
+before the flight exists) passes the sender check and the signature's replay check only. The
+gate, per message:
 
-- ``other``: a message id this receiver does not take (e.g. a follower is sent no rate);
+- ``not_kept``: validly signed by a participant of the swarm (``known``) but not what this
+  receiver's Table-info row keeps (a leader keeps only its leader neighbours' states);
+  router and multicast networks deliver everything to everyone. Not a rejection;
+- ``other``: a message id this receiver does not take, from an unknown system;
 - ``wrong_sender``: validly signed but not from a system id this receiver keeps for that
-  message (a leader keeps only its leader neighbours' states: its Table-info row);
+  message, nor a participant's;
 - ``wrong_flight``: another flight's id (replayed from an earlier flight, any key);
 - ``replayed``: ``seq`` not newer than the last accepted one of that (message, sender);
 - ``seq_jump``: ``seq`` further ahead than the sender can have advanced in the elapsed time
@@ -31,7 +36,7 @@ calls :meth:`SwarmFilter.bind`).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -52,6 +57,7 @@ START = dialect.mavlink.CHUA_CONTROL_START
 HOLD = dialect.mavlink.CHUA_CONTROL_HOLD
 STOP = dialect.mavlink.CHUA_CONTROL_STOP
 CONTROL_NAMES = {START: "start", HOLD: "hold", STOP: "stop"}
+HEARTBEAT_ID = dialect.mavlink.MAVLINK_MSG_ID_HEARTBEAT
 
 
 @dataclass(frozen=True, slots=True)
@@ -75,6 +81,14 @@ class ReceivedState:
 
 
 @dataclass(frozen=True, slots=True)
+class ReceivedHeartbeat:
+    """A verified (signed) HEARTBEAT of a participant: it is on the swarm network."""
+
+    agent: str
+    received_at: float
+
+
+@dataclass(frozen=True, slots=True)
 class ReceivedControl:
     """One verified CHUA_CONTROL order of the ground station."""
 
@@ -84,6 +98,7 @@ class ReceivedControl:
     t0_ms: int  # lockstep: the vehicles' time_boot_ms at the start
     seq: int
     received_at: float
+    u: np.ndarray  # START: the route's unit direction (from the read-back)
 
     @property
     def name(self) -> str:
@@ -120,11 +135,17 @@ class SignedSender:
             float(vel[0]), float(vel[1]), float(cmd[0]), float(cmd[1]), float(sdot),
             seq & 0xFFFFFFFF, flags))
 
-    def pack_control(self, command: int, seq: int, start_usec: int = 0, t0_ms: int = 0
-                     ) -> bytes:
+    def pack_heartbeat(self) -> bytes:
+        """A signed HEARTBEAT (companion computer) announcing this endpoint on the network."""
+        return self._pack(self.codec.heartbeat_encode(
+            dialect.mavlink.MAV_TYPE_ONBOARD_CONTROLLER, dialect.mavlink.MAV_AUTOPILOT_INVALID,
+            0, 0, dialect.mavlink.MAV_STATE_ACTIVE))
+
+    def pack_control(self, command: int, seq: int, start_usec: int = 0, t0_ms: int = 0,
+                     u=(0.0, 0.0)) -> bytes:
         return self._pack(self.codec.chua_control_encode(
-            self.flight_id, int(start_usec), int(t0_ms) & 0xFFFFFFFF, seq & 0xFFFFFFFF,
-            int(command)))
+            self.flight_id, int(start_usec), float(u[0]), float(u[1]),
+            int(t0_ms) & 0xFFFFFFFF, seq & 0xFFFFFFFF, int(command)))
 
 
 @dataclass
@@ -138,6 +159,7 @@ class FilterCounters:
     wrong_flight: int = 0
     seq_jump: int = 0
     other: int = 0
+    not_kept: int = 0  # validly signed, from a participant, but not in this receiver's row
 
     @property
     def rejected(self) -> int:
@@ -162,12 +184,13 @@ class SwarmFilter:
 
     def __init__(self, key: bytes, accept: Mapping[int, Mapping[int, str]],
                  clock: Callable[[], float], *, flight_id: int | None = 0,
-                 max_rate_hz: float = 1000.0):
+                 max_rate_hz: float = 1000.0, known: Collection[int] = ()):
         if len(key) != 32:
             raise ValueError("signing key must be 32 bytes")
         if not (max_rate_hz > 0 and math.isfinite(max_rate_hz)):
             raise ValueError(f"max_rate_hz = {max_rate_hz!r}: must be a positive number")
         self.accept = {int(k): dict(v) for k, v in accept.items()}
+        self.known = frozenset(known)
         self.flight_id = flight_id
         self.max_rate_hz = float(max_rate_hz)
         self._clock = clock
@@ -206,10 +229,13 @@ class SwarmFilter:
         mid = msg.get_msgId()
         senders = self.accept.get(mid)
         key = (mid, msg.get_srcSystem())
-        if senders is None:
-            self._why = "other"
-        elif key[1] not in senders:
-            self._why = "wrong_sender"
+        if senders is None or key[1] not in senders:
+            # a participant's message this receiver does not keep (router and multicast
+            # networks deliver everything to everyone), else an outsider's or unknown one
+            self._why = "not_kept" if key[1] in self.known else (
+                "other" if senders is None else "wrong_sender")
+        elif mid == HEARTBEAT_ID:  # no flight id or seq: the signature's replay check only
+            return True
         elif self.flight_id is not None and msg.flight_id != self.flight_id:
             self._why = "wrong_flight"
         elif msg.seq <= self._last[key][0]:
@@ -240,21 +266,25 @@ class SwarmFilter:
             return None
         now = self._clock()
         mid, sid = msg.get_msgId(), msg.get_srcSystem()
-        self._last[(mid, sid)] = (msg.seq, now)
+        if mid != HEARTBEAT_ID:
+            self._last[(mid, sid)] = (msg.seq, now)
         c.accepted += 1
         return self.decode(msg, self.accept[mid][sid], now)
 
     def decode(self, msg, name: str, now: float) -> Any:
         """The record of one accepted frame."""
         mid = msg.get_msgId()
-        if mid == dialect.CHUA_STATE_ID:
-            return ReceivedState(name, int(msg.seq), msg.time_usec * 1e-6,
+        if mid == dialect.CHUA_STATE_ID:  # t: the exact quotient (us are integers)
+            return ReceivedState(name, int(msg.seq), msg.time_usec / 1e6,
                                  np.array([msg.x, msg.y]), float(msg.z),
                                  np.array([msg.vx, msg.vy]), np.array([msg.cmd_x, msg.cmd_y]),
                                  float(msg.sdot), int(msg.flags), now)
+        if mid == HEARTBEAT_ID:
+            return ReceivedHeartbeat(name, now)
         if mid == dialect.CHUA_CONTROL_ID:
             return ReceivedControl(int(msg.command), int(msg.flight_id), int(msg.start_usec),
-                                   int(msg.t0_ms), int(msg.seq), now)
+                                   int(msg.t0_ms), int(msg.seq), now,
+                                   np.array([msg.u_x, msg.u_y]))
         from chua_mission.flight.inputs import ReceivedRate
 
         return ReceivedRate(float(msg.sdot), int(msg.seq), msg.time_usec * 1e-6, now,

@@ -39,12 +39,32 @@ def same_endpoint(sent: MissionItem, back: MissionItem) -> bool:
             and (sent.x, sent.y) == (back.x, back.y) and abs(sent.z - back.z) < 0.01)
 
 
+def first_endpoint(flavour: str) -> int:
+    """Index of p_s in the mission downloaded from a ``flavour`` autopilot (ArduPilot keeps
+    HOME at seq 0)."""
+    return 1 if flavour == "ardupilot" else 0
+
+
 def mission_items(flavour: str, endpoints: list[MissionItem]) -> tuple[list[MissionItem], int]:
     """(items to upload, index of the first endpoint in the download) for ``flavour``."""
     if flavour == "ardupilot":
         home = replace(endpoints[0], seq=0, z=0.0)  # replaced by HOME on the vehicle
-        return [home, *(replace(it, seq=it.seq + 1) for it in endpoints)], 1
-    return list(endpoints), 0
+        return [home, *(replace(it, seq=it.seq + 1) for it in endpoints)], first_endpoint(
+            flavour)
+    return list(endpoints), first_endpoint(flavour)
+
+
+async def download_endpoints(f: Flight, aid: str) -> tuple[list[MissionItem], list[MissionItem]]:
+    """(the whole mission, its endpoint items: two unless the mission is too short) as
+    ``aid``'s autopilot reports them."""
+    link = f.links[aid]
+    back = await link.run_machine(MissionDownloader(target_system=link.system_id))
+    first = first_endpoint(f.flavour.get(aid, "px4"))
+    return back, list(back[first:first + 2])
+
+
+def plane_points(f: Flight, items: list[MissionItem]) -> list[np.ndarray]:
+    return [f.world.latlon_to_plane(it.lat_deg, it.lon_deg) for it in items]
 
 
 async def upload_endpoints(f: Flight) -> None:
@@ -56,8 +76,7 @@ async def upload_endpoints(f: Flight) -> None:
     flavour = f.flavour.get(gl, "px4")
     items, first = mission_items(flavour, ends)
     await link.run_machine(MissionUploader(items, target_system=link.system_id))
-    back = await link.run_machine(MissionDownloader(target_system=link.system_id))
-    got = list(back[first:first + 2])
+    back, got = await download_endpoints(f, gl)
     if len(back) != len(items) or not all(same_endpoint(a, b) for a, b in zip(ends, got,
                                                                               strict=False)):
         raise FlightRefused(
@@ -65,7 +84,7 @@ async def upload_endpoints(f: Flight) -> None:
             + ", ".join(f"seq {b.seq} frame {b.frame} ({b.x}, {b.y}, {b.z:.2f})" for b in back)
             + f") differs from the {len(items)} uploaded ({flavour} semantics: endpoints at "
             f"seq {first}, {first + 1})")
-    pts = [f.world.latlon_to_plane(it.lat_deg, it.lon_deg) for it in got]
+    pts = plane_points(f, got)
     f.read_back = (pts[0], pts[1])
     f.event("endpoints", uploaded=[f.p_s, f.p_goal], read_back=pts, flavour=flavour,
             items=[(it.seq, it.frame, it.x, it.y, it.z) for it in back])

@@ -83,6 +83,8 @@
       <description>An order of the ground station to the agents of a distributed flight (start, hold, stop), signed with the mission key.</description>
       <field type="uint64_t" name="flight_id">The flight the order is for (START: the flight the agents bind to).</field>
       <field type="uint64_t" name="start_usec" units="us">START in real time: the transit's start on the shared clock (Unix time, us); 0 in lockstep.</field>
+      <field type="double" name="u_x">START: east component of the route's unit direction u, from the endpoints read back from the generating leader's autopilot (every leader stores u, paper Table info).</field>
+      <field type="double" name="u_y">START: north component of u.</field>
       <field type="uint32_t" name="t0_ms" units="ms">START in lockstep: the vehicles' time_boot_ms at the transit's start.</field>
       <field type="uint32_t" name="seq">Sequence number of the order.</field>
       <field type="uint8_t" name="command" enum="CHUA_CONTROL_COMMAND">The order (CHUA_CONTROL_COMMAND).</field>

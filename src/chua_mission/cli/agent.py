@@ -1,0 +1,102 @@
+"""``chua-mission agent``: one agent of a distributed flight, on its vehicle's companion."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import time
+
+from chua_mission.cli.fly import add_key_arguments, initial_xi0, parse_key
+from chua_mission.cli.paths import check_input, check_output_dir
+from chua_mission.errors import ConfigError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "agent", help="fly one agent of a distributed flight beside its autopilot",
+        description="Run one agent of the swarm on its vehicle's companion computer: connect "
+        "to the autopilot (the fleet's companion connection), wait for the ground station's "
+        "START (`chua-mission fly --distributed`), then compute this agent's law at the "
+        "control rate from its own telemetry and its neighbours' signed CHUA_STATE on the "
+        "swarm network, and stream the setpoints. Exit 0 when the ground station stopped "
+        "the transit (or the horizon was reached) as planned, 1 when the agent held or the "
+        "flight was refused.")
+    p.add_argument("mission", help="mission file (TOML), the same as the ground station's")
+    p.add_argument("--fleet", required=True, help="fleet file (TOML) with a [swarm] table")
+    p.add_argument("--agent", required=True, metavar="ID",
+                   help="the agent this process flies: L1 (the generating leader), L2 .., "
+                   "F1.1 ..")
+    p.add_argument("--connection", default=None, metavar="CONN",
+                   help="link to the own autopilot (default: the fleet's companion, else "
+                   "connection)")
+    p.add_argument("--port-offset", type=int, default=None, metavar="N",
+                   help="add N to every port of the fleet (as fly --port-offset)")
+    add_key_arguments(p, required=True)
+    p.add_argument("--lockstep", action="store_true",
+                   help="the vehicles are lockstep emulators (as fly --lockstep)")
+    p.add_argument("--rate", type=float, default=None, metavar="HZ",
+                   help="control rate (default [flight] rate_hz; must match the ground "
+                   "station's)")
+    p.add_argument("--seed", type=int, default=1, metavar="N",
+                   help="xi(0) from trial N when the mission has no [initial] xi0 (as fly)")
+    p.add_argument("--start-timeout", type=float, default=300.0, metavar="S",
+                   help="give up when no START arrives within S seconds (default 300)")
+    p.add_argument("--log-dir", default=None, metavar="DIR",
+                   help="log directory (default flight-logs/<mission>-<agent>-<time>)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from chua_mission.fleet import load_fleet, validate_connection
+    from chua_mission.flight.log import FlightLog
+    from chua_mission.flight.onboard import OnboardAgent
+    from chua_mission.flight.state import FlightRefused
+    from chua_mission.flight.world import load_flight_settings, load_world
+    from chua_mission.mission import load_mission
+
+    if args.rate is not None and not args.rate > 0:
+        raise ConfigError("--rate", args.rate, "must be > 0 Hz")
+    if not args.start_timeout > 0:
+        raise ConfigError("--start-timeout", args.start_timeout, "must be > 0 s")
+    if args.seed < 1:
+        raise ConfigError("--seed", args.seed, "must be a trial number >= 1")
+    key = parse_key(args, required=True)
+    check_input(args.mission, "mission")
+    check_input(args.fleet, "--fleet")
+    check_output_dir(args.log_dir, "--log-dir")
+    mission = load_mission(args.mission)
+    fleet = load_fleet(args.fleet, args.port_offset)
+    fleet.check_matches(mission.n_clusters, mission.n_followers)
+    if args.agent not in fleet.by_id():
+        raise ConfigError("--agent", args.agent, "not an agent of the fleet (" + ", ".join(
+            a.agent_id for a in fleet.agents) + ")")
+    if args.connection is not None:
+        try:
+            validate_connection(args.connection)
+        except ValueError as exc:
+            raise ConfigError("--connection", args.connection, str(exc)) from None
+        fleet = replace(fleet, agents=tuple(replace(a, companion=args.connection)
+                                            if a.agent_id == args.agent else a
+                                            for a in fleet.agents))
+    world = load_world(mission)
+    settings = load_flight_settings(mission, rate_hz=args.rate)
+    xi0 = initial_xi0(mission, args.seed)
+    log_dir = args.log_dir or (f"flight-logs/{mission.name}-{args.agent}-"
+                               f"{time.strftime('%Y%m%d-%H%M%S')}")
+    log = FlightLog(log_dir, args.mission, args.fleet)
+    agent = OnboardAgent(mission, fleet, world, settings, log, args.agent, key=key, xi0=xi0,
+                         lockstep=args.lockstep,
+                         start_timeout_s=args.start_timeout,
+                         print_fn=lambda s: print(s, flush=True))
+    try:
+        summ = asyncio.run(agent.run())
+    except FlightRefused as exc:
+        print(f"chua-mission agent {args.agent}: refused: {exc} (log: {log_dir})")
+        return 1
+    print(f"{args.agent}: {summ['outcome']}; {summ['counters']['periods']} periods, "
+          f"{summ['cpu_s_per_period'] * 1e3:.3f} ms CPU per period; log: {log_dir}")
+    for why in summ["degraded"]:
+        print(f"  degraded: {why}")
+    return 0 if summ["complete"] else 1

@@ -1,0 +1,629 @@
+"""``chua-mission agent``: one agent of a distributed flight, beside its own autopilot.
+
+The process holds exactly its Table-info row (DESIGN rule 2): its own vehicle link (UDP, TCP
+or serial to the autopilot: the fleet's ``companion`` connection), the agent object of
+:mod:`chua_mission.flight.agents` built by :func:`~chua_mission.flight.agents.build_agent`
+(the generating leader on the endpoints it downloads from its own autopilot, and the
+oscillator; a leader on the route direction u; a follower on its offsets), and the swarm
+network, on which it keeps only its neighbours' CHUA_STATE (and, if a leader, leader 1's
+CHUA_RATE).
+
+The flight: connect to the autopilot (the connect phase's checks, streams and frame on this
+link), wait for the ground station's signed CHUA_CONTROL START (which binds the agent to the
+flight id), then per control period:
+
+1. the vehicle's newest LOCAL_POSITION_NED, in the mission plane;
+2. broadcast the agent's own CHUA_STATE (time of validity, position, velocity, the previous
+   command) to the agents that measure it and the ground station;
+3. the neighbours' states of the same period: in lockstep, wait for exactly that period (so a
+   distributed lockstep flight is the centralised one, bit for bit); in real time take the
+   newest and predict it to this agent's time of validity with its velocity;
+4. the law (:mod:`chua_mission.model.laws` through the agent object), the setpoint on the
+   own link (:class:`~chua_mission.flight.outputs.Outputs`), and for leader 1 the next
+   period's signed CHUA_RATE.
+
+A neighbour whose newest state is older than ``[flight] telemetry_timeout_s`` is stale: with
+``on_failure = "hold-all"`` the agent holds (its autopilot's hold mode) and says so in its
+state's HOLD flag, which makes its neighbours hold in turn; with ``"continue"`` it drops the
+neighbour from its law when :func:`~chua_mission.model.graphs.reduce_graphs` shows the rest
+stays connected and anchored. The transit ends on CHUA_CONTROL STOP (the ground station then
+holds the vehicles), on HOLD (the agent holds its vehicle), or at the mission horizon without
+a ground station (the agent holds its vehicle).
+
+Time base: lockstep, the vehicles' simulated time (time_boot_ms since the START's ``t0_ms``);
+real time, the agents' system clocks (Unix time, kept in step by NTP/PTP/GPS on the
+companions: docs/agents.md) since the START's ``start_usec``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from chua_mission.flight import commands as cmd
+from chua_mission.flight.agents import Leader, build_agent, drop_neighbour
+from chua_mission.flight.inputs import ReceivedRate
+from chua_mission.flight.log import FlightLog
+from chua_mission.flight.outputs import Outputs, mission_states
+from chua_mission.flight.phases import connect
+from chua_mission.flight.phases.upload import download_endpoints, plane_points
+from chua_mission.flight.reference import ReferenceGenerator
+from chua_mission.flight.state import Flight, FlightRefused
+from chua_mission.flight.swarmsock import GCS, SwarmSocket, keepers, neighbours
+from chua_mission.flight.swarmwire import (
+    AGENT_COMPONENT_ID,
+    GCS_SYSTEM_ID,
+    HEARTBEAT_ID,
+    HOLD,
+    START,
+    STATE_HOLD,
+    STATE_NEIGHBOUR_LOST,
+    STATE_RATE_STALE,
+    STOP,
+    ReceivedControl,
+    ReceivedState,
+    SignedSender,
+    SwarmFilter,
+)
+from chua_mission.flight.vehicle import VehicleLink
+from chua_mission.mavlink import dialect
+from chua_mission.mavlink.dialect import mavlink
+
+MAX_PREDICT_S = 0.2  # s, farthest a neighbour's state is predicted forward in real time
+
+
+def companion_heartbeat() -> Any:
+    """The HEARTBEAT of a companion computer (MAV_TYPE_ONBOARD_CONTROLLER, no autopilot)."""
+    return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                                             mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                             mavlink.MAV_STATE_ACTIVE, 3)
+
+
+class OnboardAgent:
+    """One agent process (see the module). ``xi0``: the oscillator's initial state (used by
+    the generating leader only)."""
+
+    def __init__(self, mission: Any, fleet: Any, world: Any, settings: Any, log: FlightLog,
+                 aid: str, *, key: bytes, xi0: np.ndarray, lockstep: bool = False,
+                 start_timeout_s: float = 300.0, print_fn=None) -> None:
+        z = np.zeros(2)
+        self.f = Flight(mission, fleet, world, settings, log, p_s=z, p_goal=z, key=key,
+                        lockstep=lockstep, print_fn=print_fn, check=False)
+        f = self.f
+        if aid not in f.spec:
+            raise FlightRefused(f"--agent {aid}: not an agent of the fleet "
+                                f"({', '.join(f.layout.agents)})")
+        self.aid, self.spec = aid, f.spec[aid]
+        self.sid = self.spec.system_id
+        self.xi0 = np.asarray(xi0, dtype=float)
+        self.start_timeout_s = start_timeout_s
+        lay = f.layout
+        self.is_leader = aid in lay.leaders
+        self.is_gl = aid == lay.generating_leader
+        self.nbrs = list(neighbours(lay, aid))
+        kept_by = list(keepers(lay, aid))
+        # lockstep: each vehicle's simulated time advances only with its own agent's
+        # setpoints, so agents also wait for the states (only their seq) of the agents that
+        # measure them: neighbours in either direction stay within one period of each other
+        # and the swarm within its graph's diameter (leaders would otherwise run ahead of
+        # their followers without bound: nothing flows from followers to leaders)
+        self.sync = [j for j in kept_by if j not in self.nbrs] if lockstep else []
+        self.ticks: dict[str, int] = {j: -1 for j in self.sync}
+        self.to = kept_by + [j for j in self.nbrs if j not in kept_by and lockstep] + [GCS]
+        self.states: dict[str, list[ReceivedState]] = {j: [] for j in self.nbrs}
+        self.lost: dict[str, str] = {}  # neighbour -> why it was dropped or held for
+        self.control: ReceivedControl | None = None
+        self.changed = asyncio.Event()
+        self.sock: SwarmSocket | None = None
+        self.filter: SwarmFilter | None = None
+        self.sender: SignedSender | None = None
+        self.rate_sender: Any = None
+        self.agent: Any = None
+        self.hold_reason: str | None = None
+        self.outcome = "not started"
+        self.counters = {"periods": 0, "late_periods": 0, "states_sent": 0,
+                         "neighbour_waits": 0, "rates_sent": 0, "predicted": 0,
+                         "rate_stale_periods": 0}
+        self.cpu_s = 0.0  # process time spent in the periods' own work (benchmark)
+        self.t = 0.0
+        self.k = 0  # the period (and CHUA_STATE seq)
+        self.last: tuple[np.ndarray, np.ndarray] | None = None  # own (P, V) of the period
+        self._late = False
+        self.rates: list[ReceivedRate] = []  # lockstep: rates not yet due
+
+    # ------------------------------------------------------------------ swarm network
+    def clock(self) -> float:
+        """Mission time for receive stamps (lockstep: the period's time)."""
+        c = self.control
+        if self.f.lockstep or c is None or c.command != START:
+            return self.t
+        return time.time() - c.start_usec / 1e6
+
+    def _datagram(self, data: bytes) -> None:
+        for rec in self.filter.feed(data):
+            if isinstance(rec, ReceivedState):
+                hist = self.states.get(rec.agent)
+                if hist is None:  # an agent that measures this one: its period only
+                    self.ticks[rec.agent] = max(self.ticks[rec.agent], rec.seq)
+                    continue
+                hist.append(rec)
+                if len(hist) > 8:
+                    del hist[0]
+            elif isinstance(rec, ReceivedControl):
+                if self.control is None:  # the first START binds the agent to its flight
+                    if rec.command == START:
+                        self.filter.bind(rec.flight_id)
+                        self.control = rec
+                        self._on_start(rec)
+                elif rec.command != START:  # HOLD or STOP of the bound flight
+                    self.control = rec
+            elif isinstance(rec, ReceivedRate):
+                if self.f.lockstep:  # applied in its own period (see _apply_rates)
+                    self.rates.append(rec)
+                elif isinstance(self.agent, Leader):
+                    self.agent.receive(rec)
+        self.changed.set()
+
+    async def _open_swarm(self) -> None:
+        f, lay = self.f, self.f.layout
+        accept: dict[int, dict[int, str]] = {
+            dialect.CHUA_STATE_ID: {f.spec[j].system_id: j for j in self.nbrs + self.sync},
+            dialect.CHUA_CONTROL_ID: {GCS_SYSTEM_ID: GCS},
+            HEARTBEAT_ID: {GCS_SYSTEM_ID: GCS}}
+        if self.is_leader and not self.is_gl:
+            accept[dialect.CHUA_RATE_ID] = {f.spec[lay.generating_leader].system_id: "rate"}
+        self.filter = SwarmFilter(f.key, accept, self.clock, flight_id=None,
+                                  max_rate_hz=f.settings.rate_hz,
+                                  known={a.system_id for a in f.fleet.agents})
+        self.sock = SwarmSocket(f.fleet, self.aid, self._datagram,
+                                tlog=f.log.tlog("swarm").write)
+        await self.sock.open()
+        f.closers.append(self.sock.close)
+        self.sender = SignedSender(f.key, self.sid, AGENT_COMPONENT_ID)
+        f.tasks.append(asyncio.create_task(self._heartbeats()))
+
+    async def _heartbeats(self) -> None:
+        """A signed HEARTBEAT to the ground station every second: this agent is up."""
+        while True:
+            self.sock.send(self.sender.pack_heartbeat(), [GCS])
+            await asyncio.sleep(1.0)
+
+    # ------------------------------------------------------------------ the flight
+    async def run(self) -> dict[str, Any]:
+        f = self.f
+        err = None
+        try:
+            await self._connect()
+            await self._open_swarm()
+            await self._wait_start()
+            await self._prepare()
+            await self._transit()
+        except (asyncio.CancelledError, KeyboardInterrupt):
+            err = "interrupted"
+            await self._hold("interrupted")
+            raise
+        except FlightRefused as exc:
+            err = str(exc)
+            f.event("refused", reason=err)
+            raise
+        except BaseException as exc:
+            err = f"{type(exc).__name__}: {exc}"
+            f.event("crash", error=err)
+            await self._hold(err)
+            raise
+        finally:
+            summ = self.summary(err)
+            try:
+                f.log.write_summary(summ)
+            finally:
+                f.log.close(phase=f.phase)
+                f.close()
+        return summ
+
+    async def _connect(self) -> None:
+        f, aid = self.f, self.aid
+        f.phase = "connect"
+        tl = f.log.tlog(f"{aid}-sys{self.sid}")
+        link = VehicleLink(aid, self.spec.agent_connection, self.sid, own_system_id=self.sid,
+                           own_component_id=AGENT_COMPONENT_ID, tlog=tl.write)
+        await link.open()
+        f.links[aid] = link
+        f.tasks.append(asyncio.create_task(cmd.heartbeats([link], msg=companion_heartbeat())))
+        f.say(f"{aid}: connecting to system {self.sid} on {link.connection} ...")
+        await connect._one(f, aid, {})
+        f.event("connected", agent=aid, system_id=self.sid, flavour=f.flavour[aid],
+                connection=link.connection, frame_offset=f.frames[aid].offset)
+        if not self.is_leader:
+            self._build()
+        f.say(f"{aid}: connected ({f.flavour[aid]}); neighbours "
+              f"{', '.join(self.nbrs) or 'none'}")
+
+    async def _prepare(self) -> None:
+        """After START (the ground station has uploaded the endpoints by then): leader 1
+        downloads them from its own autopilot and builds its reference on them; in real
+        time every agent then waits for the start time."""
+        f, aid = self.f, self.aid
+        if self.is_gl:  # leader 1 flies the endpoints its own autopilot stores
+            back, got = await download_endpoints(f, aid)
+            if len(got) != 2:
+                raise FlightRefused(f"{f.who(aid)}: its mission has {len(back)} items, not "
+                                    "the two endpoints (they are uploaded by `fly`)")
+            p_s, p_goal = plane_points(f, got)
+            f.read_back = (p_s, p_goal)
+            m = f.mission
+            ref = ReferenceGenerator(p_s, p_goal, m.oscillator, self.xi0, m.rate_params, m.dt,
+                                     f.period)
+            f.event("endpoints", read_back=[p_s, p_goal])
+            self._build(reference=ref)
+        if not f.lockstep and self.clock() < 0:
+            await asyncio.sleep(-self.clock())
+
+    def _on_start(self, c: ReceivedControl) -> None:
+        """A leader stores u: the route read back from leader 1's autopilot, sent with START
+        (built at once, so the rate that follows the START finds its receiver)."""
+        if self.agent is None and not self.is_gl and abs(float(np.hypot(c.u[0], c.u[1]))
+                                                          - 1.0) < 1e-6:
+            self._build(u=c.u)
+
+    def _build(self, **kw) -> None:
+        m = self.f.mission
+        self.agent = build_agent(self.f.layout, self.aid, m.sigma_array, m.rho_array, m.gains,
+                                 rate_timeout=self.f.settings.rate_timeout_s, **kw)
+
+    async def _wait_start(self) -> None:
+        f = self.f
+        f.phase = "wait-start"
+        f.say(f"{self.aid}: waiting for the ground station's START "
+              f"(up to {self.start_timeout_s:g} s)")
+        deadline = time.monotonic() + self.start_timeout_s
+        while self.control is None:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise FlightRefused(f"{self.aid}: no START from the ground station within "
+                                    f"{self.start_timeout_s:g} s")
+            self.changed.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self.changed.wait(), min(left, 1.0))
+        c = self.control
+        if c.command != START:
+            raise FlightRefused(f"{self.aid}: the ground station sent {c.name} before START")
+        if not f.lockstep and abs(self.clock()) > 10.0:
+            raise FlightRefused(f"{self.aid}: START for {c.start_usec / 1e6:.3f} s (Unix) is "
+                                f"{self.clock():+.1f} s from this computer's clock: clocks not "
+                                "synchronised (docs/agents.md, time sync)")
+        f.event("start", flight_id=f"{c.flight_id:016x}", t0_ms=c.t0_ms,
+                start_usec=c.start_usec, u=c.u.tolist())
+        if self.agent is None and not self.is_gl:
+            raise FlightRefused(f"{self.aid}: START carries u = {c.u.tolist()}: not a unit "
+                                "vector")
+        self.sender.flight_id = c.flight_id
+        if self.is_gl:  # its own signing stream (link id 1): timestamps never interleave
+            from chua_mission.flight.ratelink import RateSender
+
+            self.rate_sender = RateSender(f.key, self.sid, AGENT_COMPONENT_ID, link_id=1,
+                                          flight_id=c.flight_id)
+
+    def _send_rate(self, sample) -> None:
+        lay = self.f.layout
+        self.sock.send(self.rate_sender.pack(sample.time, sample.seq, sample.sdot,
+                                             sample.arrived, hold=False),
+                       list(lay.leaders[1:]) + [GCS])
+        self.counters["rates_sent"] += 1
+
+    async def _own_sample(self, used: tuple[int, int]) -> bool:
+        """Wait for a LOCAL_POSITION_NED newer than ``used`` (count, time_boot_ms; lockstep:
+        a later vehicle time); False if none came in time."""
+        f, link = self.f, self.f.links[self.aid]
+        timeout = 0.5 if f.lockstep else 1.5 * f.period
+
+        def new() -> bool:
+            if f.lockstep:
+                return link.telemetry.local.time_boot_ms > used[1]
+            return link.local_count > used[0]
+
+        if new():
+            return True
+        ev = asyncio.Event()
+        link.on_local = lambda lk: ev.set() if new() else None
+        try:
+            await asyncio.wait_for(ev.wait(), timeout)
+            return True
+        except TimeoutError:
+            return new()
+        finally:
+            link.on_local = None
+
+    def _newest(self, j: str, seq: int | None) -> ReceivedState | None:
+        hist = self.states[j]
+        if not hist:
+            return None
+        if seq is None:
+            return hist[-1]
+        for st in reversed(hist):
+            if st.seq == seq:
+                return st
+        return None
+
+    async def _neighbours(self, k: int) -> None:
+        """Lockstep: wait until every kept neighbour's state of period ``k`` (and, for a
+        leader, rate ``k``) has arrived; 0.5 s of wall time, 50 ms for one already late."""
+        def ready() -> bool:
+            if any(self._newest(j, k) is None for j in self.nbrs if j not in self.lost):
+                return False
+            if any(self.ticks[j] < k for j in self.sync):
+                return False
+            if isinstance(self.agent, Leader):
+                return any(r.seq >= k for r in self.rates) or (
+                    self.agent.last_rate is not None and self.agent.last_rate.seq >= k)
+            return True
+
+        deadline = time.monotonic() + (0.05 if self._late else 0.5)
+        while not ready():
+            left = deadline - time.monotonic()
+            if left <= 0 or (self.control is not None and self.control.command != START):
+                self.counters["neighbour_waits"] += 1
+                self._late = True
+                return
+            self.changed.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self.changed.wait(), left)
+        self._late = False
+
+    def _apply_rates(self, k: int) -> None:
+        """Lockstep: hand the leader the rates of periods up to ``k`` only (leader 1 may
+        already have sent the next period's, as its own period ended first): every leader
+        applies the rate of its period, as in the centralised runner."""
+        due = [r for r in self.rates if r.seq <= k]
+        if due and isinstance(self.agent, Leader):
+            for r in sorted(due, key=lambda r: r.seq):
+                self.agent.receive(r)
+        self.rates = [r for r in self.rates if r.seq > k]
+
+    def _stale(self, t: float) -> list[str]:
+        """Neighbours whose newest state is older than the telemetry timeout at time t."""
+        lim = self.f.settings.telemetry_timeout_s
+        out = []
+        for j in self.nbrs:
+            if j in self.lost:
+                continue
+            st = self._newest(j, None)
+            t_j = -math.inf if st is None else st.t
+            if t - t_j > lim or (st is not None and st.hold):
+                out.append(j)
+        return out
+
+    def _policy(self, stale: list[str], t: float) -> str | None:
+        """The failure policy for stale (or holding) neighbours: the reason to hold, or None
+        once they are dropped (``continue`` on graphs that stay connected and anchored)."""
+        f = self.f
+        held = [j for j in stale if (s := self._newest(j, None)) is not None and s.hold]
+        names = ", ".join(stale)
+        if held:
+            return f"neighbour {', '.join(held)} holds"
+        if f.settings.on_failure == "hold-all":
+            return f"neighbour {names} stale (> {f.settings.telemetry_timeout_s:g} s): " \
+                   "failure policy hold-all"
+        from chua_mission.model.graphs import reduce_graphs
+
+        lay, m = f.layout, f.mission
+        gone = set(self.lost) | set(stale)
+        fl = [lay.index_of[a] - 1 for a in gone if a in lay.leaders]
+        ff = [(lay.cluster_of[a] - 1, lay.index_of[a] - 1) for a in gone if a in lay.followers]
+        red = reduce_graphs(m.leader_graph, m.follower_graph, m.gamma_array, fl, ff)
+        if not red.ok:
+            return f"neighbour {names} stale and the rest cannot continue: " \
+                   f"{'; '.join(red.reasons)}"
+        for j in stale:
+            self.lost[j] = "stale"
+            drop_neighbour(self.agent, j)
+            f.provider.drop(j)
+        f.event("continue-without", agents=stale, at=t)
+        f.say(f"{self.aid}: neighbour {names} stale: continuing without it")
+        return None
+
+    async def _transit(self) -> None:
+        f, aid, c = self.f, self.aid, self.control
+        f.phase = "transit"
+        link = f.links[aid]
+        fr = f.frames[aid]
+        offs = np.array([[*fr.offset, fr.up]])
+        out = Outputs([aid], 1 if self.is_leader else 0, f.spec, offs, f.world.altitude,
+                      f.period)
+        horizon = f.settings.max_time_s or f.mission.T
+        if f.lockstep:  # the first period uses the sample of the START's time
+            f.t0_ms = c.t0_ms
+            await link.wait_for(lambda t: t.local is not None
+                                and t.local.time_boot_ms >= c.t0_ms, 5.0,
+                                f"LOCAL_POSITION_NED of the START time {c.t0_ms} ms")
+        gl = self.agent if self.is_gl else None
+        sample = None
+        if gl is not None:
+            sample = gl.start_rate()
+            self._send_rate(sample)
+        f.say(f"{aid}: transit started ({'lockstep' if f.lockstep else 'real time'}, "
+              f"{f.settings.rate_hz:g} Hz)")
+        last_cmd, last_sdot, flags = (math.nan, math.nan), math.nan, 0
+        used = (-1, -1)
+        k = 0
+        period_start = time.perf_counter()
+        while True:
+            if k > 0 and not f.lockstep:
+                # real time: no faster than twice the rate whatever the telemetry does
+                early = period_start + 0.5 * f.period - time.perf_counter()
+                if early > 0:
+                    await asyncio.sleep(early)
+            if k > 0 and not await self._own_sample(used):
+                self.counters["late_periods"] += 1
+                if time.monotonic() - link.telemetry.local_at > f.settings.telemetry_timeout_s:
+                    await self._hold("own autopilot's telemetry stale")
+                    return
+            period_start = time.perf_counter()
+            cpu0 = time.process_time()
+            lo = link.telemetry.local
+            used = (link.local_count, lo.time_boot_ms)
+            self.k = k
+            if f.lockstep:
+                self.t = (lo.time_boot_ms - c.t0_ms) / 1000.0
+                t_valid = self.t
+            else:
+                self.t = self.clock()
+                t_valid = self.t - (time.monotonic() - link.telemetry.local_at)
+                if gl is not None:  # the reference advances with elapsed time
+                    while sample.time < self.t - 0.5 * f.period:
+                        sample = gl.advance(f.period)
+                        self._send_rate(sample)
+            f.t = self.t
+            tel = np.array([[lo.x, lo.y, lo.z, lo.vx, lo.vy, lo.vz]], dtype=float)
+            if not np.isfinite(tel).all():
+                await self._hold("implausible telemetry: non-finite LOCAL_POSITION_NED")
+                return
+            P, V = mission_states(tel, offs)
+            self.last = (P[0].copy(), V[0].copy())
+            self.sock.send(self.sender.pack_state(t_valid, k, P[0, :2], P[0, 2], V[0, :2],
+                                                  last_cmd, last_sdot, flags), self.to)
+            self.counters["states_sent"] += 1
+            self.cpu_s += time.process_time() - cpu0
+            if f.lockstep:
+                await self._neighbours(k)
+                self._apply_rates(k)
+            cpu0 = time.process_time()
+            ctl = self.control
+            if ctl.command == STOP:
+                self.outcome = "stopped by the ground station"
+                f.event("stop")
+                f.say(f"{aid}: STOP from the ground station at t = {self.t:.2f} s")
+                return
+            if ctl.command == HOLD:
+                await self._hold("HOLD from the ground station")
+                return
+            stale = self._stale(t_valid)
+            if stale:
+                why = self._policy(stale, t_valid)
+                if why is not None:
+                    await self._hold(why)
+                    return
+                flags |= STATE_NEIGHBOUR_LOST
+            pos = {aid: P[0, :2]}
+            vel = {aid: V[0, :2]}
+            for j in self.nbrs:
+                if j in self.lost:
+                    continue
+                st = self._newest(j, k if f.lockstep else None)
+                if st is None:
+                    st = self._newest(j, None)
+                dt = t_valid - st.t
+                if dt != 0.0 and not f.lockstep:
+                    dt = min(max(dt, -MAX_PREDICT_S), MAX_PREDICT_S)
+                    pos[j] = st.pos + st.vel * dt
+                    self.counters["predicted"] += 1
+                else:
+                    pos[j] = st.pos
+                vel[j] = st.vel
+            a = self.agent
+            if gl is not None:
+                cm = gl.step(f.provider.own_position(aid, pos),
+                             f.provider.leader_relations(aid, pos), sample.sdot)
+                command, last_sdot = cm.velocity, cm.sdot_applied
+            elif isinstance(a, Leader):
+                cm = a.step(self.t, f.provider.leader_relations(aid, pos))
+                command, last_sdot = cm.velocity, cm.sdot_applied
+                if cm.rate_stale:
+                    self.counters["rate_stale_periods"] += 1
+                    flags |= STATE_RATE_STALE
+                else:
+                    flags &= ~STATE_RATE_STALE
+            else:
+                command = a.step(f.provider.follower_relations(aid, pos, vel)).acceleration
+            CMD = np.asarray(command, dtype=float).reshape(1, 2)
+            out.send([link], P, V, CMD, f.ms())
+            last_cmd = (float(CMD[0, 0]), float(CMD[0, 1]))
+            f.log.trajectory_rows([(self.t, aid, self.sid, P[0, 0], P[0, 1], P[0, 2], V[0, 0],
+                                    V[0, 1], out.kinds[0], CMD[0, 0], CMD[0, 1], math.nan,
+                                    math.nan, "" if math.isnan(last_sdot) else
+                                    "%.6f" % last_sdot, "")])  # noqa: UP031
+            if gl is not None:
+                sample = gl.advance(f.period)
+            self.counters["periods"] += 1
+            k += 1
+            self.cpu_s += time.process_time() - cpu0
+            if self.t + f.period > horizon + 1e-9:
+                await self._horizon()
+                return
+            if gl is not None:
+                self._send_rate(sample)
+
+    async def _horizon(self) -> None:
+        """The mission's horizon: the ground station's STOP is due now; without it (the
+        station is gone) the agent holds its vehicle itself, as planned (not a failure)."""
+        f = self.f
+        await self._until_control(2.0)
+        if self.control.command == STOP:
+            self.outcome = "stopped by the ground station"
+            f.event("stop")
+            return
+        if self.control.command == HOLD:
+            await self._hold("HOLD from the ground station")
+            return
+        self.outcome = "horizon reached without the ground station's STOP: held"
+        f.event("horizon", note="no STOP from the ground station: the agent holds its vehicle")
+        f.say(f"{self.aid}: mission horizon, no STOP from the ground station: holding")
+        if self.aid in f.flavour:
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(f.command(self.aid, mavlink.MAV_CMD_DO_SET_MODE,
+                                                 cmd.set_mode_params(f.flavour[self.aid],
+                                                                     "hold")), 5.0)
+
+    async def _until_control(self, timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        while self.control.command == START and time.monotonic() < deadline:
+            self.changed.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self.changed.wait(), deadline - time.monotonic())
+
+    async def _hold(self, why: str) -> None:
+        """Stop the law: the autopilot's hold mode, and HOLD in this agent's state."""
+        f, aid = self.f, self.aid
+        self.hold_reason = why
+        self.outcome = f"held: {why}"
+        f.event("hold", reason=why, at=self.t)
+        f.say(f"{aid}: {why}: holding")
+        if self.sender is not None and self.sock is not None and self.last is not None:
+            P, V = self.last
+            with contextlib.suppress(Exception):
+                for _ in range(3):  # a datagram may be lost: the neighbours must learn it
+                    self.k += 1
+                    self.sock.send(self.sender.pack_state(self.t, self.k, P[:2], P[2], V[:2],
+                                                          flags=STATE_HOLD), self.to)
+        if aid in f.flavour:
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(f.command(aid, mavlink.MAV_CMD_DO_SET_MODE,
+                                                 cmd.set_mode_params(f.flavour[aid], "hold")),
+                                       5.0)
+
+    def summary(self, error: str | None) -> dict[str, Any]:
+        f = self.f
+        degraded = []
+        if self.hold_reason:
+            degraded.append(f"held: {self.hold_reason}")
+        if self.lost:
+            degraded.append("flew without " + ", ".join(sorted(self.lost)))
+        periods = max(1, self.counters["periods"])
+        return {
+            "agent": self.aid, "system_id": self.sid,
+            "complete": error is None and not degraded
+            and self.outcome.startswith(("stopped", "horizon")),
+            "outcome": self.outcome, "degraded": degraded, "error": error,
+            "clock": "lockstep" if f.lockstep else "realtime",
+            "rate_hz": f.settings.rate_hz, "neighbours": self.nbrs,
+            "counters": self.counters,
+            "swarm_filter": self.filter.counters.as_dict() if self.filter else {},
+            "swarm_bytes": {"out": self.sock.bytes_out if self.sock else 0,
+                            "in": self.sock.bytes_in if self.sock else 0},
+            "cpu_s_per_period": self.cpu_s / periods,
+            "duration_s": self.t,
+        }

@@ -1,0 +1,287 @@
+"""Phase 7 of a distributed flight (``fly --distributed``): the ground station starts the
+transit and watches; the agents (``chua-mission agent``, one per vehicle) fly it.
+
+:class:`Monitor` is the ground station's side of the swarm network. Before the takeoff it
+waits for every agent's signed HEARTBEAT on the swarm network (an agent that is not running
+refuses the flight while the vehicles are still on the ground). At the transit it stops its
+own setpoints and sends the signed CHUA_CONTROL START (the flight id, the start time), then
+per control period reads every agent's CHUA_STATE and leader 1's CHUA_RATE and does what the
+centralised runner does with its telemetry, minus the laws: the formation errors (against its
+own copy of the reference, advanced with the rate's sequence number), the divergence guard,
+the log rows and the stop rule (:class:`~chua_mission.flight.book.Book`), and the safety watch
+of its own vehicle links. It ends the transit with STOP (the swarm settled; the finish phase
+holds the vehicles) or HOLD (abort, a failed or silent agent under ``hold-all``, an agent
+that holds).
+
+In lockstep the period's states are those of the same sequence number (every agent counts
+periods from the START), so the ground station's rows and metrics are the centralised
+runner's, to the last digit. In real time it samples the newest states every period,
+predicted to its own time with their velocities.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+from typing import Any
+
+import numpy as np
+
+from chua_mission.flight.book import Book
+from chua_mission.flight.inputs import ReceivedRate
+from chua_mission.flight.phases.transit import apply_failure_policy
+from chua_mission.flight.ratelink import new_flight_id
+from chua_mission.flight.reference import ReferenceGenerator
+from chua_mission.flight.safety import fail, watch
+from chua_mission.flight.state import Flight, FlightRefused
+from chua_mission.flight.swarmsock import GCS, SwarmSocket
+from chua_mission.flight.swarmwire import (
+    GCS_COMPONENT_ID,
+    GCS_SYSTEM_ID,
+    HEARTBEAT_ID,
+    HOLD,
+    START,
+    STOP,
+    ReceivedHeartbeat,
+    ReceivedState,
+    SignedSender,
+    SwarmFilter,
+)
+from chua_mission.mavlink import dialect
+
+AGENTS_READY_S = 30.0  # s to wait for every agent's heartbeat on the swarm network
+START_S = 5.0  # s for every agent to answer START (at the start time) with its first state
+START_LEAD_S = 1.0  # s from the START order to the transit's start, real time
+MAX_PREDICT_S = 0.2  # s
+
+
+class Monitor:
+    """The ground station on the swarm network of a distributed flight (see the module)."""
+
+    def __init__(self, f: Flight) -> None:
+        self.f = f
+        self.flight_id = new_flight_id()
+        # agent -> {seq: state} of the periods not yet booked (agents run up to the graph's
+        # diameter apart in lockstep); the newest of each agent
+        self.hist: dict[str, dict[int, ReceivedState]] = {a: {} for a in f.layout.agents}
+        self.last: dict[str, ReceivedState] = {}
+        self.alive: dict[str, float] = {}  # agent -> monotonic time of its last heartbeat
+        self.rate: ReceivedRate | None = None
+        self.seen: dict[str, int] = {}  # leader -> newest rate seq it reported applying
+        self.changed = asyncio.Event()
+        self.sock: SwarmSocket | None = None
+        self.sender = SignedSender(f.key, GCS_SYSTEM_ID, GCS_COMPONENT_ID,
+                                   flight_id=self.flight_id)
+        lay = f.layout
+        sids = {f.spec[a].system_id: a for a in lay.agents}
+        self.filter = SwarmFilter(
+            f.key, {dialect.CHUA_STATE_ID: sids, HEARTBEAT_ID: sids,
+                    dialect.CHUA_RATE_ID: {f.spec[lay.generating_leader].system_id: "rate"}},
+            f.mission_clock, flight_id=self.flight_id, max_rate_hz=f.settings.rate_hz,
+            known=set(sids))
+        self.control_seq = 0
+
+    def _datagram(self, data: bytes) -> None:
+        for rec in self.filter.feed(data):
+            if isinstance(rec, ReceivedState):
+                self.hist[rec.agent][rec.seq] = rec
+                if rec.agent not in self.last or rec.seq > self.last[rec.agent].seq:
+                    self.last[rec.agent] = rec
+            elif isinstance(rec, ReceivedHeartbeat):
+                self.alive[rec.agent] = time.monotonic()
+            elif self.rate is None or rec.seq > self.rate.seq:
+                self.rate = rec
+        self.changed.set()
+
+    async def open(self) -> None:
+        """Open the socket and wait until every agent is on the swarm network."""
+        f = self.f
+        self.sock = SwarmSocket(f.fleet, GCS, self._datagram, tlog=f.log.tlog("swarm").write)
+        await self.sock.open()
+        f.tasks.append(asyncio.create_task(self._heartbeats()))
+        f.event("swarm-network", mode="distributed", flight_id=f"{self.flight_id:016x}",
+                address=list(self.sock.local_address))
+        want = set(f.layout.agents)
+        f.say(f"waiting for {len(want)} agents on the swarm network ...")
+        if not await self._until(lambda: want <= set(self.alive), AGENTS_READY_S):
+            missing = sorted(want - set(self.alive))
+            raise FlightRefused(f"agents not on the swarm network after {AGENTS_READY_S:g} s: "
+                                f"{', '.join(missing)} (start `chua-mission agent MISSION "
+                                f"--fleet FLEET --agent {missing[0]}` beside its autopilot)")
+        f.say("every agent is on the swarm network")
+
+    async def _until(self, cond, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while not cond():
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return False
+            self.changed.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self.changed.wait(), left)
+        return True
+
+    def control(self, command: int, start_usec: int = 0, t0_ms: int = 0,
+                times: int = 1, u=(0.0, 0.0)) -> None:
+        for _ in range(times):
+            self.control_seq += 1
+            self.sock.send(self.sender.pack_control(command, self.control_seq, start_usec,
+                                                    t0_ms, u), self.f.layout.agents)
+
+    async def _heartbeats(self) -> None:
+        """A signed HEARTBEAT every second (a router learns this endpoint from it)."""
+        while True:
+            self.sock.send(self.sender.pack_heartbeat(), self.f.layout.agents)
+            await asyncio.sleep(1.0)
+
+    def newest(self, aid: str, seq: int | None = None) -> ReceivedState | None:
+        """The state of period ``seq`` of ``aid`` (its newest with None)."""
+        return self.last.get(aid) if seq is None else self.hist[aid].get(seq)
+
+    def booked(self, k: int) -> None:
+        """Period ``k`` is in the book: forget the states up to it."""
+        for h in self.hist.values():
+            for q in [q for q in h if q <= k]:
+                del h[q]
+
+    def filter_counters(self) -> dict[str, dict[str, int]]:
+        return {GCS: self.filter.counters.as_dict()}
+
+    def send(self, sample: Any) -> None:  # the centralised network's API: nothing to send
+        pass
+
+    def close(self) -> None:
+        if self.sock is not None:
+            self.sock.close()
+
+
+async def transit(f: Flight) -> None:
+    f.phase = "transit"
+    mon: Monitor = f.net
+    m = f.mission
+    lay = f.layout
+    ids, nl, n = lay.agents, len(lay.leaders), len(lay.agents)
+    p_s, p_goal = f.read_back
+    ref = ReferenceGenerator(p_s, p_goal, m.oscillator, f.xi0, m.rate_params, m.dt, f.period)
+    ref_seq = 0
+    kinds = []
+    for j, a in enumerate(ids):
+        prof = f.spec[a].profile
+        trk = prof.setpoints == "tracking" or (j < nl and prof.setpoints == "tracking-leaders")
+        kinds.append(("position+velocity" if j < nl else "position+velocity+acceleration")
+                     if trk else "velocity" if j < nl else "velocity+acceleration"
+                     if prof.acceleration_as_velocity_feedforward else "acceleration")
+    book = Book(f, kinds)
+    f.t0_ms = f.vehicle_time_ms()
+    # real time: the transit starts START_LEAD_S after the order (leader 1 downloads its
+    # endpoints meanwhile); this station streams the hold setpoints until then
+    start_usec = 0 if f.lockstep else time.time_ns() // 1000 + int(START_LEAD_S * 1e6)
+    f.event("start", flight_id=f"{mon.flight_id:016x}", t0_ms=f.t0_ms, start_usec=start_usec)
+    mon.control(START, start_usec, f.t0_ms, u=ref.u)
+    t_resend = time.monotonic()
+    if not f.lockstep:
+        while time.time_ns() // 1000 < start_usec - int(f.period * 1e6):
+            await f.tick(f.hold_setpoints)
+            if time.monotonic() - t_resend > 0.1:  # a START may be lost: the first counts
+                mon.control(START, start_usec, f.t0_ms, u=ref.u)
+                t_resend = time.monotonic()
+            await asyncio.sleep(max(0.0, f.period - 0.002))
+    f.t0_wall = time.monotonic() + max(0.0, start_usec / 1e6 - time.time())
+    f.t = 0.0
+    f.say(f"transit started: {n} agents fly it, {f.settings.rate_hz:g} Hz, "
+          f"{'lockstep' if f.lockstep else 'real time'}; the ground station watches")
+    wait0 = time.monotonic()
+    while not all(mon.newest(a) is not None for a in ids):
+        if time.monotonic() - wait0 > START_S:
+            silent = [a for a in ids if mon.newest(a) is None]
+            mon.control(HOLD, times=3)
+            raise FlightRefused(f"agents did not start within {START_S:g} s: "
+                                f"{', '.join(silent)}")
+        if time.monotonic() - t_resend > 0.1:  # a START may be lost: the first one counts
+            mon.control(START, start_usec, f.t0_ms, u=ref.u)
+            t_resend = time.monotonic()
+        await mon._until(lambda: False, 0.02)
+    active = f.active()
+    k = 0
+    period_start = time.perf_counter()
+    lim = f.settings.telemetry_timeout_s
+    while True:
+        f.period_starts.append(time.perf_counter())
+        if f.lockstep:
+            def ready(k=k, active=active) -> bool:
+                r = mon.rate
+                return (r is not None and r.seq >= k) and all(
+                    mon.newest(a, k) is not None for a in active)
+            if not await mon._until(ready, 0.5):
+                f.counters["late_ticks"] += 1
+            sts = {a: mon.newest(a, k) or mon.newest(a) for a in ids}
+            f.t = max(s.t for s in sts.values())  # the vehicles' time of period k
+        else:
+            f.update_time()
+            sts = {a: mon.newest(a) for a in ids}
+        # the reference copy follows leader 1's rate
+        target = k if f.lockstep else (mon.rate.seq if mon.rate is not None else ref_seq)
+        while ref_seq < target:
+            ref.advance(f.period)
+            ref_seq += 1
+        P = np.empty((n, 3))
+        V = np.zeros((n, 3))
+        CMD = np.empty((n, 2))
+        sdot_applied, stale = [], []
+        for j, a in enumerate(ids):
+            st = sts[a]
+            dt = 0.0 if f.lockstep else min(max(f.t - st.t, -MAX_PREDICT_S), MAX_PREDICT_S)
+            P[j, :2] = st.pos + st.vel * dt if dt else st.pos
+            P[j, 2] = st.z
+            V[j, :2] = st.vel
+            CMD[j] = st.cmd
+            if j < nl:
+                sdot_applied.append(st.sdot)
+                stale.append(bool(st.flags & dialect.mavlink.CHUA_STATE_FLAGS_RATE_STALE))
+            if a in active and (f.t - st.t > lim):
+                fail(f, a, f"silent on the swarm network (no CHUA_STATE for {f.t - st.t:.2f} s)")
+        holding = [a for a in ids if a in active and mon.newest(a).hold]
+        E, en, lerr, ferr, inside = book.errors(P, ref.r)
+        why = book.guard(en, active, len(active) == n)
+        if why is None and holding:
+            why = f"{', '.join(holding)} holds"
+        if why is not None:
+            _abort(f, mon, why)
+            break
+        book.record(P, V, CMD, E, en, lerr, ferr, inside, ref.s, ref.point_rate(),
+                    sdot_applied, stale)
+        f.progress = ref.s / ref.D
+        f.rate_now = mon.rate.sdot if mon.rate is not None else 0.0
+        if ref.T_g is not None and f.T_g is None:
+            f.T_g = ref.T_g
+            f.event("arrived", T_g=ref.T_g)
+            f.say(f"reference reached the goal at T_g = {ref.T_g:.2f} s")
+        if f.status_cb is not None:
+            f.status_cb(f)
+        f.counters["ticks"] += 1
+        mon.booked(k)
+        k += 1
+        if book.stop(inside):
+            mon.control(STOP, times=3)
+            f.event("stop")
+            break
+        if not f.lockstep:
+            period_start += f.period
+            await asyncio.sleep(max(0.0, period_start - time.perf_counter()))
+        watch(f)
+        if len(f.failed) != n - len(active):
+            new = sorted(set(active) - f.active())
+            active = f.active()
+            why = apply_failure_policy(f, new)
+            if why is not None:
+                _abort(f, mon, why)
+                break
+    f.phase = "settle"
+
+
+def _abort(f: Flight, mon: Monitor, why: str) -> None:
+    f.aborted = why
+    f.event("abort", reason=why)
+    mon.control(HOLD, times=3)
+    f.say(f"ABORT: {why}: every agent and vehicle holds")

@@ -1,0 +1,109 @@
+"""The agents of a distributed demo flight on this machine: one per emulated vehicle, as
+asyncio tasks in this process or as ``chua-mission agent`` processes, over a
+:class:`~chua_mission.flight.swarmhub.SwarmHub` on 127.0.0.1 (the fleet's ``[swarm] router``).
+
+Used by :func:`chua_mission.demo.run_demo` (``distributed=``) and the tests; composed above
+:mod:`chua_mission.flight` like the demo.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import os
+import sys
+import tempfile
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from chua_mission.fleet import Fleet, SwarmPlan, fleet_toml
+from chua_mission.flight.log import FlightLog
+from chua_mission.flight.onboard import OnboardAgent
+from chua_mission.flight.swarmhub import SwarmHub
+
+AGENT_EXIT_S = 30.0  # s for the agents to end after the ground station's flight
+
+
+class SwarmDemo:
+    def __init__(self) -> None:
+        self.hub: SwarmHub | None = None
+        self.fleet: Fleet | None = None
+        self.tasks: dict[str, asyncio.Task] = {}
+        self.procs: dict[str, asyncio.subprocess.Process] = {}
+        self.logs: dict[str, Path] = {}
+        self.results: dict[str, Any] = {}
+        self._keydir: tempfile.TemporaryDirectory | None = None
+
+    @classmethod
+    async def start(cls, how: str, mission: Any, mission_path: Any, fleet: Fleet, world: Any,
+                    settings: Any, key: bytes, trial: int, xi0: Any, lockstep: bool,
+                    log_root: Path) -> SwarmDemo:
+        if how not in ("tasks", "processes"):
+            raise ValueError(f"distributed = {how!r}: must be 'tasks' or 'processes'")
+        d = cls()
+        d.hub = await SwarmHub.start()
+        d.fleet = replace(fleet, swarm=SwarmPlan(router=d.hub.address, interface="127.0.0.1"))
+        log_root.mkdir(parents=True, exist_ok=True)
+        for a in d.fleet.agents:
+            d.logs[a.agent_id] = log_root / a.agent_id
+        if how == "tasks":
+            for a in d.fleet.agents:
+                agent = OnboardAgent(mission, d.fleet, world, settings,
+                                     FlightLog(d.logs[a.agent_id], mission_path),
+                                     a.agent_id, key=key, xi0=xi0, lockstep=lockstep,
+                                     start_timeout_s=60.0)
+                d.tasks[a.agent_id] = asyncio.create_task(agent.run())
+            return d
+        if mission_path is None:
+            raise ValueError("distributed = 'processes' needs the mission file's path")
+        fleet_path = log_root / "fleet.toml"
+        fleet_path.write_text(fleet_toml(d.fleet, "the distributed demo's fleet: agents "
+                                         "exchange through a hub on 127.0.0.1"))
+        d._keydir = tempfile.TemporaryDirectory(prefix="chua-key-")
+        key_path = Path(d._keydir.name) / "mission.key"
+        fd = os.open(key_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        with os.fdopen(fd, "w") as fh:
+            fh.write(key.hex())
+        for a in d.fleet.agents:
+            argv = [sys.executable, "-m", "chua_mission", "agent", str(mission_path),
+                    "--fleet", str(fleet_path), "--agent", a.agent_id, "--key-file",
+                    str(key_path), "--rate", repr(settings.rate_hz), "--seed", str(trial),
+                    "--start-timeout", "60", "--log-dir", str(d.logs[a.agent_id])]
+            if lockstep:
+                argv.append("--lockstep")
+            d.logs[a.agent_id].mkdir(parents=True, exist_ok=True)
+            out = (d.logs[a.agent_id] / "console.txt").open("wb")  # never a pipe nobody reads
+            d.procs[a.agent_id] = await asyncio.create_subprocess_exec(
+                *argv, stdout=out, stderr=asyncio.subprocess.STDOUT)
+            out.close()
+        return d
+
+    async def finish(self) -> None:
+        """Wait for every agent to end (kill what is left after AGENT_EXIT_S); collect each
+        agent's summary.json and exit code."""
+        for aid, task in self.tasks.items():
+            try:
+                await asyncio.wait_for(task, AGENT_EXIT_S)
+            except BaseException as exc:  # noqa: BLE001 - reported in the results
+                task.cancel()
+                self.results[aid] = {"error": f"{type(exc).__name__}: {exc}"}
+        for aid, proc in self.procs.items():
+            try:
+                await asyncio.wait_for(proc.wait(), AGENT_EXIT_S)
+            except TimeoutError:
+                with contextlib.suppress(ProcessLookupError):
+                    proc.kill()
+                await proc.wait()
+            console = self.logs[aid] / "console.txt"
+            self.results[aid] = {"exit_code": proc.returncode, "console": console.read_text(
+                errors="replace")[-2000:] if console.exists() else ""}
+        for aid, path in self.logs.items():
+            with contextlib.suppress(OSError, ValueError):
+                summ = json.loads((path / "summary.json").read_text())
+                self.results.setdefault(aid, {}).update(summ)
+        if self.hub is not None:
+            self.hub.close()
+        if self._keydir is not None:
+            self._keydir.cleanup()
