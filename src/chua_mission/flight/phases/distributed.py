@@ -245,7 +245,7 @@ async def transit(f: Flight) -> None:
         E, en, lerr, ferr, inside = book.errors(P, ref.r)
         why = book.guard(en, active, len(active) == n)
         if why is None and holding:
-            why = f"{', '.join(holding)} holds"
+            why = f"{', '.join(holding)} hold" + _behind(mon, ids, f.period)
         if why is not None:
             _abort(f, mon, why)
             break
@@ -278,6 +278,15 @@ async def transit(f: Flight) -> None:
                 _abort(f, mon, why)
                 break
     f.phase = "settle"
+
+
+def _behind(mon: Monitor, ids, period: float) -> str:
+    """Agents whose newest state lags the others' by more than 5 periods (silent: what the
+    holding agents are most likely holding for)."""
+    t_max = max(mon.last[a].t for a in ids)
+    late = [f"{a} ({t_max - mon.last[a].t:.2f} s)" for a in ids
+            if t_max - mon.last[a].t > 5 * period]
+    return f"; silent the longest: {', '.join(late)}" if late else ""
 
 
 def _abort(f: Flight, mon: Monitor, why: str) -> None:

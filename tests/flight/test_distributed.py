@@ -1,0 +1,175 @@
+"""Distributed flights (issue 12): one agent per emulated vehicle, the ground station starting
+and watching. Lockstep: the metrics and every position are the centralised runner's, to the
+last digit (agents as tasks in this process and as `chua-mission agent` processes). Faults: a
+killed agent process, an agent cut off the swarm network, forged and replayed states, the
+ground station going away."""
+
+from __future__ import annotations
+
+import asyncio
+import csv
+import os
+import signal
+from pathlib import Path
+
+import pytest
+
+from chua_mission.demo import run_demo
+from chua_mission.flight import runner as runner_mod
+from chua_mission.flight.swarmwire import SignedSender
+from chua_mission.mission import load_mission
+
+HERE = Path(__file__).resolve().parent
+SMALL = HERE / "small.toml"  # 2 clusters of 3, 20 m; trial 2 reaches the goal at 7.5 s
+
+
+def positions(log_dir) -> list[tuple]:
+    """(t, agent, x, y, z, vx, vy) of every row, sorted: what the vehicles flew."""
+    with open(Path(log_dir) / "trajectory.csv") as fh:
+        return sorted((r["t"], r["agent"], r["x"], r["y"], r["z"], r["vx"], r["vy"])
+                      for r in csv.DictReader(fh))
+
+
+async def fly(tmp_path, name, **kw):
+    return await run_demo(load_mission(SMALL), trial=2, log_dir=tmp_path / name,
+                          mission_path=SMALL, ideal=False, **kw)
+
+
+@pytest.fixture(scope="module")
+def centralised(tmp_path_factory):
+    res = asyncio.run(fly(tmp_path_factory.mktemp("central"), "c"))
+    assert res.flight["complete"]
+    return res
+
+
+@pytest.mark.parametrize("how", ["tasks", "processes"])
+async def test_lockstep_distributed_flight_is_the_centralised_one_to_the_last_digit(
+        tmp_path, centralised, how):
+    res = await fly(tmp_path, how, distributed=how)
+    assert res.flight["complete"], res.flight["degraded"]
+    assert res.flight["metrics"] == centralised.flight["metrics"]  # exact, every metric
+    assert positions(res.log_dir) == positions(centralised.log_dir)
+    assert set(res.agents) == {"L1", "L2", "F1.1", "F1.2", "F2.1", "F2.2"}
+    for aid, a in res.agents.items():
+        assert a["complete"] and a["outcome"] == "stopped by the ground station", (aid, a)
+        assert a.get("exit_code", 0) == 0
+        c = a["swarm_filter"]
+        assert c["accepted"] > 0 and c["bad_signature"] == c["replayed"] == 0
+        assert a["counters"]["periods"] == len(positions(centralised.log_dir)) // 6
+    # the agents' own logs: each its own rows, the rate L2 applied is leader 1's
+    l2 = positions(Path(res.log_dir) / "agents" / "L2")
+    assert {r[1] for r in l2} == {"L2"}
+
+
+async def test_forged_and_replayed_states_change_nothing(tmp_path, centralised):
+    captured: list[bytes] = []
+    sent = {"forged": 0, "replayed": 0}
+
+    async def attack(emu, runner, swarm):
+        loop = asyncio.get_running_loop()
+
+        class Sniffer(asyncio.DatagramProtocol):  # a stranger on the hub: hears everything
+            def datagram_received(self, data, addr):
+                captured.append(data)
+
+        tr, _ = await loop.create_datagram_endpoint(Sniffer, local_addr=("127.0.0.1", 0))
+        try:
+            liar = SignedSender(bytes(32), 2, 191)  # claims to be L2, wrong key
+            tr.sendto(liar.pack_heartbeat(), swarm.hub.address)
+            while True:
+                tr.sendto(liar.pack_state(runner.t, 10**6, (50.0, 50.0), 5, (9, 9)),
+                          swarm.hub.address)
+                sent["forged"] += 1
+                if len(captured) > 50:  # genuine frames, again: replays
+                    tr.sendto(captured[len(captured) // 2], swarm.hub.address)
+                    sent["replayed"] += 1
+                await asyncio.sleep(0.01)
+        finally:
+            tr.close()
+
+    res = await fly(tmp_path, "attacked", distributed="tasks", during=attack)
+    assert sent["forged"] > 50 and sent["replayed"] > 20
+    assert res.flight["complete"]
+    assert res.flight["metrics"] == centralised.flight["metrics"]
+    assert positions(res.log_dir) == positions(centralised.log_dir)
+    l1 = res.agents["L1"]["swarm_filter"]  # L1 measures L2: the forgeries were aimed at it
+    assert l1["bad_signature"] >= sent["forged"] // 2 and l1["replayed"] > 0
+
+
+async def test_an_agent_cut_off_the_swarm_network_makes_its_neighbours_and_the_swarm_hold(
+        tmp_path):
+    async def cut(emu, runner, swarm):
+        while runner.t < 2.0 or runner.phase != "transit":
+            await asyncio.sleep(0.005)
+        swarm.hub.cut(2)  # L2 (system 2): nothing from it or to it any more
+
+    res = await fly(tmp_path, "cut", distributed="tasks", during=cut)
+    f = res.flight
+    assert not f["complete"]
+    # the ground station names L2: failed as silent, or as the one the others hold for
+    (why,) = [d for d in f["degraded"] if d.startswith("transit aborted")]
+    assert "silent" in why and "L2" in why
+    a = res.agents
+    assert "neighbour L2 stale" in a["L1"]["outcome"]  # L1 measures L2
+    assert "stale" in a["L2"]["outcome"]  # L2 hears no L1 either
+    assert not any(x["complete"] for x in a.values())
+    assert all(2.0 <= x["duration_s"] < 3.5 for x in a.values())  # within the stale timeout
+
+
+async def test_killing_one_agent_process_fails_its_vehicle_and_holds_the_swarm(tmp_path):
+    killed = {}
+
+    async def kill(emu, runner, swarm):
+        while runner.t < 2.0 or runner.phase != "transit":
+            await asyncio.sleep(0.005)
+        proc = swarm.procs["F1.2"]
+        os.kill(proc.pid, signal.SIGKILL)
+        killed["at"] = runner.t
+
+    res = await fly(tmp_path, "kill", distributed="processes", during=kill)
+    f = res.flight
+    assert killed and not f["complete"]
+    (why,) = [d for d in f["degraded"] if d.startswith("transit aborted")]
+    assert "silent" in why and "F1.2" in why
+    assert res.agents["F1.2"]["exit_code"] == -signal.SIGKILL
+    assert "neighbour F1.2" in res.agents["F1.1"]["outcome"]  # F1.1 measures F1.2
+    assert all(res.agents[a]["exit_code"] == 1 for a in ("L1", "L2", "F1.1", "F2.1", "F2.2"))
+
+
+class StationGone(BaseException):
+    """The ground station's process dies: no STOP, no HOLD, no hold commands."""
+
+
+async def test_the_swarm_flies_on_to_the_horizon_when_the_ground_station_goes_away(
+        tmp_path, monkeypatch):
+    from chua_mission.flight.phases import distributed
+
+    async def vanish(f):  # a dead station sends nothing
+        return None
+
+    main = {}
+    watch = distributed.watch
+
+    def dies_at_2_s(f):
+        if f.t >= 2.0:
+            main["at"] = f.t
+            raise StationGone()
+        watch(f)
+
+    monkeypatch.setattr(runner_mod.finish, "emergency_stop", vanish)
+    monkeypatch.setattr(distributed, "watch", dies_at_2_s)
+
+    async def keep(emu, runner, swarm):
+        main["swarm"] = swarm
+        await asyncio.Event().wait()
+
+    with pytest.raises(StationGone):
+        await fly(tmp_path, "gone", distributed="tasks", during=keep)
+    res = main["swarm"].results
+    horizon = load_mission(SMALL).T
+    for aid, a in res.items():
+        assert a["outcome"].startswith("horizon reached"), (aid, a["outcome"])
+        assert a["complete"], aid
+        assert a["duration_s"] >= horizon - 0.05
+        rows = positions(Path(tmp_path / "gone" / "agents" / aid))
+        assert max(float(r[0]) for r in rows) >= horizon - 0.05 > main["at"]
