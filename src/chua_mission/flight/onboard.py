@@ -39,22 +39,22 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import math
 import time
 from typing import Any
 
 import numpy as np
 
 from chua_mission.flight import commands as cmd
+from chua_mission.flight import onboard_loop
 from chua_mission.flight.agents import Leader, build_agent, drop_neighbour
 from chua_mission.flight.inputs import ReceivedRate
 from chua_mission.flight.log import FlightLog
-from chua_mission.flight.outputs import Outputs, mission_states
+from chua_mission.flight.neighbours import Neighbourhood
 from chua_mission.flight.phases import connect
 from chua_mission.flight.phases.upload import download_endpoints, plane_points
 from chua_mission.flight.reference import ReferenceGenerator
 from chua_mission.flight.state import Flight, FlightRefused
-from chua_mission.flight.swarmsock import GCS, SwarmSocket, keepers, neighbours
+from chua_mission.flight.swarmsock import GCS, SwarmSocket
 from chua_mission.flight.swarmwire import (
     AGENT_COMPONENT_ID,
     GCS_SYSTEM_ID,
@@ -62,8 +62,6 @@ from chua_mission.flight.swarmwire import (
     HOLD,
     START,
     STATE_HOLD,
-    STATE_NEIGHBOUR_LOST,
-    STATE_RATE_STALE,
     STOP,
     ReceivedControl,
     ReceivedState,
@@ -73,8 +71,6 @@ from chua_mission.flight.swarmwire import (
 from chua_mission.flight.vehicle import VehicleLink
 from chua_mission.mavlink import dialect
 from chua_mission.mavlink.dialect import mavlink
-
-MAX_PREDICT_S = 0.2  # s, farthest a neighbour's state is predicted forward in real time
 
 
 def companion_heartbeat() -> Any:
@@ -105,18 +101,9 @@ class OnboardAgent:
         lay = f.layout
         self.is_leader = aid in lay.leaders
         self.is_gl = aid == lay.generating_leader
-        self.nbrs = list(neighbours(lay, aid))
-        kept_by = list(keepers(lay, aid))
-        # lockstep: each vehicle's simulated time advances only with its own agent's
-        # setpoints, so agents also wait for the states (only their seq) of the agents that
-        # measure them: neighbours in either direction stay within one period of each other
-        # and the swarm within its graph's diameter (leaders would otherwise run ahead of
-        # their followers without bound: nothing flows from followers to leaders)
-        self.sync = [j for j in kept_by if j not in self.nbrs] if lockstep else []
-        self.ticks: dict[str, int] = {j: -1 for j in self.sync}
-        self.to = kept_by + [j for j in self.nbrs if j not in kept_by and lockstep] + [GCS]
-        self.states: dict[str, list[ReceivedState]] = {j: [] for j in self.nbrs}
-        self.lost: dict[str, str] = {}  # neighbour -> why it was dropped or held for
+        self.hood = Neighbourhood(lay, aid, lockstep)
+        self.nbrs, self.to = self.hood.nbrs, self.hood.to
+        self.lost = self.hood.lost  # neighbour -> why it was dropped
         self.control: ReceivedControl | None = None
         self.changed = asyncio.Event()
         self.sock: SwarmSocket | None = None
@@ -133,8 +120,6 @@ class OnboardAgent:
         self.t = 0.0
         self.k = 0  # the period (and CHUA_STATE seq)
         self.last: tuple[np.ndarray, np.ndarray] | None = None  # own (P, V) of the period
-        self._late = False
-        self.rates: list[ReceivedRate] = []  # lockstep: rates not yet due
 
     # ------------------------------------------------------------------ swarm network
     def clock(self) -> float:
@@ -147,13 +132,7 @@ class OnboardAgent:
     def _datagram(self, data: bytes) -> None:
         for rec in self.filter.feed(data):
             if isinstance(rec, ReceivedState):
-                hist = self.states.get(rec.agent)
-                if hist is None:  # an agent that measures this one: its period only
-                    self.ticks[rec.agent] = max(self.ticks[rec.agent], rec.seq)
-                    continue
-                hist.append(rec)
-                if len(hist) > 8:
-                    del hist[0]
+                self.hood.keep(rec)
             elif isinstance(rec, ReceivedControl):
                 if self.control is None:  # the first START binds the agent to its flight
                     if rec.command == START:
@@ -163,8 +142,8 @@ class OnboardAgent:
                 elif rec.command != START:  # HOLD or STOP of the bound flight
                     self.control = rec
             elif isinstance(rec, ReceivedRate):
-                if self.f.lockstep:  # applied in its own period (see _apply_rates)
-                    self.rates.append(rec)
+                if self.f.lockstep:  # applied in its own period (Neighbourhood.due_rates)
+                    self.hood.rates.append(rec)
                 elif isinstance(self.agent, Leader):
                     self.agent.receive(rec)
         self.changed.set()
@@ -172,7 +151,7 @@ class OnboardAgent:
     async def _open_swarm(self) -> None:
         f, lay = self.f, self.f.layout
         accept: dict[int, dict[int, str]] = {
-            dialect.CHUA_STATE_ID: {f.spec[j].system_id: j for j in self.nbrs + self.sync},
+            dialect.CHUA_STATE_ID: {f.spec[j].system_id: j for j in self.hood.senders},
             dialect.CHUA_CONTROL_ID: {GCS_SYSTEM_ID: GCS},
             HEARTBEAT_ID: {GCS_SYSTEM_ID: GCS}}
         if self.is_leader and not self.is_gl:
@@ -338,70 +317,11 @@ class OnboardAgent:
         finally:
             link.on_local = None
 
-    def _newest(self, j: str, seq: int | None) -> ReceivedState | None:
-        hist = self.states[j]
-        if not hist:
-            return None
-        if seq is None:
-            return hist[-1]
-        for st in reversed(hist):
-            if st.seq == seq:
-                return st
-        return None
-
-    async def _neighbours(self, k: int) -> None:
-        """Lockstep: wait until every kept neighbour's state of period ``k`` (and, for a
-        leader, rate ``k``) has arrived; 0.5 s of wall time, 50 ms for one already late."""
-        def ready() -> bool:
-            if any(self._newest(j, k) is None for j in self.nbrs if j not in self.lost):
-                return False
-            if any(self.ticks[j] < k for j in self.sync):
-                return False
-            if isinstance(self.agent, Leader):
-                return any(r.seq >= k for r in self.rates) or (
-                    self.agent.last_rate is not None and self.agent.last_rate.seq >= k)
-            return True
-
-        deadline = time.monotonic() + (0.05 if self._late else 0.5)
-        while not ready():
-            left = deadline - time.monotonic()
-            if left <= 0 or (self.control is not None and self.control.command != START):
-                self.counters["neighbour_waits"] += 1
-                self._late = True
-                return
-            self.changed.clear()
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self.changed.wait(), left)
-        self._late = False
-
-    def _apply_rates(self, k: int) -> None:
-        """Lockstep: hand the leader the rates of periods up to ``k`` only (leader 1 may
-        already have sent the next period's, as its own period ended first): every leader
-        applies the rate of its period, as in the centralised runner."""
-        due = [r for r in self.rates if r.seq <= k]
-        if due and isinstance(self.agent, Leader):
-            for r in sorted(due, key=lambda r: r.seq):
-                self.agent.receive(r)
-        self.rates = [r for r in self.rates if r.seq > k]
-
-    def _stale(self, t: float) -> list[str]:
-        """Neighbours whose newest state is older than the telemetry timeout at time t."""
-        lim = self.f.settings.telemetry_timeout_s
-        out = []
-        for j in self.nbrs:
-            if j in self.lost:
-                continue
-            st = self._newest(j, None)
-            t_j = -math.inf if st is None else st.t
-            if t - t_j > lim or (st is not None and st.hold):
-                out.append(j)
-        return out
-
     def _policy(self, stale: list[str], t: float) -> str | None:
         """The failure policy for stale (or holding) neighbours: the reason to hold, or None
         once they are dropped (``continue`` on graphs that stay connected and anchored)."""
         f = self.f
-        held = [j for j in stale if (s := self._newest(j, None)) is not None and s.hold]
+        held = [j for j in stale if (s := self.hood.newest(j)) is not None and s.hold]
         names = ", ".join(stale)
         if held:
             return f"neighbour {', '.join(held)} holds"
@@ -427,135 +347,7 @@ class OnboardAgent:
         return None
 
     async def _transit(self) -> None:
-        f, aid, c = self.f, self.aid, self.control
-        f.phase = "transit"
-        link = f.links[aid]
-        fr = f.frames[aid]
-        offs = np.array([[*fr.offset, fr.up]])
-        out = Outputs([aid], 1 if self.is_leader else 0, f.spec, offs, f.world.altitude,
-                      f.period)
-        horizon = f.settings.max_time_s or f.mission.T
-        if f.lockstep:  # the first period uses the sample of the START's time
-            f.t0_ms = c.t0_ms
-            await link.wait_for(lambda t: t.local is not None
-                                and t.local.time_boot_ms >= c.t0_ms, 5.0,
-                                f"LOCAL_POSITION_NED of the START time {c.t0_ms} ms")
-        gl = self.agent if self.is_gl else None
-        sample = None
-        if gl is not None:
-            sample = gl.start_rate()
-            self._send_rate(sample)
-        f.say(f"{aid}: transit started ({'lockstep' if f.lockstep else 'real time'}, "
-              f"{f.settings.rate_hz:g} Hz)")
-        last_cmd, last_sdot, flags = (math.nan, math.nan), math.nan, 0
-        used = (-1, -1)
-        k = 0
-        period_start = time.perf_counter()
-        while True:
-            if k > 0 and not f.lockstep:
-                # real time: no faster than twice the rate whatever the telemetry does
-                early = period_start + 0.5 * f.period - time.perf_counter()
-                if early > 0:
-                    await asyncio.sleep(early)
-            if k > 0 and not await self._own_sample(used):
-                self.counters["late_periods"] += 1
-                if time.monotonic() - link.telemetry.local_at > f.settings.telemetry_timeout_s:
-                    await self._hold("own autopilot's telemetry stale")
-                    return
-            period_start = time.perf_counter()
-            cpu0 = time.process_time()
-            lo = link.telemetry.local
-            used = (link.local_count, lo.time_boot_ms)
-            self.k = k
-            if f.lockstep:
-                self.t = (lo.time_boot_ms - c.t0_ms) / 1000.0
-                t_valid = self.t
-            else:
-                self.t = self.clock()
-                t_valid = self.t - (time.monotonic() - link.telemetry.local_at)
-                if gl is not None:  # the reference advances with elapsed time
-                    while sample.time < self.t - 0.5 * f.period:
-                        sample = gl.advance(f.period)
-                        self._send_rate(sample)
-            f.t = self.t
-            tel = np.array([[lo.x, lo.y, lo.z, lo.vx, lo.vy, lo.vz]], dtype=float)
-            if not np.isfinite(tel).all():
-                await self._hold("implausible telemetry: non-finite LOCAL_POSITION_NED")
-                return
-            P, V = mission_states(tel, offs)
-            self.last = (P[0].copy(), V[0].copy())
-            self.sock.send(self.sender.pack_state(t_valid, k, P[0, :2], P[0, 2], V[0, :2],
-                                                  last_cmd, last_sdot, flags), self.to)
-            self.counters["states_sent"] += 1
-            self.cpu_s += time.process_time() - cpu0
-            if f.lockstep:
-                await self._neighbours(k)
-                self._apply_rates(k)
-            cpu0 = time.process_time()
-            ctl = self.control
-            if ctl.command == STOP:
-                self.outcome = "stopped by the ground station"
-                f.event("stop")
-                f.say(f"{aid}: STOP from the ground station at t = {self.t:.2f} s")
-                return
-            if ctl.command == HOLD:
-                await self._hold("HOLD from the ground station")
-                return
-            stale = self._stale(t_valid)
-            if stale:
-                why = self._policy(stale, t_valid)
-                if why is not None:
-                    await self._hold(why)
-                    return
-                flags |= STATE_NEIGHBOUR_LOST
-            pos = {aid: P[0, :2]}
-            vel = {aid: V[0, :2]}
-            for j in self.nbrs:
-                if j in self.lost:
-                    continue
-                st = self._newest(j, k if f.lockstep else None)
-                if st is None:
-                    st = self._newest(j, None)
-                dt = t_valid - st.t
-                if dt != 0.0 and not f.lockstep:
-                    dt = min(max(dt, -MAX_PREDICT_S), MAX_PREDICT_S)
-                    pos[j] = st.pos + st.vel * dt
-                    self.counters["predicted"] += 1
-                else:
-                    pos[j] = st.pos
-                vel[j] = st.vel
-            a = self.agent
-            if gl is not None:
-                cm = gl.step(f.provider.own_position(aid, pos),
-                             f.provider.leader_relations(aid, pos), sample.sdot)
-                command, last_sdot = cm.velocity, cm.sdot_applied
-            elif isinstance(a, Leader):
-                cm = a.step(self.t, f.provider.leader_relations(aid, pos))
-                command, last_sdot = cm.velocity, cm.sdot_applied
-                if cm.rate_stale:
-                    self.counters["rate_stale_periods"] += 1
-                    flags |= STATE_RATE_STALE
-                else:
-                    flags &= ~STATE_RATE_STALE
-            else:
-                command = a.step(f.provider.follower_relations(aid, pos, vel)).acceleration
-            CMD = np.asarray(command, dtype=float).reshape(1, 2)
-            out.send([link], P, V, CMD, f.ms())
-            last_cmd = (float(CMD[0, 0]), float(CMD[0, 1]))
-            f.log.trajectory_rows([(self.t, aid, self.sid, P[0, 0], P[0, 1], P[0, 2], V[0, 0],
-                                    V[0, 1], out.kinds[0], CMD[0, 0], CMD[0, 1], math.nan,
-                                    math.nan, "" if math.isnan(last_sdot) else
-                                    "%.6f" % last_sdot, "")])  # noqa: UP031
-            if gl is not None:
-                sample = gl.advance(f.period)
-            self.counters["periods"] += 1
-            k += 1
-            self.cpu_s += time.process_time() - cpu0
-            if self.t + f.period > horizon + 1e-9:
-                await self._horizon()
-                return
-            if gl is not None:
-                self._send_rate(sample)
+        await onboard_loop.transit(self)
 
     async def _horizon(self) -> None:
         """The mission's horizon: the ground station's STOP is due now; without it (the
@@ -613,6 +405,8 @@ class OnboardAgent:
         if self.lost:
             degraded.append("flew without " + ", ".join(sorted(self.lost)))
         periods = max(1, self.counters["periods"])
+        self.counters["neighbour_waits"] = self.hood.waits
+        self.counters["predicted"] = self.hood.predicted
         return {
             "agent": self.aid, "system_id": self.sid,
             "complete": error is None and not degraded

@@ -30,6 +30,7 @@ import numpy as np
 
 from chua_mission.flight.book import Book
 from chua_mission.flight.inputs import ReceivedRate
+from chua_mission.flight.neighbours import MAX_PREDICT_S
 from chua_mission.flight.phases.transit import apply_failure_policy
 from chua_mission.flight.ratelink import new_flight_id
 from chua_mission.flight.reference import ReferenceGenerator
@@ -53,7 +54,6 @@ from chua_mission.mavlink import dialect
 AGENTS_READY_S = 30.0  # s to wait for every agent's heartbeat on the swarm network
 START_S = 5.0  # s for every agent to answer START (at the start time) with its first state
 START_LEAD_S = 1.0  # s from the START order to the transit's start, real time
-MAX_PREDICT_S = 0.2  # s
 
 
 class Monitor:

@@ -1,0 +1,137 @@
+"""What one agent of a distributed flight keeps of the swarm network (sans-IO bookkeeping).
+
+Its Table-info row only: the newest CHUA_STATE of each neighbour it measures
+(:func:`~chua_mission.flight.swarmsock.neighbours`); in lockstep also the period (sequence
+number, nothing else) of the agents that measure it, and, for a leader, the rates not yet
+due. In lockstep each vehicle's simulated time advances only with its own agent's setpoints,
+so an agent waits for both: neighbours in either direction stay within one period of each
+other and the swarm within its graph's diameter (leaders would otherwise run ahead of their
+followers without bound: nothing flows from followers to leaders).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from chua_mission.flight.inputs import ReceivedRate
+from chua_mission.flight.measure import SwarmLayout
+from chua_mission.flight.swarmsock import GCS, keepers, neighbours
+from chua_mission.flight.swarmwire import ReceivedState
+
+MAX_PREDICT_S = 0.2  # s, farthest a neighbour's state is predicted forward in real time
+HISTORY = 8  # states kept per neighbour (lockstep: a neighbour is at most one period ahead)
+
+
+class Neighbourhood:
+    """Agent ``aid``'s view of its neighbours. ``to``: who receives this agent's state."""
+
+    def __init__(self, layout: SwarmLayout, aid: str, lockstep: bool) -> None:
+        self.aid, self.lockstep = aid, lockstep
+        self.nbrs = list(neighbours(layout, aid))
+        kept_by = list(keepers(layout, aid))
+        self.sync = [j for j in kept_by if j not in self.nbrs] if lockstep else []
+        self.to = kept_by + [j for j in self.nbrs if j not in kept_by and lockstep] + [GCS]
+        self.states: dict[str, list[ReceivedState]] = {j: [] for j in self.nbrs}
+        self.ticks: dict[str, int] = {j: -1 for j in self.sync}
+        self.rates: list[ReceivedRate] = []  # lockstep: rates not yet due
+        self.lost: dict[str, str] = {}  # neighbour -> why it was dropped
+        self.late = False  # the last lockstep wait timed out
+        self.waits = 0  # lockstep waits that timed out
+        self.predicted = 0  # states predicted forward (real time)
+
+    @property
+    def senders(self) -> list[str]:
+        """The agents whose CHUA_STATE this one takes from the network."""
+        return self.nbrs + self.sync
+
+    def keep(self, rec: ReceivedState) -> None:
+        hist = self.states.get(rec.agent)
+        if hist is None:  # an agent that measures this one: its period only
+            self.ticks[rec.agent] = max(self.ticks[rec.agent], rec.seq)
+            return
+        hist.append(rec)
+        if len(hist) > HISTORY:
+            del hist[0]
+
+    def newest(self, j: str, seq: int | None = None) -> ReceivedState | None:
+        """Neighbour ``j``'s state of period ``seq`` (its newest with None)."""
+        hist = self.states[j]
+        if not hist:
+            return None
+        if seq is None:
+            return hist[-1]
+        return next((st for st in reversed(hist) if st.seq == seq), None)
+
+    def ready(self, k: int, last_rate: ReceivedRate | None, leader: bool) -> bool:
+        """Lockstep: every kept neighbour's state of period ``k`` is here (and, for a
+        leader, rate ``k``), and every agent measuring this one has reached ``k``."""
+        if any(self.newest(j, k) is None for j in self.nbrs if j not in self.lost):
+            return False
+        if any(self.ticks[j] < k for j in self.sync):
+            return False
+        if leader:
+            return any(r.seq >= k for r in self.rates) or (
+                last_rate is not None and last_rate.seq >= k)
+        return True
+
+    async def wait(self, ready: Callable[[], bool], changed: asyncio.Event,
+                   interrupted: Callable[[], bool]) -> None:
+        """Wait for ``ready()``: 0.5 s of wall time, 50 ms while already late."""
+        deadline = time.monotonic() + (0.05 if self.late else 0.5)
+        while not ready():
+            left = deadline - time.monotonic()
+            if left <= 0 or interrupted():
+                self.waits += 1
+                self.late = True
+                return
+            changed.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(changed.wait(), left)
+        self.late = False
+
+    def due_rates(self, k: int) -> list[ReceivedRate]:
+        """Lockstep: the rates of periods up to ``k``, in order (leader 1 may already have
+        sent the next period's, as its own period ended first): every leader applies the
+        rate of its period, as in the centralised runner."""
+        due = sorted((r for r in self.rates if r.seq <= k), key=lambda r: r.seq)
+        self.rates = [r for r in self.rates if r.seq > k]
+        return due
+
+    def stale(self, t: float, limit: float) -> list[str]:
+        """Neighbours whose newest state is older than ``limit`` at time ``t``, or holds."""
+        out = []
+        for j in self.nbrs:
+            if j in self.lost:
+                continue
+            st = self.newest(j)
+            t_j = -math.inf if st is None else st.t
+            if t - t_j > limit or (st is not None and st.hold):
+                out.append(j)
+        return out
+
+    def measured(self, own_pos: np.ndarray, own_vel: np.ndarray, t_valid: float, k: int
+                 ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """(positions, velocities) by agent id: this agent's and its live neighbours'. In
+        lockstep the neighbours' states of period ``k``; in real time their newest,
+        predicted to ``t_valid`` with their velocity (at most MAX_PREDICT_S)."""
+        pos = {self.aid: own_pos}
+        vel = {self.aid: own_vel}
+        for j in self.nbrs:
+            if j in self.lost:
+                continue
+            st = (self.newest(j, k) if self.lockstep else None) or self.newest(j)
+            dt = t_valid - st.t
+            if dt != 0.0 and not self.lockstep:
+                dt = min(max(dt, -MAX_PREDICT_S), MAX_PREDICT_S)
+                pos[j] = st.pos + st.vel * dt
+                self.predicted += 1
+            else:
+                pos[j] = st.pos
+            vel[j] = st.vel
+        return pos, vel

@@ -1,0 +1,147 @@
+"""The transit of one agent of a distributed flight (``chua-mission agent``), period by
+period: the module docstring of :mod:`chua_mission.flight.onboard` describes the steps."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from chua_mission.flight.agents import Leader
+from chua_mission.flight.outputs import Outputs, mission_states
+from chua_mission.flight.swarmwire import (
+    HOLD,
+    START,
+    STATE_NEIGHBOUR_LOST,
+    STATE_RATE_STALE,
+    STOP,
+)
+
+if TYPE_CHECKING:
+    from chua_mission.flight.onboard import OnboardAgent
+
+
+async def transit(a: OnboardAgent) -> None:
+    f, aid, c, hood = a.f, a.aid, a.control, a.hood
+    f.phase = "transit"
+    link = f.links[aid]
+    fr = f.frames[aid]
+    offs = np.array([[*fr.offset, fr.up]])
+    out = Outputs([aid], 1 if a.is_leader else 0, f.spec, offs, f.world.altitude,
+                  f.period)
+    horizon = f.settings.max_time_s or f.mission.T
+    if f.lockstep:  # the first period uses the sample of the START's time
+        f.t0_ms = c.t0_ms
+        await link.wait_for(lambda t: t.local is not None
+                            and t.local.time_boot_ms >= c.t0_ms, 5.0,
+                            f"LOCAL_POSITION_NED of the START time {c.t0_ms} ms")
+    gl = a.agent if a.is_gl else None
+    sample = None
+    if gl is not None:
+        sample = gl.start_rate()
+        a._send_rate(sample)
+    f.say(f"{aid}: transit started ({'lockstep' if f.lockstep else 'real time'}, "
+          f"{f.settings.rate_hz:g} Hz)")
+    last_cmd, last_sdot, flags = (math.nan, math.nan), math.nan, 0
+    used = (-1, -1)
+    k = 0
+    period_start = time.perf_counter()
+    while True:
+        if k > 0 and not f.lockstep:
+            # real time: no faster than twice the rate whatever the telemetry does
+            early = period_start + 0.5 * f.period - time.perf_counter()
+            if early > 0:
+                await asyncio.sleep(early)
+        if k > 0 and not await a._own_sample(used):
+            a.counters["late_periods"] += 1
+            if time.monotonic() - link.telemetry.local_at > f.settings.telemetry_timeout_s:
+                await a._hold("own autopilot's telemetry stale")
+                return
+        period_start = time.perf_counter()
+        cpu0 = time.process_time()
+        lo = link.telemetry.local
+        used = (link.local_count, lo.time_boot_ms)
+        a.k = k
+        if f.lockstep:
+            a.t = (lo.time_boot_ms - c.t0_ms) / 1000.0
+            t_valid = a.t
+        else:
+            a.t = a.clock()
+            t_valid = a.t - (time.monotonic() - link.telemetry.local_at)
+            if gl is not None:  # the reference advances with elapsed time
+                while sample.time < a.t - 0.5 * f.period:
+                    sample = gl.advance(f.period)
+                    a._send_rate(sample)
+        f.t = a.t
+        tel = np.array([[lo.x, lo.y, lo.z, lo.vx, lo.vy, lo.vz]], dtype=float)
+        if not np.isfinite(tel).all():
+            await a._hold("implausible telemetry: non-finite LOCAL_POSITION_NED")
+            return
+        P, V = mission_states(tel, offs)
+        a.last = (P[0].copy(), V[0].copy())
+        a.sock.send(a.sender.pack_state(t_valid, k, P[0, :2], P[0, 2], V[0, :2],
+                                              last_cmd, last_sdot, flags), a.to)
+        a.counters["states_sent"] += 1
+        a.cpu_s += time.process_time() - cpu0
+        if f.lockstep:
+            leader = isinstance(a.agent, Leader)
+
+            def ready(k=k, leader=leader) -> bool:
+                return hood.ready(k, a.agent.last_rate if leader else None, leader)
+            await hood.wait(ready, a.changed, lambda: a.control.command != START)
+            for r in hood.due_rates(k):
+                if leader:
+                    a.agent.receive(r)
+        cpu0 = time.process_time()
+        ctl = a.control
+        if ctl.command == STOP:
+            a.outcome = "stopped by the ground station"
+            f.event("stop")
+            f.say(f"{aid}: STOP from the ground station at t = {a.t:.2f} s")
+            return
+        if ctl.command == HOLD:
+            await a._hold("HOLD from the ground station")
+            return
+        stale = hood.stale(t_valid, f.settings.telemetry_timeout_s)
+        if stale:
+            why = a._policy(stale, t_valid)
+            if why is not None:
+                await a._hold(why)
+                return
+            flags |= STATE_NEIGHBOUR_LOST
+        pos, vel = hood.measured(P[0, :2], V[0, :2], t_valid, k)
+        agent = a.agent
+        if gl is not None:
+            cm = gl.step(f.provider.own_position(aid, pos),
+                         f.provider.leader_relations(aid, pos), sample.sdot)
+            command, last_sdot = cm.velocity, cm.sdot_applied
+        elif isinstance(agent, Leader):
+            cm = agent.step(a.t, f.provider.leader_relations(aid, pos))
+            command, last_sdot = cm.velocity, cm.sdot_applied
+            if cm.rate_stale:
+                a.counters["rate_stale_periods"] += 1
+                flags |= STATE_RATE_STALE
+            else:
+                flags &= ~STATE_RATE_STALE
+        else:
+            command = agent.step(f.provider.follower_relations(aid, pos, vel)).acceleration
+        CMD = np.asarray(command, dtype=float).reshape(1, 2)
+        out.send([link], P, V, CMD, f.ms())
+        last_cmd = (float(CMD[0, 0]), float(CMD[0, 1]))
+        f.log.trajectory_rows([(a.t, aid, a.sid, P[0, 0], P[0, 1], P[0, 2], V[0, 0],
+                                V[0, 1], out.kinds[0], CMD[0, 0], CMD[0, 1], math.nan,
+                                math.nan, "" if math.isnan(last_sdot) else
+                                "%.6f" % last_sdot, "")])  # noqa: UP031
+        if gl is not None:
+            sample = gl.advance(f.period)
+        a.counters["periods"] += 1
+        k += 1
+        a.cpu_s += time.process_time() - cpu0
+        if a.t + f.period > horizon + 1e-9:
+            await a._horizon()
+            return
+        if gl is not None:
+            a._send_rate(sample)
