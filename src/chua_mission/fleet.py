@@ -108,6 +108,7 @@ class FleetAgent:
     emulator: dict = field(default_factory=dict, compare=False)  # [agent.emulator], raw
     companion: str | None = None  # the agent's own link to its autopilot (distributed)
     swarm: tuple[str, int] | None = None  # the agent's swarm-network address (distributed)
+    router: tuple[str, int] | None = None  # its own port on the MAVLink router (distributed)
 
     @property
     def agent_connection(self) -> str:
@@ -171,22 +172,25 @@ class SwarmPlan:
 
     Mesh (default): every participant binds its own address and sends each message to the
     participants that keep it. ``router``: everyone sends to the router only (and binds an
-    OS-chosen port); the router forwards to all. ``multicast``: everyone binds the group's
-    port and sends each message once to the group.
+    OS-chosen port); the router forwards to all. A router whose UDP server endpoints answer
+    only their last sender (mavlink-router) needs one endpoint per participant: each agent's
+    ``router`` and the table's ``gcs_router`` name its own, overriding ``router``.
+    ``multicast``: everyone binds the group's port and sends each message once to the group.
     """
 
     gcs: tuple[str, int] | None = None
     router: tuple[str, int] | None = None
     multicast: tuple[str, int] | None = None
     interface: str = "0.0.0.0"
+    gcs_router: tuple[str, int] | None = None  # the ground station's own router port
 
 
 def _load_swarm(t: Table, offset: int, offset_field: str, src: str) -> SwarmPlan | None:
     if not t.data:
         return None
-    t.reject_unknown({"gcs", "router", "multicast", "interface"})
+    t.reject_unknown({"gcs", "router", "multicast", "interface", "gcs_router"})
     vals: dict[str, Any] = {}
-    for k in ("gcs", "router", "multicast"):
+    for k in ("gcs", "router", "multicast", "gcs_router"):
         if t.has(k):
             vals[k] = _address(t, k, offset, offset_field, src)
     if "router" in vals and "multicast" in vals:
@@ -203,7 +207,7 @@ def _load_swarm(t: Table, offset: int, offset_field: str, src: str) -> SwarmPlan
             raise t.error("multicast", t.raw("multicast"), "must be an IPv4 multicast group "
                           "(224.0.0.0/4) and a port, e.g. 239.77.0.1:14600")
     return SwarmPlan(vals.get("gcs"), vals.get("router"), vals.get("multicast"),
-                     t.str("interface", "0.0.0.0"))
+                     t.str("interface", "0.0.0.0"), vals.get("gcs_router"))
 
 
 def _address(t: Table, key: str, offset: int, offset_field: str, src: str
@@ -250,7 +254,7 @@ def load_fleet(path: str | Path, port_offset: int | None = None) -> Fleet:
         raise root.error("agent", [], "must list at least one agent")
     for k, t in enumerate(entries):
         t.reject_unknown({"role", "cluster", "follower", "system_id", "connection", "profile",
-                          "emulator", "companion", "swarm"})
+                          "emulator", "companion", "swarm", "router"})
         role = t.str("role", choices=ROLES)
         cluster = t.int("cluster", ge=1)
         if role == "follower":
@@ -301,8 +305,10 @@ def load_fleet(path: str | Path, port_offset: int | None = None) -> Fleet:
                 raise t.error("companion", companion, str(exc)) from None
         swarm = _address(t, "swarm", port_offset, offset_field, src) if t.has("swarm") \
             else None
+        router = _address(t, "router", port_offset, offset_field, src) if t.has("router") \
+            else None
         agents.append(FleetAgent(aid, role, cluster, follower, sid, conn, cache[prof_name],
-                                 emu, companion, swarm))
+                                 emu, companion, swarm, router))
     if not any(a.role == "generating-leader" for a in agents):
         raise root.error("agent", "role", "exactly one agent must be the generating-leader")
     swarm_plan = _load_swarm(root.table("swarm", required=False), port_offset, offset_field,
@@ -336,7 +342,8 @@ def fleet_toml(fleet: Fleet, comment: str | None = None) -> str:
     if sw is not None:
         lines.append("[swarm]")
         lines += [f"{k} = {addr(v)}" for k, v in (("gcs", sw.gcs), ("router", sw.router),
-                                                  ("multicast", sw.multicast)) if v]
+                                                  ("multicast", sw.multicast),
+                                                  ("gcs_router", sw.gcs_router)) if v]
         lines += [f"interface = {q(sw.interface)}", ""]
     for a in fleet.agents:
         lines += ["[[agent]]", f"role = {q(a.role)}", f"cluster = {a.cluster}"]
@@ -348,5 +355,7 @@ def fleet_toml(fleet: Fleet, comment: str | None = None) -> str:
             lines.append(f"companion = {q(a.companion)}")
         if a.swarm:
             lines.append(f"swarm = {addr(a.swarm)}")
+        if a.router:
+            lines.append(f"router = {addr(a.router)}")
         lines.append("")
     return "\n".join(lines)

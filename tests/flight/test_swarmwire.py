@@ -248,3 +248,61 @@ def test_a_mesh_without_this_participants_address_is_refused_naming_the_field():
         SwarmSocket(fleet, "L1", lambda d: None)
     with pytest.raises(ConfigError, match=r"\[swarm\]"):
         SwarmSocket(_fleet(None, {"L1": None, "L2": None, "L3": None}), "L1", lambda d: None)
+
+
+class LastSenderRouter:
+    """What mavlink-router does with UDP server endpoints: one port per endpoint, each
+    answering only its last sender; a frame goes out of every endpoint but the one it came
+    in on."""
+
+    def __init__(self) -> None:
+        self.ends: list[list] = []  # [transport, last sender]
+
+    async def open(self, n: int) -> list[tuple[str, int]]:
+        loop = asyncio.get_running_loop()
+        for i in range(n):
+            end = [None, None]
+
+            class P(asyncio.DatagramProtocol):
+                def datagram_received(s, data, addr, end=end):
+                    end[1] = addr
+                    for other in self.ends:
+                        if other is not end and other[1] is not None:
+                            other[0].sendto(data, other[1])
+
+            end[0], _ = await loop.create_datagram_endpoint(P, local_addr=("127.0.0.1", 0))
+            self.ends.append(end)
+        return [e[0].get_extra_info("sockname")[:2] for e in self.ends]
+
+    def close(self) -> None:
+        for e in self.ends:
+            e[0].close()
+
+
+async def test_one_router_port_per_participant_works_like_mavlink_router_endpoints():
+    router = LastSenderRouter()
+    gcs_port, l1_port, l2_port = await router.open(3)
+    prof = resolve_profile("emulated-ideal")
+    fleet = Fleet("t", (
+        FleetAgent("L1", "generating-leader", 1, None, 1, "udpout:127.0.0.1:1", prof, {},
+                   None, None, l1_port),
+        FleetAgent("L2", "leader", 2, None, 2, "udpout:127.0.0.1:2", prof, {}, None, None,
+                   l2_port)), swarm=SwarmPlan(gcs_router=gcs_port, interface="127.0.0.1"))
+    socks, got = await _sockets(fleet, ["gcs", "L1", "L2"])
+    try:
+        hb = SignedSender(KEY, 245, 190).pack_heartbeat()
+        for n in ("gcs", "L1", "L2"):  # each endpoint learns its participant
+            socks[n].send(hb, [])
+        await asyncio.wait_for(got["gcs"].get(), 5.0)
+        socks["L2"].send(SignedSender(KEY, 2, 191).pack_state(0, 0, (8, 9), 5, (0, 0)), [])
+        for n in ("gcs", "L1"):
+            while True:
+                data = await asyncio.wait_for(got[n].get(), 5.0)
+                recs = receiver(0).feed(data)
+                if recs and isinstance(recs[0], ReceivedState):
+                    assert recs[0].pos.tolist() == [8.0, 9.0]
+                    break
+    finally:
+        for s in socks.values():
+            s.close()
+        router.close()

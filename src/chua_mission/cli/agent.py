@@ -80,6 +80,12 @@ def run(args: argparse.Namespace) -> int:
         fleet = replace(fleet, agents=tuple(replace(a, companion=args.connection)
                                             if a.agent_id == args.agent else a
                                             for a in fleet.agents))
+    conn = fleet.by_id()[args.agent].agent_connection
+    if conn.startswith("serial:"):
+        raise ConfigError("--connection" if args.connection else f"agent {args.agent}: "
+                          "companion", conn, "serial links are not built yet: run "
+                          "mavlink-router on the companion (serial to UDP) and give "
+                          "udpout:127.0.0.1:PORT")
     world = load_world(mission)
     settings = load_flight_settings(mission, rate_hz=args.rate)
     xi0 = initial_xi0(mission, args.seed)

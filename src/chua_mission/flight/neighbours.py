@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import math
 import time
 from collections.abc import Callable
 
@@ -104,16 +103,21 @@ class Neighbourhood:
         return due
 
     def stale(self, t: float, limit: float) -> list[str]:
-        """Neighbours whose newest state is older than ``limit`` at time ``t``, or holds."""
+        """Neighbours whose newest state is older than ``limit`` at time ``t`` (one never
+        heard from: ``limit`` after the start), or holds."""
         out = []
         for j in self.nbrs:
             if j in self.lost:
                 continue
             st = self.newest(j)
-            t_j = -math.inf if st is None else st.t
+            t_j = 0.0 if st is None else st.t  # never heard: measured from the start
             if t - t_j > limit or (st is not None and st.hold):
                 out.append(j)
         return out
+
+    def unheard(self) -> list[str]:
+        """Live neighbours not heard from yet (real time, the transit's first periods)."""
+        return [j for j in self.nbrs if j not in self.lost and not self.states[j]]
 
     def measured(self, own_pos: np.ndarray, own_vel: np.ndarray, t_valid: float, k: int
                  ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:

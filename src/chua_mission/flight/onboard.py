@@ -115,7 +115,7 @@ class OnboardAgent:
         self.outcome = "not started"
         self.counters = {"periods": 0, "late_periods": 0, "states_sent": 0,
                          "neighbour_waits": 0, "rates_sent": 0, "predicted": 0,
-                         "rate_stale_periods": 0}
+                         "rate_stale_periods": 0, "unheard_periods": 0}
         self.cpu_s = 0.0  # process time spent in the periods' own work (benchmark)
         self.t = 0.0
         self.k = 0  # the period (and CHUA_STATE seq)
@@ -158,7 +158,8 @@ class OnboardAgent:
             accept[dialect.CHUA_RATE_ID] = {f.spec[lay.generating_leader].system_id: "rate"}
         self.filter = SwarmFilter(f.key, accept, self.clock, flight_id=None,
                                   max_rate_hz=f.settings.rate_hz,
-                                  known={a.system_id for a in f.fleet.agents})
+                                  known={a.system_id for a in f.fleet.agents}
+                                  | {GCS_SYSTEM_ID})
         self.sock = SwarmSocket(f.fleet, self.aid, self._datagram,
                                 tlog=f.log.tlog("swarm").write)
         await self.sock.open()

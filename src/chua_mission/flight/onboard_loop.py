@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from chua_mission.flight import commands as cmd
 from chua_mission.flight.agents import Leader
 from chua_mission.flight.outputs import Outputs, mission_states
 from chua_mission.flight.swarmwire import (
@@ -80,6 +81,15 @@ async def transit(a: OnboardAgent) -> None:
         if not np.isfinite(tel).all():
             await a._hold("implausible telemetry: non-finite LOCAL_POSITION_NED")
             return
+        why = _left_our_control(a)
+        if why is not None:  # a failsafe, a pilot, or the station's hold after its STOP
+            await a._until_control(0.3)
+            if a.control.command == STOP:
+                a.outcome = "stopped by the ground station"
+                f.event("stop")
+                return
+            await a._hold(why)
+            return
         P, V = mission_states(tel, offs)
         a.last = (P[0].copy(), V[0].copy())
         a.sock.send(a.sender.pack_state(t_valid, k, P[0, :2], P[0, 2], V[0, :2],
@@ -112,13 +122,17 @@ async def transit(a: OnboardAgent) -> None:
                 await a._hold(why)
                 return
             flags |= STATE_NEIGHBOUR_LOST
-        pos, vel = hood.measured(P[0, :2], V[0, :2], t_valid, k)
         agent = a.agent
-        if gl is not None:
+        if hood.unheard():  # real time, the first periods: a neighbour's first state is
+            command = np.zeros(2)  # still on its way; hold still until every one is heard
+            a.counters["unheard_periods"] += 1
+        elif gl is not None:
+            pos, vel = hood.measured(P[0, :2], V[0, :2], t_valid, k)
             cm = gl.step(f.provider.own_position(aid, pos),
                          f.provider.leader_relations(aid, pos), sample.sdot)
             command, last_sdot = cm.velocity, cm.sdot_applied
         elif isinstance(agent, Leader):
+            pos, vel = hood.measured(P[0, :2], V[0, :2], t_valid, k)
             cm = agent.step(a.t, f.provider.leader_relations(aid, pos))
             command, last_sdot = cm.velocity, cm.sdot_applied
             if cm.rate_stale:
@@ -127,6 +141,7 @@ async def transit(a: OnboardAgent) -> None:
             else:
                 flags &= ~STATE_RATE_STALE
         else:
+            pos, vel = hood.measured(P[0, :2], V[0, :2], t_valid, k)
             command = agent.step(f.provider.follower_relations(aid, pos, vel)).acceleration
         CMD = np.asarray(command, dtype=float).reshape(1, 2)
         out.send([link], P, V, CMD, f.ms())
@@ -145,3 +160,16 @@ async def transit(a: OnboardAgent) -> None:
             return
         if gl is not None:
             a._send_rate(sample)
+
+
+def _left_our_control(a: OnboardAgent) -> str | None:
+    """Why the own vehicle no longer follows this agent's setpoints (disarmed, or out of
+    OFFBOARD / GUIDED), else None."""
+    f = a.f
+    tel = f.links[a.aid].telemetry
+    if not tel.armed:
+        return "own vehicle disarmed in flight"
+    want = cmd.offboard_mode(f.flavour[a.aid])
+    if tel.custom_mode != want:
+        return f"own vehicle left offboard (custom_mode {tel.custom_mode:#x})"
+    return None

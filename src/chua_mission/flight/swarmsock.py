@@ -6,9 +6,13 @@ Participants are the agents (by id) and the ground station (``"gcs"``). Three de
 - mesh (default): each participant binds its own ``swarm`` address and sends every message
   straight to the participants that keep it (:func:`keepers`: the agents whose Table-info row
   measures the sender, plus the ground station), one datagram each;
-- router: each participant binds an OS-chosen port and sends everything to one MAVLink
-  router (mavlink-router, MAVProxy), which forwards every frame to its other endpoints;
-  receivers keep what their row allows (:class:`~chua_mission.flight.swarmwire.SwarmFilter`);
+- router: each participant sends everything to a MAVLink router (mavlink-router), which
+  forwards every frame to its other endpoints; receivers keep what their row allows
+  (:class:`~chua_mission.flight.swarmwire.SwarmFilter`). mavlink-router's UDP server
+  endpoints answer only their last sender, so each participant gets its own endpoint (the
+  agent's ``router``, ``[swarm] gcs_router``); one shared ``[swarm] router`` suits a hub that
+  answers every sender (:class:`~chua_mission.flight.swarmhub.SwarmHub`). A participant binds
+  its ``swarm`` address if it has one, else an OS-chosen port;
 - multicast: each participant binds the group's port, joins the group on ``interface`` and
   sends every message once to the group.
 
@@ -60,14 +64,22 @@ class SwarmSocket(asyncio.DatagramProtocol):
         self.addr: dict[str, tuple[str, int]] = {}
         if plan.gcs is not None:
             self.addr[GCS] = plan.gcs
+        routers = {GCS: plan.gcs_router or plan.router}
         for a in fleet.agents:
             if a.swarm is not None:
                 self.addr[a.agent_id] = a.swarm
+            routers[a.agent_id] = a.router or plan.router
+        self.router = routers.get(me)
         if plan.multicast is not None:
             self.bind = ("0.0.0.0", plan.multicast[1])
-        elif plan.router is not None:
-            self.bind = (plan.interface if plan.interface != "0.0.0.0" else "127.0.0.1"
-                         if plan.router[0].startswith("127.") else "0.0.0.0", 0)
+        elif any(routers.values()):
+            if self.router is None:
+                field = "swarm.gcs_router" if me == GCS else f"agent {me}: router"
+                raise ConfigError(field, None, "is required: the swarm network goes through "
+                                  "a router ([swarm] router, or one port per participant)",
+                                  fleet.source)
+            # its own swarm address if it has one (a router may send to it), else any port
+            self.bind = self.addr.get(me, (plan.interface, 0))
         else:
             if me not in self.addr:
                 field = "swarm.gcs" if me == GCS else f"agent {me}: swarm"
@@ -120,8 +132,8 @@ class SwarmSocket(asyncio.DatagramProtocol):
     def targets(self, to: Iterable[str]) -> list[tuple[str, int]]:
         if self.plan.multicast is not None:
             return [self.plan.multicast]
-        if self.plan.router is not None:
-            return [self.plan.router]
+        if self.router is not None:
+            return [self.router]
         out = []
         for name in to:
             if name in self.addr and name != self.me:

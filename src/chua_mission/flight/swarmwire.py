@@ -129,9 +129,10 @@ class SignedSender:
 
     def pack_state(self, t: float, seq: int, pos, z: float, vel, cmd=(math.nan, math.nan),
                    sdot: float = math.nan, flags: int = 0) -> bytes:
-        """CHUA_STATE at time of validity ``t`` (s, mission time); pos, vel: (2,)."""
+        """CHUA_STATE at time of validity ``t`` (s, mission time; a sample taken just before
+        the start is stamped 0); pos, vel: (2,)."""
         return self._pack(self.codec.chua_state_encode(
-            int(round(t * 1e6)), self.flight_id, float(pos[0]), float(pos[1]), float(z),
+            max(0, int(round(t * 1e6))), self.flight_id, float(pos[0]), float(pos[1]), float(z),
             float(vel[0]), float(vel[1]), float(cmd[0]), float(cmd[1]), float(sdot),
             seq & 0xFFFFFFFF, flags))
 

@@ -79,7 +79,7 @@ class Monitor:
             f.key, {dialect.CHUA_STATE_ID: sids, HEARTBEAT_ID: sids,
                     dialect.CHUA_RATE_ID: {f.spec[lay.generating_leader].system_id: "rate"}},
             f.mission_clock, flight_id=self.flight_id, max_rate_hz=f.settings.rate_hz,
-            known=set(sids))
+            known=set(sids) | {GCS_SYSTEM_ID})  # multicast loops our own frames back
         self.control_seq = 0
 
     def _datagram(self, data: bytes) -> None:

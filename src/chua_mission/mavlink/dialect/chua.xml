@@ -1,8 +1,10 @@
 <?xml version="1.0"?>
 <!--
-  chua-mission MAVLink dialect: common.xml plus the swarm's rate broadcast (DESIGN rule 3).
+  chua-mission MAVLink dialect: common.xml plus the swarm network's messages (DESIGN rule 3):
+  the rate broadcast (CHUA_RATE) and, for distributed flights, each agent's state
+  (CHUA_STATE) and the ground station's orders (CHUA_CONTROL).
 
-  Message id choice (CHUA_RATE = 77000): MAVLink 2 ids are 24-bit (0 .. 16777215). The ranges
+  Message id choice (CHUA_RATE = 77000, then 77001, 77002): MAVLink 2 ids are 24-bit (0 .. 16777215). The ranges
   allocated in the official repository's all.xml are, at the time of writing: common/minimal/
   standard 0-299 and 300-10000 (PX4 and every GCS speak these), ASLUAV 8000-8999, uAvionix
   10001-10999, ardupilotmega 150-230 and 11000-11999, icarous 42000-42999, cubepilot 50000-50099,
