@@ -172,3 +172,46 @@ def test_fly_flies_the_fleet_emulate_starts_from_the_same_file_with_an_offset(tm
     assert not re.search(r"\d\.\d{7,}", line), line  # 4 significant digits, not 16
     s = json.loads((tmp_path / "log" / "summary.json").read_text())
     assert s["complete"] and s["metrics"]["T_g"] is not None and not s["failed_vehicles"]
+
+
+def test_the_distributed_example_fleet_is_a_mesh_of_companions():
+    """missions/fleets/distributed-example.toml (docs/agents.md): three leaders, each with
+    its companion's link to the autopilot and its swarm address; a mesh with the ground
+    station at 10.0.0.10; --port-offset moves the swarm ports with the links."""
+    from chua_mission.flight.measure import SwarmLayout
+    from chua_mission.flight.swarmsock import keepers, neighbours
+    from chua_mission.mission import load_mission
+
+    path = ROOT / "missions" / "fleets" / "distributed-example.toml"
+    mission = load_mission(ROOT / "missions" / "sitl" / "3L-40m.toml")
+    fleet = load_fleet(path)
+    fleet.check_matches(mission.n_clusters, mission.n_followers)
+    sw = fleet.swarm
+    assert sw is not None and sw.gcs == ("10.0.0.10", 14600)
+    assert sw.router is None and sw.multicast is None and sw.interface == "0.0.0.0"
+    by = fleet.by_id()
+    assert list(by) == ["L1", "L2", "L3"] and by["L1"].role == "generating-leader"
+    for k, aid in enumerate(("L1", "L2", "L3")):
+        a = by[aid]
+        assert a.swarm == (f"10.0.0.{11 + k}", 14600)
+        assert a.connection == f"udpout:10.0.0.{11 + k}:14550"  # the ground station's link
+        assert a.companion == a.agent_connection == "udpout:127.0.0.1:14540"  # the agent's
+    moved = load_fleet(path, port_offset=100)
+    assert moved.swarm.gcs == ("10.0.0.10", 14700)
+    assert moved.by_id()["L2"].swarm == ("10.0.0.12", 14700)
+    assert moved.by_id()["L2"].companion == "udpout:127.0.0.1:14640"
+    # the sockets' plan from the file (not opened): a mesh binds each participant's own
+    # address and sends a state to the swarm addresses of the agents whose row keeps it
+    from chua_mission.flight.swarmsock import GCS, SwarmSocket
+
+    lay = SwarmLayout.from_matrices(mission.leader_graph.adjacency(),
+                                    mission.follower_graph.adjacency(), mission.gamma_array)
+    assert SwarmSocket(fleet, GCS, lambda d: None).bind == ("10.0.0.10", 14600)
+    for aid in ("L1", "L2", "L3"):
+        nb = set(neighbours(lay, aid))
+        assert nb and nb <= {"L1", "L2", "L3"} - {aid}
+        sock = SwarmSocket(fleet, aid, lambda d: None)
+        assert sock.bind == by[aid].swarm
+        to = list(keepers(lay, aid)) + [GCS]
+        assert sock.targets(to) == [by[j].swarm for j in to[:-1]] + [sw.gcs]
+        assert not sock.unreachable
