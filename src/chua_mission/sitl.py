@@ -66,6 +66,14 @@ class Instance:
             return f"udpin:127.0.0.1:{14540 + self.index}"
         return f"tcp:127.0.0.1:{5760 + 10 * self.index}"
 
+    @property
+    def companion(self) -> str:
+        """A second MAVLink link for `chua-mission agent`: PX4's GCS-link instance (it binds
+        18570+I and keeps its first client), ArduCopter's SERIAL1 (TCP 5762+10*I)."""
+        if self.kind == "px4":
+            return f"udpout:127.0.0.1:{18570 + self.index}"
+        return f"tcp:127.0.0.1:{5762 + 10 * self.index}"
+
 
 def home_of(index: int, base=BASE, grid_m: float = 20.0) -> tuple[float, float, float]:
     east, north = grid_m * (index % 5), -grid_m * (index // 5)
@@ -286,17 +294,26 @@ async def prepare(instances: list[Instance], timeout_s: float = 90.0,
         raise ConfigError("sitl", "prepare", "; ".join(errs))
 
 
+SWARM_BASE_PORT = 14700  # distributed flights: the ground station's swarm port, agents + k
+
+
 def fleet_toml(name: str, agents: list[tuple[str, int, int | None]],
                instances: list[Instance], profiles: dict[str, str]) -> str:
-    """A fleet file: agent k (role, cluster, follower) flown by instance k."""
+    """A fleet file: agent k (role, cluster, follower) flown by instance k; also the
+    companion links and the swarm mesh on 127.0.0.1 of a distributed flight (``fly
+    --distributed`` and one ``chua-mission agent`` per vehicle)."""
     lines = [f"# SITL fleet started by `chua-mission sitl start` ({len(instances)} instances)",
-             "", "[fleet]", f'name = "{name}"', ""]
-    for (role, cluster, follower), inst in zip(agents, instances, strict=True):
+             "", "[fleet]", f'name = "{name}"', "",
+             "# distributed flights: the swarm network, a mesh on this machine",
+             "[swarm]", f'gcs = "127.0.0.1:{SWARM_BASE_PORT}"', ""]
+    for k, ((role, cluster, follower), inst) in enumerate(zip(agents, instances,
+                                                                strict=True)):
         lines += ["[[agent]]", f'role = "{role}"', f"cluster = {cluster}"]
         if follower is not None:
             lines.append(f"follower = {follower}")
         lines += [f"system_id = {inst.system_id}", f'connection = "{inst.connection}"',
-                  f'profile = "{profiles[inst.kind]}"', ""]
+                  f'profile = "{profiles[inst.kind]}"', f'companion = "{inst.companion}"',
+                  f'swarm = "127.0.0.1:{SWARM_BASE_PORT + 1 + k}"', ""]
     return "\n".join(lines)
 
 

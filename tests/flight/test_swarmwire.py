@@ -260,7 +260,7 @@ class LastSenderRouter:
 
     async def open(self, n: int) -> list[tuple[str, int]]:
         loop = asyncio.get_running_loop()
-        for i in range(n):
+        for _ in range(n):
             end = [None, None]
 
             class P(asyncio.DatagramProtocol):

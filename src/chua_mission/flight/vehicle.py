@@ -196,7 +196,10 @@ class VehicleLink:
                 tel.pairs.append(((m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3),
                                   (loc.x, loc.y, loc.z)))
         elif t == "HEARTBEAT":
-            if m.get_srcComponent() == 1 or tel.heartbeat is None:
+            # the autopilot's only: a companion computer on the same system id (its
+            # heartbeat forwarded by the autopilot) says MAV_AUTOPILOT_INVALID
+            if m.autopilot != mavlink.MAV_AUTOPILOT_INVALID and (
+                    m.get_srcComponent() == 1 or tel.heartbeat is None):
                 tel.heartbeat, tel.heartbeat_at = m, now
         elif t == "HOME_POSITION":
             tel.home = m
@@ -265,6 +268,11 @@ class VehicleLink:
         """Drive a sans-IO client machine to completion; returns its result or raises
         :class:`ProtocolError` naming this vehicle."""
         clock = clock or time.monotonic
+        if getattr(machine, "source_system", 0) is None:
+            # answers addressed to another client of the same vehicle (a companion's agent
+            # and the ground station share it, and the autopilot sends acks on every link)
+            # are not ours
+            machine.source_system = self.codec.srcSystem
         self._machines.append(machine)
         try:
             self._send_out(machine.start(clock()))

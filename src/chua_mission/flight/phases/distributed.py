@@ -225,6 +225,11 @@ async def transit(f: Flight) -> None:
         while ref_seq < target:
             ref.advance(f.period)
             ref_seq += 1
+        t_clock = f.t
+        if not f.lockstep and mon.rate is not None:
+            # real time: the period's time is the reference's (the newest rate's), and every
+            # state is predicted to it, so the errors compare positions and r of one instant
+            f.t = ref.t
         P = np.empty((n, 3))
         V = np.zeros((n, 3))
         CMD = np.empty((n, 2))
@@ -239,8 +244,9 @@ async def transit(f: Flight) -> None:
             if j < nl:
                 sdot_applied.append(st.sdot)
                 stale.append(bool(st.flags & dialect.mavlink.CHUA_STATE_FLAGS_RATE_STALE))
-            if a in active and (f.t - st.t > lim):
-                fail(f, a, f"silent on the swarm network (no CHUA_STATE for {f.t - st.t:.2f} s)")
+            if a in active and (t_clock - st.t > lim):
+                fail(f, a, f"silent on the swarm network (no CHUA_STATE for "
+                     f"{t_clock - st.t:.2f} s)")
         holding = [a for a in ids if a in active and mon.newest(a).hold]
         E, en, lerr, ferr, inside = book.errors(P, ref.r)
         why = book.guard(en, active, len(active) == n)
