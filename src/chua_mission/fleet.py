@@ -109,6 +109,7 @@ class FleetAgent:
     companion: str | None = None  # the agent's own link to its autopilot (distributed)
     swarm: tuple[str, int] | None = None  # the agent's swarm-network address (distributed)
     router: tuple[str, int] | None = None  # its own port on the MAVLink router (distributed)
+    companion_port: int | None = None  # udpout companion: the agent's local UDP port
 
     @property
     def agent_connection(self) -> str:
@@ -254,7 +255,7 @@ def load_fleet(path: str | Path, port_offset: int | None = None) -> Fleet:
         raise root.error("agent", [], "must list at least one agent")
     for k, t in enumerate(entries):
         t.reject_unknown({"role", "cluster", "follower", "system_id", "connection", "profile",
-                          "emulator", "companion", "swarm", "router"})
+                          "emulator", "companion", "swarm", "router", "companion_port"})
         role = t.str("role", choices=ROLES)
         cluster = t.int("cluster", ge=1)
         if role == "follower":
@@ -307,8 +308,18 @@ def load_fleet(path: str | Path, port_offset: int | None = None) -> Fleet:
             else None
         router = _address(t, "router", port_offset, offset_field, src) if t.has("router") \
             else None
+        companion_port = None
+        if t.has("companion_port"):
+            companion_port = t.int("companion_port", ge=1, le=65535)
+            if not (companion or conn).startswith("udpout:"):
+                raise t.error("companion_port", companion_port, "only for a udpout companion "
+                              "link (the local port the agent sends from)")
+            if port_offset and not 1 <= companion_port + port_offset <= 65535:
+                raise ConfigError(offset_field, port_offset, f"{t.field('companion_port')}: "
+                                  f"{companion_port} + offset is outside 1..65535", src)
+            companion_port += port_offset
         agents.append(FleetAgent(aid, role, cluster, follower, sid, conn, cache[prof_name],
-                                 emu, companion, swarm, router))
+                                 emu, companion, swarm, router, companion_port))
     if not any(a.role == "generating-leader" for a in agents):
         raise root.error("agent", "role", "exactly one agent must be the generating-leader")
     swarm_plan = _load_swarm(root.table("swarm", required=False), port_offset, offset_field,
@@ -353,6 +364,8 @@ def fleet_toml(fleet: Fleet, comment: str | None = None) -> str:
                   f"profile = {q(prof(a.profile))}"]
         if a.companion:
             lines.append(f"companion = {q(a.companion)}")
+        if a.companion_port:
+            lines.append(f"companion_port = {a.companion_port}")
         if a.swarm:
             lines.append(f"swarm = {addr(a.swarm)}")
         if a.router:

@@ -295,6 +295,7 @@ async def prepare(instances: list[Instance], timeout_s: float = 90.0,
 
 
 SWARM_BASE_PORT = 14700  # distributed flights: the ground station's swarm port, agents + k
+COMPANION_BASE_PORT = 15600  # PX4 companion links: the agent's local port, + instance
 
 
 def fleet_toml(name: str, agents: list[tuple[str, int, int | None]],
@@ -312,8 +313,10 @@ def fleet_toml(name: str, agents: list[tuple[str, int, int | None]],
         if follower is not None:
             lines.append(f"follower = {follower}")
         lines += [f"system_id = {inst.system_id}", f'connection = "{inst.connection}"',
-                  f'profile = "{profiles[inst.kind]}"', f'companion = "{inst.companion}"',
-                  f'swarm = "127.0.0.1:{SWARM_BASE_PORT + 1 + k}"', ""]
+                  f'profile = "{profiles[inst.kind]}"', f'companion = "{inst.companion}"']
+        if inst.kind == "px4":  # PX4 keeps the first client: always the same local port
+            lines.append(f"companion_port = {COMPANION_BASE_PORT + inst.index}")
+        lines += [f'swarm = "127.0.0.1:{SWARM_BASE_PORT + 1 + k}"', ""]
     return "\n".join(lines)
 
 

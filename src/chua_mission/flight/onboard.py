@@ -210,7 +210,8 @@ class OnboardAgent:
         f.phase = "connect"
         tl = f.log.tlog(f"{aid}-sys{self.sid}")
         link = VehicleLink(aid, self.spec.agent_connection, self.sid, own_system_id=self.sid,
-                           own_component_id=AGENT_COMPONENT_ID, tlog=tl.write)
+                           own_component_id=AGENT_COMPONENT_ID, tlog=tl.write,
+                           local_port=self.spec.companion_port)
         await link.open()
         f.links[aid] = link
         f.tasks.append(asyncio.create_task(cmd.heartbeats([link], msg=companion_heartbeat())))

@@ -107,7 +107,7 @@ class VehicleLink:
     def __init__(self, name: str, connection: str, system_id: int, *,
                  own_system_id: int = 245, own_component_id: int = 190,
                  tlog: Callable[[bytes], None] | None = None,
-                 clock: Callable[[], float] = time.monotonic):
+                 clock: Callable[[], float] = time.monotonic, local_port: int | None = None):
         self.name = name
         self.connection = connection
         try:
@@ -116,6 +116,7 @@ class VehicleLink:
             raise ConfigError(f"{name} (system {system_id}) connection", connection,
                               exc.rule) from None
         self.system_id = system_id
+        self.local_port = local_port  # udpout: send from this port (None: OS-chosen)
         self.codec = new_codec(own_system_id, own_component_id)  # packs what we send
         self._fast_in = FastDecoder(mavlink, ("LOCAL_POSITION_NED",)).fields
         self._pack_setpoint = FastEncoder(self.codec).packer(_SETPOINT)
@@ -140,7 +141,8 @@ class VehicleLink:
             self.link = await open_link(f"{self.kind}:{host}:{self.port}",
                                         system_id=self.codec.srcSystem,
                                         component_id=self.codec.srcComponent,
-                                        on_message=self._link_message)
+                                        on_message=self._link_message,
+                                        local_port=self.local_port)
         except OSError as exc:
             raise ProtocolError(f"{self.name} (system {self.system_id}, "
                                 f"{self.connection}): cannot connect: {exc}") from None

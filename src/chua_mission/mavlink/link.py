@@ -415,9 +415,12 @@ async def open_link(
     component_id: int = 1,
     signing: SigningConfig | None = None,
     on_message: Callable[[Any, tuple[str, int]], None] | None = None,
+    local_port: int | None = None,
 ) -> Link:
     """Open a link. udpin binds HOST:PORT and learns peers from what it receives; udpout sends
-    to HOST:PORT; tcp connects. Use ``async with await open_link(...) as link``."""
+    to HOST:PORT (from ``local_port`` if given: autopilots that keep their first client's
+    address, PX4's UDP links, then find the same client after a restart); tcp connects. Use
+    ``async with await open_link(...) as link``."""
     ep = parse_endpoint(endpoint) if isinstance(endpoint, str) else endpoint
     link = Link(ep, system_id=system_id, component_id=component_id, signing=signing,
                 on_message=on_message)  # fmt: skip
@@ -429,8 +432,12 @@ async def open_link(
         link._transport = transport
     elif ep.scheme == "udpout":
         family = socket.AF_INET6 if ":" in (ep.host or "") else socket.AF_INET
+        local = None
+        if local_port:
+            local = ("::" if family == socket.AF_INET6 else "127.0.0.1"
+                     if (ep.host or "").startswith("127.") else "0.0.0.0", local_port)
         transport, _ = await loop.create_datagram_endpoint(
-            lambda: _UdpProtocol(link, learn_peers=False), family=family
+            lambda: _UdpProtocol(link, learn_peers=False), family=family, local_addr=local
         )
         link._transport = transport
         link.add_peer(ep.address)
