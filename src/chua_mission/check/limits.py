@@ -10,6 +10,18 @@ is ``v T / 2``. A latency ``tau`` adds ``tau`` to the time and ``v tau`` to the 
 Link budget: MAVLink 2 frames are 10 header bytes + payload + 2 checksum bytes (+ 13 signature
 bytes when signed); the payload is the message's full wire length (MAVLink 2 may truncate
 trailing zeros, so this is the worst case).
+
+Swarm radio of a distributed flight (``chua-mission agent``, :func:`swarm_radio`): per control
+period each agent sends its signed CHUA_STATE, leader 1 also its signed CHUA_RATE (to the other
+leaders and the ground station), and every participant a signed HEARTBEAT each second. In a
+mesh each message is one datagram per receiver (a state goes to the agents that measure the
+sender, :func:`~chua_mission.model.layout.keepers`, plus the ground station) and an agent
+receives only what is addressed to it; through a router or on multicast each message leaves
+once and every frame reaches every endpoint (the receivers' filters drop what their row does
+not allow, after the radio has carried it); a router also sends each frame once per endpoint.
+CHUA_CONTROL goes only at START, STOP and HOLD (not budgeted); the companion <-> autopilot link
+(setpoints and telemetry) is local to the vehicle, not radio. Real time: in lockstep an agent
+also sends to the neighbours that do not measure it (an emulator-only clock).
 """
 
 from __future__ import annotations
@@ -19,6 +31,8 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
+
+from chua_mission.model.layout import SwarmLayout, keepers, neighbours
 
 MAVLINK2_OVERHEAD = 12  # bytes: 10 header + 2 CRC
 MAVLINK2_SIGNATURE = 13  # bytes: link id (1) + timestamp (6) + signature (6)
@@ -86,3 +100,56 @@ def link_bytes_per_s(streams: tuple[Stream, ...], wire_size: WireSize = default_
                      ) -> float:
     """Sum of rate * frame size over the streams, bytes/s."""
     return float(sum(s.rate_hz * wire_size(s.msg, s.signed) for s in streams))
+
+
+SWARM_DEPLOYMENTS = ("mesh", "router", "multicast")
+
+
+@dataclass(frozen=True)
+class SwarmRadio:
+    """Swarm-radio bytes/s of a distributed flight in one deployment (module docstring).
+
+    tx, rx: agent id -> bytes/s its radio sends and receives; channel: bytes/s of every
+    transmission on one shared channel (the ground station's included)."""
+
+    deployment: str
+    tx: Mapping[str, float]
+    rx: Mapping[str, float]
+    channel: float
+
+    def load(self, aid: str) -> float:
+        """tx + rx of ``aid``'s radio, bytes/s."""
+        return self.tx[aid] + self.rx[aid]
+
+    @property
+    def busiest(self) -> str:
+        """The agent whose radio carries the most (the first of equals in layout order)."""
+        return max(self.tx, key=self.load)
+
+
+def swarm_radio(layout: SwarmLayout, rate_hz: float, deployment: str = "mesh",
+                wire_size: WireSize = default_wire_size) -> SwarmRadio:
+    """The swarm radio's bytes/s per agent and in all at control rate ``rate_hz``."""
+    if deployment not in SWARM_DEPLOYMENTS:
+        raise ValueError(f"deployment {deployment!r}: must be one of {SWARM_DEPLOYMENTS}")
+    state = rate_hz * wire_size("CHUA_STATE", True)
+    rate = rate_hz * wire_size("CHUA_RATE", True)
+    hb = 1.0 * wire_size("HEARTBEAT", True)
+    agents, gl, n_l = layout.agents, layout.generating_leader, len(layout.leaders)
+    tx: dict[str, float] = {}
+    rx: dict[str, float] = {}
+    if deployment == "mesh":
+        for a in agents:
+            tx[a] = state * (len(keepers(layout, a)) + 1) + hb + (rate * n_l if a == gl else 0.0)
+            rx[a] = state * len(neighbours(layout, a)) + hb + \
+                (rate if a in layout.leaders and a != gl else 0.0)
+        channel = sum(tx.values()) + hb * len(agents)  # the ground station's heartbeats
+        return SwarmRadio(deployment, tx, rx, channel)
+    for a in agents:
+        tx[a] = state + hb + (rate if a == gl else 0.0)
+    sent = sum(tx.values()) + hb  # every message once, the ground station's heartbeat too
+    for a in agents:
+        rx[a] = sent - tx[a]
+    # a router forwards each frame to every endpoint but its sender (agents and ground station)
+    channel = sent * (1 + len(agents)) if deployment == "router" else sent
+    return SwarmRadio(deployment, tx, rx, channel)

@@ -9,8 +9,14 @@ from typing import Any
 import numpy as np
 
 from chua_mission.check import inner, stability
-from chua_mission.check.limits import Stream, WireSize, link_bytes_per_s
+from chua_mission.check.limits import (
+    Stream,
+    WireSize,
+    link_bytes_per_s,
+    swarm_radio,
+)
 from chua_mission.check.report import CheckResult, Status, Where
+from chua_mission.model.layout import SwarmLayout, keepers
 from chua_mission.profiles import VehicleProfile
 
 LINK_WARN_FRACTION = 0.5  # WARN when a link is more than half full
@@ -72,12 +78,7 @@ def _link_checks(mission: Any, prof: VehicleProfile, rate_hz: float, wire_size: 
     per_follower = link_bytes_per_s(common, wire_size)
     cap = prof.link_capacity_Bps
     worst = max(per_leader, per_follower)
-    if worst > cap:
-        status = Status.FAIL
-    elif worst > LINK_WARN_FRACTION * cap:
-        status = Status.WARN
-    else:
-        status = Status.PASS
+    status = _link_status(worst, cap)
     sizes = ", ".join(f"{s.msg} {wire_size(s.msg, s.signed)} B x {s.rate_hz:g} Hz"
                       for s in leader if s.rate_hz > 1.0)
     out = [CheckResult("link_budget", "link budget (busiest link: a leader)", "static",
@@ -90,6 +91,9 @@ def _link_checks(mission: Any, prof: VehicleProfile, rate_hz: float, wire_size: 
         "link_budget_shared", "link budget if every vehicle shares one channel", "static",
         total, cap, "B/s", Status.PASS if total <= cap else Status.WARN, Where(),
         f"{mission.n_agents} vehicles; only a concern when the links share one radio channel"))
+    out += _distributed_link_checks(mission, prof, rate_hz, wire_size,
+                                    f"leader link {per_leader:.0f} B/s, follower link "
+                                    f"{per_follower:.0f} B/s", total)
     min_rate = max(1.0 / prof.offboard_loss_timeout_s,
                    PX4_MIN_OFFBOARD_HZ if prof.flavour == "px4" else 0.0)
     out.append(CheckResult(
@@ -97,6 +101,46 @@ def _link_checks(mission: Any, prof: VehicleProfile, rate_hz: float, wire_size: 
         min_rate, "Hz", Status.PASS if rate_hz > min_rate else Status.FAIL, Where(),
         f"offboard-loss timeout {prof.offboard_loss_timeout_s:g} s"
         + ("; PX4 needs more than 2 Hz" if prof.flavour == "px4" else ""), upper=False))
+    return out
+
+
+def _link_status(load: float, cap: float) -> Status:
+    if load > cap:
+        return Status.FAIL
+    return Status.WARN if load > LINK_WARN_FRACTION * cap else Status.PASS
+
+
+def _distributed_link_checks(mission: Any, prof: VehicleProfile, rate_hz: float,
+                             wire_size: WireSize, central: str, central_total: float
+                             ) -> list[CheckResult]:
+    """The swarm radio of a distributed flight (`chua-mission agent` on each vehicle,
+    :func:`~chua_mission.check.limits.swarm_radio`): the busiest vehicle's radio and the whole
+    channel, in the default mesh deployment; router and multicast, and the centralised
+    figures, in the detail."""
+    layout = SwarmLayout.from_matrices(mission.leader_graph.adjacency(),
+                                       mission.follower_graph.adjacency(), mission.gamma_array)
+    radios = {d: swarm_radio(layout, rate_hz, d, wire_size)
+              for d in ("mesh", "router", "multicast")}
+    mesh, mc = radios["mesh"], radios["multicast"]
+    cap = prof.link_capacity_Bps
+    a, b = mesh.busiest, mc.busiest
+    fanout = len(keepers(layout, a)) + 1  # the agents that measure it and the ground station
+    detail = (f"mesh: {a} sends {mesh.tx[a]:.0f} B/s (CHUA_STATE {wire_size('CHUA_STATE', True)}"
+              f" B x {rate_hz:g} Hz to each of {fanout} receivers)"
+              f" and receives {mesh.rx[a]:.0f} B/s; router or multicast: {b} sends "
+              f"{mc.tx[b]:.0f} B/s and receives every frame, {mc.rx[b]:.0f} B/s; the "
+              f"autopilot link is on the vehicle; centralised: {central}")
+    load = mesh.load(a)
+    out = [CheckResult("link_budget_distributed",
+                       "link budget, distributed (busiest vehicle's swarm radio, mesh)",
+                       "static", load, cap, "B/s", _link_status(load, cap), Where(a), detail)]
+    out.append(CheckResult(
+        "link_budget_distributed_shared",
+        "link budget, distributed, if every vehicle shares one channel (mesh)", "static",
+        mesh.channel, cap, "B/s", Status.PASS if mesh.channel <= cap else Status.WARN, Where(),
+        f"{mission.n_agents} agents and the ground station: mesh {mesh.channel:.0f} B/s, "
+        f"router {radios['router'].channel:.0f} B/s, multicast {mc.channel:.0f} B/s; "
+        f"centralised {central_total:.0f} B/s"))
     return out
 
 

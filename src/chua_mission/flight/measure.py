@@ -17,67 +17,13 @@ follower l = 1 .. n-1 of cluster i. Positions are mission-plane metres, velociti
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
 
 import numpy as np
 
 from chua_mission.flight.inputs import FollowerRelations, LeaderRelations
+from chua_mission.model.layout import SwarmLayout, follower_id, leader_id
 
-
-def leader_id(i: int) -> str:
-    return f"L{i}"
-
-
-def follower_id(i: int, l: int) -> str:  # noqa: E741 - the paper's follower index
-    return f"F{i}.{l}"
-
-
-@dataclass(frozen=True)
-class SwarmLayout:
-    """Who is coupled to whom: the leader graph, the follower graphs and the anchors."""
-
-    leaders: tuple[str, ...]  # L1 first
-    leader_weights: Mapping[str, Mapping[str, float]]  # i -> {j: a_ij > 0}
-    followers: tuple[str, ...]
-    cluster_of: Mapping[str, int]  # every agent -> 1-based cluster
-    index_of: Mapping[str, int]  # follower -> l (1-based); leader -> i
-    follower_weights: Mapping[str, Mapping[str, float]]  # F -> {F': a_lm > 0}, same cluster
-    anchor_of: Mapping[str, str | None]  # follower -> its leader id if gamma_l > 0
-    gamma: Mapping[str, float]  # follower -> gamma_l
-
-    @classmethod
-    def from_matrices(cls, A_L: np.ndarray, A_F: np.ndarray, gamma: np.ndarray) -> SwarmLayout:
-        """Layout from the leader adjacency A_L (N_L, N_L), the follower adjacency A_F
-        (n-1, n-1) shared by every cluster, and the anchoring gains gamma (n-1,)."""
-        A_L = np.asarray(A_L, dtype=float)
-        A_F = np.asarray(A_F, dtype=float)
-        g = np.asarray(gamma, dtype=float).reshape(-1)
-        n_l, n_f = A_L.shape[0], A_F.shape[0]
-        leaders = tuple(leader_id(i + 1) for i in range(n_l))
-        lw = {leaders[i]: {leaders[j]: float(A_L[i, j]) for j in range(n_l)
-                           if j != i and A_L[i, j] > 0} for i in range(n_l)}
-        followers, fw, anchor, gam, cluster, index = [], {}, {}, {}, {}, {}
-        for i in range(n_l):
-            cluster[leaders[i]] = i + 1
-            index[leaders[i]] = i + 1
-            for l in range(n_f):  # noqa: E741
-                fid = follower_id(i + 1, l + 1)
-                followers.append(fid)
-                cluster[fid] = i + 1
-                index[fid] = l + 1
-                fw[fid] = {follower_id(i + 1, m + 1): float(A_F[l, m]) for m in range(n_f)
-                           if m != l and A_F[l, m] > 0}
-                anchor[fid] = leaders[i] if g[l] > 0 else None
-                gam[fid] = float(g[l])
-        return cls(leaders, lw, tuple(followers), cluster, index, fw, anchor, gam)
-
-    @property
-    def agents(self) -> tuple[str, ...]:
-        return self.leaders + self.followers
-
-    @property
-    def generating_leader(self) -> str:
-        return self.leaders[0]
+__all__ = ["MeasurementProvider", "SwarmLayout", "follower_id", "leader_id"]
 
 
 class MeasurementProvider:

@@ -29,22 +29,11 @@ from collections.abc import Callable, Iterable
 
 from chua_mission.errors import ConfigError
 from chua_mission.fleet import Fleet
-from chua_mission.flight.measure import SwarmLayout
+from chua_mission.model.layout import keepers, neighbours
+
+__all__ = ["GCS", "SwarmSocket", "keepers", "neighbours"]
 
 GCS = "gcs"
-
-
-def neighbours(layout: SwarmLayout, aid: str) -> tuple[str, ...]:
-    """The agents whose states ``aid`` measures (its Table-info row)."""
-    if aid in layout.leader_weights:
-        return tuple(layout.leader_weights[aid])
-    lead = layout.anchor_of[aid]
-    return tuple(layout.follower_weights[aid]) + ((lead,) if lead else ())
-
-
-def keepers(layout: SwarmLayout, aid: str) -> tuple[str, ...]:
-    """The agents that measure ``aid`` (the receivers of its state)."""
-    return tuple(a for a in layout.agents if a != aid and aid in neighbours(layout, a))
 
 
 class SwarmSocket(asyncio.DatagramProtocol):
