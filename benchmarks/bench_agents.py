@@ -52,7 +52,6 @@ PAPER = ROOT / "missions" / "paper-30.toml"
 TRIAL = 2
 TICK = os.sysconf("SC_CLK_TCK")
 POLL_S = 0.1
-IDLE_S = 3.0  # s before the START: the agents are connected, idle at the telemetry's rate
 
 # Workarounds, on only while the bugs are there (reported to the lead; see docs/performance.md).
 # In real time (1) an agent's first CHUA_STATE has a time of validity before the START
@@ -167,15 +166,9 @@ async def fly_distributed(mission, log_dir: Path) -> dict:
 
         hub.datagram_received = counting
         marks["hub_in"] = counted
-        pids = {aid: p.pid for aid, p in swarm.procs.items()}
-        before = []  # (wall, cpu per agent) while they wait for the START
         while runner.phase != "transit":
-            before.append((time.monotonic(), {a: proc_cpu_s(p) for a, p in pids.items()}))
             await asyncio.sleep(POLL_S / 2)
-        t_s = time.monotonic()
-        early = [b for b in before if b[0] <= t_s - IDLE_S and None not in b[1].values()]
-        if early:
-            marks["idle"] = early[-1]
+        pids = {aid: p.pid for aid, p in swarm.procs.items()}
         marks["start"] = (time.monotonic(), {a: proc_cpu_s(p) for a, p in pids.items()},
                           self_cpu_s(), dict(counted), hub.forwarded)
         while runner.phase == "transit":
@@ -190,11 +183,7 @@ async def fly_distributed(mission, log_dir: Path) -> dict:
                          during=sample)
     (t0, c0, s0, h0, f0), (t1, c1, s1, h1, f1) = marks["start"], marks["end"]
     wall = t1 - t0
-    idle = {}
-    if "idle" in marks:
-        ti, ci = marks["idle"]
-        idle = {a: (c0[a] - ci[a]) / (t0 - ti) for a in c0}
-    return {"flight": res.flight, "agents": res.agents, "wall": wall, "idle": idle,
+    return {"flight": res.flight, "agents": res.agents, "wall": wall,
             "share": {a: (c1[a] - c0[a]) / wall for a in c0},
             "parent_share": (s1 - s0) / wall,
             "hub_in_Bps": (h1["bytes"] - h0["bytes"]) / wall,
@@ -246,22 +235,18 @@ def report_flights(mission, dist: dict, cent: dict) -> None:
           f"{mission.name} trial {TRIAL} ({n} agent processes, transit {dist['wall']:.1f} s "
           f"wall; flight complete: {dist['flight']['complete']})")
     print(f"    {'agent':6s} {'CPU % of a core':>16s} {'own work ms/period':>19s} "
-          f"{'periods':>8s} {'late':>5s} {'predicted':>10s} {'idle CPU %':>11s}")
+          f"{'periods':>8s} {'late':>5s} {'predicted':>10s}")
     for aid in sorted(dist["share"]):
         a = dist["agents"].get(aid, {})
         c = a.get("counters", {})
-        idle = dist["idle"].get(aid)
         print(f"    {aid:6s} {100 * dist['share'][aid]:16.2f} "
               f"{1e3 * a.get('cpu_s_per_period', float('nan')):19.3f} "
               f"{c.get('periods', 0):8d} {c.get('late_periods', 0):5d} "
-              f"{c.get('predicted', 0):10d} "
-              f"{'-' if idle is None else f'{100 * idle:.2f}':>11s}")
+              f"{c.get('predicted', 0):10d}")
     shares = np.array(list(dist["share"].values()))
     per_vehicle = cent["share"] / cent["n"]
     print(f"    agents: mean {100 * shares.mean():.2f} %, max {100 * shares.max():.2f} % of one "
           f"core (target <= 5 %: {'met' if shares.max() <= 0.05 else 'NOT met'})")
-    print(f"    (own work: the agents' cpu_s_per_period, the periods' computation alone; idle: "
-          f"the {IDLE_S:g} s before the START, connected, telemetry and heartbeats only)")
     print(f"    centralised runner (emulator in its own process): {100 * cent['share']:.1f} % "
           f"of one core for {cent['n']} vehicles = {100 * per_vehicle:.2f} % per vehicle "
           f"(transit {cent['wall']:.1f} s wall; complete: {cent['flight']['complete']})")
