@@ -53,88 +53,6 @@ TRIAL = 2
 TICK = os.sysconf("SC_CLK_TCK")
 POLL_S = 0.1
 
-# Workarounds, on only while the bugs are there (reported to the lead; see docs/performance.md).
-# In real time (1) an agent's first CHUA_STATE has a time of validity before the START
-# (telemetry sampled up to a period earlier), which CHUA_STATE.time_usec (uint64) cannot
-# carry: pack_state raises struct.error; (2) in period 0 an agent checks its neighbours for
-# staleness right after sending its own state, before theirs can have arrived, so every agent
-# finds them stale and holds (hold-all). The agent processes then get a sitecustomize that
-# clamps the time to 0 and, in period 0 only, reads the swarm socket until every neighbour's
-# first state is in (0.5 s at most), as the lockstep clock waits for them.
-SHIM = """
-import math
-import select
-import socket
-import time
-
-from chua_mission.flight import onboard, swarmwire
-
-_pack_state = swarmwire.SignedSender.pack_state
-_stale = onboard.OnboardAgent._stale
-
-
-def pack_state(self, t, *a, **kw):
-    return _pack_state(self, max(t, 0.0), *a, **kw)
-
-
-def stale(self, t):
-    if not self.f.lockstep and self.k == 0:
-        def missing():
-            return [j for j in self.nbrs if j not in self.lost and not self.states[j]]
-        ts = self.sock.transport.get_extra_info("socket")
-        s = socket.fromfd(ts.fileno(), socket.AF_INET, socket.SOCK_DGRAM)
-        s.setblocking(False)
-        deadline = time.monotonic() + 0.5
-        try:
-            while missing() and (left := deadline - time.monotonic()) > 0:
-                if select.select([s], [], [], left)[0]:
-                    try:
-                        data, addr = s.recvfrom(65536)
-                    except BlockingIOError:
-                        continue
-                    self.sock.datagram_received(data, addr)
-        finally:
-            s.close()
-    return _stale(self, t)
-
-
-swarmwire.SignedSender.pack_state = pack_state
-onboard.OnboardAgent._stale = stale
-"""
-
-
-def negative_time_bug() -> bool:
-    """True if a CHUA_STATE with a time of validity before the START cannot be packed (bug 1;
-    bug 2 has no unit-sized probe: the shim's wait is a no-op where states are in)."""
-    import struct
-
-    from chua_mission.flight.swarmwire import SignedSender
-
-    try:
-        SignedSender(bytes(32), 1).pack_state(-0.005, 0, (0.0, 0.0), 0.0, (0.0, 0.0))
-    except struct.error:
-        return True
-    return False
-
-
-@contextlib.contextmanager
-def agent_shim(tmp: Path):
-    """PYTHONPATH for the agent processes with the workaround's sitecustomize (SHIM)."""
-    if not negative_time_bug():
-        yield False
-        return
-    (tmp / "sitecustomize.py").write_text(SHIM)
-    old = os.environ.get("PYTHONPATH")
-    os.environ["PYTHONPATH"] = os.pathsep.join([str(tmp)] + ([old] if old else []))
-    try:
-        yield True
-    finally:
-        if old is None:
-            del os.environ["PYTHONPATH"]
-        else:
-            os.environ["PYTHONPATH"] = old
-
-
 def proc_cpu_s(pid: int) -> float | None:
     """utime + stime of process ``pid`` in seconds (None once it is gone)."""
     try:
@@ -301,12 +219,7 @@ def main() -> None:
     if not a.skip_flights:
         mission = load_mission(SMALL)
         with tempfile.TemporaryDirectory() as tmp:
-            with agent_shim(Path(tmp)) as shimmed:
-                if shimmed:
-                    print("WORKAROUND (benchmarks/bench_agents.py SHIM): real-time agents "
-                          "clamp a state's time before the START to 0 and wait in period 0 "
-                          "for their neighbours' first states")
-                dist = asyncio.run(fly_distributed(mission, Path(tmp) / "dist"))
+            dist = asyncio.run(fly_distributed(mission, Path(tmp) / "dist"))
             cent = asyncio.run(fly_centralised(mission, Path(tmp) / "cent"))
         report_flights(mission, dist, cent)
         report_bytes(mission, dist)
