@@ -68,21 +68,26 @@ def self_cpu_s() -> float:
     return t.user + t.system
 
 
-async def fly_distributed(mission, log_dir: Path) -> dict:
+class _NoHub:  # a mesh: nothing between the participants
+    forwarded = 0
+
+
+async def fly_distributed(mission, log_dir: Path, network: str = "hub") -> dict:
     """The real-time distributed flight; CPU of every agent process over the transit."""
     marks: dict = {}
 
     async def sample(emu, runner, swarm):
-        hub = swarm.hub
+        hub = swarm.hub or _NoHub()
         counted = {"bytes": 0, "datagrams": 0}
-        forward = hub.datagram_received
+        if swarm.hub is not None:
+            forward = hub.datagram_received
 
-        def counting(data, addr):  # the hub's own counters count datagrams out, not bytes in
-            counted["bytes"] += len(data)
-            counted["datagrams"] += 1
-            forward(data, addr)
+            def counting(data, addr):  # the hub's own counters count datagrams out only
+                counted["bytes"] += len(data)
+                counted["datagrams"] += 1
+                forward(data, addr)
 
-        hub.datagram_received = counting
+            hub.datagram_received = counting
         marks["hub_in"] = counted
         while runner.phase != "transit":
             await asyncio.sleep(POLL_S / 2)
@@ -98,10 +103,10 @@ async def fly_distributed(mission, log_dir: Path) -> dict:
 
     res = await run_demo(mission, trial=TRIAL, lockstep=False, log_dir=log_dir,
                          mission_path=SMALL, ideal=False, distributed="processes",
-                         during=sample)
+                         network=network, during=sample)
     (t0, c0, s0, h0, f0), (t1, c1, s1, h1, f1) = marks["start"], marks["end"]
     wall = t1 - t0
-    return {"flight": res.flight, "agents": res.agents, "wall": wall,
+    return {"flight": res.flight, "agents": res.agents, "wall": wall, "network": network,
             "share": {a: (c1[a] - c0[a]) / wall for a in c0},
             "parent_share": (s1 - s0) / wall,
             "hub_in_Bps": (h1["bytes"] - h0["bytes"]) / wall,
@@ -150,8 +155,9 @@ async def fly_centralised(mission, log_dir: Path) -> dict:
 def report_flights(mission, dist: dict, cent: dict) -> None:
     n = len(dist["share"])
     print(f"(a) CPU per agent at {load_flight_settings(mission).rate_hz:g} Hz, real time, "
-          f"{mission.name} trial {TRIAL} ({n} agent processes, transit {dist['wall']:.1f} s "
-          f"wall; flight complete: {dist['flight']['complete']})")
+          f"{mission.name} trial {TRIAL} ({n} agent processes, swarm network: "
+          f"{dist['network']}, transit {dist['wall']:.1f} s wall; flight complete: "
+          f"{dist['flight']['complete']})")
     print(f"    {'agent':6s} {'CPU % of a core':>16s} {'own work ms/period':>19s} "
           f"{'periods':>8s} {'late':>5s} {'predicted':>10s}")
     for aid in sorted(dist["share"]):
@@ -220,8 +226,10 @@ def main() -> None:
         mission = load_mission(SMALL)
         with tempfile.TemporaryDirectory() as tmp:
             dist = asyncio.run(fly_distributed(mission, Path(tmp) / "dist"))
+            mesh = asyncio.run(fly_distributed(mission, Path(tmp) / "mesh", "mesh"))
             cent = asyncio.run(fly_centralised(mission, Path(tmp) / "cent"))
         report_flights(mission, dist, cent)
+        report_flights(mission, mesh, cent)
         report_bytes(mission, dist)
     report_check()
     print(f"bench_agents took {time.monotonic() - t0:.0f} s")

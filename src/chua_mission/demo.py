@@ -104,7 +104,8 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
                    horizon: bool = True, mission_path: str | Path | None = None,
                    status=None, print_fn=None, T: float | None = None,
                    configure=None, during=None, ideal: bool = True, reconnect=None,
-                   distributed: str | None = None, **runner_kw: Any) -> DemoResult:
+                   distributed: str | None = None, network: str = "hub",
+                   **runner_kw: Any) -> DemoResult:
     """Fly trial ``trial`` on an embedded emulated fleet and simulate it ideally.
 
     configure: optional ``f(list[VehicleConfig]) -> list[VehicleConfig]`` (fault injection);
@@ -113,7 +114,9 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
     distributed: ``"tasks"`` (one :class:`~chua_mission.flight.onboard.OnboardAgent` per
     vehicle in this process) or ``"processes"`` (one ``chua-mission agent`` process per
     vehicle; needs ``mission_path``): the agents fly the transit over a swarm hub on
-    127.0.0.1 (:mod:`chua_mission.swarmdemo`) and the runner starts and watches;
+    127.0.0.1 (:mod:`chua_mission.swarmdemo`) and the runner starts and watches; network:
+    ``"hub"`` (a router: every participant gets every frame) or ``"mesh"`` (each sends to the
+    participants that keep its messages);
     runner_kw: passed to :class:`Runner` (airborne, land, ...).
     """
     from chua_mission.flight.world import load_flight_settings, load_world
@@ -152,7 +155,7 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
 
             swarm = await SwarmDemo.start(distributed, mission, mission_path, fleet, world,
                                           settings, key, trial, init.xi0[0], lockstep,
-                                          log.dir / "agents")
+                                          log.dir / "agents", network)
             fleet = swarm.fleet
             runner_kw["distributed"] = True
         (log.dir / "fleet.toml").write_text(fleet_toml(fleet, "the demo's embedded emulated "

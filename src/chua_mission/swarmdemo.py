@@ -12,6 +12,7 @@ import asyncio
 import contextlib
 import json
 import os
+import socket
 import sys
 import tempfile
 from dataclasses import replace
@@ -24,6 +25,20 @@ from chua_mission.flight.onboard import OnboardAgent
 from chua_mission.flight.swarmhub import SwarmHub
 
 AGENT_EXIT_S = 30.0  # s for the agents to end after the ground station's flight
+
+
+def free_ports(n: int) -> list[tuple[str, int]]:
+    """``n`` UDP ports on 127.0.0.1 that are free now (bound by the OS, then released)."""
+    socks = []
+    try:
+        for _ in range(n):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.bind(("127.0.0.1", 0))
+            socks.append(s)
+        return [s.getsockname()[:2] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
 
 
 class SwarmDemo:
@@ -39,12 +54,20 @@ class SwarmDemo:
     @classmethod
     async def start(cls, how: str, mission: Any, mission_path: Any, fleet: Fleet, world: Any,
                     settings: Any, key: bytes, trial: int, xi0: Any, lockstep: bool,
-                    log_root: Path) -> SwarmDemo:
+                    log_root: Path, network: str = "hub") -> SwarmDemo:
         if how not in ("tasks", "processes"):
             raise ValueError(f"distributed = {how!r}: must be 'tasks' or 'processes'")
+        if network not in ("hub", "mesh"):
+            raise ValueError(f"network = {network!r}: must be 'hub' or 'mesh'")
         d = cls()
-        d.hub = await SwarmHub.start()
-        d.fleet = replace(fleet, swarm=SwarmPlan(router=d.hub.address, interface="127.0.0.1"))
+        if network == "hub":
+            d.hub = await SwarmHub.start()
+            d.fleet = replace(fleet, swarm=SwarmPlan(router=d.hub.address,
+                                                     interface="127.0.0.1"))
+        else:  # a mesh on free loopback ports (chosen by the OS, then released)
+            ports = free_ports(len(fleet.agents) + 1)
+            d.fleet = replace(fleet, swarm=SwarmPlan(gcs=ports[0]), agents=tuple(
+                replace(a, swarm=p) for a, p in zip(fleet.agents, ports[1:], strict=True)))
         log_root.mkdir(parents=True, exist_ok=True)
         for a in d.fleet.agents:
             d.logs[a.agent_id] = log_root / a.agent_id

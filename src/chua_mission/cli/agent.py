@@ -88,7 +88,9 @@ def run(args: argparse.Namespace) -> int:
                           "udpout:127.0.0.1:PORT")
     world = load_world(mission)
     settings = load_flight_settings(mission, rate_hz=args.rate)
-    xi0 = initial_xi0(mission, args.seed)
+    # xi(0) is leader 1's alone (the oscillator's initial state); the others never draw it
+    xi0 = initial_xi0(mission, args.seed) if fleet.by_id()[args.agent].role == \
+        "generating-leader" else None
     log_dir = args.log_dir or (f"flight-logs/{mission.name}-{args.agent}-"
                                f"{time.strftime('%Y%m%d-%H%M%S')}")
     log = FlightLog(log_dir, args.mission, args.fleet)

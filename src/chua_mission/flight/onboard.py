@@ -85,7 +85,7 @@ class OnboardAgent:
     the generating leader only)."""
 
     def __init__(self, mission: Any, fleet: Any, world: Any, settings: Any, log: FlightLog,
-                 aid: str, *, key: bytes, xi0: np.ndarray, lockstep: bool = False,
+                 aid: str, *, key: bytes, xi0: np.ndarray | None, lockstep: bool = False,
                  start_timeout_s: float = 300.0, print_fn=None) -> None:
         z = np.zeros(2)
         self.f = Flight(mission, fleet, world, settings, log, p_s=z, p_goal=z, key=key,
@@ -96,7 +96,9 @@ class OnboardAgent:
                                 f"({', '.join(f.layout.agents)})")
         self.aid, self.spec = aid, f.spec[aid]
         self.sid = self.spec.system_id
-        self.xi0 = np.asarray(xi0, dtype=float)
+        if aid == f.layout.generating_leader and xi0 is None:
+            raise FlightRefused(f"{aid}: the generating leader needs xi(0)")
+        self.xi0 = None if xi0 is None else np.asarray(xi0, dtype=float)
         self.start_timeout_s = start_timeout_s
         lay = f.layout
         self.is_leader = aid in lay.leaders

@@ -18,9 +18,10 @@ state and cannot lock out a genuine stream. A signed HEARTBEAT (an agent announc
 before the flight exists) passes the sender check and the signature's replay check only. The
 gate, per message:
 
-- ``not_kept``: validly signed by a participant of the swarm (``known``) but not what this
+- ``not_kept``: from a participant of the swarm (``known`` system ids) but not what this
   receiver's Table-info row keeps (a leader keeps only its leader neighbours' states);
-  router and multicast networks deliver everything to everyone. Not a rejection;
+  router and multicast networks deliver everything to everyone. Not a rejection: a
+  one-frame datagram is dropped on its header, unverified (it could change nothing);
 - ``other``: a message id this receiver does not take, from an unknown system;
 - ``wrong_sender``: validly signed but not from a system id this receiver keeps for that
   message, nor a participant's;
@@ -209,6 +210,8 @@ class SwarmFilter:
 
     def feed(self, data: bytes) -> list[Any]:
         """All frames in one datagram -> accepted records (rejections are counted)."""
+        if self._not_kept(data):
+            return []
         fs = self._framer.stats
         garbage, bad, unknown = fs.garbage_bytes, fs.malformed_frames, fs.unknown
         msgs = self._framer.feed_datagram(data)
@@ -224,6 +227,22 @@ class SwarmFilter:
             if rec is not None:
                 out.append(rec)
         return out
+
+    def _not_kept(self, data: bytes) -> bool:
+        """A datagram of exactly one MAVLink 2 frame from a participant, of a message this
+        receiver's row does not keep: dropped on its header, before any decoding or signature
+        check (through a router every agent gets every participant's frames; decoding and
+        verifying them all cost a third of an agent's CPU). Counted ``not_kept``."""
+        if len(data) < 10 or data[0] != 0xFD:
+            return False
+        if len(data) != 12 + data[1] + (13 if data[2] & 1 else 0):
+            return False  # several frames, or garbage: the full path
+        sid = data[5]
+        senders = self.accept.get(data[7] | data[8] << 8 | data[9] << 16)
+        if (senders is None or sid not in senders) and sid in self.known:
+            self.counters.not_kept += 1
+            return True
+        return False
 
     def _gate(self, msg) -> bool:
         """The swarm's own checks of a frame whose signature verified; pure (no state)."""
