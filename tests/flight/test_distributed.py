@@ -173,3 +173,20 @@ async def test_the_swarm_flies_on_to_the_horizon_when_the_ground_station_goes_aw
         assert a["duration_s"] >= horizon - 0.05
         rows = positions(Path(tmp_path / "gone" / "agents" / aid))
         assert max(float(r[0]) for r in rows) >= horizon - 0.05 > main["at"]
+
+
+def test_demo_distributed_on_the_command_line(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    mission = HERE.parents[1] / "missions" / "sitl" / "3L-40m.toml"
+    log = tmp_path / "demo"
+    p = subprocess.run([sys.executable, "-m", "chua_mission", "demo", str(mission),
+                        "--distributed", "--log-dir", str(log)], capture_output=True,
+                       text=True, timeout=300)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "3 agent processes: every one stopped by the ground station" in p.stdout
+    for a in ("L1", "L2", "L3"):
+        s = json.loads((log / "agents" / a / "summary.json").read_text())
+        assert s["complete"] and s["counters"]["periods"] > 1000, s

@@ -39,6 +39,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="fly this many seconds of mission time (default the mission's T)")
     p.add_argument("--force", action="store_true",
                    help="fly even if `chua-mission check` fails on the profile (logged)")
+    p.add_argument("--distributed", action="store_true",
+                   help="one `chua-mission agent` process per emulated vehicle flies the "
+                   "transit over a swarm hub on 127.0.0.1; this process starts and watches "
+                   "(lockstep: the same metrics as the centralised demo, to the last digit)")
     p.set_defaults(func=run)
 
 
@@ -100,7 +104,9 @@ def run(args: argparse.Namespace) -> int:
         result = asyncio.run(run_demo(mission, trial=args.seed, lockstep=not args.realtime,
                                       log_dir=log_dir, profile=args.profile, settings=settings,
                                       mission_path=path, status=status, print_fn=say,
-                                      T=args.duration, force=args.force))
+                                      T=args.duration, force=args.force,
+                                      distributed="processes" if args.distributed
+                                      else None))
     except FlightRefused as exc:
         print(f"chua-mission demo: refused: {exc} (log: {log_dir})")
         return 1
@@ -115,6 +121,14 @@ def run(args: argparse.Namespace) -> int:
                   f"({f['clock']}); telemetry-to-setpoint latency p99 "
                   f"{_ms(f['latency_ms']['p99'])}; log: {result.log_dir}")
     ok = all(r[4] is not False for r in rows) and not f["failed_vehicles"] and f["complete"]
+    if args.distributed:
+        bad = {a: r.get("outcome", r.get("error")) for a, r in result.agents.items()
+               if not r.get("complete") or r.get("exit_code", 0) != 0}
+        console.print(f"{len(result.agents)} agent processes: "
+                      + ("every one stopped by the ground station as planned" if not bad
+                         else "; ".join(f"{a}: {why}" for a, why in sorted(bad.items())))
+                      + f"; their logs: {result.log_dir}/agents/")
+        ok = ok and not bad
     return 0 if ok else 1
 
 
