@@ -190,3 +190,30 @@ def test_demo_distributed_on_the_command_line(tmp_path):
     for a in ("L1", "L2", "L3"):
         s = json.loads((log / "agents" / a / "summary.json").read_text())
         assert s["complete"] and s["counters"]["periods"] > 1000, s
+
+
+async def test_continue_policy_drops_a_lost_follower_and_the_swarm_reaches_the_goal(tmp_path):
+    from dataclasses import replace
+
+    from chua_mission.flight.world import load_flight_settings
+
+    m = load_mission(SMALL)
+    settings = replace(load_flight_settings(m), on_failure="continue")
+
+    async def cut(emu, runner, swarm):
+        while runner.t < 2.0 or runner.phase != "transit":
+            await asyncio.sleep(0.005)
+        swarm.hub.cut(4)  # F1.2 (system 4): follower 2 of cluster 1, not anchored
+
+    res = await run_demo(m, trial=2, log_dir=tmp_path / "cont", mission_path=SMALL,
+                         ideal=False, distributed="tasks", during=cut, settings=settings)
+    f = res.flight
+    assert list(f["failed_vehicles"]) == ["F1.2"], f["failed_vehicles"]
+    assert not f["complete"] and not any(d.startswith("transit aborted") for d in f["degraded"])
+    assert f["metrics"]["T_g"] is not None and f["metrics"]["all_inside"] is not None
+    a = res.agents
+    assert a["F1.1"]["outcome"] == "stopped by the ground station"
+    assert a["F1.1"]["degraded"] == ["flew without F1.2"]
+    assert "stale and the rest cannot continue" in a["F1.2"]["outcome"]  # alone: unanchored
+    for x in ("L1", "L2", "F2.1", "F2.2"):
+        assert a[x]["complete"], (x, a[x]["outcome"])
