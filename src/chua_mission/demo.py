@@ -105,7 +105,7 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
                    status=None, print_fn=None, T: float | None = None,
                    configure=None, during=None, ideal: bool = True, reconnect=None,
                    distributed: str | None = None, network: str = "hub",
-                   **runner_kw: Any) -> DemoResult:
+                   companions=None, **runner_kw: Any) -> DemoResult:
     """Fly trial ``trial`` on an embedded emulated fleet and simulate it ideally.
 
     configure: optional ``f(list[VehicleConfig]) -> list[VehicleConfig]`` (fault injection);
@@ -116,7 +116,8 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
     vehicle; needs ``mission_path``): the agents fly the transit over a swarm hub on
     127.0.0.1 (:mod:`chua_mission.swarmdemo`) and the runner starts and watches; network:
     ``"hub"`` (a router: every participant gets every frame) or ``"mesh"`` (each sends to the
-    participants that keep its messages);
+    participants that keep its messages); companions: optional ``async f(connection strings)
+    -> {agent id: companion connection}`` (an agent's own link, e.g. a serial bridge);
     runner_kw: passed to :class:`Runner` (airborne, land, ...).
     """
     from chua_mission.flight.world import load_flight_settings, load_world
@@ -153,6 +154,10 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
         if distributed is not None:
             from chua_mission.swarmdemo import SwarmDemo
 
+            if companions is not None:
+                comp = await companions(conns)
+                fleet = replace(fleet, agents=tuple(replace(a, companion=comp.get(
+                    a.agent_id)) for a in fleet.agents))
             swarm = await SwarmDemo.start(distributed, mission, mission_path, fleet, world,
                                           settings, key, trial, init.xi0[0], lockstep,
                                           log.dir / "agents", network)

@@ -7,7 +7,7 @@ import socket
 
 import pytest
 
-from chua_mission.errors import ChuaMissionError, ConfigError, ProtocolError
+from chua_mission.errors import ConfigError, ProtocolError
 from chua_mission.mavlink.command import CommandClient, CommandDeduplicator, command_ack_msg
 from chua_mission.mavlink.dialect import mavlink, new_codec
 from chua_mission.mavlink.link import Endpoint, Framer, open_link, parse_endpoint, run_client
@@ -289,11 +289,6 @@ def test_parse_endpoint_errors(text, rule) -> None:
     with pytest.raises(ConfigError, match=rule) as exc:
         parse_endpoint(text, field="fleet.agent[3].connection", source="fleet.toml")
     assert str(exc.value).startswith(f"fleet.toml: fleet.agent[3].connection = {text!r}")
-
-
-async def test_serial_open_is_explicitly_unimplemented() -> None:
-    with pytest.raises(ChuaMissionError, match="serial links are parsed but not implemented"):
-        await open_link("serial:/dev/ttyACM0:57600", system_id=1)
 
 
 async def test_tcp_link_round_trip() -> None:

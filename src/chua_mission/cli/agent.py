@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import time
+from pathlib import Path
 
 from chua_mission.cli.fly import add_key_arguments, initial_xi0, parse_key
 from chua_mission.cli.paths import check_input, check_output_dir
@@ -82,10 +83,12 @@ def run(args: argparse.Namespace) -> int:
                                             for a in fleet.agents))
     conn = fleet.by_id()[args.agent].agent_connection
     if conn.startswith("serial:"):
-        raise ConfigError("--connection" if args.connection else f"agent {args.agent}: "
-                          "companion", conn, "serial links are not built yet: run "
-                          "mavlink-router on the companion (serial to UDP) and give "
-                          "udpout:127.0.0.1:PORT")
+        from chua_mission.mavlink.link import parse_endpoint
+
+        field = "--connection" if args.connection else f"agent {args.agent}: companion"
+        ep = parse_endpoint(conn, field)  # DEVICE:BAUD, a known baud rate
+        if not Path(str(ep.device)).exists():
+            raise ConfigError(field, conn, f"serial device {ep.device} does not exist")
     world = load_world(mission)
     settings = load_flight_settings(mission, rate_hz=args.rate)
     # xi(0) is leader 1's alone (the oscillator's initial state); the others never draw it

@@ -62,14 +62,14 @@ class LocalPosition:
 
 
 def parse_connection(text: str) -> tuple[str, str, int]:
-    """``udpin:HOST:PORT`` / ``udpout:HOST:PORT`` / ``udp:HOST:PORT`` / ``tcp:HOST:PORT`` ->
-    (kind, host, port)."""
+    """``udpin:HOST:PORT`` / ``udpout:HOST:PORT`` / ``udp:HOST:PORT`` / ``tcp:HOST:PORT`` /
+    ``serial:DEVICE:BAUD`` -> (kind, host or device, port or baud)."""
     kind, _, rest = text.partition(":")
     host, _, port = rest.rpartition(":")
-    if kind not in ("udpin", "udpout", "udp", "tcp") or not host or not port.isdigit():
+    if kind not in ("udpin", "udpout", "udp", "tcp", "serial") or not host \
+            or not port.isdigit():
         raise ConfigError("connection", text, "the runner speaks udpin:HOST:PORT, "
-                          "udpout:HOST:PORT or tcp:HOST:PORT (a serial autopilot needs a "
-                          "bridge such as mavlink-router)")
+                          "udpout:HOST:PORT, tcp:HOST:PORT or serial:DEVICE:BAUD")
     return ("udpin" if kind == "udp" else kind), host, int(port)
 
 
@@ -136,7 +136,7 @@ class VehicleLink:
         self._waiters: list[tuple[Callable[[Telemetry], bool], asyncio.Event]] = []
 
     async def open(self) -> None:
-        host = f"[{self.host}]" if ":" in self.host else self.host
+        host = f"[{self.host}]" if ":" in self.host and self.kind != "serial" else self.host
         try:
             self.link = await open_link(f"{self.kind}:{host}:{self.port}",
                                         system_id=self.codec.srcSystem,
@@ -147,7 +147,7 @@ class VehicleLink:
             raise ProtocolError(f"{self.name} (system {self.system_id}, "
                                 f"{self.connection}): cannot connect: {exc}") from None
         self.link.on_datagram = self._datagram  # UDP only; a TCP stream goes to the framer
-        if self.kind != "udpin":
+        if self.kind != "udpin":  # serial: (device, baud), the one end of the cable
             self.peer = (self.host, self.port)  # udpin: replies go to the first sender
 
     def close(self) -> None:

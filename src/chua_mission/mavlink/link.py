@@ -302,6 +302,7 @@ class Link:
         self.peers: list[tuple[str, int]] = []
         self._transport: Any = None
         self._writer: asyncio.StreamWriter | None = None
+        self._serial: Any = None  # serialport.SerialPort
         self._reader_task: asyncio.Task[None] | None = None
         self.closed = False
 
@@ -357,6 +358,9 @@ class Link:
         if self._writer is not None:
             self._writer.write(data)
             return
+        if self._serial is not None:
+            self._serial.write(data)
+            return
         if self._transport is None:
             raise ChuaMissionError(f"{self.endpoint}: link is not open")
         if addr is not None:
@@ -367,6 +371,8 @@ class Link:
 
     @property
     def local_address(self) -> tuple[str, int]:
+        if self._serial is not None:
+            return self._serial.device, self._serial.baud
         if self._writer is not None:
             return self._writer.get_extra_info("sockname")[:2]
         return self._transport.get_extra_info("sockname")[:2]
@@ -380,6 +386,8 @@ class Link:
             self._transport.close()
         if self._writer is not None:
             self._writer.close()
+        if self._serial is not None:
+            self._serial.close()
         if self._reader_task is not None:
             self._reader_task.cancel()
 
@@ -419,7 +427,8 @@ async def open_link(
 ) -> Link:
     """Open a link. udpin binds HOST:PORT and learns peers from what it receives; udpout sends
     to HOST:PORT (from ``local_port`` if given: autopilots that keep their first client's
-    address, PX4's UDP links, then find the same client after a restart); tcp connects. Use
+    address, PX4's UDP links, then find the same client after a restart); tcp connects;
+    serial opens DEVICE at BAUD (POSIX termios, :mod:`~chua_mission.mavlink.serialport`). Use
     ``async with await open_link(...) as link``."""
     ep = parse_endpoint(endpoint) if isinstance(endpoint, str) else endpoint
     link = Link(ep, system_id=system_id, component_id=component_id, signing=signing,
@@ -456,11 +465,17 @@ async def open_link(
                 link._deliver(data, peer, datagram=False)
 
         link._reader_task = asyncio.create_task(pump())
-    else:
-        raise ChuaMissionError(
-            f"{ep}: serial links are parsed but not implemented (no serial backend installed); "
-            "use a UDP or TCP bridge such as mavlink-router"
-        )
+    else:  # serial: termios on POSIX (mavlink.serialport)
+        from chua_mission.mavlink.serialport import SerialPort
+
+        where = (str(ep.device), int(ep.baud or 0))
+
+        def gone() -> None:
+            link.closed = True
+
+        link._serial = SerialPort(str(ep.device), int(ep.baud or 0),
+                                  lambda data: link._deliver(data, where, datagram=False),
+                                  gone)
     return link
 
 
