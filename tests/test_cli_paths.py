@@ -121,3 +121,38 @@ def test_a_binary_profile_named_inside_a_fleet_file_is_exit_2(tmp_path, binary, 
     for argv in (["fly", SMALL, "--fleet", str(fleet)], ["emulate", "--fleet", str(fleet)]):
         rc, err = run(capsys, *argv)
         assert rc == 2 and "is a binary file, not a TOML text file" in err, err
+
+
+def test_agent_and_distributed_fly_refuse_a_bad_or_missing_key_naming_the_option(
+        capsys, tmp_path):
+    fleet = str(ROOT / "missions" / "fleets" / "distributed-example.toml")
+    mission = str(ROOT / "missions" / "sitl" / "3L-40m.toml")
+    rc, err = run(capsys, "agent", mission, "--fleet", fleet, "--agent", "L2")
+    assert rc == 2 and "--key" in err and "--key-file" in err
+    short = tmp_path / "short.key"
+    short.write_text("abcd")
+    short.chmod(0o600)
+    rc, err = run(capsys, "agent", mission, "--fleet", fleet, "--agent", "L2", "--key-file",
+                  str(short))
+    assert rc == 2 and "--key-file" in err and "64 hexadecimal digits" in err
+    assert "abcd" not in err  # the key is never printed
+    rc, err = run(capsys, "fly", mission, "--fleet", fleet, "--distributed")
+    assert rc == 2 and "shared key" in err
+    rc, err = run(capsys, "agent", mission, "--fleet", fleet, "--agent", "L9", "--key",
+                  "00" * 32)
+    assert rc == 2 and "--agent" in err and "L9" in err
+
+
+def test_a_key_file_others_can_read_is_warned_about(capsys, tmp_path):
+    from argparse import Namespace
+
+    from chua_mission.cli.fly import parse_key
+
+    k = tmp_path / "mission.key"
+    k.write_text("11" * 32 + "\n")
+    k.chmod(0o644)
+    assert parse_key(Namespace(key=None, key_file=str(k)), required=True) == bytes([17]) * 32
+    assert "readable by others (mode 644)" in capsys.readouterr().err
+    k.chmod(0o600)
+    parse_key(Namespace(key=None, key_file=str(k)), required=True)
+    assert capsys.readouterr().err == ""

@@ -72,6 +72,14 @@ def parse_key(args: argparse.Namespace, required: bool) -> bytes | None:
     text, field = args.key, "--key"
     if args.key_file is not None:
         check_input(args.key_file, "--key-file")
+        import os
+        import sys
+
+        mode = os.stat(args.key_file).st_mode & 0o777
+        if mode & 0o077:
+            print(f"chua-mission: warning: --key-file {args.key_file} is readable by others "
+                  f"(mode {mode:03o}): anyone who reads it can sign swarm messages; "
+                  "chmod 600 it", file=sys.stderr)
         with open(args.key_file, encoding="utf-8", errors="replace") as fh:
             text, field = fh.read().strip(), "--key-file"
     if text is None:
