@@ -55,7 +55,9 @@ async def test_lockstep_distributed_flight_is_the_centralised_one_to_the_last_di
         assert a.get("exit_code", 0) == 0
         c = a["swarm_filter"]
         assert c["accepted"] > 0 and c["bad_signature"] == c["replayed"] == 0
-        assert a["counters"]["periods"] == len(positions(centralised.log_dir)) // 6
+        # every booked period flown (the STOP may land before or after the agent's last one)
+        booked = len(positions(centralised.log_dir)) // 6
+        assert booked - 1 <= a["counters"]["periods"] <= booked, (aid, a["counters"])
     # the agents' own logs: each its own rows, the rate L2 applied is leader 1's
     l2 = positions(Path(res.log_dir) / "agents" / "L2")
     assert {r[1] for r in l2} == {"L2"}

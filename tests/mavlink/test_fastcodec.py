@@ -104,3 +104,31 @@ def test_fields_of_local_position_match_pymavlink():
     signed = new_codec(7, 1)
     enable_signing(signed, bytes(32), unix_time=1.7e9)
     assert dec.fields(pack_message(signed, ref)) is None  # signed: the slow path
+
+
+def test_signed_frames_equal_pymavlinks_byte_for_byte():
+    key = bytes(range(32))
+    fast_codec, ref = new_codec(2, 191), new_codec(2, 191)
+    for c in (fast_codec, ref):
+        enable_signing(c, key, 3)
+        c.signing.timestamp = 123_456_789
+    enc = FastEncoder(fast_codec)
+    state = enc.packer(mavlink.MAVLink_chua_state_message)
+    msgs = [mavlink.MAVLink_chua_state_message(20000, 77, -17.5412, 4.4742, 5.0, 1.5, -0.25,
+                                               0.75, 0.5, 2.25, 1, 1),
+            mavlink.MAVLink_chua_rate_message(20000, 1, 2.5514, 0, 77),
+            mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3),
+            SP(20, 1, 1, 1, VEL_ONLY, 0, 0, 0, 1.0, -2.0, 0.5, 0, 0, 0, 0, 0)]
+    for m in msgs:
+        assert enc.pack(m) == pack_message(ref, m)
+    fields = (40000, 77, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 2, 0)
+    assert state(*fields) == pack_message(ref, mavlink.MAVLink_chua_state_message(*fields))
+    assert fast_codec.signing.timestamp == ref.signing.timestamp == 123_456_789 + 5
+    # and a receiver that checks signatures takes them
+    from chua_mission.mavlink.signing import SignatureFilter, signing_timestamp
+
+    rx = new_codec(9, 9)
+    flt = SignatureFilter(key, allow_unsigned=())
+    fast_codec.signing.timestamp = max(fast_codec.signing.timestamp, signing_timestamp())
+    (m,) = rx.parse_buffer(state(*fields))
+    assert flt.accept(m)

@@ -73,9 +73,9 @@ class RateSender(SignedSender):
              hold: bool = False) -> bytes:
         flags = (dialect.CHUA_RATE_FLAGS_ARRIVED if arrived else 0) | (
             dialect.CHUA_RATE_FLAGS_HOLD if hold else 0)
-        return self._pack(self.codec.chua_rate_encode(int(round(time_s * 1e6)),
-                                                      seq & 0xFFFFFFFF, float(sdot), flags,
-                                                      self.flight_id))
+        self._stamp()
+        return self._rate(int(round(time_s * 1e6)), seq & 0xFFFFFFFF, float(sdot), flags,
+                          self.flight_id)
 
 
 RateCounters = FilterCounters

@@ -44,7 +44,9 @@ from typing import Any
 import numpy as np
 
 from chua_mission.mavlink import dialect
-from chua_mission.mavlink.dialect import new_codec, pack_message
+from chua_mission.mavlink.dialect import mavlink as mav
+from chua_mission.mavlink.dialect import new_codec
+from chua_mission.mavlink.fastcodec import FastEncoder
 from chua_mission.mavlink.link import Framer
 from chua_mission.mavlink.signing import SignatureFilter, enable_signing, signing_timestamp
 
@@ -119,23 +121,31 @@ class SignedSender:
         enable_signing(self.codec, key, link_id)
         self.flight_id = flight_id
         self.sent = 0
+        enc = FastEncoder(self.codec)  # signed frames byte for byte pymavlink's, ~5x faster
+        self._pack_msg = enc.pack
+        self._state = enc.packer(mav.MAVLink_chua_state_message)
+        self._rate = enc.packer(mav.MAVLink_chua_rate_message)
 
-    def _pack(self, msg: Any) -> bytes:
+    def _stamp(self) -> None:
         # the signing timestamp must increase and track wall time (receivers accept new
         # streams at most a minute old)
         s = self.codec.signing
         s.timestamp = max(s.timestamp, signing_timestamp())
         self.sent += 1
-        return bytes(pack_message(self.codec, msg))
+
+    def _pack(self, msg: Any) -> bytes:
+        self._stamp()
+        return self._pack_msg(msg)
 
     def pack_state(self, t: float, seq: int, pos, z: float, vel, cmd=(math.nan, math.nan),
                    sdot: float = math.nan, flags: int = 0) -> bytes:
         """CHUA_STATE at time of validity ``t`` (s, mission time; a sample taken just before
         the start is stamped 0); pos, vel: (2,)."""
-        return self._pack(self.codec.chua_state_encode(
+        self._stamp()
+        return self._state(
             max(0, int(round(t * 1e6))), self.flight_id, float(pos[0]), float(pos[1]), float(z),
             float(vel[0]), float(vel[1]), float(cmd[0]), float(cmd[1]), float(sdot),
-            seq & 0xFFFFFFFF, flags))
+            seq & 0xFFFFFFFF, flags)
 
     def pack_heartbeat(self) -> bytes:
         """A signed HEARTBEAT (companion computer) announcing this endpoint on the network."""

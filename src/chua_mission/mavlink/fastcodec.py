@@ -12,9 +12,12 @@ header + payload + CRC_EXTRA, computed in C (pymavlink's ``fastcrc`` if installe
 truncated as MAVLink 2 prescribes. Tests (tests/mavlink/test_fastcodec.py) check every
 direction against pymavlink.
 
-Scope: unsigned MAVLink 2 frames of message classes without array fields. Everything else
-(a signing codec, messages with arrays, datagrams that are not exactly one such frame) goes
-through pymavlink (:func:`~chua_mission.mavlink.dialect.pack_message`) or
+Scope of the encoder: MAVLink 2 frames of message classes without array fields, unsigned or
+signed as pymavlink signs them (https://mavlink.io/en/guide/message_signing.html: incompat
+flag 0x01, link id, 48-bit timestamp advanced by one per frame, the first 6 bytes of
+SHA-256(key + frame + link id + timestamp)). Of the decoder: unsigned frames. Everything else
+(messages with arrays, datagrams that are not exactly one such frame) goes through pymavlink
+(:func:`~chua_mission.mavlink.dialect.pack_message`) or
 :class:`~chua_mission.mavlink.link.Framer` as before, so behaviour never depends on which path
 a frame took.
 
@@ -38,6 +41,7 @@ Public API::
 from __future__ import annotations
 
 import binascii
+import hashlib
 import operator
 import struct
 from collections.abc import Callable
@@ -49,6 +53,7 @@ from chua_mission.mavlink.dialect import pack_message
 
 _HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sys, comp, id lo, hi
 _CRC = struct.Struct("<H")
+_SIGN = struct.Struct("<BQ")  # link id, timestamp (the first 7 bytes: 48-bit timestamp)
 _REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
 
 
@@ -67,7 +72,8 @@ crc16: Callable[..., int] = _mcrf4xx if _mcrf4xx is not None else _crc16_hqx
 
 
 class FastEncoder:
-    """``pack(msg)`` as ``pack_message(codec, msg)``, fast for array-free unsigned messages."""
+    """``pack(msg)`` as ``pack_message(codec, msg)``, fast for array-free messages (signed or
+    not, as the codec's signing state says)."""
 
     def __init__(self, codec: Any):
         self.codec = codec
@@ -100,16 +106,22 @@ class FastEncoder:
             payload = payload[:n]
         seq = codec.seq
         codec.seq = (seq + 1) % 256
-        body = _HEADER.pack(0xFD, n, 0, 0, seq, codec.srcSystem, codec.srcComponent,
-                            id_lo16, id_hi) + payload
+        sg = codec.signing
+        signed = sg.sign_outgoing
+        body = _HEADER.pack(0xFD, n, 1 if signed else 0, 0, seq, codec.srcSystem,
+                            codec.srcComponent, id_lo16, id_hi) + payload
         frame = body + _CRC.pack(crc16(body[1:] + crc_extra, 0xFFFF))
+        if signed:  # MAVLink 2 signing: link id, 48-bit timestamp, SHA-256(key + frame)[:6]
+            frame += _SIGN.pack(sg.link_id, sg.timestamp)[:7]
+            frame += hashlib.sha256(sg.secret_key + frame).digest()[:6]
+            sg.timestamp += 1
         codec.total_packets_sent += 1
         codec.total_bytes_sent += len(frame)
         return frame
 
     def pack(self, msg: Any) -> bytes:
         plan = self._plan(type(msg))
-        if plan is None or self.codec.signing.sign_outgoing:
+        if plan is None:
             return self._slow(msg)
         unpacker, getter, crc_extra, id_lo16, id_hi, _ = plan
         return self._frame(unpacker.pack(*getter(msg)), crc_extra, id_lo16, id_hi)
@@ -129,11 +141,9 @@ class FastEncoder:
         if plan is None:
             raise ValueError(f"{cls.__name__}: messages with arrays have no fast packer")
         unpacker, _, crc_extra, id_lo16, id_hi, wire = plan
-        spack, frame, codec = unpacker.pack, self._frame, self.codec
+        spack, frame = unpacker.pack, self._frame
 
         def pack_fields(*values: Any) -> bytes:
-            if codec.signing.sign_outgoing:
-                return self._slow(cls(*values))
             return frame(spack(*[values[i] for i in wire]), crc_extra, id_lo16, id_hi)
 
         return pack_fields
