@@ -158,6 +158,8 @@ def report_flights(mission, dist: dict, cent: dict) -> None:
           f"{mission.name} trial {TRIAL} ({n} agent processes, swarm network: "
           f"{dist['network']}, transit {dist['wall']:.1f} s wall; flight complete: "
           f"{dist['flight']['complete']})")
+    for why in dist["flight"].get("degraded", []):
+        print(f"    degraded: {why}")
     print(f"    {'agent':6s} {'CPU % of a core':>16s} {'own work ms/period':>19s} "
           f"{'periods':>8s} {'late':>5s} {'predicted':>10s}")
     for aid in sorted(dist["share"]):

@@ -268,6 +268,9 @@ async def transit(f: Flight) -> None:
         f.counters["ticks"] += 1
         mon.booked(k)
         k += 1
+        # the stop rule on the shared clock: the reference's time stops with leader 1's last
+        # rate, at the horizon, where the agents wait for this STOP without sending states
+        f.t = max(f.t, t_clock)
         if book.stop(inside):
             mon.control(STOP, times=3)
             f.event("stop")
