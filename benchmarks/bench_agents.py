@@ -3,7 +3,8 @@
 (a) CPU per agent in real time: tests/flight/small.toml (6 agents, trial 2) flown with
     ``run_demo(distributed="processes", lockstep=False)``; each agent process's utime + stime
     (/proc/<pid>/stat) over the transit, divided by the transit's wall time: % of one core
-    (target <= 5 %); beside it the agents' own ``cpu_s_per_period`` (the periods' work alone)
+    (target <= 5 %); beside it the agents' own ``cpu_s_per_period`` (their process CPU over
+    the transit per period, from os.times)
     and the baseline: the centralised runner's CPU per vehicle for the same mission and trial
     in real time, with the emulator in its own process so that the runner's share is its own.
 (b) Swarm-network bytes per second per vehicle: the agents' ``swarm_bytes`` over their
@@ -160,7 +161,7 @@ def report_flights(mission, dist: dict, cent: dict) -> None:
           f"{dist['flight']['complete']})")
     for why in dist["flight"].get("degraded", []):
         print(f"    degraded: {why}")
-    print(f"    {'agent':6s} {'CPU % of a core':>16s} {'own work ms/period':>19s} "
+    print(f"    {'agent':6s} {'CPU % of a core':>16s} {'CPU ms/period (own)':>19s} "
           f"{'periods':>8s} {'late':>5s} {'predicted':>10s}")
     for aid in sorted(dist["share"]):
         a = dist["agents"].get(aid, {})

@@ -37,13 +37,32 @@ def _key(tmp_path: Path) -> Path:
     return k
 
 
+@pytest.fixture(autouse=True)
+def _no_orphans():
+    """Whatever a test leaves running (it failed half-way) is killed after it."""
+    yield
+    for p in _STARTED:
+        if p.poll() is None:
+            p.kill()
+            p.communicate()
+    _STARTED.clear()
+
+
+_STARTED: list[subprocess.Popen] = []
+
+
+def _started(p: subprocess.Popen) -> subprocess.Popen:
+    _STARTED.append(p)
+    return p
+
+
 def _agents(mission: Path, fleet: Path, key: Path, tmp_path: Path, tag: str,
             ids=("L1", "L2", "L3")) -> dict[str, subprocess.Popen]:
-    return {a: subprocess.Popen(
+    return {a: _started(subprocess.Popen(
         [sys.executable, "-m", "chua_mission", "agent", str(mission), "--fleet", str(fleet),
          "--agent", a, "--key-file", str(key), "--start-timeout", "200",
          "--log-dir", str(tmp_path / f"{tag}-{a}")],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) for a in ids}
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)) for a in ids}
 
 
 def _finish(procs: dict[str, subprocess.Popen], timeout: float = 120.0) -> dict:
@@ -89,8 +108,9 @@ def test_three_leaders_fly_distributed_on_px4_and_on_arducopter(px4_fleet, ardup
             ff.write_text(ff.read_text().replace('127.0.0.1:147', '127.0.0.1:148'))
         agents = _agents(THREE, ff, key, tmp_path, fleet.kind)
         log = tmp_path / f"gcs-{fleet.kind}"
-        runs[fleet.kind] = (agents, fly(THREE, ff, log, "--distributed", "--key-file",
-                                        str(key), background=True), log)
+        runs[fleet.kind] = (agents, _started(fly(THREE, ff, log, "--distributed",
+                                                 "--key-file", str(key), background=True)),
+                            log)
     for kind, (agents, gcs, log) in runs.items():
         text, _ = gcs.communicate(timeout=400)
         ends = _finish(agents)
@@ -124,9 +144,10 @@ def test_a_killed_agent_on_px4_holds_the_swarm_and_a_dead_station_on_arducopter_
     px4_agents = _agents(THREE, px4, key, tmp_path, "px4")
     ap_agents = _agents(short, ap, key, tmp_path, "ap")
     px4_log, ap_log = tmp_path / "gcs-px4", tmp_path / "gcs-ap"
-    px4_gcs = fly(THREE, px4, px4_log, "--distributed", "--key-file", str(key),
-                  background=True)
-    ap_gcs = fly(short, ap, ap_log, "--distributed", "--key-file", str(key), background=True)
+    px4_gcs = _started(fly(THREE, px4, px4_log, "--distributed", "--key-file", str(key),
+                           background=True))
+    ap_gcs = _started(fly(short, ap, ap_log, "--distributed", "--key-file", str(key),
+                          background=True))
     _wait_transit(px4_log, px4_gcs, 8.0)
     px4_agents["L3"].kill()  # the companion computer of L3 dies; its autopilot flies on
     _wait_transit(ap_log, ap_gcs, 8.0)

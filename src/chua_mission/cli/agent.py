@@ -107,7 +107,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"chua-mission agent {args.agent}: refused: {exc} (log: {log_dir})")
         return 1
     print(f"{args.agent}: {summ['outcome']}; {summ['counters']['periods']} periods, "
-          f"{summ['cpu_s_per_period'] * 1e3:.3f} ms CPU per period; log: {log_dir}")
+          f"{summ['cpu_s_per_period'] * 1e3:.3f} ms CPU per period "
+          f"({100 * (summ['cpu_share'] or 0):.1f} % of a core); log: {log_dir}")
     for why in summ["degraded"]:
         print(f"  degraded: {why}")
     return 0 if summ["complete"] else 1

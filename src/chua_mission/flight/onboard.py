@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import os
 import time
 from typing import Any
 
@@ -53,7 +54,7 @@ from chua_mission.flight.neighbours import Neighbourhood
 from chua_mission.flight.phases import connect
 from chua_mission.flight.phases.upload import download_endpoints, plane_points
 from chua_mission.flight.reference import ReferenceGenerator
-from chua_mission.flight.state import Flight, FlightRefused
+from chua_mission.flight.state import Flight, FlightRefused, quiet_collector
 from chua_mission.flight.swarmsock import GCS, SwarmSocket
 from chua_mission.flight.swarmwire import (
     AGENT_COMPONENT_ID,
@@ -118,7 +119,10 @@ class OnboardAgent:
         self.counters = {"periods": 0, "late_periods": 0, "states_sent": 0,
                          "neighbour_waits": 0, "rates_sent": 0, "predicted": 0,
                          "rate_stale_periods": 0, "unheard_periods": 0}
-        self.cpu_s = 0.0  # process time spent in the periods' own work (benchmark)
+        # the process's CPU over the transit (read twice, not per period: on some virtual
+        # machines a process-clock read costs tens of microseconds)
+        self.cpu_s = 0.0
+        self.transit_wall_s = 0.0
         self.t = 0.0
         self.k = 0  # the period (and CHUA_STATE seq)
         self.last: tuple[np.ndarray, np.ndarray] | None = None  # own (P, V) of the period
@@ -351,7 +355,14 @@ class OnboardAgent:
         return None
 
     async def _transit(self) -> None:
-        await onboard_loop.transit(self)
+        cpu0, wall0 = os.times(), time.monotonic()
+        try:
+            with quiet_collector():
+                await onboard_loop.transit(self)
+        finally:
+            cpu1 = os.times()
+            self.cpu_s = cpu1.user + cpu1.system - cpu0.user - cpu0.system
+            self.transit_wall_s = time.monotonic() - wall0
 
     async def _horizon(self) -> None:
         """The mission's horizon: the ground station's STOP is due now; without it (the
@@ -422,6 +433,7 @@ class OnboardAgent:
             "swarm_filter": self.filter.counters.as_dict() if self.filter else {},
             "swarm_bytes": {"out": self.sock.bytes_out if self.sock else 0,
                             "in": self.sock.bytes_in if self.sock else 0},
-            "cpu_s_per_period": self.cpu_s / periods,
+            "cpu_s_per_period": self.cpu_s / periods,  # the process's, over the transit
+            "cpu_share": self.cpu_s / self.transit_wall_s if self.transit_wall_s else None,
             "duration_s": self.t,
         }

@@ -62,7 +62,6 @@ async def transit(a: OnboardAgent) -> None:
                 await a._hold("own autopilot's telemetry stale")
                 return
         period_start = time.perf_counter()
-        cpu0 = time.process_time()
         lo = link.telemetry.local
         used = (link.local_count, lo.time_boot_ms)
         a.k = k
@@ -95,7 +94,6 @@ async def transit(a: OnboardAgent) -> None:
         a.sock.send(a.sender.pack_state(t_valid, k, P[0, :2], P[0, 2], V[0, :2],
                                               last_cmd, last_sdot, flags), a.to)
         a.counters["states_sent"] += 1
-        a.cpu_s += time.process_time() - cpu0
         if f.lockstep:
             leader = isinstance(a.agent, Leader)
 
@@ -105,7 +103,6 @@ async def transit(a: OnboardAgent) -> None:
             for r in hood.due_rates(k):
                 if leader:
                     a.agent.receive(r)
-        cpu0 = time.process_time()
         ctl = a.control
         if ctl.command == STOP:
             a.outcome = "stopped by the ground station"
@@ -154,7 +151,6 @@ async def transit(a: OnboardAgent) -> None:
             sample = gl.advance(f.period)
         a.counters["periods"] += 1
         k += 1
-        a.cpu_s += time.process_time() - cpu0
         if a.t + f.period > horizon + 1e-9:
             await a._horizon()
             return

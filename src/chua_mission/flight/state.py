@@ -16,6 +16,8 @@ and the monotonic clock otherwise.
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import gc
 import math
 import time
 from collections.abc import Callable
@@ -36,6 +38,22 @@ from chua_mission.mavlink.dialect import mavlink
 
 K_ALT_V = 1.0  # 1/s, altitude hold gain of velocity setpoints
 K_ALT_P, K_ALT_D = 4.0, 4.0  # 1/s^2, 1/s: altitude hold of acceleration setpoints
+
+
+@contextlib.contextmanager
+def quiet_collector():
+    """A transit loop allocates many short-lived objects and no reference cycles: move what
+    exists out of the collector's way and collect rarely, so no collection pause lands between
+    telemetry and setpoints (restored afterwards)."""
+    threshold = gc.get_threshold()
+    gc.collect()
+    gc.freeze()
+    gc.set_threshold(100_000, 50, 100)
+    try:
+        yield
+    finally:
+        gc.set_threshold(*threshold)
+        gc.unfreeze()
 
 
 class FlightRefused(ChuaMissionError):
@@ -318,4 +336,4 @@ class Flight:
             closer()
 
 
-__all__ = ["Flight", "FlightRefused", "AgentStatus", "Gate"]
+__all__ = ["Flight", "FlightRefused", "AgentStatus", "Gate", "quiet_collector"]

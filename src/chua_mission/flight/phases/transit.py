@@ -13,7 +13,6 @@ transit ends.
 from __future__ import annotations
 
 import asyncio
-import gc
 import time
 
 import numpy as np
@@ -23,7 +22,7 @@ from chua_mission.flight.book import Book
 from chua_mission.flight.outputs import Outputs, mission_states
 from chua_mission.flight.reference import ReferenceGenerator
 from chua_mission.flight.safety import fail, watch
-from chua_mission.flight.state import Flight
+from chua_mission.flight.state import Flight, quiet_collector
 
 
 def build(f: Flight) -> None:
@@ -64,18 +63,8 @@ def apply_failure_policy(f: Flight, new: list[str]) -> str | None:
 async def transit(f: Flight) -> None:
     f.phase = "transit"
     build(f)
-    # the loop allocates many short-lived objects and no reference cycles: move what exists
-    # out of the collector's way and collect rarely, so no collection pause lands between
-    # telemetry and setpoints (restored after the transit)
-    gc_threshold = gc.get_threshold()
-    gc.collect()
-    gc.freeze()
-    gc.set_threshold(100_000, 50, 100)
-    try:
+    with quiet_collector():
         await _loop(f)
-    finally:
-        gc.set_threshold(*gc_threshold)
-        gc.unfreeze()
     f.phase = "settle"
 
 
