@@ -302,9 +302,12 @@ class OnboardAgent:
                        list(lay.leaders[1:]) + [GCS])
         self.counters["rates_sent"] += 1
 
-    async def _own_sample(self, used: tuple[int, int]) -> bool:
+    async def _own_sample(self, used: tuple[int, int], earliest: float = 0.0) -> bool:
         """Wait for a LOCAL_POSITION_NED newer than ``used`` (count, time_boot_ms; lockstep:
-        a later vehicle time); False if none came in time."""
+        a later vehicle time), and not before ``earliest`` (perf_counter; real time: no
+        faster than twice the rate whatever the telemetry does); False if none came in
+        time. One future and at most two timer handles a period (asyncio.wait_for would wrap
+        the wait in a task every period: a measurable share of an agent's CPU at 50 Hz)."""
         f, link = self.f, self.f.links[self.aid]
         timeout = 0.5 if f.lockstep else 1.5 * f.period
 
@@ -313,16 +316,32 @@ class OnboardAgent:
                 return link.telemetry.local.time_boot_ms > used[1]
             return link.local_count > used[0]
 
+        loop = asyncio.get_running_loop()
+        wait_s = earliest - time.perf_counter()
+        if new() and wait_s <= 0:
+            return True
+        fut = loop.create_future()
+
+        def ready(value: bool) -> None:
+            if not fut.done():
+                fut.set_result(value)
+
+        def arrived(lk) -> None:
+            if new():
+                early = earliest - time.perf_counter()
+                if early > 0:
+                    loop.call_later(early, ready, True)
+                else:
+                    ready(True)
+
+        link.on_local = arrived
+        timer = loop.call_later(max(timeout, wait_s), ready, False)
         if new():
-            return True
-        ev = asyncio.Event()
-        link.on_local = lambda lk: ev.set() if new() else None
+            arrived(link)
         try:
-            await asyncio.wait_for(ev.wait(), timeout)
-            return True
-        except TimeoutError:
-            return new()
+            return await fut or new()
         finally:
+            timer.cancel()
             link.on_local = None
 
     def _policy(self, stale: list[str], t: float) -> str | None:

@@ -3,7 +3,6 @@ period: the module docstring of :mod:`chua_mission.flight.onboard` describes the
 
 from __future__ import annotations
 
-import asyncio
 import math
 import time
 from typing import TYPE_CHECKING
@@ -51,12 +50,9 @@ async def transit(a: OnboardAgent) -> None:
     k = 0
     period_start = time.perf_counter()
     while True:
-        if k > 0 and not f.lockstep:
-            # real time: no faster than twice the rate whatever the telemetry does
-            early = period_start + 0.5 * f.period - time.perf_counter()
-            if early > 0:
-                await asyncio.sleep(early)
-        if k > 0 and not await a._own_sample(used):
+        # real time: no faster than twice the rate whatever the telemetry does
+        earliest = 0.0 if f.lockstep else period_start + 0.5 * f.period
+        if k > 0 and not await a._own_sample(used, earliest):
             a.counters["late_periods"] += 1
             if time.monotonic() - link.telemetry.local_at > f.settings.telemetry_timeout_s:
                 await a._hold("own autopilot's telemetry stale")
