@@ -122,6 +122,18 @@ class Book:
         R["follower_err"].append(ferr)
         R["all_inside"].append(inside)
 
+    def progress(self, fraction: float, rate: float, T_g: float | None) -> None:
+        """After a period's record: the live status (progress, rate), the arrival at T_g
+        (logged and said once) and the status callback."""
+        f = self.f
+        f.progress, f.rate_now = fraction, rate
+        if T_g is not None and f.T_g is None:
+            f.T_g = T_g
+            f.event("arrived", T_g=T_g)
+            f.say(f"reference reached the goal at T_g = {T_g:.2f} s: rate zero")
+        if f.status_cb is not None:
+            f.status_cb(f)
+
     def stop(self, inside: bool) -> bool:
         """After a period's record: True when the transit ends (horizon, or every agent
         inside the area for ``settle_s`` after T_g)."""

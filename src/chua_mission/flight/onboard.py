@@ -398,11 +398,7 @@ class OnboardAgent:
         self.outcome = "horizon reached without the ground station's STOP: held"
         f.event("horizon", note="no STOP from the ground station: the agent holds its vehicle")
         f.say(f"{self.aid}: mission horizon, no STOP from the ground station: holding")
-        if self.aid in f.flavour:
-            with contextlib.suppress(Exception):
-                await asyncio.wait_for(f.command(self.aid, mavlink.MAV_CMD_DO_SET_MODE,
-                                                 cmd.set_mode_params(f.flavour[self.aid],
-                                                                     "hold")), 5.0)
+        await self._hold_mode()
 
     async def _until_control(self, timeout: float) -> None:
         deadline = time.monotonic() + timeout
@@ -425,6 +421,11 @@ class OnboardAgent:
                     self.k += 1
                     self.sock.send(self.sender.pack_state(self.t, self.k, P[:2], P[2], V[:2],
                                                           flags=STATE_HOLD), self.to)
+        await self._hold_mode()
+
+    async def _hold_mode(self) -> None:
+        """The own vehicle to its autopilot's hold mode (best effort, 5 s)."""
+        f, aid = self.f, self.aid
         if aid in f.flavour:
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(f.command(aid, mavlink.MAV_CMD_DO_SET_MODE,

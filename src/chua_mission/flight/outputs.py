@@ -29,6 +29,29 @@ from chua_mission.mavlink import frames
 from chua_mission.mavlink.offboard import MASK_POS_VEL, MASK_POS_VEL_ACC
 
 
+def tracked(ids: Sequence[str], nl: int, spec: dict[str, Any]) -> list[bool]:
+    """Which agents get tracking targets: ``tracking`` every agent, ``tracking-leaders``
+    leaders only (followers keep the paper's)."""
+    return [spec[a].profile.setpoints == "tracking"
+            or (j < nl and spec[a].profile.setpoints == "tracking-leaders")
+            for j, a in enumerate(ids)]
+
+
+def setpoint_kinds(ids: Sequence[str], nl: int, spec: dict[str, Any]) -> list[str]:
+    """The setpoint each agent gets, as the log's ``setpoint_type`` names it."""
+    out = []
+    for j, (a, trk) in enumerate(zip(ids, tracked(ids, nl, spec), strict=True)):
+        if trk:
+            out.append("position+velocity" if j < nl else "position+velocity+acceleration")
+        elif j < nl:
+            out.append("velocity")
+        else:
+            out.append("velocity+acceleration"
+                       if spec[a].profile.acceleration_as_velocity_feedforward
+                       else "acceleration")
+    return out
+
+
 class Outputs:
     """The setpoints of agents ``ids`` (``nl`` leaders first), one period at a time.
 
@@ -43,17 +66,9 @@ class Outputs:
         self.offs, self.alt, self.period = np.asarray(offs, dtype=float), alt, period
         self.ff = np.array([spec[x].profile.acceleration_as_velocity_feedforward
                             for x in self.ids[nl:]], dtype=bool)
-        self.kinds = ["velocity"] * nl + ["velocity+acceleration" if x else "acceleration"
-                                          for x in self.ff]
-        # tracking: every agent; tracking-leaders: leaders only (followers keep the paper's)
-        self.trk = [spec[a].profile.setpoints == "tracking"
-                    or (j < nl and spec[a].profile.setpoints == "tracking-leaders")
-                    for j, a in enumerate(self.ids)]
+        self.trk = tracked(self.ids, nl, spec)
+        self.kinds = setpoint_kinds(self.ids, nl, spec)
         self.tracker = Tracking(nl, period) if any(self.trk) else None
-        for j, t_ in enumerate(self.trk):
-            if t_:
-                self.kinds[j] = "position+velocity" if j < nl else \
-                    "position+velocity+acceleration"
 
     def send(self, links: Sequence[Any], P: np.ndarray, V: np.ndarray, CMD: np.ndarray,
              ms: int, skip: Sequence[bool] | None = None) -> None:

@@ -31,6 +31,7 @@ import numpy as np
 from chua_mission.flight.book import Book
 from chua_mission.flight.inputs import ReceivedRate
 from chua_mission.flight.neighbours import MAX_PREDICT_S
+from chua_mission.flight.outputs import setpoint_kinds
 from chua_mission.flight.phases.transit import apply_failure_policy
 from chua_mission.flight.ratelink import new_flight_id
 from chua_mission.flight.reference import ReferenceGenerator
@@ -165,14 +166,7 @@ async def transit(f: Flight) -> None:
     p_s, p_goal = f.read_back
     ref = ReferenceGenerator(p_s, p_goal, m.oscillator, f.xi0, m.rate_params, m.dt, f.period)
     ref_seq = 0
-    kinds = []
-    for j, a in enumerate(ids):
-        prof = f.spec[a].profile
-        trk = prof.setpoints == "tracking" or (j < nl and prof.setpoints == "tracking-leaders")
-        kinds.append(("position+velocity" if j < nl else "position+velocity+acceleration")
-                     if trk else "velocity" if j < nl else "velocity+acceleration"
-                     if prof.acceleration_as_velocity_feedforward else "acceleration")
-    book = Book(f, kinds)
+    book = Book(f, setpoint_kinds(ids, nl, f.spec))
     f.t0_ms = f.vehicle_time_ms()
     # real time: the transit starts START_LEAD_S after the order (leader 1 downloads its
     # endpoints meanwhile); this station streams the hold setpoints until then
@@ -257,14 +251,8 @@ async def transit(f: Flight) -> None:
             break
         book.record(P, V, CMD, E, en, lerr, ferr, inside, ref.s, ref.point_rate(),
                     sdot_applied, stale)
-        f.progress = ref.s / ref.D
-        f.rate_now = mon.rate.sdot if mon.rate is not None else 0.0
-        if ref.T_g is not None and f.T_g is None:
-            f.T_g = ref.T_g
-            f.event("arrived", T_g=ref.T_g)
-            f.say(f"reference reached the goal at T_g = {ref.T_g:.2f} s")
-        if f.status_cb is not None:
-            f.status_cb(f)
+        book.progress(ref.s / ref.D, mon.rate.sdot if mon.rate is not None else 0.0,
+                      ref.T_g)
         f.counters["ticks"] += 1
         mon.booked(k)
         k += 1

@@ -143,14 +143,7 @@ async def _loop(f: Flight) -> None:
         # log (after the setpoints are out)
         book.record(P, V, CMD, E, en, lerr, ferr, inside, s, sdot_point,
                     [c.sdot_applied for c in lc], [c.rate_stale for c in lc])
-        f.rate_now = sample.sdot
-        f.progress = s / gl._reference.D
-        if gl.T_g is not None and f.T_g is None:
-            f.T_g = gl.T_g
-            f.event("arrived", T_g=gl.T_g)
-            f.say(f"reference reached the goal at T_g = {gl.T_g:.2f} s: rate zero")
-        if f.status_cb is not None:
-            f.status_cb(f)
+        book.progress(s / gl._reference.D, sample.sdot, gl.T_g)
         # leader 1 integrates the coming period and broadcasts its rate
         sample = gl.advance(f.period)
         f.counters["ticks"] += 1
