@@ -215,3 +215,32 @@ def test_the_distributed_example_fleet_is_a_mesh_of_companions():
         to = list(keepers(lay, aid)) + [GCS]
         assert sock.targets(to) == [by[j].swarm for j in to[:-1]] + [sw.gcs]
         assert not sock.unreachable
+
+
+def test_swarm_broadcast_is_read_moved_and_written_back(tmp_path):
+    from chua_mission.fleet import fleet_toml
+
+    f = six(tmp_path / "fleet.toml", '[swarm]\nbroadcast = "127.255.255.255:14650"\n')
+    sw = load_fleet(f, 3).swarm
+    assert sw.broadcast == ("127.255.255.255", 14653) == sw.group and sw.multicast is None
+    again = tmp_path / "again.toml"
+    again.write_text(fleet_toml(load_fleet(f), ""))
+    assert load_fleet(again).swarm == load_fleet(f).swarm
+
+
+@pytest.mark.parametrize("table,match", [
+    ('broadcast = "239.1.1.1:14650"', r"swarm\.broadcast = '239\.1\.1\.1:14650': must be an "
+                                      r"IPv4 broadcast address"),
+    ('broadcast = "0.0.0.0:14650"', r"swarm\.broadcast = '0\.0\.0\.0:14650'"),
+    ('broadcast = "10.0.0.255:0"', r"swarm\.broadcast = '10\.0\.0\.255:0': .*fixed port"),
+    ('broadcast = "[::1]:14650"', r"swarm\.broadcast = '\[::1\]:14650'"),
+    ('multicast = "239.1.1.1:1"\nbroadcast = "10.0.0.255:14650"',
+     r"swarm\.broadcast = '10\.0\.0\.255:14650': give one of router, multicast and "
+     r"broadcast, not multicast and broadcast"),
+    ('router = "127.0.0.1:1"\nmulticast = "239.1.1.1:1"',
+     r"swarm\.multicast = '239\.1\.1\.1:1': give one of .* not router and multicast"),
+])
+def test_a_bad_swarm_group_is_refused_naming_the_field_value_and_rule(tmp_path, table, match):
+    f = six(tmp_path / "fleet.toml", f"[swarm]\n{table}\n")
+    with pytest.raises(ConfigError, match=match):
+        load_fleet(f)

@@ -115,8 +115,9 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
     vehicle in this process) or ``"processes"`` (one ``chua-mission agent`` process per
     vehicle; needs ``mission_path``): the agents fly the transit over a swarm hub on
     127.0.0.1 (:mod:`chua_mission.swarmdemo`) and the runner starts and watches; network:
-    ``"hub"`` (a router: every participant gets every frame) or ``"mesh"`` (each sends to the
-    participants that keep its messages); companions: optional ``async f(connection strings)
+    ``"hub"`` (a router: every participant gets every frame), ``"mesh"`` (each sends to the
+    participants that keep its messages) or ``"broadcast"`` (everyone on loopback's broadcast
+    address, one datagram per message); companions: optional ``async f(connection strings)
     -> {agent id: companion connection}`` (an agent's own link, e.g. a serial bridge);
     runner_kw: passed to :class:`Runner` (airborne, land, ...).
     """

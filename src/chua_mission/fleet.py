@@ -33,8 +33,9 @@ Distributed flights (``chua-mission agent`` on each companion computer, ``fly
 autopilot; default ``connection``) and ``swarm`` (the agent's swarm-network address,
 ``HOST:PORT``), and a ``[swarm]`` table: ``gcs = "HOST:PORT"`` (the ground station's swarm
 address), and optionally ``router = "HOST:PORT"`` (everyone exchanges through one MAVLink
-router instead of sending to each other) or ``multicast = "GROUP:PORT"`` with ``interface =
-"ADDRESS"`` (one datagram per message to an IPv4 multicast group). See docs/agents.md.
+router instead of sending to each other), ``multicast = "GROUP:PORT"`` with ``interface =
+"ADDRESS"`` (one datagram per message to an IPv4 multicast group) or ``broadcast =
+"ADDRESS:PORT"`` (one datagram per message to a UDP broadcast address). See docs/agents.md.
 
 Every failure is a :class:`~chua_mission.errors.ConfigError` naming the field, the value and
 the rule (``fleet.toml: agent[3].system_id = 1: duplicates agent[0]``).
@@ -42,6 +43,7 @@ the rule (``fleet.toml: agent[3].system_id = 1: duplicates agent[0]``).
 
 from __future__ import annotations
 
+import ipaddress
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -177,6 +179,8 @@ class SwarmPlan:
     only their last sender (mavlink-router) needs one endpoint per participant: each agent's
     ``router`` and the table's ``gcs_router`` name its own, overriding ``router``.
     ``multicast``: everyone binds the group's port and sends each message once to the group.
+    ``broadcast``: everyone binds the broadcast address's port (shared) and sends each message
+    once to that address (a subnet's broadcast address across hosts, 127.255.255.255 on one).
     """
 
     gcs: tuple[str, int] | None = None
@@ -184,31 +188,47 @@ class SwarmPlan:
     multicast: tuple[str, int] | None = None
     interface: str = "0.0.0.0"
     gcs_router: tuple[str, int] | None = None  # the ground station's own router port
+    broadcast: tuple[str, int] | None = None
+
+    @property
+    def group(self) -> tuple[str, int] | None:
+        """The one address every message goes to (multicast or broadcast), else None."""
+        return self.multicast or self.broadcast
 
 
 def _load_swarm(t: Table, offset: int, offset_field: str, src: str) -> SwarmPlan | None:
     if not t.data:
         return None
-    t.reject_unknown({"gcs", "router", "multicast", "interface", "gcs_router"})
+    t.reject_unknown({"gcs", "router", "multicast", "broadcast", "interface", "gcs_router"})
     vals: dict[str, Any] = {}
-    for k in ("gcs", "router", "multicast", "gcs_router"):
+    for k in ("gcs", "router", "multicast", "broadcast", "gcs_router"):
         if t.has(k):
             vals[k] = _address(t, k, offset, offset_field, src)
-    if "router" in vals and "multicast" in vals:
-        raise t.error("multicast", t.raw("multicast"), "give either router or multicast, "
-                      "not both")
-    if "multicast" in vals:
-        import ipaddress
-
+    given = [k for k in ("router", "multicast", "broadcast") if k in vals]
+    if len(given) > 1:
+        raise t.error(given[1], t.raw(given[1]), f"give one of router, multicast and "
+                      f"broadcast, not {given[0]} and {given[1]}")
+    def ipv4(key: str) -> ipaddress.IPv4Address | None:
         try:
-            ok = ipaddress.ip_address(vals["multicast"][0]).is_multicast
+            ip = ipaddress.ip_address(vals[key][0])
         except ValueError:
-            ok = False
-        if not ok:
+            return None
+        return ip if ip.version == 4 else None
+
+    if "multicast" in vals:
+        ip = ipv4("multicast")
+        if ip is None or not ip.is_multicast:
             raise t.error("multicast", t.raw("multicast"), "must be an IPv4 multicast group "
                           "(224.0.0.0/4) and a port, e.g. 239.77.0.1:14600")
+    if "broadcast" in vals:
+        ip = ipv4("broadcast")
+        if ip is None or ip.is_multicast or ip.is_unspecified or vals["broadcast"][1] == 0:
+            raise t.error("broadcast", t.raw("broadcast"), "must be an IPv4 broadcast address "
+                          "and a fixed port: the subnet's (e.g. 10.0.0.255:14600), "
+                          "255.255.255.255, or 127.255.255.255 on one computer")
     return SwarmPlan(vals.get("gcs"), vals.get("router"), vals.get("multicast"),
-                     t.str("interface", "0.0.0.0"), vals.get("gcs_router"))
+                     t.str("interface", "0.0.0.0"), vals.get("gcs_router"),
+                     vals.get("broadcast"))
 
 
 def _address(t: Table, key: str, offset: int, offset_field: str, src: str
@@ -354,6 +374,7 @@ def fleet_toml(fleet: Fleet, comment: str | None = None) -> str:
         lines.append("[swarm]")
         lines += [f"{k} = {addr(v)}" for k, v in (("gcs", sw.gcs), ("router", sw.router),
                                                   ("multicast", sw.multicast),
+                                                  ("broadcast", sw.broadcast),
                                                   ("gcs_router", sw.gcs_router)) if v]
         lines += [f"interface = {q(sw.interface)}", ""]
     for a in fleet.agents:

@@ -1,6 +1,7 @@
 """The agents of a distributed demo flight on this machine: one per emulated vehicle, as
 asyncio tasks in this process or as ``chua-mission agent`` processes, over a
-:class:`~chua_mission.flight.swarmhub.SwarmHub` on 127.0.0.1 (the fleet's ``[swarm] router``).
+:class:`~chua_mission.flight.swarmhub.SwarmHub` on 127.0.0.1 (the fleet's ``[swarm] router``),
+a mesh of loopback ports, or loopback's broadcast address 127.255.255.255.
 
 Used by :func:`chua_mission.demo.run_demo` (``distributed=``) and the tests; composed above
 :mod:`chua_mission.flight` like the demo.
@@ -57,13 +58,16 @@ class SwarmDemo:
                     log_root: Path, network: str = "hub") -> SwarmDemo:
         if how not in ("tasks", "processes"):
             raise ValueError(f"distributed = {how!r}: must be 'tasks' or 'processes'")
-        if network not in ("hub", "mesh"):
-            raise ValueError(f"network = {network!r}: must be 'hub' or 'mesh'")
+        if network not in ("hub", "mesh", "broadcast"):
+            raise ValueError(f"network = {network!r}: must be 'hub', 'mesh' or 'broadcast'")
         d = cls()
         if network == "hub":
             d.hub = await SwarmHub.start()
             d.fleet = replace(fleet, swarm=SwarmPlan(router=d.hub.address,
                                                      interface="127.0.0.1"))
+        elif network == "broadcast":  # loopback's broadcast address, one shared port
+            (_, port), = free_ports(1)
+            d.fleet = replace(fleet, swarm=SwarmPlan(broadcast=("127.255.255.255", port)))
         else:  # a mesh on free loopback ports (chosen by the OS, then released)
             ports = free_ports(len(fleet.agents) + 1)
             d.fleet = replace(fleet, swarm=SwarmPlan(gcs=ports[0]), agents=tuple(
@@ -83,7 +87,7 @@ class SwarmDemo:
             raise ValueError("distributed = 'processes' needs the mission file's path")
         fleet_path = log_root / "fleet.toml"
         fleet_path.write_text(fleet_toml(d.fleet, "the distributed demo's fleet: agents "
-                                         "exchange through a hub on 127.0.0.1"))
+                                         f"exchange on 127.0.0.1 ({network})"))
         d._keydir = tempfile.TemporaryDirectory(prefix="chua-key-")
         key_path = Path(d._keydir.name) / "mission.key"
         fd = os.open(key_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)

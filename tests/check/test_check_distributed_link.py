@@ -63,6 +63,8 @@ def test_paper_30_by_hand(px4):
     mc = swarm_radio(lay, HZ, "multicast")
     sent = 30 * (HZ * STATE + HB) + HZ * RATE + HB
     assert mc.channel == sent
+    bc = swarm_radio(lay, HZ, "broadcast")  # one datagram per message to everyone, too
+    assert (bc.channel, bc.tx, bc.rx) == (mc.channel, mc.tx, mc.rx)
     assert mc.rx["F1.1"] == sent - (HZ * STATE + HB)  # every frame but its own
     assert swarm_radio(lay, HZ, "router").channel == sent * 31  # up once, down to 30 others
 
@@ -75,7 +77,7 @@ def test_paper_30_by_hand(px4):
     # side by side with the centralised figures
     assert f"centralised: leader link {r['link_budget'].value:.0f} B/s" in d.detail
     assert f"centralised {r['link_budget_shared'].value:.0f} B/s" in s.detail
-    assert f"multicast {mc.channel:.0f} B/s" in s.detail
+    assert f"multicast or broadcast {mc.channel:.0f} B/s" in s.detail
 
 
 def test_small_mission_by_hand(px4):
@@ -128,8 +130,8 @@ def test_a_full_radio_fails(px4):
 
 def test_unknown_deployment_is_refused():
     lay = _layout("tests/flight/small.toml")
-    with pytest.raises(ValueError, match="'broadcast'.*mesh"):
-        swarm_radio(lay, HZ, "broadcast")
+    with pytest.raises(ValueError, match="'unicast'.*mesh"):
+        swarm_radio(lay, HZ, "unicast")
     assert isinstance(swarm_radio(lay, HZ), SwarmRadio)
 
 
@@ -143,5 +145,5 @@ def test_cli_shows_the_distributed_lines(tmp_path, capsys):
     assert "link budget, distributed, if every vehicle shares one channel" in out
     row = next(line for line in out.splitlines() if "busiest vehicle's swarm radio" in line)
     assert "32670" in row and "L2" in row and "PASS" in row  # 4 significant digits
-    assert "mesh 413740 B/s, router 4109174 B/s, multicast 132554 B/s; centralised 288330" \
-        in out  # the WARN's detail
+    assert ("mesh 413740 B/s, router 4109174 B/s, multicast or broadcast 132554 B/s; "
+            "centralised 288330") in " ".join(out.split())  # the WARN's detail, unwrapped

@@ -42,10 +42,11 @@ def centralised(tmp_path_factory):
     return res
 
 
-@pytest.mark.parametrize("how", ["tasks", "processes"])
+@pytest.mark.parametrize("how,network", [("tasks", "hub"), ("processes", "hub"),
+                                         ("processes", "broadcast")])
 async def test_lockstep_distributed_flight_is_the_centralised_one_to_the_last_digit(
-        tmp_path, centralised, how):
-    res = await fly(tmp_path, how, distributed=how)
+        tmp_path, centralised, how, network):
+    res = await fly(tmp_path, how, distributed=how, network=network)
     assert res.flight["complete"], res.flight["degraded"]
     assert res.flight["metrics"] == centralised.flight["metrics"]  # exact, every metric
     assert positions(res.log_dir) == positions(centralised.log_dir)

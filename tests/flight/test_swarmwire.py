@@ -240,6 +240,33 @@ async def test_multicast_on_the_loopback_interface():
             s.close()
 
 
+async def test_broadcast_on_loopback_reaches_every_participant_with_one_datagram():
+    """Loopback's broadcast address 127.255.255.255: every participant binds the same port
+    (SO_REUSEADDR) and gets each message, its own included (counted not_kept by the filter);
+    the sender sends one datagram whatever the receivers."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    fleet = _fleet(SwarmPlan(broadcast=("127.255.255.255", port)),
+                   {"L1": None, "L2": None, "L3": None})
+    socks, got = await _sockets(fleet, ["gcs", "L1", "L2", "L3"])
+    try:
+        assert {sk.local_address for sk in socks.values()} == {("127.255.255.255", port)}
+        fid = new_flight_id()
+        socks["L2"].send(SignedSender(KEY, 2, 191, flight_id=fid).pack_state(
+            0.5, 0, (7, 8), 5, (0, 0)), ["L1", "L3", "gcs"])
+        assert socks["L2"].sent == 1 and not socks["L2"].unreachable
+        for n in ("gcs", "L1", "L2", "L3"):
+            data = await asyncio.wait_for(got[n].get(), 5.0)
+            assert receiver(fid).feed(data)[0].pos.tolist() == [7.0, 8.0], n
+        own = receiver(fid, keep=(1, 3))  # L2's own frame, as L2's filter sees it
+        assert own.feed(data) == [] and own.counters.not_kept == 1
+    finally:
+        for sk in socks.values():
+            sk.close()
+
+
 def test_a_mesh_without_this_participants_address_is_refused_naming_the_field():
     from chua_mission.errors import ConfigError
 

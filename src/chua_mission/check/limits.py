@@ -102,7 +102,7 @@ def link_bytes_per_s(streams: tuple[Stream, ...], wire_size: WireSize = default_
     return float(sum(s.rate_hz * wire_size(s.msg, s.signed) for s in streams))
 
 
-SWARM_DEPLOYMENTS = ("mesh", "router", "multicast")
+SWARM_DEPLOYMENTS = ("mesh", "router", "multicast", "broadcast")  # the last two cost alike
 
 
 @dataclass(frozen=True)

@@ -115,7 +115,8 @@ def _distributed_link_checks(mission: Any, prof: VehicleProfile, rate_hz: float,
                              ) -> list[CheckResult]:
     """The swarm radio of a distributed flight (`chua-mission agent` on each vehicle,
     :func:`~chua_mission.check.limits.swarm_radio`): the busiest vehicle's radio and the whole
-    channel, in the default mesh deployment; router and multicast, and the centralised
+    channel, in the default mesh deployment; router and multicast (or broadcast: the same
+    bytes, one datagram per message to everyone), and the centralised
     figures, in the detail."""
     layout = SwarmLayout.from_matrices(mission.leader_graph.adjacency(),
                                        mission.follower_graph.adjacency(), mission.gamma_array)
@@ -127,7 +128,7 @@ def _distributed_link_checks(mission: Any, prof: VehicleProfile, rate_hz: float,
     fanout = len(keepers(layout, a)) + 1  # the agents that measure it and the ground station
     detail = (f"mesh: {a} sends {mesh.tx[a]:.0f} B/s (CHUA_STATE {wire_size('CHUA_STATE', True)}"
               f" B x {rate_hz:g} Hz to each of {fanout} receivers)"
-              f" and receives {mesh.rx[a]:.0f} B/s; router or multicast: {b} sends "
+              f" and receives {mesh.rx[a]:.0f} B/s; router, multicast or broadcast: {b} sends "
               f"{mc.tx[b]:.0f} B/s and receives every frame, {mc.rx[b]:.0f} B/s; the "
               f"autopilot link is on the vehicle; centralised: {central}")
     load = mesh.load(a)
@@ -139,7 +140,8 @@ def _distributed_link_checks(mission: Any, prof: VehicleProfile, rate_hz: float,
         "link budget, distributed, if every vehicle shares one channel (mesh)", "static",
         mesh.channel, cap, "B/s", Status.PASS if mesh.channel <= cap else Status.WARN, Where(),
         f"{mission.n_agents} agents and the ground station: mesh {mesh.channel:.0f} B/s, "
-        f"router {radios['router'].channel:.0f} B/s, multicast {mc.channel:.0f} B/s; "
+        f"router {radios['router'].channel:.0f} B/s, multicast or broadcast "
+        f"{mc.channel:.0f} B/s; "
         f"centralised {central_total:.0f} B/s"))
     return out
 

@@ -14,7 +14,10 @@ Participants are the agents (by id) and the ground station (``"gcs"``). Three de
   answers every sender (:class:`~chua_mission.flight.swarmhub.SwarmHub`). A participant binds
   its ``swarm`` address if it has one, else an OS-chosen port;
 - multicast: each participant binds the group's port, joins the group on ``interface`` and
-  sends every message once to the group.
+  sends every message once to the group;
+- broadcast: each participant binds the broadcast address and port (shared, SO_REUSEADDR) and
+  sends every message once to it: the subnet's broadcast address across hosts, or
+  127.255.255.255 among processes on one computer (loopback only).
 
 The messages are the same MAVLink frames in every case, so a router needs no knowledge of our
 dialect (MAVLink 2 routing forwards by header).
@@ -61,6 +64,11 @@ class SwarmSocket(asyncio.DatagramProtocol):
         self.router = routers.get(me)
         if plan.multicast is not None:
             self.bind = ("0.0.0.0", plan.multicast[1])
+        elif plan.broadcast is not None:
+            # the broadcast address itself: only broadcasts arrive (the limited broadcast
+            # 255.255.255.255 cannot be bound: any address then)
+            host, port = plan.broadcast
+            self.bind = ("0.0.0.0" if host == "255.255.255.255" else host, port)
         elif any(routers.values()):
             if self.router is None:
                 field = "swarm.gcs_router" if me == GCS else f"agent {me}: router"
@@ -73,7 +81,7 @@ class SwarmSocket(asyncio.DatagramProtocol):
             if me not in self.addr:
                 field = "swarm.gcs" if me == GCS else f"agent {me}: swarm"
                 raise ConfigError(field, None, "is required in a mesh swarm network (or give "
-                                  "[swarm] router or multicast)", fleet.source)
+                                  "[swarm] router, multicast or broadcast)", fleet.source)
             self.bind = self.addr[me]
         if bind is not None:
             self.bind = bind
@@ -84,10 +92,12 @@ class SwarmSocket(asyncio.DatagramProtocol):
     async def open(self) -> None:
         loop = asyncio.get_running_loop()
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        if self.plan.multicast is not None:
+        if self.plan.group is not None:  # every participant on one host shares the port
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             if hasattr(socket, "SO_REUSEPORT"):
                 sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+        if self.plan.broadcast is not None:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
         try:
             sock.bind(self.bind)
             if self.plan.multicast is not None:
@@ -119,8 +129,8 @@ class SwarmSocket(asyncio.DatagramProtocol):
         pass
 
     def targets(self, to: Iterable[str]) -> list[tuple[str, int]]:
-        if self.plan.multicast is not None:
-            return [self.plan.multicast]
+        if self.plan.group is not None:
+            return [self.plan.group]
         if self.router is not None:
             return [self.router]
         out = []
