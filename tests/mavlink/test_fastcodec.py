@@ -132,3 +132,35 @@ def test_signed_frames_equal_pymavlinks_byte_for_byte():
     fast_codec.signing.timestamp = max(fast_codec.signing.timestamp, signing_timestamp())
     (m,) = rx.parse_buffer(state(*fields))
     assert flt.accept(m)
+
+
+def test_signed_swarm_frames_decode_as_pymavlink_parses_them_without_a_key():
+    """The swarm filter's fast path: a signed frame decodes to pymavlink's own message (fields,
+    buffer with the signature, header), nothing is verified; a flipped payload bit fails the
+    CRC and an unsigned decoder refuses signed frames (both left to the Framer)."""
+    key = bytes(range(32))
+    tx = new_codec(2, 191)
+    enable_signing(tx, key, 3, unix_time=1.7e9)
+    dec = FastDecoder(mavlink, ("CHUA_STATE", "HEARTBEAT"), signed=True)
+    rng = random.Random(4)
+    for k in range(100):
+        m = mavlink.MAVLink_chua_state_message(rng.randrange(2**63), rng.randrange(2**63), *(
+            rng.uniform(-50, 50) if rng.random() < 0.8 else 0.0 for _ in range(8)),
+            rng.randrange(2**32), rng.randrange(256))
+        buf = pack_message(tx, m)
+        (ref,) = new_codec(255, 190).parse_buffer(buf)
+        fast = dec.decode(buf)
+        assert fast.to_dict() == ref.to_dict() and fast.get_msgbuf() == ref.get_msgbuf()
+        assert fast._signed is ref._signed is False and fast._payload == ref._payload
+        h, r = fast.get_header(), ref.get_header()
+        assert (h.incompat_flags, h.seq, h.srcSystem, h.srcComponent, h.mlen) == (
+            r.incompat_flags, r.seq, r.srcSystem, r.srcComponent, r.mlen) == (1, k, 2, 191,
+                                                                           r.mlen)
+        assert fast.get_crc() == ref.get_crc()
+    bad = bytearray(buf)
+    bad[12] ^= 0x01
+    assert dec.decode(bytes(bad)) is None  # CRC
+    assert dec.decode(buf[:-1]) is None  # the signature cut short
+    assert FastDecoder(mavlink, ("CHUA_STATE",)).decode(buf) is None  # unsigned decoder
+    hb = pack_message(tx, mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
+    assert dec.decode(hb).get_type() == "HEARTBEAT"

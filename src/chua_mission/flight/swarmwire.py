@@ -46,7 +46,7 @@ import numpy as np
 from chua_mission.mavlink import dialect
 from chua_mission.mavlink.dialect import mavlink as mav
 from chua_mission.mavlink.dialect import new_codec
-from chua_mission.mavlink.fastcodec import FastEncoder
+from chua_mission.mavlink.fastcodec import FastDecoder, FastEncoder
 from chua_mission.mavlink.link import Framer
 from chua_mission.mavlink.signing import SignatureFilter, enable_signing, signing_timestamp
 
@@ -61,6 +61,7 @@ HOLD = dialect.mavlink.CHUA_CONTROL_HOLD
 STOP = dialect.mavlink.CHUA_CONTROL_STOP
 CONTROL_NAMES = {START: "start", HOLD: "hold", STOP: "stop"}
 HEARTBEAT_ID = dialect.mavlink.MAVLINK_MSG_ID_HEARTBEAT
+SWARM_MESSAGES = ("CHUA_STATE", "CHUA_CONTROL", "CHUA_RATE", "HEARTBEAT")  # what flows on it
 
 
 @dataclass(frozen=True, slots=True)
@@ -207,6 +208,9 @@ class SwarmFilter:
         self.max_rate_hz = float(max_rate_hz)
         self._clock = clock
         self._framer = Framer(new_codec(255, 190))  # decoder only: no key in the codec
+        # a datagram of one signed frame of ours (every participant sends those) skips the
+        # framer; its signature is verified below like any other's
+        self._fast = FastDecoder(mav, SWARM_MESSAGES, signed=True).decode
         self._signature = SignatureFilter(key, allow_unsigned=())
         t0 = clock()
         self._last: dict[tuple[int, int], tuple[int, float]] = {
@@ -222,15 +226,19 @@ class SwarmFilter:
         """All frames in one datagram -> accepted records (rejections are counted)."""
         if self._not_kept(data):
             return []
-        fs = self._framer.stats
-        garbage, bad, unknown = fs.garbage_bytes, fs.malformed_frames, fs.unknown
-        msgs = self._framer.feed_datagram(data)
-        c = self.counters
-        if fs.malformed_frames != bad:
-            c.malformed += fs.malformed_frames - bad
-        elif fs.garbage_bytes != garbage:
-            c.malformed += 1
-        c.other += fs.unknown - unknown
+        one = self._fast(data)
+        if one is not None:
+            msgs = [one]
+        else:
+            fs = self._framer.stats
+            garbage, bad, unknown = fs.garbage_bytes, fs.malformed_frames, fs.unknown
+            msgs = self._framer.feed_datagram(data)
+            c = self.counters
+            if fs.malformed_frames != bad:
+                c.malformed += fs.malformed_frames - bad
+            elif fs.garbage_bytes != garbage:
+                c.malformed += 1
+            c.other += fs.unknown - unknown
         out = []
         for msg in msgs:
             rec = self._frame(msg)

@@ -15,7 +15,9 @@ direction against pymavlink.
 Scope of the encoder: MAVLink 2 frames of message classes without array fields, unsigned or
 signed as pymavlink signs them (https://mavlink.io/en/guide/message_signing.html: incompat
 flag 0x01, link id, 48-bit timestamp advanced by one per frame, the first 6 bytes of
-SHA-256(key + frame + link id + timestamp)). Of the decoder: unsigned frames. Everything else
+SHA-256(key + frame + link id + timestamp)). Of the decoder: unsigned frames, and signed ones
+where asked (the swarm network: its receiver verifies the signature itself, as it does on
+pymavlink's messages). Everything else
 (messages with arrays, datagrams that are not exactly one such frame) goes through pymavlink
 (:func:`~chua_mission.mavlink.dialect.pack_message`) or
 :class:`~chua_mission.mavlink.link.Framer` as before, so behaviour never depends on which path
@@ -32,8 +34,11 @@ Public API::
         .pack(msg) -> bytes                  # any message, as pack_message(codec, msg)
         .packer(cls) -> (*fields) -> bytes   # fields in cls's constructor order: no
                                              # message object built (array-free classes)
-    FastDecoder(mav, names=("SET_POSITION_TARGET_LOCAL_NED",))
+    FastDecoder(mav, names=("SET_POSITION_TARGET_LOCAL_NED",), signed=False)
         .decode(data) -> msg | None          # the same message object pymavlink decodes
+                                             # (signed=True: signed frames too, the signature
+                                             # kept in the buffer and not verified, as
+                                             # pymavlink's parser without a key)
         .fields(data) -> (msgid, src_system, src_component, values) | None
                                              # values in constructor order; no object built
 """
@@ -154,11 +159,15 @@ class FastDecoder:
     without the general framer: the same checks (length, CRC with CRC_EXTRA) and the same
     message object as pymavlink's ``decode``, several times faster. Returns None for anything
     else, which the caller then gives to ``mavlink.link.Framer`` (which counts it if
-    malformed)."""
+    malformed). ``signed=True`` takes signed frames too (incompat flags exactly 0x01, the 13
+    signature bytes after the CRC): decoded, not verified, like pymavlink's parser without a
+    key."""
 
-    def __init__(self, mav: Any, names: tuple[str, ...] = ("SET_POSITION_TARGET_LOCAL_NED",)):
+    def __init__(self, mav: Any, names: tuple[str, ...] = ("SET_POSITION_TARGET_LOCAL_NED",),
+                 signed: bool = False):
         self._mav = mav
         self._plans: dict[int, tuple] = {}
+        self._signed = bool(signed)
         for name in names:
             cls = getattr(mav, f"MAVLink_{name.lower()}_message")
             if any(cls.array_lengths):
@@ -167,21 +176,29 @@ class FastDecoder:
 
     def _check(self, data: bytes) -> tuple | None:
         n = len(data)
-        if n < 12 or data[0] != 0xFD or data[2] != 0 or n != 12 + data[1]:
+        if n < 12 or data[0] != 0xFD:
+            return None
+        if data[2] == 0:
+            end = n  # the end of the CRC
+        elif data[2] == 1 and self._signed:
+            end = n - 13
+        else:
+            return None
+        if end != 12 + data[1]:
             return None
         plan = self._plans.get(data[7] | (data[8] << 8) | (data[9] << 16))
         if plan is None:
             return None
-        if crc16(data[1:n - 2] + plan[3], 0xFFFF) != data[n - 2] | (data[n - 1] << 8):
+        if crc16(data[1:end - 2] + plan[3], 0xFFFF) != data[end - 2] | (data[end - 1] << 8):
             return None
-        payload = data[10:n - 2]
+        payload = data[10:end - 2]
         size = plan[1].size
         if len(payload) < size:
             payload = payload + bytes(size - len(payload))  # MAVLink 2 zero truncation
         elif len(payload) > size:
             payload = payload[:size]
         t = plan[1].unpack(payload)
-        return plan, [t[i] for i in plan[2]]
+        return plan, [t[i] for i in plan[2]], end
 
     def fields(self, data: bytes) -> tuple[int, int, int, list] | None:
         """(msgid, source system, source component, field values in constructor order)."""
@@ -194,13 +211,12 @@ class FastDecoder:
         got = self._check(data)
         if got is None:
             return None
-        cls = got[0][0]
-        n = len(data)
+        cls, end = got[0][0], got[2]
         m = cls(*got[1])
-        m._signed = False
+        m._signed = False  # not verified here: pymavlink's parser without a key says the same
         m._msgbuf = bytearray(data)
-        m._payload = data[6:n - 2]
-        m._crc = data[n - 2] | (data[n - 1] << 8)
-        m._header = self._mav.MAVLink_header(cls.id, 0, data[3], data[1], data[4], data[5],
-                                             data[6])
+        m._payload = data[6:end - 2]
+        m._crc = data[end - 2] | (data[end - 1] << 8)
+        m._header = self._mav.MAVLink_header(cls.id, data[2], data[3], data[1], data[4],
+                                             data[5], data[6])
         return m

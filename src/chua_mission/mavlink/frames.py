@@ -69,13 +69,17 @@ INT32_MAX = 2**31 - 1
 # ENU <-> NED (axis swap, origin free)
 
 
+_SWAP3 = [1, 0, 2]
+_FLIP3 = np.array([1.0, 1.0, -1.0])
+
+
 def enu_to_ned(v: ArrayLike) -> NDArray[np.float64]:
     """(east, north[, up]) -> (north, east[, down]) along the last axis; 2-D or 3-D vectors."""
     a = np.asarray(v, dtype=float)
     if a.shape[-1] == 2:
         return a[..., [1, 0]]
     if a.shape[-1] == 3:
-        return np.stack([a[..., 1], a[..., 0], -a[..., 2]], axis=-1)
+        return a[..., _SWAP3] * _FLIP3  # one gather and one product (a stack costs 3x)
     raise ValueError(f"last axis has {a.shape[-1]} components: must be 2 or 3")
 
 
