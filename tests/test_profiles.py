@@ -48,3 +48,18 @@ def test_resolve_profile_by_name_path_and_relative_base(tmp_path):
     with pytest.raises(ConfigError) as exc:
         resolve_profile("no-such-profile", field="--vehicle")
     assert "--vehicle" in str(exc.value) and "no-such-profile" in str(exc.value)
+
+
+def test_tuning_is_read_and_bad_tuning_is_named(tmp_path):
+    assert load_profile(builtin_profile_path("px4-multicopter")).tuning == {}
+    text = builtin_profile_path("px4-multicopter").read_text()
+    good = tmp_path / "tuned.toml"
+    good.write_text(text + "\n[tuning]\nMPC_XY_P = 1.8\n")
+    assert load_profile(good).tuning == {"MPC_XY_P": 1.8}
+    for table, match in (('[tuning]\nMPC_XY_P = "fast"\n', r"tuning\.MPC_XY_P = 'fast'"),
+                         ("[tuning]\nMPC_XY_P_ABCDEFGHIJ = 1.0\n",
+                          r"tuning\.MPC_XY_P_ABCDEFGHIJ = 1\.0: a parameter name has at most 16")):
+        bad = tmp_path / "bad.toml"
+        bad.write_text(text + "\n" + table)
+        with pytest.raises(ConfigError, match=match):
+            load_profile(bad)

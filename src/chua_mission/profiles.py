@@ -60,6 +60,10 @@ class VehicleProfile:
     estimate_wander_m: float = 0.0  # m
     estimate_wander_tau_s: float = 3.0  # s
     parameters: dict[str, float] = field(default_factory=dict)  # autopilot names -> values
+    # parameters the profile's figures assume and the autopilot's defaults do not have:
+    # `fly` reads them at connect and warns where a vehicle differs, `sitl start` sets them,
+    # an emulated vehicle starts with them
+    tuning: dict[str, float] = field(default_factory=dict)
     telemetry_rate_hz: float | None = None  # Hz, position/attitude streams; None: setpoint rate
     source: str | None = None
     # identified horizontal inner loop ([response]; default: the emulator's first-order loop)
@@ -78,7 +82,7 @@ def load_profile(path: str | Path) -> VehicleProfile:
     src = str(path)
     root = Table(load_toml(path), "", src)
     root.reject_unknown({"profile", "limits", "offboard", "link", "safety", "emulator",
-                         "parameters", "response"})
+                         "parameters", "tuning", "response"})
     prof = root.table("profile")
     lim = root.table("limits")
     off = root.table("offboard")
@@ -86,6 +90,7 @@ def load_profile(path: str | Path) -> VehicleProfile:
     safety = root.table("safety")
     emu = root.table("emulator", required=False)
     params = root.table("parameters", required=False)
+    tune = root.table("tuning", required=False)
 
     types = off.raw("setpoint_types")
     if not isinstance(types, list) or not types:
@@ -96,9 +101,11 @@ def load_profile(path: str | Path) -> VehicleProfile:
     jerk = lim.float("jerk_max", None, gt=0, allow_inf=True)
     k_v = emu.float("velocity_loop_gain", 4.0, gt=0)
     response, data, free = _load_response(root, k_v)
-    parameters = {}
-    for key in params.data:
-        parameters[key] = params.float(key, allow_inf=False)
+    parameters = {key: params.float(key, allow_inf=False) for key in params.data}
+    tuning = {key: tune.float(key, allow_inf=False) for key in tune.data}
+    for key in tuning:
+        if len(key) > 16:  # PARAM_SET's param_id is 16 bytes
+            raise tune.error(key, tuning[key], "a parameter name has at most 16 characters")
     return VehicleProfile(
         name=prof.str("name"),
         flavour=prof.str("flavour", choices=FLAVOURS),
@@ -122,6 +129,7 @@ def load_profile(path: str | Path) -> VehicleProfile:
         estimate_wander_tau_s=emu.float("estimate_wander_tau_s", 3.0, gt=0),
         velocity_loop_gain=response.velocity_loop_gain,
         parameters=parameters,
+        tuning=tuning,
         telemetry_rate_hz=link.float("telemetry_rate_hz", None, gt=0),
         source=src,
         response=response,

@@ -242,10 +242,12 @@ def stop(run_dir: str | Path, grace_s: float = 2.0) -> int:
 
 
 async def prepare(instances: list[Instance], timeout_s: float = 90.0,
-                  say=lambda s: None) -> None:
+                  say=lambda s: None, tuning: dict[str, dict[str, float]] | None = None
+                  ) -> None:
     """Wait for every instance's HEARTBEAT and LOCAL_POSITION_NED; PX4: set the no-RC
-    parameters (saved in the instance's parameters.bson). Connections are closed after, so
-    ``fly`` can take ArduCopter's one-client TCP port."""
+    parameters (saved in the instance's parameters.bson); every kind: set ``tuning[kind]``
+    (its fleet profile's ``[tuning]``, REAL32). Connections are closed after, so ``fly`` can
+    take ArduCopter's one-client TCP port."""
     from chua_mission.flight import commands as cmd
     from chua_mission.flight.vehicle import VehicleLink
     from chua_mission.mavlink.dialect import mavlink
@@ -281,6 +283,11 @@ async def prepare(instances: list[Instance], timeout_s: float = 90.0,
                     for name, value in PX4_REAL_PARAMS.items():
                         await link.run_machine(ParamWriter(name, value, param_type=REAL32,
                                                            target_system=inst.system_id))
+                for name, value in (tuning or {}).get(inst.kind, {}).items():
+                    got = await link.run_machine(ParamWriter(name, value, param_type=REAL32,
+                                                             target_system=inst.system_id))
+                    say(f"{inst.kind} instance {inst.index}: {name} = {got:g} (the fleet "
+                        f"profile's tuning)")
             finally:
                 task.cancel()
         finally:

@@ -324,3 +324,26 @@ def test_forced_mode_and_disarm_show_in_the_heartbeat():
     assert not v._heartbeat().base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
     with pytest.raises(ValueError, match="mode"):
         v.force_mode("acro")
+
+
+def test_the_position_gain_parameter_sets_the_horizontal_position_loop():
+    """PX4 MPC_XY_P: the emulator's horizontal position loop gain, from the profile's
+    [tuning] at start and from a PARAM_SET at once (vertical keeps K_P); without it, K_P."""
+    from dataclasses import replace
+
+    from chua_mission.emulator.control import K_P
+
+    def first_velocity(profile, param=None):
+        v = Vehicle(VehicleConfig(profile=profile, start_mode="offboard",
+                                  initial_position_ned=(0, 0, -2)))
+        if param is not None:
+            v.receive(from_client(mav.MAVLink_param_set_message(1, 1, b"MPC_XY_P", param, 9)),
+                      0.0)
+        stream(v, 1, mask=POS_ONLY, pos=(2.0, -1.0, -3.0))  # kinematic: v = the command
+        return v.velocity_ned
+
+    assert first_velocity(IDEAL) == pytest.approx((2.0 * K_P, -1.0 * K_P, -K_P))
+    tuned = replace(IDEAL, tuning={"MPC_XY_P": 1.8})
+    assert first_velocity(tuned) == pytest.approx((3.6, -1.8, -K_P))
+    assert first_velocity(tuned, 0.5) == pytest.approx((1.0, -0.5, -K_P))
+    assert first_velocity(tuned, -1.0) == pytest.approx((3.6, -1.8, -K_P))  # refused: <= 0

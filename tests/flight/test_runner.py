@@ -440,3 +440,26 @@ async def test_continue_is_refused_when_the_rest_would_lose_its_anchor(tmp_path)
                          configure=configure, settings=settings)
     ab = [e for e in events(res.log_dir) if e["event"] == "abort"]
     assert ab and "cannot continue" in ab[0]["reason"], ab
+
+
+async def test_a_vehicle_without_the_profiles_tuning_is_named_with_both_values(tmp_path):
+    """A profile tuned for MPC_XY_P = 1.8 (its emulated vehicles start with it); L2's
+    autopilot keeps PX4's default 0.95: `fly` warns naming the vehicle, the parameter and
+    both values, and the event is in the log; the tuned vehicles pass unnamed."""
+    tuned = replace(load_profile(builtin_profile_path("px4-sih")), name="px4-sih-tuned",
+                    tuning={"MPC_XY_P": 1.8})
+
+    def configure(cfgs):
+        return [replace(c, profile=replace(c.resolved_profile, tuning={}))
+                if c.system_id == 2 else c for c in cfgs]
+
+    said: list[str] = []
+    res = await run_demo(small(), log_dir=tmp_path / "log", T=1.0, ideal=False,
+                         profile=tuned, configure=configure, print_fn=said.append)
+    warn = [s for s in said if "MPC_XY_P" in s]
+    assert warn == ["WARNING: L2 (system 2): MPC_XY_P = 0.95 on the vehicle; profile px4-sih-tuned "
+                    "is tuned for MPC_XY_P = 1.8 (its figures assume it): set it, or expect "
+                    "larger formation errors"]
+    ev = [e for e in events(res.log_dir) if e["event"] == "tuning_differs"]
+    assert [(e["agent"], e["parameter"], e["profile"]) for e in ev] == [("L2", "MPC_XY_P", 1.8)]
+    assert ev[0]["vehicle"] == pytest.approx(0.95)

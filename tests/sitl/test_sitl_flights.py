@@ -121,3 +121,37 @@ def test_killing_a_vehicle_mid_flight_fails_it_and_degrades_the_flight(px4_fleet
     assert list(s["failed_vehicles"]) == ["L3"], s["failed_vehicles"]
     assert "telemetry stale" in s["failed_vehicles"]["L3"]
     assert any("L3" in d for d in s["degraded"])
+
+
+def test_sitl_prepare_sets_a_profiles_tuning_on_px4_and_reads_back(px4_fleet):
+    """`sitl start` sets the fleet profile's [tuning] (here MPC_XY_P = 1.8) on real PX4 and
+    PX4 keeps it; set back to PX4's default after, for the session's other flights. (`fly`'s
+    warning about a vehicle that differs: tests/flight/test_runner.py, same ParamReader.)"""
+    import asyncio
+
+    from chua_mission import sitl as launcher
+    from chua_mission.flight.vehicle import VehicleLink
+    from chua_mission.mavlink.params import ParamReader
+
+    inst = px4_fleet.instances[0]
+
+    async def read() -> float:
+        link = VehicleLink("px4-0", inst.connection, inst.system_id)
+        await link.open()
+        try:
+            await link.wait_for(lambda t: t.heartbeat is not None, 10.0, "HEARTBEAT")
+            _, value = await link.run_machine(ParamReader("MPC_XY_P",
+                                                          target_system=inst.system_id))
+            return value
+        finally:
+            link.close()
+
+    said: list[str] = []
+    try:
+        asyncio.run(launcher.prepare([inst], tuning={"px4": {"MPC_XY_P": 1.8}},
+                                     say=said.append))
+        assert "px4 instance 0: MPC_XY_P = 1.8 (the fleet profile's tuning)" in said
+        assert asyncio.run(read()) == pytest.approx(1.8)
+    finally:
+        asyncio.run(launcher.prepare([inst], tuning={"px4": {"MPC_XY_P": 0.95}}))
+    assert asyncio.run(read()) == pytest.approx(0.95)

@@ -75,9 +75,8 @@ def run(args: argparse.Namespace) -> int:
     check_output_file(args.fleet_out, "--fleet-out")
     out = Path(args.fleet_out)
     profiles = {"px4": args.px4_profile, "ardupilot": args.ardupilot_profile}
-    for kind, name in profiles.items():
-        resolve_profile(name)  # a bad profile name fails now, before anything starts
-        del kind
+    # a bad profile name fails now, before anything starts; each kind's tuning is set at start
+    tuning = {kind: resolve_profile(name).tuning for kind, name in profiles.items()}
     kinds = ([args.autopilot] * len(agents) if args.autopilot != "mixed"
              else ["px4" if k % 2 == 0 else "ardupilot" for k in range(len(agents))])
     insts = sitl.start(kinds, args.run_dir, px4=args.px4, px4_rootfs=args.px4_rootfs,
@@ -94,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
         print("waiting for every instance to report its position "
               "(ArduCopter boots on its first connection, ~41 s) ...")
         try:
-            asyncio.run(sitl.prepare(insts, say=print))
+            asyncio.run(sitl.prepare(insts, say=print, tuning=tuning))
         except BaseException:
             sitl.stop(args.run_dir)
             raise

@@ -12,11 +12,17 @@ from __future__ import annotations
 
 import math
 
-from chua_mission.emulator.flavour import AP_AIRBORNE_M, AP_DISARM_DELAY_S, AP_LOITER_DESCENT
+from chua_mission.emulator.flavour import (
+    AP_AIRBORNE_M,
+    AP_DISARM_DELAY_S,
+    AP_LOITER_DESCENT,
+    POSITION_GAIN_PARAM,
+)
 from chua_mission.emulator.setpoints import Setpoint
 from chua_mission.mavlink.dialect import mavlink as mav
 
-K_P = 1.0  # 1/s, position loop gain of hold, takeoff, land and position setpoints
+K_P = 1.0  # 1/s, position loop gain of hold, takeoff, land and position setpoints (vertical;
+# horizontal too unless the vehicle has the position gain parameter, flavour.POSITION_GAIN_PARAM)
 TAKEOFF_SPEED = 1.5  # m/s, MPC_TKO_SPEED (PX4) / ArduCopter's default climb
 LAND_SPEED = 0.7  # m/s, MPC_LAND_SPEED
 AUTO_XY_SPEED = 5.0  # m/s, horizontal speed limit of hold
@@ -96,12 +102,13 @@ class Control:
         v = self.body.v
         vcmd: list[float | None] = [None, None, None]
         a = [0.0, 0.0, 0.0]
+        k_xy = self.params.values.get(POSITION_GAIN_PARAM.get(self.flavour, ""), K_P)
         for i in range(3):
             pi, vi, ai = pos[i], vel[i], acc[i]
             if pi is not None or vi is not None:
                 c = 0.0 if vi is None else vi
                 if pi is not None:
-                    c += K_P * (pi - p[i])
+                    c += (K_P if i == 2 else k_xy) * (pi - p[i])
                 vcmd[i] = c
             if ai is not None:
                 a[i] = ai

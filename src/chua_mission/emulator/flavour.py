@@ -48,6 +48,11 @@ PX4_LIVE_PARAMS = {
     "MPC_Z_VEL_MAX_DN": ("z_vel_max_dn", 1.0), "MPC_ACC_HOR_MAX": ("xy_acc_max", 1.0),
     "MPC_ACC_UP_MAX": ("z_acc_max", 1.0),
 }
+# the horizontal position loop's gain (1/s): PX4 MPC_XY_P (default 0.95), ArduCopter
+# PSC_POSXY_P (default 1.0); read every period, so a PARAM_SET takes effect at once. Without
+# it (the emulated-ideal profile's vehicle) the emulator's K_P (control.py) applies.
+POSITION_GAIN_PARAM = {"px4": "MPC_XY_P", "ardupilot": "PSC_POSXY_P"}
+POSITION_GAIN_DEFAULT = {"px4": 0.95, "ardupilot": 1.0}  # the autopilots' own defaults
 AP_LIVE_PARAMS = {
     "WPNAV_SPEED": ("xy_vel_max", 0.01), "WPNAV_SPEED_UP": ("z_vel_max_up", 0.01),
     "WPNAV_SPEED_DN": ("z_vel_max_dn", 0.01), "WPNAV_ACCEL": ("xy_acc_max", 0.01),

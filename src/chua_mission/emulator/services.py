@@ -17,6 +17,8 @@ from chua_mission.emulator.flavour import (
     AP_DISARM_DELAY_S,
     AP_LIVE_PARAMS,
     DEFAULT_TAKEOFF_ALT,
+    POSITION_GAIN_DEFAULT,
+    POSITION_GAIN_PARAM,
     PX4_LIVE_PARAMS,
     TIMER_EPS,
     ardupilot_stored_mission,
@@ -36,6 +38,10 @@ class Services:
 
     def _initial_params(self) -> dict[str, float]:
         values = dict(self.profile.parameters)
+        if self.profile.flavour != "emulated":  # a real autopilot's position gain exists
+            values.setdefault(POSITION_GAIN_PARAM[self.flavour],
+                              POSITION_GAIN_DEFAULT[self.flavour])
+        values.update(self.profile.tuning)  # an emulated vehicle is tuned as its profile says
         if self.flavour == "px4":
             values.setdefault("COM_OF_LOSS_T", self.profile.offboard_loss_timeout_s)
             values.setdefault("MIS_TAKEOFF_ALT", DEFAULT_TAKEOFF_ALT)
@@ -51,7 +57,8 @@ class Services:
         MIS_TAKEOFF_ALT in (0, 10 km]."""
         ok = math.isfinite(value)
         live = PX4_LIVE_PARAMS if self.flavour == "px4" else AP_LIVE_PARAMS
-        if name in live or name in ("COM_OF_LOSS_T", "GUID_TIMEOUT"):
+        if name in live or name in ("COM_OF_LOSS_T", "GUID_TIMEOUT") or \
+                name == POSITION_GAIN_PARAM.get(self.flavour):
             ok = ok and value > 0
         elif name == "DISARM_DELAY":
             ok = ok and value >= 0

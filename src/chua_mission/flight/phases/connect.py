@@ -125,6 +125,29 @@ async def _one(f: Flight, aid: str, clocks: dict[str, tuple[float, int]]) -> Non
         raise FlightRefused(f"{f.who(aid)}: system status {hb.system_status} "
                             "(critical/emergency)")
     f.frames[aid] = vehicle_frame(f, aid, link)
+    await check_tuning(f, aid)
+
+
+async def check_tuning(f: Flight, aid: str) -> None:
+    """Read each parameter of the profile's ``[tuning]`` (what its figures assume) from the
+    vehicle; warn, naming the parameter and both values, where it differs or cannot be read.
+    Not a refusal: the laws stay stable, the formation is only looser (docs/flying-sitl.md)."""
+    from chua_mission.mavlink.params import ParamReader
+
+    link, prof = f.links[aid], f.spec[aid].profile
+    for name, want in prof.tuning.items():
+        try:
+            _, got = await link.run_machine(ParamReader(name, target_system=link.system_id,
+                                                        timeout=0.5, retries=2))
+        except ProtocolError:
+            got = None
+        if got is not None and math.isclose(got, want, rel_tol=1e-6, abs_tol=1e-6):
+            continue
+        seen = "could not be read" if got is None else f"= {got:g} on the vehicle"
+        f.say(f"WARNING: {f.who(aid)}: {name} {seen}; profile {prof.name} is tuned for "
+              f"{name} = {want:g} (its figures assume it): set it, or expect larger "
+              "formation errors")
+        f.event("tuning_differs", agent=aid, parameter=name, vehicle=got, profile=want)
 
 
 def vehicle_frame(f: Flight, aid: str, link: VehicleLink) -> VehicleFrame:
