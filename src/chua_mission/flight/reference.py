@@ -23,7 +23,7 @@ import math
 import numpy as np
 
 from chua_mission.model.oscillator import ChuaParams, ChuaStepper
-from chua_mission.model.schedule import RateParams, rate
+from chua_mission.model.schedule import RateParams, rate, rate_scalar
 
 _STAGES = np.array([0.0, 0.5, 0.5, 1.0])  # RK4 stage times, fractions of the step
 
@@ -81,18 +81,21 @@ class ReferenceGenerator:
         xi, s, t = self.xi, self.s, self.t
         h, p = self.h, self.params
         t_g = self.T_g
-        tc = _STAGES * h
+        tc = (_STAGES * h).tolist()
+        xT = xi.reshape(3, 1)  # the stepper's transposed layout (what its step() wraps)
         for j in range(self.n_sub):
-            xi, stages = self._stepper.step(xi)
-            rs = rate(t + tc, s, stages, p)  # (4,) sdot at the RK4 stages, s held (sampled stop)
-            s_new = s + (h / 6.0) * float(rs[0] + 2.0 * (rs[1] + rs[2]) + rs[3])
+            xT, stages = self._stepper.step_T(xT)
+            # sdot at the four RK4 stages, s held (sampled stop)
+            x1 = stages[:, 0].tolist()
+            r0, r1, r2, r3 = (rate_scalar(t + c, s, x, p) for c, x in zip(tc, x1, strict=True))
+            s_new = s + (h / 6.0) * (r0 + 2.0 * (r1 + r2) + r3)
             t = (self._k * self.n_sub + j + 1) * h
             if s < p.D <= s_new:
                 s_new = p.D
                 if t_g is None:
                     t_g = t
             s = s_new
-        return xi, s, t_g
+        return xT[:, 0].copy(), s, t_g
 
     def point_rate(self) -> float:
         """sdot at the current sample (eq:schedule on xi_1(t), s(t)), m/s: what the ideal

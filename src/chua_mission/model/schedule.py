@@ -1,7 +1,8 @@
 """Progress-rate schedule and stop (eq:schedule), its band (eq:band) and windows (eq:windows).
 
 :func:`rate` is the only place in the project where the rate ``sdot`` is computed: the ideal
-simulation calls it at every RK4 stage and the flight leader 1 at every control period.
+simulation calls it at every RK4 stage; the flight's leader 1 calls its one-sample form
+:func:`rate_scalar` (the same operations in plain floats, equal to the last bit).
 """
 
 from __future__ import annotations
@@ -73,6 +74,29 @@ def rate(t: Any, s: Any, xi1: Any, params: RateParams) -> Any:
     if np.ndim(sdot) == 0:
         return float(sdot)
     return sdot
+
+
+def rate_scalar(t: float, s: float, xi1: float, params: RateParams) -> float:
+    """:func:`rate` for one sample with scalar parameters, in plain floats: bit for bit the
+    same value (the same IEEE operations in the same order, numpy's own cbrt), a fraction of
+    the time. The generating leader evaluates it at four RK4 stages per
+    integration step, every control period (tests/model/test_schedule_scalar.py)."""
+    if not s < params.D:
+        return 0.0
+    y = xi1 / params.B1
+    sat1 = min(max(y, -1.0), 1.0) if y == y else y  # NaN passes, as np.maximum's
+    moving = params.v0 * (1.0 + params.kappa * sat1)
+    if params.start_time > 0:
+        x = min(max(t / params.start_time, 0.0), 1.0)
+        moving = moving * (x if params.start_shape == "linear" else x * x * (3.0 - 2.0 * x))
+    if params.brake_distance > 0:
+        y = min(max((params.D - s) / params.brake_distance, 0.0), 1.0)
+        if params.brake_shape == "constant":
+            moving = moving * math.sqrt(y)
+        else:
+            c = float(np.cbrt(y * (2.0 - y)))  # numpy's cbrt: libm's differs in the last bit
+            moving = moving * (c * c)
+    return moving
 
 
 def band(params: RateParams) -> tuple[float, float]:
