@@ -71,6 +71,9 @@ class VehicleProfile:
     response_data: str | None = None  # step-test CSV the response was fitted from
     response_free: tuple[str, ...] = ()  # parameters the fit left free (the rest fixed)
     response_identified: bool = False  # the profile has a [response] table
+    # "fixed": the dead time was chosen outside the fit (the rest fitted at it); "grid": the
+    # fit's own grid search chose it
+    response_fit_dead_time: str = "grid"
 
     @property
     def finite_jerk(self) -> bool:
@@ -136,6 +139,8 @@ def load_profile(path: str | Path) -> VehicleProfile:
         response_data=data,
         response_free=free,
         response_identified=root.has("response"),
+        response_fit_dead_time=root.table("response", required=False).str(
+            "fit_dead_time", "grid"),
     )
 
 
@@ -148,6 +153,7 @@ RESPONSE_FIELDS = {  # TOML key -> (ResponseModel field, rule kwargs, unit)
     "acc_max_mps2": ("acc_max", {"gt": 0, "allow_inf": True}),
     "jerk_max_mps3": ("jerk_max", {"gt": 0, "allow_inf": True}),
     "acceleration_drag_per_s": ("acceleration_drag_per_s", {"ge": 0, "le": 20.0}),
+    "velocity_loop_integral_gain_per_s2": ("velocity_loop_integral_gain", {"ge": 0, "le": 50.0}),
 }
 
 
@@ -159,7 +165,8 @@ def _load_response(root: Table, k_v: float) -> tuple[ResponseModel, str | None, 
     from chua_mission.model.response import PARAMS
 
     tab = root.table("response", required=False)
-    tab.reject_unknown(set(RESPONSE_FIELDS) | {"data", "fit_free", "note"})
+    tab.reject_unknown(set(RESPONSE_FIELDS) | {"data", "fit_free", "fit_dead_time", "note"})
+    tab.str("fit_dead_time", "grid", choices=("grid", "fixed"))
     kw: dict[str, float] = {"velocity_loop_gain": k_v}
     for key, (name, rule) in RESPONSE_FIELDS.items():
         if tab.has(key):
@@ -171,6 +178,24 @@ def _load_response(root: Table, k_v: float) -> tuple[ResponseModel, str | None, 
     if not isinstance(free, list) or any(f not in PARAMS[1:] for f in free):
         raise tab.error("fit_free", free, f"must be an array of names from {', '.join(PARAMS[1:])}")
     return ResponseModel(**kw), data, tuple(free)
+
+
+# the autopilot's horizontal position loop gain (1/s): PX4 MPC_XY_P, ArduCopter PSC_POSXY_P,
+# with their defaults; what closes a tracking setpoint's position target
+POSITION_GAIN_PARAM = {"px4": "MPC_XY_P", "ardupilot": "PSC_POSXY_P"}
+POSITION_GAIN_DEFAULT = {"px4": 0.95, "ardupilot": 1.0}
+
+
+def position_gain(profile: VehicleProfile) -> float | None:
+    """The profile's horizontal position gain: its [tuning], else its [parameters], else the
+    autopilot's default; None for the emulated-ideal flavour (no autopilot)."""
+    flavour = "px4" if profile.flavour == "px4" else \
+        "ardupilot" if profile.flavour == "ardupilot" else None
+    if flavour is None:
+        return None
+    name = POSITION_GAIN_PARAM[flavour]
+    return float(profile.tuning.get(name, profile.parameters.get(
+        name, POSITION_GAIN_DEFAULT[flavour])))
 
 
 def builtin_profile_path(name: str) -> Path:
@@ -207,11 +232,12 @@ def format_response(model: ResponseModel, data: str | None = None,
              "drag_per_s": "1/s, linear drag", "acceleration_ff_gain": "on feedforward",
              "acceleration_gain": "on acceleration-only setpoints",
              "acc_max_mps2": "m/s^2", "jerk_max_mps3": "m/s^3",
-             "acceleration_drag_per_s": "1/s, drag under acceleration-only setpoints"}
+             "acceleration_drag_per_s": "1/s, drag under acceleration-only setpoints",
+             "velocity_loop_integral_gain_per_s2": "1/s^2, integral of the velocity error"}
     for key, (name, _) in RESPONSE_FIELDS.items():
         x = getattr(model, name)
-        if x is None:  # c_acc = c
-            continue
+        if x is None or (name == "velocity_loop_integral_gain" and x == 0.0):
+            continue  # c_acc = c; no integrator
         val = "inf" if math.isinf(x) else f"{x:.4g}"
         lines.append(f"{key} = {val:<10s} # {units[key]}")
     if data:

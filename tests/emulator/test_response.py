@@ -56,8 +56,12 @@ def test_emulated_vehicle_reproduces_the_sitl_step_test(name):
     assert abs(v.position_ned[2] + 10.0) < 0.05  # the altitude loop held
 
 
-def test_inner_loop_steps_exactly_as_the_model():
-    m = ResponseModel(0.1, 2.5, 0.4, 0.9, 0.8, 2.0, 6.0, acceleration_drag_per_s=1.3)
+@pytest.mark.parametrize("ki", [0.0, 0.35])
+def test_inner_loop_steps_exactly_as_the_model(ki):
+    """The emulator's loop and the fitted model agree step for step, with and without the
+    velocity integral (which restarts with every velocity phase)."""
+    m = ResponseModel(0.1, 2.5, 0.4, 0.9, 0.8, 2.0, 6.0, acceleration_drag_per_s=1.3,
+                      velocity_loop_integral_gain=ki)
     rng = np.random.default_rng(3)
     K = 300
     vsp = np.repeat(rng.uniform(-2, 2, K // 30), 30)

@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from chua_mission.errors import ConfigError
-from chua_mission.model.identify import evaluate, fit_response, parse_steps, tolerance
-from chua_mission.model.response import ResponseModel
+from chua_mission.model.identify import evaluate, fit_response, parse_steps, predict, tolerance
+from chua_mission.model.response import ResponseModel, Setpoints, simulate
 from chua_mission.profiles import load_profile, resolve_profile
 
 VEHICLES = Path(__file__).resolve().parents[2] / "vehicles"
@@ -28,7 +29,9 @@ def test_refit_of_the_shipped_data_gives_the_shipped_numbers(name):
     assert prof.response_free, "the profile names the parameters its fit left free"
     fixed = {k: getattr(prof.response, k) for k in ("drag_per_s", "acc_max", "jerk_max")
              if k not in prof.response_free}
-    fit = fit_response(series, prof.response_free, fixed)
+    grid = None if prof.response_fit_dead_time == "grid" else \
+        np.array([prof.response.dead_time_s])  # chosen outside the fit: fit the rest at it
+    fit = fit_response(series, prof.response_free, fixed, dead_times=grid)
     assert fit.model.dead_time_s == pytest.approx(prof.response.dead_time_s, abs=1e-9)
     for k in prof.response_free:
         assert getattr(fit.model, k) == pytest.approx(getattr(prof.response, k), rel=2e-3), k
@@ -61,10 +64,27 @@ def test_pure_first_order_without_delay_does_not_pass_on_px4():
 def test_px4_needs_drag_and_arducopter_does_not():
     px4 = resolve_profile("px4-sih").response
     ap = resolve_profile("arducopter-sitl").response
-    assert 0.7 < px4.steady_state_gain < 0.85  # PX4 reaches ~1.6 of 2 m/s
+    # PX4 reaches ~1.6 of 2 m/s in 4 s (drag), then creeps on (its velocity integral)
+    sp = Setpoints(0.02, np.full(500, 2.0), np.zeros(500), np.ones(500, dtype=bool))
+    v = simulate(px4.as_vector()[None], sp)[:, 0]
+    assert 1.45 < v[199] < 1.75 and v[-1] > v[199]
+    assert px4.velocity_loop_integral_gain > 0 and ap.velocity_loop_integral_gain == 0
     assert ap.steady_state_gain == 1.0
     assert ap.acceleration_gain == pytest.approx(0.95, abs=0.05)  # measured 0.99 m/s^2
     assert px4.acceleration_gain / px4.drag_per_s < 1.2  # drag-limited acceleration-only
+
+
+def test_the_fit_recovers_a_velocity_integral_from_its_own_response():
+    """Data made by a model with the integral (PX4's PID) on the shipped step sequence: the
+    fit with the integral free finds it; without it the fit is worse."""
+    _, series = _series("px4-sih")
+    truth = ResponseModel(0.2, 1.8, 0.8, 0.65, 0.7, velocity_loop_integral_gain=0.3)
+    made = replace(series, v=predict(truth, series))
+    free = ("velocity_loop_gain", "drag_per_s", "acceleration_ff_gain", "acceleration_gain")
+    fit = fit_response(made, free + ("velocity_loop_integral_gain",))
+    assert fit.model.dead_time_s == pytest.approx(0.2, abs=1e-9)
+    assert fit.model.velocity_loop_integral_gain == pytest.approx(0.3, rel=0.02)
+    assert fit.rms < 1e-3 < fit_response(made, free).rms
 
 
 def test_old_profiles_get_the_delay_free_first_order_loop():

@@ -56,7 +56,11 @@ def _start(kind: str, n: int, sitl: Path, run_dir: Path) -> Fleet:
                            ardupilot_defaults=[str(ap / "copter.parm"), str(ap / "no-fpe.parm")],
                            fresh=True)
     try:
-        asyncio.run(launcher.prepare(insts, timeout_s=120.0))
+        from chua_mission.profiles import resolve_profile
+
+        # what `chua-mission sitl start` does: the fleet profiles' [tuning] on every instance
+        tuning = {k: resolve_profile(p).tuning for k, p in PROFILES.items()}
+        asyncio.run(launcher.prepare(insts, timeout_s=120.0, tuning=tuning))
     except BaseException:
         launcher.stop(run_dir)
         raise

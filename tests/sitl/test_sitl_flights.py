@@ -124,16 +124,19 @@ def test_killing_a_vehicle_mid_flight_fails_it_and_degrades_the_flight(px4_fleet
 
 
 def test_sitl_prepare_sets_a_profiles_tuning_on_px4_and_reads_back(px4_fleet):
-    """`sitl start` sets the fleet profile's [tuning] (here MPC_XY_P = 1.8) on real PX4 and
-    PX4 keeps it; set back to PX4's default after, for the session's other flights. (`fly`'s
+    """`sitl start` sets the fleet profile's [tuning] on real PX4 (px4-sih: MPC_XY_P = 1.8,
+    as the session's fleet has it) and PX4 keeps it; another value set the same way reads
+    back too, and the profile's is restored for the session's other flights. (`fly`'s
     warning about a vehicle that differs: tests/flight/test_runner.py, same ParamReader.)"""
     import asyncio
 
     from chua_mission import sitl as launcher
     from chua_mission.flight.vehicle import VehicleLink
     from chua_mission.mavlink.params import ParamReader
+    from chua_mission.profiles import resolve_profile
 
     inst = px4_fleet.instances[0]
+    tuned = resolve_profile("px4-sih").tuning
 
     async def read() -> float:
         link = VehicleLink("px4-0", inst.connection, inst.system_id)
@@ -146,12 +149,14 @@ def test_sitl_prepare_sets_a_profiles_tuning_on_px4_and_reads_back(px4_fleet):
         finally:
             link.close()
 
+    assert tuned == {"MPC_XY_P": 1.8}
+    assert asyncio.run(read()) == pytest.approx(1.8)  # the session fleet's prepare set it
     said: list[str] = []
     try:
-        asyncio.run(launcher.prepare([inst], tuning={"px4": {"MPC_XY_P": 1.8}},
+        asyncio.run(launcher.prepare([inst], tuning={"px4": {"MPC_XY_P": 0.95}},
                                      say=said.append))
-        assert "px4 instance 0: MPC_XY_P = 1.8 (the fleet profile's tuning)" in said
-        assert asyncio.run(read()) == pytest.approx(1.8)
+        assert "px4 instance 0: MPC_XY_P = 0.95 (the fleet profile's tuning)" in said
+        assert asyncio.run(read()) == pytest.approx(0.95)
     finally:
-        asyncio.run(launcher.prepare([inst], tuning={"px4": {"MPC_XY_P": 0.95}}))
-    assert asyncio.run(read()) == pytest.approx(0.95)
+        asyncio.run(launcher.prepare([inst], tuning={"px4": tuned}))
+    assert asyncio.run(read()) == pytest.approx(1.8)

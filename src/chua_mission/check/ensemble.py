@@ -197,7 +197,8 @@ def _simulated_checks(mission: Any, profile: VehicleProfile, init: InitialState,
                             separation=mission.n_agents > 1,  # one vehicle: no pair
                             separation_every=max(1, int(round(rate_hz / 25.0))),
                             response=profile.response if inner.identified(profile) else None,
-                            follower_velocity_ff=inner.follower_velocity_ff(profile))
+                            follower_velocity_ff=inner.follower_velocity_ff(profile),
+                            leader_position_gain=inner.leader_position_gain(profile))
     results += _sampled_checks(ctx, profile, mission, srun, err_budget)
     results += _divergence_check(ctx, srun)
     return results

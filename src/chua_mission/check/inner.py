@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from chua_mission.check import stability
-from chua_mission.profiles import VehicleProfile
+from chua_mission.profiles import VehicleProfile, position_gain
 
 RATE_RANGE_HZ = (1.0, 400.0)
 TARGET_RADIUS = 0.995  # a suggestion must leave a visible decay per period, not just < 1
@@ -63,6 +63,16 @@ def follower_velocity_ff(profile: VehicleProfile) -> bool:
     return profile.acceleration_as_velocity_feedforward
 
 
+def leader_position_gain(profile: VehicleProfile) -> float | None:
+    """The autopilot position gain that closes the leaders' tracking setpoints (profile
+    ``setpoints`` "tracking" or "tracking-leaders", identified loop), else None (velocity
+    setpoints, as the paper)."""
+    if not identified(profile) or profile.velocity_tracking == "kinematic" or \
+            profile.setpoints not in ("tracking", "tracking-leaders"):
+        return None
+    return position_gain(profile)
+
+
 def loops(M_L: np.ndarray, K_F: np.ndarray | None, C_F: np.ndarray | None,
           profile: VehicleProfile, rate_hz: float) -> list[stability.Loop]:
     """The leader loop and (with followers) the follower loop the profile flies."""
@@ -73,7 +83,8 @@ def loops(M_L: np.ndarray, K_F: np.ndarray | None, C_F: np.ndarray | None,
         return out
     r = profile.response
     k = None if profile.velocity_tracking == "kinematic" else r.velocity_loop_gain
-    out = [stability.leader_loop(M_L, k, r.drag_per_s)]
+    out = [stability.leader_loop(M_L, k, r.drag_per_s, r.velocity_loop_integral_gain,
+                                 leader_position_gain(profile))]
     if K_F is not None and K_F.size:
         h = 1.0 / rate_hz if follower_velocity_ff(profile) else None
         out.append(stability.follower_loop(K_F, C_F, r, h))

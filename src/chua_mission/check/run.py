@@ -93,7 +93,10 @@ def run_check(mission: Mission, profile: VehicleProfile, *, trials: int | None =
         r = profile.response
         notes.append(
             f"{profile.name}: identified inner loop (dead time {r.dead_time_s:g} s, velocity "
-            f"loop {r.velocity_loop_gain:.3g} 1/s, drag {r.drag_per_s:.3g} 1/s, feedforward "
+            f"loop {r.velocity_loop_gain:.3g} 1/s"
+            + (f" with integral {r.velocity_loop_integral_gain:.3g} 1/s^2"
+               if r.velocity_loop_integral_gain else "")
+            + f", drag {r.drag_per_s:.3g} 1/s, feedforward "
             f"gain {r.acceleration_ff_gain:.3g}, acceleration gain {r.acceleration_gain:.3g}) "
             f"in the stability analysis and the sampled-data run; followers flown as "
             + ("velocity one period ahead with acceleration feedforward"

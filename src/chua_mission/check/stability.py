@@ -132,17 +132,40 @@ class Loop:
         return float(np.max(np.linalg.eigvals(self.A - self.B @ F).real))
 
 
-def leader_loop(M_L: Array, k: float | None = None, c: float = 0.0) -> Loop:
+def leader_loop(M_L: Array, k: float | None = None, c: float = 0.0, ki: float = 0.0,
+                kp: float | None = None) -> Loop:
     """eq:leader_error sampled, one axis. Kinematic leaders (``k`` None): ``A = 0, B = I,
     F = M_L``. Behind an identified first-order velocity loop of bandwidth ``k`` (1/s) with
     drag ``c`` (1/s) (:mod:`chua_mission.model.response`): the state is ``(p~, v~)`` with
     ``v~' = k (u - v~) - c v~`` and ``u = -M_L p~`` (the feedforward u sdot is an input, not
-    part of the loop)."""
+    part of the loop). With a velocity integral ``ki`` (1/s^2) the state is ``(p~, v~, I)``,
+    ``v~' = k (u - v~) + ki I - c v~``, ``I' = u - v~``. With tracking setpoints closed by
+    the autopilot's position gain ``kp`` (1/s) the virtual target x~ integrates the command,
+    ``x~' = u`` (exact for the held command; the runner's target runs one period ahead and
+    is clamped, neither modelled here), and the loop's velocity command is
+    ``u + kp (x~ - p~)``: state ``(p~, v~, I, x~)``."""
     M_L = np.asarray(M_L, dtype=float)
     n = M_L.shape[0]
     if k is None:
         return Loop("leader", np.zeros((n, n)), np.eye(n), M_L)
     eye, zero = np.eye(n), np.zeros((n, n))
+    if kp is not None and ki:
+        A = np.block([[zero, eye, zero, zero],
+                      [-k * kp * eye, -(k + c) * eye, ki * eye, k * kp * eye],
+                      [-kp * eye, -eye, zero, kp * eye],
+                      [zero, zero, zero, zero]])
+        return Loop("leader", A, np.vstack([zero, k * eye, eye, eye]),
+                    np.hstack([M_L, zero, zero, zero]))
+    if kp is not None:  # no integral: state (p~, v~, x~)
+        A = np.block([[zero, eye, zero], [-k * kp * eye, -(k + c) * eye, k * kp * eye],
+                      [zero, zero, zero]])
+        return Loop("leader", A, np.vstack([zero, k * eye, eye]),
+                    np.hstack([M_L, zero, zero]))
+    if ki:
+        A = np.block([[zero, eye, zero], [zero, -(k + c) * eye, ki * eye],
+                      [zero, -eye, zero]])
+        return Loop("leader", A, np.vstack([zero, k * eye, eye]),
+                    np.hstack([M_L, zero, zero]))
     A = np.block([[zero, eye], [zero, -(k + c) * eye]])
     B = np.vstack([zero, k * eye])
     return Loop("leader", A, B, np.hstack([M_L, zero]))
@@ -175,9 +198,17 @@ def follower_loop(K_F: Array, C_F: Array, response: Any = None,
     if velocity_ff_period is None:
         A = np.block([[zero, eye], [zero, -response.acc_drag * eye]])
         return Loop("follower", A, np.vstack([zero, response.acceleration_gain * eye]), F_a)
-    A = np.block([[zero, eye], [zero, -(k + c) * eye]])
-    B = np.block([[zero, zero], [k * eye, response.acceleration_ff_gain * eye]])  # (v_sp, a)
-    pass_v = np.hstack([zero, eye])
+    ki, gff = response.velocity_loop_integral_gain, response.acceleration_ff_gain
+    if ki:  # the velocity integral: state (e, edot, I), I' = v_sp - edot
+        A = np.block([[zero, eye, zero], [zero, -(k + c) * eye, ki * eye],
+                      [zero, -eye, zero]])
+        B = np.block([[zero, zero], [k * eye, gff * eye], [eye, zero]])  # (v_sp, a)
+        F_a = np.hstack([K_F, C_F, zero])
+        pass_v = np.hstack([zero, eye, zero])
+    else:
+        A = np.block([[zero, eye], [zero, -(k + c) * eye]])
+        B = np.block([[zero, zero], [k * eye, gff * eye]])  # (v_sp, a)
+        pass_v = np.hstack([zero, eye])
 
     def F_of(rate_hz: float, gain: float) -> Array:
         h = 1.0 / rate_hz  # v_sp = edot + h a = -(h F_a - [0 I]) x

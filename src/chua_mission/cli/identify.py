@@ -24,8 +24,9 @@ BASE = {"px4": "px4-multicopter", "ardupilot": "ardupilot-copter"}
 # acceleration and jerk limits and no drag
 # (a separate acceleration_drag_per_s fits PX4 SIH's acceleration-only phase better, rms 0.085
 # instead of 0.095 m/s, but puts the step's onset 20 % off: left tied to drag_per_s)
+# PX4's velocity loop is a PID: its integral (MPC_XY_VEL_I_ACC) is fitted too
 FREE = {"px4": ("velocity_loop_gain", "drag_per_s", "acceleration_ff_gain",
-                "acceleration_gain"),
+                "acceleration_gain", "velocity_loop_integral_gain"),
         "ardupilot": ("velocity_loop_gain", "acceleration_ff_gain", "acceleration_gain",
                       "acc_max", "jerk_max")}
 
@@ -133,7 +134,8 @@ def run(args: argparse.Namespace) -> int:
     say("fitting the response model ...")
     fit = fit_response(series, FREE[rec.flavour])
     m = fit.model
-    say(f"dead time {m.dead_time_s:.3f} s, velocity loop {m.velocity_loop_gain:.3f} 1/s, drag "
+    say(f"dead time {m.dead_time_s:.3f} s, velocity loop {m.velocity_loop_gain:.3f} 1/s "
+        f"(integral {m.velocity_loop_integral_gain:.3f} 1/s^2), drag "
         f"{m.drag_per_s:.3f} 1/s (acceleration only {m.acc_drag:.3f}), feedforward gain "
         f"{m.acceleration_ff_gain:.3f}, acceleration gain {m.acceleration_gain:.3f}, acc_max "
         f"{m.acc_max:.3g} m/s^2, jerk_max {m.jerk_max:.3g} m/s^3; rms error {fit.rms:.3f} "

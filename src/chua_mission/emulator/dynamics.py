@@ -144,7 +144,7 @@ class InnerLoop:
     and returns the horizontal acceleration (north, east) m/s^2 to hold over the period.
     """
 
-    __slots__ = ("model", "dt", "delay", "line", "a")
+    __slots__ = ("model", "dt", "delay", "line", "a", "integ")
 
     def __init__(self, model: ResponseModel, dt: float):
         self.model = model
@@ -154,17 +154,28 @@ class InnerLoop:
         self.line: deque[tuple[float | None, float | None, float, float]] = deque(
             [(0.0, 0.0, 0.0, 0.0)] * self.delay)
         self.a = [0.0, 0.0]  # m/s^2, the loop's acceleration (jerk-limited state)
+        self.integ = [0.0, 0.0]  # m, integral of the velocity error per axis (k_i's state)
 
     def horizontal(self, vcmd_n: float | None, vcmd_e: float | None, a_n: float, a_e: float,
                    v: list[float]) -> tuple[float, float]:
         m = self.model
         self.line.append((vcmd_n, vcmd_e, a_n, a_e))
         vn_sp, ve_sp, an_sp, ae_sp = self.line.popleft()
-        k = m.velocity_loop_gain
-        dn = m.acceleration_gain * an_sp if vn_sp is None else \
-            k * (vn_sp - v[0]) + m.acceleration_ff_gain * an_sp
-        de = m.acceleration_gain * ae_sp if ve_sp is None else \
-            k * (ve_sp - v[1]) + m.acceleration_ff_gain * ae_sp
+        k, ki, integ = m.velocity_loop_gain, m.velocity_loop_integral_gain, self.integ
+        if vn_sp is None:
+            integ[0] = 0.0  # the integral restarts with the next velocity phase
+            dn = m.acceleration_gain * an_sp
+        else:
+            en = vn_sp - v[0]
+            integ[0] += en * self.dt
+            dn = k * en + ki * integ[0] + m.acceleration_ff_gain * an_sp
+        if ve_sp is None:
+            integ[1] = 0.0
+            de = m.acceleration_gain * ae_sp
+        else:
+            ee = ve_sp - v[1]
+            integ[1] += ee * self.dt
+            de = k * ee + ki * integ[1] + m.acceleration_ff_gain * ae_sp
         dn, de = _sat_xy(dn, de, m.acc_max)
         a = self.a
         if m.jerk_max == math.inf:

@@ -13,6 +13,7 @@ hold), ``brake`` (ArduCopter BRAKE).
 from __future__ import annotations
 
 from chua_mission.mavlink import offboard
+from chua_mission.profiles import POSITION_GAIN_DEFAULT, POSITION_GAIN_PARAM  # noqa: F401
 
 # PX4 custom_mode encoding main_mode << 16 | sub_mode << 24 and ArduCopter mode numbers: the
 # shared definitions of mavlink/offboard.py
@@ -51,8 +52,7 @@ PX4_LIVE_PARAMS = {
 # the horizontal position loop's gain (1/s): PX4 MPC_XY_P (default 0.95), ArduCopter
 # PSC_POSXY_P (default 1.0); read every period, so a PARAM_SET takes effect at once. Without
 # it (the emulated-ideal profile's vehicle) the emulator's K_P (control.py) applies.
-POSITION_GAIN_PARAM = {"px4": "MPC_XY_P", "ardupilot": "PSC_POSXY_P"}
-POSITION_GAIN_DEFAULT = {"px4": 0.95, "ardupilot": 1.0}  # the autopilots' own defaults
+# (POSITION_GAIN_PARAM, POSITION_GAIN_DEFAULT: chua_mission.profiles, shared with the check)
 AP_LIVE_PARAMS = {
     "WPNAV_SPEED": ("xy_vel_max", 0.01), "WPNAV_SPEED_UP": ("z_vel_max_up", 0.01),
     "WPNAV_SPEED_DN": ("z_vel_max_dn", 0.01), "WPNAV_ACCEL": ("xy_acc_max", 0.01),

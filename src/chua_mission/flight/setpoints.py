@@ -23,8 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-MAX_LEAD_M = 2.0  # m, farthest the virtual position may run ahead of the measured one
-MAX_LEAD_M_S = 1.5  # m/s, same for the follower's virtual velocity
+from chua_mission.model.response import MAX_LEAD_M, MAX_LEAD_M_S  # the check models them too
 
 
 class Tracking:

@@ -4,7 +4,11 @@ One horizontal axis of a multicopter under its autopilot's position controller, 
 SET_POSITION_TARGET_LOCAL_NED (the model `chua-mission identify` fits and the emulator flies):
 
     u(t)      = setpoint (v_sp, a_sp) received at t - L             dead time L (s)
-    a_des     = k (v_sp - v) + g_ff a_sp      velocity given (a_sp: feedforward, may be 0)
+    a_des     = k (v_sp - v) + k_i int (v_sp - v) + g_ff a_sp
+                                              velocity given (a_sp: feedforward, may be 0);
+                                              the integral restarts with every velocity
+                                              phase (PX4's velocity PID integrator, k_i 0
+                                              for a plain first-order loop)
     a_des     = g_acc a_sp                    acceleration only
     a' = clip(sat(a_des, a_max) - a, +-j_max)  acceleration limit a_max, jerk limit j_max
     v' = a - c v                               linear drag c (1/s); c_acc under
@@ -32,6 +36,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+# tracking setpoints (flight/setpoints.py): how far a virtual position target may run ahead of
+# the measured position, m, and a follower's virtual velocity of the measured one, m/s
+MAX_LEAD_M = 2.0
+MAX_LEAD_M_S = 1.5
+
 
 @dataclass(frozen=True)
 class ResponseModel:
@@ -45,6 +54,7 @@ class ResponseModel:
     acc_max: float = math.inf  # m/s^2, a_max: acceleration the loop commands at most
     jerk_max: float = math.inf  # m/s^3, j_max: rate limit of that acceleration
     acceleration_drag_per_s: float | None = None  # 1/s, c_acc; None: drag_per_s
+    velocity_loop_integral_gain: float = 0.0  # 1/s^2, k_i: integral of the velocity error
 
     @property
     def acc_drag(self) -> float:
@@ -65,16 +75,18 @@ class ResponseModel:
     def as_vector(self) -> np.ndarray:
         return np.array([self.dead_time_s, self.velocity_loop_gain, self.drag_per_s,
                          self.acceleration_ff_gain, self.acceleration_gain, self.acc_max,
-                         self.jerk_max, self.acc_drag])
+                         self.jerk_max, self.acc_drag, self.velocity_loop_integral_gain])
 
 
 PARAMS = ("dead_time_s", "velocity_loop_gain", "drag_per_s", "acceleration_ff_gain",
-          "acceleration_gain", "acc_max", "jerk_max", "acceleration_drag_per_s")
+          "acceleration_gain", "acc_max", "jerk_max", "acceleration_drag_per_s",
+          "velocity_loop_integral_gain")
 
 
 def from_vector(x: np.ndarray) -> ResponseModel:
     v = [float(e) for e in x]
-    return ResponseModel(*v[:7], acceleration_drag_per_s=None if v[7] == v[2] else v[7])
+    return ResponseModel(*v[:7], acceleration_drag_per_s=None if v[7] == v[2] else v[7],
+                         velocity_loop_integral_gain=v[8] if len(v) > 8 else 0.0)
 
 
 @dataclass(frozen=True)
@@ -96,13 +108,16 @@ def simulate(P: np.ndarray, sp: Setpoints, v0: float = 0.0) -> np.ndarray:
     Returns (K, B) velocities, m/s, the velocity after each step.
     """
     P = np.atleast_2d(np.asarray(P, dtype=float))
-    L, k, c, gff, gacc, amax, jmax, cacc = P.T
+    if P.shape[1] == len(PARAMS) - 1:  # rows without k_i: a first-order loop
+        P = np.hstack([P, np.zeros((P.shape[0], 1))])
+    L, k, c, gff, gacc, amax, jmax, cacc, ki = P.T
     dt = sp.dt
     B, K = P.shape[0], sp.vsp.size
     d = np.round(L / dt).astype(int)  # (B,) delay in steps
     jstep = jmax * dt
     v = np.full(B, float(v0))
     a = np.zeros(B)
+    integ = np.zeros(B)  # m/s * s: integral of the velocity error in this velocity phase
     out = np.empty((K, B))
     for i in range(K):
         j = i - d
@@ -111,7 +126,9 @@ def simulate(P: np.ndarray, sp: Setpoints, v0: float = 0.0) -> np.ndarray:
         hv = sp.has_v[jj] | ~ok
         vs = np.where(ok, sp.vsp[jj], 0.0)
         acc = np.where(ok, sp.asp[jj], 0.0)
-        a_des = np.where(hv, k * (vs - v) + gff * acc, gacc * acc)
+        e = vs - v
+        integ = np.where(hv, integ + e * dt, 0.0)
+        a_des = np.where(hv, k * e + ki * integ + gff * acc, gacc * acc)
         a_des = np.clip(a_des, -amax, amax)
         a = a + np.clip(a_des - a, -jstep, jstep)
         v = v + (a - np.where(hv, c, cacc) * v) * dt

@@ -36,7 +36,7 @@ import numpy as np
 from chua_mission.model.formation import reference as route_point
 from chua_mission.model.laws import followers_acceleration_stacked, leaders_velocity_stacked
 from chua_mission.model.oscillator import ChuaParams, ChuaStepper
-from chua_mission.model.response import ResponseModel
+from chua_mission.model.response import MAX_LEAD_M, ResponseModel
 from chua_mission.model.schedule import RateParams, rate
 
 
@@ -122,6 +122,52 @@ def _first_order(x: np.ndarray, v: np.ndarray, lam: float, b: np.ndarray, T: flo
     return x + vt * T + (v - vt) * (1.0 - e) / lam, vt + (v - vt) * e
 
 
+def _expm(M: np.ndarray) -> np.ndarray:
+    """Matrix exponential of a small matrix: scaling and squaring with a Taylor series."""
+    nrm = float(np.abs(M).sum(axis=1).max())
+    sq = max(0, int(math.ceil(math.log2(nrm / 0.25)))) if nrm > 0.25 else 0
+    A = M / (2.0 ** sq)
+    E, term = np.eye(M.shape[0]), np.eye(M.shape[0])
+    for j in range(1, 16):
+        term = term @ A / j
+        E = E + term
+    for _ in range(sq):
+        E = E @ E
+    return E
+
+
+class _LoopSegment:
+    """Exact solution over a segment of length T of one axis behind the identified loop with
+    a velocity integral and a position target:
+    x' = v, v' = k (u_c - v) + k_i I - c v + f, I' = u_c - v, u_c = u + k_p (x_t - x),
+    with u (velocity setpoint), x_t (position target, k_p the autopilot's position gain; 0:
+    none) and f (other forcing) held: the matrix exponential of the augmented
+    (x, v, I, u, x_t, f) system, one per segment length (cached)."""
+
+    def __init__(self, k: float, ki: float, c: float, kp: float = 0.0) -> None:
+        self.M = np.zeros((6, 6))
+        self.M[0, 1] = 1.0
+        self.M[1] = [-k * kp, -(k + c), ki, k, k * kp, 1.0]
+        self.M[2] = [-kp, -1.0, 0.0, 1.0, kp, 0.0]
+        self._E: dict[float, np.ndarray] = {}
+
+    def __call__(self, x, v, integ, u, xt, f, T: float):
+        E = self._E.get(T)
+        if E is None:
+            E = self._E[T] = _expm(self.M * T)
+        z = (x, v, integ, u, xt, f)
+        return tuple(sum(E[r, j] * z[j] for j in range(6) if E[r, j] != 0.0)
+                     for r in range(3))
+
+
+def _clamp_lead(target: np.ndarray, measured: np.ndarray, r: float) -> np.ndarray:
+    """Pull each position target to within ``r`` of the measured position (as
+    :class:`~chua_mission.flight.setpoints.Tracking` does)."""
+    d = target - measured
+    n = _norms(d)[..., None]
+    return np.where(n > r, measured + d * (r / np.maximum(n, 1e-300)), target)
+
+
 def _norms(x: np.ndarray) -> np.ndarray:
     """Euclidean norms over the last axis (planar vectors)."""
     return np.sqrt(x[..., 0] * x[..., 0] + x[..., 1] * x[..., 1])
@@ -141,7 +187,8 @@ def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: f
                      separation_every: int = 1,
                      reference: tuple[np.ndarray, np.ndarray] | None = None,
                      response: ResponseModel | None = None,
-                     follower_velocity_ff: bool = False) -> SampledRun:
+                     follower_velocity_ff: bool = False,
+                     leader_position_gain: float | None = None) -> SampledRun:
     """Run the sampled-data loop for ``T`` seconds at ``rate_hz`` with ``latency_s`` delay.
 
     The vehicles are at rest before t = 0: until the first command takes effect
@@ -152,7 +199,11 @@ def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: f
     that contains the samples (the reference runs open loop, so it is the same in both);
     otherwise the oscillator and s are integrated here. ``response``: the identified inner
     loop (module docstring; None: kinematic leaders, double-integrator followers) and
-    ``follower_velocity_ff`` how followers are flown. Returns a :class:`SampledRun`.
+    ``follower_velocity_ff`` how followers are flown. ``leader_position_gain``: leaders flown
+    with tracking setpoints (``flight/setpoints.py``: the command integrated one period ahead
+    into a position target, kept within MAX_LEAD_M of the measured position, sent with the
+    command as velocity feedforward), closed by the autopilot's position gain (1/s); None:
+    velocity setpoints. Returns a :class:`SampledRun`.
     """
     if rate_hz <= 0 or latency_s < 0 or T <= 0:
         raise ValueError(f"need rate_hz > 0, latency_s >= 0, T > 0 (got {rate_hz}, "
@@ -195,8 +246,21 @@ def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: f
     out_sep = np.full((K, trials), np.nan) if separation else None
     out_pair = np.zeros((K, trials, 2), dtype=np.int32) if separation else None
 
-    queue: deque[tuple[np.ndarray, np.ndarray, np.ndarray]] = deque()
+    queue: deque[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = deque()
     vl = np.zeros_like(p)  # leaders' actual velocity (inner loop), at rest before t = 0
+    # the inner loop's velocity integral (response.velocity_loop_integral_gain > 0) and the
+    # leaders' position targets: the general segment (else the first-order closed form)
+    kp = 0.0 if response is None or leader_position_gain is None else leader_position_gain
+    ki = 0.0 if response is None else response.velocity_loop_integral_gain
+    seg_l = seg_f = None
+    if response is not None and (ki or kp):
+        seg_l = _LoopSegment(response.velocity_loop_gain, ki, response.drag_per_s, kp)
+    if response is not None and ki:
+        seg_f = _LoopSegment(response.velocity_loop_gain, ki, response.drag_per_s)
+    il = np.zeros_like(p)
+    iw = np.zeros_like(w)
+    xv = np.array(p, dtype=float)  # leaders' virtual positions (tracking setpoints)
+    applied_x = np.array(p, dtype=float)  # leader position target acting now
     applied_vf = np.zeros_like(q)  # follower velocity setpoint acting now (velocity ff)
     applied_v = np.zeros_like(p)  # leader velocity acting now, (trials, N_L, 2)
     applied_a = np.zeros_like(q)  # follower acceleration acting now
@@ -221,7 +285,9 @@ def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: f
             elif idx >= 0:
                 pdot_now = queue[idx][0]
         a_cmd = followers_acceleration_stacked(q, w, p, pdot_now, st.rho, st.K_F, st.C_F)
-        queue.append((v_cmd, a_cmd, w + h * a_cmd))
+        if kp:  # the target one period ahead, at most MAX_LEAD_M from the measured position
+            xv = _clamp_lead(xv + v_cmd * h, p, MAX_LEAD_M)
+        queue.append((v_cmd, a_cmd, w + h * a_cmd, xv))
 
         # records at t_k
         out_s[k] = s
@@ -258,7 +324,7 @@ def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: f
             [(h, len(queue) - 1 - d)]
         for length, idx in segments:
             if idx is not None and idx >= 0:
-                applied_v, applied_a, applied_vf = queue[idx]
+                applied_v, applied_a, applied_vf, applied_x = queue[idx]
             if length <= 0:
                 continue
             if response is None:
@@ -268,8 +334,14 @@ def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: f
                 continue
             m = response
             lam = m.velocity_loop_gain + m.drag_per_s
-            p, vl = _first_order(p, vl, lam, m.velocity_loop_gain * applied_v, length)
-            if follower_velocity_ff:
+            if seg_l is not None:  # velocity integral (PX4's PID) and/or position targets
+                p, vl, il = seg_l(p, vl, il, applied_v, applied_x, 0.0, length)
+            else:
+                p, vl = _first_order(p, vl, lam, m.velocity_loop_gain * applied_v, length)
+            if follower_velocity_ff and seg_f is not None:
+                q, w, iw = seg_f(q, w, iw, applied_vf, 0.0, m.acceleration_ff_gain * applied_a,
+                                 length)
+            elif follower_velocity_ff:
                 b = m.velocity_loop_gain * applied_vf + m.acceleration_ff_gain * applied_a
                 q, w = _first_order(q, w, lam, b, length)
             else:
