@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 from chua_mission.cli.fly import add_key_arguments, initial_xi0, parse_key
+from chua_mission.cli.interrupt import interruptible
 from chua_mission.cli.paths import check_input, check_output_dir
 from chua_mission.errors import ConfigError
 
@@ -102,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
                          start_timeout_s=args.start_timeout,
                          print_fn=lambda s: print(s, flush=True))
     try:
-        summ = asyncio.run(agent.run())
+        summ = asyncio.run(interruptible(agent.run(), lambda: agent.stopping))
     except FlightRefused as exc:
         print(f"chua-mission agent {args.agent}: refused: {exc} (log: {log_dir})")
         return 1

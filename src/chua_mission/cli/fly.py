@@ -9,6 +9,7 @@ import time
 
 import numpy as np
 
+from chua_mission.cli.interrupt import interruptible
 from chua_mission.cli.paths import check_input, check_output_dir
 from chua_mission.cli.progress import qty, transit_bar
 from chua_mission.errors import ConfigError
@@ -168,7 +169,7 @@ def run(args: argparse.Namespace) -> int:
                     force=args.force, print_fn=print, status=status,
                     distributed=args.distributed)
     try:
-        result = asyncio.run(runner.run(xi0))
+        result = asyncio.run(interruptible(runner.run(xi0), lambda: runner.stopping))
     except FlightRefused as exc:
         bar.stop()
         print(f"chua-mission fly: refused: {exc} (log: {log_dir})")

@@ -116,6 +116,7 @@ class OnboardAgent:
         self.agent: Any = None
         self.hold_reason: str | None = None
         self.outcome = "not started"
+        self.stopping = False  # an interrupt landed: the agent is holding its vehicle
         self.counters = {"periods": 0, "late_periods": 0, "states_sent": 0,
                          "neighbour_waits": 0, "rates_sent": 0, "predicted": 0,
                          "rate_stale_periods": 0, "unheard_periods": 0}
@@ -191,6 +192,7 @@ class OnboardAgent:
             await self._transit()
         except (asyncio.CancelledError, KeyboardInterrupt):
             err = "interrupted"
+            self.stopping = True  # cli.interrupt: the interrupt landed, let the hold go out
             await self._hold("interrupted")
             raise
         except FlightRefused as exc:

@@ -83,6 +83,7 @@ class Runner(Flight):
             await finish.finish(self)
         except (asyncio.CancelledError, KeyboardInterrupt):
             err = "interrupted"
+            self.stopping = True  # cli.interrupt: the interrupt landed, let the hold go out
             await finish.emergency_stop(self)
             raise
         except FlightRefused as exc:

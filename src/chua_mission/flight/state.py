@@ -160,6 +160,7 @@ class Flight:
         self.counters = {"ticks": 0, "late_ticks": 0, "setpoints": 0, "rate_missing": 0,
                          "rate_stale_periods": 0, "reference_catch_up": 0}
         self.aborted: str | None = None  # why the transit was aborted (divergence guard)
+        self.stopping = False  # an interrupt landed: the flight is holding its vehicles
         self.latency: list[float] = []  # s, newest telemetry used arrived -> setpoints sent
         self.wake: list[float] = []  # s, newest telemetry used arrived -> period starts
         self.period_starts: list[float] = []  # s, perf_counter at each transit tick
