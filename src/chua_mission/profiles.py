@@ -103,7 +103,7 @@ def load_profile(path: str | Path) -> VehicleProfile:
             raise off.error("setpoint_types", t, f"must be one of {', '.join(SETPOINT_TYPES)}")
     jerk = lim.float("jerk_max", None, gt=0, allow_inf=True)
     k_v = emu.float("velocity_loop_gain", 4.0, gt=0)
-    response, data, free = _load_response(root, k_v)
+    response, data, free, fit_dead_time = _load_response(root, k_v)
     parameters = {key: params.float(key, allow_inf=False) for key in params.data}
     tuning = {key: tune.float(key, allow_inf=False) for key in tune.data}
     for key in tuning:
@@ -139,8 +139,7 @@ def load_profile(path: str | Path) -> VehicleProfile:
         response_data=data,
         response_free=free,
         response_identified=root.has("response"),
-        response_fit_dead_time=root.table("response", required=False).str(
-            "fit_dead_time", "grid"),
+        response_fit_dead_time=fit_dead_time,
     )
 
 
@@ -157,7 +156,8 @@ RESPONSE_FIELDS = {  # TOML key -> (ResponseModel field, rule kwargs, unit)
 }
 
 
-def _load_response(root: Table, k_v: float) -> tuple[ResponseModel, str | None, tuple[str, ...]]:
+def _load_response(root: Table, k_v: float
+                   ) -> tuple[ResponseModel, str | None, tuple[str, ...], str]:
     """The ``[response]`` table: the identified inner loop of
     :mod:`chua_mission.model.response`. Every key is optional; a profile without the table
     gets a delay-free first-order loop of the ``[emulator]`` velocity_loop_gain (what the
@@ -166,7 +166,7 @@ def _load_response(root: Table, k_v: float) -> tuple[ResponseModel, str | None, 
 
     tab = root.table("response", required=False)
     tab.reject_unknown(set(RESPONSE_FIELDS) | {"data", "fit_free", "fit_dead_time", "note"})
-    tab.str("fit_dead_time", "grid", choices=("grid", "fixed"))
+    fit_dead_time = tab.str("fit_dead_time", "grid", choices=("grid", "fixed"))
     kw: dict[str, float] = {"velocity_loop_gain": k_v}
     for key, (name, rule) in RESPONSE_FIELDS.items():
         if tab.has(key):
@@ -177,7 +177,7 @@ def _load_response(root: Table, k_v: float) -> tuple[ResponseModel, str | None, 
     free = tab.raw("fit_free", [])
     if not isinstance(free, list) or any(f not in PARAMS[1:] for f in free):
         raise tab.error("fit_free", free, f"must be an array of names from {', '.join(PARAMS[1:])}")
-    return ResponseModel(**kw), data, tuple(free)
+    return ResponseModel(**kw), data, tuple(free), fit_dead_time
 
 
 # the autopilot's horizontal position loop gain (1/s): PX4 MPC_XY_P, ArduCopter PSC_POSXY_P,
@@ -186,13 +186,13 @@ POSITION_GAIN_PARAM = {"px4": "MPC_XY_P", "ardupilot": "PSC_POSXY_P"}
 POSITION_GAIN_DEFAULT = {"px4": 0.95, "ardupilot": 1.0}
 
 
-def position_gain(profile: VehicleProfile) -> float | None:
-    """The profile's horizontal position gain: its [tuning], else its [parameters], else the
-    autopilot's default; None for the emulated-ideal flavour (no autopilot)."""
-    flavour = "px4" if profile.flavour == "px4" else \
-        "ardupilot" if profile.flavour == "ardupilot" else None
-    if flavour is None:
+def position_gain(profile: VehicleProfile, flavour: str | None = None) -> float | None:
+    """The horizontal position gain a vehicle of ``profile`` flies with: its [tuning], else
+    its [parameters], else the autopilot's default; ``flavour`` the autopilot's (default the
+    profile's); None for the emulated-ideal flavour (no autopilot)."""
+    if profile.flavour == "emulated":
         return None
+    flavour = flavour or ("ardupilot" if profile.flavour == "ardupilot" else "px4")
     name = POSITION_GAIN_PARAM[flavour]
     return float(profile.tuning.get(name, profile.parameters.get(
         name, POSITION_GAIN_DEFAULT[flavour])))

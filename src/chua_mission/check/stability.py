@@ -33,25 +33,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from chua_mission.model.sampled import expm
+
 GAIN_MARGIN = 2.0  # the loop must stay stable with every gain doubled (6 dB), see stability_margin
 
 Array = NDArray[np.float64]
-
-
-def expm(M: Array) -> Array:
-    """Matrix exponential of a small square matrix (scaling and squaring of a Taylor series)."""
-    M = np.asarray(M, dtype=float)
-    norm = np.abs(M).sum(axis=1).max() if M.size else 0.0
-    squarings = max(0, int(math.ceil(math.log2(norm))) + 1) if norm > 0.5 else 0
-    X = M / (2.0**squarings)
-    out = np.eye(M.shape[0])
-    term = np.eye(M.shape[0])
-    for k in range(1, 20):
-        term = term @ X / k
-        out = out + term
-    for _ in range(squarings):
-        out = out @ out
-    return out
 
 
 def _phi_gamma(A: Array, B: Array, T: float) -> tuple[Array, Array]:

@@ -12,17 +12,13 @@ from __future__ import annotations
 
 import math
 
-from chua_mission.emulator.flavour import (
-    AP_AIRBORNE_M,
-    AP_DISARM_DELAY_S,
-    AP_LOITER_DESCENT,
-    POSITION_GAIN_PARAM,
-)
+from chua_mission.emulator.flavour import AP_AIRBORNE_M, AP_DISARM_DELAY_S, AP_LOITER_DESCENT
 from chua_mission.emulator.setpoints import Setpoint
 from chua_mission.mavlink.dialect import mavlink as mav
+from chua_mission.profiles import POSITION_GAIN_PARAM  # the horizontal one: live by PARAM_SET
 
 K_P = 1.0  # 1/s, position loop gain of hold, takeoff, land and position setpoints (vertical;
-# horizontal too unless the vehicle has the position gain parameter, flavour.POSITION_GAIN_PARAM)
+# horizontal too unless the vehicle has the position gain parameter, profiles.position_gain)
 TAKEOFF_SPEED = 1.5  # m/s, MPC_TKO_SPEED (PX4) / ArduCopter's default climb
 LAND_SPEED = 0.7  # m/s, MPC_LAND_SPEED
 AUTO_XY_SPEED = 5.0  # m/s, horizontal speed limit of hold

@@ -13,7 +13,6 @@ hold), ``brake`` (ArduCopter BRAKE).
 from __future__ import annotations
 
 from chua_mission.mavlink import offboard
-from chua_mission.profiles import POSITION_GAIN_DEFAULT, POSITION_GAIN_PARAM  # noqa: F401
 
 # PX4 custom_mode encoding main_mode << 16 | sub_mode << 24 and ArduCopter mode numbers: the
 # shared definitions of mavlink/offboard.py
@@ -49,10 +48,6 @@ PX4_LIVE_PARAMS = {
     "MPC_Z_VEL_MAX_DN": ("z_vel_max_dn", 1.0), "MPC_ACC_HOR_MAX": ("xy_acc_max", 1.0),
     "MPC_ACC_UP_MAX": ("z_acc_max", 1.0),
 }
-# the horizontal position loop's gain (1/s): PX4 MPC_XY_P (default 0.95), ArduCopter
-# PSC_POSXY_P (default 1.0); read every period, so a PARAM_SET takes effect at once. Without
-# it (the emulated-ideal profile's vehicle) the emulator's K_P (control.py) applies.
-# (POSITION_GAIN_PARAM, POSITION_GAIN_DEFAULT: chua_mission.profiles, shared with the check)
 AP_LIVE_PARAMS = {
     "WPNAV_SPEED": ("xy_vel_max", 0.01), "WPNAV_SPEED_UP": ("z_vel_max_up", 0.01),
     "WPNAV_SPEED_DN": ("z_vel_max_dn", 0.01), "WPNAV_ACCEL": ("xy_acc_max", 0.01),

@@ -17,8 +17,6 @@ from chua_mission.emulator.flavour import (
     AP_DISARM_DELAY_S,
     AP_LIVE_PARAMS,
     DEFAULT_TAKEOFF_ALT,
-    POSITION_GAIN_DEFAULT,
-    POSITION_GAIN_PARAM,
     PX4_LIVE_PARAMS,
     TIMER_EPS,
     ardupilot_stored_mission,
@@ -26,6 +24,7 @@ from chua_mission.emulator.flavour import (
 from chua_mission.mavlink import frames
 from chua_mission.mavlink.dialect import mavlink as mav
 from chua_mission.mavlink.mission import MissionCleared, MissionStored
+from chua_mission.profiles import POSITION_GAIN_PARAM, position_gain
 
 # fault names of config.FaultConfig.mission -> the shared MissionServer's
 MISSION_FAULT_NAMES = {"no-response": "no_response", "first-response-dropped": "drop_first",
@@ -38,10 +37,10 @@ class Services:
 
     def _initial_params(self) -> dict[str, float]:
         values = dict(self.profile.parameters)
-        if self.profile.flavour != "emulated":  # a real autopilot's position gain exists
-            values.setdefault(POSITION_GAIN_PARAM[self.flavour],
-                              POSITION_GAIN_DEFAULT[self.flavour])
         values.update(self.profile.tuning)  # an emulated vehicle is tuned as its profile says
+        gain = position_gain(self.profile, self.flavour)  # a real autopilot's always exists
+        if gain is not None:
+            values[POSITION_GAIN_PARAM[self.flavour]] = gain
         if self.flavour == "px4":
             values.setdefault("COM_OF_LOSS_T", self.profile.offboard_loss_timeout_s)
             values.setdefault("MIS_TAKEOFF_ALT", DEFAULT_TAKEOFF_ALT)

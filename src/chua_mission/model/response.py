@@ -86,7 +86,7 @@ PARAMS = ("dead_time_s", "velocity_loop_gain", "drag_per_s", "acceleration_ff_ga
 def from_vector(x: np.ndarray) -> ResponseModel:
     v = [float(e) for e in x]
     return ResponseModel(*v[:7], acceleration_drag_per_s=None if v[7] == v[2] else v[7],
-                         velocity_loop_integral_gain=v[8] if len(v) > 8 else 0.0)
+                         velocity_loop_integral_gain=v[8])
 
 
 @dataclass(frozen=True)
@@ -108,8 +108,6 @@ def simulate(P: np.ndarray, sp: Setpoints, v0: float = 0.0) -> np.ndarray:
     Returns (K, B) velocities, m/s, the velocity after each step.
     """
     P = np.atleast_2d(np.asarray(P, dtype=float))
-    if P.shape[1] == len(PARAMS) - 1:  # rows without k_i: a first-order loop
-        P = np.hstack([P, np.zeros((P.shape[0], 1))])
     L, k, c, gff, gacc, amax, jmax, cacc, ki = P.T
     dt = sp.dt
     B, K = P.shape[0], sp.vsp.size

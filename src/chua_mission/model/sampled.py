@@ -122,18 +122,21 @@ def _first_order(x: np.ndarray, v: np.ndarray, lam: float, b: np.ndarray, T: flo
     return x + vt * T + (v - vt) * (1.0 - e) / lam, vt + (v - vt) * e
 
 
-def _expm(M: np.ndarray) -> np.ndarray:
-    """Matrix exponential of a small matrix: scaling and squaring with a Taylor series."""
-    nrm = float(np.abs(M).sum(axis=1).max())
-    sq = max(0, int(math.ceil(math.log2(nrm / 0.25)))) if nrm > 0.25 else 0
-    A = M / (2.0 ** sq)
-    E, term = np.eye(M.shape[0]), np.eye(M.shape[0])
-    for j in range(1, 16):
-        term = term @ A / j
-        E = E + term
-    for _ in range(sq):
-        E = E @ E
-    return E
+def expm(M: np.ndarray) -> np.ndarray:
+    """Matrix exponential of a small square matrix (scaling and squaring of a Taylor series);
+    also the check's sampled-data stability (check/stability.py)."""
+    M = np.asarray(M, dtype=float)
+    norm = np.abs(M).sum(axis=1).max() if M.size else 0.0
+    squarings = max(0, int(math.ceil(math.log2(norm))) + 1) if norm > 0.5 else 0
+    X = M / (2.0**squarings)
+    out = np.eye(M.shape[0])
+    term = np.eye(M.shape[0])
+    for k in range(1, 20):
+        term = term @ X / k
+        out = out + term
+    for _ in range(squarings):
+        out = out @ out
+    return out
 
 
 class _LoopSegment:
@@ -154,7 +157,7 @@ class _LoopSegment:
     def __call__(self, x, v, integ, u, xt, f, T: float):
         E = self._E.get(T)
         if E is None:
-            E = self._E[T] = _expm(self.M * T)
+            E = self._E[T] = expm(self.M * T)
         z = (x, v, integ, u, xt, f)
         return tuple(sum(E[r, j] * z[j] for j in range(6) if E[r, j] != 0.0)
                      for r in range(3))
