@@ -126,3 +126,56 @@ def test_the_sitl_guide_mission_fails_on_arducopter_sitl_and_the_suggestion_flie
     ok = run_check(fixed, prof, trials=1)
     assert ok.get("stability_follower").value < 1.0
     assert ok.get("sampled_settles").status is Status.PASS
+
+
+def test_gain_radius_leaves_out_only_the_velocity_integrals_drift():
+    """px4-sih followers flown as velocity one period ahead: the autopilot's integral sees only
+    h a, a mode near 1 that no formation gain moves; the suggestions judge the rest."""
+    r = resolve_profile("px4-sih").response
+    assert r.velocity_loop_integral_gain > 0
+    K, C = np.array([[20.0]]), np.array([[10.0]])
+    lp = stability.follower_loop(K, C, r, velocity_ff_period=0.02)
+    assert lp.radius(50.0, 0.24) > 0.9995  # the drift
+    assert lp.gain_radius(50.0, 0.24) < 0.995  # the formation's own modes decay
+    # softer gains move the formation's modes, not the drift
+    soft = stability.follower_loop(0.1 * K, 0.1 * C, r, velocity_ff_period=0.02)
+    assert soft.radius(50.0, 0.24) == pytest.approx(lp.radius(50.0, 0.24), abs=1e-5)
+    assert soft.gain_radius(50.0, 0.24) != pytest.approx(lp.gain_radius(50.0, 0.24), abs=1e-4)
+    # without an integral, and for an unstable loop, it is the spectral radius
+    plain = stability.follower_loop(K, C, resolve_profile("arducopter-sitl").response)
+    assert plain.gain_radius(50.0, 0.2) == plain.radius(50.0, 0.2)
+    hot = stability.follower_loop(5 * K, 5 * C, r, velocity_ff_period=0.02)
+    assert hot.radius(50.0, 0.24) > 1.0 and hot.gain_radius(50.0, 0.24) == hot.radius(50.0, 0.24)
+
+
+@pytest.mark.parametrize("profile", ["arducopter-sitl", "px4-sih"])
+def test_a_ring_of_nine_with_two_anchors_is_told_to_anchor_every_follower(profile):
+    """The paper's cluster (a ring of nine, anchors 1 and 5) at the paper's gains behind a real
+    loop: no scale of the gains stabilises it; anchoring every follower does, and the
+    suggestion's gains pass the check."""
+    paper = _mission("sitl/1L9F-40m").replace(
+        gamma=(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0),
+        gains=dataclasses.replace(_mission("sitl/1L9F-40m").gains, k_s=8.0, c_s=4.0,
+                                  k_p=20.0, c_p=10.0))
+    prof = resolve_profile(profile)
+    tau = inner.delay(prof, 50.0, prof.latency_s).total
+    assert inner.loops(paper.M_L, paper.K_F, paper.C_F, prof, 50.0)[1].radius(50.0, tau) > 1.0
+    sug = inner.suggest(paper, prof, "follower", 50.0, tau)
+    assert sug.gain_scale is None and "anchor every follower (gamma = 1; now 2 of 9)" in sug.text
+    s = sug.anchored_scale
+    assert s is not None and 0.05 < s < 1.0
+    g = paper.gains
+    fixed = paper.replace(gamma=(1.0,) * 9, gains=dataclasses.replace(
+        g, k_s=g.k_s * s, c_s=g.c_s * s, k_p=g.k_p * s, c_p=g.c_p * s))
+    lp = inner.loops(fixed.M_L, fixed.K_F, fixed.C_F, prof, 50.0)[1]
+    assert lp.gain_radius(50.0, tau) <= inner.TARGET_RADIUS + 1e-9
+    assert lp.radius(50.0, tau) < 1.0
+
+
+def test_the_paper_size_sitl_cluster_flies_on_both_identified_models():
+    """missions/sitl/1L9F-40m.toml, flown on 10 PX4 SIH and 10 ArduCopter SITL instances."""
+    m = _mission("sitl/1L9F-40m")
+    assert m.cluster_size == 10 and min(m.gamma) == 1.0
+    for name in ("arducopter-sitl", "px4-sih"):
+        rep = run_check(m, resolve_profile(name), trials=1)
+        assert rep.ok, (name, [(r.name, r.value) for r in rep.failures])

@@ -13,7 +13,9 @@ from a sample to its effect
 A profile without ``[response]`` keeps the paper's ideal loops and the link latency alone, as
 before. Where a loop is unstable, :func:`suggest` searches what would make it stable: the
 loop's gains scaled down together (M_L for the leaders; K_F and C_F, i.e. k_s, c_s, k_p, c_p,
-for the followers), the dampers alone, and the setpoint rate.
+for the followers), the dampers alone, every follower anchored (when some are not), and the
+setpoint rate; judged without the velocity integral's slow drift, which no gain moves
+(:meth:`~chua_mission.check.stability.Loop.gain_radius`).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from chua_mission.check import stability
+from chua_mission.model.graphs import follower_matrices
 from chua_mission.profiles import VehicleProfile, position_gain
 
 RATE_RANGE_HZ = (1.0, 400.0)
@@ -121,6 +124,10 @@ class Suggestion:
     fastest_radius: float
     damper_scale: float | None  # followers: scale c_s, c_p alone
     damper_radius: float
+    # followers with unanchored members: every follower anchored (gamma = 1) and the largest
+    # stable scale of the gains then (None: not searched, or no scale found)
+    anchored_scale: float | None
+    anchored_radius: float
     rate_hz: float | None  # a setpoint rate that makes it stable at these gains
     rate_radius: float
     text: str
@@ -135,7 +142,7 @@ def suggest(mission: Any, profile: VehicleProfile, loop_name: str, rate_hz: floa
     def radius_with(M: np.ndarray, K: np.ndarray | None, C: np.ndarray | None,
                     rate: float = rate_hz) -> float:
         lp = loops(M, K, C, profile, rate)
-        return (lp[0] if loop_name == "leader" else lp[1]).radius(rate, tau)
+        return (lp[0] if loop_name == "leader" else lp[1]).gain_radius(rate, tau)
 
     if loop_name == "leader":
         def scaled(s: float) -> float:
@@ -147,6 +154,15 @@ def suggest(mission: Any, profile: VehicleProfile, loop_name: str, rate_hz: floa
         # dampers alone: C_F = c_s L_F + c_p Gamma scales with (c_s, c_p)
         ds = _largest_stable_scale(lambda s: radius_with(M_L, K_F, s * C_F), lo=0.05)
     gs = _largest_stable_scale(scaled)
+    anch = None
+    if loop_name == "follower" and min(mission.gamma, default=1.0) <= 0.0:
+        # a follower far from every anchor is held only through the ring's springs: its slow
+        # modes need stiff gains that a delayed loop cannot take. Anchoring every follower
+        # (each also measures its own leader, Table info's anchored row) lifts lambda_min(K_F)
+        # to k_p.
+        K_a, C_a = follower_matrices(mission.follower_graph, np.ones(len(mission.gamma)),
+                                     g.k_s, g.c_s, g.k_p, g.c_p)[:2]
+        anch = _largest_stable_scale(lambda s: radius_with(M_L, s * K_a, s * C_a))
     grid = np.geomspace(1.0, 1e-2, 41)
     radii = [scaled(float(s)) for s in grid]
     fastest = (float(grid[int(np.argmin(radii))]), float(min(radii)))  # smallest radius
@@ -169,6 +185,14 @@ def suggest(mission: Any, profile: VehicleProfile, loop_name: str, rate_hz: floa
                          f"(radius {fastest[1]:.4f}, {-math.log(fastest[1]) * rate_hz:.2f} 1/s)")
     else:
         parts.append("no scale of the gains down to 1/1000 stabilises it")
+    if anch is not None:
+        s, r = anch
+        held = sum(x > 0 for x in mission.gamma)
+        parts.append(f"or anchor every follower (gamma = 1; now {held} "
+                     f"of {len(mission.gamma)}) and scale K_F and C_F by {s:.3g} or less (k_s "
+                     f"{g.k_s * s:.3g}, c_s {g.c_s * s:.3g}, k_p {g.k_p * s:.3g}, c_p "
+                     f"{g.c_p * s:.3g}): spectral radius {r:.4f}, lambda_min(K_F) "
+                     f"{g.k_p * s:.3g} 1/s^2")
     if ds is not None:
         parts.append(f"or the dampers alone by {ds[0]:.3g} (c_s {g.c_s * ds[0]:.3g}, c_p "
                      f"{g.c_p * ds[0]:.3g} 1/s): radius {ds[1]:.4f}")
@@ -181,5 +205,6 @@ def suggest(mission: Any, profile: VehicleProfile, loop_name: str, rate_hz: floa
                      f"the {tau * 1e3:.0f} ms delay dominates")
     return Suggestion(loop_name, gs[0] if gs else None, gs[1] if gs else math.nan, *fastest,
                       ds[0] if ds else None, ds[1] if ds else math.nan,
+                      anch[0] if anch else None, anch[1] if anch else math.nan,
                       best_rate if best_r <= TARGET_RADIUS else None, best_r,
                       f"to make the {loop_name} loop stable: " + "; ".join(parts))

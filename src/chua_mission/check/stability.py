@@ -103,6 +103,8 @@ class Loop:
     # F as a function of (rate_hz, gain) where it depends on the period (velocity setpoints one
     # period ahead); None: gain * F
     F_of: Callable[[float, float], Array] | None = None
+    # the velocity loop's integral states within x (None: no integral)
+    integral: slice | None = None
 
     def feedback(self, rate_hz: float, gain: float = 1.0) -> Array:
         return gain * self.F if self.F_of is None else self.F_of(rate_hz, gain)
@@ -111,6 +113,26 @@ class Loop:
         """Spectral radius of the sampled loop at ``rate_hz`` with ``latency_s``, gains scaled."""
         return spectral_radius(closed_loop_matrix(self.A, self.B, self.feedback(rate_hz, gain),
                                                   1.0 / rate_hz, latency_s))
+
+    def gain_radius(self, rate_hz: float, latency_s: float, gain: float = 1.0) -> float:
+        """The spectral radius without the velocity integral's slow drift: a follower flown as
+        velocity one period ahead feeds the autopilot's integral only ``h a``, so the integral
+        keeps a mode that decays at ~ki h whatever the formation gains are (0.008 1/s for
+        px4-sih at 50 Hz). What a change of gains can move is the rest. Modes whose plant part
+        lies over 90 % on the integral states and with |z| > 0.99 are left out."""
+        Z = closed_loop_matrix(self.A, self.B, self.feedback(rate_hz, gain), 1.0 / rate_hz,
+                               latency_s)
+        if self.integral is None:
+            return spectral_radius(Z)
+        w, v = np.linalg.eig(Z)
+        nx = self.A.shape[0]
+        keep = []
+        for z, vec in zip(w, v.T, strict=True):
+            plant = np.abs(vec[:nx]) ** 2
+            share = plant[self.integral].sum() / max(plant.sum(), 1e-300)
+            if not (abs(z) > 0.99 and share > 0.9):
+                keep.append(abs(z))
+        return float(max(keep)) if keep else 0.0
 
     def continuous_abscissa(self) -> float:
         """Largest real part of the ideal continuous closed-loop eigenvalues (1/s, < 0)."""
@@ -200,7 +222,8 @@ def follower_loop(K_F: Array, C_F: Array, response: Any = None,
         h = 1.0 / rate_hz  # v_sp = edot + h a = -(h F_a - [0 I]) x
         return np.vstack([gain * h * F_a - pass_v, gain * F_a])
 
-    return Loop("follower", A, B, F_of(1.0 / velocity_ff_period, 1.0), F_of)
+    return Loop("follower", A, B, F_of(1.0 / velocity_ff_period, 1.0), F_of,
+                slice(2 * n, 3 * n) if ki else None)
 
 
 def lowest_stable_rate(loop: Loop, latency_s: float, gain: float = 1.0,
