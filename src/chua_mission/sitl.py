@@ -34,7 +34,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from chua_mission.errors import ConfigError
+from chua_mission.errors import ConfigError, ProtocolError
 
 KINDS = ("px4", "ardupilot")
 BASE = (47.397742, 8.545594, 488.0)  # PX4's default SITL home
@@ -288,6 +288,22 @@ async def prepare(instances: list[Instance], timeout_s: float = 90.0,
                                                              target_system=inst.system_id))
                     say(f"{inst.kind} instance {inst.index}: {name} = {got:g} (the fleet "
                         f"profile's tuning)")
+                # ready means `fly` takes it: its connect check refuses unhealthy sensors
+                # (PX4 SIH reports xy position control, 0x4000, unhealthy for a few seconds
+                # after boot)
+                link.send(cmd.command_long(inst.system_id, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                                           (mavlink.MAVLINK_MSG_ID_SYS_STATUS, 5e5)))
+                left = timeout_s - (time.monotonic() - t0)
+                try:
+                    await link.wait_for(lambda t: t.unhealthy == 0, max(left, 1.0),
+                                        "SYS_STATUS with every sensor healthy")
+                except ProtocolError:
+                    bits = link.telemetry.unhealthy
+                    raise ConfigError(f"{inst.kind} instance {inst.index}", inst.connection,
+                                      f"did not report every sensor healthy within "
+                                      f"{timeout_s:g} s (SYS_STATUS unhealthy bits "
+                                      f"{'none seen' if bits is None else f'{bits:#x}'})"
+                                      ) from None
             finally:
                 task.cancel()
         finally:

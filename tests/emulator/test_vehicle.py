@@ -347,3 +347,20 @@ def test_the_position_gain_parameter_sets_the_horizontal_position_loop():
     assert first_velocity(tuned) == pytest.approx((3.6, -1.8, -K_P))
     assert first_velocity(tuned, 0.5) == pytest.approx((1.0, -0.5, -K_P))
     assert first_velocity(tuned, -1.0) == pytest.approx((3.6, -1.8, -K_P))  # refused: <= 0
+
+
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+def test_a_sensor_failsafe_says_so_lands_and_on_px4_refuses_mode_changes(flavour):
+    """What PX4 SIH did when an instance's simulated sensors stalled just after takeoff."""
+    v = Vehicle(VehicleConfig(profile=PX4, flavour=flavour, start_mode="hold",
+                              initial_position_ned=(0, 0, -0.5)))
+    assert v._heartbeat().system_status == mav.MAV_STATE_ACTIVE
+    v.force_failsafe()
+    texts = [m for m in v.take() if m.get_type() == "STATUSTEXT"]
+    assert [t.severity for t in texts] == [mav.MAV_SEVERITY_CRITICAL] * 2
+    assert texts[-1].text == "Failsafe activated"
+    assert v._heartbeat().system_status == mav.MAV_STATE_CRITICAL
+    assert v.mode == "land" and v.armed
+    v.receive(cmd(1, mav.MAV_CMD_DO_SET_MODE, 1.0, 4.0, 3.0), 0.0)  # AUTO.LOITER / STABILIZE
+    want = mav.MAV_RESULT_TEMPORARILY_REJECTED if flavour == "px4" else mav.MAV_RESULT_ACCEPTED
+    assert [a.result for a in acks(v)] == [want]

@@ -463,3 +463,30 @@ async def test_a_vehicle_without_the_profiles_tuning_is_named_with_both_values(t
     ev = [e for e in events(res.log_dir) if e["event"] == "tuning_differs"]
     assert [(e["agent"], e["parameter"], e["profile"]) for e in ev] == [("L2", "MPC_XY_P", 1.8)]
     assert ev[0]["vehicle"] == pytest.approx(0.95)
+
+
+async def test_a_failsafe_during_the_takeoff_refuses_the_flight_at_once(tmp_path):
+    """PX4 SIH, 2026-12-15: one instance lost its sensors just after takeoff, went CRITICAL
+    and landed at 0.1 m; the runner waited the whole 120 s. Now it refuses at once, naming
+    the vehicle and what it said, and every vehicle is sent to hold."""
+    def configure(cfgs):
+        return [replace(c, start_mode="landed", initial_position_ned=(
+            c.initial_position_ned[0], c.initial_position_ned[1], 0.0)) for c in cfgs]
+
+    async def during(emu, runner):
+        await wait_until(lambda: runner.phase == "takeoff" and all(
+            v.vehicle.mode == "takeoff" for v in emu.vehicles))
+        next(v for v in emu.vehicles if v.vehicle.system_id == 2).vehicle.force_failsafe()
+        await asyncio.sleep(3600)
+
+    with pytest.raises(FlightRefused) as exc:
+        await run_demo(small(), log_dir=tmp_path / "log", T=8.0, ideal=False,
+                       configure=configure, during=during, airborne=False)
+    msg = str(exc.value)
+    assert "(system 2): failsafe during the takeoff (HEARTBEAT system_status " \
+           "MAV_STATE_CRITICAL; it said: Preflight Fail: No valid data from Baro 0; " \
+           "Failsafe activated)" in msg, msg
+    summary = json.loads((tmp_path / "log" / "summary.json").read_text())
+    assert summary["complete"] is False and "failsafe during the takeoff" in summary["error"]
+    kinds = [e["event"] for e in events(tmp_path / "log")]
+    assert "hold" in kinds and "transit" not in kinds

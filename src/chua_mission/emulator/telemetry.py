@@ -101,7 +101,8 @@ class Telemetry:
                      | mav.MAV_MODE_FLAG_STABILIZE_ENABLED)
         autopilot = (mav.MAV_AUTOPILOT_PX4 if self.flavour == "px4"
                      else mav.MAV_AUTOPILOT_ARDUPILOTMEGA)
-        status = mav.MAV_STATE_ACTIVE if self.armed else mav.MAV_STATE_STANDBY
+        status = mav.MAV_STATE_CRITICAL if self.failsafe else \
+            mav.MAV_STATE_ACTIVE if self.armed else mav.MAV_STATE_STANDBY
         return mav.MAVLink_heartbeat_message(mav.MAV_TYPE_QUADROTOR, autopilot, base,
                                              self.custom_mode, status, 3)
 
@@ -134,7 +135,10 @@ class Telemetry:
                                                 0.0, 0.0, 0.0)
         if mid == mav.MAVLINK_MSG_ID_SYS_STATUS:
             drop = int(round(self.config.faults.link_loss * 10000))
-            return mav.MAVLink_sys_status_message(SENSORS, SENSORS, SENSORS, 100, 16200, 500,
+            sick = self.config.faults.unhealthy
+            have = SENSORS | (sick[0] if sick is not None else 0)
+            health = have & ~sick[0] if sick is not None and self.t < sick[1] else have
+            return mav.MAVLink_sys_status_message(have, have, health, 100, 16200, 500,
                                                   100, drop, 0, 0, 0, 0, 0, 0, 0, 0)
         if mid == mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             if self.mode == "takeoff":

@@ -131,6 +131,7 @@ class Vehicle(Commands, Control, Services, Telemetry):
         # mode state
         self.armed = config.start_mode != "landed"
         self.crashed = False  # the process is gone (fault fpe=trap): silent, deaf
+        self.failsafe = False  # a sensor failsafe (force_failsafe): CRITICAL, landing
         # ArduCopter's land detector: True on the ground; while armed and land complete for
         # DISARM_DELAY the vehicle disarms itself, and GUIDED setpoints do not move it
         self.land_complete = config.start_mode == "landed"
@@ -210,6 +211,21 @@ class Vehicle(Commands, Control, Services, Telemetry):
             raise ValueError(f"mode = {mode!r}: must be one of {', '.join(self.MODES)} "
                              "(brake: ArduPilot only)")
         self._enter(mode)
+
+    def force_failsafe(self, texts: tuple[str, ...] = ()) -> None:
+        """A sensor failsafe now, as PX4 SIH showed one taking off (2026-12-15, an instance
+        whose simulated sensors stalled): STATUSTEXT CRITICAL ``Preflight Fail: No valid data
+        from Baro 0`` ... ``Failsafe activated``, HEARTBEAT system_status MAV_STATE_CRITICAL,
+        AUTO.LAND, and mode changes refused (``Switching to Hold is currently not
+        available``, MAV_RESULT_TEMPORARILY_REJECTED). ArduPilot flavour: the same status and
+        LAND (its EKF failsafe), mode changes still accepted."""
+        self.failsafe = True
+        for text in texts or ("Preflight Fail: No valid data from Baro 0", "Failsafe activated"):
+            self.statustexts.append(text)
+            self.outbox.append(mav.MAVLink_statustext_message(mav.MAV_SEVERITY_CRITICAL,
+                                                              text.encode()[:50], 0, 0))
+        if self.armed:
+            self._enter("land")
 
     def force_disarm(self) -> None:
         """Disarm now, even in the air (tests: a vehicle disarming mid-flight)."""

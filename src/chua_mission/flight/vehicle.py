@@ -100,6 +100,16 @@ class Telemetry:
     def custom_mode(self) -> int | None:
         return None if self.heartbeat is None else self.heartbeat.custom_mode
 
+    @property
+    def unhealthy(self) -> int | None:
+        """SYS_STATUS sensor bits present and enabled but not healthy (0: all healthy; None:
+        no SYS_STATUS yet)."""
+        st = self.sys_status
+        if st is None:
+            return None
+        return st.onboard_control_sensors_present & st.onboard_control_sensors_enabled & \
+            ~st.onboard_control_sensors_health
+
 
 class VehicleLink:
     """MAVLink over UDP or TCP to one vehicle (system id ``system_id``)."""

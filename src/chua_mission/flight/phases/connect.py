@@ -115,9 +115,7 @@ async def _one(f: Flight, aid: str, clocks: dict[str, tuple[float, int]]) -> Non
         await link.wait_for(lambda t: t.home is not None and t.pairs, 2.0,
                             "HOME_POSITION and GLOBAL_POSITION_INT")
     f.timesync[aid] = await timesync(link)
-    st = link.telemetry.sys_status
-    bad = st.onboard_control_sensors_present & st.onboard_control_sensors_enabled & \
-        ~st.onboard_control_sensors_health
+    bad = link.telemetry.unhealthy
     if bad:
         raise FlightRefused(f"{f.who(aid)}: unhealthy sensors (SYS_STATUS bits {bad:#x})")
     hb = link.telemetry.heartbeat

@@ -5,8 +5,11 @@ arm, NAV_TAKEOFF to the altitude above home. No setpoint is sent while a vehicle
 ArduCopter a setpoint in GUIDED cancels the takeoff (the vehicle stays on the ground and
 disarms 10 s after arming, measured on ArduCopter SITL); PX4's AUTO.TAKEOFF ignores them.
 The phase ends when every vehicle is within ``takeoff_tolerance_m`` of the altitude and
-climbing slower than 0.3 m/s (120 s at most); a vehicle that disarms or lands on the way
-refuses the flight at once, with what its autopilot said (STATUSTEXT).
+climbing slower than 0.3 m/s (120 s at most); a vehicle that disarms on the way, or whose
+HEARTBEAT says MAV_STATE_CRITICAL / EMERGENCY (a failsafe: PX4 SIH showed one, sensors lost
+just after takeoff, the vehicle landing at 0.1 m and refusing mode changes), refuses the
+flight at once, with what its autopilot said (STATUSTEXT). A timeout names the vehicles below
+the altitude, with what they said.
 
 A vehicle already armed and at the altitude (a second flight after a hold) is not asked to
 take off again. ``--airborne`` flights skip the phase but refuse any vehicle not armed.
@@ -29,6 +32,8 @@ from chua_mission.mavlink.dialect import mavlink
 TAKEOFF_LIMIT_S = 120.0
 CLIMB_DONE_M_S = 0.3  # m/s, vertical speed below which the climb is over
 MASK_NO_TARGET = offboard.type_mask()  # every field ignored: a lockstep tick, not a setpoint
+FAILSAFE_STATES = {mavlink.MAV_STATE_CRITICAL: "MAV_STATE_CRITICAL",
+                   mavlink.MAV_STATE_EMERGENCY: "MAV_STATE_EMERGENCY"}
 
 
 def _up(f: Flight, aid: str) -> tuple[float, float]:
@@ -66,15 +71,24 @@ async def takeoff(f: Flight) -> None:
     seen_armed: set[str] = set()  # and a HEARTBEAT showed it armed since
     task = asyncio.ensure_future(f.on_all({a: one(a) for a in climbing}))
 
+    def said(a: str) -> str:
+        return "; ".join(f.links[a].telemetry.statustext[-3:]) or "no STATUSTEXT"
+
     def done() -> bool:
         if task.done() and task.exception() is not None:
             raise task.exception()
         for a in armed:
-            if f.links[a].telemetry.armed:
+            tel = f.links[a].telemetry
+            if tel.armed:
                 seen_armed.add(a)
             elif a in seen_armed:  # armed in a HEARTBEAT after the ACK, now disarmed
-                said = "; ".join(f.links[a].telemetry.statustext[-3:]) or "no STATUSTEXT"
-                raise FlightRefused(f"{f.who(a)}: disarmed during the takeoff (it said: {said})")
+                raise FlightRefused(f"{f.who(a)}: disarmed during the takeoff (it said: "
+                                    f"{said(a)})")
+            status = tel.heartbeat.system_status if tel.heartbeat is not None else None
+            if status in FAILSAFE_STATES:
+                raise FlightRefused(f"{f.who(a)}: failsafe during the takeoff (HEARTBEAT "
+                                    f"system_status {FAILSAFE_STATES[status]}; it said: "
+                                    f"{said(a)})")
         return task.done() and all(at_altitude(f, a) for a in f.active())
 
     def no_setpoints() -> dict[str, Any]:
@@ -86,7 +100,7 @@ async def takeoff(f: Flight) -> None:
     try:
         await f.ticks_until(done, TAKEOFF_LIMIT_S, "reach the mission altitude", no_setpoints)
     except FlightRefused as exc:
-        low = [f"{f.who(a)} at {_up(f, a)[0]:.2f} m" for a in f.active()
+        low = [f"{f.who(a)} at {_up(f, a)[0]:.2f} m (it said: {said(a)})" for a in f.active()
                if f.links[a].telemetry.local is not None and not at_altitude(f, a)]
         if low and "within" in str(exc):
             raise FlightRefused(f"{exc} (tolerance {f.settings.takeoff_tolerance_m:g} m): "
