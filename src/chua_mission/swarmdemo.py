@@ -42,6 +42,9 @@ def free_ports(n: int) -> list[tuple[str, int]]:
             s.close()
 
 
+MULTICAST_GROUP = "239.77.0.1"
+
+
 class SwarmDemo:
     def __init__(self) -> None:
         self.hub: SwarmHub | None = None
@@ -58,8 +61,9 @@ class SwarmDemo:
                     log_root: Path, network: str = "hub") -> SwarmDemo:
         if how not in ("tasks", "processes"):
             raise ValueError(f"distributed = {how!r}: must be 'tasks' or 'processes'")
-        if network not in ("hub", "mesh", "broadcast"):
-            raise ValueError(f"network = {network!r}: must be 'hub', 'mesh' or 'broadcast'")
+        if network not in ("hub", "mesh", "broadcast", "multicast"):
+            raise ValueError(f"network = {network!r}: must be 'hub', 'mesh', 'broadcast' or "
+                             "'multicast'")
         d = cls()
         if network == "hub":
             d.hub = await SwarmHub.start()
@@ -68,6 +72,10 @@ class SwarmDemo:
         elif network == "broadcast":  # loopback's broadcast address, one shared port
             (_, port), = free_ports(1)
             d.fleet = replace(fleet, swarm=SwarmPlan(broadcast=("127.255.255.255", port)))
+        elif network == "multicast":  # an administratively scoped group on the loopback
+            (_, port), = free_ports(1)  # interface (it needs lo's MULTICAST flag)
+            d.fleet = replace(fleet, swarm=SwarmPlan(multicast=(MULTICAST_GROUP, port),
+                                                     interface="127.0.0.1"))
         else:  # a mesh on free loopback ports (chosen by the OS, then released)
             ports = free_ports(len(fleet.agents) + 1)
             d.fleet = replace(fleet, swarm=SwarmPlan(gcs=ports[0]), agents=tuple(

@@ -19,6 +19,8 @@ from chua_mission.flight import runner as runner_mod
 from chua_mission.flight.swarmwire import SignedSender
 from chua_mission.mission import load_mission
 
+from .netcaps import needs_multicast
+
 HERE = Path(__file__).resolve().parent
 SMALL = HERE / "small.toml"  # 2 clusters of 3, 20 m; trial 2 reaches the goal at 7.5 s
 
@@ -42,8 +44,11 @@ def centralised(tmp_path_factory):
     return res
 
 
+MULTICAST = pytest.param("processes", "multicast", marks=needs_multicast)
+
+
 @pytest.mark.parametrize("how,network", [("tasks", "hub"), ("processes", "hub"),
-                                         ("processes", "broadcast")])
+                                         ("processes", "broadcast"), MULTICAST])
 async def test_lockstep_distributed_flight_is_the_centralised_one_to_the_last_digit(
         tmp_path, centralised, how, network):
     res = await fly(tmp_path, how, distributed=how, network=network)

@@ -28,6 +28,8 @@ from chua_mission.flight.swarmwire import (
 from chua_mission.mavlink.dialect import CHUA_CONTROL_ID, CHUA_STATE_ID, new_codec, pack_message
 from chua_mission.profiles import resolve_profile
 
+from .netcaps import needs_multicast
+
 KEY = bytes(range(32))
 OTHER_KEY = bytes(range(1, 33))
 
@@ -211,17 +213,7 @@ async def test_through_a_router_every_participant_gets_every_frame():
         hub.close()
 
 
-def _loopback_multicast() -> bool:
-    try:
-        with open("/sys/class/net/lo/flags") as fh:
-            return bool(int(fh.read(), 16) & 0x1000)  # IFF_MULTICAST
-    except OSError:
-        return False
-
-
-@pytest.mark.skipif(not _loopback_multicast(), reason="the loopback interface of this "
-                    "machine has no MULTICAST flag (ip link set lo multicast on): multicast "
-                    "cannot be tested without leaving loopback")
+@needs_multicast
 async def test_multicast_on_the_loopback_interface():
     port = 0
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
