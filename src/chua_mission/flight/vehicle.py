@@ -218,7 +218,7 @@ class VehicleLink:
         elif t == "SYS_STATUS":
             tel.sys_status = m
         elif t == "STATUSTEXT":
-            tel.statustext.append(m.text)
+            tel.statustext.append(m.text.rstrip())  # PX4 ends some with a tab
             del tel.statustext[:-20]
             if self.on_statustext is not None:
                 self.on_statustext(self, m)
