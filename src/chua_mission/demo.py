@@ -116,8 +116,10 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
     vehicle; needs ``mission_path``): the agents fly the transit over a swarm hub on
     127.0.0.1 (:mod:`chua_mission.swarmdemo`) and the runner starts and watches; network:
     ``"hub"`` (a router: every participant gets every frame), ``"mesh"`` (each sends to the
-    participants that keep its messages) or ``"broadcast"`` (everyone on loopback's broadcast
-    address, one datagram per message); companions: optional ``async f(connection strings)
+    participants that keep its messages), ``"broadcast"`` (everyone on loopback's broadcast
+    address, one datagram per message), ``"multicast"`` (a group on loopback) or
+    ``"mavlink-router"`` (a real mavlink-routerd named by CHUA_MAVLINK_ROUTER, one UDP server
+    endpoint per participant); companions: optional ``async f(connection strings)
     -> {agent id: companion connection}`` (an agent's own link, e.g. a serial bridge);
     runner_kw: passed to :class:`Runner` (airborne, land, ...).
     """

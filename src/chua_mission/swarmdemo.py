@@ -43,11 +43,24 @@ def free_ports(n: int) -> list[tuple[str, int]]:
 
 
 MULTICAST_GROUP = "239.77.0.1"
+ROUTER_VAR = "CHUA_MAVLINK_ROUTER"  # network "mavlink-router": the mavlink-routerd to run
+
+
+def mavlink_router_conf(endpoints: list[tuple[str, tuple[str, int]]]) -> str:
+    """mavlink-routerd's configuration for the swarm network: one UDP server endpoint per
+    participant (a server endpoint answers only its last sender; docs/agents.md), no TCP
+    server, no statistics."""
+    lines = ["[General]", "TcpServerPort = 0", "ReportStats = false", ""]
+    for name, (host, port) in endpoints:
+        lines += [f"[UdpEndpoint {name}]", "Mode = Server", f"Address = {host}",
+                  f"Port = {port}", ""]
+    return "\n".join(lines)
 
 
 class SwarmDemo:
     def __init__(self) -> None:
         self.hub: SwarmHub | None = None
+        self.router: asyncio.subprocess.Process | None = None  # mavlink-routerd
         self.fleet: Fleet | None = None
         self.tasks: dict[str, asyncio.Task] = {}
         self.procs: dict[str, asyncio.subprocess.Process] = {}
@@ -61,9 +74,9 @@ class SwarmDemo:
                     log_root: Path, network: str = "hub") -> SwarmDemo:
         if how not in ("tasks", "processes"):
             raise ValueError(f"distributed = {how!r}: must be 'tasks' or 'processes'")
-        if network not in ("hub", "mesh", "broadcast", "multicast"):
-            raise ValueError(f"network = {network!r}: must be 'hub', 'mesh', 'broadcast' or "
-                             "'multicast'")
+        if network not in ("hub", "mesh", "broadcast", "multicast", "mavlink-router"):
+            raise ValueError(f"network = {network!r}: must be 'hub', 'mesh', 'broadcast', "
+                             "'multicast' or 'mavlink-router'")
         d = cls()
         if network == "hub":
             d.hub = await SwarmHub.start()
@@ -76,6 +89,24 @@ class SwarmDemo:
             (_, port), = free_ports(1)  # interface (it needs lo's MULTICAST flag)
             d.fleet = replace(fleet, swarm=SwarmPlan(multicast=(MULTICAST_GROUP, port),
                                                      interface="127.0.0.1"))
+        elif network == "mavlink-router":  # a real mavlink-routerd between everyone
+            exe = os.environ.get(ROUTER_VAR)
+            if not exe:
+                raise ValueError(f"network = 'mavlink-router' needs {ROUTER_VAR} naming a "
+                                 "mavlink-routerd executable")
+            ports = free_ports(len(fleet.agents) + 1)
+            names = ["gcs"] + [a.agent_id for a in fleet.agents]
+            log_root.mkdir(parents=True, exist_ok=True)
+            conf = log_root / "mavlink-router.conf"
+            conf.write_text(mavlink_router_conf(list(zip(names, ports, strict=True))))
+            out = (log_root / "mavlink-router.txt").open("wb")
+            d.router = await asyncio.create_subprocess_exec(
+                exe, "-c", str(conf), stdout=out, stderr=asyncio.subprocess.STDOUT)
+            out.close()
+            d.fleet = replace(fleet, swarm=SwarmPlan(gcs_router=ports[0],
+                                                     interface="127.0.0.1"),
+                              agents=tuple(replace(a, router=p) for a, p in
+                                           zip(fleet.agents, ports[1:], strict=True)))
         else:  # a mesh on free loopback ports (chosen by the OS, then released)
             ports = free_ports(len(fleet.agents) + 1)
             d.fleet = replace(fleet, swarm=SwarmPlan(gcs=ports[0]), agents=tuple(
@@ -140,5 +171,12 @@ class SwarmDemo:
                 self.results.setdefault(aid, {}).update(summ)
         if self.hub is not None:
             self.hub.close()
+        if self.router is not None and self.router.returncode is None:
+            self.router.terminate()
+            try:
+                await asyncio.wait_for(self.router.wait(), 5.0)
+            except TimeoutError:
+                self.router.kill()
+                await self.router.wait()
         if self._keydir is not None:
             self._keydir.cleanup()

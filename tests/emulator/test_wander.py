@@ -30,11 +30,11 @@ def _estimate_error(profile, seconds: float = 300.0, seed: int = 3) -> np.ndarra
 
 
 def test_px4_sih_estimate_wanders_with_its_sigma_and_time_constant():
-    assert PX4_SIH.estimate_wander_m == 0.15 and PX4_SIH.estimate_wander_tau_s == 3.0
+    assert PX4_SIH.estimate_wander_m == 0.12 and PX4_SIH.estimate_wander_tau_s == 3.0
     e = _estimate_error(PX4_SIH)
     assert len(e) > 2000
     sd = e.std(axis=0)
-    assert np.all((sd > 0.09) & (sd < 0.23)), sd  # 0.15 m per axis
+    assert np.all((sd > 0.07) & (sd < 0.18)), sd  # 0.12 m per axis
     # samples 1 s apart (10 at 10 Hz) correlate as exp(-1/3) = 0.72: a drift, not white noise
     x = e[:, 0] - e[:, 0].mean()
     rho = float(np.dot(x[:-10], x[10:]) / np.dot(x, x))

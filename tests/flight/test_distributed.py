@@ -18,6 +18,7 @@ from chua_mission.demo import run_demo
 from chua_mission.flight import runner as runner_mod
 from chua_mission.flight.swarmwire import SignedSender
 from chua_mission.mission import load_mission
+from chua_mission.swarmdemo import ROUTER_VAR
 
 from .netcaps import needs_multicast
 
@@ -45,10 +46,14 @@ def centralised(tmp_path_factory):
 
 
 MULTICAST = pytest.param("processes", "multicast", marks=needs_multicast)
+ROUTER = pytest.param("processes", "mavlink-router", marks=pytest.mark.skipif(
+    not os.environ.get(ROUTER_VAR), reason=f"set {ROUTER_VAR} to a mavlink-routerd executable "
+    "(github.com/mavlink-router/mavlink-router, built with meson and ninja) to fly the swarm "
+    "network through it"))
 
 
 @pytest.mark.parametrize("how,network", [("tasks", "hub"), ("processes", "hub"),
-                                         ("processes", "broadcast"), MULTICAST])
+                                         ("processes", "broadcast"), MULTICAST, ROUTER])
 async def test_lockstep_distributed_flight_is_the_centralised_one_to_the_last_digit(
         tmp_path, centralised, how, network):
     res = await fly(tmp_path, how, distributed=how, network=network)
