@@ -24,9 +24,11 @@ BASE = {"px4": "px4-multicopter", "ardupilot": "ardupilot-copter"}
 # acceleration and jerk limits and no drag
 # (a separate acceleration_drag_per_s fits PX4 SIH's acceleration-only phase better, rms 0.085
 # instead of 0.095 m/s, but puts the step's onset 20 % off: left tied to drag_per_s)
-# PX4's velocity loop is a PID: its integral (MPC_XY_VEL_I_ACC) is fitted too
+# PX4's velocity loop is a PID: its integral (MPC_XY_VEL_I_ACC) is fitted too, and its
+# acceleration and jerk limits: with MPC_XY_VEL_P_ACC 2.5 PX4 SIH saturates on the 2 m/s step
+# and no dead time fits within the tolerance without them (vehicles/px4-sih.toml)
 FREE = {"px4": ("velocity_loop_gain", "drag_per_s", "acceleration_ff_gain",
-                "acceleration_gain", "velocity_loop_integral_gain"),
+                "acceleration_gain", "velocity_loop_integral_gain", "acc_max", "jerk_max"),
         "ardupilot": ("velocity_loop_gain", "acceleration_ff_gain", "acceleration_gain",
                       "acc_max", "jerk_max")}
 
