@@ -125,7 +125,7 @@ def test_killing_a_vehicle_mid_flight_fails_it_and_degrades_the_flight(px4_fleet
 
 def test_sitl_prepare_sets_a_profiles_tuning_on_px4_and_reads_back(px4_fleet):
     """`sitl start` sets the fleet profile's [tuning] on real PX4 (px4-sih: MPC_XY_P = 1.8,
-    as the session's fleet has it) and PX4 keeps it; another value set the same way reads
+    MPC_XY_VEL_P_ACC = 2.5, as the session's fleet has them) and PX4 keeps them; another value set the same way reads
     back too, and the profile's is restored for the session's other flights. (`fly`'s
     warning about a vehicle that differs: tests/flight/test_runner.py, same ParamReader.)"""
     import asyncio
@@ -138,19 +138,19 @@ def test_sitl_prepare_sets_a_profiles_tuning_on_px4_and_reads_back(px4_fleet):
     inst = px4_fleet.instances[0]
     tuned = resolve_profile("px4-sih").tuning
 
-    async def read() -> float:
+    async def read(name: str = "MPC_XY_P") -> float:
         link = VehicleLink("px4-0", inst.connection, inst.system_id)
         await link.open()
         try:
             await link.wait_for(lambda t: t.heartbeat is not None, 10.0, "HEARTBEAT")
-            _, value = await link.run_machine(ParamReader("MPC_XY_P",
-                                                          target_system=inst.system_id))
+            _, value = await link.run_machine(ParamReader(name, target_system=inst.system_id))
             return value
         finally:
             link.close()
 
-    assert tuned == {"MPC_XY_P": 1.8}
-    assert asyncio.run(read()) == pytest.approx(1.8)  # the session fleet's prepare set it
+    assert tuned == {"MPC_XY_P": 1.8, "MPC_XY_VEL_P_ACC": 2.5}
+    for name, value in tuned.items():  # the session fleet's prepare set them
+        assert asyncio.run(read(name)) == pytest.approx(value), name
     said: list[str] = []
     try:
         asyncio.run(launcher.prepare([inst], tuning={"px4": {"MPC_XY_P": 0.95}},
