@@ -125,8 +125,9 @@ def test_killing_a_vehicle_mid_flight_fails_it_and_degrades_the_flight(px4_fleet
 
 def test_sitl_prepare_sets_a_profiles_tuning_on_px4_and_reads_back(px4_fleet):
     """`sitl start` sets the fleet profile's [tuning] on real PX4 (px4-sih: MPC_XY_P = 1.8,
-    MPC_XY_VEL_P_ACC = 2.5, as the session's fleet has them) and PX4 keeps them; another value set the same way reads
-    back too, and the profile's is restored for the session's other flights. (`fly`'s
+    MPC_XY_VEL_P_ACC = 2.5, as the session's fleet has them) and PX4 keeps them; another
+    value set the same way reads back too, and the profile's is restored for the session's
+    other flights. (`fly`'s
     warning about a vehicle that differs: tests/flight/test_runner.py, same ParamReader.)"""
     import asyncio
 
