@@ -111,40 +111,53 @@ class SwarmDemo:
             ports = free_ports(len(fleet.agents) + 1)
             d.fleet = replace(fleet, swarm=SwarmPlan(gcs=ports[0]), agents=tuple(
                 replace(a, swarm=p) for a, p in zip(fleet.agents, ports[1:], strict=True)))
-        log_root.mkdir(parents=True, exist_ok=True)
-        for a in d.fleet.agents:
-            d.logs[a.agent_id] = log_root / a.agent_id
-        if how == "tasks":
+        try:
+            log_root.mkdir(parents=True, exist_ok=True)
             for a in d.fleet.agents:
-                agent = OnboardAgent(mission, d.fleet, world, settings,
-                                     FlightLog(d.logs[a.agent_id], mission_path),
-                                     a.agent_id, key=key, xi0=xi0, lockstep=lockstep,
-                                     start_timeout_s=60.0)
-                d.tasks[a.agent_id] = asyncio.create_task(agent.run())
+                d.logs[a.agent_id] = log_root / a.agent_id
+            if how == "tasks":
+                for a in d.fleet.agents:
+                    agent = OnboardAgent(mission, d.fleet, world, settings,
+                                         FlightLog(d.logs[a.agent_id], mission_path),
+                                         a.agent_id, key=key, xi0=xi0, lockstep=lockstep,
+                                         start_timeout_s=60.0)
+                    d.tasks[a.agent_id] = asyncio.create_task(agent.run())
+                return d
+            if mission_path is None:
+                raise ValueError("distributed = 'processes' needs the mission file's path")
+            fleet_path = log_root / "fleet.toml"
+            fleet_path.write_text(fleet_toml(d.fleet, "the distributed demo's fleet: agents "
+                                             f"exchange on 127.0.0.1 ({network})"))
+            d._keydir = tempfile.TemporaryDirectory(prefix="chua-key-")
+            key_path = Path(d._keydir.name) / "mission.key"
+            fd = os.open(key_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+            with os.fdopen(fd, "w") as fh:
+                fh.write(key.hex())
+            for a in d.fleet.agents:
+                argv = [sys.executable, "-m", "chua_mission", "agent", str(mission_path),
+                        "--fleet", str(fleet_path), "--agent", a.agent_id, "--key-file",
+                        str(key_path), "--rate", repr(settings.rate_hz), "--seed", str(trial),
+                        "--start-timeout", "60", "--log-dir", str(d.logs[a.agent_id])]
+                if lockstep:
+                    argv.append("--lockstep")
+                d.logs[a.agent_id].mkdir(parents=True, exist_ok=True)
+                out = (d.logs[a.agent_id] / "console.txt").open("wb")  # never a pipe nobody reads
+                d.procs[a.agent_id] = await asyncio.create_subprocess_exec(
+                    *argv, stdout=out, stderr=asyncio.subprocess.STDOUT)
+                out.close()
             return d
-        if mission_path is None:
-            raise ValueError("distributed = 'processes' needs the mission file's path")
-        fleet_path = log_root / "fleet.toml"
-        fleet_path.write_text(fleet_toml(d.fleet, "the distributed demo's fleet: agents "
-                                         f"exchange on 127.0.0.1 ({network})"))
-        d._keydir = tempfile.TemporaryDirectory(prefix="chua-key-")
-        key_path = Path(d._keydir.name) / "mission.key"
-        fd = os.open(key_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-        with os.fdopen(fd, "w") as fh:
-            fh.write(key.hex())
-        for a in d.fleet.agents:
-            argv = [sys.executable, "-m", "chua_mission", "agent", str(mission_path),
-                    "--fleet", str(fleet_path), "--agent", a.agent_id, "--key-file",
-                    str(key_path), "--rate", repr(settings.rate_hz), "--seed", str(trial),
-                    "--start-timeout", "60", "--log-dir", str(d.logs[a.agent_id])]
-            if lockstep:
-                argv.append("--lockstep")
-            d.logs[a.agent_id].mkdir(parents=True, exist_ok=True)
-            out = (d.logs[a.agent_id] / "console.txt").open("wb")  # never a pipe nobody reads
-            d.procs[a.agent_id] = await asyncio.create_subprocess_exec(
-                *argv, stdout=out, stderr=asyncio.subprocess.STDOUT)
-            out.close()
-        return d
+        except BaseException:
+            await d._stop_router()  # nothing else would end it
+            raise
+
+    async def _stop_router(self) -> None:
+        if self.router is not None and self.router.returncode is None:
+            self.router.terminate()
+            try:
+                await asyncio.wait_for(self.router.wait(), 5.0)
+            except TimeoutError:
+                self.router.kill()
+                await self.router.wait()
 
     async def finish(self) -> None:
         """Wait for every agent to end (kill what is left after AGENT_EXIT_S); collect each
@@ -171,12 +184,6 @@ class SwarmDemo:
                 self.results.setdefault(aid, {}).update(summ)
         if self.hub is not None:
             self.hub.close()
-        if self.router is not None and self.router.returncode is None:
-            self.router.terminate()
-            try:
-                await asyncio.wait_for(self.router.wait(), 5.0)
-            except TimeoutError:
-                self.router.kill()
-                await self.router.wait()
+        await self._stop_router()
         if self._keydir is not None:
             self._keydir.cleanup()
