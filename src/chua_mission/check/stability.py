@@ -109,10 +109,14 @@ class Loop:
     def feedback(self, rate_hz: float, gain: float = 1.0) -> Array:
         return gain * self.F if self.F_of is None else self.F_of(rate_hz, gain)
 
+    def matrix(self, rate_hz: float, latency_s: float, gain: float = 1.0) -> Array:
+        """The sampled loop's one-period matrix (:func:`closed_loop_matrix`), gains scaled."""
+        return closed_loop_matrix(self.A, self.B, self.feedback(rate_hz, gain), 1.0 / rate_hz,
+                                  latency_s)
+
     def radius(self, rate_hz: float, latency_s: float, gain: float = 1.0) -> float:
         """Spectral radius of the sampled loop at ``rate_hz`` with ``latency_s``, gains scaled."""
-        return spectral_radius(closed_loop_matrix(self.A, self.B, self.feedback(rate_hz, gain),
-                                                  1.0 / rate_hz, latency_s))
+        return spectral_radius(self.matrix(rate_hz, latency_s, gain))
 
     def gain_radius(self, rate_hz: float, latency_s: float, gain: float = 1.0) -> float:
         """The spectral radius without the velocity integral's slow drift: a follower flown as
@@ -120,8 +124,7 @@ class Loop:
         keeps a mode that decays at ~ki h whatever the formation gains are (0.008 1/s for
         px4-sih at 50 Hz). What a change of gains can move is the rest. Modes whose plant part
         lies over 90 % on the integral states and with |z| > 0.99 are left out."""
-        Z = closed_loop_matrix(self.A, self.B, self.feedback(rate_hz, gain), 1.0 / rate_hz,
-                               latency_s)
+        Z = self.matrix(rate_hz, latency_s, gain)
         if self.integral is None:
             return spectral_radius(Z)
         w, v = np.linalg.eig(Z)

@@ -209,10 +209,8 @@ class Commands:
         main = int(custom)
         if self.flavour == "px4":
             if self.failsafe:  # the failsafe's LAND holds the vehicle (measured on PX4 SIH)
-                self.statustexts.append("Switching to Hold is currently not available")
-                self.outbox.append(mav.MAVLink_statustext_message(
-                    mav.MAV_SEVERITY_CRITICAL, b"Switching to Hold is currently not available",
-                    0, 0))
+                self._announce(mav.MAV_SEVERITY_CRITICAL,
+                               "Switching to Hold is currently not available")
                 return mav.MAV_RESULT_TEMPORARILY_REJECTED
             if main == PX4_MAIN_OFFBOARD:
                 if not self.offboard_ready():

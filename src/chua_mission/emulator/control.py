@@ -153,9 +153,7 @@ class Control:
             else:
                 delay = float(self.params.values.get("DISARM_DELAY", AP_DISARM_DELAY_S))
                 if delay > 0 and self.t - self._ground_since >= delay - 1e-9:
-                    self.statustexts.append("Disarming motors")
-                    self.outbox.append(mav.MAVLink_statustext_message(
-                        mav.MAV_SEVERITY_INFO, b"Disarming motors", 0, 0))
+                    self._announce(mav.MAV_SEVERITY_INFO, "Disarming motors")
                     self._disarm()
         elif p[2] >= 0.0 and self.body.v[2] >= 0.0 and self.mode != "takeoff":
             self.land_complete = True  # touched down (LOITER descent, GUIDED descent)

@@ -221,11 +221,14 @@ class Vehicle(Commands, Control, Services, Telemetry):
         LAND (its EKF failsafe), mode changes still accepted."""
         self.failsafe = True
         for text in texts or ("Preflight Fail: No valid data from Baro 0", "Failsafe activated"):
-            self.statustexts.append(text)
-            self.outbox.append(mav.MAVLink_statustext_message(mav.MAV_SEVERITY_CRITICAL,
-                                                              text.encode()[:50], 0, 0))
+            self._announce(mav.MAV_SEVERITY_CRITICAL, text)
         if self.armed:
             self._enter("land")
+
+    def _announce(self, severity: int, text: str) -> None:
+        """Say ``text`` (STATUSTEXT, 50 bytes at most) and record it in ``statustexts``."""
+        self.statustexts.append(text)
+        self.outbox.append(mav.MAVLink_statustext_message(severity, text.encode()[:50], 0, 0))
 
     def force_disarm(self) -> None:
         """Disarm now, even in the air (tests: a vehicle disarming mid-flight)."""

@@ -73,6 +73,10 @@ def parse_connection(text: str) -> tuple[str, str, int]:
     return ("udpin" if kind == "udp" else kind), host, int(port)
 
 
+FAILSAFE_STATES = {mavlink.MAV_STATE_CRITICAL: "MAV_STATE_CRITICAL",
+                   mavlink.MAV_STATE_EMERGENCY: "MAV_STATE_EMERGENCY"}
+
+
 @dataclass
 class Telemetry:
     """The latest of each message the runner uses, with the local receive time (s)."""
@@ -99,6 +103,13 @@ class Telemetry:
     @property
     def custom_mode(self) -> int | None:
         return None if self.heartbeat is None else self.heartbeat.custom_mode
+
+    @property
+    def failsafe_state(self) -> str | None:
+        """The HEARTBEAT's system_status name when it says a failsafe (MAV_STATE_CRITICAL or
+        MAV_STATE_EMERGENCY), else None."""
+        hb = self.heartbeat
+        return None if hb is None else FAILSAFE_STATES.get(hb.system_status)
 
     @property
     def unhealthy(self) -> int | None:

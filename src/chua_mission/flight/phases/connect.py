@@ -118,9 +118,9 @@ async def _one(f: Flight, aid: str, clocks: dict[str, tuple[float, int]]) -> Non
     bad = link.telemetry.unhealthy
     if bad:
         raise FlightRefused(f"{f.who(aid)}: unhealthy sensors (SYS_STATUS bits {bad:#x})")
-    hb = link.telemetry.heartbeat
-    if hb.system_status in (mavlink.MAV_STATE_CRITICAL, mavlink.MAV_STATE_EMERGENCY):
-        raise FlightRefused(f"{f.who(aid)}: system status {hb.system_status} "
+    if link.telemetry.failsafe_state is not None:
+        raise FlightRefused(f"{f.who(aid)}: system status "
+                            f"{link.telemetry.heartbeat.system_status} "
                             "(critical/emergency)")
     f.frames[aid] = vehicle_frame(f, aid, link)
     await check_tuning(f, aid)

@@ -32,8 +32,6 @@ from chua_mission.mavlink.dialect import mavlink
 TAKEOFF_LIMIT_S = 120.0
 CLIMB_DONE_M_S = 0.3  # m/s, vertical speed below which the climb is over
 MASK_NO_TARGET = offboard.type_mask()  # every field ignored: a lockstep tick, not a setpoint
-FAILSAFE_STATES = {mavlink.MAV_STATE_CRITICAL: "MAV_STATE_CRITICAL",
-                   mavlink.MAV_STATE_EMERGENCY: "MAV_STATE_EMERGENCY"}
 
 
 def _up(f: Flight, aid: str) -> tuple[float, float]:
@@ -84,10 +82,9 @@ async def takeoff(f: Flight) -> None:
             elif a in seen_armed:  # armed in a HEARTBEAT after the ACK, now disarmed
                 raise FlightRefused(f"{f.who(a)}: disarmed during the takeoff (it said: "
                                     f"{said(a)})")
-            status = tel.heartbeat.system_status if tel.heartbeat is not None else None
-            if status in FAILSAFE_STATES:
+            if tel.failsafe_state is not None:
                 raise FlightRefused(f"{f.who(a)}: failsafe during the takeoff (HEARTBEAT "
-                                    f"system_status {FAILSAFE_STATES[status]}; it said: "
+                                    f"system_status {tel.failsafe_state}; it said: "
                                     f"{said(a)})")
         return task.done() and all(at_altitude(f, a) for a in f.active())
 
