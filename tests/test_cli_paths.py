@@ -141,6 +141,10 @@ def test_agent_and_distributed_fly_refuse_a_bad_or_missing_key_naming_the_option
     rc, err = run(capsys, "agent", mission, "--fleet", fleet, "--agent", "L9", "--key",
                   "00" * 32)
     assert rc == 2 and "--agent" in err and "L9" in err
+    for skew in ("11", "nan", "-inf"):  # a clock skew beyond the option's rule, or no number
+        rc, err = run(capsys, "agent", mission, "--fleet", fleet, "--agent", "L2", "--key",
+                      "00" * 32, f"--clock-skew={skew}")
+        assert rc == 2 and f"--clock-skew = {float(skew)!r}" in err and "+-10" in err, err
 
 
 def test_a_key_file_others_can_read_is_warned_about(capsys, tmp_path):

@@ -105,7 +105,8 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
                    status=None, print_fn=None, T: float | None = None,
                    configure=None, during=None, ideal: bool = True, reconnect=None,
                    distributed: str | None = None, network: str = "hub",
-                   companions=None, **runner_kw: Any) -> DemoResult:
+                   companions=None, clock_skew: dict[str, float] | None = None,
+                   **runner_kw: Any) -> DemoResult:
     """Fly trial ``trial`` on an embedded emulated fleet and simulate it ideally.
 
     configure: optional ``f(list[VehicleConfig]) -> list[VehicleConfig]`` (fault injection);
@@ -119,8 +120,11 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
     participants that keep its messages), ``"broadcast"`` (everyone on loopback's broadcast
     address, one datagram per message), ``"multicast"`` (a group on loopback) or
     ``"mavlink-router"`` (a real mavlink-routerd named by CHUA_MAVLINK_ROUTER, one UDP server
-    endpoint per participant); companions: optional ``async f(connection strings)
-    -> {agent id: companion connection}`` (an agent's own link, e.g. a serial bridge);
+    endpoint per participant) or ``"hosts"`` (a mesh with every participant on its own
+    loopback address and one port number); clock_skew: agent id -> s its clock reads off
+    (real time: the agents' TIMESYNC takes it out); companions: optional ``async
+    f(connection strings) -> {agent id: companion connection}`` (an agent's own link, e.g. a
+    serial bridge);
     runner_kw: passed to :class:`Runner` (airborne, land, ...).
     """
     from chua_mission.flight.world import load_flight_settings, load_world
@@ -163,7 +167,7 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
                     a.agent_id)) for a in fleet.agents))
             swarm = await SwarmDemo.start(distributed, mission, mission_path, fleet, world,
                                           settings, key, trial, init.xi0[0], lockstep,
-                                          log.dir / "agents", network)
+                                          log.dir / "agents", network, clock_skew)
             fleet = swarm.fleet
             runner_kw["distributed"] = True
         (log.dir / "fleet.toml").write_text(fleet_toml(fleet, "the demo's embedded emulated "

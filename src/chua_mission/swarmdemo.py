@@ -1,7 +1,10 @@
 """The agents of a distributed demo flight on this machine: one per emulated vehicle, as
 asyncio tasks in this process or as ``chua-mission agent`` processes, over a
 :class:`~chua_mission.flight.swarmhub.SwarmHub` on 127.0.0.1 (the fleet's ``[swarm] router``),
-a mesh of loopback ports, or loopback's broadcast address 127.255.255.255.
+a mesh of loopback ports, a mesh of "hosts" (each participant on its own loopback address,
+127.0.0.10 the ground station and 127.0.0.11.. the agents, all on one port number, as on
+separate computers), loopback's broadcast address 127.255.255.255, a multicast group on
+loopback or a real mavlink-routerd.
 
 Used by :func:`chua_mission.demo.run_demo` (``distributed=``) and the tests; composed above
 :mod:`chua_mission.flight` like the demo.
@@ -42,6 +45,34 @@ def free_ports(n: int) -> list[tuple[str, int]]:
             s.close()
 
 
+def shared_port(hosts: list[str], tries: int = 20) -> int:
+    """A UDP port number free on every address of ``hosts`` now (chosen by the OS on the
+    first, then tried on the others)."""
+    for _ in range(tries):
+        socks = []
+        try:
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            socks.append(s)
+            s.bind((hosts[0], 0))
+            port = s.getsockname()[1]
+            for h in hosts[1:]:
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind((h, port))
+            return port
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise OSError(f"no UDP port free on all of {hosts[0]} .. {hosts[-1]} in {tries} tries")
+
+
+def host_address(i: int) -> str:
+    """The loopback address of participant ``i`` of a "hosts" network (0: the station)."""
+    return f"127.0.0.{10 + i}"
+
+
 MULTICAST_GROUP = "239.77.0.1"
 ROUTER_VAR = "CHUA_MAVLINK_ROUTER"  # network "mavlink-router": the mavlink-routerd to run
 
@@ -71,12 +102,15 @@ class SwarmDemo:
     @classmethod
     async def start(cls, how: str, mission: Any, mission_path: Any, fleet: Fleet, world: Any,
                     settings: Any, key: bytes, trial: int, xi0: Any, lockstep: bool,
-                    log_root: Path, network: str = "hub") -> SwarmDemo:
+                    log_root: Path, network: str = "hub",
+                    clock_skew: dict[str, float] | None = None) -> SwarmDemo:
+        """``clock_skew``: agent id -> seconds its clock reads off (``agent --clock-skew``)."""
         if how not in ("tasks", "processes"):
             raise ValueError(f"distributed = {how!r}: must be 'tasks' or 'processes'")
-        if network not in ("hub", "mesh", "broadcast", "multicast", "mavlink-router"):
-            raise ValueError(f"network = {network!r}: must be 'hub', 'mesh', 'broadcast', "
-                             "'multicast' or 'mavlink-router'")
+        if network not in ("hub", "mesh", "hosts", "broadcast", "multicast", "mavlink-router"):
+            raise ValueError(f"network = {network!r}: must be 'hub', 'mesh', 'hosts', "
+                             "'broadcast', 'multicast' or 'mavlink-router'")
+        skew = dict(clock_skew or {})
         d = cls()
         if network == "hub":
             d.hub = await SwarmHub.start()
@@ -107,6 +141,12 @@ class SwarmDemo:
                                                      interface="127.0.0.1"),
                               agents=tuple(replace(a, router=p) for a, p in
                                            zip(fleet.agents, ports[1:], strict=True)))
+        elif network == "hosts":  # a mesh, one loopback address per participant, one port
+            hosts = [host_address(i) for i in range(len(fleet.agents) + 1)]
+            port = shared_port(hosts)
+            d.fleet = replace(fleet, swarm=SwarmPlan(gcs=(hosts[0], port)), agents=tuple(
+                replace(a, swarm=(h, port)) for a, h in zip(fleet.agents, hosts[1:],
+                                                             strict=True)))
         else:  # a mesh on free loopback ports (chosen by the OS, then released)
             ports = free_ports(len(fleet.agents) + 1)
             d.fleet = replace(fleet, swarm=SwarmPlan(gcs=ports[0]), agents=tuple(
@@ -120,7 +160,8 @@ class SwarmDemo:
                     agent = OnboardAgent(mission, d.fleet, world, settings,
                                          FlightLog(d.logs[a.agent_id], mission_path),
                                          a.agent_id, key=key, xi0=xi0, lockstep=lockstep,
-                                         start_timeout_s=60.0)
+                                         start_timeout_s=60.0,
+                                         clock_skew_s=skew.get(a.agent_id, 0.0))
                     d.tasks[a.agent_id] = asyncio.create_task(agent.run())
                 return d
             if mission_path is None:
@@ -140,6 +181,8 @@ class SwarmDemo:
                         "--start-timeout", "60", "--log-dir", str(d.logs[a.agent_id])]
                 if lockstep:
                     argv.append("--lockstep")
+                if skew.get(a.agent_id):
+                    argv += ["--clock-skew", repr(skew[a.agent_id])]
                 d.logs[a.agent_id].mkdir(parents=True, exist_ok=True)
                 out = (d.logs[a.agent_id] / "console.txt").open("wb")  # never a pipe nobody reads
                 d.procs[a.agent_id] = await asyncio.create_subprocess_exec(

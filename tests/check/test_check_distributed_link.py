@@ -16,7 +16,8 @@ from chua_mission.model.layout import SwarmLayout, keepers, neighbours
 from chua_mission.profiles import builtin_profile_path, load_profile
 
 HZ = 50.0
-STATE, RATE, HB = 86, 50, 34  # signed MAVLink 2 frames: payload + 12 + 13 signature bytes
+STATE, RATE, HB, TS = 86, 50, 34, 41  # signed MAVLink 2 frames: payload + 12 + 13 signature
+ONCE = HB + TS  # each second, each agent: its HEARTBEAT and TIMESYNC out, the station's back
 
 
 @pytest.fixture(scope="module")
@@ -38,6 +39,7 @@ def test_the_dialects_signed_frame_sizes():
     assert default_wire_size("CHUA_STATE", True) == STATE
     assert default_wire_size("CHUA_RATE", True) == RATE
     assert default_wire_size("HEARTBEAT", True) == HB
+    assert default_wire_size("TIMESYNC", True) == TS
 
 
 def test_one_implementation_of_the_graph_routing():
@@ -51,29 +53,29 @@ def test_paper_30_by_hand(px4):
     assert sorted(keepers(lay, "L2")) == ["F2.1", "F2.5", "L1", "L3"]
     mesh = swarm_radio(lay, HZ, "mesh")
     assert mesh.busiest == "L2"
-    assert mesh.tx["L2"] == HZ * STATE * 5 + HB  # 4 keepers + the ground station
-    assert mesh.rx["L2"] == HZ * STATE * 2 + HZ * RATE + HB  # L1, L3; leader 1's rate
+    assert mesh.tx["L2"] == HZ * STATE * 5 + ONCE  # 4 keepers + the ground station
+    assert mesh.rx["L2"] == HZ * STATE * 2 + HZ * RATE + ONCE  # L1, L3; leader 1's rate
     # leader 1: 3 keepers + gcs, its rate to L2, L3 and the gcs
-    assert mesh.tx["L1"] == HZ * STATE * 4 + HZ * RATE * 3 + HB
+    assert mesh.tx["L1"] == HZ * STATE * 4 + HZ * RATE * 3 + ONCE
     # an unanchored follower of the ring: its two ring neighbours and the gcs
-    assert mesh.tx["F3.3"] == HZ * STATE * 3 + HB
-    assert mesh.rx["F3.3"] == HZ * STATE * 2 + HB
+    assert mesh.tx["F3.3"] == HZ * STATE * 3 + ONCE
+    assert mesh.rx["F3.3"] == HZ * STATE * 2 + ONCE
     datagrams = 4 + 5 + 4 + 27 * 3  # states per period, mesh
-    assert mesh.channel == HZ * STATE * datagrams + HZ * RATE * 3 + 2 * 30 * HB
+    assert mesh.channel == HZ * STATE * datagrams + HZ * RATE * 3 + 2 * 30 * ONCE
     mc = swarm_radio(lay, HZ, "multicast")
-    sent = 30 * (HZ * STATE + HB) + HZ * RATE + HB
+    sent = 30 * (HZ * STATE + ONCE) + HZ * RATE + HB + 30 * TS  # the station: 30 replies
     assert mc.channel == sent
     bc = swarm_radio(lay, HZ, "broadcast")  # one datagram per message to everyone, too
     assert (bc.channel, bc.tx, bc.rx) == (mc.channel, mc.tx, mc.rx)
-    assert mc.rx["F1.1"] == sent - (HZ * STATE + HB)  # every frame but its own
+    assert mc.rx["F1.1"] == sent - (HZ * STATE + ONCE)  # every frame but its own
     assert swarm_radio(lay, HZ, "router").channel == sent * 31  # up once, down to 30 others
 
     r = _checks("missions/paper-30.toml", px4)
     d, s = r["link_budget_distributed"], r["link_budget_distributed_shared"]
-    assert d.value == HZ * STATE * 7 + HZ * RATE + 2 * HB == 32668.0
+    assert d.value == HZ * STATE * 7 + HZ * RATE + 2 * ONCE == 32750.0
     assert d.where.agent == "L2" and d.limit == px4.link_capacity_Bps
     assert d.status is Status.PASS  # well under half of 125 kB/s
-    assert s.value == mesh.channel == 413740.0 and s.status is Status.WARN
+    assert s.value == mesh.channel == 416200.0 and s.status is Status.WARN
     # side by side with the centralised figures
     assert f"centralised: leader link {r['link_budget'].value:.0f} B/s" in d.detail
     assert f"centralised {r['link_budget_shared'].value:.0f} B/s" in s.detail
@@ -85,14 +87,14 @@ def test_small_mission_by_hand(px4):
     mesh = swarm_radio(lay, HZ, "mesh")
     # L1 is kept by L2 and its anchored follower F1.1; sends its rate to L2 and the gcs
     assert mesh.busiest == "L1"
-    assert mesh.tx["L1"] == HZ * STATE * 3 + HZ * RATE * 2 + HB == 17934.0
-    assert mesh.rx["L1"] == HZ * STATE + HB
+    assert mesh.tx["L1"] == HZ * STATE * 3 + HZ * RATE * 2 + ONCE == 17975.0
+    assert mesh.rx["L1"] == HZ * STATE + ONCE
     assert neighbours(lay, "F1.1") == ("F1.2", "L1")
     r = _checks("tests/flight/small.toml", px4)
-    assert r["link_budget_distributed"].value == 22268.0
+    assert r["link_budget_distributed"].value == 22350.0
     # states: L1 3, L2 3, F1.1 2, F1.2 2, F2.1 2, F2.2 2 datagrams per period
     assert r["link_budget_distributed_shared"].value == \
-        HZ * STATE * 14 + HZ * RATE * 2 + 12 * HB == 65608.0
+        HZ * STATE * 14 + HZ * RATE * 2 + 12 * ONCE == 66100.0
     assert r["link_budget_distributed_shared"].status is Status.PASS
 
 
@@ -101,7 +103,7 @@ def test_frame_sizes_come_from_the_wire_size_given(px4):
         return 2 * default_wire_size(msg, signed)
 
     r = _checks("missions/paper-30.toml", px4, big)
-    assert r["link_budget_distributed"].value == 2 * 32668.0
+    assert r["link_budget_distributed"].value == 2 * 32750.0
 
 
 def test_mesh_costs_a_node_with_many_keepers_more_than_one_datagram():
@@ -144,6 +146,6 @@ def test_cli_shows_the_distributed_lines(tmp_path, capsys):
     assert "link budget, distributed (busiest vehicle's swarm radio, mesh)" in out
     assert "link budget, distributed, if every vehicle shares one channel" in out
     row = next(line for line in out.splitlines() if "busiest vehicle's swarm radio" in line)
-    assert "32670" in row and "L2" in row and "PASS" in row  # 4 significant digits
-    assert ("mesh 413740 B/s, router 4109174 B/s, multicast or broadcast 132554 B/s; "
+    assert "32750" in row and "L2" in row and "PASS" in row  # 4 significant digits
+    assert ("mesh 416200 B/s, router 4185434 B/s, multicast or broadcast 135014 B/s; "
             "centralised 288330") in " ".join(out.split())  # the WARN's detail, unwrapped

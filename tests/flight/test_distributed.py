@@ -53,7 +53,8 @@ ROUTER = pytest.param("processes", "mavlink-router", marks=pytest.mark.skipif(
 
 
 @pytest.mark.parametrize("how,network", [("tasks", "hub"), ("processes", "hub"),
-                                         ("processes", "broadcast"), MULTICAST, ROUTER])
+                                         ("processes", "broadcast"), ("processes", "hosts"),
+                                         MULTICAST, ROUTER])
 async def test_lockstep_distributed_flight_is_the_centralised_one_to_the_last_digit(
         tmp_path, centralised, how, network):
     res = await fly(tmp_path, how, distributed=how, network=network)
@@ -230,3 +231,51 @@ async def test_continue_policy_drops_a_lost_follower_and_the_swarm_reaches_the_g
     assert "stale and the rest cannot continue" in a["F1.2"]["outcome"]  # alone: unanchored
     for x in ("L1", "L2", "F2.1", "F2.2"):
         assert a[x]["complete"], (x, a[x]["outcome"])
+
+
+# Across hosts, as far as one computer shows it: every participant on its own loopback address
+# with one port number (as separate computers on a subnet), and clocks that disagree by far more
+# than the stale timeout (0.5 s). Without the TIMESYNC offsets L1's states look 0.6 s old to
+# L2 and the swarm holds (measured: every agent held); with them the flight is the unskewed one.
+SKEW = {"L1": -0.6, "L2": 0.4, "F1.1": -0.3}
+
+
+async def test_real_time_across_hosts_with_skewed_clocks_flies_as_if_they_agreed(
+        tmp_path, centralised):
+    res = await fly(tmp_path, "hosts", distributed="processes", network="hosts",
+                    lockstep=False, clock_skew=SKEW)
+    assert res.flight["complete"], res.flight["degraded"]
+    fleet = (Path(res.log_dir) / "agents" / "fleet.toml").read_text()
+    assert '"127.0.0.11:' in fleet and '"127.0.0.16:' in fleet  # six addresses, one port
+    for aid, a in res.agents.items():
+        assert a["complete"] and a.get("exit_code", 0) == 0, (aid, a.get("outcome"))
+        cs = a["clock_sync"]  # offset = station minus agent = minus the skew, within its bound
+        assert abs(cs["offset_ms"] + 1e3 * SKEW.get(aid, 0.0)) <= cs["error_ms"] + 1e-3, (aid, cs)
+        assert cs["error_ms"] < 5.0 and cs["unmatched"] == 0
+    m, c = res.flight["metrics"], centralised.flight["metrics"]
+    assert abs(m["T_A"] - c["T_A"]) <= 0.1 and abs(m["T_g"] - c["T_g"]) <= 0.1
+    for key in ("leader_err_entry", "leader_err_after_arrival", "stop_transient"):
+        assert abs(m[key] - c[key]) <= 0.25 * c[key] + 0.02, (key, m[key], c[key])
+    assert m["follower_peak"] <= c["follower_peak"] + 0.01
+
+
+async def test_agents_refuse_a_real_time_start_that_their_clocks_cannot_time(
+        tmp_path, monkeypatch):
+    from chua_mission.flight.phases import distributed
+
+    monkeypatch.setattr(distributed, "answer", lambda rec, now: None)  # a mute station
+    main = {}
+
+    async def keep(emu, runner, swarm):
+        main["swarm"] = swarm
+        await asyncio.Event().wait()
+
+    from chua_mission.flight.state import FlightRefused
+
+    with pytest.raises(FlightRefused, match="agents did not start within 5 s: L1, L2"):
+        await fly(tmp_path, "mute", distributed="tasks", lockstep=False, during=keep)
+    assert set(main["swarm"].results) == {"L1", "L2", "F1.1", "F1.2", "F2.1", "F2.2"}
+    for aid, a in main["swarm"].results.items():
+        assert not a["complete"], aid
+        assert "no TIMESYNC answer from the ground station" in (a["error"] or ""), (aid, a)
+        assert a["clock_sync"]["requests"] >= 1 and a["clock_sync"]["replies"] == 0

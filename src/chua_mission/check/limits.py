@@ -135,19 +135,23 @@ def swarm_radio(layout: SwarmLayout, rate_hz: float, deployment: str = "mesh",
     state = rate_hz * wire_size("CHUA_STATE", True)
     rate = rate_hz * wire_size("CHUA_RATE", True)
     hb = 1.0 * wire_size("HEARTBEAT", True)
+    ts = 1.0 * wire_size("TIMESYNC", True)  # 1 Hz: each agent's request, the station's reply
     agents, gl, n_l = layout.agents, layout.generating_leader, len(layout.leaders)
     tx: dict[str, float] = {}
     rx: dict[str, float] = {}
     if deployment == "mesh":
         for a in agents:
-            tx[a] = state * (len(keepers(layout, a)) + 1) + hb + (rate * n_l if a == gl else 0.0)
-            rx[a] = state * len(neighbours(layout, a)) + hb + \
+            tx[a] = state * (len(keepers(layout, a)) + 1) + hb + ts + \
+                (rate * n_l if a == gl else 0.0)
+            rx[a] = state * len(neighbours(layout, a)) + hb + ts + \
                 (rate if a in layout.leaders and a != gl else 0.0)
-        channel = sum(tx.values()) + hb * len(agents)  # the ground station's heartbeats
+        # the ground station's heartbeats and TIMESYNC replies, one datagram to each agent
+        channel = sum(tx.values()) + (hb + ts) * len(agents)
         return SwarmRadio(deployment, tx, rx, channel)
     for a in agents:
-        tx[a] = state + hb + (rate if a == gl else 0.0)
-    sent = sum(tx.values()) + hb  # every message once, the ground station's heartbeat too
+        tx[a] = state + hb + ts + (rate if a == gl else 0.0)
+    # every message once: the ground station's heartbeat too, and its reply to each agent
+    sent = sum(tx.values()) + hb + ts * len(agents)
     for a in agents:
         rx[a] = sent - tx[a]
     # a router forwards each frame to every endpoint but its sender (agents and ground station)

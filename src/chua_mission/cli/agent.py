@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import math
 import time
 from pathlib import Path
 
@@ -45,6 +46,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="give up when no START arrives within S seconds (default 300)")
     p.add_argument("--log-dir", default=None, metavar="DIR",
                    help="log directory (default flight-logs/<mission>-<agent>-<time>)")
+    p.add_argument("--clock-skew", type=float, default=0.0, metavar="S",
+                   help="read this computer's clock S seconds off (|S| <= 10), to try the "
+                   "time sync with the ground station on one computer (default 0)")
     p.set_defaults(func=run)
 
 
@@ -62,6 +66,9 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--rate", args.rate, "must be > 0 Hz")
     if not args.start_timeout > 0:
         raise ConfigError("--start-timeout", args.start_timeout, "must be > 0 s")
+    if not (math.isfinite(args.clock_skew) and abs(args.clock_skew) <= 10.0):
+        raise ConfigError("--clock-skew", args.clock_skew, "must be a number of seconds "
+                          "within +-10")
     if args.seed < 1:
         raise ConfigError("--seed", args.seed, "must be a trial number >= 1")
     key = parse_key(args, required=True)
@@ -100,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
     log = FlightLog(log_dir, args.mission, args.fleet)
     agent = OnboardAgent(mission, fleet, world, settings, log, args.agent, key=key, xi0=xi0,
                          lockstep=args.lockstep,
-                         start_timeout_s=args.start_timeout,
+                         start_timeout_s=args.start_timeout, clock_skew_s=args.clock_skew,
                          print_fn=lambda s: print(s, flush=True))
     try:
         summ = asyncio.run(interruptible(agent.run(), lambda: agent.stopping))

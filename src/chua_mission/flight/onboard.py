@@ -31,8 +31,10 @@ holds the vehicles), on HOLD (the agent holds its vehicle), or at the mission ho
 a ground station (the agent holds its vehicle).
 
 Time base: lockstep, the vehicles' simulated time (time_boot_ms since the START's ``t0_ms``);
-real time, the agents' system clocks (Unix time, kept in step by NTP/PTP/GPS on the
-companions: docs/agents.md) since the START's ``start_usec``.
+real time, the ground station's clock since the START's ``start_usec``: the agent measures its
+offset to that clock with signed TIMESYNC round trips on the swarm network
+(:mod:`chua_mission.flight.timesync`) from the moment the network opens, and refuses a START
+while the offset is unknown or uncertain by more than half a control period.
 """
 
 from __future__ import annotations
@@ -46,7 +48,7 @@ from typing import Any
 import numpy as np
 
 from chua_mission.flight import commands as cmd
-from chua_mission.flight import onboard_loop
+from chua_mission.flight import onboard_loop, timesync
 from chua_mission.flight.agents import Leader, build_agent, drop_neighbour
 from chua_mission.flight.inputs import ReceivedRate
 from chua_mission.flight.log import FlightLog
@@ -69,6 +71,7 @@ from chua_mission.flight.swarmwire import (
     SignedSender,
     SwarmFilter,
 )
+from chua_mission.flight.timesync import TIMESYNC_ID, ClockSync, ReceivedTimesync
 from chua_mission.flight.vehicle import VehicleLink
 from chua_mission.mavlink import dialect
 from chua_mission.mavlink.dialect import mavlink
@@ -87,7 +90,8 @@ class OnboardAgent:
 
     def __init__(self, mission: Any, fleet: Any, world: Any, settings: Any, log: FlightLog,
                  aid: str, *, key: bytes, xi0: np.ndarray | None, lockstep: bool = False,
-                 start_timeout_s: float = 300.0, print_fn=None) -> None:
+                 start_timeout_s: float = 300.0, print_fn=None,
+                 clock_skew_s: float = 0.0) -> None:
         z = np.zeros(2)
         self.f = Flight(mission, fleet, world, settings, log, p_s=z, p_goal=z, key=key,
                         lockstep=lockstep, print_fn=print_fn, check=False)
@@ -101,6 +105,11 @@ class OnboardAgent:
             raise FlightRefused(f"{aid}: the generating leader needs xi(0)")
         self.xi0 = None if xi0 is None else np.asarray(xi0, dtype=float)
         self.start_timeout_s = start_timeout_s
+        # this computer's clock, ns (``clock_skew_s``: a companion whose clock is that far
+        # off, to try the time sync on one computer); the offset to the ground station's
+        self._skew_ns = int(round(clock_skew_s * 1e9))
+        self.sync = ClockSync()
+        self._offset_ns = 0
         lay = f.layout
         self.is_leader = aid in lay.leaders
         self.is_gl = aid == lay.generating_leader
@@ -129,12 +138,17 @@ class OnboardAgent:
         self.last: tuple[np.ndarray, np.ndarray] | None = None  # own (P, V) of the period
 
     # ------------------------------------------------------------------ swarm network
+    def wall_ns(self) -> int:
+        """This computer's clock (Unix ns)."""
+        return time.time_ns() + self._skew_ns
+
     def clock(self) -> float:
-        """Mission time for receive stamps (lockstep: the period's time)."""
+        """Mission time for receive stamps (lockstep: the period's time; real time: the
+        ground station's clock, through the measured offset, since the START's time)."""
         c = self.control
         if self.f.lockstep or c is None or c.command != START:
             return self.t
-        return time.time() - c.start_usec / 1e6
+        return (self.wall_ns() + self._offset_ns - c.start_usec * 1000) / 1e9
 
     def _datagram(self, data: bytes) -> None:
         for rec in self.filter.feed(data):
@@ -148,6 +162,9 @@ class OnboardAgent:
                         self._on_start(rec)
                 elif rec.command != START:  # HOLD or STOP of the bound flight
                     self.control = rec
+            elif isinstance(rec, ReceivedTimesync):
+                if self.sync.reply(rec.tc1, rec.ts1, self.wall_ns()):
+                    self._offset_ns = self.sync.offset_ns
             elif isinstance(rec, ReceivedRate):
                 if self.f.lockstep:  # applied in its own period (Neighbourhood.due_rates)
                     self.hood.rates.append(rec)
@@ -160,7 +177,7 @@ class OnboardAgent:
         accept: dict[int, dict[int, str]] = {
             dialect.CHUA_STATE_ID: {f.spec[j].system_id: j for j in self.hood.senders},
             dialect.CHUA_CONTROL_ID: {GCS_SYSTEM_ID: GCS},
-            HEARTBEAT_ID: {GCS_SYSTEM_ID: GCS}}
+            HEARTBEAT_ID: {GCS_SYSTEM_ID: GCS}, TIMESYNC_ID: {GCS_SYSTEM_ID: GCS}}
         if self.is_leader and not self.is_gl:
             accept[dialect.CHUA_RATE_ID] = {f.spec[lay.generating_leader].system_id: "rate"}
         self.filter = SwarmFilter(f.key, accept, self.clock, flight_id=None,
@@ -173,6 +190,15 @@ class OnboardAgent:
         f.closers.append(self.sock.close)
         self.sender = SignedSender(f.key, self.sid, AGENT_COMPONENT_ID)
         f.tasks.append(asyncio.create_task(self._heartbeats()))
+        if not f.lockstep:
+            f.tasks.append(asyncio.create_task(self._timesync()))
+
+    async def _timesync(self) -> None:
+        """TIMESYNC requests to the ground station: 5 Hz until 10 replies, then 1 Hz."""
+        while True:
+            ts1 = self.sync.request(self.wall_ns())
+            self.sock.send(self.sender.pack_timesync(0, ts1), [GCS])
+            await asyncio.sleep(0.2 if self.sync.replies < 10 else 1.0)
 
     async def _heartbeats(self) -> None:
         """A signed HEARTBEAT to the ground station every second: this agent is up."""
@@ -281,12 +307,11 @@ class OnboardAgent:
         c = self.control
         if c.command != START:
             raise FlightRefused(f"{self.aid}: the ground station sent {c.name} before START")
-        if not f.lockstep and abs(self.clock()) > 10.0:
-            raise FlightRefused(f"{self.aid}: START for {c.start_usec / 1e6:.3f} s (Unix) is "
-                                f"{self.clock():+.1f} s from this computer's clock: clocks not "
-                                "synchronised (docs/agents.md, time sync)")
+        if not f.lockstep:
+            self._check_sync(c)
         f.event("start", flight_id=f"{c.flight_id:016x}", t0_ms=c.t0_ms,
-                start_usec=c.start_usec, u=c.u.tolist())
+                start_usec=c.start_usec, u=c.u.tolist(),
+                clock_sync=None if f.lockstep else self.sync.as_dict())
         if self.agent is None and not self.is_gl:
             raise FlightRefused(f"{self.aid}: START carries u = {c.u.tolist()}: not a unit "
                                 "vector")
@@ -296,6 +321,20 @@ class OnboardAgent:
 
             self.rate_sender = RateSender(f.key, self.sid, AGENT_COMPONENT_ID, link_id=1,
                                           flight_id=c.flight_id)
+
+    def _check_sync(self, c: ReceivedControl) -> None:
+        """Real time: the START's time is on the ground station's clock; refuse it while
+        this agent's offset to that clock is unknown or too uncertain."""
+        s = self.sync
+        why = timesync.refusal(s, 0.5 * self.f.period)
+        if why is not None:
+            raise FlightRefused(f"{self.aid}: {why}")
+        if abs(self.clock()) > 10.0:
+            raise FlightRefused(f"{self.aid}: START for {c.start_usec / 1e6:.3f} s (Unix) is "
+                                f"{self.clock():+.1f} s from the ground station's clock as "
+                                "measured: refused")
+        self.f.say(f"{self.aid}: clock {-s.offset_ns / 1e6:+.3f} ms from the ground "
+                   f"station's (+-{s.error_ns / 1e6:.3f} ms, {s.replies} TIMESYNC replies)")
 
     def _send_rate(self, sample) -> None:
         lay = self.f.layout
@@ -453,6 +492,7 @@ class OnboardAgent:
             "rate_hz": f.settings.rate_hz, "neighbours": self.nbrs,
             "counters": self.counters,
             "swarm_filter": self.filter.counters.as_dict() if self.filter else {},
+            "clock_sync": None if f.lockstep else self.sync.as_dict(),
             "swarm_bytes": {"out": self.sock.bytes_out if self.sock else 0,
                             "in": self.sock.bytes_in if self.sock else 0},
             "cpu_s_per_period": self.cpu_s / periods,  # the process's, over the transit

@@ -15,8 +15,9 @@ accepted records out, every rejection counted by cause. Framing is
 :class:`~chua_mission.mavlink.signing.SignatureFilter`'s, which runs the filter's *gate*
 after the signature verifies and before any replay state moves, so a refused frame changes no
 state and cannot lock out a genuine stream. A signed HEARTBEAT (an agent announcing itself
-before the flight exists) passes the sender check and the signature's replay check only. The
-gate, per message:
+before the flight exists) and a signed TIMESYNC (:mod:`chua_mission.flight.timesync`: an
+agent measuring its clock against the ground station's) pass the sender check and the
+signature's replay check only. The gate, per message:
 
 - ``not_kept``: from a participant of the swarm (``known`` system ids) but not what this
   receiver's Table-info row keeps (a leader keeps only its leader neighbours' states);
@@ -43,6 +44,7 @@ from typing import Any
 
 import numpy as np
 
+from chua_mission.flight.timesync import TIMESYNC_ID, ReceivedTimesync
 from chua_mission.mavlink import dialect
 from chua_mission.mavlink.dialect import mavlink as mav
 from chua_mission.mavlink.dialect import new_codec
@@ -61,7 +63,8 @@ HOLD = dialect.mavlink.CHUA_CONTROL_HOLD
 STOP = dialect.mavlink.CHUA_CONTROL_STOP
 CONTROL_NAMES = {START: "start", HOLD: "hold", STOP: "stop"}
 HEARTBEAT_ID = dialect.mavlink.MAVLINK_MSG_ID_HEARTBEAT
-SWARM_MESSAGES = ("CHUA_STATE", "CHUA_CONTROL", "CHUA_RATE", "HEARTBEAT")  # what flows on it
+SWARM_MESSAGES = ("CHUA_STATE", "CHUA_CONTROL", "CHUA_RATE", "HEARTBEAT", "TIMESYNC")
+UNBOUND = frozenset((HEARTBEAT_ID, TIMESYNC_ID))  # no flight id or seq: signing's replay check
 
 
 @dataclass(frozen=True, slots=True)
@@ -153,6 +156,10 @@ class SignedSender:
         return self._pack(self.codec.heartbeat_encode(
             dialect.mavlink.MAV_TYPE_ONBOARD_CONTROLLER, dialect.mavlink.MAV_AUTOPILOT_INVALID,
             0, 0, dialect.mavlink.MAV_STATE_ACTIVE))
+
+    def pack_timesync(self, tc1: int, ts1: int) -> bytes:
+        """A signed TIMESYNC (ns; :mod:`chua_mission.flight.timesync`)."""
+        return self._pack(self.codec.timesync_encode(int(tc1), int(ts1)))
 
     def pack_control(self, command: int, seq: int, start_usec: int = 0, t0_ms: int = 0,
                      u=(0.0, 0.0)) -> bytes:
@@ -272,7 +279,7 @@ class SwarmFilter:
             # networks deliver everything to everyone), else an outsider's or unknown one
             self._why = "not_kept" if key[1] in self.known else (
                 "other" if senders is None else "wrong_sender")
-        elif mid == HEARTBEAT_ID:  # no flight id or seq: the signature's replay check only
+        elif mid in UNBOUND:  # no flight id or seq: the signature's replay check only
             return True
         elif self.flight_id is not None and msg.flight_id != self.flight_id:
             self._why = "wrong_flight"
@@ -304,7 +311,7 @@ class SwarmFilter:
             return None
         now = self._clock()
         mid, sid = msg.get_msgId(), msg.get_srcSystem()
-        if mid != HEARTBEAT_ID:
+        if mid not in UNBOUND:
             self._last[(mid, sid)] = (msg.seq, now)
         c.accepted += 1
         return self.decode(msg, self.accept[mid][sid], now)
@@ -319,6 +326,8 @@ class SwarmFilter:
                                  float(msg.sdot), int(msg.flags), now)
         if mid == HEARTBEAT_ID:
             return ReceivedHeartbeat(name, now)
+        if mid == TIMESYNC_ID:
+            return ReceivedTimesync(name, int(msg.tc1), int(msg.ts1))
         if mid == dialect.CHUA_CONTROL_ID:
             return ReceivedControl(int(msg.command), int(msg.flight_id), int(msg.start_usec),
                                    int(msg.t0_ms), int(msg.seq), now,

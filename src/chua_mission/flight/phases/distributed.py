@@ -3,7 +3,9 @@ transit and watches; the agents (``chua-mission agent``, one per vehicle) fly it
 
 :class:`Monitor` is the ground station's side of the swarm network. Before the takeoff it
 waits for every agent's signed HEARTBEAT on the swarm network (an agent that is not running
-refuses the flight while the vehicles are still on the ground). At the transit it stops its
+refuses the flight while the vehicles are still on the ground), and from then on answers every
+agent's signed TIMESYNC request at once with its own clock, which times the real-time flight
+(:mod:`chua_mission.flight.timesync`). At the transit it stops its
 own setpoints and sends the signed CHUA_CONTROL START (the flight id, the start time), then
 per control period reads every agent's CHUA_STATE and leader 1's CHUA_RATE and does what the
 centralised runner does with its telemetry, minus the laws: the formation errors (against its
@@ -50,6 +52,7 @@ from chua_mission.flight.swarmwire import (
     SignedSender,
     SwarmFilter,
 )
+from chua_mission.flight.timesync import TIMESYNC_ID, ReceivedTimesync, answer
 from chua_mission.mavlink import dialect
 
 AGENTS_READY_S = 30.0  # s to wait for every agent's heartbeat on the swarm network
@@ -77,11 +80,12 @@ class Monitor:
         lay = f.layout
         sids = {f.spec[a].system_id: a for a in lay.agents}
         self.filter = SwarmFilter(
-            f.key, {dialect.CHUA_STATE_ID: sids, HEARTBEAT_ID: sids,
+            f.key, {dialect.CHUA_STATE_ID: sids, HEARTBEAT_ID: sids, TIMESYNC_ID: sids,
                     dialect.CHUA_RATE_ID: {f.spec[lay.generating_leader].system_id: "rate"}},
             f.mission_clock, flight_id=self.flight_id, max_rate_hz=f.settings.rate_hz,
             known=set(sids) | {GCS_SYSTEM_ID})  # multicast loops our own frames back
         self.control_seq = 0
+        self.timesyncs = 0  # TIMESYNC requests answered
 
     def _datagram(self, data: bytes) -> None:
         for rec in self.filter.feed(data):
@@ -91,6 +95,11 @@ class Monitor:
                     self.last[rec.agent] = rec
             elif isinstance(rec, ReceivedHeartbeat):
                 self.alive[rec.agent] = time.monotonic()
+            elif isinstance(rec, ReceivedTimesync):  # the agents time the flight by our clock
+                reply = answer(rec, time.time_ns())
+                if reply is not None:
+                    self.sock.send(self.sender.pack_timesync(*reply), [rec.agent])
+                    self.timesyncs += 1
             elif self.rate is None or rec.seq > self.rate.seq:
                 self.rate = rec
         self.changed.set()
