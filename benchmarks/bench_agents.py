@@ -125,7 +125,7 @@ async def fly_centralised(mission, log_dir: Path) -> dict:
     configs, roles = emulated_fleet(mission, init, world, prof, settings.period)
     ff = log_dir / "emu.toml"
     log_dir.mkdir(parents=True, exist_ok=True)
-    emulator_fleet_file(configs, prof_path, ff)
+    emulator_fleet_file(configs, roles, prof_path, ff)
     proc, conns = await start_emulator(ff, lockstep=False)
     marks: dict = {}
     try:

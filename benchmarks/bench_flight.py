@@ -34,30 +34,37 @@ from chua_mission.flight.runner import Runner, new_key
 from chua_mission.flight.world import load_flight_settings, load_world
 from chua_mission.mission import load_mission
 from chua_mission.profiles import builtin_profile_path, load_profile
+from chua_mission.swarmdemo import free_ports
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def emulator_fleet_file(configs, profile_path: Path, path: Path) -> None:
-    """Write the vehicles as a `chua-mission emulate --fleet` file."""
+def emulator_fleet_file(configs, roles, profile_path: Path, path: Path) -> None:
+    """Write the vehicles as a fleet file (`chua-mission emulate --fleet`): one [[agent]]
+    per vehicle on a free UDP port of 127.0.0.1, its emulator state in [agent.emulator]."""
     lines = []
-    for c in configs:
-        lines += ["[[vehicle]]", f"system_id = {c.system_id}", f'profile = "{profile_path}"',
+    for (_aid, role, cluster, follower), c, (host, port) in zip(
+            roles, configs, free_ports(len(configs)), strict=True):
+        lines += ["[[agent]]", f'role = "{role}"', f"cluster = {cluster}"]
+        if follower is not None:
+            lines.append(f"follower = {follower}")
+        lines += [f"system_id = {c.system_id}", f'connection = "udpout:{host}:{port}"',
+                  f'profile = "{profile_path}"', "[agent.emulator]",
                   f"home = [{c.home[0]!r}, {c.home[1]!r}, {c.home[2]!r}]",
                   "initial_position_ned = [" + ", ".join(repr(x) for x in
                                                          c.initial_position_ned) + "]",
                   "initial_velocity_ned = [" + ", ".join(repr(x) for x in
                                                          c.initial_velocity_ned) + "]",
                   f'start_mode = "{c.start_mode}"', f"period_s = {c.period_s!r}",
-                  "[vehicle.streams]"]
+                  "[agent.emulator.streams]"]
         lines += [f"{k} = {v!r}" for k, v in c.stream_rates_hz.items()]
         lines.append("")
     path.write_text("\n".join(lines))
 
 
 async def start_emulator(fleet_file: Path, lockstep: bool):
-    args = [sys.executable, "-m", "chua_mission", "emulate", "--fleet", str(fleet_file),
-            "--base-port", "0"] + (["--lockstep"] if lockstep else [])
+    args = [sys.executable, "-m", "chua_mission", "emulate", "--fleet", str(fleet_file)] + \
+        (["--lockstep"] if lockstep else [])
     proc = await asyncio.create_subprocess_exec(*args, stdout=asyncio.subprocess.PIPE)
     conns = {}
     while True:
@@ -80,7 +87,7 @@ async def fly_external(mission, lockstep: bool, T: float, log_dir: Path) -> dict
     configs, roles = emulated_fleet(mission, init, world, prof, settings.period)
     with tempfile.TemporaryDirectory() as tmp:
         ff = Path(tmp) / "emu.toml"
-        emulator_fleet_file(configs, prof_path, ff)
+        emulator_fleet_file(configs, roles, prof_path, ff)
         proc, conns = await start_emulator(ff, lockstep)
         try:
             agents = tuple(FleetAgent(a, r, c, f, cfg.system_id, conns[cfg.system_id], prof)

@@ -241,6 +241,9 @@ def stop(run_dir: str | Path, grace_s: float = 2.0) -> int:
     return len(pids)
 
 
+HEALTHY_HOLD_S = 3.0  # s every sensor must stay healthy before an instance is ready
+
+
 async def prepare(instances: list[Instance], timeout_s: float = 90.0,
                   say=lambda s: None, tuning: dict[str, dict[str, float]] | None = None
                   ) -> None:
@@ -290,13 +293,20 @@ async def prepare(instances: list[Instance], timeout_s: float = 90.0,
                         f"profile's tuning)")
                 # ready means `fly` takes it: its connect check refuses unhealthy sensors
                 # (PX4 SIH reports xy position control, 0x4000, unhealthy for a few seconds
-                # after boot)
+                # after boot, and may report it healthy for a moment first: healthy means
+                # healthy for HEALTHY_HOLD_S on end)
                 link.send(cmd.command_long(inst.system_id, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
-                                           (mavlink.MAVLINK_MSG_ID_SYS_STATUS, 5e5)))
-                left = timeout_s - (time.monotonic() - t0)
+                                           (mavlink.MAVLINK_MSG_ID_SYS_STATUS, 2e5)))
                 try:
-                    await link.wait_for(lambda t: t.unhealthy == 0, max(left, 1.0),
-                                        "SYS_STATUS with every sensor healthy")
+                    while True:
+                        left = timeout_s - (time.monotonic() - t0)
+                        await link.wait_for(lambda t: t.unhealthy == 0, max(left, 1.0),
+                                            "SYS_STATUS with every sensor healthy")
+                        try:
+                            await link.wait_for(lambda t: t.unhealthy != 0, HEALTHY_HOLD_S,
+                                                "a sensor unhealthy again")
+                        except ProtocolError:
+                            break  # healthy throughout
                 except ProtocolError:
                     bits = link.telemetry.unhealthy
                     raise ConfigError(f"{inst.kind} instance {inst.index}", inst.connection,

@@ -46,6 +46,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="give up when no START arrives within S seconds (default 300)")
     p.add_argument("--log-dir", default=None, metavar="DIR",
                    help="log directory (default flight-logs/<mission>-<agent>-<time>)")
+    p.add_argument("--keep-streams", action="store_true",
+                   help="leave the autopilot's streams on this link as they are (default: "
+                   "turn off those of 2 Hz or more that the agent does not read, e.g. PX4's "
+                   "50 Hz ATTITUDE on a companion link; keep them where a ground station "
+                   "shares this link through a router)")
     p.add_argument("--clock-skew", type=float, default=0.0, metavar="S",
                    help="read this computer's clock S seconds off (|S| <= 10), to try the "
                    "time sync with the ground station on one computer (default 0)")
@@ -108,6 +113,7 @@ def run(args: argparse.Namespace) -> int:
     agent = OnboardAgent(mission, fleet, world, settings, log, args.agent, key=key, xi0=xi0,
                          lockstep=args.lockstep,
                          start_timeout_s=args.start_timeout, clock_skew_s=args.clock_skew,
+                         keep_streams=args.keep_streams,
                          print_fn=lambda s: print(s, flush=True))
     try:
         summ = asyncio.run(interruptible(agent.run(), lambda: agent.stopping))

@@ -68,9 +68,9 @@ class FaultConfig:
     fpe_trap: ArduPilot flavour only: model ArduCopter SITL's floating-point-exception traps
       (SIM_FLOAT_EXCEPT 1): a NaN in a param its command handler compares ends the vehicle
       (no ACK, silent from then on). Off: the flight-controller behaviour (NaN compares false).
-    unhealthy: (bits, until_s): SYS_STATUS reports the sensor ``bits`` unhealthy until vehicle
-      time ``until_s`` (PX4 SIH reports xy position control, 0x4000, unhealthy for a few
-      seconds after boot).
+    unhealthy: (bits, from_s, until_s): SYS_STATUS reports the sensor ``bits`` unhealthy from
+      vehicle time ``from_s`` until ``until_s`` (PX4 SIH reports xy position control, 0x4000,
+      unhealthy for a few seconds after boot, and sometimes healthy for a moment first).
     """
 
     mission: str | None = None
@@ -81,7 +81,7 @@ class FaultConfig:
     link_latency_s: float = 0.0
     outage: tuple[float, float] | None = None
     fpe_trap: bool = False
-    unhealthy: tuple[int, float] | None = None
+    unhealthy: tuple[int, float, float] | None = None
 
     def __post_init__(self) -> None:
         if self.mission is not None and self.mission not in MISSION_FAULTS:
@@ -97,9 +97,10 @@ class FaultConfig:
         if not self.in_progress_s >= 0.0:
             raise ConfigError("fault.in_progress_s", self.in_progress_s, "must be >= 0 s")
         if self.unhealthy is not None and not (self.unhealthy[0] > 0 and
-                                               self.unhealthy[1] >= 0.0):
+                                               0.0 <= self.unhealthy[1] <= self.unhealthy[2]):
             raise ConfigError("fault.unhealthy", self.unhealthy,
-                              "must be BITS:UNTIL_S with BITS > 0 and UNTIL_S >= 0")
+                              "must be BITS:UNTIL_S or BITS:FROM_S:UNTIL_S with BITS > 0 and "
+                              "0 <= FROM_S <= UNTIL_S")
         if self.outage is not None and not (0.0 <= self.outage[0] < self.outage[1]):
             raise ConfigError("fault.outage", self.outage,
                               "must be START:END with 0 <= START < END")
@@ -220,7 +221,7 @@ def parse_fault(text: str, base: FaultConfig = NO_FAULTS, source: str = "--fault
 
     Accepted: ``mission=<mode>``, ``command=<mode>[@CMD[,CMD...]]``, ``loss=<percent>``,
     ``latency=<ms>``, ``outage=<start_s>:<end_s>``, ``in-progress=<s>``, ``fpe=trap|off``,
-    ``unhealthy=<bits>:<until_s>`` (bits decimal or 0x hex).
+    ``unhealthy=<bits>:[<from_s>:]<until_s>`` (bits decimal or 0x hex).
     """
     kind, sep, value = text.partition("=")
     if not sep:
@@ -246,8 +247,9 @@ def parse_fault(text: str, base: FaultConfig = NO_FAULTS, source: str = "--fault
             start, _, end = value.partition(":")
             return replace(base, outage=(float(start), float(end)))
         if kind == "unhealthy":
-            bits, _, until = value.partition(":")
-            return replace(base, unhealthy=(int(bits, 0), float(until)))
+            bits, _, window = value.partition(":")
+            start, _, until = window.rpartition(":")
+            return replace(base, unhealthy=(int(bits, 0), float(start or 0.0), float(until)))
         if kind == "fpe":
             if value not in ("trap", "off"):
                 raise ConfigError(source, text, "fpe must be 'trap' or 'off'")

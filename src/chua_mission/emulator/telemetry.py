@@ -137,7 +137,8 @@ class Telemetry:
             drop = int(round(self.config.faults.link_loss * 10000))
             sick = self.config.faults.unhealthy
             have = SENSORS | (sick[0] if sick is not None else 0)
-            health = have & ~sick[0] if sick is not None and self.t < sick[1] else have
+            health = have & ~sick[0] if sick is not None and sick[1] <= self.t < sick[2] \
+                else have
             return mav.MAVLink_sys_status_message(have, have, health, 100, 16200, 500,
                                                   100, drop, 0, 0, 0, 0, 0, 0, 0, 0)
         if mid == mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:

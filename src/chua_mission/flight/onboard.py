@@ -47,6 +47,7 @@ from typing import Any
 
 import numpy as np
 
+from chua_mission.errors import ProtocolError
 from chua_mission.flight import commands as cmd
 from chua_mission.flight import onboard_loop, timesync
 from chua_mission.flight.agents import Leader, build_agent, drop_neighbour
@@ -56,7 +57,7 @@ from chua_mission.flight.neighbours import Neighbourhood
 from chua_mission.flight.phases import connect
 from chua_mission.flight.phases.upload import download_endpoints, plane_points
 from chua_mission.flight.reference import ReferenceGenerator
-from chua_mission.flight.state import Flight, FlightRefused, quiet_collector
+from chua_mission.flight.state import Flight, FlightRefused, NotReady, quiet_collector
 from chua_mission.flight.swarmsock import GCS, SwarmSocket
 from chua_mission.flight.swarmwire import (
     AGENT_COMPONENT_ID,
@@ -76,6 +77,23 @@ from chua_mission.flight.vehicle import VehicleLink
 from chua_mission.mavlink import dialect
 from chua_mission.mavlink.dialect import mavlink
 
+# what an agent reads of its own autopilot's streams (and the protocols' answers); a stream
+# of anything else at QUIET_MIN_HZ or more is turned off on its link (OnboardAgent._quiet)
+READ_STREAMS = frozenset(getattr(mavlink, f"MAVLINK_MSG_ID_{n}") for n in (
+    "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "HEARTBEAT", "SYS_STATUS", "HOME_POSITION",
+    "EXTENDED_SYS_STATE", "STATUSTEXT", "MISSION_CURRENT", "TIMESYNC", "COMMAND_ACK",
+    "PARAM_VALUE", "MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_REQUEST_INT", "MISSION_ACK"))
+QUIET_MIN_HZ = 2.0
+QUIET_WINDOW_S = 1.0
+
+
+def unused_streams(counts: dict[int, int], seconds: float,
+                   read: frozenset[int] = READ_STREAMS) -> list[int]:
+    """Message ids that arrived at QUIET_MIN_HZ or more in ``seconds`` and that the agent
+    does not read."""
+    return sorted(mid for mid, n in counts.items()
+                  if mid not in read and n >= QUIET_MIN_HZ * seconds)
+
 
 def companion_heartbeat() -> Any:
     """The HEARTBEAT of a companion computer (MAV_TYPE_ONBOARD_CONTROLLER, no autopilot)."""
@@ -91,7 +109,7 @@ class OnboardAgent:
     def __init__(self, mission: Any, fleet: Any, world: Any, settings: Any, log: FlightLog,
                  aid: str, *, key: bytes, xi0: np.ndarray | None, lockstep: bool = False,
                  start_timeout_s: float = 300.0, print_fn=None,
-                 clock_skew_s: float = 0.0) -> None:
+                 clock_skew_s: float = 0.0, keep_streams: bool = False) -> None:
         z = np.zeros(2)
         self.f = Flight(mission, fleet, world, settings, log, p_s=z, p_goal=z, key=key,
                         lockstep=lockstep, print_fn=print_fn, check=False)
@@ -105,6 +123,7 @@ class OnboardAgent:
             raise FlightRefused(f"{aid}: the generating leader needs xi(0)")
         self.xi0 = None if xi0 is None else np.asarray(xi0, dtype=float)
         self.start_timeout_s = start_timeout_s
+        self.keep_streams = keep_streams
         # this computer's clock, ns (``clock_skew_s``: a companion whose clock is that far
         # off, to try the time sync on one computer); the offset to the ground station's
         self._skew_ns = int(round(clock_skew_s * 1e9))
@@ -250,13 +269,74 @@ class OnboardAgent:
         f.links[aid] = link
         f.tasks.append(asyncio.create_task(cmd.heartbeats([link], msg=companion_heartbeat())))
         f.say(f"{aid}: connecting to system {self.sid} on {link.connection} ...")
-        await connect._one(f, aid, {})
+        await self._until_ready()
+        if not (f.lockstep or self.keep_streams):
+            await self._quiet()
         f.event("connected", agent=aid, system_id=self.sid, flavour=f.flavour[aid],
                 connection=link.connection, frame_offset=f.frames[aid].offset)
         if not self.is_leader:
             self._build()
         f.say(f"{aid}: connected ({f.flavour[aid]}); neighbours "
               f"{', '.join(self.nbrs) or 'none'}")
+
+    async def _until_ready(self) -> None:
+        """``fly``'s connect checks on the own autopilot, retried every second while it is
+        not ready (not up yet, sensors unhealthy, a stream request denied: a companion often
+        boots before its autopilot, and PX4 reports its position control unhealthy for a
+        while after boot), for at most ``start_timeout_s``; other refusals at once."""
+        f, aid = self.f, self.aid
+        deadline = time.monotonic() + self.start_timeout_s
+        said = None
+        while True:
+            try:
+                await connect._one(f, aid, {})
+                return
+            except (NotReady, ProtocolError) as exc:
+                why = str(exc)
+                if time.monotonic() + 1.0 >= deadline:
+                    raise FlightRefused(f"{aid}: its autopilot was not ready within "
+                                        f"{self.start_timeout_s:g} s (--start-timeout): "
+                                        f"{why}") from None
+                if why != said:
+                    f.say(f"{aid}: autopilot not ready ({why}); trying again every second")
+                    f.event("not-ready", reason=why)
+                    said = why
+            await asyncio.sleep(1.0)
+
+    async def _quiet(self) -> None:
+        """Turn off, on the own link, the autopilot's streams the agent does not read (PX4's
+        companion instance streams ATTITUDE, ATTITUDE_QUATERNION, ATTITUDE_TARGET,
+        POSITION_TARGET_LOCAL_NED and SERVO_OUTPUT_RAW at 50 Hz beside LOCAL_POSITION_NED:
+        five messages a period to parse for nothing). Counted over QUIET_WINDOW_S, turned
+        off with SET_MESSAGE_INTERVAL -1; a refusal is logged, not fatal."""
+        f, aid = self.f, self.aid
+        link = f.links[aid]
+        counts: dict[int, int] = {}
+
+        def count(lk, m) -> None:
+            if m.get_srcComponent() == 1:  # the autopilot's own
+                counts[m.get_msgId()] = counts.get(m.get_msgId(), 0) + 1
+
+        prev = link.on_message
+        link.on_message = count if prev is None else (lambda lk, m: (prev(lk, m), count(lk, m)))
+        try:
+            await asyncio.sleep(QUIET_WINDOW_S)
+        finally:
+            link.on_message = prev
+        off, kept = [], []
+        for mid in unused_streams(counts, QUIET_WINDOW_S):
+            name = mavlink.mavlink_map[mid].msgname if mid in mavlink.mavlink_map else str(mid)
+            try:
+                await f.command(aid, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (mid, -1.0))
+                off.append(f"{name} {counts[mid] / QUIET_WINDOW_S:g} Hz")
+            except ProtocolError as exc:
+                kept.append(f"{name}: {exc}")
+        if off or kept:
+            f.event("streams-off", off=off, refused=kept)
+            f.say(f"{aid}: turned off {len(off)} autopilot stream(s) it does not read"
+                  + (f" ({', '.join(off)})" if off else "")
+                  + (f"; refused: {'; '.join(kept)}" if kept else "")
+                  + " (--keep-streams leaves them)")
 
     async def _prepare(self) -> None:
         """After START (the ground station has uploaded the endpoints by then): leader 1

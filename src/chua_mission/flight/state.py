@@ -60,6 +60,11 @@ class FlightRefused(ChuaMissionError):
     """The runner will not start: a vehicle is missing, unhealthy or the mission infeasible."""
 
 
+class NotReady(FlightRefused):
+    """A vehicle is not ready yet (unhealthy sensors, a critical state, a stream request
+    denied): ``fly`` refuses; an agent beside its autopilot waits and tries again."""
+
+
 @dataclass
 class AgentStatus:
     """Live state of one agent (for the status table and the summary)."""

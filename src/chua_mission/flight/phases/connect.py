@@ -17,7 +17,7 @@ from typing import Any
 
 from chua_mission.errors import ProtocolError
 from chua_mission.flight import commands as cmd
-from chua_mission.flight.state import Flight, FlightRefused
+from chua_mission.flight.state import Flight, FlightRefused, NotReady
 from chua_mission.flight.vehicle import (
     MAV_AUTOPILOT_ARDUPILOTMEGA,
     MAV_AUTOPILOT_PX4,
@@ -107,7 +107,7 @@ async def _one(f: Flight, aid: str, clocks: dict[str, tuple[float, int]]) -> Non
         except ProtocolError as exc:
             name = mavlink.mavlink_map[msg_id].msgname if msg_id in mavlink.mavlink_map \
                 else str(msg_id)
-            raise FlightRefused(f"{f.who(aid)}: {exc} (for {name})") from None
+            raise NotReady(f"{f.who(aid)}: {exc} (for {name})") from None
     await link.wait_for(lambda t: t.sys_status is not None and t.local is not None, 5.0,
                         "SYS_STATUS and LOCAL_POSITION_NED")
     clocks[aid] = (time.monotonic(), link.telemetry.local.time_boot_ms)
@@ -117,9 +117,9 @@ async def _one(f: Flight, aid: str, clocks: dict[str, tuple[float, int]]) -> Non
     f.timesync[aid] = await timesync(link)
     bad = link.telemetry.unhealthy
     if bad:
-        raise FlightRefused(f"{f.who(aid)}: unhealthy sensors (SYS_STATUS bits {bad:#x})")
+        raise NotReady(f"{f.who(aid)}: unhealthy sensors (SYS_STATUS bits {bad:#x})")
     if link.telemetry.failsafe_state is not None:
-        raise FlightRefused(f"{f.who(aid)}: system status "
+        raise NotReady(f"{f.who(aid)}: system status "
                             f"{link.telemetry.heartbeat.system_status} "
                             "(critical/emergency)")
     f.frames[aid] = vehicle_frame(f, aid, link)
