@@ -169,6 +169,35 @@ def test_set_message_interval_changes_stream_rate():
     assert out.count("GLOBAL_POSITION_INT") == 11  # default 10 Hz: t = 0.02, 0.1, ..., 1.0
 
 
+def test_px4_companion_streams_are_off_until_asked_and_agree_with_the_state():
+    """PX4 SIH's companion instance streams five attitude/target/servo messages at 50 Hz
+    (measured on an agent's link); the emulator sends them only when asked for."""
+    from chua_mission.emulator.telemetry import PX4_COMPANION_STREAMS_HZ
+
+    def types(v, steps=50):
+        v.take()
+        for _ in range(steps):
+            v.step()
+        return [m for m in v.take()]
+
+    quiet = types(Vehicle(VehicleConfig(profile=PX4, start_mode="offboard")))
+    assert not {m.get_type() for m in quiet} & (set(PX4_COMPANION_STREAMS_HZ) - {"ATTITUDE"})
+    v = Vehicle(VehicleConfig(profile=PX4, start_mode="offboard", period_s=0.02,
+                              stream_rates_hz=PX4_COMPANION_STREAMS_HZ))
+    stream(v, 25, mask=ACC_ONLY, acc=(2.0, 0.0, 0.0))  # tilt the body: pitch forward
+    v.take()
+    stream(v, 50, mask=ACC_ONLY, acc=(2.0, 0.0, 0.0))
+    out = v.take()
+    for name in PX4_COMPANION_STREAMS_HZ:
+        assert sum(m.get_type() == name for m in out) == 50, name  # 50 Hz over 1 s
+    att = next(m for m in reversed(out) if m.get_type() == "ATTITUDE")
+    q = next(m for m in reversed(out) if m.get_type() == "ATTITUDE_QUATERNION")
+    # the quaternion is the same attitude: pitch = asin(2 (w y - z x)) for ZYX angles
+    assert math.isclose(math.asin(2 * (q.q1 * q.q3 - q.q4 * q.q2)), att.pitch, abs_tol=1e-6)
+    assert math.isclose(q.q1 ** 2 + q.q2 ** 2 + q.q3 ** 2 + q.q4 ** 2, 1.0, rel_tol=1e-6)
+    assert att.pitch < -0.05  # accelerating north pitches the nose down
+
+
 def test_kinematic_profile_follows_velocity_exactly():
     v = Vehicle(VehicleConfig(profile=IDEAL, start_mode="offboard", period_s=0.01,
                               initial_position_ned=(0, 0, -2)))

@@ -20,6 +20,7 @@ import pytest
 from chua_mission.demo import emulated_fleet, trial_state
 from chua_mission.emulator.config import NO_FAULTS
 from chua_mission.emulator.fleet import Fleet as EmulatedFleet
+from chua_mission.emulator.telemetry import PX4_COMPANION_STREAMS_HZ, STREAM_IDS
 from chua_mission.fleet import Fleet, FleetAgent, SwarmPlan
 from chua_mission.flight.log import FlightLog
 from chua_mission.flight.onboard import OnboardAgent
@@ -42,8 +43,9 @@ async def _agent_beside(tmp_path, until_s: float, start_timeout_s: float, **kw):
                                     settings.period)
     sick = replace(NO_FAULTS, unhealthy=(XY_CONTROL, 0.0, until_s))
     k = next(i for i, r in enumerate(roles) if r[0] == ME)
-    # ATTITUDE at 50 Hz as PX4 SIH streams it on the companion link (the demo turns it off)
-    configs = [replace(c, faults=sick, stream_rates_hz={**c.stream_rates_hz, "ATTITUDE": 50.0})
+    # what PX4 SIH streams on the companion link (the demo's vehicles stream none of it)
+    configs = [replace(c, faults=sick, stream_rates_hz={**c.stream_rates_hz,
+                                                        **PX4_COMPANION_STREAMS_HZ})
                if i == k else c for i, c in enumerate(configs)]
     async with EmulatedFleet([configs[k]], clock="realtime") as emu:
         ports = free_ports(len(roles) + 1)
@@ -78,25 +80,24 @@ async def test_an_autopilot_that_never_gets_ready_is_named_at_the_start_timeout(
     assert "connected" not in [e["event"] for e in events]
 
 
-ATTITUDE = 30  # MAVLINK_MSG_ID_ATTITUDE
-
-
 async def test_the_agent_turns_off_streams_it_does_not_read(tmp_path):
     why, events, agent = await _agent_beside(tmp_path, until_s=0.0, start_timeout_s=4.0)
     off = next(e for e in events if e["event"] == "streams-off")
-    (only,) = off["off"]
-    assert only.startswith("ATTITUDE ") and 45 <= float(only.split()[1]) <= 55, only
+    assert sorted(x.split()[0] for x in off["off"]) == sorted(PX4_COMPANION_STREAMS_HZ)
+    assert all(45 <= float(x.split()[1]) <= 55 for x in off["off"]), off  # 50 Hz each
     assert off["refused"] == []
-    assert agent.emulated[ATTITUDE] < 0  # disabled on the vehicle
+    for name in PX4_COMPANION_STREAMS_HZ:  # disabled on the vehicle
+        assert agent.emulated[STREAM_IDS[name]] < 0, name
     # what it reads stays on: its 50 Hz local position among them
-    assert agent.emulated[32] > 0 and agent.emulated[33] > 0
+    assert agent.emulated[STREAM_IDS["LOCAL_POSITION_NED"]] > 0
+    assert agent.emulated[STREAM_IDS["GLOBAL_POSITION_INT"]] > 0
 
 
 async def test_keep_streams_leaves_them(tmp_path):
     why, events, agent = await _agent_beside(tmp_path / "k", until_s=0.0, start_timeout_s=4.0,
                                              keep_streams=True)
     assert "streams-off" not in [e["event"] for e in events]
-    assert agent.emulated[ATTITUDE] > 0
+    assert all(agent.emulated[STREAM_IDS[n]] > 0 for n in PX4_COMPANION_STREAMS_HZ)
 
 
 def test_unused_streams_are_those_at_2_hz_or_more_it_does_not_read():

@@ -40,6 +40,12 @@ DEFAULT_STREAM_RATES_HZ = {
     "EXTENDED_SYS_STATE": 1.0,
     "HOME_POSITION": 0.5,
     "MISSION_CURRENT": 1.0,
+    # off by default; PX4 SIH's companion instance streams them at 50 Hz
+    # (emulator.telemetry.PX4_COMPANION_STREAMS_HZ)
+    "ATTITUDE_QUATERNION": 0.0,
+    "ATTITUDE_TARGET": 0.0,
+    "POSITION_TARGET_LOCAL_NED": 0.0,
+    "SERVO_OUTPUT_RAW": 0.0,
 }
 
 

@@ -26,7 +26,16 @@ STREAM_IDS = {
     "EXTENDED_SYS_STATE": mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
     "HOME_POSITION": mav.MAVLINK_MSG_ID_HOME_POSITION,
     "MISSION_CURRENT": mav.MAVLINK_MSG_ID_MISSION_CURRENT,
+    # what PX4 SIH's companion instance streams at 50 Hz beside LOCAL_POSITION_NED (measured
+    # on an agent's link); off unless asked for (VehicleConfig.stream_rates_hz)
+    "ATTITUDE_QUATERNION": mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+    "ATTITUDE_TARGET": mav.MAVLINK_MSG_ID_ATTITUDE_TARGET,
+    "POSITION_TARGET_LOCAL_NED": mav.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+    "SERVO_OUTPUT_RAW": mav.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
 }
+PX4_COMPANION_STREAMS_HZ = {"ATTITUDE": 50.0, "ATTITUDE_QUATERNION": 50.0,
+                            "ATTITUDE_TARGET": 50.0, "POSITION_TARGET_LOCAL_NED": 50.0,
+                            "SERVO_OUTPUT_RAW": 50.0}
 STREAM_NAMES = {v: k for k, v in STREAM_IDS.items()}
 
 CAPABILITIES = (mav.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
@@ -124,15 +133,27 @@ class Telemetry:
         if mid == mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             return self._global_position()
         if mid == mav.MAVLINK_MSG_ID_ATTITUDE:
-            a = self.body.a
-            cy, sy = math.cos(self.yaw), math.sin(self.yaw)
-            # small-angle tilt that produces the horizontal acceleration (body axes)
-            ax_b = cy * a[0] + sy * a[1]
-            ay_b = -sy * a[0] + cy * a[1]
-            pitch = -math.atan2(ax_b, 9.80665)
-            roll = math.atan2(ay_b, 9.80665)
+            roll, pitch = self._tilt()
             return mav.MAVLink_attitude_message(self._time_boot_ms(), roll, pitch, self.yaw,
                                                 0.0, 0.0, 0.0)
+        if mid == mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
+            return mav.MAVLink_attitude_quaternion_message(self._time_boot_ms(),
+                                                           *self._quaternion(), 0.0, 0.0, 0.0)
+        if mid == mav.MAVLINK_MSG_ID_ATTITUDE_TARGET:  # hover thrust, the attitude flown
+            return mav.MAVLink_attitude_target_message(self._time_boot_ms(), 0,
+                                                       self._quaternion(), 0.0, 0.0, 0.0, 0.5)
+        if mid == mav.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED:
+            sp = self.setpoint
+            pos = sp.pos if sp is not None else tuple(self.target)
+            vel = sp.vel if sp is not None else (0.0, 0.0, 0.0)
+            acc = sp.acc if sp is not None else (0.0, 0.0, 0.0)
+            f = [math.nan if x is None else float(x) for x in (*pos, *vel, *acc)]
+            return mav.MAVLink_position_target_local_ned_message(
+                self._time_boot_ms(), mav.MAV_FRAME_LOCAL_NED, 0, *f, self.yaw, 0.0)
+        if mid == mav.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW:  # four motors at hover
+            pwm = 1500 if self.armed else 1000
+            return mav.MAVLink_servo_output_raw_message(int(round(self.t * 1e6)) & 0xFFFFFFFF,
+                                                        0, pwm, pwm, pwm, pwm, 0, 0, 0, 0)
         if mid == mav.MAVLINK_MSG_ID_SYS_STATUS:
             drop = int(round(self.config.faults.link_loss * 10000))
             sick = self.config.faults.unhealthy
@@ -160,6 +181,24 @@ class Telemetry:
         if mid == mav.MAVLINK_MSG_ID_MISSION_CURRENT:
             return self.mission.mission_current_msg()
         raise KeyError(mid)
+
+    def _tilt(self) -> tuple[float, float]:
+        """(roll, pitch), rad: the small-angle tilt that produces the horizontal
+        acceleration (body axes)."""
+        a = self.body.a
+        cy, sy = math.cos(self.yaw), math.sin(self.yaw)
+        ax_b = cy * a[0] + sy * a[1]
+        ay_b = -sy * a[0] + cy * a[1]
+        return math.atan2(ay_b, 9.80665), -math.atan2(ax_b, 9.80665)
+
+    def _quaternion(self) -> list[float]:
+        """The attitude (roll, pitch, yaw; ZYX) as w, x, y, z."""
+        roll, pitch = self._tilt()
+        cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+        cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+        cy, sy = math.cos(self.yaw / 2), math.sin(self.yaw / 2)
+        return [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+                cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy]
 
     def _global_position(self) -> Msg:
         """GLOBAL_POSITION_INT of the (noisy) NED state, through ``mavlink.frames``.
