@@ -101,8 +101,30 @@ async def test_keep_streams_leaves_them(tmp_path):
 
 
 def test_unused_streams_are_those_at_2_hz_or_more_it_does_not_read():
-    from chua_mission.flight.onboard import unused_streams
+    from chua_mission.flight.phases.connect import unused_streams
 
     counts = {30: 50, 31: 50, 32: 50, 24: 5, 74: 1, 0: 1}  # ATTITUDE, ATT_Q, LOCAL, GPS, VFR
     assert unused_streams(counts, 1.0) == [24, 30, 31]
     assert unused_streams(counts, 10.0) == [30, 31]  # 5 in 10 s is 0.5 Hz
+
+
+async def test_fly_turns_off_the_streams_it_does_not_read_on_every_link(tmp_path):
+    """The centralised runner too: PX4 SIH's offboard instance sent 373 messages/s on each of
+    fly's links (ATTITUDE 100 Hz, HIGHRES_IMU, ODOMETRY, ...) beside LOCAL_POSITION_NED."""
+    from chua_mission.demo import run_demo
+
+    def px4_like(configs):
+        return [replace(c, stream_rates_hz={**c.stream_rates_hz, **PX4_COMPANION_STREAMS_HZ})
+                for c in configs]
+
+    res = await run_demo(load_mission(SMALL), trial=2, lockstep=False, T=1.0, ideal=False,
+                         log_dir=tmp_path / "fly", configure=px4_like)
+    events = [json.loads(line) for line in (Path(res.log_dir) / "events.jsonl").open()]
+    off = {e["agent"]: e for e in events if e["event"] == "streams-off"}
+    assert set(off) == {"L1", "L2", "F1.1", "F1.2", "F2.1", "F2.2"}
+    for e in off.values():
+        assert sorted(x.split()[0] for x in e["off"]) == sorted(PX4_COMPANION_STREAMS_HZ)
+    kept = await run_demo(load_mission(SMALL), trial=2, lockstep=False, T=1.0, ideal=False,
+                          log_dir=tmp_path / "keep", configure=px4_like, keep_streams=True)
+    events = [json.loads(line) for line in (Path(kept.log_dir) / "events.jsonl").open()]
+    assert "streams-off" not in [e["event"] for e in events]

@@ -31,6 +31,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--force", action="store_true",
                    help="fly even if `chua-mission check` fails (logged)")
     p.add_argument("--land", action="store_true", help="land after the transit (default hold)")
+    p.add_argument("--keep-streams", action="store_true",
+                   help="leave each vehicle's streams as they are (default, real time: turn "
+                   "off those of 2 Hz or more on our link that the flight does not read, e.g. "
+                   "PX4's 100 Hz ATTITUDE; keep them where another client shares the link)")
     p.add_argument("--airborne", action="store_true",
                    help="the vehicles are already airborne at the mission altitude: no takeoff")
     p.add_argument("--rate", type=float, default=None, metavar="HZ",
@@ -167,7 +171,7 @@ def run(args: argparse.Namespace) -> int:
     runner = Runner(mission, fleet, world, settings, log, p_s=p_s, p_goal=p_goal, key=key,
                     lockstep=args.lockstep, airborne=args.airborne, land=args.land,
                     force=args.force, print_fn=print, status=status,
-                    distributed=args.distributed)
+                    distributed=args.distributed, keep_streams=args.keep_streams)
     try:
         result = asyncio.run(interruptible(runner.run(xi0), lambda: runner.stopping))
     except FlightRefused as exc:

@@ -77,23 +77,6 @@ from chua_mission.flight.vehicle import VehicleLink
 from chua_mission.mavlink import dialect
 from chua_mission.mavlink.dialect import mavlink
 
-# what an agent reads of its own autopilot's streams (and the protocols' answers); a stream
-# of anything else at QUIET_MIN_HZ or more is turned off on its link (OnboardAgent._quiet)
-READ_STREAMS = frozenset(getattr(mavlink, f"MAVLINK_MSG_ID_{n}") for n in (
-    "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "HEARTBEAT", "SYS_STATUS", "HOME_POSITION",
-    "EXTENDED_SYS_STATE", "STATUSTEXT", "MISSION_CURRENT", "TIMESYNC", "COMMAND_ACK",
-    "PARAM_VALUE", "MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_REQUEST_INT", "MISSION_ACK"))
-QUIET_MIN_HZ = 2.0
-QUIET_WINDOW_S = 1.0
-
-
-def unused_streams(counts: dict[int, int], seconds: float,
-                   read: frozenset[int] = READ_STREAMS) -> list[int]:
-    """Message ids that arrived at QUIET_MIN_HZ or more in ``seconds`` and that the agent
-    does not read."""
-    return sorted(mid for mid, n in counts.items()
-                  if mid not in read and n >= QUIET_MIN_HZ * seconds)
-
 
 def companion_heartbeat() -> Any:
     """The HEARTBEAT of a companion computer (MAV_TYPE_ONBOARD_CONTROLLER, no autopilot)."""
@@ -112,7 +95,8 @@ class OnboardAgent:
                  clock_skew_s: float = 0.0, keep_streams: bool = False) -> None:
         z = np.zeros(2)
         self.f = Flight(mission, fleet, world, settings, log, p_s=z, p_goal=z, key=key,
-                        lockstep=lockstep, print_fn=print_fn, check=False)
+                        lockstep=lockstep, print_fn=print_fn, check=False,
+                        keep_streams=keep_streams)
         f = self.f
         if aid not in f.spec:
             raise FlightRefused(f"--agent {aid}: not an agent of the fleet "
@@ -123,7 +107,6 @@ class OnboardAgent:
             raise FlightRefused(f"{aid}: the generating leader needs xi(0)")
         self.xi0 = None if xi0 is None else np.asarray(xi0, dtype=float)
         self.start_timeout_s = start_timeout_s
-        self.keep_streams = keep_streams
         # this computer's clock, ns (``clock_skew_s``: a companion whose clock is that far
         # off, to try the time sync on one computer); the offset to the ground station's
         self._skew_ns = int(round(clock_skew_s * 1e9))
@@ -270,8 +253,8 @@ class OnboardAgent:
         f.tasks.append(asyncio.create_task(cmd.heartbeats([link], msg=companion_heartbeat())))
         f.say(f"{aid}: connecting to system {self.sid} on {link.connection} ...")
         await self._until_ready()
-        if not (f.lockstep or self.keep_streams):
-            await self._quiet()
+        if not (f.lockstep or f.keep_streams):
+            await connect.quiet_streams(f, aid)
         f.event("connected", agent=aid, system_id=self.sid, flavour=f.flavour[aid],
                 connection=link.connection, frame_offset=f.frames[aid].offset)
         if not self.is_leader:
@@ -302,41 +285,6 @@ class OnboardAgent:
                     f.event("not-ready", reason=why)
                     said = why
             await asyncio.sleep(1.0)
-
-    async def _quiet(self) -> None:
-        """Turn off, on the own link, the autopilot's streams the agent does not read (PX4's
-        companion instance streams ATTITUDE, ATTITUDE_QUATERNION, ATTITUDE_TARGET,
-        POSITION_TARGET_LOCAL_NED and SERVO_OUTPUT_RAW at 50 Hz beside LOCAL_POSITION_NED:
-        five messages a period to parse for nothing). Counted over QUIET_WINDOW_S, turned
-        off with SET_MESSAGE_INTERVAL -1; a refusal is logged, not fatal."""
-        f, aid = self.f, self.aid
-        link = f.links[aid]
-        counts: dict[int, int] = {}
-
-        def count(lk, m) -> None:
-            if m.get_srcComponent() == 1:  # the autopilot's own
-                counts[m.get_msgId()] = counts.get(m.get_msgId(), 0) + 1
-
-        prev = link.on_message
-        link.on_message = count if prev is None else (lambda lk, m: (prev(lk, m), count(lk, m)))
-        try:
-            await asyncio.sleep(QUIET_WINDOW_S)
-        finally:
-            link.on_message = prev
-        off, kept = [], []
-        for mid in unused_streams(counts, QUIET_WINDOW_S):
-            name = mavlink.mavlink_map[mid].msgname if mid in mavlink.mavlink_map else str(mid)
-            try:
-                await f.command(aid, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (mid, -1.0))
-                off.append(f"{name} {counts[mid] / QUIET_WINDOW_S:g} Hz")
-            except ProtocolError as exc:
-                kept.append(f"{name}: {exc}")
-        if off or kept:
-            f.event("streams-off", off=off, refused=kept)
-            f.say(f"{aid}: turned off {len(off)} autopilot stream(s) it does not read"
-                  + (f" ({', '.join(off)})" if off else "")
-                  + (f"; refused: {'; '.join(kept)}" if kept else "")
-                  + " (--keep-streams leaves them)")
 
     async def _prepare(self) -> None:
         """After START (the ground station has uploaded the endpoints by then): leader 1

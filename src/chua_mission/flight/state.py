@@ -123,8 +123,9 @@ class Flight:
                  print_fn: Callable[[str], None] | None = None,
                  rate_loss: Callable[[str, float], bool] | None = None,
                  check: bool = True, check_trials: int | None = None,
-                 distributed: bool = False):
+                 distributed: bool = False, keep_streams: bool = False):
         self.mission, self.fleet, self.world, self.settings = mission, fleet, world, settings
+        self.keep_streams = keep_streams  # leave streams the flight does not read on
         self.log = log
         self.p_s = np.asarray(p_s, dtype=float)
         self.p_goal = np.asarray(p_goal, dtype=float)

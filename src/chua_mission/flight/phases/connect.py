@@ -55,6 +55,8 @@ async def connect(f: Flight) -> None:
     f.say(f"connecting to {len(f.links)} vehicles ...")
     clocks: dict[str, tuple[float, int]] = {}
     await f.on_all({aid: _one(f, aid, clocks) for aid in f.links})
+    if not (f.lockstep or f.keep_streams):
+        await f.on_all({aid: quiet_streams(f, aid) for aid in f.links})
     if not f.lockstep:
         await asyncio.sleep(max(0.0, CLOCK_CHECK_S - (time.monotonic() - min(
             t for t, _ in clocks.values()))) if clocks else 0.0)
@@ -124,6 +126,60 @@ async def _one(f: Flight, aid: str, clocks: dict[str, tuple[float, int]]) -> Non
                             "(critical/emergency)")
     f.frames[aid] = vehicle_frame(f, aid, link)
     await check_tuning(f, aid)
+
+
+# what the flight reads of a vehicle's streams (and the protocols' answers); a stream of
+# anything else at QUIET_MIN_HZ or more is turned off on the link (quiet_streams)
+READ_STREAMS = frozenset(getattr(mavlink, f"MAVLINK_MSG_ID_{n}") for n in (
+    "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "HEARTBEAT", "SYS_STATUS", "HOME_POSITION",
+    "EXTENDED_SYS_STATE", "STATUSTEXT", "MISSION_CURRENT", "TIMESYNC", "COMMAND_ACK",
+    "PARAM_VALUE", "MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_REQUEST_INT", "MISSION_ACK"))
+QUIET_MIN_HZ = 2.0
+QUIET_WINDOW_S = 1.0
+
+
+def unused_streams(counts: dict[int, int], seconds: float,
+                   read: frozenset[int] = READ_STREAMS) -> list[int]:
+    """Message ids that arrived at QUIET_MIN_HZ or more in ``seconds`` and that the flight
+    does not read."""
+    return sorted(mid for mid, n in counts.items()
+                  if mid not in read and n >= QUIET_MIN_HZ * seconds)
+
+
+async def quiet_streams(f: Flight, aid: str) -> None:
+    """Turn off, on this link, the vehicle's streams the flight does not read. PX4 SIH
+    streams ATTITUDE (100 Hz), HIGHRES_IMU, ODOMETRY, ATTITUDE_QUATERNION ... on its offboard
+    instance (373 messages/s, 22.9 kB/s beside the 50 Hz LOCAL_POSITION_NED) and five at 50 Hz
+    on its companion instance: messages parsed for nothing, and link budget spent. Counted
+    over QUIET_WINDOW_S, turned off with SET_MESSAGE_INTERVAL -1 (per link on PX4 and
+    ArduPilot); a refusal is logged, not fatal."""
+    link = f.links[aid]
+    counts: dict[int, int] = {}
+
+    def count(lk, m) -> None:
+        if m.get_srcComponent() == 1:  # the autopilot's own
+            counts[m.get_msgId()] = counts.get(m.get_msgId(), 0) + 1
+
+    prev = link.on_message
+    link.on_message = count if prev is None else (lambda lk, m: (prev(lk, m), count(lk, m)))
+    try:
+        await asyncio.sleep(QUIET_WINDOW_S)
+    finally:
+        link.on_message = prev
+    off, kept = [], []
+    for mid in unused_streams(counts, QUIET_WINDOW_S):
+        name = mavlink.mavlink_map[mid].msgname if mid in mavlink.mavlink_map else str(mid)
+        try:
+            await f.command(aid, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (mid, -1.0))
+            off.append(f"{name} {counts[mid] / QUIET_WINDOW_S:g} Hz")
+        except ProtocolError as exc:
+            kept.append(f"{name}: {exc}")
+    if off or kept:
+        f.event("streams-off", agent=aid, off=off, refused=kept)
+        f.say(f"{f.who(aid)}: turned off {len(off)} stream(s) the flight does not read"
+              + (f" ({', '.join(off)})" if off else "")
+              + (f"; refused: {'; '.join(kept)}" if kept else "")
+              + " (--keep-streams leaves them)")
 
 
 async def check_tuning(f: Flight, aid: str) -> None:
