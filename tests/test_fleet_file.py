@@ -244,3 +244,50 @@ def test_a_bad_swarm_group_is_refused_naming_the_field_value_and_rule(tmp_path, 
     f = six(tmp_path / "fleet.toml", f"[swarm]\n{table}\n")
     with pytest.raises(ConfigError, match=match):
         load_fleet(f)
+
+
+def _sitl_fleet(tmp_path, distributed: bool):
+    from chua_mission import sitl
+
+    insts = [sitl.Instance("px4", i, i + 1, 0, sitl.home_of(i), "") for i in range(2)] + \
+        [sitl.Instance("ardupilot", 0, 3, 0, sitl.home_of(2), "")]
+    agents = [("generating-leader", 1, None), ("leader", 2, None), ("leader", 3, None)]
+    p = tmp_path / f"sitl-{distributed}.toml"
+    p.write_text(sitl.fleet_toml("t", agents, insts, {"px4": "px4-sih",
+                                                      "ardupilot": "arducopter-sitl"},
+                                 distributed=distributed))
+    return load_fleet(p).by_id()
+
+
+def test_sitl_fleets_give_px4s_onboard_instance_to_fly_or_in_distributed_flights_to_the_agent(
+        tmp_path):
+    """PX4 SIH: agents on the GCS-link instance (18570+I) flew 10-25 % wider than fly on the
+    onboard-mode instance (14540+I); swapped, as well as fly (docs/agents.md)."""
+    central = _sitl_fleet(tmp_path, False)
+    assert central["L2"].connection == "udpin:127.0.0.1:14541"  # fly: onboard-mode instance
+    assert central["L2"].companion == "udpout:127.0.0.1:18571"
+    assert central["L2"].companion_port == 15601 and central["L2"].connection_port is None
+    dist = _sitl_fleet(tmp_path, True)
+    assert dist["L2"].companion == "udpin:127.0.0.1:14541"  # the agent: onboard-mode
+    assert dist["L2"].connection == "udpout:127.0.0.1:18571"  # the ground station: GCS link
+    assert dist["L2"].connection_port == 15701 and dist["L2"].companion_port is None
+    # ArduCopter's two serial ports are alike: the same either way
+    assert dist["L3"].connection == central["L3"].connection == "tcp:127.0.0.1:5760"
+    assert dist["L3"].companion == central["L3"].companion == "tcp:127.0.0.1:5762"
+
+
+def test_connection_port_is_for_udpout_read_moved_and_written_back(tmp_path):
+    from chua_mission.fleet import fleet_toml
+
+    f = tmp_path / "f.toml"
+    f.write_text('[[agent]]\nrole = "generating-leader"\ncluster = 1\nsystem_id = 1\n'
+                 'connection = "udpout:127.0.0.1:18570"\nconnection_port = 15700\n'
+                 'profile = "px4-sih"\n')
+    assert load_fleet(f, 5).agents[0].connection_port == 15705
+    again = tmp_path / "again.toml"
+    again.write_text(fleet_toml(load_fleet(f), ""))
+    assert load_fleet(again).agents[0].connection_port == 15700
+    f.write_text(f.read_text().replace("udpout:127.0.0.1:18570", "udpin:127.0.0.1:14540"))
+    with pytest.raises(ConfigError, match=r"connection_port = 15700: only for a udpout "
+                                          r"connection \(the local port fly sends from\)"):
+        load_fleet(f)

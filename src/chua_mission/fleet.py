@@ -112,6 +112,7 @@ class FleetAgent:
     swarm: tuple[str, int] | None = None  # the agent's swarm-network address (distributed)
     router: tuple[str, int] | None = None  # its own port on the MAVLink router (distributed)
     companion_port: int | None = None  # udpout companion: the agent's local UDP port
+    connection_port: int | None = None  # udpout connection: fly's local UDP port
 
     @property
     def agent_connection(self) -> str:
@@ -196,6 +197,21 @@ class SwarmPlan:
         return self.multicast or self.broadcast
 
 
+def _local_port(t: Table, key: str, link: str, what: str, port_offset: int,
+                offset_field: str, src: str) -> int | None:
+    """``companion_port`` / ``connection_port``: the local UDP port a ``udpout`` link sends
+    from (PX4 answers only the first client of each UDP link), moved by the port offset."""
+    if not t.has(key):
+        return None
+    port = t.int(key, ge=1, le=65535)
+    if not link.startswith("udpout:"):
+        raise t.error(key, port, f"only for a udpout {what}")
+    if port_offset and not 1 <= port + port_offset <= 65535:
+        raise ConfigError(offset_field, port_offset, f"{t.field(key)}: {port} + offset is "
+                          "outside 1..65535", src)
+    return port + port_offset
+
+
 def _load_swarm(t: Table, offset: int, offset_field: str, src: str) -> SwarmPlan | None:
     if not t.data:
         return None
@@ -275,7 +291,8 @@ def load_fleet(path: str | Path, port_offset: int | None = None) -> Fleet:
         raise root.error("agent", [], "must list at least one agent")
     for k, t in enumerate(entries):
         t.reject_unknown({"role", "cluster", "follower", "system_id", "connection", "profile",
-                          "emulator", "companion", "swarm", "router", "companion_port"})
+                          "emulator", "companion", "swarm", "router", "companion_port",
+                          "connection_port"})
         role = t.str("role", choices=ROLES)
         cluster = t.int("cluster", ge=1)
         if role == "follower":
@@ -328,18 +345,14 @@ def load_fleet(path: str | Path, port_offset: int | None = None) -> Fleet:
             else None
         router = _address(t, "router", port_offset, offset_field, src) if t.has("router") \
             else None
-        companion_port = None
-        if t.has("companion_port"):
-            companion_port = t.int("companion_port", ge=1, le=65535)
-            if not (companion or conn).startswith("udpout:"):
-                raise t.error("companion_port", companion_port, "only for a udpout companion "
-                              "link (the local port the agent sends from)")
-            if port_offset and not 1 <= companion_port + port_offset <= 65535:
-                raise ConfigError(offset_field, port_offset, f"{t.field('companion_port')}: "
-                                  f"{companion_port} + offset is outside 1..65535", src)
-            companion_port += port_offset
+        companion_port = _local_port(t, "companion_port", companion or conn, "companion link "
+                                     "(the local port the agent sends from)", port_offset,
+                                     offset_field, src)
+        connection_port = _local_port(t, "connection_port", conn, "connection (the local port "
+                                      "fly sends from)", port_offset, offset_field, src)
         agents.append(FleetAgent(aid, role, cluster, follower, sid, conn, cache[prof_name],
-                                 emu, companion, swarm, router, companion_port))
+                                 emu, companion, swarm, router, companion_port,
+                                 connection_port))
     if not any(a.role == "generating-leader" for a in agents):
         raise root.error("agent", "role", "exactly one agent must be the generating-leader")
     swarm_plan = _load_swarm(root.table("swarm", required=False), port_offset, offset_field,
@@ -387,6 +400,8 @@ def fleet_toml(fleet: Fleet, comment: str | None = None) -> str:
             lines.append(f"companion = {q(a.companion)}")
         if a.companion_port:
             lines.append(f"companion_port = {a.companion_port}")
+        if a.connection_port:
+            lines.append(f"connection_port = {a.connection_port}")
         if a.swarm:
             lines.append(f"swarm = {addr(a.swarm)}")
         if a.router:

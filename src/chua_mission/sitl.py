@@ -329,13 +329,22 @@ async def prepare(instances: list[Instance], timeout_s: float = 90.0,
 
 SWARM_BASE_PORT = 14700  # distributed flights: the ground station's swarm port, agents + k
 COMPANION_BASE_PORT = 15600  # PX4 companion links: the agent's local port, + instance
+GCS_LINK_BASE_PORT = 15700  # distributed PX4 fleets: fly's local port on the GCS link, + I
 
 
 def fleet_toml(name: str, agents: list[tuple[str, int, int | None]],
-               instances: list[Instance], profiles: dict[str, str]) -> str:
+               instances: list[Instance], profiles: dict[str, str],
+               distributed: bool = False) -> str:
     """A fleet file: agent k (role, cluster, follower) flown by instance k; also the
     companion links and the swarm mesh on 127.0.0.1 of a distributed flight (``fly
-    --distributed`` and one ``chua-mission agent`` per vehicle)."""
+    --distributed`` and one ``chua-mission agent`` per vehicle).
+
+    PX4 gives its two client links different timing: on its GCS-link instance (``normal``
+    mode, 18570+I) an agent's leaders lagged 0.073-0.080 s along the route against
+    0.055-0.062 s for ``fly`` on the onboard-mode instance (14540+I), and flew 10-25 % wider
+    (docs/agents.md). ``distributed``: the onboard-mode instance to the agents, the GCS link
+    to the ground station (from the fixed local port GCS_LINK_BASE_PORT+I: PX4 answers only
+    the first client of that link); else ``fly`` keeps the onboard-mode instance."""
     lines = [f"# SITL fleet started by `chua-mission sitl start` ({len(instances)} instances)",
              "", "[fleet]", f'name = "{name}"', "",
              "# distributed flights: the swarm network, a mesh on this machine",
@@ -345,10 +354,17 @@ def fleet_toml(name: str, agents: list[tuple[str, int, int | None]],
         lines += ["[[agent]]", f'role = "{role}"', f"cluster = {cluster}"]
         if follower is not None:
             lines.append(f"follower = {follower}")
-        lines += [f"system_id = {inst.system_id}", f'connection = "{inst.connection}"',
-                  f'profile = "{profiles[inst.kind]}"', f'companion = "{inst.companion}"']
-        if inst.kind == "px4":  # PX4 keeps the first client: always the same local port
-            lines.append(f"companion_port = {COMPANION_BASE_PORT + inst.index}")
+        lines.append(f"system_id = {inst.system_id}")
+        if inst.kind == "px4" and distributed:  # PX4 keeps the first client of 18570+I
+            lines += [f'connection = "udpout:127.0.0.1:{18570 + inst.index}"',
+                      f"connection_port = {GCS_LINK_BASE_PORT + inst.index}",
+                      f'profile = "{profiles[inst.kind]}"',
+                      f'companion = "{inst.connection}"']
+        else:
+            lines += [f'connection = "{inst.connection}"', f'profile = "{profiles[inst.kind]}"',
+                      f'companion = "{inst.companion}"']
+            if inst.kind == "px4":  # PX4 keeps the first client: always the same local port
+                lines.append(f"companion_port = {COMPANION_BASE_PORT + inst.index}")
         lines += [f'swarm = "127.0.0.1:{SWARM_BASE_PORT + 1 + k}"', ""]
     return "\n".join(lines)
 

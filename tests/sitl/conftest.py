@@ -87,13 +87,13 @@ ardupilot_fleet = _fleet_fixture("ardupilot")
 PROFILES = {"px4": "px4-sih", "ardupilot": "arducopter-sitl"}  # identified on these builds
 
 
-def fleet_file(path: Path, mission: Path, instances) -> Path:
+def fleet_file(path: Path, mission: Path, instances, distributed: bool = False) -> Path:
     from chua_mission import sitl as launcher
     from chua_mission.mission import load_mission
 
     m = load_mission(mission)
     path.write_text(launcher.fleet_toml(f"test-{m.name}", launcher.mission_agents(m),
-                                        list(instances), PROFILES))
+                                        list(instances), PROFILES, distributed=distributed))
     return path
 
 

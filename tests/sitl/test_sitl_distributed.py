@@ -1,6 +1,7 @@
 """Distributed flights on real PX4 SIH and ArduCopter SITL (issue 12): one `chua-mission agent`
-process per vehicle on its second MAVLink link (PX4's GCS-link instance 18570+I, ArduCopter's
-SERIAL1), the swarm network a mesh on 127.0.0.1, `fly --distributed` starting and watching.
+process per vehicle (PX4: on its onboard-mode instance 14540+I, the ground station on its
+GCS-link instance 18570+I, as `sitl start --distributed` writes them; ArduCopter: SERIAL1), the
+swarm network a mesh on 127.0.0.1, `fly --distributed` starting and watching.
 
 Runs before test_sitl_flights.py (its last test kills a PX4 instance). Formation errors are
 held to the centralised runner's measured spread on the same mission (docs/agents.md:
@@ -103,7 +104,7 @@ def test_three_leaders_fly_distributed_on_px4_and_on_arducopter(px4_fleet, ardup
     key = _key(tmp_path)
     runs = {}
     for fleet in (px4_fleet, ardupilot_fleet):
-        ff = fleet_file(tmp_path / f"{fleet.kind}.toml", THREE, fleet.instances)
+        ff = fleet_file(tmp_path / f"{fleet.kind}.toml", THREE, fleet.instances, distributed=True)
         if fleet.kind == "ardupilot":  # its own swarm ports beside the PX4 flight's
             ff.write_text(ff.read_text().replace('127.0.0.1:147', '127.0.0.1:148'))
         agents = _agents(THREE, ff, key, tmp_path, fleet.kind)
@@ -134,8 +135,8 @@ def test_a_killed_agent_on_px4_holds_the_swarm_and_a_dead_station_on_arducopter_
     the ground station dies on the ArduCopter fleet (the agents fly on to the horizon and
     put their vehicles in hold themselves)."""
     key = _key(tmp_path)
-    px4 = fleet_file(tmp_path / "px4.toml", THREE, px4_fleet.instances)
-    ap = fleet_file(tmp_path / "ap.toml", THREE, ardupilot_fleet.instances)
+    px4 = fleet_file(tmp_path / "px4.toml", THREE, px4_fleet.instances, distributed=True)
+    ap = fleet_file(tmp_path / "ap.toml", THREE, ardupilot_fleet.instances, distributed=True)
     ap.write_text(ap.read_text().replace('127.0.0.1:147', '127.0.0.1:148'))
     # the orphaned swarm flies to a 25 s horizon ([flight] max_time_s) instead of T = 60 s
     short = tmp_path / "3L-40m-25s.toml"

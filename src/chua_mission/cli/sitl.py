@@ -39,6 +39,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "identified on ArduCopter SITL)")
     st.add_argument("--fresh", action="store_true",
                     help="forget saved parameters/eeprom of earlier runs in the run directory")
+    st.add_argument("--distributed", action="store_true",
+                    help="write the fleet for distributed flights (fly --distributed and one "
+                    "agent per vehicle): PX4's onboard-mode instance (udpin 14540+I) to the "
+                    "agents, its GCS-link instance (udpout 18570+I) to the ground station; "
+                    "default: fly on the onboard-mode instance, agents on the GCS link")
     st.add_argument("--no-wait", action="store_true",
                     help="do not wait for the instances to be ready (ArduCopter ~41 s)")
     sp = ss.add_parser("stop", help="stop the fleet recorded in the run directory")
@@ -87,7 +92,8 @@ def run(args: argparse.Namespace) -> int:
               f"home {inst.home[0]:.7f} {inst.home[1]:.7f} {inst.home[2]:.1f} "
               f"{inst.connection}")
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(sitl.fleet_toml(f"sitl-{mission.name}", agents, insts, profiles))
+    out.write_text(sitl.fleet_toml(f"sitl-{mission.name}", agents, insts, profiles,
+                                   distributed=args.distributed))
     print(f"fleet file: {out}")
     if not args.no_wait:
         print("waiting for every instance to report its position "
@@ -97,6 +103,7 @@ def run(args: argparse.Namespace) -> int:
         except BaseException:
             sitl.stop(args.run_dir)
             raise
-    print(f"ready: chua-mission fly {args.mission} --fleet {out}   "
+    print(f"ready: chua-mission fly {args.mission} --fleet {out}"
+          f"{' --distributed (and one agent per vehicle)' if args.distributed else ''}   "
           f"(stop with: chua-mission sitl stop --run-dir {args.run_dir})")
     return 0

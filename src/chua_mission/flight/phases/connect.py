@@ -42,7 +42,8 @@ async def open_links(f: Flight) -> None:
     for aid in f.layout.agents:
         a = f.spec[aid]
         tl = f.log.tlog(f"{aid}-sys{a.system_id}")
-        link = VehicleLink(aid, a.connection, a.system_id, tlog=tl.write)
+        link = VehicleLink(aid, a.connection, a.system_id, tlog=tl.write,
+                           local_port=a.connection_port)
         link.on_local = lambda lk, aid=aid: f.gate.mark(aid)
         await link.open()
         f.links[aid] = link
