@@ -42,7 +42,6 @@ class ReceivedTimesync:
 
 @dataclass(frozen=True, slots=True)
 class SyncSample:
-    at_ns: int  # the agent's time of the reply
     rtt_ns: int
     offset_ns: int  # ground station minus agent
 
@@ -77,7 +76,7 @@ class ClockSync:
             self.unmatched += 1
             return False
         self._pending.remove(ts1)  # each request is answered once
-        self.samples.append(SyncSample(int(now_ns), rtt, int(tc1) - (int(ts1) + int(now_ns)) // 2))
+        self.samples.append(SyncSample(rtt, int(tc1) - (int(ts1) + int(now_ns)) // 2))
         self.replies += 1
         return True
 

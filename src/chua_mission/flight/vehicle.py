@@ -23,9 +23,10 @@ MAVProxy) to one of these.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -175,6 +176,17 @@ class VehicleLink:
         if self.link is not None:
             self.link.close()
             self.link = None
+
+    @contextlib.contextmanager
+    def listening(self, hook: Callable[[VehicleLink, Any], None]) -> Iterator[None]:
+        """``hook(link, message)`` for every message while inside, after any ``on_message``
+        already set (which is restored on the way out)."""
+        prev = self.on_message
+        self.on_message = hook if prev is None else (lambda lk, m: (prev(lk, m), hook(lk, m)))
+        try:
+            yield
+        finally:
+            self.on_message = prev
 
     def _raw(self, buf: bytes) -> None:
         self.link.send_bytes(buf, self.peer)

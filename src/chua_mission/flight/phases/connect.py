@@ -161,12 +161,8 @@ async def quiet_streams(f: Flight, aid: str) -> None:
         if m.get_srcComponent() == 1:  # the autopilot's own
             counts[m.get_msgId()] = counts.get(m.get_msgId(), 0) + 1
 
-    prev = link.on_message
-    link.on_message = count if prev is None else (lambda lk, m: (prev(lk, m), count(lk, m)))
-    try:
+    with link.listening(count):
         await asyncio.sleep(QUIET_WINDOW_S)
-    finally:
-        link.on_message = prev
     off, kept = [], []
     for mid in unused_streams(counts, QUIET_WINDOW_S):
         name = mavlink.mavlink_map[mid].msgname if mid in mavlink.mavlink_map else str(mid)
@@ -238,14 +234,11 @@ async def timesync(link: VehicleLink) -> dict[str, float] | None:
         if m.get_type() == "TIMESYNC" and m.ts1 == ts1 and not got.done():  # our request back
             got.set_result((m, time.monotonic_ns()))
 
-    prev = link.on_message
-    link.on_message = hook if prev is None else (lambda lk, m: (prev(lk, m), hook(lk, m)))
-    try:
+    with link.listening(hook):
         link.send(mavlink.MAVLink_timesync_message(0, ts1))
-        m, t_back = await asyncio.wait_for(got, 1.0)
-    except TimeoutError:
-        return None
-    finally:
-        link.on_message = prev
+        try:
+            m, t_back = await asyncio.wait_for(got, 1.0)
+        except TimeoutError:
+            return None
     rtt = (t_back - ts1) * 1e-9
     return {"rtt_ms": rtt * 1e3, "offset_s": m.tc1 * 1e-9 - (ts1 * 1e-9 + rtt / 2)}

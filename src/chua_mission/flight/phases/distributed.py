@@ -85,7 +85,6 @@ class Monitor:
             f.mission_clock, flight_id=self.flight_id, max_rate_hz=f.settings.rate_hz,
             known=set(sids) | {GCS_SYSTEM_ID})  # multicast loops our own frames back
         self.control_seq = 0
-        self.timesyncs = 0  # TIMESYNC requests answered
 
     def _datagram(self, data: bytes) -> None:
         for rec in self.filter.feed(data):
@@ -99,7 +98,6 @@ class Monitor:
                 reply = answer(rec, time.time_ns())
                 if reply is not None:
                     self.sock.send(self.sender.pack_timesync(*reply), [rec.agent])
-                    self.timesyncs += 1
             elif self.rate is None or rec.seq > self.rate.seq:
                 self.rate = rec
         self.changed.set()
