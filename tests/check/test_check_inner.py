@@ -141,11 +141,14 @@ def test_gain_radius_leaves_out_only_the_velocity_integrals_drift():
     soft = stability.follower_loop(0.1 * K, 0.1 * C, r, velocity_ff_period=0.02)
     assert soft.radius(50.0, 0.24) == pytest.approx(lp.radius(50.0, 0.24), abs=1e-5)
     assert soft.gain_radius(50.0, 0.24) != pytest.approx(lp.gain_radius(50.0, 0.24), abs=1e-4)
-    # without an integral, and for an unstable loop, it is the spectral radius
+    # without an integral it is the spectral radius (the same code path: equal to the bit)
     plain = stability.follower_loop(K, C, resolve_profile("arducopter-sitl").response)
     assert plain.gain_radius(50.0, 0.2) == plain.radius(50.0, 0.2)
+    # an unstable loop keeps every mode: the same spectral radius, computed once by
+    # np.linalg.eig (with vectors) and once by eigvals, so equal to rounding (1e-12 relative)
     hot = stability.follower_loop(5 * K, 5 * C, r, velocity_ff_period=0.02)
-    assert hot.radius(50.0, 0.24) > 1.0 and hot.gain_radius(50.0, 0.24) == hot.radius(50.0, 0.24)
+    assert hot.radius(50.0, 0.24) > 1.0
+    assert hot.gain_radius(50.0, 0.24) == pytest.approx(hot.radius(50.0, 0.24), rel=1e-12)
 
 
 @pytest.mark.parametrize("profile", ["arducopter-sitl", "px4-sih"])

@@ -93,9 +93,24 @@ def test_build_configs_ports_push_streams_and_per_vehicle_faults():
 async def test_emulate_port_in_use_exits_2_naming_vehicle_and_port():
     import socket
 
+    def free(port: int) -> bool:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            try:
+                probe.bind(("127.0.0.1", port))
+            except OSError:
+                return False
+            return True
+
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+        # a port taken here whose lower neighbour is free (on a busy machine another
+        # process may hold the one below the OS's choice): vehicle 1 binds, vehicle 2 cannot
+        for _ in range(50):
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+            if free(port - 1):
+                break
+            s.close()
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         proc = await start("--count", "2", "--base-port", str(port - 1))
         out, err = await asyncio.wait_for(proc.communicate(), 20)
     assert proc.returncode == 2

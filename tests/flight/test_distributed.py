@@ -1,4 +1,4 @@
-"""Distributed flights (issue 12): one agent per emulated vehicle, the ground station starting
+"""Distributed flights: one agent per emulated vehicle, the ground station starting
 and watching. Lockstep: the metrics and every position are the centralised runner's, to the
 last digit (agents as tasks in this process and as `chua-mission agent` processes). Faults: a
 killed agent process, an agent cut off the swarm network, forged and replayed states, the
@@ -73,6 +73,68 @@ async def test_lockstep_distributed_flight_is_the_centralised_one_to_the_last_di
     # the agents' own logs: each its own rows, the rate L2 applied is leader 1's
     l2 = positions(Path(res.log_dir) / "agents" / "L2")
     assert {r[1] for r in l2} == {"L2"}
+
+
+async def test_a_paused_agent_process_changes_nothing_in_lockstep(tmp_path, centralised):
+    """A busy machine pauses one process for seconds: in lockstep the swarm waits for it in
+    simulated time (every rule judges time by the vehicles' clock), so the flight is the
+    centralised one to the last digit and no rule fires. The old 0.5 s wall-clock waits failed
+    this (F2.1 'silent on the swarm network')."""
+    paused = {}
+
+    async def pause(emu, runner, swarm):
+        while runner.t < 2.0 or runner.phase != "transit":
+            await asyncio.sleep(0.005)
+        pid = swarm.procs["F2.1"].pid
+        os.kill(pid, signal.SIGSTOP)
+        paused["at"] = runner.t
+        try:
+            await asyncio.sleep(PAUSE_S)  # the stimulus: a process the scheduler left out
+        finally:
+            os.kill(pid, signal.SIGCONT)
+        paused["t_after"] = runner.t
+
+    res = await fly(tmp_path, "paused", distributed="processes", during=pause)
+    assert paused and res.flight["complete"], res.flight["degraded"]
+    # simulated time stood still (within the periods already in flight) while F2.1 slept
+    assert paused["t_after"] - paused["at"] < 0.2
+    assert res.flight["metrics"] == centralised.flight["metrics"]
+    assert positions(res.log_dir) == positions(centralised.log_dir)
+    assert res.flight["counters"]["lockstep_watchdog"] == 0
+    assert all(a["counters"]["lockstep_watchdog"] == 0 for a in res.agents.values())
+
+
+async def test_a_paused_vehicle_changes_nothing_in_the_centralised_lockstep_flight(
+        tmp_path, centralised):
+    """The same in the centralised runner: one vehicle's process paused (its datagrams held
+    for PAUSE_S and then delivered in order, as the kernel's socket buffer does for a stopped
+    process) leaves the flight identical; the old 0.5 s telemetry wait booked late ticks."""
+    held = {}
+
+    async def pause(emu, runner):
+        while runner.t < 2.0 or runner.phase != "transit":
+            await asyncio.sleep(0.005)
+        v = next(v for v in emu.vehicles if v.system_id == 3)
+        queue: list = []
+        v.datagram_received = lambda data, addr: queue.append((data, addr))
+        held["at"] = runner.t
+        try:
+            await asyncio.sleep(PAUSE_S)  # the stimulus
+        finally:
+            del v.datagram_received  # the class's own handler again
+            for data, addr in queue:
+                v.datagram_received(data, addr)
+        held["datagrams"], held["t_after"] = len(queue), runner.t
+
+    res = await fly(tmp_path, "paused", during=pause)
+    assert held["datagrams"] > 0 and held["t_after"] - held["at"] < 0.2
+    assert res.flight["complete"], res.flight["degraded"]
+    assert res.flight["metrics"] == centralised.flight["metrics"]
+    assert positions(res.log_dir) == positions(centralised.log_dir)
+    assert res.flight["counters"]["late_ticks"] == 0
+
+
+PAUSE_S = 3.0  # s of wall time: above the 2 s pauses seen on a loaded 2-core machine
 
 
 async def test_forged_and_replayed_states_change_nothing(tmp_path, centralised):

@@ -224,10 +224,17 @@ async def test_unsigned_forged_and_replayed_rates_from_another_process_change_no
     assert res.flight["clock"] == "realtime" and not res.flight["failed_vehicles"]
     filt = res.flight["rate_filter"]["L2"]
     assert filt["unsigned"] == 40 and filt["bad_signature"] == 40 and filt["replayed"] == 40
-    l1 = {r["t"]: r["rate"] for r in rows_of(res.log_dir, "L1")}
-    l2 = {r["t"]: r["rate"] for r in rows_of(res.log_dir, "L2")}
-    assert l1 == l2  # the applied rate is the generated one at every period
-    assert max(float(x) for x in l2.values()) < 3.0 + 1e-9  # never the injected 9 m/s
+    l1 = [r["rate"] for r in rows_of(res.log_dir, "L1")]
+    l2 = [r["rate"] for r in rows_of(res.log_dir, "L2")]
+    assert len(l1) == len(l2) > 100
+    # the applied rate is a generated one at every period: that period's, or (real time, a
+    # loaded machine) one up to a few periods late, possibly one L1's reference stepped
+    # over while catching up: within the generated rates of the last few periods
+    for k, rate in enumerate(l2):
+        window = [float(x) for x in l1[max(0, k - 5):k + 1]]
+        assert min(window) - 1e-9 <= float(rate) <= max(window) + 1e-9, (k, rate, window)
+    assert sum(a == b for a, b in zip(l1, l2, strict=True)) >= 0.9 * len(l1)
+    assert max(float(x) for x in l2) < 3.0 + 1e-9  # never the injected 9 m/s
 
 
 # ---------------------------------------------------------------------------------------------

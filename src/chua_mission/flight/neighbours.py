@@ -22,6 +22,7 @@ from chua_mission.flight.inputs import ReceivedRate
 from chua_mission.flight.measure import SwarmLayout
 from chua_mission.flight.swarmsock import GCS, keepers, neighbours
 from chua_mission.flight.swarmwire import ReceivedState
+from chua_mission.flight.world import LOCKSTEP_LATE_S, LOCKSTEP_WATCHDOG_S
 
 MAX_PREDICT_S = 0.2  # s, farthest a neighbour's state is predicted forward in real time
 HISTORY = 8  # states kept per neighbour (lockstep: a neighbour is at most one period ahead)
@@ -42,6 +43,7 @@ class Neighbourhood:
         self.lost: dict[str, str] = {}  # neighbour -> why it was dropped
         self.late = False  # the last lockstep wait timed out
         self.waits = 0  # lockstep waits that timed out
+        self.watchdog = 0  # of which LOCKSTEP_WATCHDOG_S ones (a neighbour silent in wall time)
         self.predicted = 0  # states predicted forward (real time)
 
     @property
@@ -81,12 +83,15 @@ class Neighbourhood:
 
     async def wait(self, ready: Callable[[], bool], changed: asyncio.Event,
                    interrupted: Callable[[], bool]) -> None:
-        """Wait for ``ready()``: 0.5 s of wall time, 50 ms while already late."""
-        deadline = time.monotonic() + (0.05 if self.late else 0.5)
+        """Wait for ``ready()``: up to LOCKSTEP_WATCHDOG_S of wall time (lockstep only: the
+        neighbours' simulated time stands still while they are paused), LOCKSTEP_LATE_S while
+        already late (a neighbour that never answered)."""
+        deadline = time.monotonic() + (LOCKSTEP_LATE_S if self.late else LOCKSTEP_WATCHDOG_S)
         while not ready():
             left = deadline - time.monotonic()
             if left <= 0 or interrupted():
                 self.waits += 1
+                self.watchdog += left <= 0 and not self.late
                 self.late = True
                 return
             changed.clear()

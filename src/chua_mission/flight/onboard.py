@@ -74,6 +74,7 @@ from chua_mission.flight.swarmwire import (
 )
 from chua_mission.flight.timesync import TIMESYNC_ID, ClockSync, ReceivedTimesync
 from chua_mission.flight.vehicle import VehicleLink
+from chua_mission.flight.world import LOCKSTEP_WATCHDOG_S
 from chua_mission.mavlink import dialect
 from chua_mission.mavlink.dialect import mavlink
 
@@ -130,7 +131,8 @@ class OnboardAgent:
         self.stopping = False  # an interrupt landed: the agent is holding its vehicle
         self.counters = {"periods": 0, "late_periods": 0, "states_sent": 0,
                          "neighbour_waits": 0, "rates_sent": 0, "predicted": 0,
-                         "rate_stale_periods": 0, "unheard_periods": 0}
+                         "rate_stale_periods": 0, "unheard_periods": 0,
+                         "lockstep_watchdog": 0}
         # the process's CPU over the transit (read twice, not per period: on some virtual
         # machines a process-clock read costs tens of microseconds)
         self.cpu_s = 0.0
@@ -378,7 +380,7 @@ class OnboardAgent:
         time. One future and at most two timer handles a period (asyncio.wait_for would wrap
         the wait in a task every period: a measurable share of an agent's CPU at 50 Hz)."""
         f, link = self.f, self.f.links[self.aid]
-        timeout = 0.5 if f.lockstep else 1.5 * f.period
+        timeout = LOCKSTEP_WATCHDOG_S if f.lockstep else 1.5 * f.period
 
         def new() -> bool:
             if f.lockstep:
@@ -510,6 +512,7 @@ class OnboardAgent:
             degraded.append("flew without " + ", ".join(sorted(self.lost)))
         periods = max(1, self.counters["periods"])
         self.counters["neighbour_waits"] = self.hood.waits
+        self.counters["lockstep_watchdog"] = self.hood.watchdog
         self.counters["predicted"] = self.hood.predicted
         return {
             "agent": self.aid, "system_id": self.sid,

@@ -18,6 +18,7 @@ from chua_mission.errors import ChuaMissionError
 from chua_mission.flight import commands as cmd
 from chua_mission.flight.plausibility import ProfileLimits, TelemetrySample, plausible
 from chua_mission.flight.state import Flight
+from chua_mission.flight.world import STATION_WATCHDOG_S
 from chua_mission.mavlink.dialect import mavlink
 
 
@@ -34,8 +35,11 @@ def watch(f: Flight) -> None:
         if f.lockstep:
             age = (now_ms - tel.local.time_boot_ms) / 1000.0
             age_wall = now_wall - tel.local_at
-            if age > f.settings.telemetry_timeout_s or age_wall > 2.0:
-                reason = f"telemetry stale ({max(age, 0):.2f} s vehicle time)"
+            if age > f.settings.telemetry_timeout_s or age_wall > STATION_WATCHDOG_S:
+                reason = (f"telemetry stale ({max(age, 0):.2f} s vehicle time)"
+                          if age_wall <= STATION_WATCHDOG_S else
+                          f"telemetry stale: nothing for {age_wall:.1f} s of wall time "
+                          f"(lockstep watchdog {STATION_WATCHDOG_S:g} s)")
         elif now_wall - tel.local_at > f.settings.telemetry_timeout_s:
             reason = f"telemetry stale ({now_wall - tel.local_at:.2f} s)"
         if reason is None:

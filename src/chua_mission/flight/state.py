@@ -32,7 +32,13 @@ from chua_mission.flight import commands as cmd
 from chua_mission.flight.log import FlightLog
 from chua_mission.flight.measure import MeasurementProvider, SwarmLayout
 from chua_mission.flight.vehicle import VehicleLink
-from chua_mission.flight.world import FlightSettings, VehicleFrame, World
+from chua_mission.flight.world import (
+    LOCKSTEP_LATE_S,
+    LOCKSTEP_WATCHDOG_S,
+    FlightSettings,
+    VehicleFrame,
+    World,
+)
 from chua_mission.mavlink import frames
 from chua_mission.mavlink.dialect import mavlink
 
@@ -163,7 +169,8 @@ class Flight:
         self.phase = "connect"
         self.progress = 0.0
         self.rate_now = 0.0
-        self.counters = {"ticks": 0, "late_ticks": 0, "setpoints": 0, "rate_missing": 0,
+        self.counters = {"ticks": 0, "late_ticks": 0, "lockstep_watchdog": 0, "setpoints": 0,
+                         "rate_missing": 0,
                          "rate_stale_periods": 0, "reference_catch_up": 0}
         self.aborted: str | None = None  # why the transit was aborted (divergence guard)
         self.stopping = False  # an interrupt landed: the flight is holding its vehicles
@@ -245,12 +252,14 @@ class Flight:
 
     # ------------------------------------------------------------------ one period
     async def wait_fresh(self, fut: asyncio.Future) -> None:
-        """Wait for the period's telemetry. Real time: up to 1.5 periods. Lockstep: up to 0.5 s
-        of wall time (a lockstep vehicle always answers a setpoint, so a short wait would only
-        mix samples of two periods when the machine stalls), but only 50 ms while a vehicle
-        that already missed the previous period is still missing (a lost link)."""
+        """Wait for the period's telemetry. Real time: up to 1.5 periods. Lockstep: up to
+        LOCKSTEP_WATCHDOG_S of wall time (a lockstep vehicle always answers a setpoint, so a
+        shorter wait would only mix samples of two periods when the machine stalls), but only
+        LOCKSTEP_LATE_S while a vehicle that already missed the previous period is still
+        missing (a lost link)."""
         if self.lockstep:
-            timeout = 0.05 if self.missing & self.gate.pending else 0.5
+            late = bool(self.missing & self.gate.pending)
+            timeout = LOCKSTEP_LATE_S if late else LOCKSTEP_WATCHDOG_S
         else:
             timeout = 1.5 * self.period
         try:
@@ -258,6 +267,8 @@ class Flight:
             self.missing = set()
         except TimeoutError:
             self.counters["late_ticks"] += 1
+            if self.lockstep and not late:
+                self.counters["lockstep_watchdog"] += 1
             self.missing = set(self.gate.pending)
 
     def ms(self) -> int:

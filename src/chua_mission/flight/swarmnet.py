@@ -22,6 +22,7 @@ from chua_mission.flight.ratelink import (
     new_flight_id,
 )
 from chua_mission.flight.state import Flight
+from chua_mission.flight.world import LOCKSTEP_LATE_S, LOCKSTEP_WATCHDOG_S
 
 
 class SwarmNetwork:
@@ -31,6 +32,7 @@ class SwarmNetwork:
         self.f = f
         self.receivers: dict[str, tuple[Any, RateFilter, tuple[str, int]]] = {}
         self.seen: dict[str, int] = {}
+        self.late = False  # lockstep: the last wait for a delivery gave up
         self.event = asyncio.Event()
         self.sock: Any = None
         self.sender: RateSender | None = None
@@ -90,15 +92,23 @@ class SwarmNetwork:
         seq, expect = self.expect
         if all(self.seen.get(lid, -1) >= seq for lid in expect):
             return
-        deadline = time.perf_counter() + (0.2 if self.f.lockstep else 0.003)
+        if self.f.lockstep:  # the leaders must apply rate k in period k: wait in simulated time
+            wait = LOCKSTEP_LATE_S if self.late else LOCKSTEP_WATCHDOG_S
+        else:
+            wait = 0.003
+        deadline = time.perf_counter() + wait
         while any(self.seen.get(lid, -1) < seq for lid in expect):
             left = deadline - time.perf_counter()
             if left <= 0:
                 self.f.counters["rate_missing"] += 1
+                if self.f.lockstep and not self.late:
+                    self.f.counters["lockstep_watchdog"] += 1
+                self.late = True
                 return
             self.event.clear()
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self.event.wait(), left)
+        self.late = False
 
     def filter_counters(self) -> dict[str, dict[str, int]]:
         return {lid: filt.counters.as_dict() for lid, (_, filt, _) in self.receivers.items()}

@@ -48,6 +48,20 @@ DEFAULT_ORIGIN = (47.397742, 8.545594, 488.0)  # PX4 SITL's default home, deg, d
 FAILSAFES = ("hold", "land")
 ON_FAILURE = ("hold-all", "continue")
 STARTS = ("perturbed", "acquire")
+# s of wall time. In lockstep every staleness, silence and timeout rule is measured in the
+# vehicles' simulated time, which stands still while any participant is paused; only a
+# participant that never answers (a killed process, a cut link) needs the wall clock. A
+# lockstep wait gives up after this long: far above any pause of a loaded machine (2-core
+# machines under full load were seen pausing one process for about 2 s), and counted as
+# ``lockstep_watchdog`` in the summary. After one such wait, waits for the same missing
+# participant are short (LOCKSTEP_LATE_S), so the flight goes on in simulated time and the
+# mission's failure rules judge the silence.
+LOCKSTEP_WATCHDOG_S = 10.0
+LOCKSTEP_LATE_S = 0.05
+# The ground station's own lockstep watchdog (its telemetry and the agents' states): in a
+# distributed flight every vehicle stands still while one agent waits for a silent neighbour;
+# the agents, nearest the silence, give up first and apply the failure policy, the station later.
+STATION_WATCHDOG_S = 2 * LOCKSTEP_WATCHDOG_S
 
 
 @dataclass(frozen=True)

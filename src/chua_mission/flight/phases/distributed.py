@@ -53,6 +53,7 @@ from chua_mission.flight.swarmwire import (
     SwarmFilter,
 )
 from chua_mission.flight.timesync import TIMESYNC_ID, ReceivedTimesync, answer
+from chua_mission.flight.world import LOCKSTEP_LATE_S, STATION_WATCHDOG_S
 from chua_mission.mavlink import dialect
 
 AGENTS_READY_S = 30.0  # s to wait for every agent's heartbeat on the swarm network
@@ -207,6 +208,7 @@ async def transit(f: Flight) -> None:
     k = 0
     period_start = time.perf_counter()
     lim = f.settings.telemetry_timeout_s
+    late = False  # lockstep: the last wait for the agents' states gave up
     while True:
         f.period_starts.append(time.perf_counter())
         if f.lockstep:
@@ -214,8 +216,14 @@ async def transit(f: Flight) -> None:
                 r = mon.rate
                 return (r is not None and r.seq >= k) and all(
                     mon.newest(a, k) is not None for a in active)
-            if not await mon._until(ready, 0.5):
+            # simulated time stands still while an agent is paused: wait for it (a watchdog
+            # in wall time for one that never answers, then short waits while still late)
+            if not await mon._until(ready, LOCKSTEP_LATE_S if late else STATION_WATCHDOG_S):
                 f.counters["late_ticks"] += 1
+                f.counters["lockstep_watchdog"] += not late
+                late = True
+            else:
+                late = False
             sts = {a: mon.newest(a, k) or mon.newest(a) for a in ids}
             f.t = max(s.t for s in sts.values())  # the vehicles' time of period k
         else:
