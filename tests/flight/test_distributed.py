@@ -17,6 +17,7 @@ import pytest
 from chua_mission.demo import run_demo
 from chua_mission.flight import runner as runner_mod
 from chua_mission.flight.swarmwire import SignedSender
+from chua_mission.flight.world import load_flight_settings
 from chua_mission.mission import load_mission
 from chua_mission.swarmdemo import ROUTER_VAR
 
@@ -297,15 +298,26 @@ async def test_continue_policy_drops_a_lost_follower_and_the_swarm_reaches_the_g
 
 # Across hosts, as far as one computer shows it: every participant on its own loopback address
 # with one port number (as separate computers on a subnet), and clocks that disagree by far more
-# than the stale timeout (0.5 s). Without the TIMESYNC offsets L1's states look 0.6 s old to
-# L2 and the swarm holds (measured: every agent held); with them the flight is the unskewed one.
-SKEW = {"L1": -0.6, "L2": 0.4, "F1.1": -0.3}
+# than the stale timeout. Without the TIMESYNC offsets L1's states look 1.8 s old to L2 and
+# the swarm holds (measured at 0.6 s skew and a 0.5 s timeout: every agent held); with them the
+# flight is the unskewed one. The stale timeout is 1.5 s here, not 0.5 s: a real-time flight of
+# six agent processes on a loaded 2-core machine sees states 0.5 s late that no skew explains.
+SKEW = {"L1": -1.8, "L2": 1.2, "F1.1": -0.9}
+SKEW_STALE_S = 1.5
 
 
 async def test_real_time_across_hosts_with_skewed_clocks_flies_as_if_they_agreed(
         tmp_path, centralised):
-    res = await fly(tmp_path, "hosts", distributed="processes", network="hosts",
-                    lockstep=False, clock_skew=SKEW)
+    # the agents read the mission file: the timeout goes there
+    path = tmp_path / "small-stale.toml"
+    path.write_text(SMALL.read_text().replace(
+        "[flight]\n", f"[flight]\ntelemetry_timeout_s = {SKEW_STALE_S}\n", 1))
+    m = load_mission(path)
+    assert load_flight_settings(m).telemetry_timeout_s == SKEW_STALE_S
+    assert max(abs(s) for s in SKEW.values()) > SKEW_STALE_S
+    res = await run_demo(m, trial=2, log_dir=tmp_path / "hosts", mission_path=path,
+                         ideal=False, distributed="processes", network="hosts",
+                         lockstep=False, clock_skew=SKEW)
     assert res.flight["complete"], res.flight["degraded"]
     fleet = (Path(res.log_dir) / "agents" / "fleet.toml").read_text()
     assert '"127.0.0.11:' in fleet and '"127.0.0.16:' in fleet  # six addresses, one port
