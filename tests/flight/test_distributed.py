@@ -21,7 +21,7 @@ from chua_mission.flight.world import load_flight_settings
 from chua_mission.mission import load_mission
 from chua_mission.swarmdemo import ROUTER_VAR
 
-from .netcaps import needs_multicast
+from .netcaps import multicast_here
 
 HERE = Path(__file__).resolve().parent
 SMALL = HERE / "small.toml"  # 2 clusters of 3, 20 m; trial 2 reaches the goal at 7.5 s
@@ -46,7 +46,6 @@ def centralised(tmp_path_factory):
     return res
 
 
-MULTICAST = pytest.param("processes", "multicast", marks=needs_multicast)
 ROUTER = pytest.param("processes", "mavlink-router", marks=pytest.mark.skipif(
     not os.environ.get(ROUTER_VAR), reason=f"set {ROUTER_VAR} to a mavlink-routerd executable "
     "(github.com/mavlink-router/mavlink-router, built with meson and ninja) to fly the swarm "
@@ -55,10 +54,26 @@ ROUTER = pytest.param("processes", "mavlink-router", marks=pytest.mark.skipif(
 
 @pytest.mark.parametrize("how,network", [("tasks", "hub"), ("processes", "hub"),
                                          ("processes", "broadcast"), ("processes", "hosts"),
-                                         MULTICAST, ROUTER])
+                                         ROUTER])
 async def test_lockstep_distributed_flight_is_the_centralised_one_to_the_last_digit(
         tmp_path, centralised, how, network):
     res = await fly(tmp_path, how, distributed=how, network=network)
+    _is_the_centralised_flight(res, centralised)
+
+
+async def test_lockstep_flight_over_multicast_is_the_centralised_one_to_the_last_digit(
+        tmp_path, request):
+    """Over a multicast group on loopback: here if this loopback carries multicast, else in a
+    network namespace of the test's own (the module's centralised flight is flown there too)."""
+    if not await multicast_here(request):
+        return
+    centralised = await fly(tmp_path, "central")
+    assert centralised.flight["complete"]
+    res = await fly(tmp_path, "multicast", distributed="processes", network="multicast")
+    _is_the_centralised_flight(res, centralised)
+
+
+def _is_the_centralised_flight(res, centralised) -> None:
     assert res.flight["complete"], res.flight["degraded"]
     assert res.flight["metrics"] == centralised.flight["metrics"]  # exact, every metric
     assert positions(res.log_dir) == positions(centralised.log_dir)

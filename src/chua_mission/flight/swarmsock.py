@@ -26,6 +26,7 @@ dialect (MAVLink 2 routing forwards by header).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import socket
 import struct
 from collections.abc import Callable, Iterable
@@ -37,6 +38,8 @@ from chua_mission.model.layout import keepers, neighbours
 __all__ = ["GCS", "SwarmSocket", "keepers", "neighbours"]
 
 GCS = "gcs"
+
+RCVBUF_BYTES = 4 << 20  # receive buffer asked for each swarm socket
 
 
 class SwarmSocket(asyncio.DatagramProtocol):
@@ -92,6 +95,12 @@ class SwarmSocket(asyncio.DatagramProtocol):
     async def open(self) -> None:
         loop = asyncio.get_running_loop()
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        # on a group (multicast, broadcast) every participant receives every message: room for
+        # a second or more of them while a loaded machine leaves this process out (the kernel
+        # caps the request at net.core.rmem_max; the default ~200 kB held ~0.2 s of a 6-agent
+        # swarm and lost states in lockstep)
+        with contextlib.suppress(OSError):
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
         if self.plan.group is not None:  # every participant on one host shares the port
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             if hasattr(socket, "SO_REUSEPORT"):
