@@ -24,7 +24,7 @@ import numpy as np
 from chua_mission.emulator.config import VehicleConfig
 from chua_mission.emulator.fleet import Fleet as EmulatedFleet
 from chua_mission.fleet import Fleet, FleetAgent, fleet_toml
-from chua_mission.flight.log import FlightLog
+from chua_mission.flight.log import IDEAL_KEYS, FlightLog, write_ideal
 from chua_mission.flight.runner import Runner, new_key
 from chua_mission.flight.world import FlightSettings, World
 from chua_mission.mavlink import frames
@@ -55,10 +55,19 @@ def trial_state(mission: Any, trial: int) -> InitialState:
     return chaotic.select(slice(trial - 1, trial))
 
 
-def ideal_metrics(mission: Any, init: InitialState, T: float | None = None) -> dict[str, Any]:
-    res = simulate(mission, init, T=T, record_every=200)
-    return {k: (bool(v[0]) if v.dtype == bool else (None if np.isnan(v[0]) else float(v[0])))
-            for k, v in res.metrics.items()}
+def ideal_metrics(mission: Any, init: InitialState, T: float | None = None,
+                  save: str | Path | None = None) -> dict[str, Any]:
+    """Metrics of the ideal simulation of ``init`` (run 0); with ``save``, also its histories
+    as ``ideal.npz`` there (positions every 0.1 s of mission time, for `review`)."""
+    every = max(1, int(round(0.1 / mission.dt))) if save is not None else 200
+    res = simulate(mission, init, T=T, record_every=every)
+    metrics = {k: (bool(v[0]) if v.dtype == bool else (None if np.isnan(v[0]) else
+                                                     float(v[0])))
+               for k, v in res.metrics.items()}
+    if save is not None:
+        write_ideal(save, {k: (getattr(res, k) if k in ("t", "t_rec") else getattr(res, k)[0])
+                           for k in IDEAL_KEYS}, metrics)
+    return metrics
 
 
 Role = tuple[str, str, int, int | None]  # agent id, role, cluster, follower number
@@ -188,7 +197,8 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
             if swarm is not None:
                 await swarm.finish()
     T_ideal = settings.max_time_s or mission.T
-    ideal_m = (await asyncio.to_thread(ideal_metrics, mission, init, T_ideal)) if ideal else {}
+    ideal_m = (await asyncio.to_thread(ideal_metrics, mission, init, T_ideal,
+                                       Path(result.log_dir) / "ideal.npz") if ideal else {})
     return DemoResult(result.summary, ideal_m, result.log_dir, init, trial,
                       swarm.results if swarm is not None else {})
 

@@ -68,6 +68,7 @@ class Book:
         if self.first:  # the start's own error is no divergence: a stable loop shrinks it
             self.bound = max(self.bound, 1.5 * float(en.max()) + 1.0)
             self.first = False
+            f.event("divergence-bound", bound_m=self.bound)
         live = en if sends_all else np.where([a in active for a in self.ids], en, 0.0)
         worst = int(np.argmax(live))
         if live[worst] > self.bound:

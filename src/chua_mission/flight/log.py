@@ -51,6 +51,11 @@ TRAJECTORY_COLUMNS = (
     "flags",  # stale-rate, stale-telemetry, not-offboard ... separated by '|'
 )
 
+# ideal.npz (`demo`): run 0 of the ideal simulation of the flight's initial conditions
+IDEAL_KEYS = (
+    "t", "s", "sdot", "leader_err", "follower_err",  # every step: s, m/s, m, m
+    "t_rec", "leader_pos", "follower_pos",  # recorded: s, (Kr, N_L, 2), (Kr, N_L, F, 2) m
+)
 
 # t, agent, system_id, x, y, z, vx, vy, setpoint_type, sp_x, sp_y, ex, ey, rate (str), flags
 _ROW = "%.6f,%s,%d,%.6f,%.6f,%.6f,%.6f,%.6f,%s,%.6f,%.6f,%.6f,%.6f,%s,%s"
@@ -243,6 +248,16 @@ class FlightLog:
             self._traj_fh.close()
         if not self._events_fh.closed:
             self._events_fh.close()
+
+
+def write_ideal(path: str | Path, arrays: dict[str, Any], metrics: dict[str, Any]) -> Path:
+    """``ideal.npz``: the arrays of :data:`IDEAL_KEYS` (one run) and the metrics as JSON."""
+    import numpy as np
+
+    path = Path(path)
+    np.savez_compressed(path, metrics=np.array(json.dumps(metrics, default=_json_default)),
+                        **{k: np.asarray(arrays[k]) for k in IDEAL_KEYS})
+    return path
 
 
 def _json_default(x: Any) -> Any:

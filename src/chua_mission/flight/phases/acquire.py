@@ -47,5 +47,6 @@ async def acquire(f: Flight) -> None:
                    and np.linalg.norm(f.state(a)[2][:2]) < 0.2 for a in f.active())
 
     await enter_offboard(f, build)
+    f.event("acquire", tolerance_m=tol)
     f.say("acquiring the formation at the stations ...")
     await f.ticks_until(there, f.settings.acquire_timeout_s, "reach the stations", build)

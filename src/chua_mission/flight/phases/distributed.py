@@ -166,6 +166,7 @@ class Monitor:
 
 async def transit(f: Flight) -> None:
     f.phase = "transit"
+    f.event("transit", agents=sorted(f.active()))
     mon: Monitor = f.net
     m = f.mission
     lay = f.layout

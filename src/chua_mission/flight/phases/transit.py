@@ -62,6 +62,7 @@ def apply_failure_policy(f: Flight, new: list[str]) -> str | None:
 
 async def transit(f: Flight) -> None:
     f.phase = "transit"
+    f.event("transit", agents=sorted(f.active()))
     build(f)
     with quiet_collector():
         await _loop(f)
