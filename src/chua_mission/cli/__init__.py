@@ -16,7 +16,8 @@ from chua_mission.errors import ChuaMissionError
 
 # Modules that define commands, in the order they appear in --help. A module that is not
 # present yet is skipped, so commands can land one at a time.
-COMMAND_MODULES = ("simulate", "check", "identify", "emulate", "fly", "agent", "demo", "sitl")
+COMMAND_MODULES = ("simulate", "check", "identify", "emulate", "fly", "agent", "demo", "review",
+                   "sitl")
 
 
 def build_parser() -> argparse.ArgumentParser:

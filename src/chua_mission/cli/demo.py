@@ -9,6 +9,7 @@ from pathlib import Path
 
 from chua_mission.cli.paths import check_input, check_output_dir, check_profile
 from chua_mission.cli.progress import num, transit_bar
+from chua_mission.cli.review import add_review_argument, after_flight
 from chua_mission.errors import ConfigError
 
 DEFAULT_MISSION = "missions/paper-30.toml"
@@ -43,6 +44,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="one `chua-mission agent` process per emulated vehicle flies the "
                    "transit over a swarm hub on 127.0.0.1; this process starts and watches "
                    "(lockstep: the same metrics as the centralised demo, to the last digit)")
+    add_review_argument(p)
     p.set_defaults(func=run)
 
 
@@ -109,6 +111,7 @@ def run(args: argparse.Namespace) -> int:
                                       else None))
     except FlightRefused as exc:
         print(f"chua-mission demo: refused: {exc} (log: {log_dir})")
+        after_flight(log_dir, args.review)
         return 1
     finally:
         if live is not None:
@@ -129,6 +132,7 @@ def run(args: argparse.Namespace) -> int:
                          else "; ".join(f"{a}: {why}" for a, why in sorted(bad.items())))
                       + f"; their logs: {result.log_dir}/agents/")
         ok = ok and not bad
+    after_flight(result.log_dir, args.review)
     return 0 if ok else 1
 
 

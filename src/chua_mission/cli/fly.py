@@ -12,6 +12,7 @@ import numpy as np
 from chua_mission.cli.interrupt import interruptible
 from chua_mission.cli.paths import check_input, check_output_dir
 from chua_mission.cli.progress import qty, transit_bar
+from chua_mission.cli.review import add_review_argument, after_flight
 from chua_mission.errors import ConfigError
 
 
@@ -57,6 +58,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="the agents fly the transit: one `chua-mission agent` per vehicle on "
                    "the fleet's [swarm] network (needs --key or --key-file, the agents' key); "
                    "this process uploads, checks, takes off, starts and watches")
+    add_review_argument(p)
     p.set_defaults(func=run)
 
 
@@ -177,6 +179,7 @@ def run(args: argparse.Namespace) -> int:
     except FlightRefused as exc:
         bar.stop()
         print(f"chua-mission fly: refused: {exc} (log: {log_dir})")
+        after_flight(log_dir, args.review)
         return 1
     finally:
         bar.stop()
@@ -185,4 +188,5 @@ def run(args: argparse.Namespace) -> int:
         print(f"  degraded: {why}")
     if not result.ok:
         print("chua-mission fly: the flight did not complete as planned (exit 1)")
+    after_flight(log_dir, args.review)
     return 0 if result.ok else 1

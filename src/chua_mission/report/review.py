@@ -179,7 +179,7 @@ def tracks_figure(rec: FlightRecord, snapshots: int = 4) -> Figure | None:
     if not rec.tracks:
         return None
     with _rc():
-        fig = Figure(figsize=(WIDTH_IN, 6.0))
+        fig = Figure(figsize=(WIDTH_IN, 6.0), layout="constrained")
         ax = fig.add_subplot(1, 1, 1)
         ends = endpoints(rec)
         offs = station_offsets(rec)
@@ -250,7 +250,7 @@ def formation_figure(rec: FlightRecord) -> Figure | None:
     if not have:
         return None
     with _rc():
-        fig = Figure(figsize=(WIDTH_IN, 5.2))
+        fig = Figure(figsize=(WIDTH_IN, 5.2), layout="constrained")
         ax, bx = fig.subplots(2, 1, sharex=True)
         for aid in have:
             tr = rec.tracks[aid]
@@ -270,6 +270,7 @@ def formation_figure(rec: FlightRecord) -> Figure | None:
                        label=f"R_A {rec.mission.R_A:g} m", gid="R_A")
         _mark_events(ax, rec)
         ax.set_yscale("symlog", linthresh=0.01)
+        ax.set_ylim(bottom=0)
         ax.set_ylabel("formation error (m)")
         ax.set_title("formation error per agent: leaders |p~_i|, followers |e_il|"
                      + ("" if bound is not None else " (no divergence bound logged)"))
@@ -283,6 +284,7 @@ def formation_figure(rec: FlightRecord) -> Figure | None:
             bx.plot(t[sl], ms[sl], color="0.5", label="rms over pairs", gid="shape-rms")
             bx.legend(loc="upper right")
         bx.set_yscale("symlog", linthresh=0.01)
+        bx.set_ylim(bottom=0)
         bx.set_ylabel("shape error (m)")
         bx.set_xlabel("mission time t (s)")
         bx.set_title("shape error: | |p_i - p_j| - |c_i - c_j| | over agent pairs "
@@ -301,7 +303,7 @@ def reference_figure(rec: FlightRecord) -> Figure | None:
     m = rec.mission
     metrics = (rec.summary or {}).get("metrics", {})
     with _rc():
-        fig = Figure(figsize=(WIDTH_IN, 6.6))
+        fig = Figure(figsize=(WIDTH_IN, 6.6), layout="constrained")
         ax, bx, cx = fig.subplots(3, 1, sharex=True,
                                   gridspec_kw={"height_ratios": [1.2, 1.2, 0.8]})
         if ref is not None:
@@ -367,8 +369,8 @@ def reference_figure(rec: FlightRecord) -> Figure | None:
                 sl = _thin(tr.t.size)
                 cx.plot(tr.t[sl], diff[sl], color=_color(rec, aid), lw=0.8,
                         gid=f"rate-diff-{aid}")
-            cx.set_title("applied - broadcast at the same mission time (0: the leader used "
-                         "that period's rate; drops: stale, feedforward off)")
+            cx.set_title("applied - broadcast at the same mission time (0: the leader applied "
+                         "that period's rate, to the float32 the message carries)")
         else:
             cx.set_title("no CHUA_RATE in the log's tlogs: applied rates only")
         cx.set_ylabel("difference (m/s)")
@@ -427,7 +429,7 @@ def velocity_figure(rec: FlightRecord) -> Figure | None:
     ncol = min(len(ids), 3 if len(ids) <= 9 else 6)
     nrow = math.ceil(len(ids) / ncol)
     with _rc():
-        fig = Figure(figsize=(WIDTH_IN, 1.5 + 1.45 * nrow))
+        fig = Figure(figsize=(WIDTH_IN, 1.5 + 1.45 * nrow), layout="constrained")
         axes = np.atleast_1d(fig.subplots(nrow, ncol, sharex=True, squeeze=False)).ravel()
         for ax, aid in zip(axes, ids, strict=False):
             tr = rec.tracks[aid]
@@ -544,7 +546,7 @@ def timeline_figure(rec: FlightRecord) -> Figure | None:
     with _rc():
         nlink = len([lk for lk in rec.links.values() if lk.system_id is not None])
         h_map = 0.6 + 0.12 * max(nlink, 1)
-        fig = Figure(figsize=(WIDTH_IN, 2.6 + 2 * h_map))
+        fig = Figure(figsize=(WIDTH_IN, 2.6 + 2 * h_map), layout="constrained")
         ax, bx, cx = fig.subplots(3, 1, sharex=True,
                                   gridspec_kw={"height_ratios": [2.6, h_map, h_map]})
         for name, a, b in phases(rec, w0):
@@ -596,7 +598,7 @@ def ideal_figure(rec: FlightRecord) -> Figure | None:
     ref = reference_progress(rec)
     ideal = rec.ideal
     with _rc():
-        fig = Figure(figsize=(WIDTH_IN, 4.6))
+        fig = Figure(figsize=(WIDTH_IN, 4.6), layout="constrained")
         ax, bx = fig.subplots(2, 1, sharex=True)
         if ref is not None:
             t, s, _ = ref
@@ -622,6 +624,7 @@ def ideal_figure(rec: FlightRecord) -> Figure | None:
                 bx.plot(ideal["t"][sl], ideal[key][sl], color=col, ls="--", lw=0.8,
                         label=f"{key.split('_')[0]}s, ideal", gid=f"{key}-ideal")
         bx.set_yscale("symlog", linthresh=1e-3)
+        bx.set_ylim(bottom=0)
         bx.set_ylabel("formation error (m)")
         bx.set_xlabel("mission time t (s)")
         bx.grid(True, lw=0.3, alpha=0.5)
