@@ -461,52 +461,53 @@ def velocity_figure(rec: FlightRecord) -> Figure | None:
     return fig
 
 
-PHASE_EVENTS = (  # event that starts the phase -> phase name
-    ("connected", "connect"), ("endpoints", "upload"), ("check", "check"),
-    ("takeoff", "takeoff"), ("takeoff-skipped", "takeoff"), ("offboard", "offboard"),
-    ("acquire", "acquire"), ("transit", "transit"), ("start", "transit"),
-    ("arrived", "settle"), ("abort", "hold"), ("hold", "hold"), ("land", "land"),
-    ("stop", "stop"), ("refused", "refused"), ("crash", "crash"),
-)
+PHASE_ENDS = {  # event logged when a phase is done -> that phase
+    "connected": "connect", "endpoints": "upload", "check": "check", "takeoff": "takeoff",
+    "takeoff-skipped": "takeoff", "offboard": "offboard"}
+PHASE_STARTS = {  # event logged when a phase begins -> that phase
+    "acquire": "acquire", "transit": "transit", "start": "transit", "arrived": "settle",
+    "abort": "hold", "hold": "hold", "land": "land", "stop": "stopped",
+    "refused": "refused", "crash": "crash"}
 
 
 def phases(rec: FlightRecord, w0: float | None = None) -> list[tuple[str, float, float]]:
-    """(phase, start, end) in wall seconds since ``w0`` (default the first event), from the
-    milestone events: the connect phase from ``w0`` to the first upload, each later phase
-    from its first event to the next phase's, the last to the last event."""
+    """(phase, start, end) in wall seconds since ``w0`` (default the first event): the
+    phases the runner logs at their end (connect: up to the last ``connected``, upload,
+    check, takeoff, offboard) and at their start (acquire, transit, settle after
+    ``arrived``, hold, land); the last phase lasts to the last event."""
     ev = [e for e in rec.events if finite(e.get("wall"))]
     if not ev:
         return []
     w0 = ev[0]["wall"] if w0 is None else w0
-    names = dict(PHASE_EVENTS)
-    marks: list[tuple[str, float]] = []
+    out: list[tuple[str, float, float]] = []
+    conn = [e["wall"] - w0 for e in ev if e["event"] == "connected"]
+    start, cur = 0.0, None
+    if conn:
+        out.append(("connect", 0.0, conn[-1]))
+        start = conn[-1]
     for e in ev:
-        name = names.get(e["event"])
-        if name is None or any(n == name for n, _ in marks[-1:]):
-            continue
-        if name == "connect":
-            if marks:
-                continue
-            marks.append((name, 0.0))
-            continue
-        marks.append((name, e["wall"] - w0))
-    end = ev[-1]["wall"] - w0
-    out = []
-    for k, (name, start) in enumerate(marks):
-        stop = marks[k + 1][1] if k + 1 < len(marks) else end
-        out.append((name, start, max(stop, start)))
+        k, t = e["event"], e["wall"] - w0
+        if k in PHASE_ENDS and k != "connected":
+            out.append((PHASE_ENDS[k], start, t))
+            start, cur = t, None
+        elif k in PHASE_STARTS and PHASE_STARTS[k] != cur:
+            if cur is not None:
+                out.append((cur, start, t))
+            start, cur = t, PHASE_STARTS[k]
+    if cur is not None:
+        out.append((cur, start, max(start, ev[-1]["wall"] - w0)))
     return out
 
 
 PHASE_COLORS = {"connect": "tab:gray", "upload": "tab:cyan", "check": "tab:olive",
                 "takeoff": "tab:brown", "offboard": "tab:pink", "acquire": "tab:purple",
                 "transit": "tab:blue", "settle": "tab:green", "hold": "tab:orange",
-                "land": "tab:orange", "stop": "tab:green", "refused": "tab:red",
+                "land": "tab:orange", "stopped": "tab:green", "refused": "tab:red",
                 "crash": "tab:red"}
 
 
 def link_rates(rec: FlightRecord, ids: tuple[int, ...], inbound: bool, w0: float,
-               width: float = 1.0) -> tuple[np.ndarray, list[str], np.ndarray]:
+               width: float | None = None) -> tuple[np.ndarray, list[str], np.ndarray]:
     """(bin starts s, link names, (links, bins) messages/s) of the messages ``ids`` each
     vehicle link carried in (telemetry) or out (setpoints), in bins of ``width`` s."""
     names = [n for n, lk in rec.links.items() if lk.system_id is not None]
@@ -514,6 +515,8 @@ def link_rates(rec: FlightRecord, ids: tuple[int, ...], inbound: bool, w0: float
         return np.zeros(0), [], np.zeros((0, 0))
     t_end = max(float(rec.links[n].t.max()) for n in names if rec.links[n].t.size) \
         if any(rec.links[n].t.size for n in names) else w0
+    if width is None:  # about 150 bins, at least 0.1 s
+        width = max(0.1, float(np.round((t_end - w0) / 150, 1)))
     edges = np.arange(0.0, max(t_end - w0, width) + width, width)
     grid = np.zeros((len(names), edges.size - 1))
     for k, n in enumerate(names):
