@@ -527,13 +527,15 @@ def link_rates(rec: FlightRecord, ids: tuple[int, ...], inbound: bool, w0: float
 
 
 def link_gaps(rec: FlightRecord) -> dict[str, float]:
-    """Largest gap between telemetry position messages of each vehicle link, s (wall)."""
+    """Largest gap between telemetry position messages of each vehicle link, s (wall),
+    counting the silence from the last one to the link's last packet (a vehicle that went
+    quiet while we kept sending)."""
     out = {}
     for n, lk in rec.links.items():
         if lk.system_id is None:
             continue
         t = np.sort(lk.t[np.isin(lk.msgid, TELEMETRY_IDS) & lk.inbound])
-        out[n] = float(np.max(np.diff(t))) if t.size > 1 else math.nan
+        out[n] = (float(np.max(np.diff(np.append(t, lk.t.max())))) if t.size else math.nan)
     return out
 
 
