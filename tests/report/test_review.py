@@ -13,8 +13,8 @@ import struct
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
 import chromium
+import numpy as np
 import pytest
 
 from chua_mission.cli import main

@@ -319,11 +319,11 @@ def reference_figure(rec: FlightRecord) -> Figure | None:
             ax.axhline(m.D - m.R_A, color="tab:green", lw=0.8, ls=":",
                        label=f"D - R_A = {m.D - m.R_A:g} m", gid="D-R_A")
             w = m.windows
-            ax.axvspan(*w["entry"], color="tab:orange", alpha=0.12,
-                       label="window of T_A [%.1f, %.1f] s" % w["entry"], gid="window-entry")
-            ax.axvspan(*w["arrival"], color="tab:green", alpha=0.12,
-                       label="window of T_g [%.1f, %.1f] s" % w["arrival"],
-                       gid="window-arrival")
+            for key, name, col in (("entry", "T_A", "tab:orange"),
+                                   ("arrival", "T_g", "tab:green")):
+                lo, hi = w[key]
+                ax.axvspan(lo, hi, color=col, alpha=0.12, gid=f"window-{key}",
+                           label=f"window of {name} [{lo:.1f}, {hi:.1f}] s")
         for key, col in (("T_A", "tab:orange"), ("T_g", "tab:green")):
             if finite(metrics.get(key)):
                 ax.axvline(metrics[key], color=col, lw=1.1,
