@@ -183,25 +183,16 @@ def read_tracks(path: Path, notes: list[str]) -> dict[str, Track]:
         raise LogError(path, f"header {','.join(header)!r}: must be "
                        f"{','.join(TRAJECTORY_COLUMNS)!r}", 1)
     ncol = len(TRAJECTORY_COLUMNS)
-    rows = list(csv.reader(lines[1:]))
-    if rows and len(rows[-1]) != ncol:  # the row being written when the flight stopped
-        rows.pop()
+    if len(lines) > 1 and lines[-1].count(",") != ncol - 1:  # being written when it stopped
+        lines.pop()
         notes.append(f"{path.name}: last row cut short (dropped)")
-    bad = next((k for k, r in enumerate(rows) if len(r) != ncol), None)
-    if bad is not None:
-        raise LogError(path, f"{len(rows[bad])} fields: must be {ncol}", bad + 2)
-    if not rows:
+    if len(lines) < 2:
         notes.append(f"{path.name}: no rows (the flight stopped before its transit)")
         return {}
-    cols = dict(zip(TRAJECTORY_COLUMNS, zip(*rows, strict=True), strict=True))
-    num = {c: _floats(cols[c], c, path) for c in _FLOATS}
-    agent = np.array(cols["agent"])
-    try:
-        sid = np.array(cols["system_id"], dtype=int)
-    except ValueError:
-        raise LogError(path, "system_id: not an integer", _bad_row(cols["system_id"], int)
-                       ) from None
-    sp_type, flags = np.array(cols["setpoint_type"]), np.array(cols["flags"])
+    cols = _fast_columns(lines)
+    if cols is None:  # empty fields or a bad row: the careful reader names it
+        cols = _careful_columns(lines, path)
+    num, agent, sid, sp_type, flags = cols
     names, inv = np.unique(agent, return_inverse=True)
     order = np.argsort(inv, kind="stable")
     bounds = np.searchsorted(inv[order], np.arange(names.size + 1))
@@ -213,6 +204,46 @@ def read_tracks(path: Path, notes: list[str]) -> dict[str, Track]:
             sp_type[idx], num["sp_x"][idx], num["sp_y"][idx], num["ex"][idx],
             num["ey"][idx], num["rate"][idx], flags[idx])
     return out
+
+
+_NUM = tuple(TRAJECTORY_COLUMNS.index(c) for c in _FLOATS)
+_TEXT = tuple(TRAJECTORY_COLUMNS.index(c) for c in ("agent", "setpoint_type", "flags"))
+_SID = TRAJECTORY_COLUMNS.index("system_id")
+
+
+def _fast_columns(lines: list[str]):
+    """numpy's C reader: the numbers (an empty field, as the followers' rate, is nan), then
+    the text columns; None if a field is not a number. Only the last column (flags) is
+    text that may be empty, so ",," is always an empty number."""
+    body = lines[1:]
+    filled = "\n".join(body).replace(",,", ",nan,").replace(",,", ",nan,").split("\n")
+    try:
+        x = np.loadtxt(filled, delimiter=",", usecols=(*_NUM, _SID), ndmin=2, comments=None)
+        text = np.loadtxt(body, delimiter=",", usecols=_TEXT, dtype=str, ndmin=2,
+                          comments=None)
+    except ValueError:
+        return None
+    num = {c: x[:, k] for k, c in enumerate(_FLOATS)}
+    sid = x[:, -1].astype(int)
+    return num, text[:, 0], sid, text[:, 1], text[:, 2]
+
+
+def _careful_columns(lines: list[str], path: Path):
+    ncol = len(TRAJECTORY_COLUMNS)
+    rows = list(csv.reader(lines[1:]))
+    bad = next((k for k, r in enumerate(rows) if len(r) != ncol), None)
+    if bad is not None:
+        raise LogError(path, f"{len(rows[bad])} fields: must be {ncol}", bad + 2)
+    cols = dict(zip(TRAJECTORY_COLUMNS, zip(*rows, strict=True), strict=True))
+    num = {c: _floats(cols[c], c, path) for c in _FLOATS}
+    try:
+        sid = np.array(cols["system_id"], dtype=int)
+    except ValueError:
+        k = _bad_row(cols["system_id"], int)
+        raise LogError(path, f"system_id = {cols['system_id'][k - 2]!r}: not an integer",
+                       k) from None
+    return (num, np.array(cols["agent"]), sid, np.array(cols["setpoint_type"]),
+            np.array(cols["flags"]))
 
 
 def _floats(col: tuple[str, ...], name: str, path: Path) -> np.ndarray:

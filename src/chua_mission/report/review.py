@@ -420,6 +420,9 @@ def saturation(rec: FlightRecord, aid: str) -> tuple[float | None, float | None]
     return float(lim), float(np.mean(c["cmd"][ok] > lim)) if ok.any() else None
 
 
+SHORT = {"velocity": "v", "acceleration": "a", "velocity+acceleration": "v+a"}
+
+
 def velocity_figure(rec: FlightRecord) -> Figure | None:
     """Per agent: the command against what the vehicle did (setpoint type in the title),
     the profile's limit and the share of saturated periods."""
@@ -429,8 +432,12 @@ def velocity_figure(rec: FlightRecord) -> Figure | None:
     ncol = min(len(ids), 3 if len(ids) <= 9 else 6)
     nrow = math.ceil(len(ids) / ncol)
     with _rc():
-        fig = Figure(figsize=(WIDTH_IN, 1.5 + 1.45 * nrow), layout="constrained")
+        # no layout engine: constrained layout of 30 panels costs more than drawing them
+        height = 1.5 + 1.45 * nrow
+        fig = Figure(figsize=(WIDTH_IN, height))
         axes = np.atleast_1d(fig.subplots(nrow, ncol, sharex=True, squeeze=False)).ravel()
+        fig.subplots_adjust(left=0.06, right=0.99, bottom=0.45 / height,
+                            top=1 - 0.55 / height, hspace=0.5, wspace=0.3)
         for ax, aid in zip(axes, ids, strict=False):
             tr = rec.tracks[aid]
             c = command_series(tr)
@@ -441,7 +448,8 @@ def velocity_figure(rec: FlightRecord) -> Figure | None:
                     else "tab:blue", lw=0.7, alpha=0.85, gid=f"commanded-{aid}",
                     label="commanded")
             lim, share = saturation(rec, aid)
-            title = f"{aid}: {c['kind']} ({c['unit']})"
+            kind = c["kind"] if ncol <= 3 else SHORT.get(c["kind"], c["kind"])
+            title = f"{aid}: {kind} ({c['unit']})"
             if lim is not None:
                 ax.axhline(lim, color="darkred", ls="--", lw=0.7, gid=f"limit-{aid}")
                 title += f", sat {100 * share:.0f} %" if share is not None else ""
@@ -451,11 +459,12 @@ def velocity_figure(rec: FlightRecord) -> Figure | None:
             ax.set_title(title, fontsize=7)
             ax.grid(True, lw=0.3, alpha=0.5)
             ax.tick_params(labelsize=6)
+            ax.locator_params(nbins=4)
         for ax in axes[len(ids):]:
             ax.set_visible(False)
         axes[0].legend(loc="upper right", fontsize=6)
-        fig.suptitle("commanded against measured, per agent: velocity setpoints against "
-                     "the speed, acceleration setpoints against dv/dt; dashed: the "
+        fig.suptitle("commanded against measured, per agent: velocity (v) setpoints against "
+                     "the speed, acceleration (a) setpoints against |dv/dt|; dashed: the "
                      "profile's limit; grey: hold", fontsize=8)
         fig.supxlabel("mission time t (s)", fontsize=8)
     return fig
