@@ -219,7 +219,12 @@ def tracks_figure(rec: FlightRecord, snapshots: int = 4) -> Figure | None:
                             rec.summary["failed_vehicles"])) else None, gid=f"failed-{aid}")
         t, idx = common_time(rec)
         if t.size:
-            picks = np.unique(np.linspace(0, t.size - 1, snapshots).round().astype(int))
+            # spread over the transit up to the arrival (where logged), then the last row
+            t_g = (rec.summary or {}).get("metrics", {}).get("T_g")
+            upto = int(np.searchsorted(t, t_g)) if finite(t_g) else t.size - 1
+            picks = np.unique(np.append(np.linspace(0, min(upto, t.size - 1), snapshots - 1),
+                                        t.size - 1).round().astype(int))
+            last = None
             for n, k in enumerate(picks):
                 pts = np.array([[rec.tracks[a].x[idx[a][k]], rec.tracks[a].y[idx[a][k]]]
                                 for a in rec.tracks])
@@ -232,8 +237,11 @@ def tracks_figure(rec: FlightRecord, snapshots: int = 4) -> Figure | None:
                     lead = np.vstack([lead, lead[:1]])
                 if len(lead) > 1:
                     ax.plot(lead[:, 0], lead[:, 1], "-", color="k", lw=0.4, alpha=0.5)
-                ax.annotate(f"t = {t[k]:.0f} s", pts.max(axis=0), fontsize=6.5,
-                            xytext=(3, 3), textcoords="offset points", color="0.25")
+                centre = pts.mean(axis=0)
+                if last is None or np.linalg.norm(centre - last) > 1.0:  # not on the last
+                    ax.annotate(f"t = {t[k]:.0f} s", pts.max(axis=0), fontsize=6.5,
+                                xytext=(3, 3), textcoords="offset points", color="0.25")
+                last = centre
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_xlabel("x east (m)")
         ax.set_ylabel("y north (m)")
@@ -559,7 +567,7 @@ def timeline_figure(rec: FlightRecord) -> Figure | None:
     span = max([1.0] + [e["wall"] - w0 for e in ev[-1:]])
     with _rc():
         nlink = len([lk for lk in rec.links.values() if lk.system_id is not None])
-        h_map = 0.6 + 0.12 * max(nlink, 1)
+        h_map = 0.7 + 0.075 * max(nlink, 1)
         fig = Figure(figsize=(WIDTH_IN, 2.6 + 2 * h_map), layout="constrained")
         ax, bx, cx = fig.subplots(3, 1, sharex=True,
                                   gridspec_kw={"height_ratios": [2.6, h_map, h_map]})
