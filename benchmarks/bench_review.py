@@ -111,15 +111,16 @@ def main() -> None:
         rows = (d / "trajectory.csv").read_text().count("\n") - 1
         print(f"log: {size / 1e6:.1f} MB, {rows} trajectory rows, "
               f"{len(list((d / 'links').glob('*.tlog')))} tlogs; load average "
-              f"{os.getloadavg()[0]:.2f}")
+              f"{os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
         read_log(d)  # warm (imports, the dialect module)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         rec = read_log(d)
-        print(f"read_log: {time.perf_counter() - t0:.2f} s (target: a few seconds)")
-        t0 = time.perf_counter()
+        print(f"read_log: {time.perf_counter() - t0:.2f} s wall, "
+              f"{time.process_time() - c0:.2f} s CPU (target: a few seconds)")
+        t0, c0 = time.perf_counter(), time.process_time()
         read_log(d, links=False)
-        print(f"  of which the trajectory, events, summary, mission: "
-              f"{time.perf_counter() - t0:.2f} s")
+        print(f"  without the tlogs: {time.perf_counter() - t0:.2f} s wall, "
+              f"{time.process_time() - c0:.2f} s CPU")
         for stem, build, _ in R.FIGURES:
             t0 = time.perf_counter()
             fig = build(rec)
@@ -130,9 +131,10 @@ def main() -> None:
             data = png_bytes(fig)
             print(f"  {stem:10s} built {t1 - t0:.2f} s, rendered {time.perf_counter() - t1:.2f} s"
                   f", {len(data) / 1e3:.0f} kB")
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         r = write_review(d, Path(tmp) / "review.html")
         print(f"write_review (read, draw, write the page): {time.perf_counter() - t0:.2f} s "
+              f"wall, {time.process_time() - c0:.2f} s CPU "
               f"({', '.join(f'{k} {v:.2f} s' for k, v in r.seconds.items())}); page "
               f"{r.html.stat().st_size / 1e6:.2f} MB")
 

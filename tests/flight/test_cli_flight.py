@@ -22,6 +22,7 @@ def test_demo_prints_flight_beside_ideal_and_exits_0(tmp_path, capsys):
     assert rc == 0, out
     assert "flight vs ideal" in out and "T_g (s)" in out and "follower_peak" in out
     assert "NO" not in out
+    assert f"review it: chua-mission review {tmp_path / 'log'}" in out
     assert json.loads((tmp_path / "log" / "summary.json").read_text())["complete"]
     assert (tmp_path / "log" / "mission.toml").read_text() == SMALL.read_text()
 
@@ -76,9 +77,9 @@ def test_fly_takes_off_from_the_ground_flies_and_lands_on_emulate(tmp_path):
     try:
         fleet = fleet_file(tmp_path / "fleet.toml", conns, "emulated-ideal")
         out = subprocess.run(CLI + ["fly", str(SMALL), "--fleet", str(fleet), "--lockstep",
-                                    "--bearing", "30", "--land", "--log-dir",
+                                    "--bearing", "30", "--land", "--review", "--log-dir",
                                     str(tmp_path / "log")],
-                             capture_output=True, text=True, timeout=120)
+                             capture_output=True, text=True, timeout=180)
     finally:
         proc.terminate()
         proc.wait(10)
@@ -90,6 +91,15 @@ def test_fly_takes_off_from_the_ground_flies_and_lands_on_emulate(tmp_path):
     kinds = [json.loads(x)["event"] for x in
              (tmp_path / "log" / "events.jsonl").read_text().splitlines()]
     assert "check" in kinds and "land" in kinds
+    # --review drew the log at once: a fly log with takeoff, acquisition and landing
+    assert f"review of {tmp_path / 'log'} (complete): {tmp_path / 'log' / 'review.html'}" \
+        in out.stdout
+    from chua_mission.report.flightlog import read_log
+    from chua_mission.report.review import phases
+
+    names = [n for n, _, _ in phases(read_log(tmp_path / "log"))]
+    assert names == ["connect", "upload", "check", "takeoff", "offboard", "acquire",
+                     "transit", "settle", "land"], names
 
 
 def test_fly_refuses_a_mission_that_fails_the_check_unless_forced(tmp_path):
@@ -108,6 +118,7 @@ def test_fly_refuses_a_mission_that_fails_the_check_unless_forced(tmp_path):
         proc.wait(10)
     assert refused.returncode == 1
     assert "refused" in refused.stdout and "follower acceleration command" in refused.stdout
+    assert f"review it: chua-mission review {tmp_path / 'a'}" in refused.stdout
     assert "flying anyway (--force, logged)" in forced.stdout, forced.stdout + forced.stderr
     s = json.loads((tmp_path / "b" / "summary.json").read_text())
     assert s["forced"] is True

@@ -185,6 +185,36 @@ def test_a_degraded_flight_names_the_failed_vehicle_and_marks_the_abort(degraded
     assert max(gaps, key=gaps.get) == "F2.2-sys6"
 
 
+def test_a_distributed_log_takes_the_commands_and_rates_from_the_agents_logs(demo_log,
+                                                                            tmp_path):
+    """The ground station's rows of a distributed flight have no commands or applied rates
+    (nan); each agent's own log under agents/<id>/ has them, row for row in mission time."""
+    log = tmp_path / "dist"
+    shutil.copytree(demo_log, log)
+    lines = (log / "trajectory.csv").read_text().splitlines()
+    head, rows = lines[0], [r.split(",") for r in lines[1:]]
+    for aid in ("L2", "F1.1"):
+        mine = [r for r in rows if r[1] == aid]
+        (log / "agents" / aid).mkdir(parents=True)
+        (log / "agents" / aid / "trajectory.csv").write_text(
+            "\n".join([head] + [",".join(r[:11] + ["nan", "nan"] + r[13:]) for r in mine])
+            + "\n")
+        (log / "agents" / aid / "summary.json").write_text(
+            json.dumps({"agent": aid, "complete": True}))
+    for r in rows:
+        if r[1] in ("L2", "F1.1"):
+            r[9] = r[10] = "nan"
+            r[13] = "nan" if r[1] == "L2" else ""
+    (log / "trajectory.csv").write_text("\n".join([head] + [",".join(r) for r in rows])
+                                        + "\n")
+    want, got = read_log(demo_log), read_log(log)
+    assert sorted(got.agents) == ["F1.1", "L2"]
+    for aid in ("L2", "F1.1"):
+        for col in ("sp_x", "sp_y", "rate", "ex"):
+            np.testing.assert_array_equal(getattr(got.tracks[aid], col),
+                                          getattr(want.tracks[aid], col))
+
+
 # ---------------------------------------------------------------------------- partial logs
 
 
