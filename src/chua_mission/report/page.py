@@ -105,7 +105,8 @@ def headline(rec: FlightRecord) -> str:
     rows = [["status", f'<b class="{state}">{state}</b>'
              + ("".join(f"<br>{html.escape(w)}" for w in why))],
             ["mission", _num(s.get("mission") or (rec.mission.name if rec.mission else None))],
-            ["fleet", _num(s.get("fleet") or s.get("agent"))],
+            ["fleet" if "agent" not in s else "agent",
+             _num(s.get("fleet") if "agent" not in s else f"{s['agent']} (its own log)")],
             ["clock", _num(s.get("clock"))], ["control rate", _num(s.get("rate_hz"), "Hz")],
             ["mission time flown", _num(s.get("duration_s"), "s")],
             ["wall time (first to last packet or event)", _num(wall_time(rec), "s")],
