@@ -53,7 +53,8 @@ def write_log(d: Path, seconds: float, rate: float) -> None:
     log.event(None, "offboard", vehicles=ids)
     log.event(0.0, "transit", agents=ids)
     log.event(0.0, "divergence-bound", bound_m=27.5)
-    codec = new_codec(245, 190)
+    codec = new_codec(245, 190)  # the ground station
+    l1 = new_codec(1, 1)  # leader 1 sends the rate
     rate_log = log.tlog("swarm-rate")
     sp = codec.set_position_target_local_ned_encode(0, 1, 1, 1, 0, 0, 0, 0, 1, 1, 0, 0, 0, 0,
                                                     0, 0).pack(codec)
@@ -77,8 +78,8 @@ def write_log(d: Path, seconds: float, rate: float) -> None:
                 for k, aid in enumerate(ids)]
         log.trajectory_rows(rows)
         wall = w0 + j * dt
-        rate_log.write(codec.chua_rate_encode(int(t[j] * 1e6), j, float(sdot[j]), 0,
-                                              1).pack(codec), wall)
+        rate_log.write(l1.chua_rate_encode(int(t[j] * 1e6), j, float(sdot[j]), 0,
+                                           1).pack(l1), wall)
         for tl, lp, vhb in tls:
             tl.write(lp, wall)
             tl.write(sp, wall + 0.001)
@@ -115,6 +116,7 @@ def main() -> None:
         read_log(d)  # warm (imports, the dialect module)
         t0, c0 = time.perf_counter(), time.process_time()
         rec = read_log(d)
+        assert rec.rate_sent is not None and rec.rate_sent["t"].size == rec.tracks["L1"].t.size
         print(f"read_log: {time.perf_counter() - t0:.2f} s wall, "
               f"{time.process_time() - c0:.2f} s CPU (target: a few seconds)")
         t0, c0 = time.perf_counter(), time.process_time()
