@@ -48,7 +48,7 @@ TRAJECTORY_COLUMNS = (
     "sp_x", "sp_y",  # m/s or m/s^2, the command of eq:leader / eq:follower_law
     "ex", "ey",  # m, formation error: tilde p_i (leaders) or e_il (followers)
     "rate",  # m/s, sdot applied by a leader (received, or generated for L1); empty for followers
-    "flags",  # stale-rate, stale-telemetry, not-offboard ... separated by '|'
+    "flags",  # rate-stale (leader without a fresh rate), failed ... separated by '|'
 )
 
 # ideal.npz (`demo`): run 0 of the ideal simulation of the flight's initial conditions

@@ -352,7 +352,7 @@ def reference_figure(rec: FlightRecord) -> Figure | None:
             bx.plot(tr.t[sl], tr.rate[sl], color=_color(rec, aid), lw=0.8,
                     label=f"applied by {aid}" if len(leaders) <= 8 else None,
                     gid=f"rate-{aid}")
-            stale = tr.flagged("stale-rate")
+            stale = tr.flagged("rate-stale")
             if stale.any():
                 _spans(bx, tr.t, stale, "tab:orange", f"{aid} rate stale")
         if m is not None:
@@ -395,22 +395,23 @@ def _spans(ax, t: np.ndarray, mask: np.ndarray, color: str, label: str | None) -
 
 
 def command_series(tr: Track) -> dict[str, Any]:
-    """Commanded and measured magnitudes of one agent by setpoint type: velocity setpoints
-    against the measured speed (m/s), acceleration setpoints against the measured
-    acceleration dv/dt (m/s^2); hold periods excluded."""
+    """Commanded and measured magnitudes of one agent. The logged command is the law's
+    (eq:leader / eq:follower_law): a velocity for a leader, against the measured speed
+    (m/s); an acceleration for a follower, against the measured |dv/dt| (m/s^2). The
+    setpoint types say how it went to the autopilot (a follower's acceleration may travel
+    as a velocity target with the acceleration as feedforward)."""
     cmd = np.hypot(tr.sp_x, tr.sp_y)
-    speed = np.hypot(tr.vx, tr.vy)
-    if tr.t.size > 1:
-        acc = np.hypot(np.gradient(tr.vx, tr.t), np.gradient(tr.vy, tr.t))
+    if tr.is_leader:
+        meas = np.hypot(tr.vx, tr.vy)
+    elif tr.t.size > 1:
+        meas = np.hypot(np.gradient(tr.vx, tr.t), np.gradient(tr.vy, tr.t))
     else:
-        acc = np.zeros_like(speed)
+        meas = np.zeros_like(cmd)
     kinds, counts = np.unique(tr.sp_type, return_counts=True)
-    main = str(kinds[np.argmax(counts)]) if kinds.size else "velocity"
-    accel = main == "acceleration"
-    return {"cmd": cmd, "meas": acc if accel else speed, "kind": main,
-            "unit": "m/s^2" if accel else "m/s", "types": dict(zip(kinds.tolist(),
-                                                                   counts.tolist(),
-                                                                   strict=True))}
+    main = str(kinds[np.argmax(counts)]) if kinds.size else "-"
+    return {"cmd": cmd, "meas": meas, "kind": "velocity" if tr.is_leader else "acceleration",
+            "sent": main, "unit": "m/s" if tr.is_leader else "m/s^2",
+            "types": dict(zip(kinds.tolist(), counts.tolist(), strict=True))}
 
 
 def saturation(rec: FlightRecord, aid: str) -> tuple[float | None, float | None]:
@@ -456,8 +457,10 @@ def velocity_figure(rec: FlightRecord) -> Figure | None:
                     else "tab:blue", lw=0.7, alpha=0.85, gid=f"commanded-{aid}",
                     label="commanded")
             lim, share = saturation(rec, aid)
-            kind = c["kind"] if ncol <= 3 else SHORT.get(c["kind"], c["kind"])
-            title = f"{aid}: {kind} ({c['unit']})"
+            if ncol <= 3:
+                title = f"{aid}: {c['kind']} ({c['unit']}), sent as {c['sent']}"
+            else:
+                title = f"{aid}: {SHORT.get(c['kind'])} ({c['unit']})"
             if lim is not None:
                 ax.axhline(lim, color="darkred", ls="--", lw=0.7, gid=f"limit-{aid}")
                 title += f", sat {100 * share:.0f} %" if share is not None else ""
@@ -471,9 +474,9 @@ def velocity_figure(rec: FlightRecord) -> Figure | None:
         for ax in axes[len(ids):]:
             ax.set_visible(False)
         axes[0].legend(loc="upper right", fontsize=6)
-        fig.suptitle("commanded against measured, per agent: velocity (v) setpoints against "
-                     "the speed, acceleration (a) setpoints against |dv/dt|; dashed: the "
-                     "profile's limit; grey: hold", fontsize=8)
+        fig.suptitle("the law's command against what the vehicle did: leaders' velocity (v) "
+                     "against the speed, followers' acceleration (a) against |dv/dt|; "
+                     "dashed: the profile's limit; grey: hold", fontsize=8)
         fig.supxlabel("mission time t (s)", fontsize=8)
     return fig
 
@@ -683,7 +686,7 @@ def describe(rec: FlightRecord) -> dict[str, Any]:
             "error_end": float(e[-1]) if e.size and np.isfinite(e[-1]) else None,
             "setpoints": ", ".join(f"{k} {v}" for k, v in c["types"].items()),
             "saturated": share, "limit": lim,
-            "stale_rate": float(np.mean(tr.flagged("stale-rate"))) if tr.is_leader
+            "stale_rate": float(np.mean(tr.flagged("rate-stale"))) if tr.is_leader
             and tr.t.size else None,
             "telemetry_gap": gaps.get(link_of.get(tr.system_id, ""), None),
         }
