@@ -446,7 +446,8 @@ def velocity_figure(rec: FlightRecord) -> Figure | None:
         fig = Figure(figsize=(WIDTH_IN, height))
         axes = np.atleast_1d(fig.subplots(nrow, ncol, sharex=True, squeeze=False)).ravel()
         fig.subplots_adjust(left=0.06, right=0.99, bottom=0.45 / height,
-                            top=1 - 0.55 / height, hspace=0.5, wspace=0.3)
+                            top=1 - 0.7 / height, hspace=0.75 if ncol <= 3 else 0.55,
+                            wspace=0.3)
         for ax, aid in zip(axes, ids, strict=False):
             tr = rec.tracks[aid]
             c = command_series(tr)
@@ -457,13 +458,14 @@ def velocity_figure(rec: FlightRecord) -> Figure | None:
                     else "tab:blue", lw=0.7, alpha=0.85, gid=f"commanded-{aid}",
                     label="commanded")
             lim, share = saturation(rec, aid)
+            sat = (f", beyond {100 * share:.0f} %" if lim is not None and share is not None
+                   else "")
             if ncol <= 3:
-                title = f"{aid}: {c['kind']} ({c['unit']}), sent as {c['sent']}"
+                title = f"{aid}: {c['kind']} ({c['unit']})\nsent as {c['sent']}{sat}"
             else:
-                title = f"{aid}: {SHORT.get(c['kind'])} ({c['unit']})"
+                title = f"{aid}: {SHORT.get(c['kind'])} ({c['unit']}){sat}"
             if lim is not None:
                 ax.axhline(lim, color="darkred", ls="--", lw=0.7, gid=f"limit-{aid}")
-                title += f", sat {100 * share:.0f} %" if share is not None else ""
             hold = tr.sp_type == "hold"
             if hold.any():
                 _spans(ax, tr.t, hold, "0.6", None)
