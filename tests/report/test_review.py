@@ -159,6 +159,14 @@ def test_the_figures_draw_the_logged_numbers(demo_log):
     assert by_gid(tracks, "ideal-track")
     names = [n for n, _, _ in R.phases(rec)]
     assert names[:2] == ["connect", "upload"] and "transit" in names and names[-1] == "hold"
+    # link health: every telemetry message each vehicle sent is in its row of the heat map
+    w0 = min(float(lk.t.min()) for lk in rec.links.values())
+    t, links, grid = R.link_rates(rec, R.TELEMETRY_IDS, True, w0)
+    width = t[1] - t[0]
+    for k, name in enumerate(links):
+        lk = rec.links[name]
+        sent = int(np.sum(np.isin(lk.msgid, R.TELEMETRY_IDS) & (lk.sysid == lk.system_id)))
+        assert sent > 100 and grid[k].sum() * width == pytest.approx(sent), name
 
 
 def test_a_degraded_flight_names_the_failed_vehicle_and_marks_the_abort(degraded_log,
