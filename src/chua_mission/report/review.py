@@ -30,7 +30,7 @@ from chua_mission.report.flightlog import (
 )
 from chua_mission.report.style import FOLLOWER_COLOR, _leader_color, _stride
 
-WIDTH_IN = 7.5  # page figures: 7.5 in at REVIEW_DPI
+WIDTH_IN = 7.5  # page figures: 7.5 in at REVIEW_DPI, about 830 px
 REVIEW_DPI = 110
 _RC = {"font.size": 8, "axes.titlesize": 8.5, "axes.labelsize": 8, "legend.fontsize": 7,
        "xtick.labelsize": 7, "ytick.labelsize": 7, "lines.linewidth": 0.9,
@@ -667,10 +667,6 @@ FIGURES = (  # file stem, builder, section title
     ("timeline", timeline_figure, "Timeline and link health"),
     ("ideal", ideal_figure, "Flight against the ideal simulation"),
 )
-
-
-def figure_dpi() -> int:
-    return REVIEW_DPI
 
 
 def describe(rec: FlightRecord) -> dict[str, Any]:
