@@ -492,11 +492,13 @@ PHASE_STARTS = {  # event logged when a phase begins -> that phase
     "refused": "refused", "crash": "crash"}
 
 
-def phases(rec: FlightRecord, w0: float | None = None) -> list[tuple[str, float, float]]:
+def phases(rec: FlightRecord, w0: float | None = None, end: float | None = None
+           ) -> list[tuple[str, float, float]]:
     """(phase, start, end) in wall seconds since ``w0`` (default the first event): the
     phases the runner logs at their end (connect: up to the last ``connected``, upload,
     check, takeoff, offboard) and at their start (acquire, transit, settle after
-    ``arrived``, hold, land); the last phase lasts to the last event."""
+    ``arrived``, hold, land); the last phase lasts to the last event (or to ``end``, the
+    last packet, when later)."""
     ev = [e for e in rec.events if finite(e.get("wall"))]
     if not ev:
         return []
@@ -517,14 +519,15 @@ def phases(rec: FlightRecord, w0: float | None = None) -> list[tuple[str, float,
                 out.append((cur, start, t))
             start, cur = t, PHASE_STARTS[k]
     if cur is not None:
-        out.append((cur, start, max(start, ev[-1]["wall"] - w0)))
+        last = ev[-1]["wall"] - w0
+        out.append((cur, start, max(start, last, (end - w0) if end is not None else last)))
     return out
 
 
 PHASE_COLORS = {"connect": "tab:gray", "upload": "tab:cyan", "check": "tab:olive",
                 "takeoff": "tab:brown", "offboard": "tab:pink", "acquire": "tab:purple",
-                "transit": "tab:blue", "settle": "tab:green", "hold": "tab:orange",
-                "land": "tab:orange", "stopped": "tab:green", "refused": "tab:red",
+                "transit": "tab:blue", "settle": "tab:green", "hold": "tab:red",
+                "land": "tab:red", "stopped": "tab:green", "refused": "tab:red",
                 "crash": "tab:red"}
 
 
@@ -576,11 +579,19 @@ def timeline_figure(rec: FlightRecord) -> Figure | None:
         fig = Figure(figsize=(WIDTH_IN, 2.6 + 2 * h_map), layout="constrained")
         ax, bx, cx = fig.subplots(3, 1, sharex=True,
                                   gridspec_kw={"height_ratios": [2.6, h_map, h_map]})
-        for name, a, b in phases(rec, w0):
+        seen: set[str] = set()
+        t_end = max([float(lk.t.max()) for lk in rec.links.values() if lk.t.size],
+                    default=None)
+        for name, a, b in phases(rec, w0, t_end):
             ax.barh(0, max(b - a, 1e-3), left=a, height=0.8,
-                    color=PHASE_COLORS.get(name, "0.7"), alpha=0.8, gid=f"phase-{name}")
-            ax.text(a + 0.5 * (b - a), 0, name, ha="center", va="center", fontsize=6.5,
-                    rotation=90 if b - a < 0.06 * span else 0)
+                    color=PHASE_COLORS.get(name, "0.7"), alpha=0.8, gid=f"phase-{name}",
+                    label=None if name in seen else name)
+            seen.add(name)
+            if b - a > 0.08 * span:  # short phases: named in the legend only
+                ax.text(a + 0.5 * (b - a), 0, name, ha="center", va="center", fontsize=6.5)
+        if seen:
+            ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=6,
+                      title="phases", title_fontsize=6)
         kinds = []
         for e in ev:
             if e["event"] not in kinds:
