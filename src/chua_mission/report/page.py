@@ -168,7 +168,7 @@ def agent_table(rec: FlightRecord) -> str:
                      _num(d["telemetry_gap"], "s")])
     return _table(rows, ["agent", "system", "rows", "error peak", "error at end",
                          "setpoints (periods)", "command beyond the limit",
-                         "rate stale", "largest telemetry gap"])
+                         "rate stale", "largest telemetry gap (transit)"])
 
 
 def link_table(rec: FlightRecord) -> str:
@@ -181,7 +181,7 @@ def link_table(rec: FlightRecord) -> str:
                      _num(lk.t.size / span if span > 0 else None, "msg/s"),
                      _num(gaps.get(n), "s")])
     return _table(rows, ["tlog", "packets from the vehicle", "packets to it",
-                         "mean rate (wall)", "largest telemetry gap"])
+                         "mean rate (wall)", "largest telemetry gap (transit)"])
 
 
 CSS = """

@@ -551,15 +551,29 @@ def link_rates(rec: FlightRecord, ids: tuple[int, ...], inbound: bool, w0: float
     return edges[:-1], names, grid
 
 
+def transit_wall(rec: FlightRecord) -> float | None:
+    """Wall time the transit started (event ``transit`` or, distributed, ``start``)."""
+    for e in rec.events:
+        if e.get("event") in ("transit", "start") and finite(e.get("wall")):
+            return float(e["wall"])
+    return None
+
+
 def link_gaps(rec: FlightRecord) -> dict[str, float]:
-    """Largest gap between telemetry position messages of each vehicle link, s (wall),
-    counting the silence from the last one to the link's last packet (a vehicle that went
-    quiet while we kept sending)."""
+    """Largest gap between telemetry position messages of each vehicle link during the
+    transit (the whole log where no transit start is logged), s of wall time, counting the
+    silence from the last one to the link's last packet (a vehicle that went quiet while we
+    kept sending). Before the transit a lockstep emulator is quiet while nothing steps it,
+    and `fly` turns streams off and on: no failure."""
+    since = transit_wall(rec)
     out = {}
     for n, lk in rec.links.items():
         if lk.system_id is None:
             continue
-        t = np.sort(lk.t[np.isin(lk.msgid, TELEMETRY_IDS) & lk.inbound])
+        keep = np.isin(lk.msgid, TELEMETRY_IDS) & lk.inbound
+        if since is not None:
+            keep &= lk.t >= since
+        t = np.sort(lk.t[keep])
         out[n] = (float(np.max(np.diff(np.append(t, lk.t.max())))) if t.size else math.nan)
     return out
 
@@ -622,7 +636,8 @@ def timeline_figure(rec: FlightRecord) -> Figure | None:
         gaps = link_gaps(rec)
         if gaps:
             worst = max(gaps, key=lambda n: -1 if math.isnan(gaps[n]) else gaps[n])
-            bx.set_title(bx.get_title() + f"; largest telemetry gap {gaps[worst]:.2f} s "
+            during = " in the transit" if transit_wall(rec) is not None else ""
+            bx.set_title(bx.get_title() + f"; largest gap{during} {gaps[worst]:.2f} s "
                          f"({worst})")
         cx.set_xlabel("wall time since the log's first packet or event (s)")
     return fig
