@@ -30,6 +30,7 @@ from chua_mission.flight.world import FlightSettings, World
 from chua_mission.mavlink import frames
 from chua_mission.model.simulation import simulate
 from chua_mission.model.trials import InitialState, draw_ensemble
+from chua_mission.model.wind import load_wind
 from chua_mission.profiles import VehicleProfile, resolve_profile
 
 # metrics compared with the ideal simulation and the tolerance rule of issue 4
@@ -66,8 +67,10 @@ Role = tuple[str, str, int, int | None]  # agent id, role, cluster, follower num
 
 def emulated_fleet(mission: Any, init: InitialState, world: World, profile: VehicleProfile,
                    period: float) -> tuple[list[VehicleConfig], list[Role]]:
-    """Vehicle configs (home at the mission origin, airborne, holding) and agent roles."""
+    """Vehicle configs (home at the mission origin, airborne, holding, in the mission's
+    ``[wind]``) and agent roles."""
     home = (world.origin.lat_deg, world.origin.lon_deg, world.origin.alt_m)
+    wind = load_wind(mission)
     lp = init.leader_pos[0]  # (N_L, 2)
     fp = init.follower_pos[0]  # (N_L, F, 2)
     fv = init.follower_vel[0]
@@ -90,7 +93,7 @@ def emulated_fleet(mission: Any, init: InitialState, world: World, profile: Vehi
             system_id=sid, profile=profile, home=home,
             initial_position_ned=tuple(float(x) for x in ned),
             initial_velocity_ned=tuple(float(x) for x in vned),
-            start_mode="hold", period_s=period, seed=sid,
+            start_mode="hold", period_s=period, seed=sid, wind=wind,
             stream_rates_hz={"LOCAL_POSITION_NED": 1.0 / period, "GLOBAL_POSITION_INT": 1.0,
                              "ATTITUDE": 0.0, "HOME_POSITION": 0.0, "SYS_STATUS": 1.0}))
         roles.append((aid, role, cluster, follower))

@@ -59,6 +59,9 @@ class VehicleProfile:
     # EKF2: up to ~0.5 m from SIH's true state in hover, ~1 m of drift over a few seconds)
     estimate_wander_m: float = 0.0  # m
     estimate_wander_tau_s: float = 3.0  # s
+    # quadratic airframe drag k (1/m): the wind adds k (|v| v - |v - w| (v - w)) m/s^2 to the
+    # emulated vehicle (model/wind.py); 0: the wind does not push it
+    air_drag_per_m: float = 0.0
     parameters: dict[str, float] = field(default_factory=dict)  # autopilot names -> values
     # parameters the profile's figures assume and the autopilot's defaults do not have:
     # `fly` reads them at connect and warns where a vehicle differs, `sitl start` sets them,
@@ -130,6 +133,7 @@ def load_profile(path: str | Path) -> VehicleProfile:
         velocity_tracking=emu.str("velocity_tracking", "first-order", choices=VELOCITY_TRACKING),
         estimate_wander_m=emu.float("estimate_wander_m", 0.0, ge=0),
         estimate_wander_tau_s=emu.float("estimate_wander_tau_s", 3.0, gt=0),
+        air_drag_per_m=emu.float("air_drag_per_m", 0.0, ge=0),
         velocity_loop_gain=response.velocity_loop_gain,
         parameters=parameters,
         tuning=tuning,

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from chua_mission.errors import ConfigError, ProtocolError
+from chua_mission.model.wind import CALM, Wind
 
 KINDS = ("px4", "ardupilot")
 BASE = (47.397742, 8.545594, 488.0)  # PX4's default SITL home
@@ -113,13 +114,18 @@ def _px4_bin(binary: Path, run_dir: Path) -> Path:
 def start(kinds: list[str], run_dir: str | Path, *, px4: str | None = None,
           px4_rootfs: str | None = None, arducopter: str | None = None,
           ardupilot_defaults: list[str] | None = None, fresh: bool = False, base=BASE,
-          grid_m: float = 20.0) -> list[Instance]:
+          grid_m: float = 20.0, wind: Wind = CALM) -> list[Instance]:
     """Start one instance per entry of ``kinds``: PX4 instance I is system I+1, ArduCopter
-    instance J system (number of PX4 instances) + J + 1."""
+    instance J system (number of PX4 instances) + J + 1. ``wind``: ArduCopter flies in it
+    (:func:`ardupilot_wind_parm`, a defaults file after the others); PX4 SIH cannot."""
     run = Path(run_dir).resolve()
     for k in kinds:
         if k not in KINDS:
             raise ConfigError("autopilot", k, f"must be one of {', '.join(KINDS)}")
+    if not wind.calm and "px4" in kinds:
+        raise ConfigError("wind", wind.describe(), "PX4 SIH has no wind in this build (its "
+                          "simulator takes no wind parameter): fly the wind on --autopilot "
+                          "ardupilot, or leave the mission's [wind] out")
     n_px4 = kinds.count("px4")
     if n_px4 > 10:
         raise ConfigError("autopilot", f"{n_px4} PX4 instances", "PX4 SITL gives distinct "
@@ -138,6 +144,10 @@ def start(kinds: list[str], run_dir: str | Path, *, px4: str | None = None,
         defaults = [str(_need_file(d, "--ardupilot-defaults")) for d in
                     (ardupilot_defaults or [str(ap_path.parent / "copter.parm")])]
     run.mkdir(parents=True, exist_ok=True)
+    if n_px4 < len(kinds) and not wind.calm:
+        parm = run / "wind.parm"
+        parm.write_text(ardupilot_wind_parm(wind))
+        defaults.append(str(parm))
     out: list[Instance] = []
     counts = {"px4": 0, "ardupilot": 0}
     try:
@@ -191,6 +201,15 @@ def start(kinds: list[str], run_dir: str | Path, *, px4: str | None = None,
         stop(run)
         raise
     return out
+
+
+def ardupilot_wind_parm(wind: Wind) -> str:
+    """An ArduCopter defaults file that puts SITL's vehicle in ``wind``: SIM_WIND_SPD (m/s),
+    SIM_WIND_DIR (degrees the wind comes from, as ``Wind.from_deg``) and SIM_WIND_TURB (its
+    turbulence, m/s; SITL's own unseeded, nearly white random gusts, not the emulator's Dryden
+    model: only the intensity carries over)."""
+    return (f"SIM_WIND_SPD {wind.speed_m_s:g}\nSIM_WIND_DIR {wind.from_deg:g}\n"
+            f"SIM_WIND_TURB {wind.turbulence_m_s:g}\n")
 
 
 def _alive(pid: int) -> bool:

@@ -20,6 +20,7 @@ from chua_mission.emulator.config import (
 )
 from chua_mission.emulator.fleet import Fleet
 from chua_mission.errors import ConfigError
+from chua_mission.model.wind import parse_wind
 from chua_mission.profiles import resolve_profile
 
 HELP_FAULTS = (
@@ -72,6 +73,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="initial stream rate, e.g. LOCAL_POSITION_NED=50 (repeatable; 0 = off; "
                         "clients can change it with MAV_CMD_SET_MESSAGE_INTERVAL)")
     p.add_argument("--signing-key", help="MAVLink 2 signing key, 64 hex digits")
+    p.add_argument("--wind", metavar="SPEED,FROM_DEG[,TURB[,SEED]]", default=None,
+                   help="fly in wind: mean speed m/s, direction it comes from (degrees from "
+                   "north), turbulence intensity m/s (Dryden length scale, seeded); it pushes "
+                   "each vehicle through its profile's [emulator] air_drag_per_m")
     p.set_defaults(func=run)
 
 
@@ -101,6 +106,8 @@ def build_configs(args: argparse.Namespace) -> list[VehicleConfig]:
         common["period_s"] = args.period
     if args.signing_key:
         common["signing_key"] = parse_signing_key(args.signing_key)
+    if args.wind is not None:
+        common["wind"] = parse_wind(args.wind)
     rates = {}
     for text in args.stream:
         name, sep, hz = text.partition("=")

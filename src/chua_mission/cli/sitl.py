@@ -44,6 +44,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "agent per vehicle): PX4's onboard-mode instance (udpin 14540+I) to the "
                     "agents, its GCS-link instance (udpout 18570+I) to the ground station; "
                     "default: fly on the onboard-mode instance, agents on the GCS link")
+    st.add_argument("--wind", metavar="SPEED,FROM_DEG[,TURB]", default=None,
+                    help="ArduCopter flies in this wind (m/s, degrees it comes from, m/s of "
+                    "turbulence: SIM_WIND_SPD, SIM_WIND_DIR, SIM_WIND_TURB); default the "
+                    "mission's [wind]; PX4 SIH has no wind in this build (refused)")
     st.add_argument("--no-wait", action="store_true",
                     help="do not wait for the instances to be ready (ArduCopter ~41 s)")
     sp = ss.add_parser("stop", help="stop the fleet recorded in the run directory")
@@ -70,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
                   f"{'running' if pid in alive else 'dead'}")
         return 0
     from chua_mission.mission import load_mission
+    from chua_mission.model.wind import load_wind, parse_wind
     from chua_mission.profiles import resolve_profile
 
     mission = load_mission(args.mission)
@@ -84,9 +89,13 @@ def run(args: argparse.Namespace) -> int:
     tuning = {kind: resolve_profile(name).tuning for kind, name in profiles.items()}
     kinds = ([args.autopilot] * len(agents) if args.autopilot != "mixed"
              else ["px4" if k % 2 == 0 else "ardupilot" for k in range(len(agents))])
+    wind = parse_wind(args.wind) if args.wind is not None else load_wind(mission)
     insts = sitl.start(kinds, args.run_dir, px4=args.px4, px4_rootfs=args.px4_rootfs,
                        arducopter=args.arducopter, ardupilot_defaults=args.ardupilot_defaults,
-                       fresh=args.fresh)
+                       fresh=args.fresh, wind=wind)
+    if not wind.calm:
+        print(f"ArduCopter flies in the wind: {wind.describe()} (SIM_WIND_* in "
+              f"{Path(args.run_dir) / 'wind.parm'})")
     for inst in insts:
         print(f"{inst.kind} instance {inst.index} pid {inst.pid} system {inst.system_id} "
               f"home {inst.home[0]:.7f} {inst.home[1]:.7f} {inst.home[2]:.1f} "

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from chua_mission.errors import ConfigError
+from chua_mission.model.wind import CALM, Wind
 from chua_mission.profiles import (
     VehicleProfile,
     builtin_profile_path,
@@ -138,6 +139,8 @@ class VehicleConfig:
     port: UDP port to listen on (0 = OS-chosen); push_to: addresses it also sends to.
     signing_key: 32-byte MAVLink 2 signing key (or None).
     stream_rates_hz: initial stream rates, message name -> Hz (0 disables).
+    wind: the wind it flies in (:mod:`chua_mission.model.wind`; turbulence seeded with
+      ``wind.seed + system_id``, its length scale from the initial altitude unless given).
     """
 
     system_id: int = 1
@@ -157,6 +160,7 @@ class VehicleConfig:
     signing_key: bytes | None = None
     stream_rates_hz: dict[str, float] = field(default_factory=dict)
     faults: FaultConfig = NO_FAULTS
+    wind: Wind = CALM
 
     def __post_init__(self) -> None:
         if not 1 <= self.system_id <= 255:

@@ -5,16 +5,19 @@ axis given a position or velocity is velocity-tracked (v_cmd = v_sp + K_P (p_sp 
 kinematically or by a first-order loop a = a_ff + k (v_cmd - v) (horizontally the profile's
 identified response, ``dynamics.InnerLoop``: dead time, drag, gains, limits); an axis given
 acceleration only integrates it (``dynamics.PointMass``). Hold, takeoff and land use the same
-loops with the autopilot's own targets.
+loops with the autopilot's own targets. Wind (the vehicle config's ``wind``) pushes every
+axis that integrates acceleration through the profile's airframe drag (``_wind_push``).
 """
 
 from __future__ import annotations
 
 import math
 
+from chua_mission.emulator.dynamics import NO_DISTURBANCE
 from chua_mission.emulator.flavour import AP_AIRBORNE_M, AP_DISARM_DELAY_S, AP_LOITER_DESCENT
 from chua_mission.emulator.setpoints import Setpoint
 from chua_mission.mavlink.dialect import mavlink as mav
+from chua_mission.model.wind import drag_disturbance
 from chua_mission.profiles import POSITION_GAIN_PARAM  # the horizontal one: live by PARAM_SET
 
 K_P = 1.0  # 1/s, position loop gain of hold, takeoff, land and position setpoints (vertical;
@@ -63,7 +66,7 @@ class Control:
         if mode == "offboard":
             sp = self.setpoint
             if sp is None:  # no setpoint yet: coast on the initial velocity
-                body.step_acceleration(0.0, 0.0, 0.0, dt, self.limits)
+                body.step_acceleration(0.0, 0.0, 0.0, dt, self.limits, self._wind_push())
                 return
             self._fly(sp.pos, sp.vel, sp.acc, math.inf, math.inf, math.inf)
             if sp.yaw_rate is not None and sp.yaw is None:
@@ -124,7 +127,13 @@ class Control:
             a[0], a[1] = self.loop.horizontal(vcmd[0], vcmd[1], a[0], a[1], v)
             if vcmd[2] is not None:
                 a[2] += self.k_v * (vcmd[2] - v[2])
-        self.body.step(a, kin, self.dt, self.limits)
+        self.body.step(a, kin, self.dt, self.limits, self._wind_push())
+
+    def _wind_push(self) -> tuple[float, float]:
+        """The wind's acceleration on the vehicle now (model/wind.py), m/s^2 north, east."""
+        if self.gusts is None:
+            return NO_DISTURBANCE
+        return drag_disturbance(self.profile.air_drag_per_m, self.body.v, self.air)
 
     def _landing_check(self) -> None:
         if self.mode == "takeoff":

@@ -24,6 +24,10 @@ Saturation (profile limits): horizontal acceleration norm <= xy_acc_max, |a_down
 z_acc_max; horizontal speed <= xy_vel_max, -z_vel_max_up <= v_down <= z_vel_max_dn. The
 ground is the plane down = 0: the vehicle cannot go below it.
 
+Wind (``chua_mission.model.wind``) enters as an external horizontal acceleration, the change
+of drag from the vehicle's velocity relative to the air, added after saturation (the
+autopilot cannot limit it) on every axis that integrates acceleration.
+
 Plain Python floats, not numpy: one vehicle's 3-vectors are far too small for numpy to pay.
 """
 
@@ -34,6 +38,8 @@ from collections import deque
 from dataclasses import dataclass
 
 from chua_mission.model.response import ResponseModel
+
+NO_DISTURBANCE = (0.0, 0.0)  # m/s^2, north and east
 
 
 @dataclass(frozen=True)
@@ -73,10 +79,13 @@ class PointMass:
         vd = min(max(vd, -lim.z_vel_max_up), lim.z_vel_max_dn)
         return vn, ve, vd
 
-    def step_acceleration(self, an: float, ae: float, ad: float, dt: float, lim: Limits
-                          ) -> None:
-        """Hold acceleration (an, ae, ad) m/s^2 over dt s (saturated), eq:follower_dynamics."""
+    def step_acceleration(self, an: float, ae: float, ad: float, dt: float, lim: Limits,
+                          dist: tuple[float, float] = NO_DISTURBANCE) -> None:
+        """Hold acceleration (an, ae, ad) m/s^2 over dt s (saturated), eq:follower_dynamics;
+        ``dist``: an external horizontal acceleration (the wind's), added after saturation."""
         an, ae = _sat_xy(an, ae, lim.xy_acc_max)
+        an += dist[0]
+        ae += dist[1]
         ad = min(max(ad, -lim.z_acc_max), lim.z_acc_max)
         v = self.v
         vn, ve, vd = self.sat_velocity(v[0] + an * dt, v[1] + ae * dt, v[2] + ad * dt, lim)
@@ -100,18 +109,20 @@ class PointMass:
         self.v = [vn, ve, vd]
         self._ground()
 
-    def step(self, acc: list[float], kin: list[float | None], dt: float, lim: Limits) -> None:
+    def step(self, acc: list[float], kin: list[float | None], dt: float, lim: Limits,
+             dist: tuple[float, float] = NO_DISTURBANCE) -> None:
         """Mixed step: axis i follows velocity ``kin[i]`` kinematically where it is not None,
-        else integrates acceleration ``acc[i]`` (both updates of the module docstring)."""
+        else integrates acceleration ``acc[i]`` (both updates of the module docstring) plus
+        the horizontal disturbance ``dist`` (kinematic axes do not feel it)."""
         if kin[0] is None and kin[1] is None and kin[2] is None:
-            self.step_acceleration(acc[0], acc[1], acc[2], dt, lim)
+            self.step_acceleration(acc[0], acc[1], acc[2], dt, lim, dist)
             return
         if kin[0] is not None and kin[1] is not None and kin[2] is not None:
             self.step_velocity(kin[0], kin[1], kin[2], dt, lim)
             return
         an, ae = _sat_xy(acc[0], acc[1], lim.xy_acc_max)
         ad = min(max(acc[2], -lim.z_acc_max), lim.z_acc_max)
-        a = (an, ae, ad)
+        a = (an + dist[0], ae + dist[1], ad)
         v = self.v
         cand = [v[i] + a[i] * dt if kin[i] is None else kin[i] for i in range(3)]
         new = self.sat_velocity(cand[0], cand[1], cand[2], lim)

@@ -74,11 +74,7 @@ class Telemetry:
         if sw > 0:  # first-order Gauss-Markov estimate error, north and east
             dt = max(t - self._wander_t, 0.0)
             self._wander_t = t
-            a = math.exp(-dt / self.profile.estimate_wander_tau_s)
-            k = sw * math.sqrt(max(1.0 - a * a, 0.0))
-            w = self._wander
-            w[0] = a * w[0] + k * self.rng.gauss(0.0, 1.0)
-            w[1] = a * w[1] + k * self.rng.gauss(0.0, 1.0)
+            w = self._wander.step(dt)
             noise[0] += w[0]
             noise[1] += w[1]
         if self.config.position_noise_m > 0 or sw > 0:

@@ -84,6 +84,7 @@ from chua_mission.mavlink.command import CommandDeduplicator
 from chua_mission.mavlink.dialect import mavlink as mav
 from chua_mission.mavlink.mission import MissionServer
 from chua_mission.mavlink.params import ParamChanged, ParamServer
+from chua_mission.model.wind import GUST_ALTITUDE_M, GaussMarkov, Gusts
 
 Msg = Any
 
@@ -168,7 +169,13 @@ class Vehicle(Commands, Control, Services, Telemetry):
             self._set_interval(STREAM_IDS[name], 1.0 / hz if hz > 0 else -1.0)
         self._next_heartbeat = 0.0
         self._noise = (0.0, 0.0, 0.0)
-        self._wander = [0.0, 0.0]  # m, estimate error north, east (profile estimate_wander_m)
+        # m, estimate error north, east (profile estimate_wander_m)
+        self._wander = GaussMarkov(prof.estimate_wander_m, prof.estimate_wander_tau_s, self.rng)
+        # the wind this vehicle feels (model/wind.py), stepped once per period; None: calm
+        self.gusts = None if config.wind.calm else Gusts(
+            config.wind, max(-config.initial_position_ned[2], GUST_ALTITUDE_M),
+            config.wind.seed + self.system_id)
+        self.air = (0.0, 0.0)  # m/s, the air's velocity (north, east) over the last period
         self._wander_t = 0.0
         self._geo_cache: tuple | None = None
 
@@ -338,6 +345,8 @@ class Vehicle(Commands, Control, Services, Telemetry):
             return
         self._apply_pending()
         self._failsafes()
+        if self.gusts is not None:
+            self.air = self.gusts.step(self.dt)
         self._control()
         if not clamp_state(self.body.p, self.body.v):
             self.crash("state not finite")  # cannot happen with the bounds; never pack NaN
