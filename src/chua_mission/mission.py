@@ -49,6 +49,7 @@ from chua_mission.model.schedule import (
     brake_distance_for_deceleration,
     start_time_for_acceleration,
 )
+from chua_mission.model.wind import wind_from_table
 from chua_mission.tomlfields import Table, load_toml
 
 # Top-level tables this module reads.
@@ -262,6 +263,8 @@ def mission_from_dict(data: Mapping[str, Any], source: str | None = None) -> Mis
             follower_positions=_nested_points(ic, "follower_positions", n_l, nf),
             follower_velocities=_nested_points(ic, "follower_velocities", n_l, nf))
 
+    if root.has("wind"):
+        wind_from_table(root.table("wind"))  # validated now; model/wind.load_wind reads it
     goal = r.floats("goal", [0.0, 0.0], length=2)
     extensions = MappingProxyType({k: data[k] for k in EXTENSION_TABLES if k in data})
     return Mission(

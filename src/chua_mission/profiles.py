@@ -59,9 +59,13 @@ class VehicleProfile:
     # EKF2: up to ~0.5 m from SIH's true state in hover, ~1 m of drift over a few seconds)
     estimate_wander_m: float = 0.0  # m
     estimate_wander_tau_s: float = 3.0  # s
-    # quadratic airframe drag k (1/m): the wind adds k (|v| v - |v - w| (v - w)) m/s^2 to the
-    # emulated vehicle (model/wind.py); 0: the wind does not push it
+    # linear c (1/s) and quadratic k (1/m) airframe drag: the wind adds c w + k (|v| v -
+    # |v - w| (v - w)) m/s^2 to the emulated vehicle (model/wind.py); 0: it does not push it
+    air_drag_per_s: float = 0.0
     air_drag_per_m: float = 0.0
+    # 1/s^2: the integral gain of the PID an ArduPilot autopilot closes around the target it
+    # shapes from each setpoint, against disturbances only (emulator/dynamics.InnerLoop._reject)
+    disturbance_integral_gain: float = 0.0
     parameters: dict[str, float] = field(default_factory=dict)  # autopilot names -> values
     # parameters the profile's figures assume and the autopilot's defaults do not have:
     # `fly` reads them at connect and warns where a vehicle differs, `sitl start` sets them,
@@ -133,7 +137,9 @@ def load_profile(path: str | Path) -> VehicleProfile:
         velocity_tracking=emu.str("velocity_tracking", "first-order", choices=VELOCITY_TRACKING),
         estimate_wander_m=emu.float("estimate_wander_m", 0.0, ge=0),
         estimate_wander_tau_s=emu.float("estimate_wander_tau_s", 3.0, gt=0),
+        air_drag_per_s=emu.float("air_drag_per_s", 0.0, ge=0),
         air_drag_per_m=emu.float("air_drag_per_m", 0.0, ge=0),
+        disturbance_integral_gain=emu.float("disturbance_integral_gain", 0.0, ge=0),
         velocity_loop_gain=response.velocity_loop_gain,
         parameters=parameters,
         tuning=tuning,

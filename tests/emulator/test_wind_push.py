@@ -1,5 +1,7 @@
 """Wind in the emulator (model/wind.py through emulator/control.py): the air pushes a vehicle
-through its profile's airframe drag, calm air changes nothing, and the gusts are seeded."""
+through its profile's airframe drag; ArduCopter holds against it with the PID around the target
+it shapes from every setpoint (an acceleration-only one too), PX4 only through its identified
+loop; calm air changes nothing; the gusts are seeded."""
 
 from __future__ import annotations
 
@@ -17,6 +19,8 @@ from chua_mission.profiles import resolve_profile
 ACC = 3135  # type_mask: acceleration only
 POS = 3576  # type_mask: position only
 DT = 0.02
+K = resolve_profile("arducopter-sitl").response.velocity_loop_gain  # 1/s
+FROM_EAST = Wind(speed_m_s=4.0, from_deg=90.0)  # the air moves west: drag k w^2 = 0.8 m/s^2
 
 
 def _setpoint(target, mask, pos=(0.0, 0.0, -10.0), acc=(0.0, 0.0, 0.0)):
@@ -26,11 +30,12 @@ def _setpoint(target, mask, pos=(0.0, 0.0, -10.0), acc=(0.0, 0.0, 0.0)):
     return msg
 
 
-def _fly(wind: Wind, mask: int, seconds: float, drag: float = 0.05, profile="arducopter-sitl"
-         ) -> list[tuple[float, float]]:
-    prof = dataclasses.replace(resolve_profile(profile), air_drag_per_m=drag)
-    v = Vehicle(VehicleConfig(profile=prof, start_mode="offboard", period_s=DT,
-                              initial_position_ned=(0.0, 0.0, -10.0), wind=wind))
+def _fly(wind: Wind, mask: int, seconds: float, drag: float = 0.05, flavour: str = "ardupilot",
+         integral: float = 0.0) -> list[tuple[float, float]]:
+    prof = dataclasses.replace(resolve_profile("arducopter-sitl"), air_drag_per_s=0.0,
+                               air_drag_per_m=drag, disturbance_integral_gain=integral)
+    v = Vehicle(VehicleConfig(profile=prof, flavour=flavour, start_mode="offboard",
+                              period_s=DT, initial_position_ned=(0.0, 0.0, -10.0), wind=wind))
     out = []
     for i in range(int(round(seconds / DT))):
         v.receive(_setpoint(v.system_id, mask), i * DT)
@@ -39,10 +44,10 @@ def _fly(wind: Wind, mask: int, seconds: float, drag: float = 0.05, profile="ard
     return out
 
 
-def test_acceleration_only_vehicle_is_blown_downwind_by_drag() -> None:
-    # zero acceleration commanded, 4 m/s from the north: the drag k w^2 = 0.8 m/s^2 pushes it
-    # south, less as it picks up speed and the air's speed relative to it falls
-    path = _fly(Wind(speed_m_s=4.0, from_deg=0.0), ACC, 1.0)
+def test_px4_acceleration_only_vehicle_is_blown_downwind_by_drag() -> None:
+    # zero acceleration commanded, 4 m/s from the north: pushed south at k w^2 = 0.8 m/s^2,
+    # less as it picks up speed and the air's speed relative to it falls; nothing holds it
+    path = _fly(Wind(speed_m_s=4.0, from_deg=0.0), ACC, 1.0, flavour="px4")
     assert all(e == pytest.approx(0.0, abs=1e-9) for _, e in path)
     assert path[4][0] == pytest.approx(-0.5 * 0.8 * 0.1 ** 2, rel=0.1)  # a t^2 / 2 at 0.1 s
     assert -0.4 < path[-1][0] < -0.3  # after 1 s: less than 0.8 t^2 / 2
@@ -50,19 +55,22 @@ def test_acceleration_only_vehicle_is_blown_downwind_by_drag() -> None:
     assert -0.8 < speed < -0.6
 
 
-def test_position_hold_leans_into_the_wind() -> None:
-    # a position target closed by the identified loop (no integral): a steady offset
-    # downwind of d / (k K_P); from the east (90 deg) the air moves west
-    k = resolve_profile("arducopter-sitl").response.velocity_loop_gain
-    path = _fly(Wind(speed_m_s=4.0, from_deg=90.0), POS, 20.0)
-    n, e = path[-1]
-    assert n == pytest.approx(0.0, abs=1e-6)
-    assert e == pytest.approx(-0.05 * 16.0 / (k * 1.0), rel=0.05)
+@pytest.mark.parametrize("mask", [ACC, POS])
+def test_arducopter_holds_its_target_against_the_wind(mask: int) -> None:
+    # position gain K_P 1 (PSC_POSXY_P): without the integral a steady offset d / (k K_P)
+    # downwind, both for a position target and for the target ArduCopter integrates an
+    # acceleration-only setpoint into; with the integral none
+    p = _fly(FROM_EAST, mask, 20.0)[-1]
+    assert p[0] == pytest.approx(0.0, abs=1e-6)
+    assert p[1] == pytest.approx(-0.8 / K, rel=0.02)
+    q = _fly(FROM_EAST, mask, 40.0, integral=1.0)[-1]
+    assert abs(q[1]) < 0.005
 
 
 def test_calm_air_is_the_same_flight_to_the_last_digit() -> None:
-    a = _fly(Wind(), ACC, 3.0)
-    b = _fly(Wind(speed_m_s=5.0, from_deg=30.0, turbulence_m_s=1.0), ACC, 3.0, drag=0.0)
+    a = _fly(Wind(), ACC, 3.0, integral=1.0)
+    b = _fly(Wind(speed_m_s=5.0, from_deg=30.0, turbulence_m_s=1.0), ACC, 3.0, drag=0.0,
+             integral=1.0)
     assert a == b == [(0.0, 0.0)] * len(a)
 
 

@@ -74,14 +74,17 @@ def test_gusts_are_seeded() -> None:
 
 def test_drag_acts_on_the_velocity_relative_to_the_air() -> None:
     k = 0.05
-    assert drag_disturbance(k, [0.0, 0.0, 0.0], (0.0, 0.0)) == (0.0, 0.0)
-    assert drag_disturbance(k, [2.0, -1.0, 0.0], (0.0, 0.0)) == (0.0, 0.0)  # still air
+    assert drag_disturbance(0.1, k, [0.0, 0.0, 0.0], (0.0, 0.0)) == (0.0, 0.0)
+    assert drag_disturbance(0.1, k, [2.0, -1.0, 0.0], (0.0, 0.0)) == (0.0, 0.0)  # still air
     # at rest in 4 m/s from the north (air moving south): pushed south by k w^2
-    assert drag_disturbance(k, [0.0, 0.0, 0.0], (-4.0, 0.0)) == pytest.approx((-0.8, 0.0))
+    assert drag_disturbance(0.0, k, [0.0, 0.0, 0.0], (-4.0, 0.0)) == pytest.approx((-0.8, 0.0))
     # flying with the air at its speed: no relative wind, only the still-air drag removed
-    n, e = drag_disturbance(k, [-4.0, 0.0, 0.0], (-4.0, 0.0))
+    n, e = drag_disturbance(0.0, k, [-4.0, 0.0, 0.0], (-4.0, 0.0))
     assert (n, e) == pytest.approx((-0.8, 0.0))
-    assert drag_disturbance(0.0, [1.0, 1.0, 0.0], (5.0, 5.0)) == (0.0, 0.0)
+    # linear drag: c w whatever the vehicle's velocity
+    assert drag_disturbance(0.1, 0.0, [1.0, 3.0, 0.0], (-4.0, 2.0)) == pytest.approx((-0.4, 0.2))
+    assert drag_disturbance(0.1, k, [0.0, 0.0, 0.0], (0.0, 3.0)) == pytest.approx((0.0, 0.75))
+    assert drag_disturbance(0.0, 0.0, [1.0, 1.0, 0.0], (5.0, 5.0)) == (0.0, 0.0)
 
 
 def test_bad_wind_names_field_and_rule() -> None:

@@ -12,8 +12,9 @@ axis that integrates acceleration through the profile's airframe drag (``_wind_p
 from __future__ import annotations
 
 import math
+from collections import deque
 
-from chua_mission.emulator.dynamics import NO_DISTURBANCE
+from chua_mission.emulator.dynamics import NO_DISTURBANCE, InnerLoop, PointMass
 from chua_mission.emulator.flavour import AP_AIRBORNE_M, AP_DISARM_DELAY_S, AP_LOITER_DESCENT
 from chua_mission.emulator.setpoints import Setpoint
 from chua_mission.mavlink.dialect import mavlink as mav
@@ -97,11 +98,35 @@ class Control:
     def _fly(self, pos: tuple, vel: tuple, acc: tuple, xy_max: float, up_max: float,
              dn_max: float) -> None:
         """Per-axis control law of the module docstring, then one dynamics step."""
-        p = self.body.p
-        v = self.body.v
+        self._flew = True
+        k_xy = self.params.values.get(POSITION_GAIN_PARAM.get(self.flavour, ""), K_P)
+        limits = (xy_max, up_max, dn_max)
+        push = self._wind_push()
+        still = self.still
+        if still is not None:  # the same setpoints flown in still air (InnerLoop.reject)
+            body, loop = still
+            sa, skin = self._law(body, loop, pos, vel, acc, k_xy, limits)
+            dp = [self.body.p[i] - body.p[i] for i in range(2)]
+            dv = [self.body.v[i] - body.v[i] for i in range(2)]
+            body.step(sa, skin, self.dt, self.limits)
+        a, kin = self._law(self.body, self.loop, pos, vel, acc, k_xy, limits)
+        if still is not None:
+            # ArduCopter rejects what pushed it off that path: the PID around the target it
+            # shapes from every setpoint (an acceleration-only one too)
+            hold = tuple(k_xy if pos[i] is not None or vel[i] is None else 0.0
+                         for i in range(2))
+            rn, re = self.loop.reject(dp, dv, hold)
+            push = (push[0] + rn, push[1] + re)
+        self.body.step(a, kin, self.dt, self.limits, push)
+
+    def _law(self, body, loop, pos: tuple, vel: tuple, acc: tuple, k_xy: float,
+             limits: tuple[float, float, float]) -> tuple[list[float], list[float | None]]:
+        """The acceleration per axis and the kinematic velocities (None: integrate the
+        acceleration) that the control law gives ``body`` flown by ``loop``."""
+        p, v = body.p, body.v
+        xy_max, up_max, dn_max = limits
         vcmd: list[float | None] = [None, None, None]
         a = [0.0, 0.0, 0.0]
-        k_xy = self.params.values.get(POSITION_GAIN_PARAM.get(self.flavour, ""), K_P)
         for i in range(3):
             pi, vi, ai = pos[i], vel[i], acc[i]
             if pi is not None or vi is not None:
@@ -120,20 +145,40 @@ class Control:
         if vcmd[2] is not None:
             vcmd[2] = min(max(vcmd[2], -up_max), dn_max)
         if self.kinematic:
-            kin = vcmd
-        else:
-            kin = [None, None, None]
-            # horizontal: the profile's identified response (dynamics.InnerLoop)
-            a[0], a[1] = self.loop.horizontal(vcmd[0], vcmd[1], a[0], a[1], v)
-            if vcmd[2] is not None:
-                a[2] += self.k_v * (vcmd[2] - v[2])
-        self.body.step(a, kin, self.dt, self.limits, self._wind_push())
+            return a, vcmd
+        # horizontal: the profile's identified response (dynamics.InnerLoop)
+        a[0], a[1] = loop.horizontal(vcmd[0], vcmd[1], a[0], a[1], v)
+        if vcmd[2] is not None:
+            a[2] += self.k_v * (vcmd[2] - v[2])
+        return a, [None, None, None]
+
+    def _sync_still(self) -> None:
+        """After a step that did not fly the control law (on the ground, coasting), the
+        still-air path restarts from the vehicle's state."""
+        if self.still is not None and not self._flew:
+            self.still = self._still_air()
+        self._flew = False
+
+    def _still_air(self):
+        """A copy of the vehicle and its loop that flies the same setpoints in still air:
+        the path ArduCopter's own target follows (InnerLoop.reject); None without wind, for
+        PX4 (no such loop) and for kinematic vehicles."""
+        if self.gusts is None or self.flavour != "ardupilot" or self.kinematic:
+            return None
+        b = self.body
+        body = PointMass(tuple(b.p), tuple(b.v))
+        loop = InnerLoop(self.loop.model, self.dt)
+        loop.line = deque(self.loop.line)
+        loop.a = list(self.loop.a)
+        loop.integ = list(self.loop.integ)
+        return body, loop
 
     def _wind_push(self) -> tuple[float, float]:
         """The wind's acceleration on the vehicle now (model/wind.py), m/s^2 north, east."""
         if self.gusts is None:
             return NO_DISTURBANCE
-        return drag_disturbance(self.profile.air_drag_per_m, self.body.v, self.air)
+        prof = self.profile
+        return drag_disturbance(prof.air_drag_per_s, prof.air_drag_per_m, self.body.v, self.air)
 
     def _landing_check(self) -> None:
         if self.mode == "takeoff":

@@ -155,17 +155,22 @@ class InnerLoop:
     and returns the horizontal acceleration (north, east) m/s^2 to hold over the period.
     """
 
-    __slots__ = ("model", "dt", "delay", "line", "a", "integ")
+    __slots__ = ("model", "dt", "delay", "line", "a", "integ", "dev", "acc_only",
+                 "disturbance_integral_gain")
 
-    def __init__(self, model: ResponseModel, dt: float):
+    def __init__(self, model: ResponseModel, dt: float, disturbance_integral_gain: float = 0.0):
         self.model = model
         self.dt = dt
+        self.disturbance_integral_gain = disturbance_integral_gain  # 1/s^2, k_i of reject
         self.delay = int(round(model.dead_time_s / dt))
         # before any setpoint arrives the vehicle was holding: velocity 0
         self.line: deque[tuple[float | None, float | None, float, float]] = deque(
             [(0.0, 0.0, 0.0, 0.0)] * self.delay)
         self.a = [0.0, 0.0]  # m/s^2, the loop's acceleration (jerk-limited state)
         self.integ = [0.0, 0.0]  # m, integral of the velocity error per axis (k_i's state)
+        # m: integral of the velocity loop's error a disturbance causes (reject), per axis
+        self.dev = [0.0, 0.0]
+        self.acc_only = (False, False)  # this period's setpoint, per axis: acceleration only
 
     def horizontal(self, vcmd_n: float | None, vcmd_e: float | None, a_n: float, a_e: float,
                    v: list[float]) -> tuple[float, float]:
@@ -173,6 +178,7 @@ class InnerLoop:
         self.line.append((vcmd_n, vcmd_e, a_n, a_e))
         vn_sp, ve_sp, an_sp, ae_sp = self.line.popleft()
         k, ki, integ = m.velocity_loop_gain, m.velocity_loop_integral_gain, self.integ
+        self.acc_only = (vn_sp is None, ve_sp is None)
         if vn_sp is None:
             integ[0] = 0.0  # the integral restarts with the next velocity phase
             dn = m.acceleration_gain * an_sp
@@ -198,3 +204,29 @@ class InnerLoop:
         cn = m.acc_drag if vn_sp is None else m.drag_per_s
         ce = m.acc_drag if ve_sp is None else m.drag_per_s
         return a[0] - cn * v[0], a[1] - ce * v[1]
+
+    def reject(self, dp: list[float], dv: list[float], hold: tuple[float, float]
+               ) -> tuple[float, float]:
+        """What the autopilot adds against a disturbance this period, per axis (north,
+        east): ``dp``, ``dv`` how far it has pushed the vehicle off the path the same
+        setpoints fly in still air (m, m/s); ``hold`` per axis the position gain with which
+        the autopilot holds its target (0 under a velocity setpoint).
+
+        ArduCopter shapes its own position and velocity target from every GUIDED setpoint
+        (an acceleration-only one integrated into both, GUID_OPTIONS 0) and closes a PID on
+        it, which the identified still-air response never sees (its target is met). Against
+        the deviation it adds a_fb = -k e - k_i int e, e = K dp + dv (K the position gain; k
+        the identified loop, k_i ``disturbance_integral_gain``): all of it on an axis given
+        acceleration only (the setpoint that acts now, after the dead time), whose identified
+        response has no feedback; only the integral on one given a velocity or position,
+        whose identified loop already reacts to the measured state. It is not limited by the
+        loop's acc_max (the shaping's limit; ArduCopter limits the PID by its lean angle,
+        30 degrees = 5.7 m/s^2). In still air the deviation is 0: the same flight."""
+        dev, k, ki = self.dev, self.model.velocity_loop_gain, self.disturbance_integral_gain
+        out = [0.0, 0.0]
+        for i, acc_only in enumerate(self.acc_only):
+            err = hold[i] * dp[i] + dv[i]  # the velocity loop's error (sign flipped)
+            dev[i] += err * self.dt
+            integral = -ki * dev[i]
+            out[i] = -k * err + integral if acc_only else integral
+        return out[0], out[1]

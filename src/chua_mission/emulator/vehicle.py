@@ -120,7 +120,8 @@ class Vehicle(Commands, Control, Services, Telemetry):
                              prof.xy_acc_max, prof.z_acc_max)
         self.kinematic = prof.velocity_tracking == "kinematic"
         self.k_v = prof.velocity_loop_gain
-        self.loop = InnerLoop(prof.response, self.dt)  # identified horizontal response
+        # identified horizontal response
+        self.loop = InnerLoop(prof.response, self.dt, prof.disturbance_integral_gain)
         self.home = frames.GeoOrigin(*config.home)
         self.yaw = 0.0
         self.rng = random.Random(config.seed)
@@ -176,6 +177,8 @@ class Vehicle(Commands, Control, Services, Telemetry):
             config.wind, max(-config.initial_position_ned[2], GUST_ALTITUDE_M),
             config.wind.seed + self.system_id)
         self.air = (0.0, 0.0)  # m/s, the air's velocity (north, east) over the last period
+        self._flew = False
+        self.still = self._still_air()  # the still-air path (Control._still_air) or None
         self._wander_t = 0.0
         self._geo_cache: tuple | None = None
 
@@ -348,6 +351,7 @@ class Vehicle(Commands, Control, Services, Telemetry):
         if self.gusts is not None:
             self.air = self.gusts.step(self.dt)
         self._control()
+        self._sync_still()
         if not clamp_state(self.body.p, self.body.v):
             self.crash("state not finite")  # cannot happen with the bounds; never pack NaN
             self.tick += 1

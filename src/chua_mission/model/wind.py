@@ -23,12 +23,14 @@ each process starts from its stationary distribution. The vertical axis is not m
 
 Drag: the vehicle's identified response (:mod:`chua_mission.model.response`) already holds
 its still-air drag; wind changes the drag to that of the velocity relative to the air. With the
-profile's quadratic airframe drag ``k`` (1/m, ``[emulator] air_drag_per_m``) the wind adds
+profile's linear and quadratic airframe drag ``c`` (1/s, ``[emulator] air_drag_per_s``) and
+``k`` (1/m, ``air_drag_per_m``) the wind adds
 
-    d = k (|v| v - |v - w| (v - w))          (m/s^2, horizontal)
+    d = c w + k (|v| v - |v - w| (v - w))          (m/s^2, horizontal)
 
-to the vehicle's acceleration: ``k |w| w`` for a vehicle at rest, exactly 0 in still air (so a
-flight in still air is the same as without this module, to the last digit).
+to the vehicle's acceleration (the drag -c (v - w) - k |v - w| (v - w) less its still-air
+value): ``c w + k |w| w`` for a vehicle at rest, exactly 0 in still air (so a flight in still
+air is the same as without this module, to the last digit).
 
 Plain Python floats, like the emulator's dynamics: one vehicle's two axes are too small for numpy.
 """
@@ -142,16 +144,17 @@ class Gusts:
         return (self.mean[0] + x[0] * un - x[1] * ue, self.mean[1] + x[0] * ue + x[1] * un)
 
 
-def drag_disturbance(k: float, v: list[float] | tuple[float, ...], w: tuple[float, float]
-                     ) -> tuple[float, float]:
+def drag_disturbance(c: float, k: float, v: list[float] | tuple[float, ...],
+                     w: tuple[float, float]) -> tuple[float, float]:
     """Acceleration (north, east) m/s^2 the wind w adds to a vehicle at velocity v through
-    quadratic drag k (1/m): k (|v| v - |v - w| (v - w))."""
-    if k == 0.0:
-        return 0.0, 0.0
+    linear drag c (1/s) and quadratic drag k (1/m): c w + k (|v| v - |v - w| (v - w))."""
     vn, ve = v[0], v[1]
+    dn, de = c * w[0], c * w[1]
+    if k == 0.0:
+        return dn, de
     rn, re = vn - w[0], ve - w[1]
     sv, sr = math.hypot(vn, ve), math.hypot(rn, re)
-    return k * (sv * vn - sr * rn), k * (sv * ve - sr * re)
+    return dn + k * (sv * vn - sr * rn), de + k * (sv * ve - sr * re)
 
 
 def wind_from_table(t: Table) -> Wind:
