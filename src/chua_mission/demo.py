@@ -143,6 +143,11 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
     p_goal = mission.goal_array
     p_s = p_goal + mission.D * np.array([np.cos(b), np.sin(b)])
     configs, roles = emulated_fleet(mission, init, world, prof, settings.period)
+    wind = configs[0].wind
+    if not wind.calm and print_fn is not None:
+        drag = prof.air_drag_per_s or prof.air_drag_per_m
+        print_fn(f"wind: {wind.describe()}" + ("" if drag else f" (profile {prof.name} has no "
+                 "[emulator] air drag: the wind does not push its vehicles)"))
     if configure is not None:
         configs = configure(configs)
     log = FlightLog(log_dir, mission_path)

@@ -63,3 +63,16 @@ def test_route_and_reference_goal_at_origin():
     np.testing.assert_allclose(np.linalg.norm(u), 1.0)
     np.testing.assert_allclose(reference(130.0, p_s, u), [0, 0], atol=1e-12)
     np.testing.assert_allclose(reference(0.0, p_s, u), p_s)
+
+
+def test_shape_error_is_free_of_rotation_and_translation() -> None:
+    from chua_mission.model.formation import shape_error, slots
+
+    want = slots(np.array([[0.0, 0.0]]), np.array([[6.0, 0.0], [0.0, 6.0]]))
+    assert want.tolist() == [[0.0, 0.0], [6.0, 0.0], [0.0, 6.0]]
+    c, s = np.cos(0.7), np.sin(0.7)
+    moved = want @ np.array([[c, s], [-s, c]]) + np.array([30.0, -4.0])
+    assert np.allclose(shape_error(moved[None], want), 0.0)
+    stretched = want * 1.5  # every pair half as far apart again
+    assert np.allclose(shape_error(stretched[None], want),
+                       [[3.0, 3.0, 0.5 * np.hypot(6.0, 6.0)]])

@@ -51,6 +51,7 @@ from chua_mission.check.static import (  # noqa: F401 (re-exported)
     _link_checks,
     _setpoint_types_check,
     _stability_checks,
+    _wind_check,
 )
 from chua_mission.errors import ConfigError
 from chua_mission.profiles import VehicleProfile
@@ -120,6 +121,9 @@ def run_check(mission: Mission, profile: VehicleProfile, *, trials: int | None =
     results += _link_checks(mission, profile, rate_hz, wire_size)
     results.append(_setpoint_types_check(mission, profile))
     results.append(_geometry_check(mission))
+    wind = _wind_check(mission, profile)
+    if wind is not None:
+        results.append(wind)
     say("done", 1.0)
     if profile.flavour == "px4" and mission.n_followers:
         notes.append("PX4 does not limit offboard acceleration setpoints by MPC_ACC_HOR_MAX "

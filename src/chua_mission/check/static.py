@@ -17,6 +17,7 @@ from chua_mission.check.limits import (
 )
 from chua_mission.check.report import CheckResult, Status, Where
 from chua_mission.model.layout import SwarmLayout, keepers
+from chua_mission.model.wind import load_wind
 from chua_mission.profiles import VehicleProfile
 
 LINK_WARN_FRACTION = 0.5  # WARN when a link is more than half full
@@ -168,3 +169,34 @@ def _geometry_check(mission: Any) -> CheckResult:
     return CheckResult("geometry", "geometry R_geom < R_A (eq:geom)", "static", rg, ra, "m",
                        Status.PASS if rg < ra else Status.FAIL, Where(),
                        "smallest goal-centred disc holding every final station")
+
+
+WIND_GUST_SD = 3.0  # the gust the wind check holds against: mean + 3 standard deviations
+WIND_WARN_FRACTION = 0.5  # WARN when holding takes more than half the acceleration
+
+
+def _wind_check(mission: Any, prof: VehicleProfile) -> CheckResult | None:
+    """Acceleration authority left after holding against the mission's ``[wind]``: the drag
+    of the mean wind plus a gust of WIND_GUST_SD standard deviations (the profile's airframe
+    drag, model/wind.py) against the profile's ``xy_acc_max``; None in calm air."""
+    wind = load_wind(mission)
+    if wind.calm:
+        return None
+    peak = wind.speed_m_s + WIND_GUST_SD * wind.turbulence_m_s
+    c, k = prof.air_drag_per_s, prof.air_drag_per_m
+    hold = c * peak + k * peak * peak
+    cap = prof.xy_acc_max
+    name = f"wind: acceleration to hold against {wind.describe()}"
+    if not (c or k):
+        return CheckResult("wind", name, "static", math.nan, cap, "m/s^2", Status.WARN,
+                           Where(), f"{prof.name} has no airframe drag ([emulator] "
+                           "air_drag_per_s, air_drag_per_m): the check cannot say what the "
+                           "wind takes of its acceleration")
+    status = Status.FAIL if hold >= cap else (
+        Status.WARN if hold > WIND_WARN_FRACTION * cap else Status.PASS)
+    detail = (f"peak {peak:g} m/s (mean + {WIND_GUST_SD:g} sd of the gusts): drag "
+              f"{hold:.2f} m/s^2 of the profile's {cap:g} m/s^2, {cap - hold:.2f} m/s^2 left "
+              "for the laws")
+    if status is Status.FAIL:
+        detail += f"; the vehicle cannot hold in {wind.describe()}"
+    return CheckResult("wind", name, "static", hold, cap, "m/s^2", status, Where(), detail)

@@ -264,3 +264,15 @@ def read_trajectory(path: str | Path) -> list[dict[str, str]]:
     """Rows of a trajectory.csv as dicts (for reports and tests)."""
     with Path(path).open(newline="") as fh:
         return list(csv.DictReader(fh))
+
+
+def trajectory_positions(path: str | Path, agents: list[str]) -> Any:
+    """(K, N, 2) mission-plane positions (m) of ``agents`` at every period a trajectory.csv
+    has all of them (for the shape error of a flight, ``model.formation.shape_error``)."""
+    import numpy as np
+
+    rows: dict[str, dict[str, tuple[float, float]]] = {}
+    for r in read_trajectory(path):
+        rows.setdefault(r["t"], {})[r["agent"]] = (float(r["x"]), float(r["y"]))
+    full = [[at[a] for a in agents] for at in rows.values() if all(a in at for a in agents)]
+    return np.array(full, dtype=float).reshape(-1, len(agents), 2)

@@ -36,3 +36,23 @@ def route(goal: np.ndarray, D: float, bearing: float | np.ndarray) -> tuple[np.n
 def reference(s: np.ndarray | float, p_s: np.ndarray, u: np.ndarray) -> np.ndarray:
     """r = p_s + u s, m (eq:reference). ``s`` (...,), ``p_s`` and ``u`` (..., 2) -> (..., 2)."""
     return np.asarray(p_s) + np.asarray(u) * np.asarray(s, dtype=float)[..., None]
+
+
+def slots(sigma: np.ndarray, rho: np.ndarray) -> np.ndarray:
+    """Every agent's place in the formation, leaders first then cluster by cluster:
+    sigma_i, then sigma_i + rho_l for each follower l of cluster i; (N_L (1 + n-1), 2), m."""
+    sigma = np.asarray(sigma, dtype=float).reshape(-1, 2)
+    rho = np.asarray(rho, dtype=float).reshape(-1, 2)
+    foll = (sigma[:, None, :] + rho[None, :, :]).reshape(-1, 2)
+    return np.concatenate([sigma, foll])
+
+
+def shape_error(positions: np.ndarray, want: np.ndarray) -> np.ndarray:
+    """The formation's shape error: every pairwise distance against the formation's own,
+    rotation- and translation-free. positions (K, N, 2) m, want (N, 2) m -> (K, N (N-1) / 2),
+    m (positive: the pair is farther apart than the formation says)."""
+    P = np.asarray(positions, dtype=float)
+    W = np.asarray(want, dtype=float)
+    i, j = np.triu_indices(W.shape[0], k=1)
+    d = np.linalg.norm(P[:, i] - P[:, j], axis=-1)
+    return d - np.linalg.norm(W[i] - W[j], axis=-1)
