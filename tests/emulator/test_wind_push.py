@@ -31,10 +31,10 @@ def _setpoint(target, mask, pos=(0.0, 0.0, -10.0), acc=(0.0, 0.0, 0.0)):
 
 
 def _fly(wind: Wind, mask: int, seconds: float, drag: float = 0.05, flavour: str = "ardupilot",
-         integral: float = 0.0) -> list[tuple[float, float]]:
+         integral: float = 0.0, sid: int = 1) -> list[tuple[float, float]]:
     prof = dataclasses.replace(resolve_profile("arducopter-sitl"), air_drag_per_s=0.0,
                                air_drag_per_m=drag, disturbance_integral_gain=integral)
-    v = Vehicle(VehicleConfig(profile=prof, flavour=flavour, start_mode="offboard",
+    v = Vehicle(VehicleConfig(system_id=sid, profile=prof, flavour=flavour, start_mode="offboard",
                               period_s=DT, initial_position_ned=(0.0, 0.0, -10.0), wind=wind))
     out = []
     for i in range(int(round(seconds / DT))):
@@ -74,10 +74,13 @@ def test_calm_air_is_the_same_flight_to_the_last_digit() -> None:
     assert a == b == [(0.0, 0.0)] * len(a)
 
 
-def test_turbulence_is_seeded_per_vehicle() -> None:
+def test_turbulence_is_seeded_and_shared_or_per_vehicle() -> None:
     w = Wind(speed_m_s=3.0, from_deg=60.0, turbulence_m_s=1.0, seed=4, length_m=3.0)
     a, b = _fly(w, POS, 5.0), _fly(w, POS, 5.0)
     c = _fly(dataclasses.replace(w, seed=5), POS, 5.0)
     assert a == b and a != c
     steady = _fly(dataclasses.replace(w, turbulence_m_s=0.0), POS, 5.0)
     assert max(math.dist(p, q) for p, q in zip(a, steady, strict=True)) > 0.01
+    assert _fly(w, POS, 5.0, sid=2) == a  # shared: every vehicle the same gusts
+    own = dataclasses.replace(w, shared=False)
+    assert _fly(own, POS, 5.0, sid=2) != _fly(own, POS, 5.0, sid=1)

@@ -140,7 +140,8 @@ class VehicleConfig:
     signing_key: 32-byte MAVLink 2 signing key (or None).
     stream_rates_hz: initial stream rates, message name -> Hz (0 disables).
     wind: the wind it flies in (:mod:`chua_mission.model.wind`; turbulence seeded with
-      ``wind.seed + system_id``, its length scale from the initial altitude unless given).
+      ``wind.vehicle_seed(system_id)``, its length scale from the initial altitude unless
+      given).
     """
 
     system_id: int = 1

@@ -175,7 +175,7 @@ class Vehicle(Commands, Control, Services, Telemetry):
         # the wind this vehicle feels (model/wind.py), stepped once per period; None: calm
         self.gusts = None if config.wind.calm else Gusts(
             config.wind, max(-config.initial_position_ned[2], GUST_ALTITUDE_M),
-            config.wind.seed + self.system_id)
+            config.wind.vehicle_seed(self.system_id))
         self.air = (0.0, 0.0)  # m/s, the air's velocity (north, east) over the last period
         self._flew = False
         self.still = self._still_air()  # the still-air path (Control._still_air) or None

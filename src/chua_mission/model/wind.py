@@ -7,7 +7,9 @@ A mission's optional ``[wind]`` table (read by :func:`load_wind`)::
     from_deg = 60.0          # direction the wind comes FROM, degrees clockwise from north
     turbulence_m_s = 1.0     # turbulence intensity: standard deviation of each horizontal
                              # gust component, m/s (0: steady wind)
-    seed = 1                 # turbulence seed (vehicle i uses seed + system id)
+    seed = 1                 # turbulence seed
+    shared = true            # every vehicle feels the same gusts (false: each its own,
+                             # seeded with seed + its system id)
     length_m = 0.0           # turbulence length scale, m; 0: Dryden's low-altitude scale at
                              # the transit altitude
 
@@ -17,7 +19,9 @@ airspeed: correlation time ``tau = L / V`` with ``V`` the mean wind speed (the a
 vehicle holding in it; at least 1 m/s) and ``L = h / (0.177 + 0.000823 h)^1.2`` (h and L in
 feet, h clamped to 10..1000 ft), the same for the along-wind and the cross-wind component.
 It has Dryden's variance and correlation time but a first-order spectrum for the cross-wind
-component too (Dryden's lateral spectrum is of second order). Exact discretization at the
+component too (Dryden's lateral spectrum is of second order). A formation a few metres across
+flies well inside one gust (L is 67 m at 10 m), so by default every vehicle feels the same
+gusts (``shared``); independent gusts per vehicle are the other extreme. Exact discretization at the
 step dt: ``x+ = phi x + sigma sqrt(1 - phi^2) n``, ``phi = exp(-dt / tau)``, n standard normal;
 each process starts from its stationary distribution. The vertical axis is not modelled.
 
@@ -66,6 +70,11 @@ class Wind:
     turbulence_m_s: float = 0.0
     seed: int = 1
     length_m: float = 0.0  # 0: Dryden's scale at the altitude the vehicle flies
+    shared: bool = True  # every vehicle the same gusts; False: vehicle i seeded seed + i
+
+    def vehicle_seed(self, system_id: int) -> int:
+        """The turbulence seed of the vehicle with this system id."""
+        return self.seed if self.shared else self.seed + system_id
 
     @property
     def calm(self) -> bool:
@@ -159,12 +168,13 @@ def drag_disturbance(c: float, k: float, v: list[float] | tuple[float, ...],
 
 def wind_from_table(t: Table) -> Wind:
     """A :class:`Wind` from a ``[wind]`` table (every failure names the field and the rule)."""
-    t.reject_unknown({"speed_m_s", "from_deg", "turbulence_m_s", "seed", "length_m"})
+    t.reject_unknown({"speed_m_s", "from_deg", "turbulence_m_s", "seed", "length_m", "shared"})
     return Wind(speed_m_s=t.float("speed_m_s", 0.0, ge=0),
                 from_deg=t.float("from_deg", 0.0, ge=0, le=360),
                 turbulence_m_s=t.float("turbulence_m_s", 0.0, ge=0),
                 seed=t.int("seed", 1, ge=0),
-                length_m=t.float("length_m", 0.0, ge=0))
+                length_m=t.float("length_m", 0.0, ge=0),
+                shared=t.bool("shared", True))
 
 
 WIND_SYNTAX = "SPEED,FROM_DEG[,TURBULENCE[,SEED]] (m/s, degrees the wind comes from, m/s)"
