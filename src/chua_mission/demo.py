@@ -30,7 +30,7 @@ from chua_mission.flight.world import FlightSettings, World
 from chua_mission.mavlink import frames
 from chua_mission.model.simulation import simulate
 from chua_mission.model.trials import InitialState, draw_ensemble
-from chua_mission.model.wind import load_wind
+from chua_mission.model.wind import Wind, load_wind
 from chua_mission.profiles import VehicleProfile, resolve_profile
 
 # metrics compared with the ideal simulation and the tolerance rule of issue 4
@@ -66,11 +66,12 @@ Role = tuple[str, str, int, int | None]  # agent id, role, cluster, follower num
 
 
 def emulated_fleet(mission: Any, init: InitialState, world: World, profile: VehicleProfile,
-                   period: float) -> tuple[list[VehicleConfig], list[Role]]:
-    """Vehicle configs (home at the mission origin, airborne, holding, in the mission's
-    ``[wind]``) and agent roles."""
+                   period: float, wind: Wind | None = None
+                   ) -> tuple[list[VehicleConfig], list[Role]]:
+    """Vehicle configs (home at the mission origin, airborne, holding, in ``wind``, default
+    the mission's ``[wind]``) and agent roles."""
     home = (world.origin.lat_deg, world.origin.lon_deg, world.origin.alt_m)
-    wind = load_wind(mission)
+    wind = load_wind(mission) if wind is None else wind
     lp = init.leader_pos[0]  # (N_L, 2)
     fp = init.follower_pos[0]  # (N_L, F, 2)
     fv = init.follower_vel[0]
@@ -108,6 +109,7 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
                    status=None, print_fn=None, T: float | None = None,
                    configure=None, during=None, ideal: bool = True, reconnect=None,
                    distributed: str | None = None, network: str = "hub",
+                   wind: Wind | None = None,
                    companions=None, clock_skew: dict[str, float] | None = None,
                    **runner_kw: Any) -> DemoResult:
     """Fly trial ``trial`` on an embedded emulated fleet and simulate it ideally.
@@ -142,7 +144,7 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
     b = float(init.bearing[0])
     p_goal = mission.goal_array
     p_s = p_goal + mission.D * np.array([np.cos(b), np.sin(b)])
-    configs, roles = emulated_fleet(mission, init, world, prof, settings.period)
+    configs, roles = emulated_fleet(mission, init, world, prof, settings.period, wind)
     wind = configs[0].wind
     if not wind.calm and print_fn is not None:
         drag = prof.air_drag_per_s or prof.air_drag_per_m

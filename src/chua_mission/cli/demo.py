@@ -39,6 +39,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="fly this many seconds of mission time (default the mission's T)")
     p.add_argument("--force", action="store_true",
                    help="fly even if `chua-mission check` fails on the profile (logged)")
+    p.add_argument("--wind", metavar="SPEED,FROM_DEG[,TURB[,SEED]]", default=None,
+                   help="fly in this wind instead of the mission's [wind] (m/s, degrees it "
+                   "comes from, m/s of turbulence); it pushes each vehicle through its "
+                   "profile's [emulator] airframe drag")
     p.add_argument("--distributed", action="store_true",
                    help="one `chua-mission agent` process per emulated vehicle flies the "
                    "transit over a swarm hub on 127.0.0.1; this process starts and watches "
@@ -69,6 +73,9 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--rate", args.rate, "must be > 0 Hz")
     if args.duration is not None and not args.duration > 0:
         raise ConfigError("--duration", args.duration, "must be > 0 s")
+    from chua_mission.model.wind import parse_wind
+
+    wind = None if args.wind is None else parse_wind(args.wind)
     path = _mission_path(args.mission)
     check_input(path, "mission")
     check_profile(args.profile, "--profile")
@@ -106,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
                                       mission_path=path, status=status, print_fn=say,
                                       T=args.duration, force=args.force,
                                       distributed="processes" if args.distributed
-                                      else None))
+                                      else None, wind=wind))
     except FlightRefused as exc:
         print(f"chua-mission demo: refused: {exc} (log: {log_dir})")
         return 1

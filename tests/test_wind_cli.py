@@ -1,5 +1,6 @@
-"""`chua-mission sitl start` flies the mission's [wind] (or --wind) on ArduCopter as SIM_WIND_*
-lines in an extra defaults file, and refuses it on PX4 SIH, which has no wind in this build."""
+"""Wind on the command line: `chua-mission sitl start` flies the mission's [wind] (or --wind) on
+ArduCopter as SIM_WIND_* lines in an extra defaults file, and refuses it on PX4 SIH, which has
+no wind in this build; `demo` and `emulate` take --wind and name a bad one (exit 2)."""
 
 from __future__ import annotations
 
@@ -64,3 +65,11 @@ def test_arducopter_gets_the_wind_defaults_file_last(tmp_path: Path) -> None:
             "SIM_WIND_SPD 3\nSIM_WIND_DIR 60\nSIM_WIND_TURB 1\n"
     finally:
         sitl.stop(run)
+
+
+@pytest.mark.parametrize("command", [["demo", str(MISSION)], ["emulate", "--count", "1"]])
+def test_demo_and_emulate_name_a_bad_wind(command: list[str]) -> None:
+    r = subprocess.run([sys.executable, "-m", "chua_mission", *command, "--wind", "3,400"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2, r.stderr
+    assert "--wind = '3,400': wind.from_deg must be <= 360" in r.stderr
