@@ -49,6 +49,7 @@ from chua_mission.model.schedule import (
     brake_distance_for_deceleration,
     start_time_for_acceleration,
 )
+from chua_mission.model.wind import wind_from_table
 from chua_mission.tomlfields import Table, load_toml
 
 # Top-level tables this module reads.
@@ -58,7 +59,8 @@ MODEL_TABLES: tuple[str, ...] = ("mission", "swarm", "leaders", "followers", "ga
 # Top-level tables other layers read (e.g. the flight runner's "flight"/"world": goal
 # latitude/longitude, altitude). They are accepted and kept raw in Mission.extensions; add a
 # name here to allow a new table.
-EXTENSION_TABLES: tuple[str, ...] = ("world", "flight")  # read by chua_mission.flight.world
+# read by chua_mission.flight.world (world, flight) and chua_mission.model.wind (wind)
+EXTENSION_TABLES: tuple[str, ...] = ("world", "flight", "wind")
 
 
 def _edges(t: Table, key: str) -> tuple[tuple[int, int, float], ...]:
@@ -261,6 +263,8 @@ def mission_from_dict(data: Mapping[str, Any], source: str | None = None) -> Mis
             follower_positions=_nested_points(ic, "follower_positions", n_l, nf),
             follower_velocities=_nested_points(ic, "follower_velocities", n_l, nf))
 
+    if root.has("wind"):
+        wind_from_table(root.table("wind"))  # validated now; model/wind.load_wind reads it
     goal = r.floats("goal", [0.0, 0.0], length=2)
     extensions = MappingProxyType({k: data[k] for k in EXTENSION_TABLES if k in data})
     return Mission(

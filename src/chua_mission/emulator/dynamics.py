@@ -24,6 +24,10 @@ Saturation (profile limits): horizontal acceleration norm <= xy_acc_max, |a_down
 z_acc_max; horizontal speed <= xy_vel_max, -z_vel_max_up <= v_down <= z_vel_max_dn. The
 ground is the plane down = 0: the vehicle cannot go below it.
 
+Wind (``chua_mission.model.wind``) enters as an external horizontal acceleration, the change
+of drag from the vehicle's velocity relative to the air, added after saturation (the
+autopilot cannot limit it) on every axis that integrates acceleration.
+
 Plain Python floats, not numpy: one vehicle's 3-vectors are far too small for numpy to pay.
 """
 
@@ -34,6 +38,8 @@ from collections import deque
 from dataclasses import dataclass
 
 from chua_mission.model.response import ResponseModel
+
+NO_DISTURBANCE = (0.0, 0.0)  # m/s^2, north and east
 
 
 @dataclass(frozen=True)
@@ -73,10 +79,13 @@ class PointMass:
         vd = min(max(vd, -lim.z_vel_max_up), lim.z_vel_max_dn)
         return vn, ve, vd
 
-    def step_acceleration(self, an: float, ae: float, ad: float, dt: float, lim: Limits
-                          ) -> None:
-        """Hold acceleration (an, ae, ad) m/s^2 over dt s (saturated), eq:follower_dynamics."""
+    def step_acceleration(self, an: float, ae: float, ad: float, dt: float, lim: Limits,
+                          dist: tuple[float, float] = NO_DISTURBANCE) -> None:
+        """Hold acceleration (an, ae, ad) m/s^2 over dt s (saturated), eq:follower_dynamics;
+        ``dist``: an external horizontal acceleration (the wind's), added after saturation."""
         an, ae = _sat_xy(an, ae, lim.xy_acc_max)
+        an += dist[0]
+        ae += dist[1]
         ad = min(max(ad, -lim.z_acc_max), lim.z_acc_max)
         v = self.v
         vn, ve, vd = self.sat_velocity(v[0] + an * dt, v[1] + ae * dt, v[2] + ad * dt, lim)
@@ -100,18 +109,20 @@ class PointMass:
         self.v = [vn, ve, vd]
         self._ground()
 
-    def step(self, acc: list[float], kin: list[float | None], dt: float, lim: Limits) -> None:
+    def step(self, acc: list[float], kin: list[float | None], dt: float, lim: Limits,
+             dist: tuple[float, float] = NO_DISTURBANCE) -> None:
         """Mixed step: axis i follows velocity ``kin[i]`` kinematically where it is not None,
-        else integrates acceleration ``acc[i]`` (both updates of the module docstring)."""
+        else integrates acceleration ``acc[i]`` (both updates of the module docstring) plus
+        the horizontal disturbance ``dist`` (kinematic axes do not feel it)."""
         if kin[0] is None and kin[1] is None and kin[2] is None:
-            self.step_acceleration(acc[0], acc[1], acc[2], dt, lim)
+            self.step_acceleration(acc[0], acc[1], acc[2], dt, lim, dist)
             return
         if kin[0] is not None and kin[1] is not None and kin[2] is not None:
             self.step_velocity(kin[0], kin[1], kin[2], dt, lim)
             return
         an, ae = _sat_xy(acc[0], acc[1], lim.xy_acc_max)
         ad = min(max(acc[2], -lim.z_acc_max), lim.z_acc_max)
-        a = (an, ae, ad)
+        a = (an + dist[0], ae + dist[1], ad)
         v = self.v
         cand = [v[i] + a[i] * dt if kin[i] is None else kin[i] for i in range(3)]
         new = self.sat_velocity(cand[0], cand[1], cand[2], lim)
@@ -144,17 +155,22 @@ class InnerLoop:
     and returns the horizontal acceleration (north, east) m/s^2 to hold over the period.
     """
 
-    __slots__ = ("model", "dt", "delay", "line", "a", "integ")
+    __slots__ = ("model", "dt", "delay", "line", "a", "integ", "dev", "acc_only",
+                 "disturbance_integral_gain")
 
-    def __init__(self, model: ResponseModel, dt: float):
+    def __init__(self, model: ResponseModel, dt: float, disturbance_integral_gain: float = 0.0):
         self.model = model
         self.dt = dt
+        self.disturbance_integral_gain = disturbance_integral_gain  # 1/s^2, k_i of reject
         self.delay = int(round(model.dead_time_s / dt))
         # before any setpoint arrives the vehicle was holding: velocity 0
         self.line: deque[tuple[float | None, float | None, float, float]] = deque(
             [(0.0, 0.0, 0.0, 0.0)] * self.delay)
         self.a = [0.0, 0.0]  # m/s^2, the loop's acceleration (jerk-limited state)
         self.integ = [0.0, 0.0]  # m, integral of the velocity error per axis (k_i's state)
+        # m: integral of the velocity loop's error a disturbance causes (reject), per axis
+        self.dev = [0.0, 0.0]
+        self.acc_only = (False, False)  # this period's setpoint, per axis: acceleration only
 
     def horizontal(self, vcmd_n: float | None, vcmd_e: float | None, a_n: float, a_e: float,
                    v: list[float]) -> tuple[float, float]:
@@ -162,6 +178,7 @@ class InnerLoop:
         self.line.append((vcmd_n, vcmd_e, a_n, a_e))
         vn_sp, ve_sp, an_sp, ae_sp = self.line.popleft()
         k, ki, integ = m.velocity_loop_gain, m.velocity_loop_integral_gain, self.integ
+        self.acc_only = (vn_sp is None, ve_sp is None)
         if vn_sp is None:
             integ[0] = 0.0  # the integral restarts with the next velocity phase
             dn = m.acceleration_gain * an_sp
@@ -187,3 +204,29 @@ class InnerLoop:
         cn = m.acc_drag if vn_sp is None else m.drag_per_s
         ce = m.acc_drag if ve_sp is None else m.drag_per_s
         return a[0] - cn * v[0], a[1] - ce * v[1]
+
+    def reject(self, dp: list[float], dv: list[float], hold: tuple[float, float]
+               ) -> tuple[float, float]:
+        """What the autopilot adds against a disturbance this period, per axis (north,
+        east): ``dp``, ``dv`` how far it has pushed the vehicle off the path the same
+        setpoints fly in still air (m, m/s); ``hold`` per axis the position gain with which
+        the autopilot holds its target (0 under a velocity setpoint).
+
+        ArduCopter shapes its own position and velocity target from every GUIDED setpoint
+        (an acceleration-only one integrated into both, GUID_OPTIONS 0) and closes a PID on
+        it, which the identified still-air response never sees (its target is met). Against
+        the deviation it adds a_fb = -k e - k_i int e, e = K dp + dv (K the position gain; k
+        the identified loop, k_i ``disturbance_integral_gain``): all of it on an axis given
+        acceleration only (the setpoint that acts now, after the dead time), whose identified
+        response has no feedback; only the integral on one given a velocity or position,
+        whose identified loop already reacts to the measured state. It is not limited by the
+        loop's acc_max (the shaping's limit; ArduCopter limits the PID by its lean angle,
+        30 degrees = 5.7 m/s^2). In still air the deviation is 0: the same flight."""
+        dev, k, ki = self.dev, self.model.velocity_loop_gain, self.disturbance_integral_gain
+        out = [0.0, 0.0]
+        for i, acc_only in enumerate(self.acc_only):
+            err = hold[i] * dp[i] + dv[i]  # the velocity loop's error (sign flipped)
+            dev[i] += err * self.dt
+            integral = -ki * dev[i]
+            out[i] = -k * err + integral if acc_only else integral
+        return out[0], out[1]
