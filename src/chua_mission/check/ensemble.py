@@ -26,6 +26,7 @@ from chua_mission.check.measured import (
     _station_spacing,
     _stop_checks,
     _windows_check,
+    nan_as_inf,
 )
 from chua_mission.check.report import CheckResult, Status
 from chua_mission.model.laws import followers_acceleration_stacked, leaders_velocity_stacked
@@ -193,14 +194,19 @@ def _simulated_checks(mission: Any, profile: VehicleProfile, init: InitialState,
     say(f"sampled-data run: {rate_hz:g} Hz, {latency_s * 1e3:g} ms latency", 0.5)
     setup = _sampled_setup(mission, res, init)
     ref = _reference_on_grid(res, rate_hz, mission.T)
-    srun = simulate_sampled(setup, mission.T, rate_hz, latency_s, reference=ref,
-                            separation=mission.n_agents > 1,  # one vehicle: no pair
-                            separation_every=max(1, int(round(rate_hz / 25.0))),
-                            response=profile.response if inner.identified(profile) else None,
-                            follower_velocity_ff=inner.follower_velocity_ff(profile),
-                            leader_position_gain=inner.leader_position_gain(profile))
-    results += _sampled_checks(ctx, profile, mission, srun, err_budget)
-    results += _divergence_check(ctx, srun)
+    # an unstable loop grows until it overflows: reported below as a divergence, not warned
+    with np.errstate(over="ignore", invalid="ignore"):
+        srun = simulate_sampled(setup, mission.T, rate_hz, latency_s, reference=ref,
+                                separation=mission.n_agents > 1,  # one vehicle: no pair
+                                separation_every=max(1, int(round(rate_hz / 25.0))),
+                                response=profile.response if inner.identified(profile)
+                                else None,
+                                follower_velocity_ff=inner.follower_velocity_ff(profile),
+                                leader_position_gain=inner.leader_position_gain(profile))
+        div = _divergences(ctx, srun)
+        sampled = _sampled_checks(ctx, profile, mission, srun, err_budget)
+    results += [_after_divergence(r, div) for r in sampled]
+    results += _divergence_check(ctx, srun, div)
     return results
 
 
@@ -237,17 +243,102 @@ def _sampled_checks(ctx: _Context, prof: VehicleProfile, mission: Any, run: Samp
     return res
 
 
-def _divergence_check(ctx: _Context, run: SampledRun) -> list[CheckResult]:
-    """The sampled-data run must settle: its final errors must not grow past the initial."""
+@dataclasses.dataclass(frozen=True)
+class Divergence:
+    """Where one trial of the sampled-data run diverged.
+
+    From ``t_s`` on, the error of ``agent`` (``what``: its follower or leader error) stays
+    above ``threshold_m``, DIVERGED_FACTOR times the larger of the trial's initial error and
+    DIVERGED_FLOOR_M, to the end of the run; ``t_nonfinite_s``: when the run's values first
+    overflowed to inf or NaN (None: they stayed finite). ``ratio``: final / initial error
+    (inf once non-finite).
+    """
+
+    trial: int  # 0-based, within the chunk
+    t_s: float
+    agent: str
+    what: str
+    threshold_m: float
+    ratio: float
+    final_m: float
+    initial_m: float
+    t_nonfinite_s: float | None
+
+    def short(self) -> str:
+        return f"diverged at t = {self.t_s:.2f} s ({self.agent})"
+
+    def text(self) -> str:
+        out = (f"{self.short()}: its {self.what} stays above "
+               f"{self.threshold_m:.3g} m from then on (initial error {self.initial_m:.3g} m, "
+               f"final ")
+        out += ("non-finite" if not math.isfinite(self.final_m) else f"{self.final_m:.3g} m")
+        if self.t_nonfinite_s is not None:
+            out += f"; the run's values overflow to inf/NaN from t = {self.t_nonfinite_s:.2f} s"
+        return out + ")"
+
+
+def _divergences(ctx: _Context, run: SampledRun) -> dict[int, Divergence]:
+    """The trials of ``run`` whose final error exceeds DIVERGED_FACTOR times the initial
+    (floored at DIVERGED_FLOOR_M), or that turned non-finite, keyed by trial."""
+    fe, le = nan_as_inf(run.follower_err), nan_as_inf(run.leader_err)  # (K, R)
+    err = np.maximum(fe, le)
+    start = np.maximum(err[0], DIVERGED_FLOOR_M)
+    finite = (np.isfinite(err) & np.isfinite(run.follower_acc_max)
+              & np.isfinite(run.follower_speed_max)
+              & np.isfinite(run.leader_cmd).all(axis=(2, 3)))  # (K, R)
+    out = {}
+    for j in range(err.shape[1]):
+        thr = DIVERGED_FACTOR * start[j]
+        ratio = float(err[-1, j] / start[j])
+        if ratio <= DIVERGED_FACTOR and finite[:, j].all():
+            continue
+        below = np.flatnonzero(err[:, j] <= thr)
+        k = int(below[-1]) + 1 if below.size else 0  # above thr from sample k to the end
+        k = min(k, err.shape[0] - 1)
+        bad = np.flatnonzero(~finite[:, j])
+        k = min(k, int(bad[0])) if bad.size else k
+        leader = le[k, j] >= fe[k, j] or run.follower_err_arg is None
+        if leader:
+            arg = run.leader_err_arg
+            agent = ctx.leader(int(arg[k, j]) if arg is not None else 0)
+        else:
+            agent = ctx.follower(int(run.follower_err_arg[k, j]))
+        out[j] = Divergence(j, float(run.t[k]), agent,
+                            "leader error" if leader else "follower error", float(thr), ratio,
+                            float(err[-1, j]), float(max(err[0, j], 0.0)),
+                            float(run.t[bad[0]]) if bad.size else None)
+    return out
+
+
+def _after_divergence(r: CheckResult, div: dict[int, Divergence]) -> CheckResult:
+    """A sampled check whose worst value comes from a diverged trial says so."""
+    d = div.get(r.where.trial - 1) if r.where.trial is not None else None
+    if d is None or r.where.time_s is None or r.where.time_s < d.t_s:
+        return r
+    note = (f"non-finite: this trial's sampled-data run {d.short()} and overflowed"
+            if not math.isfinite(r.value) else
+            f"measured after this trial's sampled-data run {d.short()}")
+    return dataclasses.replace(r, detail=f"{note}; {r.detail}" if r.detail else note)
+
+
+def _divergence_check(ctx: _Context, run: SampledRun, div: dict[int, Divergence]
+                      ) -> list[CheckResult]:
+    """The sampled-data run must settle: its final errors must not grow past the initial.
+    The trial that diverged first is reported (where, when, which agent)."""
+    name = "sampled-data run settles (final / initial error)"
+    if div:
+        d = min(div.values(), key=lambda d: (d.t_s, -d.ratio))
+        return [CheckResult(
+            "sampled_settles", name, "sampled", d.ratio, DIVERGED_FACTOR, "", Status.FAIL,
+            ctx.where(d.agent, d.t_s, d.trial),
+            d.text())]
     fe, le = run.follower_err, run.leader_err  # (K, R)
     start = np.maximum(fe[0], le[0])
-    end = np.nan_to_num(np.maximum(fe[-1], le[-1]), nan=np.inf)
+    end = np.maximum(fe[-1], le[-1])
     ratio = end / np.maximum(start, DIVERGED_FLOOR_M)
     j = int(np.argmax(ratio))
-    val = float(ratio[j])
-    status = Status.FAIL if val > DIVERGED_FACTOR or not math.isfinite(val) else Status.PASS
     return [CheckResult(
-        "sampled_settles", "sampled-data run settles (final / initial error)", "sampled", val,
-        DIVERGED_FACTOR, "", status, ctx.where(None, float(run.t[-1]), j),
+        "sampled_settles", name, "sampled", float(ratio[j]), DIVERGED_FACTOR, "", Status.PASS,
+        ctx.where(None, float(run.t[-1]), j),
         f"final error {float(end[j]):.3g} m, initial {float(start[j]):.3g} m (floor "
         f"{DIVERGED_FLOOR_M:g} m)")]

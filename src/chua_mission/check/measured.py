@@ -63,9 +63,15 @@ class _Context:
         return Where(agent, float(t), self.phase(float(t), trial), trial + 1)
 
 
+def nan_as_inf(x: np.ndarray) -> np.ndarray:
+    """NaN (an overflowed, diverged run) as +inf; inf stays inf (np.nan_to_num would make it
+    the largest float)."""
+    return np.where(np.isnan(x), np.inf, x)
+
+
 def _peak(values: np.ndarray, t: np.ndarray) -> tuple[float, int, int, int]:
     """Largest entry of ``values`` (R, K, agents): (value, trial, time index, agent)."""
-    flat = np.nan_to_num(values, nan=np.inf).reshape(values.shape[0], values.shape[1], -1)
+    flat = nan_as_inf(values).reshape(values.shape[0], values.shape[1], -1)
     idx = np.unravel_index(int(np.argmax(flat)), flat.shape)
     return float(flat[idx]), int(idx[0]), int(idx[1]), int(idx[2])
 
@@ -174,8 +180,8 @@ def _stop_checks(ctx: _Context, prof: VehicleProfile, run: str, mission: Any,
             continue
         sel = t_err >= tb
         if sel.any():
-            kk = int(np.argmax(np.nan_to_num(foll_err[j, sel], nan=np.inf)))
-            vv = float(np.nan_to_num(foll_err[j, sel][kk], nan=np.inf))
+            kk = int(np.argmax(nan_as_inf(foll_err[j, sel])))
+            vv = float(nan_as_inf(foll_err[j, sel][kk]))
             if vv > val:
                 val, wtr, wt = vv, j, float(t_err[sel][kk])
     if val >= 0:

@@ -39,15 +39,19 @@ def _stability_checks(mission: Any, profile: VehicleProfile, rate_hz: float,
         else:
             status = Status.PASS
         h = 1.0 / rate_hz
-        decay = -math.log(a.radius) / h if 0 < a.radius < 1 else math.nan
+        slowest = (f"slowest decay {-math.log(a.radius) / h:.3f} 1/s" if 0 < a.radius < 1
+                   else f"fastest growth {math.log(a.radius) / h:.3f} 1/s" if a.radius >= 1
+                   else "every mode dies within a period")
+        lowest = ("no setpoint rate up to 400 Hz stabilises it" if math.isinf(a.f_stable_hz) else
+                  f"lowest stable rate {a.f_stable_hz:.1f} Hz")
         fm = "none (the latency alone forbids it)" if math.isinf(a.f_margin_hz) else \
             f"{a.f_margin_hz:.1f} Hz"
         gains = "M_L" if loop.name == "leader" else "K_F, C_F"
         eig = (np.linalg.eigvalsh(mission.M_L).max() if loop.name == "leader"
                else np.linalg.eigvalsh(mission.C_F).max())
-        detail = (f"lowest stable rate {a.f_stable_hz:.1f} Hz; lowest rate with gain margin "
+        detail = (f"{lowest}; lowest rate with gain margin "
                   f"{stability.GAIN_MARGIN:g} ({gains} doubled): {fm}; radius with doubled "
-                  f"gains {a.radius_margin:.3f}; slowest decay {decay:.3f} 1/s (ideal "
+                  f"gains {a.radius_margin:.3f}; {slowest} (ideal "
                   f"{-a.continuous_abscissa:.3f} 1/s); largest eigenvalue of "
                   f"{'M_L' if loop.name == 'leader' else 'C_F'} {eig:.1f} 1/s")
         if not a.stable:

@@ -82,6 +82,27 @@ def _fmt(x: float) -> str:
     return "-" if x is None else num(x)  # 4 significant digits
 
 
+def _failed(fails) -> list[str]:
+    """One phrase per failed check (the ideal run's where both runs fail); a diverged
+    sampled-data run first, then the checks whose values it made non-finite, in one phrase."""
+    first: dict[str, object] = {}
+    for r in fails:
+        first.setdefault(r.key, r)
+    out, overflowed = [], []
+    for r in first.values():
+        if r.key == "sampled_settles" and r.detail.startswith("diverged"):
+            out.insert(0, f"the sampled-data run diverged at {r.where.text()} [{r.run}]")
+        elif r.run == "sampled" and not math.isfinite(r.value):
+            overflowed.append(r.name)
+        else:
+            out.append(f"{r.name} {_fmt(r.value)} {r.unit} (limit {_fmt(r.limit)}) at "
+                       f"{r.where.text() or '-'} [{r.run}]")
+    if overflowed:
+        out.insert(1 if out and out[0].startswith("the sampled-data run") else 0,
+                   ", ".join(overflowed) + " non-finite (the diverged run overflowed) [sampled]")
+    return out
+
+
 def print_report(report, file=None) -> None:
     """Render a CheckReport as a rich table (plain text when not a terminal)."""
     from rich.console import Console
@@ -135,13 +156,8 @@ def run(args: argparse.Namespace) -> int:
         else:
             Path(args.json).write_text(text + "\n")
     fails = report.failures
-    first: dict[str, object] = {}
-    for r in fails:  # one line per check; the ideal run's where both runs fail
-        first.setdefault(r.key, r)
     verdict = ("FLYABLE: no check failed" if report.ok else
-               f"NOT FLYABLE: {len(fails)} check(s) failed: "
-               + "; ".join(f"{r.name} {_fmt(r.value)} {r.unit} (limit {_fmt(r.limit)}) at "
-                           f"{r.where.text() or '-'} [{r.run}]" for r in first.values()))
+               f"NOT FLYABLE: {len(fails)} check(s) failed: " + "; ".join(_failed(fails)))
     print(f"{verdict} ({len(report.warnings)} warning(s); check took "
           f"{report.runtime_s:.1f} s)", file=sys.stdout if args.json != "-" else sys.stderr)
     return 0 if report.ok else 1

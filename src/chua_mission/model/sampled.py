@@ -74,9 +74,11 @@ class SampledRun:
     commanded follower acceleration norm and follower_acc_arg its flat follower index
     ``cluster * (n-1) + slot``; follower_jerk_max/arg likewise for |a_k - a_{k-1}| / h (m/s^3);
     follower_speed_max/arg for |qdot| (m/s). leader_err (K, trials) max_i |p~_i| and
-    follower_err (K, trials) max |e_il| (m); s, sdot (K, trials); min_sep (K, trials) the
+    follower_err (K, trials) max |e_il| (m), leader_err_arg and follower_err_arg the leader
+    and the flat follower index of those maxima; s, sdot (K, trials); min_sep (K, trials) the
     smallest distance between any two agents (m) and min_sep_pair (K, trials, 2) the agents
-    (numbered leaders 0..N_L-1, then followers N_L + cluster * (n-1) + slot).
+    (numbered leaders 0..N_L-1, then followers N_L + cluster * (n-1) + slot). An unstable loop
+    grows until its values overflow: they are then inf or NaN.
     """
 
     rate_hz: float
@@ -95,6 +97,8 @@ class SampledRun:
     follower_err: np.ndarray
     min_sep: np.ndarray | None
     min_sep_pair: np.ndarray | None
+    leader_err_arg: np.ndarray | None = None
+    follower_err_arg: np.ndarray | None = None
 
 
 def _reference_stepper(chua: ChuaParams, params: RateParams, dt: float):
@@ -246,6 +250,8 @@ def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: f
     out_fv_arg = np.empty((K, trials), dtype=np.int32)
     out_le = np.empty((K, trials))
     out_fe = np.empty((K, trials))
+    out_le_arg = np.zeros((K, trials), dtype=np.int32)
+    out_fe_arg = np.zeros((K, trials), dtype=np.int32)
     out_sep = np.full((K, trials), np.nan) if separation else None
     out_pair = np.zeros((K, trials, 2), dtype=np.int32) if separation else None
 
@@ -297,7 +303,9 @@ def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: f
         out_sdot[k] = sdot
         out_lc[k] = v_cmd
         ptilde = p - r[:, None, :] - st.sigma
-        out_le[k] = _norms(ptilde).max(axis=1)
+        ln = _norms(ptilde)
+        out_le_arg[k] = np.argmax(ln, axis=1)
+        out_le[k] = ln[rows, out_le_arg[k]]
         if nf:
             an = _norms(a_cmd).reshape(trials, -1)
             out_fa_arg[k] = np.argmax(an, axis=1)
@@ -309,7 +317,9 @@ def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: f
             out_fv_arg[k] = np.argmax(vn, axis=1)
             out_fv[k] = vn[rows, out_fv_arg[k]]
             e = q - p[:, :, None, :] - st.rho
-            out_fe[k] = _norms(e).reshape(trials, -1).max(axis=1)
+            en = _norms(e).reshape(trials, -1)
+            out_fe_arg[k] = np.argmax(en, axis=1)
+            out_fe[k] = en[rows, out_fe_arg[k]]
         else:  # leaders only
             out_fa[k] = out_fv[k] = out_fe[k] = 0.0
             out_fa_arg[k] = out_fv_arg[k] = 0
@@ -358,4 +368,4 @@ def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: f
 
     return SampledRun(rate_hz, latency_s, out_t, out_s, out_sdot, out_lc, out_fa, out_fa_arg,
                       out_fj, out_fj_arg, out_fv, out_fv_arg, out_le, out_fe, out_sep,
-                      out_pair)
+                      out_pair, out_le_arg, out_fe_arg)
