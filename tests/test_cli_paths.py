@@ -160,3 +160,22 @@ def test_a_key_file_others_can_read_is_warned_about(capsys, tmp_path):
     k.chmod(0o600)
     parse_key(Namespace(key=None, key_file=str(k)), required=True)
     assert capsys.readouterr().err == ""
+
+
+def test_a_directory_as_an_input_suggests_a_file_that_exists_of_its_kind(capsys, tmp_path):
+    """The example named is a file in that directory with the table the option reads, or the
+    message says there is none; never a made-up name."""
+    import re
+
+    for argv, table in ((["check", MISSIONS, "--vehicle", "px4-sih"], "[mission]"),
+                        (["fly", SMALL, "--fleet", str(ROOT / "missions" / "fleets")], "[fleet]"),
+                        (["emulate", "--profile", str(ROOT / "vehicles")], "[profile]")):
+        rc, err = run(capsys, *argv)
+        m = re.search(r"\(e\.g\. (\S+)\)", err)
+        assert rc == 2 and m, err
+        assert table in Path(m.group(1)).read_text().splitlines()
+    rc, err = run(capsys, "check", str(ROOT / "vehicles"), "--vehicle", "px4-sih")
+    assert rc == 2 and "holds no file with a [mission] table" in err and "e.g." not in err
+    rc, err = run(capsys, "check", str(tmp_path), "--vehicle", "px4-sih")
+    assert rc == 2 and f"({tmp_path} holds no .toml file)" in err
+    assert "name.toml" not in err

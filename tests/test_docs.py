@@ -4,7 +4,9 @@ page says, and every field a loader accepts is documented in docs/formats.md."""
 
 from __future__ import annotations
 
+import argparse
 import ast
+import functools
 import re
 import shlex
 from pathlib import Path
@@ -108,20 +110,168 @@ def test_documented_command_parses_and_its_files_exist(page, argv):
             assert (ROOT / word).exists(), f"{page}: `{word}` does not exist"
 
 
+# paths the pages name that are not the repository's: inside a flight log directory
+# (docs/formats.md, "Flight logs") and inside the installed pymavlink
+NOT_REPO = ("links/", "dialects/")
+PATHLIKE = re.compile(r"[\w.-]+(?:/[\w.-]+)+/?")  # a/b, a/b.py, a/b/ (no spaces, no <...>)
+
+
+def repo_file(word: str) -> Path | None:
+    """The file a page's ``word`` names: repository-relative, or relative to src/ or to the
+    package (``flight/agents.py``); ``module/file.Name`` names ``Name`` in module/file.py."""
+    for base in (ROOT, ROOT / "src", ROOT / "src" / "chua_mission"):
+        if (base / word).exists():
+            return base / word
+        stem, _, name = word.rpartition(".")
+        f = base / (stem + ".py")
+        if stem and f.is_file() and re.search(rf"^(class|def) {re.escape(name)}\b",
+                                              f.read_text(), re.M):
+            return f
+    return None
+
+
 def test_repository_paths_and_links_in_the_pages_exist():
     missing = []
     for page in PAGES:
         text = page.read_text()
-        for m in re.finditer(r"`((?:missions|vehicles|docs|tests|benchmarks|\.ci)/[^`\s]*)`",
-                             text):
-            path = m.group(1).split("::")[0].rstrip(".,")
-            if "<" not in path and "*" not in path and not (ROOT / path).exists():
+        for m in re.finditer(r"`([^`\n]+)`", text):
+            path, _, test = m.group(1).partition("::")
+            path = path.rstrip(".,:")
+            if not PATHLIKE.fullmatch(path) or path.startswith(NOT_REPO):
+                continue
+            f = repo_file(path)
+            if f is None:
                 missing.append(f"{page.name}: {path}")
+            elif test and not re.search(rf"def {re.escape(test.split('[')[0])}\b",
+                                        f.read_text()):
+                missing.append(f"{page.name}: {path}::{test}")
         for m in re.finditer(r"\]\(([^)#\s]+)(#[^)]*)?\)", text):
             target = m.group(1)
             if "://" not in target and not (page.parent / target).exists():
                 missing.append(f"{page.name}: link {target}")
     assert not missing, "\n".join(missing)
+
+
+@functools.cache
+def parsers() -> dict[str, argparse.ArgumentParser]:
+    """Every (sub)command's parser by its words: ``fly``, ``sitl start``, ..."""
+    out = {}
+
+    def walk(words: str, p: argparse.ArgumentParser) -> None:
+        out[words] = p
+        for a in p._actions:
+            if isinstance(a, argparse._SubParsersAction):
+                for name, sp in a.choices.items():
+                    walk(f"{words} {name}".strip(), sp)
+
+    walk("", build_parser())
+    return out
+
+
+def options(p: argparse.ArgumentParser) -> set[str]:
+    return {o for a in p._actions for o in a.option_strings}
+
+
+def named_options(words: list[str]) -> tuple[str, list[str]] | None:
+    """(command words, the ``--options`` written) of a ``chua-mission ...`` or a bare
+    ``fly --x`` text, or None when it is no chua-mission command."""
+    if any(w.rsplit("/", 1)[-1] == "chua-mission" for w in words):
+        words = words[[w.rsplit("/", 1)[-1] for w in words].index("chua-mission") + 1:]
+    cmds = parsers()
+    cmd = ""
+    for w in words:
+        if f"{cmd} {w}".strip() not in cmds:
+            break
+        cmd = f"{cmd} {w}".strip()
+    if not cmd and not (words and words[0].startswith("--")):
+        return None
+    return cmd, [w.split("=")[0] for w in words if re.fullmatch(r"--[a-z][\w-]*(=.*)?", w)]
+
+
+def benchmark_options(words: list[str]) -> tuple[Path, list[str]] | None:
+    """(script, its ``--options``) of a ``python benchmarks/x.py --opt`` text."""
+    for i, w in enumerate(words):
+        if re.fullmatch(r"benchmarks/\w+\.py", w):
+            return ROOT / w, [x.split("=")[0] for x in words[i + 1:] if x.startswith("--")]
+    return None
+
+
+# options of other tools the pages name on their own (MAVProxy, mavlogdump, pytest)
+FOREIGN_OPTIONS = {"--master", "--out", "--dialect", "--types", "--format"}
+
+
+def named_anywhere() -> list[tuple[str, list[str]]]:
+    """(page, words) of every inline code span and every command line of the pages."""
+    out = []
+    for page in PAGES:
+        for m in re.finditer(r"`([^`\n]+)`", page.read_text()):
+            out.append((page.name, m.group(1).split()))
+        for lang, body in blocks(page):
+            if lang in SHELL_LANGS:
+                out += [(page.name, line.split()) for line in shell_lines(lang, body)]
+    return out
+
+
+def test_every_option_the_pages_name_exists():
+    """Each ``--option`` a page names (in a command line or inline: `fly --keep-streams`,
+    `--port-offset N`) is exactly an option of that command (argparse would accept a
+    prefix), of some command when the text names none, or of the benchmark named."""
+    cmds = parsers()
+    anywhere = set().union(*(options(p) for p in cmds.values()))
+    bad, seen = [], 0
+    for page, words in named_anywhere():
+        bench = benchmark_options(words)
+        if bench:
+            script, opts = bench
+            bad += [f"{page}: {script.name} {o}" for o in opts if o not in script.read_text()]
+            seen += len(opts)
+            continue
+        named = named_options(words)
+        if named is None:
+            continue
+        cmd, opts = named
+        seen += len(opts)
+        have = options(cmds[cmd]) if cmd else anywhere | FOREIGN_OPTIONS
+        bad += [f"{page}: `{' '.join(words)}`: {o} is no option of "
+                f"{'chua-mission ' + cmd if cmd else 'any chua-mission command'}"
+                for o in opts if o not in have]
+    assert seen > 100, seen  # the scan sees the pages' options
+    assert not bad, "\n".join(bad)
+
+
+def test_every_option_of_every_command_has_a_help_text():
+    missing = [f"chua-mission {cmd} {a.option_strings[-1]}" for cmd, p in parsers().items()
+               for a in p._actions if a.option_strings and not a.help]
+    assert not missing, missing
+
+
+def test_the_log_directory_defaults_the_help_gives_are_the_docs():
+    text = "".join(p.read_text() for p in PAGES)
+    for cmd in ("fly", "demo", "agent"):
+        action = next(a for a in parsers()[cmd]._actions if "--log-dir" in a.option_strings)
+        default = re.search(r"default (flight-logs/\S+?)\)?$", action.help).group(1)
+        assert f"`{default}`" in text, (cmd, default)
+
+
+def test_the_sitl_guide_counts_the_sitl_tests():
+    text = (ROOT / "docs" / "flying-sitl.md").read_text()
+    n = int(re.search(r"python -m pytest tests/sitl`,\s+(\d+) tests", text).group(1))
+    have = sum(len(re.findall(r"^def test_", f.read_text(), re.M))
+               for f in (ROOT / "tests" / "sitl").glob("test_*.py"))
+    assert n == have
+
+
+def test_the_option_scan_catches_a_wrong_or_abbreviated_option():
+    cmds = parsers()
+    assert "sitl start" in cmds and "--px4-profile" in options(cmds["sitl start"])
+    assert named_options("chua-mission fly M --fleet F --lock".split()) == \
+        ("fly", ["--fleet", "--lock"])
+    assert named_options("sitl start --distributed".split()) == ("sitl start", ["--distributed"])
+    assert named_options("--port-offset N".split()) == ("", ["--port-offset"])
+    assert named_options("mavproxy.py --master=udp:x".split()) is None
+    assert "--lock" not in options(cmds["fly"])
+    assert repo_file("flight/agents.py") and repo_file("emulator/dynamics.InnerLoop")
+    assert repo_file("emulator/dynamics.NoSuchThing") is None
 
 
 def cheap(argv: list[str]) -> bool:

@@ -45,7 +45,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--start-timeout", type=float, default=300.0, metavar="S",
                    help="give up when no START arrives within S seconds (default 300)")
     p.add_argument("--log-dir", default=None, metavar="DIR",
-                   help="log directory (default flight-logs/<mission>-<agent>-<time>)")
+                   help="log directory (default flight-logs/<mission>-<agent>-<date>-<time>)")
     p.add_argument("--keep-streams", action="store_true",
                    help="leave the autopilot's streams on this link as they are (default: "
                    "turn off those of 2 Hz or more that the agent does not read, e.g. PX4's "

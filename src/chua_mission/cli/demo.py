@@ -29,7 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--realtime", action="store_true",
                    help="run on the wall clock with a live status table")
     p.add_argument("--log-dir", default=None, metavar="DIR",
-                   help="log directory (default flight-logs/demo-<mission>-<time>)")
+                   help="log directory (default flight-logs/demo-<mission>-<date>-<time>)")
     p.add_argument("--profile", default="emulated-ideal",
                    help="vehicle profile of every emulated vehicle (default emulated-ideal, "
                    "the paper's kinematic leaders and ideal followers)")

@@ -27,7 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="add N to every port of the fleet's connections (default the fleet's "
                    "[fleet] port_offset, 0)")
     p.add_argument("--log-dir", default=None, metavar="DIR",
-                   help="log directory (default flight-logs/<mission>-<time>)")
+                   help="log directory (default flight-logs/<mission>-<date>-<time>)")
     p.add_argument("--force", action="store_true",
                    help="fly even if `chua-mission check` fails (logged)")
     p.add_argument("--land", action="store_true", help="land after the transit (default hold)")

@@ -20,8 +20,8 @@ def check_input(path: str | Path, field: str) -> str:
     """``path`` if it is a readable text file, else a ConfigError naming ``field``."""
     p = Path(path)
     if p.is_dir():
-        raise ConfigError(field, str(path), "is a directory: give a TOML file (e.g. "
-                          f"{_example(p)})")
+        raise ConfigError(field, str(path), "is a directory: give a TOML file"
+                          + _example(p, field))
     if not p.exists():
         raise ConfigError(field, str(path), "does not exist")
     if not p.is_file():
@@ -89,9 +89,28 @@ def _is_utf8(data: bytes) -> bool:
     return True
 
 
-def _example(p: Path) -> str:
-    files = sorted(p.glob("*.toml"))[:1]
-    return str(files[0]) if files else str(p / "name.toml")
+_TABLE = {"mission": "[mission]", "--fleet": "[fleet]", "--vehicle": "[profile]",
+          "--profile": "[profile]"}  # the table a file given as ``field`` has
+
+
+def _example(p: Path, field: str) -> str:
+    """`` (e.g. FILE)`` naming a file in directory ``p`` of the kind ``field`` takes (any TOML
+    file when none is), or a note that ``p`` holds no TOML file."""
+    files = sorted(f for f in p.glob("*.toml") if f.is_file())
+    if not files:
+        return f" ({p} holds no .toml file)"
+    table = _TABLE.get(field)
+
+    def has_table(f: Path) -> bool:
+        try:
+            return any(line.strip() == table for line in f.read_text().splitlines())
+        except (OSError, UnicodeDecodeError):
+            return False
+
+    kind = [f for f in files if table and has_table(f)]
+    if table and not kind:
+        return f" ({p} holds no file with a {table} table)"
+    return f" (e.g. {(kind or files)[0]})"
 
 
 def _suffix(field: str) -> str:

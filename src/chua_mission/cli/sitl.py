@@ -47,9 +47,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     st.add_argument("--no-wait", action="store_true",
                     help="do not wait for the instances to be ready (ArduCopter ~41 s)")
     sp = ss.add_parser("stop", help="stop the fleet recorded in the run directory")
-    sp.add_argument("--run-dir", metavar="DIR", default="sitl-run")
+    sp.add_argument("--run-dir", metavar="DIR", default="sitl-run",
+                    help="the run directory `sitl start` recorded the instances in "
+                    "(default ./sitl-run)")
     sa = ss.add_parser("status", help="list the recorded instances")
-    sa.add_argument("--run-dir", metavar="DIR", default="sitl-run")
+    sa.add_argument("--run-dir", metavar="DIR", default="sitl-run",
+                    help="the run directory `sitl start` recorded the instances in "
+                    "(default ./sitl-run)")
     p.set_defaults(func=run)
 
 
