@@ -3,6 +3,7 @@ non-finite values as non-finite (never as the largest float), with no numpy warn
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import warnings
@@ -56,6 +57,9 @@ def test_divergence_is_when_the_error_leaves_the_threshold_for_good():
     d = div[2]
     assert d.t_s == 5.0 and d.t_nonfinite_s == 6.0 and math.isinf(d.ratio)
     assert "final non-finite" in d.text() and "from t = 6.00 s" in d.text()
+    # a run that does not record which agent: no agent is made up
+    bare = dataclasses.replace(_run(e, arg), follower_err_arg=None)
+    assert _divergences(_ctx(3), bare)[1].agent == "a follower"
 
 
 def test_a_check_measured_after_the_divergence_says_so():

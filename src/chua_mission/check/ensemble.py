@@ -297,12 +297,11 @@ def _divergences(ctx: _Context, run: SampledRun) -> dict[int, Divergence]:
         k = min(k, err.shape[0] - 1)
         bad = np.flatnonzero(~finite[:, j])
         k = min(k, int(bad[0])) if bad.size else k
-        leader = le[k, j] >= fe[k, j] or run.follower_err_arg is None
-        if leader:
-            arg = run.leader_err_arg
-            agent = ctx.leader(int(arg[k, j]) if arg is not None else 0)
-        else:
-            agent = ctx.follower(int(run.follower_err_arg[k, j]))
+        leader = bool(le[k, j] >= fe[k, j])
+        arg = run.leader_err_arg if leader else run.follower_err_arg
+        name = ctx.leader if leader else ctx.follower
+        agent = name(int(arg[k, j])) if arg is not None else \
+            ("a leader" if leader else "a follower")
         out[j] = Divergence(j, float(run.t[k]), agent,
                             "leader error" if leader else "follower error", float(thr), ratio,
                             float(err[-1, j]), float(max(err[0, j], 0.0)),
