@@ -145,7 +145,8 @@ def test_gain_radius_leaves_out_only_the_velocity_integrals_drift():
     plain = stability.follower_loop(K, C, resolve_profile("arducopter-sitl").response)
     assert plain.gain_radius(50.0, 0.2) == plain.radius(50.0, 0.2)
     hot = stability.follower_loop(5 * K, 5 * C, r, velocity_ff_period=0.02)
-    assert hot.radius(50.0, 0.24) > 1.0 and hot.gain_radius(50.0, 0.24) == hot.radius(50.0, 0.24)
+    assert hot.radius(50.0, 0.24) > 1.0
+    assert hot.gain_radius(50.0, 0.24) == pytest.approx(hot.radius(50.0, 0.24), rel=1e-12)
 
 
 @pytest.mark.parametrize("profile", ["arducopter-sitl", "px4-sih"])
@@ -179,3 +180,31 @@ def test_the_paper_size_sitl_cluster_flies_on_both_identified_models():
     for name in ("arducopter-sitl", "px4-sih"):
         rep = run_check(m, resolve_profile(name), trials=1)
         assert rep.ok, (name, [(r.name, r.value) for r in rep.failures])
+
+
+def test_stable_but_slow_gains_are_called_stable_with_their_decay_and_lag():
+    """The paper's ring with anchors 1 and 5 at half the paper's gains on arducopter-sitl:
+    smaller gains are stable but never decay at the suggestion's target radius. The text says
+    so (how slow, what lag that gives), not that no scale stabilises the loop."""
+    base = _mission("sitl/1L9F-40m")
+    half = base.replace(gamma=(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0),
+                        gains=dataclasses.replace(base.gains, k_s=4.0, c_s=4.0, k_p=10.0,
+                                                  c_p=10.0))
+    prof = resolve_profile("arducopter-sitl")
+    tau = inner.delay(prof, 50.0, prof.latency_s).total
+    sug = inner.suggest(half, prof, "follower", 50.0, tau)
+    assert sug.gain_scale is None
+    assert "no scale of the gains" not in sug.text
+    assert "the gains are stable, but none decays as fast as the radius 0.995" in sug.text
+    assert "time constant" in sug.text and "behind their slots" in sug.text
+    s = sug.stable_scale
+    assert f"scaled by {s:.3g} or less" in sug.text
+    lp = inner.loops(half.M_L, s * half.K_F, s * half.C_F, prof, 50.0)[1]
+    assert inner.TARGET_RADIUS < lp.gain_radius(50.0, tau) < 1.0  # stable, and slow
+    lp2 = inner.loops(half.M_L, 1.2 * s * half.K_F, 1.2 * s * half.C_F, prof, 50.0)[1]
+    assert lp2.radius(50.0, tau) > 1.0  # the scale said is the largest stable one (to 20 %)
+
+
+def test_slow_text_is_a_decay_rate_and_time_constant():
+    assert inner.slow_text(0.99, 50.0) == \
+        "radius 0.9900, slowest mode decaying at 0.503 1/s (time constant 1.99 s)"

@@ -198,7 +198,10 @@ def _simulated_checks(mission: Any, profile: VehicleProfile, init: InitialState,
                             separation_every=max(1, int(round(rate_hz / 25.0))),
                             response=profile.response if inner.identified(profile) else None,
                             follower_velocity_ff=inner.follower_velocity_ff(profile),
-                            leader_position_gain=inner.leader_position_gain(profile))
+                            leader_position_gain=inner.leader_position_gain(profile),
+                            lookahead=inner.lookahead_models(
+                                profile, mission.n_clusters, mission.n_followers, rate_hz)
+                            if inner.compensated(mission) else None)
     results += _sampled_checks(ctx, profile, mission, srun, err_budget)
     results += _divergence_check(ctx, srun)
     return results

@@ -20,6 +20,7 @@ setpoint rate; judged without the velocity integral's slow drift, which no gain 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -28,6 +29,8 @@ import numpy as np
 
 from chua_mission.check import stability
 from chua_mission.model.graphs import follower_matrices
+from chua_mission.model.lookahead import AxisModel, profile_axis_model
+from chua_mission.model.response import ResponseModel
 from chua_mission.profiles import VehicleProfile, position_gain
 
 RATE_RANGE_HZ = (1.0, 400.0)
@@ -76,37 +79,82 @@ def leader_position_gain(profile: VehicleProfile) -> float | None:
     return position_gain(profile)
 
 
+def compensated(mission: Any) -> bool:
+    """The mission's ``[flight] delay_compensation``: the laws fed states predicted over the
+    delay (:mod:`chua_mission.model.lookahead`), the check models it."""
+    from chua_mission.flight.world import load_flight_settings
+
+    return load_flight_settings(mission).delay_compensation
+
+
+def lookahead_models(profile: VehicleProfile, n_leaders: int, n_followers: int,
+                     rate_hz: float) -> tuple[AxisModel, AxisModel]:
+    """The predictor's models of the leaders and the followers flown with ``profile``."""
+    h = 1.0 / rate_hz
+    return (AxisModel.of([profile_axis_model(profile, True, h)] * n_leaders),
+            AxisModel.of([profile_axis_model(profile, False, h)] * max(n_followers, 1)))
+
+
+MISMATCH = 0.2  # the predictor's robustness margin: plant dead time and gains off by +-20 %
+
+
+def mismatched(response: ResponseModel, dead: float, gains: float) -> ResponseModel:
+    """``response`` with its dead time scaled by ``dead`` and its loop and acceleration gains
+    by ``gains`` (the plant a nominal predictor meets)."""
+    return dataclasses.replace(
+        response, dead_time_s=response.dead_time_s * dead,
+        velocity_loop_gain=response.velocity_loop_gain * gains,
+        acceleration_gain=response.acceleration_gain * gains,
+        acceleration_ff_gain=response.acceleration_ff_gain * gains)
+
+
+def mismatch_corners() -> list[tuple[float, float]]:
+    """(dead time, gains) factors of the robustness margin's four corners."""
+    return [(1.0 + a * MISMATCH, 1.0 + b * MISMATCH) for a in (-1, 1) for b in (-1, 1)]
+
+
 def loops(M_L: np.ndarray, K_F: np.ndarray | None, C_F: np.ndarray | None,
-          profile: VehicleProfile, rate_hz: float) -> list[stability.Loop]:
-    """The leader loop and (with followers) the follower loop the profile flies."""
+          profile: VehicleProfile, rate_hz: float, predicted: bool = False,
+          mismatch: tuple[float, float] | None = None) -> list[stability.Loop]:
+    """The leader loop and (with followers) the follower loop the profile flies;
+    ``predicted``: the laws fed the states predicted over the delay; ``mismatch``: the plant
+    with its dead time and gains scaled by these factors, the predictor keeping the
+    identified model (:func:`mismatched`; identified profiles only)."""
+    pr = True if predicted else None
     if not identified(profile):
-        out = [stability.leader_loop(M_L)]
+        out = [stability.leader_loop(M_L, predictor=pr)]
         if K_F is not None and K_F.size:
-            out.append(stability.follower_loop(K_F, C_F))
+            out.append(stability.follower_loop(K_F, C_F, predictor=pr))
         return out
-    r = profile.response
+    r, extra = profile.response, 0.0
+    if predicted and mismatch is not None:
+        pr, r = r, mismatched(r, *mismatch)
+        extra = r.dead_time_s - pr.dead_time_s
     k = None if profile.velocity_tracking == "kinematic" else r.velocity_loop_gain
     out = [stability.leader_loop(M_L, k, r.drag_per_s, r.velocity_loop_integral_gain,
-                                 leader_position_gain(profile))]
+                                 leader_position_gain(profile), predictor=pr,
+                                 extra_delay_s=extra)]
     if K_F is not None and K_F.size:
         h = 1.0 / rate_hz if follower_velocity_ff(profile) else None
-        out.append(stability.follower_loop(K_F, C_F, r, h))
+        out.append(stability.follower_loop(K_F, C_F, r, h, predictor=pr,
+                                           extra_delay_s=extra))
     return out
 
 
-def _largest_stable_scale(radius: Any, lo: float = 1e-3) -> tuple[float, float] | None:
-    """Largest s in [lo, 1] with radius(s) <= TARGET_RADIUS, by a descending grid and bisection;
+def _largest_stable_scale(radius: Any, lo: float = 1e-3, target: float = TARGET_RADIUS,
+                          iters: int = 30) -> tuple[float, float] | None:
+    """Largest s in [lo, 1] with radius(s) <= target, by a descending grid and bisection;
     with the radius there. None when no grid point qualifies."""
     grid = np.geomspace(1.0, lo, 60)
     prev = None
     for s in grid:
-        if radius(s) <= TARGET_RADIUS:
+        if radius(s) <= target:
             if prev is None:
                 return float(s), radius(s)
             a, b = float(s), float(prev)  # a stable, b not
-            for _ in range(30):
+            for _ in range(iters):
                 mid = math.sqrt(a * b)
-                if radius(mid) <= TARGET_RADIUS:
+                if radius(mid) <= target:
                     a = mid
                 else:
                     b = mid
@@ -131,6 +179,39 @@ class Suggestion:
     rate_hz: float | None  # a setpoint rate that makes it stable at these gains
     rate_radius: float
     text: str
+    # the largest scale of the loop's gains that is stable at all (radius < 1; None: none),
+    # the gain_scale when that decays fast enough
+    stable_scale: float | None = None
+
+
+def slow_text(radius: float, rate_hz: float) -> str:
+    """A stable radius as a decay rate and time constant: ``-ln(radius) * rate`` 1/s."""
+    decay = -math.log(radius) * rate_hz
+    return f"radius {radius:.4f}, slowest mode decaying at {decay:.3g} 1/s (time constant " \
+        f"{1.0 / decay:.3g} s)"
+
+
+def _slow_or_unstable(loop_name: str, scaled: Any, fastest: tuple[float, float],
+                      rate_hz: float, K_F: np.ndarray | None) -> tuple[str, float | None]:
+    """What is true when no scale reaches TARGET_RADIUS: either smaller gains are stable but
+    decay slower than the target (how slow, and, for the followers, how far a steady leader
+    acceleration of 1 m/s^2 leaves them behind their slots: max K_F^-1 1 at that scale,
+    eq:follower_state at rest), or no scale down to 1/1000 is stable at all. With the largest
+    stable scale (None: none)."""
+    stable = _largest_stable_scale(scaled, target=1.0 - 1e-9, iters=10)
+    if stable is None:
+        return "no scale of the gains down to 1/1000 stabilises it", None
+    s_f, r_f = fastest
+    if not r_f < 1.0:  # stable only below the grid's 1/100: report the largest stable scale
+        s_f, r_f = stable
+    text = (f"scaled by {stable[0]:.3g} or less the gains are stable, but none decays as fast "
+            f"as the radius {TARGET_RADIUS} per period asked of a suggestion: at its fastest "
+            f"(scale {s_f:.3g}) {slow_text(r_f, rate_hz)}")
+    if loop_name == "follower" and K_F is not None and K_F.size:
+        lag = float(np.max(np.abs(np.linalg.solve(s_f * K_F, np.ones(K_F.shape[0])))))
+        text += (f"; at that scale a steady leader acceleration of 1 m/s^2 leaves the "
+                 f"followers up to {lag:.3g} m behind their slots (max K_F^-1 1)")
+    return text, stable[0]
 
 
 def suggest(mission: Any, profile: VehicleProfile, loop_name: str, rate_hz: float,
@@ -138,10 +219,11 @@ def suggest(mission: Any, profile: VehicleProfile, loop_name: str, rate_hz: floa
     """What would make ``loop_name`` ("leader" or "follower") of ``mission`` stable."""
     g = mission.gains
     M_L, K_F, C_F = mission.M_L, mission.K_F, mission.C_F
+    pred = compensated(mission)
 
     def radius_with(M: np.ndarray, K: np.ndarray | None, C: np.ndarray | None,
                     rate: float = rate_hz) -> float:
-        lp = loops(M, K, C, profile, rate)
+        lp = loops(M, K, C, profile, rate, pred)
         return (lp[0] if loop_name == "leader" else lp[1]).gain_radius(rate, tau)
 
     if loop_name == "leader":
@@ -173,6 +255,7 @@ def suggest(mission: Any, profile: VehicleProfile, loop_name: str, rate_hz: floa
         if rr < best_r:
             best_rate, best_r = float(f), rr
     parts = []
+    stable_scale = None if gs is None else gs[0]
     if gs is not None:
         s, r = gs
         if loop_name == "leader":
@@ -184,7 +267,8 @@ def suggest(mission: Any, profile: VehicleProfile, loop_name: str, rate_hz: floa
                          f"spectral radius {r:.4f}; fastest decay at scale {fastest[0]:.3g} "
                          f"(radius {fastest[1]:.4f}, {-math.log(fastest[1]) * rate_hz:.2f} 1/s)")
     else:
-        parts.append("no scale of the gains down to 1/1000 stabilises it")
+        slow, stable_scale = _slow_or_unstable(loop_name, scaled, fastest, rate_hz, K_F)
+        parts.append(slow)
     if anch is not None:
         s, r = anch
         held = sum(x > 0 for x in mission.gamma)
@@ -207,4 +291,4 @@ def suggest(mission: Any, profile: VehicleProfile, loop_name: str, rate_hz: floa
                       ds[0] if ds else None, ds[1] if ds else math.nan,
                       anch[0] if anch else None, anch[1] if anch else math.nan,
                       best_rate if best_r <= TARGET_RADIUS else None, best_r,
-                      f"to make the {loop_name} loop stable: " + "; ".join(parts))
+                      f"to make the {loop_name} loop stable: " + "; ".join(parts), stable_scale)

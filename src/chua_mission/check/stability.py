@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from chua_mission.model.lookahead import axis_model, segments
 from chua_mission.model.sampled import expm
 
 GAIN_MARGIN = 2.0  # the loop must stay stable with every gain doubled (6 dB), see stability_margin
@@ -88,6 +89,90 @@ def closed_loop_matrix(A: Array, B: Array, F: Array, h: float, tau: float) -> Ar
     return Z
 
 
+@dataclass(frozen=True)
+class Predicted:
+    """The laws fed the states predicted over the delay (:mod:`chua_mission.model.lookahead`).
+
+    The law ``l = -gain F_y y^`` acts on ``y^``, the prediction over the loop's latency of the
+    measured coordinates ``y = C x`` (positions, then velocities) from the setpoints already
+    sent, ``w = S x + R l`` (e.g. a velocity one period ahead, ``v_sp = edot + h l``, beside
+    the acceleration ``l``), by the predictor's model ``y' = A_m y + B_m w``.
+    ``model_of(rate_hz)`` gives ``(A_m, B_m)``, ``io_of(rate_hz)`` ``(S, R)``.
+    ``extra_delay_s``: how much longer the plant's delay is than the predictor's horizon
+    (model mismatch; may be negative).
+    """
+
+    C: Array
+    F_y: Array
+    model_of: Callable[[float], tuple[Array, Array]]
+    io_of: Callable[[float], tuple[Array, Array]]
+    extra_delay_s: float = 0.0
+
+
+def predictor_matrices(A_m: Array, B_m: Array, horizon_s: float, h: float
+                       ) -> tuple[Array, list[Array]]:
+    """``y^ = P y_k + sum_j Q_j w_{k-j}``: the prediction over ``horizon_s`` of
+    :func:`chua_mission.model.lookahead.predict` as matrices (``Q_j`` for j = 1..J)."""
+    ny = A_m.shape[0]
+    P = np.eye(ny)
+    segs = segments(horizon_s, h)
+    J = max((j for _, j in segs), default=0)
+    Q = [np.zeros(B_m.shape) for _ in range(J)]
+    for length, j in segs:
+        E, G = _phi_gamma(A_m, B_m, length)
+        P = E @ P
+        Q = [E @ q for q in Q]
+        Q[j - 1] = Q[j - 1] + G
+    return P, Q
+
+
+def predicted_loop_matrix(A: Array, B: Array, pr: Predicted, rate_hz: float,
+                          latency_s: float, gain: float = 1.0) -> Array:
+    """One-period matrix of the loop ``xdot = A x + B w`` whose law acts on predicted states
+    (:class:`Predicted`): state ``col(x_k, w_{k-1}, ..., w_{k-D})`` with ``D`` the longer of
+    the plant's ``d + 1`` (delay ``latency_s + pr.extra_delay_s``, ``d`` as in
+    :func:`closed_loop_matrix`) and the predictor's ``J`` (horizon ``latency_s``)."""
+    h = 1.0 / rate_hz
+    tau = latency_s + pr.extra_delay_s
+    if h <= 0 or tau < 0 or latency_s < 0:
+        raise ValueError(f"need h > 0 and delays >= 0, got h={h}, tau={tau}")
+    A_m, B_m = pr.model_of(rate_hz)
+    P, Q = predictor_matrices(A_m, B_m, latency_s, h)
+    S, R = pr.io_of(rate_hz)
+    F = gain * np.asarray(pr.F_y, dtype=float)
+    nx, m = B.shape
+    d = int(math.floor(tau / h + 1e-12))
+    tau_r = max(0.0, tau - d * h)
+    Phi, _ = _phi_gamma(A, B, h)
+    E_rest, G0 = _phi_gamma(A, B, h - tau_r)
+    _, G_tau = _phi_gamma(A, B, tau_r)
+    G1 = E_rest @ G_tau
+    D = max(d + 1, len(Q))
+    nz = nx + m * D
+    Z = np.zeros((nz, nz))
+
+    def w_block(j: int) -> slice:  # w_{k-j}, j = 1..D
+        return slice(nx + m * (j - 1), nx + m * j)
+
+    # l_k = -F (P C x_k + sum_j Q_j w_{k-j}); w_k = S x_k + R l_k, as rows over z
+    L = np.zeros((F.shape[0], nz))
+    L[:, :nx] = -F @ P @ pr.C
+    for j, q in enumerate(Q, start=1):
+        L[:, w_block(j)] = -F @ q
+    W = R @ L
+    W[:, :nx] += S
+    Z[:nx, :nx] = Phi
+    if d == 0:
+        Z[:nx] += G0 @ W
+    else:
+        Z[:nx, w_block(d)] += G0
+    Z[:nx, w_block(d + 1)] += G1
+    Z[w_block(1)] = W
+    for j in range(2, D + 1):
+        Z[w_block(j), w_block(j - 1)] = np.eye(m)
+    return Z
+
+
 def spectral_radius(Z: Array) -> float:
     return float(np.max(np.abs(np.linalg.eigvals(Z)))) if Z.size else 0.0
 
@@ -105,12 +190,18 @@ class Loop:
     F_of: Callable[[float, float], Array] | None = None
     # the velocity loop's integral states within x (None: no integral)
     integral: slice | None = None
+    # the laws fed states predicted over the delay (None: the sampled states, the paper's)
+    predicted: Predicted | None = None
 
     def feedback(self, rate_hz: float, gain: float = 1.0) -> Array:
         return gain * self.F if self.F_of is None else self.F_of(rate_hz, gain)
 
     def matrix(self, rate_hz: float, latency_s: float, gain: float = 1.0) -> Array:
-        """The sampled loop's one-period matrix (:func:`closed_loop_matrix`), gains scaled."""
+        """The sampled loop's one-period matrix (:func:`closed_loop_matrix`, or with the
+        predictor :func:`predicted_loop_matrix`), gains scaled."""
+        if self.predicted is not None:
+            return predicted_loop_matrix(self.A, self.B, self.predicted, rate_hz, latency_s,
+                                         gain)
         return closed_loop_matrix(self.A, self.B, self.feedback(rate_hz, gain), 1.0 / rate_hz,
                                   latency_s)
 
@@ -143,8 +234,56 @@ class Loop:
         return float(np.max(np.linalg.eigvals(self.A - self.B @ F).real))
 
 
+def _axis_matrices(g: float, lam: float, n: int) -> tuple[Array, Array]:
+    """``(A_m, B_m)`` of n agents' ``x' = v, v' = g l - lam v`` on ``y = (x, v)``."""
+    eye, zero = np.eye(n), np.zeros((n, n))
+    return np.block([[zero, eye], [zero, -lam * eye]]), np.vstack([zero, g * eye])
+
+
+def _with_predictor(loop: Loop, n: int, F_y: Array, model_of: Callable[[float], tuple[Array,
+                    Array]], io_of: Callable[[float], tuple[Array, Array]] | None = None,
+                    extra_delay_s: float = 0.0) -> Loop:
+    """``loop`` with its law fed the predicted ``(positions, velocities)``, the first ``2 n``
+    (kinematic: ``n``) coordinates of its state."""
+    nx, m = loop.B.shape
+    ny = F_y.shape[1]
+    C = np.eye(ny, nx)
+    io = io_of or (lambda _rate: (np.zeros((m, nx)), np.eye(m)))
+    return Loop(loop.name, loop.A, loop.B, loop.F, loop.F_of, loop.integral,
+                Predicted(C, F_y, model_of, io, extra_delay_s))
+
+
+def _predictor_model(plant: Any, predictor: Any) -> Any:
+    """The model the predictor uses: the plant's own (``True``) or the given one."""
+    return plant if predictor is True else predictor
+
+
 def leader_loop(M_L: Array, k: float | None = None, c: float = 0.0, ki: float = 0.0,
-                kp: float | None = None) -> Loop:
+                kp: float | None = None, predictor: Any = None,
+                extra_delay_s: float = 0.0) -> Loop:
+    """:func:`leader_loop_plain`, and with ``predictor`` (``True``: the plant's own loop;
+    a :class:`~chua_mission.model.response.ResponseModel`: that model, the plant then being
+    ``k, c, ki``; None: off) the laws fed the states predicted over the latency by
+    :mod:`chua_mission.model.lookahead`, the plant's delay ``extra_delay_s`` longer."""
+    loop = leader_loop_plain(M_L, k, c, ki, kp)
+    if predictor is None or predictor is False:
+        return loop
+    M_L = np.asarray(M_L, dtype=float)
+    n = M_L.shape[0]
+    if k is None:  # kinematic leaders: the prediction integrates the commands
+        return _with_predictor(loop, n, M_L, lambda _r: (np.zeros((n, n)), np.eye(n)),
+                               extra_delay_s=extra_delay_s)
+    if predictor is True:
+        from chua_mission.model.response import ResponseModel
+        predictor = ResponseModel(velocity_loop_gain=k, drag_per_s=c,
+                                  velocity_loop_integral_gain=ki)
+    g, lam, _ = axis_model(predictor, True, 0.02, reaches_command=bool(ki) or kp is not None)
+    return _with_predictor(loop, n, np.hstack([M_L, np.zeros((n, n))]),
+                           lambda _r: _axis_matrices(g, lam, n), extra_delay_s=extra_delay_s)
+
+
+def leader_loop_plain(M_L: Array, k: float | None = None, c: float = 0.0, ki: float = 0.0,
+                      kp: float | None = None) -> Loop:
     """eq:leader_error sampled, one axis. Kinematic leaders (``k`` None): ``A = 0, B = I,
     F = M_L``. Behind an identified first-order velocity loop of bandwidth ``k`` (1/s) with
     drag ``c`` (1/s) (:mod:`chua_mission.model.response`): the state is ``(p~, v~)`` with
@@ -183,7 +322,44 @@ def leader_loop(M_L: Array, k: float | None = None, c: float = 0.0, ki: float = 
 
 
 def follower_loop(K_F: Array, C_F: Array, response: Any = None,
-                  velocity_ff_period: float | None = None) -> Loop:
+                  velocity_ff_period: float | None = None, predictor: Any = None,
+                  extra_delay_s: float = 0.0) -> Loop:
+    """:func:`follower_loop_plain`, and with ``predictor`` (``True``: the plant's own model
+    ``response``; a :class:`~chua_mission.model.response.ResponseModel`: that one; None: off)
+    the laws fed the states predicted over the latency (:mod:`chua_mission.model.lookahead`),
+    the plant's delay ``extra_delay_s`` longer than the predictor's horizon."""
+    loop = follower_loop_plain(K_F, C_F, response, velocity_ff_period)
+    if predictor is None or predictor is False:
+        return loop
+    K_F = np.asarray(K_F, dtype=float)
+    n = K_F.shape[0]
+    model = _predictor_model(response, predictor)
+    vff = velocity_ff_period is not None and response is not None
+    nx, m = loop.B.shape
+
+    def model_of(rate_hz: float) -> tuple[Array, Array]:
+        if not vff:
+            g, lam, _ = axis_model(model, False, 1.0 / rate_hz)
+            return _axis_matrices(g, lam, n)
+        # on (v_sp, a): v' = k (v_sp - v) + g_ff a - c v (the loop, the integral left out)
+        k, c = model.velocity_loop_gain, model.drag_per_s
+        A_m, _ = _axis_matrices(0.0, k + c, n)
+        zero = np.zeros((n, n))
+        return A_m, np.block([[zero, zero], [k * np.eye(n), model.acceleration_ff_gain
+                                             * np.eye(n)]])
+
+    io_of = None
+    if vff:
+        def io_of(rate_hz: float) -> tuple[Array, Array]:
+            S = np.zeros((m, nx))
+            S[:n, n:2 * n] = np.eye(n)  # v_sp = edot + h l
+            return S, np.vstack([np.eye(n) / rate_hz, np.eye(n)])
+    return _with_predictor(loop, n, np.hstack([K_F, np.asarray(C_F, dtype=float)]), model_of,
+                           io_of, extra_delay_s)
+
+
+def follower_loop_plain(K_F: Array, C_F: Array, response: Any = None,
+                        velocity_ff_period: float | None = None) -> Loop:
     """eq:follower_state sampled, one axis, ``a = -K_F e - C_F edot``.
 
     ``response`` None: ideal double-integrator followers. Otherwise a

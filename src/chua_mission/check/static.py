@@ -28,8 +28,9 @@ def _stability_checks(mission: Any, profile: VehicleProfile, rate_hz: float,
     """Spectral radius of each loop as the profile flies it (:mod:`chua_mission.check.inner`),
     ``latency_s`` the whole delay; an unstable loop says what would make it stable."""
     out = []
-    loops = inner.loops(mission.M_L, mission.K_F if mission.n_followers else None,
-                        mission.C_F, profile, rate_hz)
+    pred = inner.compensated(mission)
+    K_F = mission.K_F if mission.n_followers else None
+    loops = inner.loops(mission.M_L, K_F, mission.C_F, profile, rate_hz, pred)
     for loop in loops:
         a = stability.analyse(loop, rate_hz, latency_s)
         if not a.stable:
@@ -50,12 +51,43 @@ def _stability_checks(mission: Any, profile: VehicleProfile, rate_hz: float,
                   f"gains {a.radius_margin:.3f}; slowest decay {decay:.3f} 1/s (ideal "
                   f"{-a.continuous_abscissa:.3f} 1/s); largest eigenvalue of "
                   f"{'M_L' if loop.name == 'leader' else 'C_F'} {eig:.1f} 1/s")
+        if pred:
+            detail += ("; the laws fed the states predicted over the delay (flight."
+                       "delay_compensation)")
         if not a.stable:
             detail += "; " + inner.suggest(mission, profile, loop.name, rate_hz, latency_s).text
         out.append(CheckResult(f"stability_{loop.name}",
                                f"sampled-data stability, {loop.name} loop (spectral radius)",
                                "static", a.radius, 1.0, "", status,
                                Where(None, None, None, None), detail))
+    if pred and inner.identified(profile):
+        out += _mismatch_checks(mission, profile, rate_hz, latency_s, K_F)
+    return out
+
+
+def _mismatch_checks(mission: Any, profile: VehicleProfile, rate_hz: float, latency_s: float,
+                     K_F: Any) -> list[CheckResult]:
+    """The predictor's robustness margin: each loop's largest spectral radius when the
+    vehicle's dead time and gains are off the identified ones by +-MISMATCH (the four
+    corners), the predictor keeping the identified model. WARN when a corner is unstable."""
+    worst: dict[str, tuple[float, tuple[float, float]]] = {}
+    for corner in inner.mismatch_corners():
+        for loop in inner.loops(mission.M_L, K_F, mission.C_F, profile, rate_hz, True,
+                                corner):
+            rad = loop.radius(rate_hz, latency_s)  # the plant's delay: Predicted.extra_delay_s
+            if loop.name not in worst or rad > worst[loop.name][0]:
+                worst[loop.name] = (rad, corner)
+    out = []
+    pct = f"{inner.MISMATCH * 100:.0f} %"
+    for name, (rad, (dead, gains)) in worst.items():
+        out.append(CheckResult(
+            f"stability_{name}_mismatch",
+            f"sampled-data stability, {name} loop, predictor off the vehicle by {pct}",
+            "static", rad, 1.0, "", Status.PASS if rad < 1.0 else Status.WARN,
+            Where(None, None, None, None),
+            f"largest spectral radius over dead time and loop gains each +-{pct} of the "
+            f"identified model (the predictor keeps it): {rad:.4f} at dead time x{dead:g}, "
+            f"gains x{gains:g}"))
     return out
 
 

@@ -24,7 +24,8 @@ from chua_mission.flight.swarmsock import GCS, keepers, neighbours
 from chua_mission.flight.swarmwire import ReceivedState
 
 MAX_PREDICT_S = 0.2  # s, farthest a neighbour's state is predicted forward in real time
-HISTORY = 8  # states kept per neighbour (lockstep: a neighbour is at most one period ahead)
+HISTORY = 16  # states kept per neighbour (lockstep: a neighbour is at most one period ahead;
+# the delay-compensated laws read up to 13 periods of a neighbour's commands at 50 Hz)
 
 
 class Neighbourhood:
@@ -43,6 +44,7 @@ class Neighbourhood:
         self.late = False  # the last lockstep wait timed out
         self.waits = 0  # lockstep waits that timed out
         self.predicted = 0  # states predicted forward (real time)
+        self.used: dict[str, int] = {}  # measured(): the period of each neighbour's state
 
     @property
     def senders(self) -> list[str]:
@@ -66,6 +68,20 @@ class Neighbourhood:
         if seq is None:
             return hist[-1]
         return next((st for st in reversed(hist) if st.seq == seq), None)
+
+    def commands(self, j: str, seq: int, J: int) -> tuple[np.ndarray, np.ndarray]:
+        """Neighbour ``j``'s commands of the ``J`` periods before its period ``seq`` (each
+        CHUA_STATE carries the one applied in the period before it), newest first, and its
+        velocities at those periods' samples: two (J, 2) arrays, zeros where not heard."""
+        by_seq = {st.seq: st for st in self.states[j]}
+        u, v = np.zeros((J, 2)), np.zeros((J, 2))
+        for i in range(1, J + 1):
+            carrier, sample = by_seq.get(seq - i + 1), by_seq.get(seq - i)
+            if carrier is not None and np.isfinite(carrier.cmd).all():
+                u[i - 1] = carrier.cmd
+            if sample is not None:
+                v[i - 1] = sample.vel
+        return u, v
 
     def ready(self, k: int, last_rate: ReceivedRate | None, leader: bool) -> bool:
         """Lockstep: every kept neighbour's state of period ``k`` is here (and, for a
@@ -126,10 +142,12 @@ class Neighbourhood:
         predicted to ``t_valid`` with their velocity (at most MAX_PREDICT_S)."""
         pos = {self.aid: own_pos}
         vel = {self.aid: own_vel}
+        self.used = {}  # the period of each neighbour's state used
         for j in self.nbrs:
             if j in self.lost:
                 continue
             st = (self.newest(j, k) if self.lockstep else None) or self.newest(j)
+            self.used[j] = st.seq
             dt = t_valid - st.t
             if dt != 0.0 and not self.lockstep:
                 dt = min(max(dt, -MAX_PREDICT_S), MAX_PREDICT_S)

@@ -11,6 +11,7 @@ import numpy as np
 
 from chua_mission.flight import commands as cmd
 from chua_mission.flight.agents import Leader
+from chua_mission.flight.compensation import AgentLookahead
 from chua_mission.flight.outputs import Outputs, mission_states
 from chua_mission.flight.swarmwire import (
     HOLD,
@@ -45,6 +46,12 @@ async def transit(a: OnboardAgent) -> None:
         a._send_rate(sample)
     f.say(f"{aid}: transit started ({'lockstep' if f.lockstep else 'real time'}, "
           f"{f.settings.rate_hz:g} Hz)")
+    look = AgentLookahead(aid, hood.nbrs, set(f.layout.leaders), f.spec, f.settings.rate_hz) \
+        if f.settings.delay_compensation else None
+
+    def measured(P: np.ndarray, V: np.ndarray, t_valid: float, k: int):
+        pos, vel = hood.measured(P[0, :2], V[0, :2], t_valid, k)
+        return (pos, vel) if look is None else look.predict(pos, vel, hood, hood.used)
     last_cmd, last_sdot, flags = (math.nan, math.nan), math.nan, 0
     used = (-1, -1)
     k = 0
@@ -120,12 +127,12 @@ async def transit(a: OnboardAgent) -> None:
             command = np.zeros(2)  # still on its way; hold still until every one is heard
             a.counters["unheard_periods"] += 1
         elif gl is not None:
-            pos, vel = hood.measured(P[0, :2], V[0, :2], t_valid, k)
+            pos, vel = measured(P, V, t_valid, k)
             cm = gl.step(f.provider.own_position(aid, pos),
                          f.provider.leader_relations(aid, pos), sample.sdot)
             command, last_sdot = cm.velocity, cm.sdot_applied
         elif isinstance(agent, Leader):
-            pos, vel = hood.measured(P[0, :2], V[0, :2], t_valid, k)
+            pos, vel = measured(P, V, t_valid, k)
             cm = agent.step(a.t, f.provider.leader_relations(aid, pos))
             command, last_sdot = cm.velocity, cm.sdot_applied
             if cm.rate_stale:
@@ -134,9 +141,11 @@ async def transit(a: OnboardAgent) -> None:
             else:
                 flags &= ~STATE_RATE_STALE
         else:
-            pos, vel = hood.measured(P[0, :2], V[0, :2], t_valid, k)
+            pos, vel = measured(P, V, t_valid, k)
             command = agent.step(f.provider.follower_relations(aid, pos, vel)).acceleration
         CMD = np.asarray(command, dtype=float).reshape(1, 2)
+        if look is not None:
+            look.sent(CMD[0])
         out.send([link], P, V, CMD, f.ms())
         last_cmd = (float(CMD[0, 0]), float(CMD[0, 1]))
         f.log.trajectory_rows([(a.t, aid, a.sid, P[0, 0], P[0, 1], P[0, 2], V[0, 0],

@@ -23,6 +23,9 @@ holds the runner's settings (both are extension tables of :mod:`chua_mission.mis
     settle_s = 5.0                # all inside A for this long after T_g: the transit is done
     max_time_s = 0.0              # stop the transit loop at this mission time (0 = mission T)
     connect_timeout_s = 10.0      # wall time to wait for each vehicle's first HEARTBEAT
+    delay_compensation = false    # true: the laws get each agent's state predicted over the
+                                  # delay to its command (model/lookahead.py); false: the
+                                  # sampled states, the paper's laws exactly
 
 Frames (DESIGN rule 6): every conversion calls :mod:`chua_mission.mavlink.frames`. A vehicle
 reports LOCAL_POSITION_NED about its own local origin; :class:`VehicleFrame` holds that origin's
@@ -67,6 +70,7 @@ class FlightSettings:
     settle_s: float = 5.0  # s
     max_time_s: float = 0.0  # s, 0 = the mission's T
     connect_timeout_s: float = 10.0  # s (wall), wait for each vehicle's first HEARTBEAT
+    delay_compensation: bool = False  # the laws fed states predicted over the delay
 
     @property
     def period(self) -> float:
@@ -159,6 +163,7 @@ def load_flight_settings(mission: Any, **overrides: Any) -> FlightSettings:
         settle_s=t.float("settle_s", d.settle_s, ge=0),
         max_time_s=t.float("max_time_s", d.max_time_s, ge=0),
         connect_timeout_s=t.float("connect_timeout_s", d.connect_timeout_s, gt=0),
+        delay_compensation=t.bool("delay_compensation", d.delay_compensation),
     )
     for k, v in overrides.items():
         if v is not None:

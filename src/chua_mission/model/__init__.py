@@ -19,4 +19,6 @@ No I/O, no asyncio, no MAVLink may be imported here. Modules (equation labels of
 * :mod:`.predictor` - the constant-velocity predictor of Section V-B.
 * :mod:`.experiment` - ``run_experiment`` / ``run_timing`` and JSON-ready ``summary``.
 * :mod:`.sampled` - the sampled-data closed loop used by the feasibility check.
+* :mod:`.lookahead` - delay-compensated law inputs: each agent's state predicted over the
+  delay to its command from its identified inner loop and the commands already sent.
 """

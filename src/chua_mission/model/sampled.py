@@ -35,6 +35,7 @@ import numpy as np
 
 from chua_mission.model.formation import reference as route_point
 from chua_mission.model.laws import followers_acceleration_stacked, leaders_velocity_stacked
+from chua_mission.model.lookahead import AxisModel, history_length, predict
 from chua_mission.model.oscillator import ChuaParams, ChuaStepper
 from chua_mission.model.response import MAX_LEAD_M, ResponseModel
 from chua_mission.model.schedule import RateParams, rate
@@ -191,7 +192,8 @@ def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: f
                      reference: tuple[np.ndarray, np.ndarray] | None = None,
                      response: ResponseModel | None = None,
                      follower_velocity_ff: bool = False,
-                     leader_position_gain: float | None = None) -> SampledRun:
+                     leader_position_gain: float | None = None,
+                     lookahead: tuple[AxisModel, AxisModel] | None = None) -> SampledRun:
     """Run the sampled-data loop for ``T`` seconds at ``rate_hz`` with ``latency_s`` delay.
 
     The vehicles are at rest before t = 0: until the first command takes effect
@@ -206,7 +208,10 @@ def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: f
     with tracking setpoints (``flight/setpoints.py``: the command integrated one period ahead
     into a position target, kept within MAX_LEAD_M of the measured position, sent with the
     command as velocity feedforward), closed by the autopilot's position gain (1/s); None:
-    velocity setpoints. Returns a :class:`SampledRun`.
+    velocity setpoints. ``lookahead``: the laws fed the states predicted over ``latency_s``
+    (:func:`chua_mission.model.lookahead.predict`) with the leaders' and the followers'
+    models, from the commands already sent; None: the sampled states (the paper's laws).
+    Returns a :class:`SampledRun`.
     """
     if rate_hz <= 0 or latency_s < 0 or T <= 0:
         raise ValueError(f"need rate_hz > 0, latency_s >= 0, T > 0 (got {rate_hz}, "
@@ -269,6 +274,11 @@ def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: f
     applied_a = np.zeros_like(q)  # follower acceleration acting now
     prev_a = np.zeros_like(q)  # the followers are not accelerating before t = 0
     rows = np.arange(trials)
+    if lookahead is not None:  # commands sent, newest first
+        J = max(1, history_length(latency_s, h))
+        past_l = np.zeros((J,) + p.shape)
+        past_f = np.zeros((J,) + q.shape)
+        past_w = np.zeros((J,) + q.shape)  # the followers' velocities at those samples
 
     for k in range(K):
         t = k * h
@@ -278,16 +288,28 @@ def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: f
         else:
             sdot = rate(t, s, xi[:, 0], st.rate_params)  # the rate leader 1 broadcasts at t_k
         r = route_point(s, st.p_s, st.u)  # (trials, 2)
-        v_cmd = leaders_velocity_stacked(p, r, st.sigma, st.u, sdot, st.M_L)  # (trials, N_L, 2)
         # the leader velocity a follower measures at t_k: the command acting just after t_k
         pdot_now = vl if response is not None else applied_v
-        if tau_r == 0.0 and response is None:
+        p_in, q_in, w_in = p, q, w  # what the laws get
+        if lookahead is not None:
+            p_in, pdot_now = predict(p, pdot_now, past_l, lookahead[0], latency_s, h)
+            q_in, w_in = predict(q, w, past_f, lookahead[1], latency_s, h, past_w)
+        v_cmd = leaders_velocity_stacked(p_in, r, st.sigma, st.u, sdot, st.M_L)
+        if tau_r == 0.0 and response is None and lookahead is None:
             idx = len(queue) - d  # index c_{k-d} will have once c_k is queued
             if idx == len(queue):
                 pdot_now = v_cmd
             elif idx >= 0:
                 pdot_now = queue[idx][0]
-        a_cmd = followers_acceleration_stacked(q, w, p, pdot_now, st.rho, st.K_F, st.C_F)
+        a_cmd = followers_acceleration_stacked(q_in, w_in, p_in, pdot_now, st.rho, st.K_F,
+                                               st.C_F)
+        if lookahead is not None:
+            past_l = np.roll(past_l, 1, axis=0)
+            past_l[0] = v_cmd
+            past_f = np.roll(past_f, 1, axis=0)
+            past_f[0] = a_cmd
+            past_w = np.roll(past_w, 1, axis=0)
+            past_w[0] = w
         if kp:  # the target one period ahead, at most MAX_LEAD_M from the measured position
             xv = _clamp_lead(xv + v_cmd * h, p, MAX_LEAD_M)
         queue.append((v_cmd, a_cmd, w + h * a_cmd, xv))

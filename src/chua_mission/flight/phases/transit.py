@@ -19,6 +19,7 @@ import numpy as np
 
 from chua_mission.flight.agents import GeneratingLeader, build_agents, drop_neighbour
 from chua_mission.flight.book import Book
+from chua_mission.flight.compensation import lookahead
 from chua_mission.flight.outputs import Outputs, mission_states
 from chua_mission.flight.reference import ReferenceGenerator
 from chua_mission.flight.safety import fail, watch
@@ -90,6 +91,8 @@ async def _loop(f: Flight) -> None:
     active = f.active()
     sends_all = len(active) == n
     last_tel = np.zeros((n, 6))  # the last finite telemetry of each vehicle (NED)
+    look = lookahead(ids, set(lay.leaders), f.spec, f.settings.rate_hz) \
+        if f.settings.delay_compensation else None
     while True:
         if not f.lockstep:
             # real time: the reference and the rate advance with elapsed time, not one nominal
@@ -112,8 +115,9 @@ async def _loop(f: Flight) -> None:
             tel = np.where(finite, tel, last_tel)
         last_tel = tel
         P, V = mission_states(tel, offs)  # (n, 3) mission frame, up above origin
-        pos = dict(zip(ids, P[:, :2], strict=True))
-        vel2 = dict(zip(ids, V[:, :2], strict=True))
+        P2, V2 = (P[:, :2], V[:, :2]) if look is None else look.predict(P[:, :2], V[:, :2])
+        pos = dict(zip(ids, P2, strict=True))  # what the laws get
+        vel2 = dict(zip(ids, V2, strict=True))
         r = gl.reference_position.copy()
         s = gl.s
         sdot_point = gl.point_rate()
@@ -125,6 +129,8 @@ async def _loop(f: Flight) -> None:
         fa = [a.step(f.provider.follower_relations(fid, pos, vel2)).acceleration
               for fid, a in followers]
         CMD = np.array([c.velocity for c in lc] + fa)  # (n, 2)
+        if look is not None:
+            look.sent(CMD)
         # formation errors (for the log and the metrics; no agent sees them)
         E, en, lerr, ferr, inside = book.errors(P, r)
         why = book.guard(en, active, sends_all)

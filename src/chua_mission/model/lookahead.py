@@ -1,0 +1,188 @@
+"""Delay-compensated law inputs: each agent's state predicted over the delay to its command.
+
+A command computed from a sample acts ``tau`` seconds later (telemetry age + link + vehicle
+dead time, :func:`chua_mission.check.inner.delay`). Fed the sampled states, the paper's laws
+(:mod:`chua_mission.model.laws`) act on a picture ``tau`` old; fed the states predicted to the
+moment the command takes effect, they act on the present (a Smith predictor). Over
+``[0, tau)`` after the sample the vehicle is driven by commands already sent: the one sent
+``j`` periods before the sample acts on ``[tau - j h, tau - (j - 1) h)``. The laws themselves
+are unchanged; only their inputs move.
+
+Each agent's horizontal axis is modelled as the first-order response of the identified inner
+loop (:mod:`chua_mission.model.response`, its linear part) to the law's own output ``u``
+(a leader's velocity command, a follower's acceleration command):
+
+    x' = v,   v' = g u + k_v v_s - lam v
+
+(``v_s``: the agent's velocity measured at the sample the command was computed on), with,
+per agent (:func:`axis_model`):
+
+* leaders flying tracking setpoints or behind a velocity integral: ``g = lam = k + c`` (they
+  reach their command: the position target and the integral remove the drag's offset);
+  plain velocity setpoints ``g = k, lam = k + c``; kinematic leaders ``lam = inf``
+  (``v = u`` at once);
+* followers on acceleration setpoints: ``g = g_acc, lam = c_acc``; on the velocity one period
+  ahead with the acceleration as feedforward (``v_sp = v_s + h u``, the loop's
+  ``k (v_sp - v) + g_ff u - c v``): ``g = k h + g_ff, k_v = k, lam = k + c``;
+  double-integrator followers ``g = 1, lam = 0``. ``k_v = 0`` but there.
+
+Neither the acceleration and jerk limits nor the velocity integral's state are modelled (the
+check measures what that mismatch costs). Pure numpy, vectorised over agents.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from chua_mission.model.response import ResponseModel
+
+
+@dataclass(frozen=True)
+class AxisModel:
+    """Per-agent ``v' = g u + k_v v_s - lam v``: gain g (1/s for a velocity command, 1 for an
+    acceleration), lam (1/s; inf: kinematic, v = u) and k_v (1/s), arrays (n,)."""
+
+    gain: np.ndarray
+    lam: np.ndarray
+    vgain: np.ndarray
+
+    @classmethod
+    def of(cls, rows: list[tuple[float, float, float]]) -> AxisModel:
+        a = np.array(rows, dtype=float).reshape(-1, 3)
+        return cls(a[:, 0], a[:, 1], a[:, 2])
+
+    def select(self, idx: np.ndarray) -> AxisModel:
+        return AxisModel(self.gain[idx], self.lam[idx], self.vgain[idx])
+
+
+def axis_model(response: ResponseModel | None, leader: bool, period: float,
+               velocity_ff: bool = False, reaches_command: bool = True,
+               kinematic: bool = False) -> tuple[float, float, float]:
+    """``(g, lam, k_v)`` of one agent (module docstring). ``response`` None: the paper's ideal
+    vehicles (kinematic leaders, double-integrator followers); ``period``: the control period
+    h (s); ``velocity_ff``: followers flown as velocity one period ahead with the acceleration
+    as feedforward; ``reaches_command``: a leader's loop removes the drag offset (tracking
+    setpoints or a velocity integral); ``kinematic``: the profile's leaders are kinematic."""
+    if response is None or (leader and kinematic):
+        return (1.0, math.inf, 0.0) if leader else (1.0, 0.0, 0.0)
+    r = response
+    k, c = r.velocity_loop_gain, r.drag_per_s
+    if leader:
+        return (k + c, k + c, 0.0) if reaches_command else (k, k + c, 0.0)
+    if velocity_ff:
+        return k * period + r.acceleration_ff_gain, k + c, k
+    return r.acceleration_gain, r.acc_drag, 0.0
+
+
+def profile_axis_model(profile, leader: bool, period: float) -> tuple[float, float, float]:
+    """:func:`axis_model` of an agent flown with ``profile`` (a
+    :class:`~chua_mission.profiles.VehicleProfile`, read by attribute): its identified
+    ``[response]`` (none: the paper's ideal vehicles), how its followers are flown and whether
+    its leaders reach their command (tracking setpoints or a velocity integral)."""
+    if not profile.response_identified:
+        return axis_model(None, leader, period)
+    r = profile.response
+    tracking = profile.setpoints == "tracking" or (
+        leader and profile.setpoints == "tracking-leaders")
+    return axis_model(r, leader, period, profile.acceleration_as_velocity_feedforward,
+                      tracking or r.velocity_loop_integral_gain > 0,
+                      profile.velocity_tracking == "kinematic")
+
+
+def segments(horizon_s: float, period: float) -> list[tuple[float, int]]:
+    """The held inputs over ``[0, horizon_s)`` after a sample, oldest first: ``(length, j)``,
+    the command sent ``j`` periods before the sample acting for ``length`` seconds."""
+    if horizon_s < 0 or period <= 0:
+        raise ValueError(f"need horizon_s >= 0 and period > 0 (got {horizon_s}, {period})")
+    out = []
+    J = int(math.ceil(horizon_s / period - 1e-9))
+    for j in range(J, 0, -1):
+        b = max(0.0, horizon_s - j * period)
+        e = horizon_s - (j - 1) * period
+        if e - b > 1e-12:
+            out.append((e - b, j))
+    return out
+
+
+def history_length(horizon_s: float, period: float) -> int:
+    """How many past commands a prediction over ``horizon_s`` reads."""
+    return max((j for _, j in segments(horizon_s, period)), default=0)
+
+
+def _advance(x: np.ndarray, v: np.ndarray, u: np.ndarray, vs: np.ndarray, m: AxisModel,
+             T: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact solution over T of x' = v, v' = g u + k_v v_s - lam v with u, v_s held (lam
+    inf: v = u); x, v, u, vs (..., n, 2)."""
+    g, lam = m.gain[:, None], m.lam[:, None]
+    fin = np.isfinite(lam)
+    lf = np.where(fin, lam, 0.0)
+    pos = lf > 0
+    safe = np.where(pos, lf, 1.0)
+    e = np.where(pos, np.exp(-safe * T), 1.0)
+    phi1 = np.where(pos, (1.0 - e) / safe, T)  # int_0^T e^{-lam s} ds
+    phi2 = np.where(pos, (T - phi1) / safe, 0.5 * T * T)
+    b = g * u + m.vgain[:, None] * vs
+    return (np.where(fin, x + v * phi1 + b * phi2, x + u * T),
+            np.where(fin, v * e + b * phi1, u))
+
+
+def predict(x: np.ndarray, v: np.ndarray, past: np.ndarray, model: AxisModel,
+            horizon_s: float, period: float, past_v: np.ndarray | None = None
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """States predicted ``horizon_s`` ahead of the sample ``(x, v)``, each (..., n, 2) m and
+    m/s, from the commands already sent: ``past`` (J, ..., n, 2), ``past[j - 1]`` the command
+    sent j periods before the sample, and ``past_v`` likewise the velocities measured at those
+    samples (None: zeros; only agents with k_v > 0 read them). A missing older command: zeros
+    (the vehicle held)."""
+    xp, vp = np.asarray(x, dtype=float), np.asarray(v, dtype=float)
+    past = np.asarray(past, dtype=float)
+    zero = np.zeros_like(xp)
+    for length, j in segments(horizon_s, period):
+        known = j <= past.shape[0]
+        u = past[j - 1] if known else zero
+        vs = past_v[j - 1] if known and past_v is not None else zero
+        xp, vp = _advance(xp, vp, u, vs, model, length)
+    return xp, vp
+
+
+class Lookahead:
+    """The predictor of a runner or an agent: ``n`` agents, each with its own horizon
+    ``horizon_s`` (n,) s, and the commands they sent, newest first.
+
+    :meth:`predict` the states at a sample to their horizons; :meth:`sent` records the
+    commands computed on it (the laws' outputs, (n, 2)) before the next sample.
+    """
+
+    def __init__(self, model: AxisModel, horizon_s: np.ndarray, period: float) -> None:
+        self.model, self.period = model, float(period)
+        n = model.gain.shape[0]
+        self.horizon_s = np.broadcast_to(np.asarray(horizon_s, dtype=float), (n,)).copy()
+        self.groups = [(float(hz), np.flatnonzero(self.horizon_s == hz))
+                       for hz in np.unique(self.horizon_s)]
+        J = max(history_length(hz, period) for hz, _ in self.groups)
+        self.past = np.zeros((max(1, J), n, 2))
+        self.past_v = np.zeros_like(self.past)
+        self._v = np.zeros((n, 2))  # the velocities of the newest sample
+
+    def predict(self, x: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(x, v) (n, 2) at the sample -> predicted (x, v) (n, 2), m and m/s."""
+        self._v = np.array(v, dtype=float)
+        if len(self.groups) == 1:
+            return predict(x, v, self.past, self.model, self.groups[0][0], self.period,
+                           self.past_v)
+        xp, vp = np.array(x, dtype=float), np.array(v, dtype=float)
+        for hz, idx in self.groups:
+            xp[idx], vp[idx] = predict(xp[idx], vp[idx], self.past[:, idx],
+                                       self.model.select(idx), hz, self.period,
+                                       self.past_v[:, idx])
+        return xp, vp
+
+    def sent(self, u: np.ndarray) -> None:
+        """The commands computed on the newest sample (the one :meth:`predict` saw)."""
+        self.past = np.roll(self.past, 1, axis=0)
+        self.past[0] = u
+        self.past_v = np.roll(self.past_v, 1, axis=0)
+        self.past_v[0] = self._v

@@ -1,0 +1,103 @@
+"""Delay-compensated laws in flights (flight/compensation.py): the runner's and an agent's
+predictor feed the paper's laws the states predicted over the delay."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from chua_mission.demo import run_demo
+from chua_mission.flight.compensation import AgentLookahead, horizon_s, lookahead
+from chua_mission.flight.log import read_trajectory
+from chua_mission.flight.neighbours import Neighbourhood
+from chua_mission.flight.swarmwire import ReceivedState
+from chua_mission.flight.world import load_flight_settings
+from chua_mission.mission import load_mission
+from chua_mission.model.layout import SwarmLayout
+from chua_mission.profiles import resolve_profile
+
+HERE = Path(__file__).resolve().parent
+
+
+class _Agent:
+    def __init__(self, name: str) -> None:
+        self.profile = resolve_profile(name)
+
+
+def _state(agent: str, seq: int, cmd, vel=(0.0, 0.0)) -> ReceivedState:
+    return ReceivedState(agent, seq, seq * 0.02, np.zeros(2), 5.0, np.array(vel, float),
+                         np.array(cmd, float), float("nan"), 0, 0.0)
+
+
+def test_the_flag_is_off_by_default_and_read_from_the_flight_table():
+    m = load_mission(HERE / "small.toml")
+    assert load_flight_settings(m).delay_compensation is False
+    assert load_flight_settings(m, delay_compensation=True).delay_compensation is True
+
+
+def test_the_horizon_is_the_checks_delay_and_each_profile_has_its_model():
+    ac, px = resolve_profile("arducopter-sitl"), resolve_profile("px4-sih")
+    assert horizon_s(ac, 50.0) == pytest.approx(0.02 + 0.02 + 0.16)
+    assert horizon_s(px, 50.0) == pytest.approx(0.02 + 0.02 + 0.20)
+    spec = {"L1": _Agent("arducopter-sitl"), "F1.1": _Agent("px4-sih")}
+    look = lookahead(["L1", "F1.1"], {"L1"}, spec, 50.0)
+    r = px.response
+    assert look.model.vgain[1] == pytest.approx(r.velocity_loop_gain)  # velocity one ahead
+    assert look.model.lam[0] == pytest.approx(ac.response.velocity_loop_gain)  # reaches it
+    assert list(look.horizon_s) == pytest.approx([0.2, 0.24])
+
+
+def test_an_agent_predicts_its_neighbours_from_the_commands_their_states_carried():
+    m = load_mission(HERE / "small.toml")
+    lay = SwarmLayout.from_matrices(m.leader_graph.adjacency(), m.follower_graph.adjacency(),
+                                    m.gamma_array)
+    hood = Neighbourhood(lay, "F1.2", lockstep=True)
+    assert hood.nbrs == ["F1.1"]
+    for seq in range(0, 6):  # state seq carries the command of period seq - 1
+        hood.keep(_state("F1.1", seq, (float("nan"), 0.0) if seq == 0 else (seq - 1, 0.0),
+                         vel=(10.0 * seq, 0.0)))
+    u, v = hood.commands("F1.1", 5, 4)
+    assert u[:, 0].tolist() == [4.0, 3.0, 2.0, 1.0]  # newest first
+    assert v[:, 0].tolist() == [40.0, 30.0, 20.0, 10.0]  # at the samples they were computed on
+    u0, _ = hood.commands("F1.1", 1, 3)
+    assert u0[:, 0].tolist() == [0.0, 0.0, 0.0]  # NaN (no command yet) and unheard: held
+
+    spec = {a: _Agent("arducopter-sitl") for a in lay.agents}
+    agent = AgentLookahead("F1.2", hood.nbrs, set(lay.leaders), spec, 50.0)
+    pos = {"F1.2": np.zeros(2), "F1.1": np.zeros(2)}
+    vel = {"F1.2": np.zeros(2), "F1.1": np.zeros(2)}
+    pp, _ = agent.predict(pos, vel, hood, {"F1.1": 5})
+    assert pp["F1.1"][0] > 0.0 and pp["F1.2"][0] == 0.0  # the neighbour accelerated, we did not
+    agent.sent(np.array([1.0, 0.0]))
+    pp2, _ = agent.predict(pos, vel, hood, {"F1.1": 5})
+    assert pp2["F1.2"][0] > 0.0 and pp2["F1.1"][0] == pytest.approx(pp["F1.1"][0])
+
+
+def _followers_rms(log_dir) -> float:
+    rows = [r for r in read_trajectory(Path(log_dir) / "trajectory.csv")
+            if r["agent"].startswith("F")]
+    e = np.array([np.hypot(float(r["ex"]), float(r["ey"])) for r in rows])
+    return float(np.sqrt(np.mean(e * e)))
+
+
+async def test_on_the_emulated_arducopter_the_compensated_laws_fly_half_the_paper_gains(
+        tmp_path):
+    """The small mission at half the paper's gains behind arducopter-sitl's identified loop
+    (0.2 s from a sample to its effect; follower loop radius 1.05 with the sampled states,
+    0.98 with the predicted ones, 0.983 with the predictor's model 20 % off): the paper's laws
+    on the sampled states diverge (the guard aborts the transit, or the followers fly far
+    wider); fed the predicted states they fly it."""
+    base = load_mission(HERE / "small.toml")
+    m = base.replace(gains=replace(base.gains, k_s=4.0, c_s=4.0, k_p=10.0, c_p=10.0))
+    on = replace(load_flight_settings(m), delay_compensation=True)
+    res = await run_demo(m, trial=2, log_dir=tmp_path / "on", T=14.0, ideal=False,
+                         profile="arducopter-sitl", settings=on)
+    assert res.flight["complete"] and not res.flight["failed_vehicles"]
+    rms_on = _followers_rms(res.log_dir)
+    assert rms_on < 0.5, rms_on
+    off = await run_demo(m, trial=2, log_dir=tmp_path / "off", T=14.0, ideal=False,
+                         profile="arducopter-sitl")
+    assert not off.flight["complete"] or _followers_rms(off.log_dir) > 2 * rms_on

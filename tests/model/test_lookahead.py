@@ -1,0 +1,127 @@
+"""The predictor of the delay-compensated laws (model/lookahead.py): exact for its own model,
+close for the emulator's identified inner loops, and the check's matrices agree with it."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from chua_mission.check import stability
+from chua_mission.emulator.dynamics import InnerLoop, Limits, PointMass
+from chua_mission.model.lookahead import (
+    AxisModel,
+    Lookahead,
+    axis_model,
+    history_length,
+    predict,
+    segments,
+)
+from chua_mission.profiles import resolve_profile
+
+
+def test_segments_cover_the_horizon_with_the_commands_that_act_in_it():
+    segs = segments(0.05, 0.02)  # commands sent 3, 2, 1 periods before act from -0.01 ...
+    assert [j for _, j in segs] == [3, 2, 1]
+    assert [round(t, 12) for t, _ in segs] == [0.01, 0.02, 0.02]
+    assert sum(t for t, _ in segs) == pytest.approx(0.05)
+    assert segments(0.0, 0.02) == [] and history_length(0.04, 0.02) == 2
+    with pytest.raises(ValueError, match="horizon_s >= 0"):
+        segments(-1.0, 0.02)
+
+
+def _euler(x, v, past, g, lam, horizon, h, dt=1e-5):
+    """Fine integration of x' = v, v' = g u - lam v with the held past commands."""
+    t = 0.0
+    for length, j in segments(horizon, h):
+        u = past[j - 1]
+        for _ in range(int(round(length / dt))):
+            v = v + dt * (g * u - lam * v)
+            x = x + dt * v
+        t += length
+    return x, v
+
+
+@pytest.mark.parametrize("g,lam", [(1.0, 0.0), (0.93, 1.337), (5.085, 5.085)])
+def test_prediction_is_the_exact_solution_of_its_model(g, lam):
+    rng = np.random.default_rng(3)
+    past = rng.normal(size=(12, 1, 2))
+    x, v = np.array([[1.0, -2.0]]), np.array([[0.5, 0.25]])
+    model = AxisModel(np.array([g]), np.array([lam]), np.zeros(1))
+    xp, vp = predict(x, v, past, model, 0.23, 0.02)
+    xe, ve = _euler(x, v, past, g, lam, 0.23, 0.02)
+    assert np.allclose(xp, xe, atol=1e-4) and np.allclose(vp, ve, atol=1e-4)
+
+
+def test_kinematic_agents_move_at_their_command_and_the_runner_keeps_its_history():
+    model = AxisModel(np.array([1.0, 1.0]), np.array([math.inf, 0.0]), np.zeros(2))
+    look = Lookahead(model, np.array([0.04, 0.04]), 0.02)
+    assert look.past.shape == (2, 2, 2)
+    look.sent(np.array([[1.0, 0.0], [1.0, 0.0]]))  # two periods before the next sample
+    look.sent(np.array([[2.0, 0.0], [2.0, 0.0]]))  # one period before
+    xp, vp = look.predict(np.zeros((2, 2)), np.zeros((2, 2)))
+    assert xp[0, 0] == pytest.approx(0.02 * 1.0 + 0.02 * 2.0) and vp[0, 0] == 2.0
+    assert vp[1, 0] == pytest.approx(0.02 * 1.0 + 0.02 * 2.0)  # double integrator
+    mixed = Lookahead(model, np.array([0.02, 0.04]), 0.02)
+    mixed.sent(np.ones((2, 2)))
+    mixed.sent(2 * np.ones((2, 2)))
+    xm, _ = mixed.predict(np.zeros((2, 2)), np.zeros((2, 2)))
+    assert xm[0, 0] == pytest.approx(0.02 * 2.0) and xm[1, 0] == pytest.approx(xp[1, 0])
+
+
+def _emulated(profile_name: str, velocity_ff: bool, steps: int = 1500):
+    """One follower axis behind the emulator's identified inner loop (50 Hz), driven by a
+    law-like acceleration command; the predictor's error over the dead time."""
+    prof = resolve_profile(profile_name)
+    r = prof.response
+    h = 0.02
+    loop, pm = InnerLoop(r, h), PointMass((0.0, 0.0, -10.0), (0.0, 0.0, 0.0))
+    look = Lookahead(AxisModel.of([axis_model(r, False, h, velocity_ff)]),
+                     np.array([r.dead_time_s]), h)
+    d = int(round(r.dead_time_s / h))
+    xs, vs, preds = [], [], []
+    for k in range(steps):
+        t = k * h
+        x, v = pm.p[0], pm.v[0]
+        xs.append(x)
+        vs.append(v)
+        preds.append(look.predict(np.array([[x, 0.0]]), np.array([[v, 0.0]])))
+        a = 0.8 * math.sin(0.9 * t) + 0.5 * math.sin(2.3 * t + 1.0)  # m/s^2
+        look.sent(np.array([[a, 0.0]]))
+        vcmd = v + h * a if velocity_ff else None
+        an, ae = loop.horizontal(vcmd, None if velocity_ff else None, a, 0.0, pm.v)
+        pm.step_acceleration(an, ae, 0.0, h, Limits())
+    xs, vs = np.array(xs), np.array(vs)
+    px = np.array([p[0][0, 0] for p in preds])
+    pv = np.array([p[1][0, 0] for p in preds])
+    sl = slice(100, steps - d)  # after the start, where the future is known
+    fut = slice(100 + d, steps)
+    err_x = np.sqrt(np.mean((px[sl] - xs[fut]) ** 2))
+    err_v = np.sqrt(np.mean((pv[sl] - vs[fut]) ** 2))
+    raw_x = np.sqrt(np.mean((xs[sl] - xs[fut]) ** 2))  # the sampled state, unpredicted
+    raw_v = np.sqrt(np.mean((vs[sl] - vs[fut]) ** 2))
+    return err_x, err_v, raw_x, raw_v
+
+
+@pytest.mark.parametrize("profile,ff", [("arducopter-sitl", False), ("px4-sih", True)])
+def test_the_prediction_over_the_dead_time_matches_the_emulated_identified_vehicle(profile, ff):
+    """The emulator flies the full identified model (acceleration and jerk limits, PX4's
+    velocity integral); the predictor its linear first-order part. Over the dead time the
+    predicted state is far closer to the vehicle's than the sampled one."""
+    err_x, err_v, raw_x, raw_v = _emulated(profile, ff)
+    assert err_x < 0.01 and err_v < 0.05, (err_x, err_v)
+    assert err_x < 0.1 * raw_x and err_v < 0.1 * raw_v, (err_x, raw_x, err_v, raw_v)
+
+
+def test_a_predicted_loop_with_no_horizon_is_the_plain_loop_and_a_perfect_one_undoes_the_delay():
+    K, C = np.array([[4.0, -2.0], [-2.0, 14.0]]), np.array([[4.0, -2.0], [-2.0, 14.0]])
+    plain = stability.follower_loop(K, C)
+    pred = stability.follower_loop(K, C, predictor=True)
+    assert pred.radius(50.0, 0.0) == pytest.approx(plain.radius(50.0, 0.0), abs=1e-12)
+    # double integrators: predicting over the whole delay gives the delay-free loop's modes
+    assert plain.radius(50.0, 0.2) > 1.0
+    assert pred.radius(50.0, 0.2) == pytest.approx(plain.radius(50.0, 0.0), abs=1e-9)
+    lead = stability.leader_loop(np.array([[0.5]]), predictor=True)
+    assert lead.radius(50.0, 0.3) == pytest.approx(
+        stability.leader_loop(np.array([[0.5]])).radius(50.0, 0.0), abs=1e-9)
