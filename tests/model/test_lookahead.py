@@ -17,6 +17,7 @@ from chua_mission.model.lookahead import (
     history_length,
     predict,
     segments,
+    timed_segments,
 )
 from chua_mission.profiles import resolve_profile
 
@@ -57,7 +58,7 @@ def test_prediction_is_the_exact_solution_of_its_model(g, lam):
 def test_kinematic_agents_move_at_their_command_and_the_runner_keeps_its_history():
     model = AxisModel(np.array([1.0, 1.0]), np.array([math.inf, 0.0]), np.zeros(2))
     look = Lookahead(model, np.array([0.04, 0.04]), 0.02)
-    assert look.past.shape == (2, 2, 2)
+    assert look.past.shape[1:] == (2, 2) and look.past.shape[0] >= 2
     look.sent(np.array([[1.0, 0.0], [1.0, 0.0]]))  # two periods before the next sample
     look.sent(np.array([[2.0, 0.0], [2.0, 0.0]]))  # one period before
     xp, vp = look.predict(np.zeros((2, 2)), np.zeros((2, 2)))
@@ -125,3 +126,26 @@ def test_a_predicted_loop_with_no_horizon_is_the_plain_loop_and_a_perfect_one_un
     lead = stability.leader_loop(np.array([[0.5]]), predictor=True)
     assert lead.radius(50.0, 0.3) == pytest.approx(
         stability.leader_loop(np.array([[0.5]])).radius(50.0, 0.0), abs=1e-9)
+
+
+def test_timed_segments_hold_a_late_ticks_command_longer():
+    # evenly sent every 20 ms: the same segments as the period gives
+    times = -0.02 * np.arange(1, 13)
+    timed = timed_segments(times, 0.0, 0.02, 0.18)
+    assert [(round(a, 9), j) for a, j in timed] == \
+        [(round(a, 9), j) for a, j in segments(0.2, 0.02)]
+    # the last tick came 50 ms late: the command before it acted those 50 ms longer
+    late = np.concatenate([[-0.07], -0.07 - 0.02 * np.arange(1, 12)])
+    segs = timed_segments(late, 0.0, 0.02, 0.18)
+    assert sum(a for a, _ in segs) == pytest.approx(0.2)
+    assert dict((j, round(a, 9)) for a, j in segs)[1] == pytest.approx(0.07)
+    look = Lookahead(AxisModel.of([(1.0, 0.0, 0.0)]), np.array([0.2]), 0.02, np.array([0.18]))
+    for k, u in enumerate([1.0, 1.0, 2.0]):
+        look.predict(np.zeros((1, 2)), np.zeros((1, 2)), 0.02 * k)
+        look.sent(np.array([[u, 0.0]]), 0.02 * k)
+    _, v_even = look.predict(np.zeros((1, 2)), np.zeros((1, 2)), 0.06)
+    _, v_late = look.predict(np.zeros((1, 2)), np.zeros((1, 2)), 0.2)
+    # the sample at 0.06 is valid at 0.04; the commands act from 0.18, 0.20, 0.22
+    assert v_even[0, 0] == pytest.approx(0.02 * 1.0 + 0.02 * 1.0 + 0.02 * 2.0)
+    # a tick at 0.2 (no command since 0.04): the last one acts all of [0.22, 0.38)
+    assert v_late[0, 0] == pytest.approx(0.02 * 1.0 + 0.02 * 1.0 + 0.16 * 2.0)

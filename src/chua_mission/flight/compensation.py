@@ -28,12 +28,14 @@ def horizon_s(profile: Any, rate_hz: float) -> float:
 
 def lookahead(ids: Sequence[str], leaders: set[str] | Sequence[str], spec: Mapping[str, Any],
               rate_hz: float) -> Lookahead:
-    """A predictor over agents ``ids`` (``spec``: id -> fleet agent with its ``profile``)."""
+    """A predictor over agents ``ids`` (``spec``: id -> fleet agent with its ``profile``);
+    of each delay the link and the dead time lie after the tick that sends the command."""
     period = 1.0 / rate_hz
     model = AxisModel.of([profile_axis_model(spec[a].profile, a in leaders, period)
                           for a in ids])
-    return Lookahead(model, np.array([horizon_s(spec[a].profile, rate_hz) for a in ids]),
-                     period)
+    dl = [delay(spec[a].profile, rate_hz, spec[a].profile.latency_s) for a in ids]
+    return Lookahead(model, np.array([d.total for d in dl]), period,
+                     np.array([d.link_s + d.dead_time_s for d in dl]))
 
 
 class AgentLookahead:
@@ -51,7 +53,7 @@ class AgentLookahead:
                                                             dict[str, np.ndarray]]:
         """The measured ``pos``, ``vel`` (this agent's and its live neighbours') predicted
         over each one's delay; ``seq``: the period of each neighbour's state used."""
-        J = self.look.past.shape[0]
+        J = self.look.past.shape[0]  # every period one command (the agent's own pace)
         X, V = np.zeros((len(self.ids), 2)), np.zeros((len(self.ids), 2))
         for c, j in enumerate(self.ids):
             if j in pos:

@@ -130,17 +130,18 @@ def _advance(x: np.ndarray, v: np.ndarray, u: np.ndarray, vs: np.ndarray, m: Axi
 
 
 def predict(x: np.ndarray, v: np.ndarray, past: np.ndarray, model: AxisModel,
-            horizon_s: float, period: float, past_v: np.ndarray | None = None
-            ) -> tuple[np.ndarray, np.ndarray]:
+            horizon_s: float, period: float, past_v: np.ndarray | None = None,
+            segs: list[tuple[float, int]] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """States predicted ``horizon_s`` ahead of the sample ``(x, v)``, each (..., n, 2) m and
     m/s, from the commands already sent: ``past`` (J, ..., n, 2), ``past[j - 1]`` the command
     sent j periods before the sample, and ``past_v`` likewise the velocities measured at those
     samples (None: zeros; only agents with k_v > 0 read them). A missing older command: zeros
-    (the vehicle held)."""
+    (the vehicle held). ``segs``: the held inputs (:func:`timed_segments`; None:
+    :func:`segments` of ``horizon_s`` and ``period``)."""
     xp, vp = np.asarray(x, dtype=float), np.asarray(v, dtype=float)
     past = np.asarray(past, dtype=float)
     zero = np.zeros_like(xp)
-    for length, j in segments(horizon_s, period):
+    for length, j in segments(horizon_s, period) if segs is None else segs:
         known = j <= past.shape[0]
         u = past[j - 1] if known else zero
         vs = past_v[j - 1] if known and past_v is not None else zero
@@ -148,41 +149,70 @@ def predict(x: np.ndarray, v: np.ndarray, past: np.ndarray, model: AxisModel,
     return xp, vp
 
 
+def timed_segments(times: np.ndarray, t: float, age_s: float, act_s: float
+                   ) -> list[tuple[float, int]]:
+    """:func:`segments` from the times the commands were really sent: the sample at ``t`` is
+    ``age_s`` old, a command sent at ``times[j - 1]`` (newest first; -inf: none) acts from
+    ``act_s`` after it until the next one does. Oldest first; j past ``len(times)``: none."""
+    t0, t1 = t - age_s, t + act_s
+    starts = np.asarray(times, dtype=float) + act_s  # (J,) decreasing
+    cuts = sorted({t0, t1, *(float(x) for x in starts if t0 < x < t1)})
+    out = []
+    for a, b in zip(cuts[:-1], cuts[1:], strict=True):
+        if b - a <= 1e-12:
+            continue
+        due = np.flatnonzero(starts <= a + 1e-12)
+        out.append((b - a, int(due[0]) + 1 if due.size else len(starts) + 1))
+    return out
+
+
 class Lookahead:
     """The predictor of a runner or an agent: ``n`` agents, each with its own horizon
-    ``horizon_s`` (n,) s, and the commands they sent, newest first.
+    ``horizon_s`` (n,) s, of which ``act_s`` (n,) s (link and dead time; default the whole
+    horizon) lie after the tick that computes the command, and the commands they sent, newest
+    first.
 
     :meth:`predict` the states at a sample to their horizons; :meth:`sent` records the
-    commands computed on it (the laws' outputs, (n, 2)) before the next sample.
+    commands computed on it (the laws' outputs, (n, 2)) before the next sample. Given the
+    ticks' times ``t`` (s), the commands act from when they were really sent (a late tick
+    holds the previous command longer); without, every period is ``period``.
     """
 
-    def __init__(self, model: AxisModel, horizon_s: np.ndarray, period: float) -> None:
+    def __init__(self, model: AxisModel, horizon_s: np.ndarray, period: float,
+                 act_s: np.ndarray | None = None) -> None:
         self.model, self.period = model, float(period)
         n = model.gain.shape[0]
         self.horizon_s = np.broadcast_to(np.asarray(horizon_s, dtype=float), (n,)).copy()
-        self.groups = [(float(hz), np.flatnonzero(self.horizon_s == hz))
-                       for hz in np.unique(self.horizon_s)]
-        J = max(history_length(hz, period) for hz, _ in self.groups)
-        self.past = np.zeros((max(1, J), n, 2))
+        self.act_s = self.horizon_s.copy() if act_s is None else \
+            np.broadcast_to(np.asarray(act_s, dtype=float), (n,)).copy()
+        keys = sorted(set(zip(self.horizon_s.tolist(), self.act_s.tolist(), strict=True)))
+        self.groups = [(hz, act, np.flatnonzero((self.horizon_s == hz) & (self.act_s == act)))
+                       for hz, act in keys]
+        J = max(history_length(hz, period) for hz, _, _ in self.groups)
+        self.past = np.zeros((2 * max(1, J) + 2, n, 2))  # ticks may come faster than period
         self.past_v = np.zeros_like(self.past)
+        self.times = np.full(self.past.shape[0], -np.inf)  # when each was sent, s
         self._v = np.zeros((n, 2))  # the velocities of the newest sample
 
-    def predict(self, x: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(x, v) (n, 2) at the sample -> predicted (x, v) (n, 2), m and m/s."""
+    def predict(self, x: np.ndarray, v: np.ndarray, t: float | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """(x, v) (n, 2) at the sample of the tick at ``t`` -> predicted (x, v) (n, 2), m and
+        m/s."""
         self._v = np.array(v, dtype=float)
-        if len(self.groups) == 1:
-            return predict(x, v, self.past, self.model, self.groups[0][0], self.period,
-                           self.past_v)
         xp, vp = np.array(x, dtype=float), np.array(v, dtype=float)
-        for hz, idx in self.groups:
+        for hz, act, idx in self.groups:
+            segs = None if t is None else timed_segments(self.times, t, hz - act, act)
             xp[idx], vp[idx] = predict(xp[idx], vp[idx], self.past[:, idx],
                                        self.model.select(idx), hz, self.period,
-                                       self.past_v[:, idx])
+                                       self.past_v[:, idx], segs)
         return xp, vp
 
-    def sent(self, u: np.ndarray) -> None:
-        """The commands computed on the newest sample (the one :meth:`predict` saw)."""
+    def sent(self, u: np.ndarray, t: float | None = None) -> None:
+        """The commands computed on the newest sample (the one :meth:`predict` saw), sent at
+        ``t`` (s, the clock of :meth:`predict`'s ``t``)."""
         self.past = np.roll(self.past, 1, axis=0)
         self.past[0] = u
         self.past_v = np.roll(self.past_v, 1, axis=0)
         self.past_v[0] = self._v
+        self.times = np.roll(self.times, 1)
+        self.times[0] = -np.inf if t is None else t

@@ -115,7 +115,9 @@ async def _loop(f: Flight) -> None:
             tel = np.where(finite, tel, last_tel)
         last_tel = tel
         P, V = mission_states(tel, offs)  # (n, 3) mission frame, up above origin
-        P2, V2 = (P[:, :2], V[:, :2]) if look is None else look.predict(P[:, :2], V[:, :2])
+        P2, V2 = P[:, :2], V[:, :2]
+        if look is not None:  # the laws get the states predicted over the delay
+            P2, V2 = look.predict(P2, V2, f.t)
         pos = dict(zip(ids, P2, strict=True))  # what the laws get
         vel2 = dict(zip(ids, V2, strict=True))
         r = gl.reference_position.copy()
@@ -130,7 +132,7 @@ async def _loop(f: Flight) -> None:
               for fid, a in followers]
         CMD = np.array([c.velocity for c in lc] + fa)  # (n, 2)
         if look is not None:
-            look.sent(CMD)
+            look.sent(CMD, f.t)  # a late tick: the commands act from when they are sent
         # formation errors (for the log and the metrics; no agent sees them)
         E, en, lerr, ferr, inside = book.errors(P, r)
         why = book.guard(en, active, sends_all)
