@@ -65,7 +65,8 @@ class AgentLookahead:
                 {j: Vp[c] for c, j in enumerate(self.ids) if j in pos})
 
     def sent(self, command: np.ndarray) -> None:
-        """This agent's command of the period (the neighbours' come with their states)."""
+        """This agent's command of the period (the neighbours' come with their states), as its
+        CHUA_STATE carries it (float32: the centralised runner predicts the same)."""
         u = np.zeros((len(self.ids), 2))
-        u[0] = command
+        u[0] = np.asarray(command, dtype=np.float32)
         self.look.sent(u)

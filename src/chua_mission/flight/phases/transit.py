@@ -117,7 +117,7 @@ async def _loop(f: Flight) -> None:
         P, V = mission_states(tel, offs)  # (n, 3) mission frame, up above origin
         P2, V2 = P[:, :2], V[:, :2]
         if look is not None:  # the laws get the states predicted over the delay
-            P2, V2 = look.predict(P2, V2, f.t)
+            P2, V2 = look.predict(P2, V2, None if f.lockstep else f.t)
         pos = dict(zip(ids, P2, strict=True))  # what the laws get
         vel2 = dict(zip(ids, V2, strict=True))
         r = gl.reference_position.copy()
@@ -132,7 +132,9 @@ async def _loop(f: Flight) -> None:
               for fid, a in followers]
         CMD = np.array([c.velocity for c in lc] + fa)  # (n, 2)
         if look is not None:
-            look.sent(CMD, f.t)  # a late tick: the commands act from when they are sent
+            # as CHUA_STATE carries them (float32: a distributed flight's agents predict the
+            # same); in real time a late tick's commands act from when they are sent
+            look.sent(CMD.astype(np.float32), None if f.lockstep else f.t)
         # formation errors (for the log and the metrics; no agent sees them)
         E, en, lerr, ferr, inside = book.errors(P, r)
         why = book.guard(en, active, sends_all)
