@@ -11,7 +11,6 @@ import numpy as np
 
 from chua_mission.flight import commands as cmd
 from chua_mission.flight.agents import Leader
-from chua_mission.flight.compensation import AgentLookahead
 from chua_mission.flight.outputs import Outputs, mission_states
 from chua_mission.flight.swarmwire import (
     HOLD,
@@ -46,8 +45,12 @@ async def transit(a: OnboardAgent) -> None:
         a._send_rate(sample)
     f.say(f"{aid}: transit started ({'lockstep' if f.lockstep else 'real time'}, "
           f"{f.settings.rate_hz:g} Hz)")
-    look = AgentLookahead(aid, hood.nbrs, set(f.layout.leaders), f.spec, f.settings.rate_hz) \
-        if f.settings.delay_compensation else None
+    look = None
+    if f.settings.delay_compensation:  # the laws get the states predicted over the delay
+        from chua_mission.flight.compensation import AgentLookahead
+
+        look = AgentLookahead(aid, hood.nbrs, set(f.layout.leaders), f.spec,
+                              f.settings.rate_hz)
 
     def measured(P: np.ndarray, V: np.ndarray, t_valid: float, k: int):
         pos, vel = hood.measured(P[0, :2], V[0, :2], t_valid, k)

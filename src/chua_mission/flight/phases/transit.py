@@ -19,7 +19,6 @@ import numpy as np
 
 from chua_mission.flight.agents import GeneratingLeader, build_agents, drop_neighbour
 from chua_mission.flight.book import Book
-from chua_mission.flight.compensation import lookahead
 from chua_mission.flight.outputs import Outputs, mission_states
 from chua_mission.flight.reference import ReferenceGenerator
 from chua_mission.flight.safety import fail, watch
@@ -91,8 +90,11 @@ async def _loop(f: Flight) -> None:
     active = f.active()
     sends_all = len(active) == n
     last_tel = np.zeros((n, 6))  # the last finite telemetry of each vehicle (NED)
-    look = lookahead(ids, set(lay.leaders), f.spec, f.settings.rate_hz) \
-        if f.settings.delay_compensation else None
+    look = None
+    if f.settings.delay_compensation:  # the laws get the states predicted over the delay
+        from chua_mission.flight.compensation import lookahead
+
+        look = lookahead(ids, set(lay.leaders), f.spec, f.settings.rate_hz)
     while True:
         if not f.lockstep:
             # real time: the reference and the rate advance with elapsed time, not one nominal
