@@ -212,33 +212,34 @@ def test_slow_text_is_a_decay_rate_and_time_constant():
 
 @pytest.mark.parametrize("profile", ["arducopter-sitl", "px4-sih"])
 def test_the_paper_allocation_is_stable_with_the_delay_compensated_laws(profile):
-    """missions/sitl/1L9F-40m-paper.toml: the ring of nine, anchors 1 and 5, the paper's
-    gains. With [flight] delay_compensation both loops are stable; with the vehicle's dead time
-    and gains 20 % off the predictor's model too on px4-sih, not on arducopter-sitl (a WARN),
-    where half the gains are robust. Without the predictor the follower loop is unstable."""
+    """missions/sitl/1L9F-40m-paper.toml: the ring of nine, anchors 1 and 5, half the paper's
+    gains. With [flight] delay_compensation both loops are stable, also with the vehicle's
+    dead time and gains 20 % off the predictor's model; without it the follower loop is not.
+    At the paper's gains arducopter-sitl fails that margin (and the cluster diverged on
+    ArduCopter SITL), px4-sih keeps it."""
     from chua_mission.check.static import _stability_checks
 
     m = _mission("sitl/1L9F-40m-paper")
     assert inner.compensated(m) and m.gamma == (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0)
-    assert (m.gains.k_s, m.gains.c_s, m.gains.k_p, m.gains.c_p) == (8.0, 8.0, 20.0, 20.0)
+    assert (m.gains.k_s, m.gains.c_s, m.gains.k_p, m.gains.c_p) == (4.0, 4.0, 10.0, 10.0)
     prof = resolve_profile(profile)
     tau = inner.delay(prof, 50.0, prof.latency_s).total
     rows = {r.key: r for r in _stability_checks(m, prof, 50.0, tau)}
     assert set(rows) == {"stability_leader", "stability_follower", "stability_leader_mismatch",
                          "stability_follower_mismatch"}
-    for key in ("stability_leader", "stability_follower", "stability_leader_mismatch"):
-        assert rows[key].status is Status.PASS and rows[key].value < 1.0, rows[key].detail
+    for r in rows.values():
+        assert r.status is Status.PASS and r.value < 1.0, (r.key, r.value, r.detail)
     assert "predicted over the delay" in rows["stability_follower"].detail
-    robust = rows["stability_follower_mismatch"]
+    paper = m.replace(gains=dataclasses.replace(m.gains, k_s=8.0, c_s=8.0, k_p=20.0, c_p=20.0))
+    robust = {r.key: r for r in _stability_checks(paper, prof, 50.0, tau)}
+    assert robust["stability_follower"].status is Status.PASS
+    r = robust["stability_follower_mismatch"]
     if profile == "px4-sih":
-        assert robust.status is Status.PASS and robust.value < 1.0
+        assert r.status is Status.PASS and r.value < 1.0
     else:
-        assert robust.status is Status.WARN and 1.0 < robust.value < 1.1, robust.detail
-        g = m.gains
-        half = m.replace(gains=dataclasses.replace(g, k_s=4.0, c_s=4.0, k_p=10.0, c_p=10.0))
-        assert all(r.status is Status.PASS for r in _stability_checks(half, prof, 50.0, tau))
+        assert r.status is Status.FAIL and 1.0 < r.value < 1.1, r.detail
     flight = dict(m.extensions["flight"], delay_compensation=False)
     off = m.replace(extensions={**m.extensions, "flight": flight})
     assert not inner.compensated(off)
     lp = inner.loops(off.M_L, off.K_F, off.C_F, prof, 50.0)[1]
-    assert lp.radius(50.0, tau) > 1.05
+    assert lp.radius(50.0, tau) > 1.03

@@ -69,7 +69,9 @@ def _mismatch_checks(mission: Any, profile: VehicleProfile, rate_hz: float, late
                      K_F: Any) -> list[CheckResult]:
     """The predictor's robustness margin: each loop's largest spectral radius when the
     vehicle's dead time and gains are off the identified ones by +-MISMATCH (the four
-    corners), the predictor keeping the identified model. WARN when a corner is unstable."""
+    corners), the predictor keeping the identified model. FAIL when a corner is unstable: on
+    ArduCopter SITL the paper's ring at the paper's gains, stable with the identified model
+    (radius 0.980) but not 20 % off it (1.050), diverged (docs/flying-sitl.md)."""
     worst: dict[str, tuple[float, tuple[float, float]]] = {}
     for corner in inner.mismatch_corners():
         for loop in inner.loops(mission.M_L, K_F, mission.C_F, profile, rate_hz, True,
@@ -83,7 +85,7 @@ def _mismatch_checks(mission: Any, profile: VehicleProfile, rate_hz: float, late
         out.append(CheckResult(
             f"stability_{name}_mismatch",
             f"sampled-data stability, {name} loop, predictor off the vehicle by {pct}",
-            "static", rad, 1.0, "", Status.PASS if rad < 1.0 else Status.WARN,
+            "static", rad, 1.0, "", Status.PASS if rad < 1.0 else Status.FAIL,
             Where(None, None, None, None),
             f"largest spectral radius over dead time and loop gains each +-{pct} of the "
             f"identified model (the predictor keeps it): {rad:.4f} at dead time x{dead:g}, "
