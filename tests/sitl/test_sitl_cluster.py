@@ -43,6 +43,6 @@ def test_the_paper_allocation_flies_on_ten_arducopters(ardupilot_ten, tmp_path):
     assert len(errs) == 9
     every = [e for v in errs.values() for e in v]
     rms = math.sqrt(sum(e * e for e in every) / len(every))
-    # measured 2026-12-23, 2 flights: 0.197 and 0.194 m RMS, 0.65 and 0.63 m max (the target,
-    # 0.15 and 0.6 m, is not met yet)
+    # measured 2026-12-23, 3 flights: 0.194-0.197 m RMS, 0.63-0.65 m max (the target, 0.15
+    # and 0.6 m, is not met yet)
     assert rms <= 0.3 and max(every) <= 1.0, (rms, max(every))
