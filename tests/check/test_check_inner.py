@@ -182,3 +182,66 @@ def test_the_paper_size_sitl_cluster_flies_on_both_identified_models():
     for name in ("arducopter-sitl", "px4-sih"):
         rep = run_check(m, resolve_profile(name), trials=1)
         assert rep.ok, (name, [(r.name, r.value) for r in rep.failures])
+
+
+def test_stable_but_slow_gains_are_called_stable_with_their_decay_and_lag():
+    """The paper's ring with anchors 1 and 5 at half the paper's gains on arducopter-sitl:
+    smaller gains are stable but never decay at the suggestion's target radius. The text says
+    so (how slow, what lag that gives), not that no scale stabilises the loop."""
+    base = _mission("sitl/1L9F-40m")
+    half = base.replace(gamma=(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0),
+                        gains=dataclasses.replace(base.gains, k_s=4.0, c_s=4.0, k_p=10.0,
+                                                  c_p=10.0))
+    prof = resolve_profile("arducopter-sitl")
+    tau = inner.delay(prof, 50.0, prof.latency_s).total
+    sug = inner.suggest(half, prof, "follower", 50.0, tau)
+    assert sug.gain_scale is None
+    assert "no scale of the gains" not in sug.text
+    assert "the gains are stable, but none decays as fast as the radius 0.995" in sug.text
+    assert "time constant" in sug.text and "behind their slots" in sug.text
+    s = sug.stable_scale
+    assert f"scaled by {s:.3g} or less" in sug.text
+    lp = inner.loops(half.M_L, s * half.K_F, s * half.C_F, prof, 50.0)[1]
+    assert inner.TARGET_RADIUS < lp.gain_radius(50.0, tau) < 1.0  # stable, and slow
+    lp2 = inner.loops(half.M_L, 1.2 * s * half.K_F, 1.2 * s * half.C_F, prof, 50.0)[1]
+    assert lp2.radius(50.0, tau) > 1.0  # the scale said is the largest stable one (to 20 %)
+
+
+def test_slow_text_is_a_decay_rate_and_time_constant():
+    assert inner.slow_text(0.99, 50.0) == \
+        "radius 0.9900, slowest mode decaying at 0.503 1/s (time constant 1.99 s)"
+
+
+@pytest.mark.parametrize("profile", ["arducopter-sitl", "px4-sih"])
+def test_the_paper_allocation_is_stable_with_the_delay_compensated_laws(profile):
+    """missions/sitl/1L9F-40m-paper.toml: the ring of nine, anchors 1 and 5, half the paper's
+    gains. With [flight] delay_compensation both loops are stable, also with the vehicle's
+    dead time and gains 20 % off the predictor's model; without it the follower loop is not.
+    At the paper's gains arducopter-sitl fails that margin (and the cluster diverged on
+    ArduCopter SITL), px4-sih keeps it."""
+    from chua_mission.check.static import _stability_checks
+
+    m = _mission("sitl/1L9F-40m-paper")
+    assert inner.compensated(m) and m.gamma == (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0)
+    assert (m.gains.k_s, m.gains.c_s, m.gains.k_p, m.gains.c_p) == (4.0, 4.0, 10.0, 10.0)
+    prof = resolve_profile(profile)
+    tau = inner.delay(prof, 50.0, prof.latency_s).total
+    rows = {r.key: r for r in _stability_checks(m, prof, 50.0, tau)}
+    assert set(rows) == {"stability_leader", "stability_follower", "stability_leader_mismatch",
+                         "stability_follower_mismatch"}
+    for r in rows.values():
+        assert r.status is Status.PASS and r.value < 1.0, (r.key, r.value, r.detail)
+    assert "predicted over the delay" in rows["stability_follower"].detail
+    paper = m.replace(gains=dataclasses.replace(m.gains, k_s=8.0, c_s=8.0, k_p=20.0, c_p=20.0))
+    robust = {r.key: r for r in _stability_checks(paper, prof, 50.0, tau)}
+    assert robust["stability_follower"].status is Status.PASS
+    r = robust["stability_follower_mismatch"]
+    if profile == "px4-sih":
+        assert r.status is Status.PASS and r.value < 1.0
+    else:
+        assert r.status is Status.FAIL and 1.0 < r.value < 1.1, r.detail
+    flight = dict(m.extensions["flight"], delay_compensation=False)
+    off = m.replace(extensions={**m.extensions, "flight": flight})
+    assert not inner.compensated(off)
+    lp = inner.loops(off.M_L, off.K_F, off.C_F, prof, 50.0)[1]
+    assert lp.radius(50.0, tau) > 1.03

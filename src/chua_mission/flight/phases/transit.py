@@ -91,6 +91,11 @@ async def _loop(f: Flight) -> None:
     active = f.active()
     sends_all = len(active) == n
     last_tel = np.zeros((n, 6))  # the last finite telemetry of each vehicle (NED)
+    look = None
+    if f.settings.delay_compensation:  # the laws get the states predicted over the delay
+        from chua_mission.flight.compensation import lookahead
+
+        look = lookahead(ids, set(lay.leaders), f.spec, f.settings.rate_hz)
     while True:
         if not f.lockstep:
             # real time: the reference and the rate advance with elapsed time, not one nominal
@@ -113,8 +118,11 @@ async def _loop(f: Flight) -> None:
             tel = np.where(finite, tel, last_tel)
         last_tel = tel
         P, V = mission_states(tel, offs)  # (n, 3) mission frame, up above origin
-        pos = dict(zip(ids, P[:, :2], strict=True))
-        vel2 = dict(zip(ids, V[:, :2], strict=True))
+        P2, V2 = P[:, :2], V[:, :2]
+        if look is not None:  # the laws get the states predicted over the delay
+            P2, V2 = look.predict(P2, V2, None if f.lockstep else f.t)
+        pos = dict(zip(ids, P2, strict=True))  # what the laws get
+        vel2 = dict(zip(ids, V2, strict=True))
         r = gl.reference_position.copy()
         s = gl.s
         sdot_point = gl.point_rate()
@@ -126,6 +134,10 @@ async def _loop(f: Flight) -> None:
         fa = [a.step(f.provider.follower_relations(fid, pos, vel2)).acceleration
               for fid, a in followers]
         CMD = np.array([c.velocity for c in lc] + fa)  # (n, 2)
+        if look is not None:
+            # as CHUA_STATE carries them (float32: a distributed flight's agents predict the
+            # same); in real time a late tick's commands act from when they are sent
+            look.sent(CMD.astype(np.float32), None if f.lockstep else f.t)
         # formation errors (for the log and the metrics; no agent sees them)
         E, en, lerr, ferr, inside = book.errors(P, r)
         why = book.guard(en, active, sends_all)
