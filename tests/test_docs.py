@@ -113,6 +113,7 @@ def test_documented_command_parses_and_its_files_exist(page, argv):
 # paths the pages name that are not the repository's: inside a flight log directory
 # (docs/formats.md, "Flight logs") and inside the installed pymavlink
 NOT_REPO = ("links/", "dialects/")
+PLACEHOLDER = re.compile(r"[A-Z][A-Z_]*/")  # LOGDIR/ideal.npz: a folder the reader names
 PATHLIKE = re.compile(r"[\w.-]+(?:/[\w.-]+)+/?")  # a/b, a/b.py, a/b/ (no spaces, no <...>)
 
 
@@ -137,7 +138,8 @@ def test_repository_paths_and_links_in_the_pages_exist():
         for m in re.finditer(r"`([^`\n]+)`", text):
             path, _, test = m.group(1).partition("::")
             path = path.rstrip(".,:")
-            if not PATHLIKE.fullmatch(path) or path.startswith(NOT_REPO):
+            if not PATHLIKE.fullmatch(path) or path.startswith(NOT_REPO) or \
+                    PLACEHOLDER.match(path):
                 continue
             f = repo_file(path)
             if f is None:

@@ -81,10 +81,13 @@ def leader_position_gain(profile: VehicleProfile) -> float | None:
 
 def compensated(mission: Any) -> bool:
     """The mission's ``[flight] delay_compensation``: the laws fed states predicted over the
-    delay (:mod:`chua_mission.model.lookahead`), the check models it."""
-    from chua_mission.flight.world import load_flight_settings
+    delay (:mod:`chua_mission.model.lookahead`), the check models it. Read from the table
+    itself: the check sits below flight/, whose ``load_flight_settings`` validates the whole
+    table (same field, default false)."""
+    from chua_mission.tomlfields import Table
 
-    return load_flight_settings(mission).delay_compensation
+    flight = Table(mission.extensions.get("flight", {}), "flight", mission.source)
+    return flight.bool("delay_compensation", False)
 
 
 def lookahead_models(profile: VehicleProfile, n_leaders: int, n_followers: int,
