@@ -217,3 +217,35 @@ def test_fault_strings_parse_and_bad_ones_are_named():
         parse_fault("loss=150")
     with pytest.raises(ConfigError, match="KIND"):
         parse_fault("jitter=3")
+
+
+class _LoopClock:
+    def now(self):
+        return asyncio.get_running_loop().time()
+
+
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+async def test_upload_recovers_from_late_copies_and_a_stall_over_udp(flavour):
+    """Real UDP: each family's answer to the late copies of a slow machine (ArduPilot:
+    MISSION_ACK INVALID_SEQUENCE, transfer open; PX4: ignored), then a stalled transfer that
+    the uploader starts over; both end with the plan stored and read back."""
+    from chua_mission.mavlink.link import open_link, run_client
+    from chua_mission.mavlink.mission import MissionDownloader, MissionItem, MissionUploader
+
+    items = [MissionItem.waypoint(i, 47.3977 + 1e-4 * i, 8.5456, 10.0) for i in range(3)]
+    for fault in ("duplicate-request", "stall-once"):
+        cfg = VehicleConfig(system_id=1, flavour=flavour, faults=FaultConfig(mission=fault))
+        async with Fleet([cfg], clock="realtime") as fleet:
+            async with await open_link(fleet.connection_strings[0], system_id=255,
+                                       component_id=190) as gcs:
+                up = MissionUploader(items, target_system=1, timeout=0.3)
+                assert await asyncio.wait_for(run_client(gcs, up, clock=_LoopClock()), 20) == 3
+                if fault == "duplicate-request":
+                    assert up.restarted == 0
+                    assert (up.invalid_sequence > 0) == (flavour == "ardupilot")
+                else:
+                    assert up.restarted == 1
+                back = await asyncio.wait_for(
+                    run_client(gcs, MissionDownloader(target_system=1), clock=_LoopClock()), 20)
+                first = 1 if flavour == "ardupilot" else 0  # ArduPilot keeps HOME at seq 0
+                assert [(b.x, b.y) for b in back[first:]] == [(a.x, a.y) for a in items[first:]]

@@ -167,3 +167,25 @@ def test_fly_in_real_time_refuses_a_lockstep_emulator(tmp_path):
     assert out.returncode == 1, out.stdout + out.stderr
     assert "a lockstep emulator? fly it with --lockstep" in out.stdout
     assert "sent to hold" not in out.stdout or "none sent" in out.stdout
+
+
+def test_fly_upload_that_the_vehicle_refuses_is_a_failed_flight_exit_1(tmp_path):
+    # a vehicle that cannot be uploaded to used to exit 2, the code for bad input
+    proc, conns = start_emulator("--count", "6", "--profile", "vehicles/emulated-ideal.toml",
+                                 "--lockstep", "--fault", "1:mission=error-ack")
+    try:
+        fleet = fleet_file(tmp_path / "fleet.toml", conns, "emulated-ideal")
+        out = subprocess.run(CLI + ["fly", str(SMALL), "--fleet", str(fleet), "--lockstep",
+                                    "--bearing", "0", "--log-dir", str(tmp_path / "log")],
+                             capture_output=True, text=True, timeout=120)
+    finally:
+        proc.terminate()
+        proc.wait(10)
+    assert out.returncode == 1, out.stdout + out.stderr
+    assert re.search(r"fly: failed: L1 \(system 1\): mission upload: vehicle answered "
+                     r"MAV_MISSION_ERROR \(after 2 restarts\)", out.stdout), out.stdout
+    s = json.loads((tmp_path / "log" / "summary.json").read_text())
+    assert s["complete"] is False and "MAV_MISSION_ERROR" in s["error"]
+    kinds = [json.loads(x)["event"] for x in
+             (tmp_path / "log" / "events.jsonl").read_text().splitlines()]
+    assert "failed" in kinds and "crash" not in kinds

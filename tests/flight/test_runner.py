@@ -179,6 +179,20 @@ async def test_command_and_mission_retries_recover_from_dropped_and_rejected_ans
     assert abs(np.linalg.norm(p_s - np.array(back[1])) - 20.0) < 0.02
 
 
+async def test_ardupilot_upload_recovers_from_invalid_sequence_answers(tmp_path):
+    # 30 ArduCopter SITL on a slow machine: a resent item crossed the next request, ArduPilot
+    # answered MAV_MISSION_INVALID_SEQUENCE and the flight used to end there
+    def configure(cfgs):
+        return [replace(c, flavour="ardupilot", faults=FaultConfig(
+            mission="duplicate-request" if c.system_id == 1 else None)) for c in cfgs]
+
+    res = await run_demo(small(), log_dir=tmp_path / "log", T=3.0, ideal=False,
+                         configure=configure)
+    assert res.flight["complete"]
+    back = res.flight["endpoints_read_back"]
+    assert abs(np.linalg.norm(np.array(back[0]) - np.array(back[1])) - 20.0) < 0.02
+
+
 async def test_unsigned_forged_and_replayed_rates_from_another_process_change_nothing(tmp_path):
     captured: list[bytes] = []
 

@@ -18,6 +18,7 @@ from chua_mission.mavlink.mission import (
     MissionServer,
     MissionStored,
     MissionUploader,
+    Restarted,
 )
 
 from .helpers import GCS_ID, VEHICLE_ID, Wire
@@ -127,7 +128,7 @@ def test_download_wrong_sequence_is_dropped_and_rerequested() -> None:
 
 def test_no_response_times_out_after_5_retries() -> None:
     server = MissionServer(1, 1, fault="no_response")
-    client, c_ev, _, t, up, _ = upload(server)
+    client, c_ev, _, t, up, _ = upload(server, restarts=0)
     assert client.done and client.result is None
     fail = c_ev[-1]
     assert isinstance(fail, Failed) and fail.code is None
@@ -142,18 +143,34 @@ def test_no_response_times_out_after_5_retries() -> None:
 
 def test_download_no_response_times_out() -> None:
     server = MissionServer(1, 1, fault="no_response")
-    client, c_ev, _, t, _, _ = download(server)
+    client, c_ev, _, t, _, _ = download(server, restarts=0)
     assert isinstance(c_ev[-1], Failed) and t == pytest.approx(9.0)
 
+
+def test_no_response_restarts_the_transfer_twice_then_fails() -> None:
+    server = MissionServer(1, 1, fault="no_response")
+    client, c_ev, _, t, up, _ = upload(server)
+    fail = c_ev[-1]
+    assert isinstance(fail, Failed) and fail.code is None
+    assert fail.reason.endswith("after 5 retries (timeout 1500 ms), after 2 restarts")
+    assert [e.attempt for e in c_ev if isinstance(e, Restarted)] == [1, 2]
+    # each restart cancels the vehicle's side of the old transfer, then counts again
+    assert up.log == (["MISSION_COUNT"] * 6 + ["MISSION_ACK"]) * 2 + ["MISSION_COUNT"] * 6
+    assert t == pytest.approx(3 * 6 * 1.5)
+    client, c_ev, _, t, up, _ = download(server)
+    assert isinstance(c_ev[-1], Failed) and t == pytest.approx(3 * 9.0)
+    assert up.log == ["MISSION_REQUEST_LIST"] * 18
 
 def test_error_ack_fails_upload_download_and_clear_and_keeps_plan() -> None:
     server = MissionServer(1, 1)
     upload(server)
     server.fault = "error_ack"
     client, c_ev, _, _, _, _ = upload(server, items=ITEMS[:1])
-    assert c_ev[-1] == Failed(
-        "mission upload", "vehicle answered MAV_MISSION_ERROR", mavlink.MAV_MISSION_ERROR
-    )
+    assert c_ev[-1] == Failed("mission upload", "vehicle answered MAV_MISSION_ERROR (after 2 "
+                              "restarts)", mavlink.MAV_MISSION_ERROR)
+    # each MAV_MISSION_ERROR: wait 1.5 s for the vehicle to settle, then start over
+    assert [e.reason for e in c_ev if isinstance(e, Restarted)] == [
+        "vehicle answered MAV_MISSION_ERROR"] * 2
     assert len(server.items()) == 3  # the old plan is unchanged
     client, c_ev, _, _, _, _ = download(server)
     assert isinstance(c_ev[-1], Failed) and c_ev[-1].code == mavlink.MAV_MISSION_ERROR
@@ -360,3 +377,119 @@ def test_uploader_with_source_system_ignores_acks_for_others() -> None:
     mine = w([mavlink.MAVLink_mission_ack_message(255, 190, 0)])[0]
     up.receive(mine, 0.3)
     assert up.result == 1
+
+
+# --- slow machines: late copies, INVALID_SEQUENCE, restarts --------------------------------
+
+
+def test_duplicate_requests_ardupilot_answers_invalid_sequence_and_upload_completes() -> None:
+    # ArduPilot answers each late copy MISSION_ACK INVALID_SEQUENCE and keeps the transfer
+    # open; the uploader used to take that as fatal
+    server = MissionServer(1, 1, fault="duplicate_request", out_of_sequence="invalid_sequence")
+    client, c_ev, s_ev, t, up, down = upload(server)
+    assert client.result == 3 and client.failure is None
+    assert client.invalid_sequence == 2  # items 0 and 1: their copies crossed the next request
+    assert not [e for e in c_ev if isinstance(e, Restarted | Retry)]
+    # two INVALID_SEQUENCE, ACCEPTED, and ACCEPTED again for the last item's late copy
+    assert down.log.count("MISSION_ACK") == 4
+    assert_same([e for e in s_ev if isinstance(e, MissionStored)][0].items, ITEMS)
+
+
+def test_duplicate_requests_px4_ignores_the_late_copies() -> None:
+    server = MissionServer(1, 1, fault="duplicate_request", out_of_sequence="ignore")
+    client, c_ev, _, t, up, down = upload(server)
+    assert client.result == 3 and client.invalid_sequence == 0
+    # ACCEPTED, and again for the last item's late copy (PX4 re-ACKs it after the transfer)
+    assert up.log.count("MISSION_ITEM_INT") == 6 and down.log.count("MISSION_ACK") == 2
+    assert_same(server.items(), ITEMS)
+
+
+def test_invalid_sequence_without_progress_restarts_then_fails_with_its_code() -> None:
+    # a vehicle that answers every item INVALID_SEQUENCE and never asks for a new one
+    def nack_items(m, i):
+        return False
+
+    server = MissionServer(1, 1, out_of_sequence="invalid_sequence")
+    # renumbered items cannot be out of sequence, so rewrite item 0 as item 2 on the wire
+    def shift(msgs):
+        return [mavlink.MAVLink_mission_item_int_message(
+            m.target_system, m.target_component, 2, m.frame, m.command, m.current,
+            m.autocontinue, m.param1, m.param2, m.param3, m.param4, m.x, m.y, m.z,
+            m.mission_type) if m.get_type() == "MISSION_ITEM_INT" else m for m in msgs]
+
+    client = MissionUploader(ITEMS, target_system=1, restarts=1)
+    wire_up, wire_down = Wire(GCS_ID, nack_items), Wire(VEHICLE_ID)
+    c_ev, _, _ = run_pair(client, server, start=client.start(0.0),
+                          to_server=lambda ms: wire_up(shift(ms)), to_client=wire_down)
+    fail = c_ev[-1]
+    assert isinstance(fail, Failed) and fail.code == mavlink.MAV_MISSION_INVALID_SEQUENCE
+    assert [e.reason for e in c_ev if isinstance(e, Restarted)] == [
+        "6 MISSION_ACK MAV_MISSION_INVALID_SEQUENCE without progress"]
+    assert "after 1 restarts" in fail.reason
+    assert server.items() == ()
+
+
+@pytest.mark.parametrize("mode", ["rerequest", "ignore", "invalid_sequence"])
+def test_stalled_upload_restarts_and_completes(mode) -> None:
+    server = MissionServer(1, 1, fault="stall_once", out_of_sequence=mode)
+    client, c_ev, s_ev, t, up, _ = upload(server)
+    assert client.result == 3
+    assert [e.attempt for e in c_ev if isinstance(e, Restarted)] == [1]
+    assert [e.what for e in c_ev if isinstance(e, Retry)] == ["MISSION_ITEM_INT"] * 5
+    # the restart cancels the vehicle's transfer first, then counts again
+    i = up.log.index("MISSION_ACK")
+    assert up.log[i + 1] == "MISSION_COUNT"
+    assert t == pytest.approx(6 * 1.5)
+    assert_same(server.items(), ITEMS)
+
+
+def test_stalled_download_restarts_and_completes() -> None:
+    server = MissionServer(1, 1)
+    upload(server)
+    server.fault = "stall_once"
+    client, c_ev, _, t, up, _ = download(server)
+    assert_same(client.result, ITEMS)
+    assert [e.attempt for e in c_ev if isinstance(e, Restarted)] == [1]
+    assert up.log.count("MISSION_REQUEST_LIST") == 2
+    assert t == pytest.approx(6 * 0.25)
+
+
+def test_download_drops_late_copies_without_rerequest() -> None:
+    server = MissionServer(1, 1)
+    upload(server)
+
+    def twice(msgs):  # every item arrives twice
+        return [c for m in Wire(VEHICLE_ID)(msgs)
+                for c in ((m, m) if m.get_type() == "MISSION_ITEM_INT" else (m,))]
+
+    client = MissionDownloader(target_system=1)
+    wire_up = Wire(GCS_ID)
+    c_ev, _, t = run_pair(client, server, start=client.start(0.0), to_server=wire_up,
+                          to_client=twice)
+    assert_same(client.result, ITEMS)
+    assert wire_up.log.count("MISSION_REQUEST_INT") == 3 and t == 0.0
+
+
+def test_px4_error_answer_to_download_restarts_it() -> None:
+    server = MissionServer(1, 1)
+    upload(server)
+    state = {"n": 0}
+
+    def error_once(msgs):  # the vehicle's first answer is MAV_MISSION_ERROR
+        if state["n"] == 0:
+            state["n"] = 1
+            msgs = [mavlink.MAVLink_mission_ack_message(255, 190, mavlink.MAV_MISSION_ERROR, 0)]
+        return Wire(VEHICLE_ID)(msgs)
+
+    client = MissionDownloader(target_system=1)
+    c_ev, _, t = run_pair(client, server, start=client.start(0.0), to_server=Wire(GCS_ID),
+                          to_client=error_once)
+    assert_same(client.result, ITEMS)
+    assert [e.reason for e in c_ev if isinstance(e, Restarted)] == [
+        "vehicle answered MAV_MISSION_ERROR"]
+    assert t == pytest.approx(1.5)
+
+
+def test_receiver_rejects_unknown_out_of_sequence_mode() -> None:
+    with pytest.raises(ValueError, match="out_of_sequence"):
+        MissionServer(1, 1, out_of_sequence="drop")

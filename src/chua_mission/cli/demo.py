@@ -9,7 +9,7 @@ from pathlib import Path
 
 from chua_mission.cli.paths import check_input, check_output_dir, check_profile
 from chua_mission.cli.progress import num, transit_bar
-from chua_mission.errors import ConfigError
+from chua_mission.errors import ConfigError, ProtocolError
 
 DEFAULT_MISSION = "missions/paper-30.toml"
 
@@ -107,8 +107,9 @@ def run(args: argparse.Namespace) -> int:
                                       T=args.duration, force=args.force,
                                       distributed="processes" if args.distributed
                                       else None))
-    except FlightRefused as exc:
-        print(f"chua-mission demo: refused: {exc} (log: {log_dir})")
+    except (FlightRefused, ProtocolError) as exc:  # a failed flight (exit 1), not bad input
+        what = "refused" if isinstance(exc, FlightRefused) else "failed"
+        print(f"chua-mission demo: {what}: {exc} (log: {log_dir})")
         return 1
     finally:
         if live is not None:

@@ -12,7 +12,7 @@ import numpy as np
 from chua_mission.cli.interrupt import interruptible
 from chua_mission.cli.paths import check_input, check_output_dir
 from chua_mission.cli.progress import qty, transit_bar
-from chua_mission.errors import ConfigError
+from chua_mission.errors import ConfigError, ProtocolError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -174,9 +174,10 @@ def run(args: argparse.Namespace) -> int:
                     distributed=args.distributed, keep_streams=args.keep_streams)
     try:
         result = asyncio.run(interruptible(runner.run(xi0), lambda: runner.stopping))
-    except FlightRefused as exc:
+    except (FlightRefused, ProtocolError) as exc:  # a failed flight (exit 1), not bad input
         bar.stop()
-        print(f"chua-mission fly: refused: {exc} (log: {log_dir})")
+        what = "refused" if isinstance(exc, FlightRefused) else "failed"
+        print(f"chua-mission fly: {what}: {exc} (log: {log_dir})")
         return 1
     finally:
         bar.stop()

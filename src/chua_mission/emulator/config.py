@@ -25,7 +25,7 @@ from chua_mission.profiles import (
 from chua_mission.tomlfields import Table, load_toml
 
 MISSION_FAULTS = ("no-response", "first-response-dropped", "wrong-sequence", "error-ack",
-                  "missing-final-ack")
+                  "missing-final-ack", "duplicate-request", "stall-once")
 COMMAND_FAULTS = ("no-ack", "fail-once", "in-progress")
 START_MODES = ("landed", "hold", "offboard")
 FLAVOURS = ("px4", "ardupilot")
@@ -63,7 +63,14 @@ class FaultConfig:
       first item sent is the wrong one (seq + 1), the client must drop it and ask again;
       ``error-ack``: uploads, downloads and clears are answered MISSION_ACK MAV_MISSION_ERROR;
       ``missing-final-ack``: uploads are stored but the final MISSION_ACK is never sent (the
-      client times out and can read the mission back to see it arrived).
+      client times out and can read the mission back to see it arrived);
+      ``duplicate-request``: uploads: each item is requested twice the first time, as a
+      vehicle on a slow machine whose re-request crossed the item, so a late copy of each
+      item arrives after the vehicle moved on: the PX4 flavour ignores it, the ArduPilot
+      flavour answers MISSION_ACK MAV_MISSION_INVALID_SEQUENCE and keeps the transfer open
+      (as each autopilot does with any item it does not expect);
+      ``stall-once``: the first upload or download goes silent after its first item until
+      the client starts the transfer over.
     command: one of :data:`COMMAND_FAULTS`, for the commands in ``command_ids`` (all when empty):
       ``no-ack``: never acknowledged, never executed;
       ``fail-once``: the first attempt gets MAV_RESULT_TEMPORARILY_REJECTED, a retry works;

@@ -29,7 +29,11 @@ from chua_mission.profiles import POSITION_GAIN_PARAM, position_gain
 # fault names of config.FaultConfig.mission -> the shared MissionServer's
 MISSION_FAULT_NAMES = {"no-response": "no_response", "first-response-dropped": "drop_first",
                        "wrong-sequence": "wrong_seq", "error-ack": "error_ack",
-                       "missing-final-ack": "no_final_ack"}
+                       "missing-final-ack": "no_final_ack",
+                       "duplicate-request": "duplicate_request", "stall-once": "stall_once"}
+# what each family does with an upload's item it does not expect (PX4's mavlink_mission.cpp
+# ignores it; ArduPilot's MissionItemProtocol.cpp answers INVALID_SEQUENCE, transfer open)
+OUT_OF_SEQUENCE = {"px4": "ignore", "ardupilot": "invalid_sequence"}
 
 
 class Services:

@@ -76,7 +76,7 @@ from chua_mission.emulator.flavour import (  # noqa: F401 (re-exported for tests
     px4_offboard_monitor,
 )
 from chua_mission.emulator.ftp import ftp_reply
-from chua_mission.emulator.services import MISSION_FAULT_NAMES, Services
+from chua_mission.emulator.services import MISSION_FAULT_NAMES, OUT_OF_SEQUENCE, Services
 from chua_mission.emulator.setpoints import STOP, Setpoint, classify_ardupilot, classify_px4
 from chua_mission.emulator.telemetry import STREAM_IDS, Telemetry
 from chua_mission.mavlink import frames, offboard
@@ -152,7 +152,8 @@ class Vehicle(Commands, Control, Services, Telemetry):
         if self.mode == "offboard":
             self.monitor.setpoint(0.0)  # the loss timer runs from t = 0
         self.mission = MissionServer(self.system_id, 1,
-                                     fault=MISSION_FAULT_NAMES.get(config.faults.mission))
+                                     fault=MISSION_FAULT_NAMES.get(config.faults.mission),
+                                     out_of_sequence=OUT_OF_SEQUENCE[self.flavour])
         self._wrong_request_pending = False
         self.mission_events: deque = deque(maxlen=100)  # mission server events, newest last
         self.dedupe = CommandDeduplicator(window=3.0)

@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from chua_mission.errors import ProtocolError
 from chua_mission.flight.phases import (
     acquire,
     connect,
@@ -86,9 +87,11 @@ class Runner(Flight):
             self.stopping = True  # cli.interrupt: the interrupt landed, let the hold go out
             await finish.emergency_stop(self)
             raise
-        except FlightRefused as exc:
+        except (FlightRefused, ProtocolError) as exc:
+            # refused (a vehicle missing, unhealthy, the mission infeasible) or failed (a
+            # vehicle's protocol gave up: an upload, a command): a failed flight, not bad input
             err = str(exc)
-            self.event("refused", reason=err)
+            self.event("refused" if isinstance(exc, FlightRefused) else "failed", reason=err)
             if self.phase not in ("connect", "upload"):
                 await finish.emergency_stop(self)
             raise

@@ -16,7 +16,16 @@ Rules followed (section of the spec page in brackets):
 
 - [Timeouts and Retries] every message that needs a response is resent when the response does
   not arrive in time: 1500 ms by default, 250 ms when waiting for a mission item; after 5
-  retries the operation is cancelled (the machine ends with ``Failed``, code None).
+  retries a client starts the whole transfer over (``Restarted``; an upload first sends
+  MISSION_ACK MAV_MISSION_OPERATION_CANCELLED), at most 2 times (MISSION_RESTARTS), then the
+  operation is cancelled (the machine ends with ``Failed``, code None). A MISSION_ACK in
+  RESTART_RESULTS (the vehicle ended or refused the transfer) starts it over after 1500 ms.
+- Slow machines (PX4's mavlink_mission.cpp and ArduPilot's MissionItemProtocol.cpp, read for
+  this): a resent item may cross the vehicle's next request. PX4 ignores the late copy;
+  ArduPilot answers it MISSION_ACK MAV_MISSION_INVALID_SEQUENCE and keeps the transfer open,
+  re-requesting its expected item every second. The uploader answers every request with the
+  item it names and takes INVALID_SEQUENCE during an upload as that late copy, not as an
+  error. The vehicle side models each family (``out_of_sequence``).
 - [Upload] items must arrive in order: an out-of-sequence or duplicate item is dropped and the
   expected one re-requested (recoverable, not an error). A repeated MISSION_COUNT before the
   first item re-sends the pending request. After the final ACCEPTED ACK the receiver stays
@@ -54,18 +63,26 @@ Public API::
     MissionSender(own, peer, items, mission_type, *, timeout=1.5)
                                               vehicle side of one download; result = acked bool
     MissionServer(system_id, component_id=1, *, timeout=1.5, item_timeout=0.25, retries=5,
-                  legacy_request="item_int", fault=None)
+                  legacy_request="item_int", fault=None, out_of_sequence="rerequest")
         .receive(msg, now) -> Output; .poll(now) -> Output; .deadline
         .items(mission_type=0) -> tuple[MissionItem, ...]; .current_seq
         .mission_current_msg() -> MISSION_CURRENT message
         .fault: one of MISSION_FAULTS or None (settable at run time)
 
-    MISSION_FAULTS = ("no_response", "drop_first", "wrong_seq", "error_ack", "no_final_ack")
+    MISSION_FAULTS = ("no_response", "drop_first", "wrong_seq", "error_ack", "no_final_ack",
+                  "duplicate_request", "stall_once")
+# what a vehicle does with an upload's item that is not the one it expects (MissionReceiver)
+OUT_OF_SEQUENCE = ("rerequest", "ignore", "invalid_sequence")
         no_response   the vehicle ignores every mission message
         drop_first    the first message of each vehicle response to a new operation is dropped
         wrong_seq     downloads: the first item sent is the wrong one (seq + 1 if it exists)
         error_ack     uploads, downloads and clears are answered with MISSION_ACK(MAV_MISSION_ERROR)
         no_final_ack  uploads: the final ACCEPTED ACK is never sent
+        duplicate_request  uploads: each item is requested twice the first time (a slow
+                      vehicle's re-request crossed the item), so a second copy of every
+                      item arrives after the vehicle moved on
+        stall_once    the first upload or download goes silent after its first item until
+                      the client starts the transfer over
 
 Events (besides Completed/Failed/Retry from machines.py), from MissionServer::
 
@@ -90,8 +107,20 @@ from chua_mission.mavlink.machines import Event, Machine, Output, addressed_to
 MISSION_TIMEOUT = 1.5  # s, spec "Timeout (default)"
 MISSION_ITEM_TIMEOUT = 0.25  # s, spec "Timeout (mission items)"
 MISSION_RETRIES = 5  # spec "Retries (max)"
+MISSION_RESTARTS = 2  # whole-transfer restarts once the retries of one step ran out (ours)
+# MISSION_ACK results that end a transfer which may work when started over: the vehicle
+# cancelled it (ArduPilot after 8 s without an item), PX4's answer to a message it did not
+# expect in its state (MAV_MISSION_ERROR), ArduPilot's to a download while an upload is open
+# (DENIED), and INVALID_SEQUENCE outside an upload's items
+RESTART_RESULTS = frozenset({
+    mavlink.MAV_MISSION_OPERATION_CANCELLED, mavlink.MAV_MISSION_ERROR,
+    mavlink.MAV_MISSION_DENIED, mavlink.MAV_MISSION_INVALID_SEQUENCE,
+})
 
-MISSION_FAULTS = ("no_response", "drop_first", "wrong_seq", "error_ack", "no_final_ack")
+MISSION_FAULTS = ("no_response", "drop_first", "wrong_seq", "error_ack", "no_final_ack",
+                  "duplicate_request", "stall_once")
+# what a vehicle does with an upload's item that is not the one it expects (MissionReceiver)
+OUT_OF_SEQUENCE = ("rerequest", "ignore", "invalid_sequence")
 
 _ACCEPTED = mavlink.MAV_MISSION_ACCEPTED
 _PLAN_TYPES = (mavlink.MAV_MISSION_TYPE_MISSION, mavlink.MAV_MISSION_TYPE_FENCE,
@@ -201,6 +230,15 @@ class MissionItem:
 
 
 @dataclass(frozen=True)
+class Restarted(Event):
+    """A client started its transfer over (attempt 1 = the first restart), and why."""
+
+    operation: str
+    attempt: int
+    reason: str
+
+
+@dataclass(frozen=True)
 class MissionStored(Event):
     mission_type: int
     items: tuple[MissionItem, ...]
@@ -229,7 +267,9 @@ def _mtype(msg: Any) -> int:
 
 
 class _Client(Machine):
-    """Shared retry logic: one pending request, resent on timeout up to ``retries`` times."""
+    """Shared retry logic: one pending request, resent on timeout up to ``retries`` times;
+    then (and on an answer in :data:`RESTART_RESULTS`) the whole transfer starts over, up to
+    ``restarts`` times, before the machine fails."""
 
     def __init__(
         self,
@@ -239,6 +279,7 @@ class _Client(Machine):
         mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
         timeout: float = MISSION_TIMEOUT,
         retries: int = MISSION_RETRIES,
+        restarts: int = MISSION_RESTARTS,
     ) -> None:
         super().__init__()
         self.target_system = target_system
@@ -246,8 +287,12 @@ class _Client(Machine):
         self.mission_type = mission_type
         self.timeout = timeout
         self.retries = retries
+        self.restarts = restarts
+        self.restarted = 0  # restarts so far
         self._pending: Any = None
         self._pending_timeout = timeout
+        self._restart_why: str | None = None  # a restart is due at ``deadline``, and why
+        self._restart_code: int | None = None
 
     def _from_target(self, msg: Any) -> bool:
         return (
@@ -255,6 +300,7 @@ class _Client(Machine):
             and msg.get_srcSystem() == self.target_system
             and _mtype(msg) == self.mission_type
             and self._for_me(msg)
+            and self._restart_why is None  # waiting to start over: the old transfer is over
         )
 
     def _request(self, out: Output, msg: Any, now: float, timeout: float | None = None) -> Output:
@@ -263,16 +309,47 @@ class _Client(Machine):
         self._pending_timeout = self.timeout if timeout is None else timeout
         return self._send(out, [msg], now, self._pending_timeout)
 
-    def poll(self, now: float) -> Output:
-        return self._retry_or_fail(
-            now, self._pending_timeout, lambda: [self._pending],
-            lambda: f"no response from system {self.target_system} to {self._pending.get_type()}",
-        )  # fmt: skip
+    def _missing(self) -> str:
+        return f"no response from system {self.target_system} to {self._pending.get_type()}"
 
-    def _error_ack(self, out: Output, msg: Any) -> Output:
-        return self._fail(
-            out, f"vehicle answered {mission_result_name(msg.type)}", code=int(msg.type)
-        )
+    def _restart_msgs(self) -> list[Any]:  # pragma: no cover - interface
+        """Reset the transfer; the messages that begin it again (the last is the request)."""
+        raise NotImplementedError
+
+    def _restart(self, out: Output, now: float, why: str) -> Output:
+        self.restarted += 1
+        self._restart_why = self._restart_code = None
+        out.events.append(Restarted(self.operation, self.restarted, why))
+        *before, request = self._restart_msgs()
+        out.send.extend(before)
+        return self._request(out, request, now)
+
+    def poll(self, now: float) -> Output:
+        if self._due(now) and self._restart_why is not None:  # an answer asked for it
+            return self._restart(Output(), now, self._restart_why)
+        if self._due(now) and self._attempt >= self.retries and self.restarted < self.restarts:
+            return self._restart(Output(), now, f"{self._missing()} after {self.retries} "
+                                 f"retries (timeout {self._pending_timeout * 1000:.0f} ms)")
+        out = self._retry_or_fail(now, self._pending_timeout, lambda: [self._pending],
+                                  self._missing)
+        if self.failure is not None and self.restarted and out.events:
+            self.failure = replace(self.failure, reason=f"{self.failure.reason}, "
+                                   f"after {self.restarted} restarts")
+            out.events[-1] = self.failure
+        return out
+
+    def _error_ack(self, out: Output, msg: Any, now: float) -> Output:
+        """A MISSION_ACK with an error: the transfer starts over (after ``timeout``, so that
+        the vehicle can finish or time out what it was doing) if the result is one of
+        RESTART_RESULTS and restarts are left, else the machine fails with that code."""
+        what = f"vehicle answered {mission_result_name(msg.type)}"
+        if int(msg.type) in RESTART_RESULTS and self.restarted < self.restarts:
+            self._restart_why, self._restart_code = what, int(msg.type)
+            self.deadline = now + self.timeout
+            return out
+        if self.restarted:
+            what += f" (after {self.restarted} restarts)"
+        return self._fail(out, what, code=int(msg.type))
 
 
 class MissionUploader(_Client):
@@ -280,7 +357,18 @@ class MissionUploader(_Client):
 
     ``items`` are re-numbered 0..n-1 in order and given ``mission_type``. Waits 1500 ms for
     each MISSION_REQUEST_INT (or the ACK) and resends its last message (MISSION_COUNT or the
-    last item) up to 5 times. Result: the number of items accepted.
+    last item) up to 5 times. Every request is answered with the item it names, so a repeated
+    or late request costs one item. Result: the number of items accepted.
+
+    A slow link makes resends cross the vehicle's next request, and the two families answer
+    the late copy differently: PX4 ignores an item that is not the one it expects, ArduPilot
+    answers it with MISSION_ACK(MAV_MISSION_INVALID_SEQUENCE) and keeps the transfer open (it
+    re-requests its expected item every second). So INVALID_SEQUENCE during an upload is not
+    an error: the uploader keeps waiting for the vehicle's request; only after more than
+    ``retries`` of them with no request for a new item in between does it start over. It
+    starts over (MISSION_ACK(MAV_MISSION_OPERATION_CANCELLED), which ends the vehicle's side
+    on both families, then MISSION_COUNT) also when the retries of one step ran out or the
+    vehicle ended the transfer (RESTART_RESULTS), at most ``restarts`` times.
     """
 
     operation = "mission upload"
@@ -294,19 +382,33 @@ class MissionUploader(_Client):
         mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
         timeout: float = MISSION_TIMEOUT,
         retries: int = MISSION_RETRIES,
+        restarts: int = MISSION_RESTARTS,
     ) -> None:
         super().__init__(target_system=target_system, target_component=target_component,
-                         mission_type=mission_type, timeout=timeout, retries=retries)
+                         mission_type=mission_type, timeout=timeout, retries=retries,
+                         restarts=restarts)
         self.items = tuple(
             replace(it, seq=i, mission_type=mission_type) for i, it in enumerate(items)
         )
         self.sent: set[int] = set()
+        self.invalid_sequence = 0  # INVALID_SEQUENCE answers, all told
+        self._invalid_run = 0  # ... since the last request for a new item
 
-    def start(self, now: float) -> Output:
-        msg = mavlink.MAVLink_mission_count_message(
+    def _count_msg(self) -> Any:
+        return mavlink.MAVLink_mission_count_message(
             self.target_system, self.target_component, len(self.items), self.mission_type
         )
-        return self._request(Output(), msg, now)
+
+    def start(self, now: float) -> Output:
+        return self._request(Output(), self._count_msg(), now)
+
+    def _restart_msgs(self) -> list[Any]:
+        self.sent.clear()
+        self._invalid_run = 0
+        cancel = mavlink.MAVLink_mission_ack_message(
+            self.target_system, self.target_component, mavlink.MAV_MISSION_OPERATION_CANCELLED,
+            self.mission_type)  # fmt: skip
+        return [cancel, self._count_msg()]
 
     def receive(self, msg: Any, now: float) -> Output:
         out = Output()
@@ -316,8 +418,17 @@ class MissionUploader(_Client):
         if not self._from_target(msg):
             return out
         if t == "MISSION_ACK":
+            if msg.type == mavlink.MAV_MISSION_INVALID_SEQUENCE and self.sent:
+                # ArduPilot: a late copy of an item it already has; its transfer stays open
+                self.invalid_sequence += 1
+                self._invalid_run += 1
+                if self._invalid_run > self.retries and self.restarted < self.restarts:
+                    return self._restart(out, now, f"{self._invalid_run} MISSION_ACK "
+                                         "MAV_MISSION_INVALID_SEQUENCE without progress")
+                if self._invalid_run <= self.retries:
+                    return out
             if msg.type != _ACCEPTED:
-                return self._error_ack(out, msg)
+                return self._error_ack(out, msg, now)
             if len(self.sent) < len(self.items):  # accepted without all items: not our upload
                 return self._fail(
                     out, f"ACCEPTED after {len(self.sent)} of {len(self.items)} items", _ACCEPTED
@@ -326,6 +437,8 @@ class MissionUploader(_Client):
         seq = msg.seq
         if not 0 <= seq < len(self.items):
             return out  # a request for an item we do not have: ignore, the vehicle times out
+        if seq not in self.sent:
+            self._invalid_run = 0
         self.sent.add(seq)
         return self._request(out, self.items[seq].to_msg(self.target_system,
                                                          self.target_component), now)  # fmt: skip
@@ -335,8 +448,13 @@ class MissionDownloader(_Client):
     """Client side of mission download (spec: "Download a Mission from the Vehicle").
 
     MISSION_REQUEST_LIST (1500 ms timeout), then MISSION_REQUEST_INT per item (250 ms timeout),
-    5 retries each; out-of-sequence items are dropped and the expected one re-requested; ends
-    with MISSION_ACK(ACCEPTED) to the vehicle. Result: tuple of MissionItem.
+    5 retries each; an item after the expected one is dropped and the expected one
+    re-requested, a late copy of an item already received is dropped; ends with
+    MISSION_ACK(ACCEPTED) to the vehicle. The download starts over (MISSION_REQUEST_LIST: both
+    families restart a download on it) when the retries of one step ran out or the vehicle
+    ended the transfer (RESTART_RESULTS: PX4 answers MAV_MISSION_ERROR to a request it did not
+    expect, ArduPilot MAV_MISSION_DENIED while an upload is open), at most ``restarts`` times.
+    Result: tuple of MissionItem.
     """
 
     operation = "mission download"
@@ -350,18 +468,26 @@ class MissionDownloader(_Client):
         timeout: float = MISSION_TIMEOUT,
         item_timeout: float = MISSION_ITEM_TIMEOUT,
         retries: int = MISSION_RETRIES,
+        restarts: int = MISSION_RESTARTS,
     ) -> None:
         super().__init__(target_system=target_system, target_component=target_component,
-                         mission_type=mission_type, timeout=timeout, retries=retries)
+                         mission_type=mission_type, timeout=timeout, retries=retries,
+                         restarts=restarts)
         self.item_timeout = item_timeout
         self.count: int | None = None
         self.received: list[MissionItem] = []
 
-    def start(self, now: float) -> Output:
-        msg = mavlink.MAVLink_mission_request_list_message(
+    def _list_msg(self) -> Any:
+        return mavlink.MAVLink_mission_request_list_message(
             self.target_system, self.target_component, self.mission_type
         )
-        return self._request(Output(), msg, now)
+
+    def start(self, now: float) -> Output:
+        return self._request(Output(), self._list_msg(), now)
+
+    def _restart_msgs(self) -> list[Any]:
+        self.count, self.received = None, []
+        return [self._list_msg()]
 
     def _request_item(self, out: Output, seq: int, now: float) -> Output:
         msg = mavlink.MAVLink_mission_request_int_message(
@@ -385,7 +511,7 @@ class MissionDownloader(_Client):
         if not self._from_target(msg):
             return out
         if t == "MISSION_ACK":
-            return out if msg.type == _ACCEPTED else self._error_ack(out, msg)
+            return out if msg.type == _ACCEPTED else self._error_ack(out, msg, now)
         if t == "MISSION_COUNT":
             if self.count is None:
                 self.count = int(msg.count)
@@ -399,6 +525,8 @@ class MissionDownloader(_Client):
         if self.count is None:
             return out
         expected = len(self.received)
+        if msg.seq < expected:
+            return out  # a late copy (the answer to a resent request): already have it
         if msg.seq != expected:
             # [Download] out-of-sequence item dropped, expected one re-requested
             out.send.append(self._pending)
@@ -410,23 +538,29 @@ class MissionDownloader(_Client):
 
 
 class MissionClearer(_Client):
-    """Client side of clear (spec: "Clear Missions"): MISSION_CLEAR_ALL, 1500 ms, 5 retries.
+    """Client side of clear (spec: "Clear Missions"): MISSION_CLEAR_ALL, 1500 ms, 5 retries,
+    then (like an answer in RESTART_RESULTS) started over at most ``restarts`` times.
     ``mission_type`` MAV_MISSION_TYPE_ALL (255) clears every plan. Result: mission_type."""
 
     operation = "mission clear"
 
-    def start(self, now: float) -> Output:
-        msg = mavlink.MAVLink_mission_clear_all_message(
+    def _clear_msg(self) -> Any:
+        return mavlink.MAVLink_mission_clear_all_message(
             self.target_system, self.target_component, self.mission_type
         )
-        return self._request(Output(), msg, now)
+
+    def start(self, now: float) -> Output:
+        return self._request(Output(), self._clear_msg(), now)
+
+    def _restart_msgs(self) -> list[Any]:
+        return [self._clear_msg()]
 
     def receive(self, msg: Any, now: float) -> Output:
         out = Output()
         if msg.get_type() != "MISSION_ACK" or not self._from_target(msg):
             return out
         if msg.type != _ACCEPTED:
-            return self._error_ack(out, msg)
+            return self._error_ack(out, msg, now)
         return self._complete(out, self.mission_type)
 
 
@@ -436,8 +570,11 @@ class MissionClearer(_Client):
 
 class MissionReceiver(Machine):
     """Vehicle side of one upload: requests items 0..count-1 in order with MISSION_REQUEST_INT,
-    re-requesting after 250 ms (5 retries, then Failed); drops out-of-sequence items and
-    re-requests the expected one; ends with MISSION_ACK(ACCEPTED). Result: tuple of items.
+    re-requesting after 250 ms (5 retries, then Failed); drops out-of-sequence items and, by
+    ``out_of_sequence``, re-requests the expected one (``"rerequest"``, the spec), ignores them
+    (``"ignore"``, PX4) or answers MISSION_ACK(MAV_MISSION_INVALID_SEQUENCE) and keeps the
+    transfer open (``"invalid_sequence"``, ArduPilot); ends with MISSION_ACK(ACCEPTED).
+    Result: tuple of items.
 
     ``own`` = (system_id, component_id) of the vehicle, ``peer`` = (system, component) of the
     uploader (from the MISSION_COUNT header).
@@ -455,12 +592,17 @@ class MissionReceiver(Machine):
         item_timeout: float = MISSION_ITEM_TIMEOUT,
         retries: int = MISSION_RETRIES,
         send_final_ack: bool = True,
+        out_of_sequence: str = "rerequest",
     ) -> None:
         super().__init__()
+        if out_of_sequence not in OUT_OF_SEQUENCE:
+            raise ValueError(f"out_of_sequence = {out_of_sequence!r}: must be one of "
+                             f"{', '.join(OUT_OF_SEQUENCE)}")
         self.own, self.peer = own, peer
         self.count, self.mission_type = count, mission_type
         self.item_timeout, self.retries = item_timeout, retries
         self.send_final_ack = send_final_ack
+        self.out_of_sequence = out_of_sequence
         self.items: list[MissionItem] = []
 
     def _request_msg(self) -> Any:
@@ -498,6 +640,11 @@ class MissionReceiver(Machine):
             return out
         expected = len(self.items)
         if msg.seq != expected:
+            if self.out_of_sequence == "ignore":  # PX4: "Item sequence not expected, ignore"
+                return out
+            if self.out_of_sequence == "invalid_sequence":  # ArduPilot: NACK, stay open
+                out.send.append(self.ack_msg(mavlink.MAV_MISSION_INVALID_SEQUENCE))
+                return out
             # [Upload] "If an item is received out-of-sequence the expected item should be
             # re-requested by the vehicle (the out-of-sequence item is dropped)."
             return self.rerequest(now)
@@ -610,7 +757,14 @@ class MissionServer:
         legacy_request: str = "item_int",
         fault: str | None = None,
         max_items: int = 1000,
+        out_of_sequence: str = "rerequest",
     ) -> None:
+        if out_of_sequence not in OUT_OF_SEQUENCE:
+            raise ValueError(f"out_of_sequence = {out_of_sequence!r}: must be one of "
+                             f"{', '.join(OUT_OF_SEQUENCE)}")
+        self.out_of_sequence = out_of_sequence
+        self._requested: set[int] = set()  # duplicate_request: seqs already sent twice
+        self._stall: str | None = None  # stall_once: "armed", "stalled", then "spent"
         if legacy_request not in ("item_int", "nack"):
             raise ValueError(f"legacy_request = {legacy_request!r}: must be 'item_int' or 'nack'")
         self.own = (system_id, component_id)
@@ -676,7 +830,28 @@ class MissionServer:
             self.current_seq = 0
 
     def _filter(self, out: Output, new_operation: str | None) -> Output:
-        """drop_first: drop the first response to a new operation; its retry gets through."""
+        """drop_first: drop the first response to a new operation; its retry gets through.
+        duplicate_request: every upload item is requested twice the first time (a slow
+        vehicle's re-request crossing the item). stall_once: the first transfer goes silent
+        after its first item until the client starts a new one."""
+        if self._fault == "stall_once":
+            if new_operation and self._stall == "stalled":
+                self._stall = "spent"  # the client started over: answer from now on
+            elif self._stall == "stalled":
+                out.send.clear()
+            elif self._stall is None and any(
+                m.get_type() in ("MISSION_REQUEST_INT", "MISSION_ITEM_INT") and m.seq == 1
+                for m in out.send
+            ):
+                self._stall = "stalled"
+                out.send.clear()
+        if self._fault == "duplicate_request":
+            if new_operation == "MISSION_COUNT":
+                self._requested = set()
+            for m in list(out.send):
+                if m.get_type() == "MISSION_REQUEST_INT" and m.seq not in self._requested:
+                    self._requested.add(m.seq)
+                    out.send.append(m)
         if self._fault == "drop_first" and new_operation and out.send:
             if self._dropped == new_operation:
                 self._dropped = None
@@ -718,6 +893,7 @@ class MissionServer:
                 self.active = MissionReceiver(
                     self.own, peer, int(msg.count), mtype, item_timeout=self.item_timeout,
                     retries=self.retries, send_final_ack=self._fault != "no_final_ack",
+                    out_of_sequence=self.out_of_sequence,
                 )  # fmt: skip
                 out.extend(self.active.start(now))
         elif t in ("MISSION_ITEM_INT", "MISSION_ITEM"):
@@ -806,7 +982,7 @@ class MissionServer:
         out = Output()
         if self.active is not None:
             out.extend(self.active.poll(now))
-            if self._fault == "no_response":
+            if self._fault == "no_response" or self._stall == "stalled":
                 out.send.clear()
             self._finish_active(out)
         return out

@@ -75,7 +75,8 @@ async def upload_endpoints(f: Flight) -> None:
             for i, p in enumerate((f.p_s, f.p_goal))]
     flavour = f.flavour.get(gl, "px4")
     items, first = mission_items(flavour, ends)
-    await link.run_machine(MissionUploader(items, target_system=link.system_id))
+    uploader = MissionUploader(items, target_system=link.system_id)
+    await link.run_machine(uploader)
     back, got = await download_endpoints(f, gl)
     if len(back) != len(items) or not all(same_endpoint(a, b) for a, b in zip(ends, got,
                                                                               strict=False)):
@@ -87,6 +88,7 @@ async def upload_endpoints(f: Flight) -> None:
     pts = plane_points(f, got)
     f.read_back = (pts[0], pts[1])
     f.event("endpoints", uploaded=[f.p_s, f.p_goal], read_back=pts, flavour=flavour,
-            items=[(it.seq, it.frame, it.x, it.y, it.z) for it in back])
+            items=[(it.seq, it.frame, it.x, it.y, it.z) for it in back],
+            restarts=uploader.restarted, invalid_sequence=uploader.invalid_sequence)
     f.say(f"endpoints uploaded to {gl} and read back: D = "
           f"{float(np.linalg.norm(pts[1] - pts[0])):.3f} m")
