@@ -26,6 +26,7 @@ class Inst:  # what prepare reads of a sitl.Instance, with the emulator's OS-cho
     index: int
     system_id: int
     connection: str
+    connection_port: int | None = None
 
 
 def _config(until_s: float, from_s: float = 0.0) -> VehicleConfig:
@@ -70,3 +71,53 @@ def test_the_unhealthy_fault_takes_a_window():
     assert parse_fault("unhealthy=16384:1:4").unhealthy == (0x4000, 1.0, 4.0)
     with pytest.raises(ConfigError, match="0 <= FROM_S <= UNTIL_S"):
         parse_fault("unhealthy=0x4000:5:4")
+
+
+def _fake_instances(kinds):
+    counts = {"px4": 0, "ardupilot": 0}
+    n_px4 = kinds.count("px4")
+    out = []
+    for k, kind in enumerate(kinds):
+        i = counts[kind]
+        counts[kind] += 1
+        sid = i + 1 if kind == "px4" else n_px4 + i + 1
+        out.append(sitl.Instance(kind, i, sid, 0, sitl.home_of(k), "/nonexistent"))
+    return out
+
+
+@pytest.mark.parametrize("distributed", [False, True])
+@pytest.mark.parametrize("kinds", [["px4"] * 30, ["px4", "ardupilot"] * 15])
+def test_thirty_instance_fleets_have_distinct_ports_clear_of_px4s_gcs_ports(
+        tmp_path, kinds, distributed):
+    # PX4's px4-rc.mavlink sends instances 10 and up to 14549 (14540+I would reach 14550,
+    # where every instance's GCS link sends): `sitl start` used to refuse more than 10
+    from chua_mission.fleet import load_fleet
+    from chua_mission.mission import load_mission
+
+    mission = load_mission("missions/paper-30-flyable.toml")
+    agents = sitl.mission_agents(mission)
+    insts = _fake_instances(kinds)
+    path = tmp_path / "fleet.toml"
+    path.write_text(sitl.fleet_toml("t", agents, insts,
+                                    {"px4": "px4-sih", "ardupilot": "arducopter-sitl"},
+                                    distributed=distributed))
+    fleet = load_fleet(path)
+    fleet.check_matches(mission.n_clusters, mission.n_followers)
+    links = [x for a in fleet.agents for x in (a.connection, a.companion)]
+    assert len(set(links)) == len(links) == 60  # every link its own port
+    remote = [int(x.rsplit(":", 1)[1]) for x in links if x.startswith("udp")]
+    local = [p for a in fleet.agents for p in (a.connection_port, a.companion_port) if p]
+    assert len(set(local)) == len(local)
+    px4_gcs = set(range(14549, 14560))  # 14549: instances >= 10; 14550+: GCS links
+    assert not px4_gcs & set(remote + local)
+    for a, inst in zip(fleet.agents, insts, strict=True):
+        if inst.kind == "px4" and inst.index >= 9:  # 14540+9 = 14549: shared from 10 up
+            link = a.companion if distributed else a.connection
+            assert link == f"udpout:127.0.0.1:{14580 + inst.index}"
+            port = a.companion_port if distributed else a.connection_port
+            assert port == sitl.OFFBOARD_LINK_BASE_PORT + inst.index
+
+
+def test_more_px4_instances_than_the_ports_allow_are_refused(tmp_path):
+    with pytest.raises(ConfigError, match="at most 40"):
+        sitl.start(["px4"] * 41, tmp_path)

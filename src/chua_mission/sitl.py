@@ -10,9 +10,17 @@ parameters below, over MAVLink) and waits until each reports LOCAL_POSITION_NED.
 
 Ports (fixed by the autopilots):
 
-- PX4 instance I streams its offboard-API link to UDP 14540+I and listens on 14580+I; it
-  keeps the first client that ever sent to 14580+I for its lifetime, so the fleet connects
-  with ``udpin:127.0.0.1:14540+I`` and nothing else may talk to 14580+I. PX4 allows I <= 9.
+- PX4 instance I listens on UDP 14580+I for its offboard-API link and streams it, until a
+  client has sent to it, to 14540+I; it keeps the first client that ever sent to 14580+I for
+  its lifetime. PX4's ``px4-rc.mavlink`` sends every instance from 10 up to one port, 14549
+  (14540+I would reach 14550 and up, where the GCS links of all instances send), which is
+  also instance 9's own. So instances 0..8 are reached with ``udpin:127.0.0.1:14540+I``
+  (PX4 sends first); instances 9 and up with ``udpout:127.0.0.1:14580+I`` from the fixed
+  local port
+  OFFBOARD_LINK_BASE_PORT + I (we send first, PX4 answers that port from then on, and
+  ``prepare`` and ``fly`` use the same one); what PX4 sends to 14549 before that reaches
+  nobody. At most PX4_MAX_INSTANCES: from instance 40 up the SIH display link's remote port
+  19410+I meets instance 0's local 19450.
 - ArduCopter instance I serves MAVLink on TCP 5760+10 I (one client at a time); it boots when
   its first client connects, and its pre-arm checks pass ~23 s (LOCAL_POSITION_NED ~41 s)
   after that.
@@ -37,6 +45,11 @@ from pathlib import Path
 from chua_mission.errors import ConfigError, ProtocolError
 
 KINDS = ("px4", "ardupilot")
+PX4_MAX_INSTANCES = 40  # 19410+I (SIH display link, remote) stays below 19450 (local, I = 0)
+# px4-rc.mavlink: instances from 10 up all send to 14549, instance 9's own port: from
+# instance 9 up, we send first (udpout to 14580+I from a fixed local port)
+PX4_FIRST_SHARED = 9
+OFFBOARD_LINK_BASE_PORT = 15800  # PX4 instances >= 10: our local port on 14580+I, + I
 BASE = (47.397742, 8.545594, 488.0)  # PX4's default SITL home
 EARTH_R = 6378137.0
 # PX4 parameters for flying without RC or a GCS failsafe (INT32 unless noted)
@@ -62,9 +75,18 @@ class Instance:
 
     @property
     def connection(self) -> str:
+        if self.kind == "px4" and self.index >= PX4_FIRST_SHARED:
+            return f"udpout:127.0.0.1:{14580 + self.index}"
         if self.kind == "px4":
             return f"udpin:127.0.0.1:{14540 + self.index}"
         return f"tcp:127.0.0.1:{5760 + 10 * self.index}"
+
+    @property
+    def connection_port(self) -> int | None:
+        """The fixed local port of a ``udpout`` connection (PX4 keeps its first client)."""
+        if self.kind == "px4" and self.index >= PX4_FIRST_SHARED:
+            return OFFBOARD_LINK_BASE_PORT + self.index
+        return None
 
     @property
     def companion(self) -> str:
@@ -121,9 +143,10 @@ def start(kinds: list[str], run_dir: str | Path, *, px4: str | None = None,
         if k not in KINDS:
             raise ConfigError("autopilot", k, f"must be one of {', '.join(KINDS)}")
     n_px4 = kinds.count("px4")
-    if n_px4 > 10:
-        raise ConfigError("autopilot", f"{n_px4} PX4 instances", "PX4 SITL gives distinct "
-                          "client ports to instances 0..9 only (at most 10)")
+    if n_px4 > PX4_MAX_INSTANCES:
+        raise ConfigError("autopilot", f"{n_px4} PX4 instances", f"at most "
+                          f"{PX4_MAX_INSTANCES}: from instance {PX4_MAX_INSTANCES} up PX4's "
+                          "SIH display port 19410+I meets instance 0's 19450")
     if running(run):
         raise ConfigError("--run-dir", str(run), "a SITL fleet recorded there is still "
                           "running: `chua-mission sitl stop` it first")
@@ -257,7 +280,8 @@ async def prepare(instances: list[Instance], timeout_s: float = 90.0,
     from chua_mission.mavlink.params import INT32, REAL32, ParamWriter
 
     async def one(inst: Instance) -> None:
-        link = VehicleLink(f"{inst.kind}-{inst.index}", inst.connection, inst.system_id)
+        link = VehicleLink(f"{inst.kind}-{inst.index}", inst.connection, inst.system_id,
+                           local_port=inst.connection_port)
         t0 = time.monotonic()
         for _ in range(int(timeout_s / 0.5)):  # the TCP port opens once SITL is up
             try:
@@ -360,9 +384,13 @@ def fleet_toml(name: str, agents: list[tuple[str, int, int | None]],
                       f"connection_port = {GCS_LINK_BASE_PORT + inst.index}",
                       f'profile = "{profiles[inst.kind]}"',
                       f'companion = "{inst.connection}"']
+            if inst.connection_port:
+                lines.append(f"companion_port = {inst.connection_port}")
         else:
-            lines += [f'connection = "{inst.connection}"', f'profile = "{profiles[inst.kind]}"',
-                      f'companion = "{inst.companion}"']
+            lines += [f'connection = "{inst.connection}"']
+            if inst.connection_port:
+                lines.append(f"connection_port = {inst.connection_port}")
+            lines += [f'profile = "{profiles[inst.kind]}"', f'companion = "{inst.companion}"']
             if inst.kind == "px4":  # PX4 keeps the first client: always the same local port
                 lines.append(f"companion_port = {COMPANION_BASE_PORT + inst.index}")
         lines += [f'swarm = "127.0.0.1:{SWARM_BASE_PORT + 1 + k}"', ""]

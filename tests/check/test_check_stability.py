@@ -123,3 +123,37 @@ def test_sampled_loop_tends_to_the_ideal_equations(paper):
         np.testing.assert_allclose(run.s[on_grid, 0], ideal.s[0, idx], atol=1e-6)
     assert gaps[1] < gaps[0] / 4  # first order in the sampling period
     assert gaps[1] < 0.02 * ideal.follower_err[0].max()
+
+
+def _ring_matrices(ks, cs, kp, cp, anchors=(0, 4), n=9):
+    """K_F, C_F of a ring of n followers with the given anchors (eq:follower_state)."""
+    L = 2 * np.eye(n) - np.roll(np.eye(n), 1, axis=1) - np.roll(np.eye(n), -1, axis=1)
+    G = np.diag([1.0 if i in anchors else 0.0 for i in range(n)])
+    return ks * L + kp * G, cs * L + cp * G
+
+
+@pytest.mark.parametrize("gains,decoupled", [
+    ((8.0, 4.0, 20.0, 10.0), True),  # k_s / c_s = k_p / c_p: K_F and C_F commute
+    ((8.0, 8.0, 20.0, 20.0), True),  # the paper's
+    ((8.0, 3.0, 20.0, 10.0), False),  # they do not: the full matrix
+])
+def test_per_mode_radii_are_the_full_matrices(gains, decoupled, monkeypatch):
+    """The per-graph-mode eigenvalue problems give the full matrix's radii (to rounding)."""
+    from chua_mission.check import stability
+    from chua_mission.profiles import resolve_profile
+
+    monkeypatch.setattr(stability, "FULL_UP_TO", 0)  # decouple whatever the size
+    K, C = _ring_matrices(*gains)
+    M_L = np.array([[1.0, -0.5, 0.0], [-0.5, 1.0, -0.5], [0.0, -0.5, 0.5]])
+    r = resolve_profile("px4-sih").response
+    loops = [follower_loop(K, C, r, velocity_ff_period=0.02), follower_loop(K, C, r),
+             follower_loop(K, C), leader_loop(M_L, 3.7, 1.3, 0.5, 1.8)]
+    for lp in loops:
+        for rate, tau, gain in [(50.0, 0.1, 1.0), (50.0, 0.07, 2.0), (80.0, 0.05, 0.7)]:
+            assert (lp.mode_matrices(rate, tau, gain) is not None) == (
+                decoupled or lp.name == "leader")
+            fast = (lp.radius(rate, tau, gain), lp.gain_radius(rate, tau, gain))
+            monkeypatch.setattr(stability, "DECOUPLE_MODES", False)
+            full = (lp.radius(rate, tau, gain), lp.gain_radius(rate, tau, gain))
+            monkeypatch.setattr(stability, "DECOUPLE_MODES", True)
+            assert fast == pytest.approx(full, rel=1e-9, abs=1e-12)

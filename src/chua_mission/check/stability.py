@@ -25,6 +25,7 @@ loops are.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -36,6 +37,9 @@ from numpy.typing import NDArray
 from chua_mission.model.sampled import expm
 
 GAIN_MARGIN = 2.0  # the loop must stay stable with every gain doubled (6 dB), see stability_margin
+DECOUPLE_MODES = True  # per graph mode where the basis allows (module docstring); False: the
+# full matrices always (benchmarks/bench_check.py measures both, tests compare them)
+FULL_UP_TO = 96  # one-period matrices up to this size are solved whole (faster than n small)
 
 Array = NDArray[np.float64]
 
@@ -105,9 +109,27 @@ class Loop:
     F_of: Callable[[float, float], Array] | None = None
     # the velocity loop's integral states within x (None: no integral)
     integral: slice | None = None
+    # an orthonormal basis (n, n) of the graph's eigenvectors, n the size of every block of
+    # A, B and F (None: no decoupling); see the module docstring
+    basis: Array | None = None
 
     def feedback(self, rate_hz: float, gain: float = 1.0) -> Array:
         return gain * self.F if self.F_of is None else self.F_of(rate_hz, gain)
+
+    def mode_matrices(self, rate_hz: float, latency_s: float, gain: float = 1.0
+                      ) -> list[Array] | None:
+        """The one-period matrix of each graph mode (its eigenvalues together are the loop's),
+        or None where the basis does not diagonalise every block of A, B and F."""
+        if self.basis is None or not DECOUPLE_MODES:
+            return None
+        h = 1.0 / rate_hz
+        d = int(math.floor(latency_s / h + 1e-12))
+        if self.A.shape[0] + self.B.shape[1] * (d + 1) <= FULL_UP_TO:
+            return None  # small enough: one eigenvalue problem beats n small ones
+        modes = _modes(self.basis, self.A, self.B, self.feedback(rate_hz, gain))
+        if modes is None:
+            return None
+        return [closed_loop_matrix(a, b, f, 1.0 / rate_hz, latency_s) for a, b, f in modes]
 
     def matrix(self, rate_hz: float, latency_s: float, gain: float = 1.0) -> Array:
         """The sampled loop's one-period matrix (:func:`closed_loop_matrix`), gains scaled."""
@@ -116,6 +138,9 @@ class Loop:
 
     def radius(self, rate_hz: float, latency_s: float, gain: float = 1.0) -> float:
         """Spectral radius of the sampled loop at ``rate_hz`` with ``latency_s``, gains scaled."""
+        mats = self.mode_matrices(rate_hz, latency_s, gain)
+        if mats is not None:
+            return float(np.max(np.abs(np.linalg.eigvals(np.stack(mats)))))
         return spectral_radius(self.matrix(rate_hz, latency_s, gain))
 
     def gain_radius(self, rate_hz: float, latency_s: float, gain: float = 1.0) -> float:
@@ -124,23 +149,58 @@ class Loop:
         keeps a mode that decays at ~ki h whatever the formation gains are (0.008 1/s for
         px4-sih at 50 Hz). What a change of gains can move is the rest. Modes whose plant part
         lies over 90 % on the integral states and with |z| > 0.99 are left out."""
-        Z = self.matrix(rate_hz, latency_s, gain)
         if self.integral is None:
-            return spectral_radius(Z)
-        w, v = np.linalg.eig(Z)
-        nx = self.A.shape[0]
-        keep = []
-        for z, vec in zip(w, v.T, strict=True):
-            plant = np.abs(vec[:nx]) ** 2
-            share = plant[self.integral].sum() / max(plant.sum(), 1e-300)
-            if not (abs(z) > 0.99 and share > 0.9):
-                keep.append(abs(z))
-        return float(max(keep)) if keep else 0.0
+            return self.radius(rate_hz, latency_s, gain)
+        mats = self.mode_matrices(rate_hz, latency_s, gain)
+        nx, integral = self.A.shape[0], self.integral
+        if mats is None:
+            w, v = np.linalg.eig(self.matrix(rate_hz, latency_s, gain))
+            w, v = w[None], v[None]
+        else:  # in a mode, state block b is index b (the basis is orthonormal)
+            w, v = np.linalg.eig(np.stack(mats))
+            n = self.basis.shape[0]
+            nx, integral = nx // n, slice(integral.start // n, integral.stop // n)
+        plant = np.abs(v[:, :nx, :]) ** 2  # (modes, plant states, eigenvectors)
+        share = plant[:, integral, :].sum(axis=1) / np.maximum(plant.sum(axis=1), 1e-300)
+        z = np.abs(w)
+        keep = z[~((z > 0.99) & (share > 0.9))]
+        return float(keep.max()) if keep.size else 0.0
 
     def continuous_abscissa(self) -> float:
         """Largest real part of the ideal continuous closed-loop eigenvalues (1/s, < 0)."""
         F = self.feedback(math.inf)
         return float(np.max(np.linalg.eigvals(self.A - self.B @ F).real))
+
+
+def graph_basis(*mats: Array) -> Array | None:
+    """An orthonormal basis diagonalising every one of the symmetric ``mats`` (n, n) at once,
+    from the eigenvectors of a generic combination of them, if they are symmetric and commute
+    (else None; :func:`_modes` verifies the basis on every use)."""
+    mats = [np.asarray(m, dtype=float) for m in mats]
+    if any(not np.allclose(m, m.T, rtol=0.0, atol=1e-12 * max(1.0, np.abs(m).max()))
+           for m in mats):
+        return None
+    weights = (1.0, math.sqrt(2.0), math.sqrt(3.0), math.pi)  # generic: no accidental ties
+    combo = sum(w * m for w, m in zip(weights, mats, strict=False))
+    return np.linalg.eigh(combo)[1]
+
+
+def _modes(Q: Array, A: Array, B: Array, F: Array) -> list[tuple[Array, Array, Array]] | None:
+    """Per graph mode j, (A_j, B_j, F_j): entry (r, c) of each is the j-th diagonal element of
+    block (r, c) of ``Q^T X Q`` (X = A, B, F with (n, n) blocks); None unless every block is
+    diagonal in ``Q`` to 1e-9 of the largest."""
+    n = Q.shape[0]
+    out = []
+    for X in (A, B, F):
+        r, c = X.shape[0] // n, X.shape[1] // n
+        blocks = X.reshape(r, n, c, n).transpose(0, 2, 1, 3)  # (r, c, n, n)
+        D = Q.T @ blocks @ Q
+        diag = np.diagonal(D, axis1=2, axis2=3)  # (r, c, n)
+        off = D - diag[..., None] * np.eye(n)
+        if np.abs(off).max(initial=0.0) > 1e-9 * max(1.0, np.abs(D).max(initial=0.0)):
+            return None
+        out.append(np.moveaxis(diag, -1, 0))  # (n, r, c)
+    return list(zip(*out, strict=True))
 
 
 def leader_loop(M_L: Array, k: float | None = None, c: float = 0.0, ki: float = 0.0,
@@ -157,6 +217,12 @@ def leader_loop(M_L: Array, k: float | None = None, c: float = 0.0, ki: float = 
     ``u + kp (x~ - p~)``: state ``(p~, v~, I, x~)``."""
     M_L = np.asarray(M_L, dtype=float)
     n = M_L.shape[0]
+    loop = _leader_loop(M_L, n, k, c, ki, kp)
+    return dataclasses.replace(loop, basis=graph_basis(M_L))
+
+
+def _leader_loop(M_L: Array, n: int, k: float | None, c: float, ki: float,
+                 kp: float | None) -> Loop:
     if k is None:
         return Loop("leader", np.zeros((n, n)), np.eye(n), M_L)
     eye, zero = np.eye(n), np.zeros((n, n))
@@ -199,6 +265,12 @@ def follower_loop(K_F: Array, C_F: Array, response: Any = None,
     """
     K_F = np.asarray(K_F, dtype=float)
     C_F = np.asarray(C_F, dtype=float)
+    loop = _follower_loop(K_F, C_F, response, velocity_ff_period)
+    return dataclasses.replace(loop, basis=graph_basis(K_F, C_F))
+
+
+def _follower_loop(K_F: Array, C_F: Array, response: Any,
+                   velocity_ff_period: float | None) -> Loop:
     n = K_F.shape[0]
     eye, zero = np.eye(n), np.zeros((n, n))
     F_a = np.hstack([K_F, C_F])

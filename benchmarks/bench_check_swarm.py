@@ -1,0 +1,84 @@
+"""Runtime of ``chua-mission check`` on the 30-agent mission on the SITL profiles, and what the
+per-graph-mode stability analysis (check/stability.py) saves against the full matrices.
+
+Run: .venv/bin/python benchmarks/bench_check_swarm.py [--old] [--repeat R]
+Prints, per profile, the whole check's wall-clock and process CPU seconds (run_check, the
+mission's ensemble) and the stability checks alone (with their suggestions) solved per graph
+mode and, in the same process, as full matrices (the earlier code path) with the ratio.
+``--old`` also runs the whole check on the full matrices (minutes). The machine may be shared:
+the load average is printed, and CPU time is the steadier figure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+import warnings
+
+from chua_mission.check import inner, run_check, stability
+from chua_mission.check.static import _stability_checks
+from chua_mission.mission import load_mission
+from chua_mission.profiles import resolve_profile
+
+MISSION = "missions/paper-30-flyable.toml"
+PROFILES = ("px4-sih", "arducopter-sitl")
+
+
+def timed(fn, repeat: int) -> tuple[float, float]:
+    """(best wall s, best CPU s) over ``repeat`` calls."""
+    wall, cpu = float("inf"), float("inf")
+    for _ in range(repeat):
+        w0, c0 = time.perf_counter(), time.process_time()
+        fn()
+        wall = min(wall, time.perf_counter() - w0)
+        cpu = min(cpu, time.process_time() - c0)
+    return wall, cpu
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=1, help="runs per figure (best is kept)")
+    ap.add_argument("--old", action="store_true",
+                    help="also the whole check on the full matrices (minutes)")
+    args = ap.parse_args(argv)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        m = load_mission(MISSION)
+    print(f"python {platform.python_version()} on {platform.machine()}, {os.cpu_count()} "
+          f"cores, load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}, "
+          f"{MISSION} ({m.n_agents} agents), best of {args.repeat}")
+    print(f"{'profile':16s} {'part':44s} {'wall s':>8s} {'cpu s':>8s}")
+    for name in PROFILES:
+        prof = resolve_profile(name)
+        tau = inner.delay(prof, prof.setpoint_rate_hz, prof.latency_s).total
+
+        def stab(prof=prof, tau=tau):
+            _stability_checks(m, prof, prof.setpoint_rate_hz, tau)
+
+        rows = []
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            w, c = timed(lambda prof=prof: run_check(m, prof), args.repeat)
+            rows.append(("run_check (whole check)", w, c))
+            sw, sc = timed(stab, args.repeat)
+            rows.append(("stability checks, per graph mode", sw, sc))
+            stability.DECOUPLE_MODES = False
+            try:
+                ow, oc = timed(stab, 1)
+                rows.append(("stability checks, full matrices (old path)", ow, oc))
+                if args.old:
+                    rows.append(("run_check on the full matrices (old path)",
+                                 *timed(lambda prof=prof: run_check(m, prof), 1)))
+            finally:
+                stability.DECOUPLE_MODES = True
+        for part, w, c in rows:
+            print(f"{name:16s} {part:44s} {w:8.2f} {c:8.2f}")
+        print(f"{name:16s} {'stability: full / per mode (CPU)':44s} {'':8s} {oc / sc:7.1f}x")
+    print(f"load average at the end {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
