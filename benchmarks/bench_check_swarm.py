@@ -48,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
         m = load_mission(MISSION)
     print(f"python {platform.python_version()} on {platform.machine()}, {os.cpu_count()} "
           f"cores, load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}, "
-          f"{MISSION} ({m.n_agents} agents), best of {args.repeat}")
+          f"{MISSION} ({m.n_agents} agents), best of {args.repeat}", flush=True)
     print(f"{'profile':16s} {'part':44s} {'wall s':>8s} {'cpu s':>8s}")
     for name in PROFILES:
         prof = resolve_profile(name)
@@ -57,25 +57,26 @@ def main(argv: list[str] | None = None) -> int:
         def stab(prof=prof, tau=tau):
             _stability_checks(m, prof, prof.setpoint_rate_hz, tau)
 
-        rows = []
+        def row(part: str, w: float, c: float, name: str = name) -> None:
+            print(f"{name:16s} {part:44s} {w:8.2f} {c:8.2f}", flush=True)
+
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            w, c = timed(lambda prof=prof: run_check(m, prof), args.repeat)
-            rows.append(("run_check (whole check)", w, c))
+            row("run_check (whole check)", *timed(lambda prof=prof: run_check(m, prof),
+                                                   args.repeat))
             sw, sc = timed(stab, args.repeat)
-            rows.append(("stability checks, per graph mode", sw, sc))
+            row("stability checks, per graph mode", sw, sc)
             stability.DECOUPLE_MODES = False
             try:
                 ow, oc = timed(stab, 1)
-                rows.append(("stability checks, full matrices (old path)", ow, oc))
+                row("stability checks, full matrices (old path)", ow, oc)
                 if args.old:
-                    rows.append(("run_check on the full matrices (old path)",
-                                 *timed(lambda prof=prof: run_check(m, prof), 1)))
+                    row("run_check on the full matrices (old path)",
+                        *timed(lambda prof=prof: run_check(m, prof), 1))
             finally:
                 stability.DECOUPLE_MODES = True
-        for part, w, c in rows:
-            print(f"{name:16s} {part:44s} {w:8.2f} {c:8.2f}")
-        print(f"{name:16s} {'stability: full / per mode (CPU)':44s} {'':8s} {oc / sc:7.1f}x")
+        print(f"{name:16s} {'stability: full / per mode (CPU)':44s} {'':8s} {oc / sc:7.1f}x",
+              flush=True)
     print(f"load average at the end {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     return 0
 

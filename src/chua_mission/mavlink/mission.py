@@ -366,8 +366,9 @@ class MissionUploader(_Client):
     re-requests its expected item every second). So INVALID_SEQUENCE during an upload is not
     an error: the uploader keeps waiting for the vehicle's request; only after more than
     ``retries`` of them with no request for a new item in between does it start over. It
-    starts over (MISSION_ACK(MAV_MISSION_OPERATION_CANCELLED), which ends the vehicle's side
-    on both families, then MISSION_COUNT) also when the retries of one step ran out or the
+    starts over (MISSION_ACK(MAV_MISSION_OPERATION_CANCELLED), which ends PX4's side of the
+    old transfer, then MISSION_COUNT, on which ArduPilot restarts an upload from the same
+    sender) also when the retries of one step ran out or the
     vehicle ended the transfer (RESTART_RESULTS), at most ``restarts`` times.
     """
 
