@@ -493,3 +493,29 @@ def test_px4_error_answer_to_download_restarts_it() -> None:
 def test_receiver_rejects_unknown_out_of_sequence_mode() -> None:
     with pytest.raises(ValueError, match="out_of_sequence"):
         MissionServer(1, 1, out_of_sequence="drop")
+
+
+def test_upload_cancelled_by_the_vehicle_starts_over_and_completes() -> None:
+    # ArduPilot ends an upload with MISSION_ACK OPERATION_CANCELLED after 8 s without an item
+    server = MissionServer(1, 1)
+    state = {"n": 0}
+
+    def cancel_once(msgs):
+        out = []
+        for m in msgs:
+            if m.get_type() == "MISSION_REQUEST_INT" and m.seq == 1 and state["n"] == 0:
+                state["n"] = 1
+                m = mavlink.MAVLink_mission_ack_message(
+                    255, 190, mavlink.MAV_MISSION_OPERATION_CANCELLED, 0)
+            out.append(m)
+        return Wire(VEHICLE_ID)(out)
+
+    client = MissionUploader(ITEMS, target_system=1)
+    wire_up = Wire(GCS_ID)
+    c_ev, s_ev, t = run_pair(client, server, start=client.start(0.0), to_server=wire_up,
+                             to_client=cancel_once)
+    assert client.result == 3
+    assert [e.reason for e in c_ev if isinstance(e, Restarted)] == [
+        "vehicle answered MAV_MISSION_OPERATION_CANCELLED"]
+    assert wire_up.log.count("MISSION_COUNT") == 2 and t == pytest.approx(1.5)
+    assert_same(server.items(), ITEMS)
