@@ -121,3 +121,4 @@ def test_thirty_instance_fleets_have_distinct_ports_clear_of_px4s_gcs_ports(
 def test_more_px4_instances_than_the_ports_allow_are_refused(tmp_path):
     with pytest.raises(ConfigError, match="at most 40"):
         sitl.start(["px4"] * 41, tmp_path)
+

@@ -279,6 +279,28 @@ async def prepare(instances: list[Instance], timeout_s: float = 90.0,
     from chua_mission.mavlink.dialect import mavlink
     from chua_mission.mavlink.params import INT32, REAL32, ParamWriter
 
+    async def quiet(link: VehicleLink, inst: Instance) -> None:
+        """Turn off, on this link, the streams `fly` does not read (its own rule,
+        flight.phases.connect.unused_streams): PX4 SIH sends 373 messages/s on it, and this
+        process reads every instance's at once (a fleet of 12 lost its PARAM_VALUE echoes).
+        The streams stay off on that link for the instance's lifetime; a refusal is not
+        fatal (fly quiets them again)."""
+        from chua_mission.flight.phases.connect import QUIET_WINDOW_S, unused_streams
+
+        counts: dict[int, int] = {}
+
+        def count(lk, m) -> None:
+            if m.get_srcComponent() == 1:
+                counts[m.get_msgId()] = counts.get(m.get_msgId(), 0) + 1
+
+        with link.listening(count):
+            await asyncio.sleep(QUIET_WINDOW_S)
+        for mid in unused_streams(counts, QUIET_WINDOW_S):
+            with contextlib.suppress(ProtocolError):
+                await link.run_machine(cmd.command(inst.system_id,
+                                                   mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                                                   (mid, -1.0)))
+
     async def one(inst: Instance) -> None:
         link = VehicleLink(f"{inst.kind}-{inst.index}", inst.connection, inst.system_id,
                            local_port=inst.connection_port)
@@ -297,6 +319,8 @@ async def prepare(instances: list[Instance], timeout_s: float = 90.0,
             try:
                 await link.wait_for(lambda t: t.heartbeat is not None,
                                     max(timeout_s - (time.monotonic() - t0), 1.0), "HEARTBEAT")
+                if inst.kind == "px4":
+                    await quiet(link, inst)
                 # ArduCopter streams nothing it was not asked for (unused params 0)
                 link.send(cmd.command_long(inst.system_id, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
                                            (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 1e5)))
