@@ -105,11 +105,18 @@ async def _one(f: Flight, aid: str, clocks: dict[str, tuple[float, int]]) -> Non
                                  (mavlink.MAV_CMD_REQUEST_MESSAGE, MSG_SYS_STATUS, 0.0),
                                  (mavlink.MAV_CMD_REQUEST_MESSAGE, MSG_HOME, 0.0),
                                  (mavlink.MAV_CMD_REQUEST_MESSAGE, MSG_GLOBAL, 0.0)):
+        name = mavlink.mavlink_map[msg_id].msgname if msg_id in mavlink.mavlink_map \
+            else str(msg_id)
         try:  # unused params 0: ArduPilot denies a non-zero (or NaN) param3 here
             await f.command(aid, command, (msg_id, arg))
         except ProtocolError as exc:
-            name = mavlink.mavlink_map[msg_id].msgname if msg_id in mavlink.mavlink_map \
-                else str(msg_id)
+            if msg_id == MSG_SYS_STATUS and command == mavlink.MAV_CMD_REQUEST_MESSAGE \
+                    and "MAV_RESULT_DENIED" in str(exc):
+                # PX4 denies a REQUEST_MESSAGE whose stream has nothing new since its last
+                # send (seen on a fleet of 12 PX4 SIH for SYS_STATUS, streamed at 5 Hz): the
+                # message streams; the wait below still requires it
+                f.event("request-denied", agent=aid, message=name)
+                continue
             raise NotReady(f"{f.who(aid)}: {exc} (for {name})") from None
     await link.wait_for(lambda t: t.sys_status is not None and t.local is not None, 5.0,
                         "SYS_STATUS and LOCAL_POSITION_NED")
