@@ -28,7 +28,10 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING
+
+from threadpoolctl import threadpool_limits
 
 from chua_mission.check import inner
 from chua_mission.check.ensemble import (  # noqa: F401 (re-exported)
@@ -57,6 +60,7 @@ from chua_mission.profiles import VehicleProfile
 
 if TYPE_CHECKING:
     from chua_mission.mission import Mission
+    from chua_mission.model.trials import InitialState
 
 CHUNK_TRIALS = 16  # trials simulated together (peak RSS ~350 MB for paper-30, any count)
 
@@ -102,21 +106,16 @@ def run_check(mission: Mission, profile: VehicleProfile, *, trials: int | None =
             + ("velocity one period ahead with acceleration feedforward"
                if inner.follower_velocity_ff(profile) else "acceleration setpoints")
             + f"; delay from a sample to its effect: {dl.text()}")
+    # the stability analysis (LAPACK, which releases the GIL) runs in a thread beside the
+    # ensemble (Python-bound), and with one BLAS thread: on a shared 2-core machine OpenBLAS's
+    # threads spin against the other processes (the 30-agent stability checks on px4-sih took
+    # 38.8 s wall, 16.2 s CPU with OpenBLAS's 2 threads, 6.1 s and 2.9 s with one; load 13)
     init = _ensemble(mission, trials)
     R = init.n_runs
-    results: list[CheckResult] = []
-    for lo in range(0, R, CHUNK_TRIALS):  # bounded memory for large ensembles
-        hi = min(R, lo + CHUNK_TRIALS)
-        def chunk_say(msg: str, f: float | None, lo: int = lo, hi: int = hi) -> None:
-            say(msg, None if f is None else (lo + (hi - lo) * f) / R)  # f: of this chunk
-
-        chunk_say(f"trials {lo + 1}-{hi} of {R}", 0.0)
-        part = _simulated_checks(mission, profile, init.select(slice(lo, hi)), rate_hz,
-                                 dl.total, chunk_say)
-        part = [r if r.where.trial is None else dataclasses.replace(
-            r, where=dataclasses.replace(r.where, trial=r.where.trial + lo)) for r in part]
-        results = part if not results else _merge(results, part)
-    results += _stability_checks(mission, profile, rate_hz, dl.total)
+    with threadpool_limits(limits=1, user_api="blas"), ThreadPoolExecutor(1) as pool:
+        stab = pool.submit(_stability_checks, mission, profile, rate_hz, dl.total)
+        results = _ensemble_checks(mission, profile, init, rate_hz, dl.total, say)
+        results += stab.result()
     results += _link_checks(mission, profile, rate_hz, wire_size)
     results.append(_setpoint_types_check(mission, profile))
     results.append(_geometry_check(mission))
@@ -130,6 +129,26 @@ def run_check(mission: Mission, profile: VehicleProfile, *, trials: int | None =
                      "loops (kinematic leaders, double-integrator followers)")
     return CheckReport(mission.name, profile.name, rate_hz, latency_s, R, tuple(results),
                        time.perf_counter() - t0, tuple(notes))
+
+
+def _ensemble_checks(mission: Mission, profile: VehicleProfile, init: InitialState,
+                     rate_hz: float, delay_s: float, say: Progress) -> list[CheckResult]:
+    """The ideal and sampled-data runs of the ensemble ``init``, in chunks of CHUNK_TRIALS
+    trials (bounded memory), merged: per check the worst chunk."""
+    R = init.n_runs
+    results: list[CheckResult] = []
+    for lo in range(0, R, CHUNK_TRIALS):
+        hi = min(R, lo + CHUNK_TRIALS)
+        def chunk_say(msg: str, f: float | None, lo: int = lo, hi: int = hi) -> None:
+            say(msg, None if f is None else (lo + (hi - lo) * f) / R)  # f: of this chunk
+
+        chunk_say(f"trials {lo + 1}-{hi} of {R}", 0.0)
+        part = _simulated_checks(mission, profile, init.select(slice(lo, hi)), rate_hz,
+                                 delay_s, chunk_say)
+        part = [r if r.where.trial is None else dataclasses.replace(
+            r, where=dataclasses.replace(r.where, trial=r.where.trial + lo)) for r in part]
+        results = part if not results else _merge(results, part)
+    return results
 
 
 def _merge(a: list[CheckResult], b: list[CheckResult]) -> list[CheckResult]:
