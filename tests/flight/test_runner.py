@@ -193,6 +193,22 @@ async def test_ardupilot_upload_recovers_from_invalid_sequence_answers(tmp_path)
     assert abs(np.linalg.norm(np.array(back[0]) - np.array(back[1])) - 20.0) < 0.02
 
 
+async def test_a_denied_request_for_sys_status_is_no_refusal(tmp_path):
+    # 12 PX4 SIH instances: one denied REQUEST_MESSAGE SYS_STATUS (its stream had nothing new
+    # since the last send) and `fly` refused the flight
+    def configure(cfgs):
+        return [replace(c, faults=FaultConfig(command="denied-once", command_ids=(
+            mavlink.MAV_CMD_REQUEST_MESSAGE,))) for c in cfgs]
+
+    # real time: the emulator streams SYS_STATUS (1 Hz) as PX4 does (a lockstep vehicle's
+    # clock stands still until setpoints come)
+    res = await run_demo(small(), log_dir=tmp_path / "log", T=2.0, ideal=False,
+                         configure=configure, lockstep=False)
+    assert res.flight["complete"]
+    denied = [e for e in events(res.log_dir) if e["event"] == "request-denied"]
+    assert len(denied) == 6 and {e["message"] for e in denied} == {"SYS_STATUS"}
+
+
 async def test_unsigned_forged_and_replayed_rates_from_another_process_change_nothing(tmp_path):
     captured: list[bytes] = []
 

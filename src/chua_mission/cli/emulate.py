@@ -27,7 +27,8 @@ HELP_FAULTS = (
     "every vehicle; a fleet file can also give each vehicle its faults. KIND=VALUE: "
     "mission=no-response|first-response-dropped|wrong-sequence|error-ack|missing-final-ack|"
     "duplicate-request|stall-once, "
-    "command=no-ack|fail-once|in-progress[@CMD,...], in-progress=SECONDS, loss=PERCENT, "
+    "command=no-ack|fail-once|in-progress|denied-once[@CMD,...], in-progress=SECONDS, "
+    "loss=PERCENT, "
     "latency=MS, outage=START_S:END_S (vehicle time), fpe=trap|off (ArduPilot: SITL's "
     "floating-point traps, a NaN in a compared command param kills the vehicle)")
 

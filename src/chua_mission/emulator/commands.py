@@ -1,7 +1,7 @@
 """Commands of the emulated vehicle: COMMAND_LONG / COMMAND_INT in, COMMAND_ACK out.
 
 :class:`Commands` is a mixin of :class:`~chua_mission.emulator.vehicle.Vehicle`: injected
-command faults (no-ack, fail-once, in-progress), retries (``mavlink.command.
+command faults (no-ack, fail-once, in-progress, denied-once), retries (``mavlink.command.
 CommandDeduplicator``), and the commands themselves: COMPONENT_ARM_DISARM, NAV_TAKEOFF,
 NAV_LAND, DO_SET_MODE, SET_MESSAGE_INTERVAL, GET_MESSAGE_INTERVAL, REQUEST_MESSAGE,
 REQUEST_AUTOPILOT_CAPABILITIES (others MAV_RESULT_UNSUPPORTED), and the mode changes they make.
@@ -72,9 +72,12 @@ class Commands:
         if faults.commands_affected(cmd):
             if faults.command == "no-ack":
                 return
-            if faults.command == "fail-once" and cmd not in self._fail_once_done:
+            if faults.command in ("fail-once", "denied-once") and \
+                    cmd not in self._fail_once_done:
                 self._fail_once_done.add(cmd)
-                self.outbox.append(command_ack_msg(msg, mav.MAV_RESULT_TEMPORARILY_REJECTED))
+                self.outbox.append(command_ack_msg(
+                    msg, mav.MAV_RESULT_TEMPORARILY_REJECTED if faults.command == "fail-once"
+                    else mav.MAV_RESULT_DENIED))
                 return
             if faults.command == "in-progress":
                 self.outbox.append(command_ack_msg(msg, mav.MAV_RESULT_IN_PROGRESS))

@@ -26,7 +26,7 @@ from chua_mission.tomlfields import Table, load_toml
 
 MISSION_FAULTS = ("no-response", "first-response-dropped", "wrong-sequence", "error-ack",
                   "missing-final-ack", "duplicate-request", "stall-once")
-COMMAND_FAULTS = ("no-ack", "fail-once", "in-progress")
+COMMAND_FAULTS = ("no-ack", "fail-once", "in-progress", "denied-once")
 START_MODES = ("landed", "hold", "offboard")
 FLAVOURS = ("px4", "ardupilot")
 
@@ -74,7 +74,9 @@ class FaultConfig:
     command: one of :data:`COMMAND_FAULTS`, for the commands in ``command_ids`` (all when empty):
       ``no-ack``: never acknowledged, never executed;
       ``fail-once``: the first attempt gets MAV_RESULT_TEMPORARILY_REJECTED, a retry works;
-      ``in-progress``: MAV_RESULT_IN_PROGRESS at once, the result ``in_progress_s`` later.
+      ``in-progress``: MAV_RESULT_IN_PROGRESS at once, the result ``in_progress_s`` later;
+      ``denied-once``: the first attempt gets MAV_RESULT_DENIED (PX4's answer to a
+      REQUEST_MESSAGE whose stream has nothing new since its last send), later ones work.
     link_loss: fraction 0..1 of datagrams dropped in each direction (seeded).
     link_latency_s: s, one-way delay of every datagram in each direction (wall time).
     outage: (start, end) s of vehicle time during which nothing gets through either way.
