@@ -1,5 +1,6 @@
 """Runtime of ``chua-mission check`` on the 30-agent mission on the SITL profiles, and what the
-per-graph-mode stability analysis (check/stability.py) saves against the full matrices.
+per-graph-mode stability analysis (check/stability.py) saves against the full matrices (both
+with one BLAS thread, as run_check runs them).
 
 Run: .venv/bin/python benchmarks/bench_check_swarm.py [--old] [--repeat R]
 Prints, per profile, the whole check's wall-clock and process CPU seconds (run_check, the
@@ -16,6 +17,8 @@ import os
 import platform
 import time
 import warnings
+
+from threadpoolctl import threadpool_limits
 
 from chua_mission.check import inner, run_check, stability
 from chua_mission.check.static import _stability_checks
@@ -54,8 +57,9 @@ def main(argv: list[str] | None = None) -> int:
         prof = resolve_profile(name)
         tau = inner.delay(prof, prof.setpoint_rate_hz, prof.latency_s).total
 
-        def stab(prof=prof, tau=tau):
-            _stability_checks(m, prof, prof.setpoint_rate_hz, tau)
+        def stab(prof=prof, tau=tau):  # with one BLAS thread, as run_check runs it
+            with threadpool_limits(limits=1, user_api="blas"):
+                _stability_checks(m, prof, prof.setpoint_rate_hz, tau)
 
         def row(part: str, w: float, c: float, name: str = name) -> None:
             print(f"{name:16s} {part:44s} {w:8.2f} {c:8.2f}", flush=True)
