@@ -31,8 +31,8 @@ MISSION_FAULT_NAMES = {"no-response": "no_response", "first-response-dropped": "
                        "wrong-sequence": "wrong_seq", "error-ack": "error_ack",
                        "missing-final-ack": "no_final_ack",
                        "duplicate-request": "duplicate_request", "stall-once": "stall_once"}
-# what each family does with an upload's item it does not expect (PX4's mavlink_mission.cpp
-# ignores it; ArduPilot's MissionItemProtocol.cpp answers INVALID_SEQUENCE, transfer open)
+# what each family does with an upload's item it does not expect (PX4's mission protocol
+# code ignores it; ArduPilot's answers INVALID_SEQUENCE and keeps the transfer open)
 OUT_OF_SEQUENCE = {"px4": "ignore", "ardupilot": "invalid_sequence"}
 
 

@@ -20,8 +20,8 @@ Rules followed (section of the spec page in brackets):
   MISSION_ACK MAV_MISSION_OPERATION_CANCELLED), at most 2 times (MISSION_RESTARTS), then the
   operation is cancelled (the machine ends with ``Failed``, code None). A MISSION_ACK in
   RESTART_RESULTS (the vehicle ended or refused the transfer) starts it over after 1500 ms.
-- Slow machines (PX4's mavlink_mission.cpp and ArduPilot's MissionItemProtocol.cpp, read for
-  this): a resent item may cross the vehicle's next request. PX4 ignores the late copy;
+- Slow machines (as PX4's and ArduPilot's own mission protocol code handle them): a resent
+  item may cross the vehicle's next request. PX4 ignores the late copy;
   ArduPilot answers it MISSION_ACK MAV_MISSION_INVALID_SEQUENCE and keeps the transfer open,
   re-requesting its expected item every second. The uploader answers every request with the
   item it names and takes INVALID_SEQUENCE during an upload as that late copy, not as an
