@@ -45,6 +45,7 @@ Rules followed (section of the spec page in brackets):
 Public API::
 
     MISSION_TIMEOUT = 1.5; MISSION_ITEM_TIMEOUT = 0.25; MISSION_RETRIES = 5     # s, s, count
+    MISSION_RESTARTS = 2; RESTART_RESULTS                 # whole-transfer restarts; MISSION_ACKs
     MissionItem(seq, command=16, frame=6, x=0, y=0, z=0.0, param1..param4=0.0, current=0,
                 autocontinue=1, mission_type=0)            # frozen; x/y degE7 for global frames
         MissionItem.waypoint(seq, lat_deg, lon_deg, alt_m, frame=6) -> MissionItem
@@ -53,13 +54,16 @@ Public API::
         MissionItem.from_msg(msg) -> MissionItem            # MISSION_ITEM_INT or MISSION_ITEM
         .same_as(other) -> bool                             # same content, `current` ignored
     MissionUploader(items, *, target_system, target_component=1, mission_type=0,
-                    timeout=1.5, retries=5)       start/receive/poll; result = number of items
+                    timeout=1.5, retries=5, restarts=2)   result = number of items
+        .restarted, .invalid_sequence                      # counts, for the log
     MissionDownloader(*, target_system, target_component=1, mission_type=0,
-                      timeout=1.5, item_timeout=0.25, retries=5)   result = tuple[MissionItem]
+                      timeout=1.5, item_timeout=0.25, retries=5, restarts=2)
+                                                                    result = tuple[MissionItem]
     MissionClearer(*, target_system, target_component=1, mission_type=0, timeout=1.5,
-                   retries=5)                                       result = mission_type
-    MissionReceiver(own, peer, count, mission_type, *, item_timeout=0.25, retries=5)
-                                              vehicle side of one upload; result = items
+                   retries=5, restarts=2)                           result = mission_type
+    MissionReceiver(own, peer, count, mission_type, *, item_timeout=0.25, retries=5,
+                    out_of_sequence="rerequest")  vehicle side of one upload; result = items
+        out_of_sequence: one of OUT_OF_SEQUENCE ("rerequest", "ignore", "invalid_sequence")
     MissionSender(own, peer, items, mission_type, *, timeout=1.5)
                                               vehicle side of one download; result = acked bool
     MissionServer(system_id, component_id=1, *, timeout=1.5, item_timeout=0.25, retries=5,
@@ -84,7 +88,11 @@ OUT_OF_SEQUENCE = ("rerequest", "ignore", "invalid_sequence")
         stall_once    the first upload or download goes silent after its first item until
                       the client starts the transfer over
 
-Events (besides Completed/Failed/Retry from machines.py), from MissionServer::
+Events (besides Completed/Failed/Retry from machines.py)::
+
+    Restarted(operation, attempt, reason)   a client started its transfer over
+
+from MissionServer::
 
     MissionStored(mission_type, items)      a complete upload replaced the stored plan
     MissionCleared(mission_type)            MISSION_CLEAR_ALL (or an empty upload)
