@@ -1,4 +1,4 @@
-"""A PX4 SIH fleet beyond 10 instances, started and made ready by `sitl start`'s launcher.
+"""A PX4 SIH fleet beyond 10 instances: started and made ready by `sitl start`'s launcher, flown.
 
 PX4's startup script sends every instance from 10 up to one port (14549, also instance 9's),
 so instances 9 and up are reached by sending to their 14580+I from a fixed local port; before,
@@ -15,11 +15,14 @@ import pytest
 
 from chua_mission import sitl as launcher
 
+from .conftest import ROOT, fleet_file, fly, summary
+
 pytestmark = pytest.mark.slow
 N = 12
+MISSION = ROOT / "missions" / "sitl" / "2x6-40m.toml"
 
 
-def test_twelve_px4_instances_are_ready_on_their_own_ports(sitl_dir, tmp_path):
+def test_twelve_px4_instances_are_ready_on_their_own_ports_and_fly(sitl_dir, tmp_path):
     run = tmp_path / "px4-12"
     insts = launcher.start(["px4"] * N, run, px4=str(sitl_dir / "px4" / "bin" / "px4"),
                            fresh=True)
@@ -29,8 +32,14 @@ def test_twelve_px4_instances_are_ready_on_their_own_ports(sitl_dir, tmp_path):
         # every instance ready: HEARTBEAT, LOCAL_POSITION_NED, the no-RC parameters echoed
         # (12 instances' unused streams used to drown the echoes), healthy sensors
         asyncio.run(launcher.prepare(insts, timeout_s=150.0, say=said.append))
+        ready = [s for s in said if "ready after" in s]
+        assert len(ready) == N, said
+        # the fleet file's fixed local ports take PX4 9-11 through `fly` (PX4 answers only
+        # the port that sent first: the readiness wait's, the same)
+        fleet = fleet_file(tmp_path / "fleet.toml", MISSION, insts)
+        out = fly(MISSION, fleet, tmp_path / "log")
     finally:
         launcher.stop(run)
-    ready = [s for s in said if "ready after" in s]
-    assert len(ready) == N, said
-    assert any(s.startswith("px4 instance 11 (system 12) ready") for s in ready), said
+    assert out.returncode == 0, out.stdout + out.stderr
+    s = summary(tmp_path / "log")
+    assert s["complete"] and not s["failed_vehicles"] and s["metrics"]["T_g"] is not None
