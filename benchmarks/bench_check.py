@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import platform
-import time
 import warnings
 
 from chua_mission.check import run_check
@@ -19,17 +18,7 @@ from chua_mission.mission import load_mission
 from chua_mission.model.sampled import simulate_sampled
 from chua_mission.model.simulation import simulate
 from chua_mission.profiles import builtin_profile_path, load_profile
-
-
-def timed(fn, repeat: int) -> tuple[float, float]:
-    """(best wall s, best CPU s) over ``repeat`` calls."""
-    wall, cpu = float("inf"), float("inf")
-    for _ in range(repeat):
-        w0, c0 = time.perf_counter(), time.process_time()
-        fn()
-        wall = min(wall, time.perf_counter() - w0)
-        cpu = min(cpu, time.process_time() - c0)
-    return wall, cpu
+from timing import timed
 
 
 def main(argv: list[str] | None = None) -> int:

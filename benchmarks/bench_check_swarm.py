@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import time
 import warnings
 
 from threadpoolctl import threadpool_limits
@@ -24,20 +23,11 @@ from chua_mission.check import inner, run_check, stability
 from chua_mission.check.static import _stability_checks
 from chua_mission.mission import load_mission
 from chua_mission.profiles import resolve_profile
+from timing import timed
 
 MISSION = "missions/paper-30-flyable.toml"
 PROFILES = ("px4-sih", "arducopter-sitl")
 
-
-def timed(fn, repeat: int) -> tuple[float, float]:
-    """(best wall s, best CPU s) over ``repeat`` calls."""
-    wall, cpu = float("inf"), float("inf")
-    for _ in range(repeat):
-        w0, c0 = time.perf_counter(), time.process_time()
-        fn()
-        wall = min(wall, time.perf_counter() - w0)
-        cpu = min(cpu, time.process_time() - c0)
-    return wall, cpu
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -10,24 +10,15 @@ from __future__ import annotations
 
 import argparse
 import platform
-import time
 from pathlib import Path
 
 from chua_mission.model.identify import FIT_DT, fit_response, parse_steps
 from chua_mission.model.response import simulate
 from chua_mission.profiles import resolve_profile
+from timing import timed
 
 VEHICLES = Path(__file__).resolve().parents[1] / "vehicles"
 
-
-def timed(fn, repeat: int) -> tuple[float, float]:
-    wall, cpu = float("inf"), float("inf")
-    for _ in range(repeat):
-        w0, c0 = time.perf_counter(), time.process_time()
-        fn()
-        wall = min(wall, time.perf_counter() - w0)
-        cpu = min(cpu, time.process_time() - c0)
-    return wall, cpu
 
 
 def main() -> None:
