@@ -139,7 +139,7 @@ def test_repository_paths_and_links_in_the_pages_exist():
             path, _, test = m.group(1).partition("::")
             path = path.rstrip(".,:")
             if not PATHLIKE.fullmatch(path) or path.startswith(NOT_REPO) or \
-                    PLACEHOLDER.match(path):
+                    PLACEHOLDER.match(path) or path.startswith("../"):  # beside the clone
                 continue
             f = repo_file(path)
             if f is None:

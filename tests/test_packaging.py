@@ -21,7 +21,8 @@ def test_ci_installs_the_mavproxy_extra_and_exports_chua_sitl(tmp_path):
     script = (ROOT / ".ci" / "run").read_text()
     assert "pip install -e '.[test,mavproxy]'" in script
     # run the CHUA_SITL lines alone, from a fake repository beside a fake shared/sitl
-    lines = script[script.index("if [ -d ../shared/sitl ]"):script.index("fi\n") + 3]
+    start = script.index("if [ -d ../shared/sitl ]")
+    lines = script[start:script.index("fi\n", start) + 3]
     repo, sitl = tmp_path / "repo", tmp_path / "shared" / "sitl"
     repo.mkdir()
     probe = f"{lines}\necho \"[$CHUA_SITL]\"\n"

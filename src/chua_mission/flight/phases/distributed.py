@@ -39,7 +39,7 @@ from chua_mission.flight.ratelink import new_flight_id
 from chua_mission.flight.reference import ReferenceGenerator
 from chua_mission.flight.safety import fail, watch
 from chua_mission.flight.state import Flight, FlightRefused
-from chua_mission.flight.swarmsock import GCS, SwarmSocket
+from chua_mission.flight.swarmsock import GCS, SwarmSocket, keepers
 from chua_mission.flight.swarmwire import (
     GCS_COMPONENT_ID,
     GCS_SYSTEM_ID,
@@ -210,13 +210,27 @@ async def transit(f: Flight) -> None:
     period_start = time.perf_counter()
     lim = f.settings.telemetry_timeout_s
     late = False  # lockstep: the last wait for the agents' states gave up
+    kept_by = {a: list(keepers(f.layout, a)) for a in ids}
     while True:
         f.period_starts.append(time.perf_counter())
         if f.lockstep:
-            def ready(k=k, active=active) -> bool:
+            def dropped(a: str, k: int, active=active) -> bool:
+                # the agents that measure ``a`` went on without it: in lockstep agents stay
+                # within the graph's diameter (< n periods) of each other, so their states n
+                # periods beyond a's newest mean they dropped it (their failure policy), not
+                # that it is paused; they judge a silence first, the station follows
+                ks = [j for j in kept_by[a] if j in active] or [j for j in active if j != a]
+                newest = mon.last[a].seq if a in mon.last else -1
+                return bool(ks) and all(
+                    j in mon.last and mon.last[j].seq >= newest + n for j in ks)
+
+            def missing(k: int, active=active) -> list[str]:
+                return [a for a in active if mon.newest(a, k) is None]
+
+            def ready(k=k) -> bool:
                 r = mon.rate
                 return (r is not None and r.seq >= k) and all(
-                    mon.newest(a, k) is not None for a in active)
+                    dropped(a, k) for a in missing(k))
             # simulated time stands still while an agent is paused: wait for it (a watchdog
             # in wall time for one that never answers, then short waits while still late)
             if not await mon._until(ready, LOCKSTEP_LATE_S if late else STATION_WATCHDOG_S):
@@ -224,7 +238,8 @@ async def transit(f: Flight) -> None:
                 f.counters["lockstep_watchdog"] += not late
                 late = True
             else:
-                late = False
+                late = bool(missing(k))
+                f.counters["late_ticks"] += late
             sts = {a: mon.newest(a, k) or mon.newest(a) for a in ids}
             f.t = max(s.t for s in sts.values())  # the vehicles' time of period k
         else:
