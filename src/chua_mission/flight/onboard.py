@@ -57,7 +57,13 @@ from chua_mission.flight.neighbours import Neighbourhood
 from chua_mission.flight.phases import connect
 from chua_mission.flight.phases.upload import download_endpoints, plane_points
 from chua_mission.flight.reference import ReferenceGenerator
-from chua_mission.flight.state import Flight, FlightRefused, NotReady, quiet_collector
+from chua_mission.flight.state import (
+    Flight,
+    FlightRefused,
+    NotReady,
+    collect_before_control,
+    quiet_collector,
+)
 from chua_mission.flight.swarmsock import GCS, SwarmSocket
 from chua_mission.flight.swarmwire import (
     AGENT_COMPONENT_ID,
@@ -217,6 +223,7 @@ class OnboardAgent:
         try:
             await self._connect()
             await self._open_swarm()
+            collect_before_control()  # not later: no collection pause under offboard
             await self._wait_start()
             await self._prepare()
             await self._transit()

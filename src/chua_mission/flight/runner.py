@@ -44,7 +44,7 @@ from chua_mission.flight.phases import (
     transit,
     upload,
 )
-from chua_mission.flight.state import AgentStatus, Flight, FlightRefused
+from chua_mission.flight.state import AgentStatus, Flight, FlightRefused, collect_before_control
 from chua_mission.flight.swarmnet import SwarmNetwork
 
 
@@ -72,6 +72,7 @@ class Runner(Flight):
             precheck.check(self)
             self.net = distributed.Monitor(self) if self.distributed else SwarmNetwork(self)
             await self.net.open()
+            collect_before_control()  # not later: no collection pause under offboard
             if self.airborne:
                 takeoff.require_airborne(self)
             else:

@@ -50,9 +50,11 @@ K_ALT_P, K_ALT_D = 4.0, 4.0  # 1/s^2, 1/s: altitude hold of acceleration setpoin
 def quiet_collector():
     """A transit loop allocates many short-lived objects and no reference cycles: move what
     exists out of the collector's way and collect rarely, so no collection pause lands between
-    telemetry and setpoints (restored afterwards)."""
+    telemetry and setpoints (restored afterwards). No full collection here: on a starved
+    machine one takes longer than an autopilot waits for its next offboard setpoint (PX4's
+    loss timeout is 1 s); :func:`collect_before_control` runs it before the vehicles depend on
+    our setpoints."""
     threshold = gc.get_threshold()
-    gc.collect()
     gc.freeze()
     gc.set_threshold(100_000, 50, 100)
     try:
@@ -60,6 +62,12 @@ def quiet_collector():
     finally:
         gc.set_threshold(*threshold)
         gc.unfreeze()
+
+
+def collect_before_control() -> None:
+    """A full garbage collection now, before any vehicle depends on our setpoint stream (the
+    transit's :func:`quiet_collector` then only freezes what exists)."""
+    gc.collect()
 
 
 class FlightRefused(ChuaMissionError):
@@ -354,4 +362,5 @@ class Flight:
             closer()
 
 
-__all__ = ["Flight", "FlightRefused", "AgentStatus", "Gate", "quiet_collector"]
+__all__ = ["Flight", "FlightRefused", "AgentStatus", "Gate", "collect_before_control",
+           "quiet_collector"]
