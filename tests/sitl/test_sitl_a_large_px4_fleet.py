@@ -14,8 +14,9 @@ import asyncio
 import pytest
 
 from chua_mission import sitl as launcher
+from chua_mission.profiles import resolve_profile
 
-from .conftest import ROOT, fleet_file, fly, summary
+from .conftest import PROFILES, ROOT, fleet_file, fly, summary
 
 pytestmark = pytest.mark.slow
 N = 12
@@ -30,8 +31,10 @@ def test_twelve_px4_instances_are_ready_on_their_own_ports_and_fly(sitl_dir, tmp
     try:
         assert [i.connection_port for i in insts[9:]] == [15809, 15810, 15811]
         # every instance ready: HEARTBEAT, LOCAL_POSITION_NED, the no-RC parameters echoed
-        # (12 instances' unused streams used to drown the echoes), healthy sensors
-        asyncio.run(launcher.prepare(insts, timeout_s=150.0, say=said.append))
+        # (12 instances' unused streams used to drown the echoes), healthy sensors; the fleet
+        # profile's [tuning] set, as `sitl start` sets it (the flight's figures assume it)
+        tuning = {"px4": resolve_profile(PROFILES["px4"]).tuning}
+        asyncio.run(launcher.prepare(insts, timeout_s=150.0, say=said.append, tuning=tuning))
         ready = [s for s in said if "ready after" in s]
         assert len(ready) == N, said
         # the fleet file's fixed local ports take PX4 9-11 through `fly` (PX4 answers only

@@ -1,6 +1,6 @@
 """Followers in wind on real ArduCopter SITL: the session's ArduCopter fleet is put in a wind
 (SIM_WIND_SPD, SIM_WIND_DIR, SIM_WIND_TURB, set by PARAM_SET as `sitl start --wind` sets them
-by a defaults file) and flies the cluster with the checked gains through `chua-mission fly`;
+by a defaults file) and flies the cluster with gains that keep a gain margin of 2 through `chua-mission fly`;
 the formation's shape error (every pairwise distance against the formation's) must stay within
 the target the docs give (docs/vehicle-models.md)."""
 
@@ -18,7 +18,9 @@ from chua_mission.model.formation import shape_error, slots
 from .conftest import ROOT, fleet_file, fly, summary
 
 pytestmark = pytest.mark.slow
-TUNED = ROOT / "missions" / "sitl" / "1L2F-40m-tuned.toml"
+# gains with a gain margin of 2 on the identified loop: the check's 0.29-scaled gains
+# (1L2F-40m-tuned) sit at its bound and once rang up into a divergence in this wind
+MARGIN = ROOT / "missions" / "sitl" / "1L2F-40m-margin.toml"
 
 
 def _set_wind(instances, speed: float, from_deg: float, turbulence: float) -> None:
@@ -42,12 +44,12 @@ def test_followers_hold_the_formation_in_6_m_s_with_2_m_s_of_turbulence(ardupilo
                                                                          tmp_path):
     _set_wind(ardupilot_fleet.instances, 6.0, 60.0, 2.0)
     try:
-        ff = fleet_file(tmp_path / "ardupilot.toml", TUNED, ardupilot_fleet.instances)
+        ff = fleet_file(tmp_path / "ardupilot.toml", MARGIN, ardupilot_fleet.instances)
         log = tmp_path / "log"
-        r = fly(TUNED, ff, log)
+        r = fly(MARGIN, ff, log)
         s = summary(log)
         assert r.returncode == 0 and s["complete"], r.stdout + r.stderr
-        rms = _shape_rms(TUNED, log)
+        rms = _shape_rms(MARGIN, log)
         assert rms <= 0.5, f"shape error {rms:.3f} m RMS in 6 m/s + 2 m/s turbulence"
     finally:
         _set_wind(ardupilot_fleet.instances, 0.0, 0.0, 0.0)
