@@ -245,3 +245,35 @@ def test_the_paper_allocation_is_stable_with_the_delay_compensated_laws(profile)
     assert not inner.compensated(off)
     lp = inner.loops(off.M_L, off.K_F, off.C_F, prof, 50.0)[1]
     assert lp.radius(50.0, tau) > 1.03
+
+
+def test_a_loop_at_its_bound_is_told_the_gains_that_keep_a_gain_margin():
+    """The 0.29-scaled followers of 1L2F-40m-tuned are stable on arducopter-sitl but not with
+    their gains doubled (a WARN); the warning names the scale that keeps a gain margin of 2,
+    and gains scaled so pass that loop without the warning, while 10 % more do not."""
+    import re
+
+    from chua_mission.check.static import _stability_checks
+
+    m, prof = _mission("sitl/1L2F-40m-tuned"), resolve_profile("arducopter-sitl")
+    tau = inner.delay(prof, 50.0, prof.latency_s).total
+
+    def follower(mission):
+        return next(r for r in _stability_checks(mission, prof, 50.0, tau)
+                    if r.key == "stability_follower")
+
+    warn = follower(m)
+    assert warn.status is Status.WARN and warn.value < 1.0
+    found = re.search(r"for a gain margin of 2: scale K_F and C_F by ([0-9.]+) or less",
+                      warn.detail)
+    assert found, warn.detail
+    s = float(found.group(1))
+    assert 0.3 < s < 0.9
+
+    def scaled(x):
+        g = m.gains
+        return m.replace(gains=dataclasses.replace(g, k_s=g.k_s * x, c_s=g.c_s * x,
+                                                   k_p=g.k_p * x, c_p=g.c_p * x))
+
+    assert follower(scaled(s * 0.999)).status is Status.PASS
+    assert follower(scaled(s * 1.1)).status is Status.WARN

@@ -217,6 +217,34 @@ def _slow_or_unstable(loop_name: str, scaled: Any, fastest: tuple[float, float],
     return text, stable[0]
 
 
+def margin_text(mission: Any, profile: VehicleProfile, loop_name: str, rate_hz: float,
+                tau: float) -> str:
+    """For a stable loop without the gain margin: the largest scale of its gains that stays
+    stable with them multiplied by ``stability.GAIN_MARGIN`` (what a flight in gusts needs:
+    a loop at its bound rings up when the autopilot's jerk and acceleration limits add lag)."""
+    g = mission.gains
+    pred = compensated(mission)
+
+    def radius(s: float) -> float:
+        M, K, C = ((s * mission.M_L, None, None) if loop_name == "leader"
+                   else (mission.M_L, s * mission.K_F, s * mission.C_F))
+        lp = loops(M, K, C, profile, rate_hz, pred)
+        return (lp[0] if loop_name == "leader" else lp[1]).radius(rate_hz, tau,
+                                                                    stability.GAIN_MARGIN)
+
+    found = _largest_stable_scale(radius, lo=0.01, target=1.0 - 1e-9, iters=12)
+    m = f"{stability.GAIN_MARGIN:g}"
+    if found is None:
+        return f"no scale of the gains down to 1/100 keeps a gain margin of {m}"
+    s = found[0]
+    if loop_name == "leader":
+        return (f"for a gain margin of {m}: scale M_L by {s:.3g} or less (k_c {g.k_c * s:.3g}, "
+                f"k_g {g.k_g * s:.3g} 1/s)")
+    return (f"for a gain margin of {m}: scale K_F and C_F by {s:.3g} or less (k_s "
+            f"{g.k_s * s:.3g}, c_s {g.c_s * s:.3g}, k_p {g.k_p * s:.3g}, c_p {g.c_p * s:.3g}), "
+            "or soften the springs more than the dampers")
+
+
 def suggest(mission: Any, profile: VehicleProfile, loop_name: str, rate_hz: float,
             tau: float) -> Suggestion:
     """What would make ``loop_name`` ("leader" or "follower") of ``mission`` stable."""

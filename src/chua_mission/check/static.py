@@ -61,6 +61,8 @@ def _stability_checks(mission: Any, profile: VehicleProfile, rate_hz: float,
                        "delay_compensation)")
         if not a.stable:
             detail += "; " + inner.suggest(mission, profile, loop.name, rate_hz, latency_s).text
+        elif not a.has_margin:
+            detail += "; " + inner.margin_text(mission, profile, loop.name, rate_hz, latency_s)
         out.append(CheckResult(f"stability_{loop.name}",
                                f"sampled-data stability, {loop.name} loop (spectral radius)",
                                "static", a.radius, 1.0, "", status,
