@@ -120,7 +120,7 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
                    distributed: str | None = None, network: str = "hub",
                    wind: Wind | None = None,
                    companions=None, clock_skew: dict[str, float] | None = None,
-                   **runner_kw: Any) -> DemoResult:
+                   speed: float = 1.0, **runner_kw: Any) -> DemoResult:
     """Fly trial ``trial`` on an embedded emulated fleet and simulate it ideally.
 
     configure: optional ``f(list[VehicleConfig]) -> list[VehicleConfig]`` (fault injection);
@@ -138,7 +138,8 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
     loopback address and one port number); clock_skew: agent id -> s its clock reads off
     (real time: the agents' TIMESYNC takes it out); companions: optional ``async
     f(connection strings) -> {agent id: companion connection}`` (an agent's own link, e.g. a
-    serial bridge);
+    serial bridge); speed: real time, the emulators' vehicle seconds per wall second (the
+    embedded fleet says so: != 1 flies on the vehicles' clock unless ``clock`` says otherwise);
     runner_kw: passed to :class:`Runner` (airborne, land, ...).
     """
     from chua_mission.flight.world import load_flight_settings, load_world
@@ -167,14 +168,16 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
     # reported, but does not stop the demo
     runner_kw.setdefault("force", True)
     runner_kw.setdefault("check_trials", 1)
-    async with EmulatedFleet(configs, clock="lockstep" if lockstep else "realtime") as emu:
+    async with EmulatedFleet(configs, clock="lockstep" if lockstep else "realtime",
+                             speed=speed) as emu:
         conns = [emu.vehicle(c.system_id).connection_string for c in configs]
         if reconnect is not None:
             conns = await reconnect(conns)
         agents = tuple(FleetAgent(aid, role, cluster, follower, c.system_id, conn, prof)
                        for (aid, role, cluster, follower), c, conn
                        in zip(roles, configs, conns, strict=True))
-        fleet = Fleet(f"embedded-{'lockstep' if lockstep else 'realtime'}", agents)
+        fleet = Fleet(f"embedded-{'lockstep' if lockstep else 'realtime'}", agents,
+                      speed=speed, clock="vehicle" if speed != 1.0 else "wall")
         key = new_key()
         swarm = None
         if distributed is not None:

@@ -8,6 +8,11 @@ number, MAVLink system id, connection string and vehicle profile::
     profile = "px4-multicopter"          # default profile (a vehicles/ name or a path)
     port_offset = 0                      # added to every port below (fly/emulate
                                          # --port-offset N replaces it)
+    speed = 1.0                          # simulators only: vehicle s per wall s (SITL
+                                         # --speedup, emulate --speed); != 1: fly on the
+                                         # vehicles' clock
+    clock = "wall"                       # wall | vehicle: what fly's mission time is
+                                         # (default "vehicle" when speed != 1)
 
     [[agent]]
     role = "generating-leader"           # generating-leader | leader | follower
@@ -54,6 +59,7 @@ from chua_mission.profiles import VehicleProfile, resolve_profile
 from chua_mission.tomlfields import Table, load_toml
 
 ROLES = ("generating-leader", "leader", "follower")
+SPEED_RANGE = (0.01, 100.0)  # vehicle s per wall s of a simulated fleet (fleet.speed)
 _CONNECTION_RE = re.compile(
     r"^(?:(?P<udp>udpin|udpout|udp):(?P<host>[^:\s]+):(?P<port>\d+)"
     r"|(?P<tcp>tcp|tcpin):(?P<thost>[^:\s]+):(?P<tport>\d+)"
@@ -134,6 +140,8 @@ class Fleet:
     emulator: dict = field(default_factory=dict, compare=False)  # [emulator], raw
     port_offset: int = 0  # already applied to every agent's connection
     swarm: SwarmPlan | None = None  # [swarm]: the swarm network of distributed flights
+    speed: float = 1.0  # [fleet] speed: the simulators' vehicle seconds per wall second
+    clock: str = "wall"  # [fleet] clock: "wall" or "vehicle" (flight.clock)
 
     def by_id(self) -> dict[str, FleetAgent]:
         return {a.agent_id: a for a in self.agents}
@@ -271,8 +279,9 @@ def load_fleet(path: str | Path, port_offset: int | None = None) -> Fleet:
     root = Table(load_toml(path), "", src)
     root.reject_unknown({"fleet", "agent", "emulator", "swarm"})
     head = root.table("fleet", required=False)
-    head.reject_unknown({"name", "profile", "port_offset"})
+    head.reject_unknown({"name", "profile", "port_offset", "speed", "clock"})
     name = head.str("name", Path(path).stem)
+    speed, clock = _fleet_clock(head)
     if port_offset is None:
         port_offset = head.int("port_offset", 0, ge=-65535, le=65535)
         offset_field = head.field("port_offset")
@@ -357,7 +366,23 @@ def load_fleet(path: str | Path, port_offset: int | None = None) -> Fleet:
         raise root.error("agent", "role", "exactly one agent must be the generating-leader")
     swarm_plan = _load_swarm(root.table("swarm", required=False), port_offset, offset_field,
                              src)
-    return Fleet(name, tuple(agents), src, emulator, port_offset, swarm_plan)
+    return Fleet(name, tuple(agents), src, emulator, port_offset, swarm_plan, speed, clock)
+
+
+
+def _fleet_clock(head: Table) -> tuple[float, str]:
+    """``[fleet] speed`` and ``clock``: a fleet that runs at another speed than real time
+    flies on the vehicles' clock (a wall-clock flight would run the mission faster or slower
+    than its vehicles)."""
+    lo, hi = SPEED_RANGE
+    speed = head.float("speed", 1.0, ge=lo, le=hi)
+    clock = head.str("clock", "vehicle" if speed != 1.0 else "wall",
+                     choices=("wall", "vehicle"))
+    if clock == "wall" and speed != 1.0:
+        raise head.error("clock", clock, f"the fleet runs at speed {speed:g} "
+                         f"({head.field('speed')}): only the vehicle clock flies it (clock = "
+                         '"vehicle", or leave clock out)')
+    return speed, clock
 
 
 def fleet_toml(fleet: Fleet, comment: str | None = None) -> str:
@@ -381,7 +406,12 @@ def fleet_toml(fleet: Fleet, comment: str | None = None) -> str:
         return q(f"{a[0]}:{a[1]}")
 
     lines = [f"# {line}" for line in (comment or "").splitlines()]
-    lines += ["[fleet]", f"name = {q(fleet.name)}", ""]
+    lines += ["[fleet]", f"name = {q(fleet.name)}"]
+    if fleet.speed != 1.0:
+        lines.append(f"speed = {fleet.speed!r}")
+    if fleet.clock != ("vehicle" if fleet.speed != 1.0 else "wall"):
+        lines.append(f"clock = {q(fleet.clock)}")
+    lines.append("")
     sw = fleet.swarm
     if sw is not None:
         lines.append("[swarm]")

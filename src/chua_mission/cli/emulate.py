@@ -9,6 +9,7 @@ import sys
 from dataclasses import replace
 
 from chua_mission.cli.paths import check_input, check_profile
+from chua_mission.emulator.clock import SPEED_RANGE
 from chua_mission.emulator.config import (
     DEFAULT_BASE_PORT,
     DEFAULT_STREAM_RATES_HZ,
@@ -65,6 +66,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="push every vehicle to CLIENT_PORT itself (one client sees all)")
     p.add_argument("--lockstep", action="store_true",
                    help="lockstep clock: a vehicle advances one period per setpoint received")
+    p.add_argument("--speed", type=float, default=None, metavar="S",
+                   help="real time only: vehicle time (time_boot_ms, physics, streams) "
+                   "advances S seconds per wall second, like a simulator run slower or "
+                   "faster than real time (default the fleet file's [fleet] speed, else 1); "
+                   "fly it with --clock vehicle")
     p.add_argument("--profile", help="vehicle profile TOML (default vehicles/px4-multicopter)")
     p.add_argument("--flavour", choices=("px4", "ardupilot"), default=None,
                    help="autopilot flavour (default: the profile's)")
@@ -98,6 +104,17 @@ def build_configs(args: argparse.Namespace) -> list[VehicleConfig]:
         raise ConfigError("--shared-client-port", True, "needs --client-port")
     if args.period is not None and not args.period > 0:
         raise ConfigError("--period", args.period, "must be > 0 s")
+    args.clock_speed = 1.0
+    if args.speed is not None:
+        lo, hi = SPEED_RANGE
+        if not lo <= args.speed <= hi:
+            raise ConfigError("--speed", args.speed, f"must be in {lo:g}..{hi:g} vehicle "
+                              "seconds per wall second")
+        if args.lockstep:
+            raise ConfigError("--speed", args.speed, "a lockstep vehicle advances one "
+                              "period per setpoint, at no wall-clock speed: give --speed or "
+                              "--lockstep")
+        args.clock_speed = args.speed
     common: dict = {}
     if args.profile:
         check_profile(args.profile, "--profile")
@@ -135,6 +152,8 @@ def build_configs(args: argparse.Namespace) -> list[VehicleConfig]:
             print(f"chua-mission emulate: warning: {args.fleet}: {ff.warning}",
                   file=sys.stderr)
         configs, bound, args.labels = list(ff.configs), ff.bound, ff.labels
+        if args.speed is None and not args.lockstep:
+            args.clock_speed = ff.speed
         if args.count is not None and args.count != len(configs):
             raise ConfigError("--count", args.count,
                               f"the fleet file {args.fleet} has {len(configs)} vehicles")
@@ -188,13 +207,13 @@ def _fault_target(text: str) -> tuple[list[int | None], str]:
 
 
 async def serve(configs: list[VehicleConfig], lockstep: bool,
-                labels: tuple[str, ...] = ()) -> int:
+                labels: tuple[str, ...] = (), speed: float = 1.0) -> int:
     loop = asyncio.get_running_loop()
     stop = asyncio.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
     try:
-        fleet = Fleet(configs, clock="lockstep" if lockstep else "realtime")
+        fleet = Fleet(configs, clock="lockstep" if lockstep else "realtime", speed=speed)
         try:
             await fleet.start()
         except OSError as exc:
@@ -204,7 +223,8 @@ async def serve(configs: list[VehicleConfig], lockstep: bool,
                      "--base-port P" if ports else ""), file=sys.stderr)
             return 2
         try:
-            clock = "lockstep" if lockstep else "real time"
+            clock = "lockstep" if lockstep else (
+                "real time" if speed == 1.0 else f"real time x{speed:g}")
             for k, v in enumerate(fleet.vehicles):
                 core = v.vehicle
                 push = "".join(f" push {h}:{p}" for h, p in v.push_to)
@@ -225,4 +245,4 @@ async def serve(configs: list[VehicleConfig], lockstep: bool,
 
 def run(args: argparse.Namespace) -> int:
     configs = build_configs(args)
-    return asyncio.run(serve(configs, args.lockstep, args.labels))
+    return asyncio.run(serve(configs, args.lockstep, args.labels, args.clock_speed))

@@ -43,6 +43,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--lockstep", action="store_true",
                    help="the vehicles are lockstep emulators (`chua-mission emulate "
                    "--lockstep`): the control loop runs on their simulated time")
+    p.add_argument("--clock", choices=("wall", "vehicle"), default=None,
+                   help="what the mission time, the control period and every timeout run on "
+                   "in real time: wall (default) or vehicle (the vehicles' time_boot_ms: "
+                   "simulators slower or faster than real time; default when the fleet "
+                   "file's [fleet] speed is not 1)")
     p.add_argument("--bearing", type=float, default=None, metavar="DEG",
                    help="route bearing b (p_s = goal + D (cos b, sin b)) when the mission has "
                    "no [world] deploy point")
@@ -135,6 +140,32 @@ def summary_line(summary: dict) -> str:
             f"{qty(m.get('follower_peak'), 'm')}, all inside at {qty(m.get('all_inside'), 's')}")
 
 
+def flight_clock(args: argparse.Namespace, fleet) -> str:
+    """The flight's clock: --clock, else the fleet file's; checked against the fleet's speed,
+    --lockstep and --distributed (ConfigError naming the option)."""
+    clock = args.clock or fleet.clock
+    src = "--clock" if args.clock else f"{fleet.source}: fleet.clock"
+    if clock == "wall" and fleet.speed != 1.0:
+        raise ConfigError("--clock", clock, f"the fleet runs at speed {fleet.speed:g} "
+                          f"({fleet.source}: fleet.speed): only the vehicle clock flies it")
+    if clock == "vehicle" and args.lockstep:
+        raise ConfigError(src, clock, "--lockstep already flies on the vehicles' time (one "
+                          "period per setpoint): give one of them")
+    if clock == "vehicle" and args.distributed:
+        raise ConfigError(src, clock, "the agents of a distributed flight run on the wall "
+                          "clock: fly the vehicle clock centralised (without --distributed)")
+    return clock
+
+
+def clock_line(summary: dict) -> str:
+    """``clock: vehicle, 0.300 vehicle s per wall s (fleet speed 0.3)``."""
+    f = summary.get("realtime_factor")
+    speed = summary.get("speed", 1.0)
+    return (f"clock: {summary.get('clock')}"
+            + (f", {f:.3f} vehicle s per wall s" if f is not None else "")
+            + (f" (fleet speed {speed:g})" if speed != 1.0 else ""))
+
+
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
@@ -157,6 +188,7 @@ def run(args: argparse.Namespace) -> int:
     mission = load_mission(args.mission)
     fleet = load_fleet(args.fleet, args.port_offset)
     fleet.check_matches(mission.n_clusters, mission.n_followers)
+    clock = flight_clock(args, fleet)
     world = load_world(mission)
     start = args.start
     if start is None and "start" not in mission.extensions.get("flight", {}):
@@ -173,7 +205,8 @@ def run(args: argparse.Namespace) -> int:
     runner = Runner(mission, fleet, world, settings, log, p_s=p_s, p_goal=p_goal, key=key,
                     lockstep=args.lockstep, airborne=args.airborne, land=args.land,
                     force=args.force, print_fn=print, status=status,
-                    distributed=args.distributed, keep_streams=args.keep_streams)
+                    distributed=args.distributed, keep_streams=args.keep_streams,
+                    clock=clock)
     try:
         result = asyncio.run(interruptible(runner.run(xi0), lambda: runner.stopping))
     except (FlightRefused, ProtocolError) as exc:  # a failed flight (exit 1), not bad input
@@ -185,6 +218,7 @@ def run(args: argparse.Namespace) -> int:
     finally:
         bar.stop()
     print(summary_line(result.summary) + f"; log: {log_dir}")
+    print(clock_line(result.summary))
     for why in result.summary.get("degraded", []):
         print(f"  degraded: {why}")
     if not result.ok:

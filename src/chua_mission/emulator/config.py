@@ -356,13 +356,15 @@ class FleetFile:
     configs: one VehicleConfig per vehicle, in file order; bound: True when the file's
     connections fixed every port (a fly fleet, ``[[agent]]``), False for the old
     ``[[vehicle]]`` format whose ports come from ``--base-port``; warning: a deprecation
-    notice to show the user, or None.
+    notice to show the user, or None; speed: the fleet's ``[fleet] speed`` (vehicle s per
+    wall s).
     """
 
     configs: tuple[VehicleConfig, ...]
     bound: bool
     warning: str | None = None
     labels: tuple[str, ...] = ()  # the agent each vehicle flies (L1, F1.2, ...), fly format
+    speed: float = 1.0
 
 
 DEPRECATED_VEHICLE_FORMAT = (
@@ -416,7 +418,8 @@ def _agent_fleet(path: str | Path, port_offset: int | None, host: str) -> FleetF
                              seed=agent.system_id, host=lhost, port=lport, push_to=push)
         base = _vehicle_from_table(defaults, base, folder)
         out.append(_vehicle_from_table(t, base, folder))
-    return FleetFile(tuple(out), True, None, tuple(a.agent_id for a in fleet.agents))
+    return FleetFile(tuple(out), True, None, tuple(a.agent_id for a in fleet.agents),
+                     fleet.speed)
 
 
 def read_fleet_file(path: str | Path, port_offset: int | None = None,

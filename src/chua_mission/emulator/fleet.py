@@ -287,15 +287,17 @@ class Fleet:
     """Emulated vehicles in this process: ``async with Fleet(configs, clock=...) as fleet``.
 
     configs: one :class:`VehicleConfig` per vehicle (system ids must be unique).
-    clock: ``"realtime"`` (default), ``"lockstep"`` or a clock object (``clock.py``).
+    clock: ``"realtime"`` (default), ``"lockstep"`` or a clock object (``clock.py``); speed:
+    vehicle seconds per wall second of a ``"realtime"`` clock (1: real time).
     """
 
-    def __init__(self, configs: Sequence[VehicleConfig], *, clock: str | Clock | None = None):
+    def __init__(self, configs: Sequence[VehicleConfig], *, clock: str | Clock | None = None,
+                 speed: float = 1.0):
         ids = [c.system_id for c in configs]
         if len(set(ids)) != len(ids):
             raise ValueError(f"system ids {ids}: must be unique")
         self.configs = list(configs)
-        self.clock = make_clock(clock)
+        self.clock = make_clock(clock, speed)
         self.vehicles: list[EmulatedVehicle] = []
         self._tasks: list[asyncio.Task] = []
         # real time: set to a list to record how late (s) each fleet step ran after its deadline
@@ -369,13 +371,15 @@ class Fleet:
 
     # ------------------------------------------------------------------ clocks
     async def _realtime(self) -> None:
-        """Step every vehicle at absolute deadlines t0 + k dt (vehicles may differ in dt)."""
+        """Step every vehicle at absolute deadlines t0 + k dt / speed (vehicles may differ
+        in dt)."""
         loop = asyncio.get_running_loop()
         t0 = loop.time()
         vs = self.vehicles
+        scale = 1.0 / self.clock.speed  # wall s per vehicle s
         while True:
-            # the next deadline of each vehicle is t0 + (tick + 1) dt
-            nxt = min(t0 + (v.vehicle.tick + 1) * v.vehicle.dt for v in vs)
+            # the next deadline of each vehicle is t0 + (tick + 1) dt / speed
+            nxt = min(t0 + (v.vehicle.tick + 1) * v.vehicle.dt * scale for v in vs)
             delay = nxt - loop.time()
             if delay > 0:
                 await asyncio.sleep(delay)
@@ -385,7 +389,8 @@ class Fleet:
                 self.lateness.append(now_loop - nxt)
             for v in vs:
                 core = v.vehicle
-                due = t0 + (core.tick + 1) * core.dt
+                step = core.dt * scale
+                due = t0 + (core.tick + 1) * step
                 n = 0
                 while due <= now_loop + 1e-4 and n < 5:
                     if v.failed is None:
@@ -393,9 +398,9 @@ class Fleet:
                     else:
                         core.tick += 1  # a silenced vehicle's clock still runs
                     n += 1
-                    due += core.dt
+                    due += step
                 if n == 5 and due <= now_loop:  # far behind (suspended?): resynchronise
-                    core.tick = int((now_loop - t0) / core.dt)
+                    core.tick = int((now_loop - t0) / step)
                 v.guarded(core.poll, now)
                 v.flush()
 

@@ -101,6 +101,10 @@ class OnboardAgent:
                  start_timeout_s: float = 300.0, print_fn=None,
                  clock_skew_s: float = 0.0, keep_streams: bool = False) -> None:
         z = np.zeros(2)
+        if getattr(fleet, "clock", "wall") != "wall":
+            raise FlightRefused(f"the fleet runs at speed {fleet.speed:g} on the vehicles' "
+                                "clock: the agents fly on the wall clock only (fly it "
+                                "centralised: fly without --distributed)")
         self.f = Flight(mission, fleet, world, settings, log, p_s=z, p_goal=z, key=key,
                         lockstep=lockstep, print_fn=print_fn, check=False,
                         keep_streams=keep_streams)

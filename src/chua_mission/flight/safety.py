@@ -40,8 +40,8 @@ def watch(f: Flight) -> None:
                           if age_wall <= STATION_WATCHDOG_S else
                           f"telemetry stale: nothing for {age_wall:.1f} s of wall time "
                           f"(lockstep watchdog {STATION_WATCHDOG_S:g} s)")
-        elif now_wall - tel.local_at > f.settings.telemetry_timeout_s:
-            reason = f"telemetry stale ({now_wall - tel.local_at:.2f} s)"
+        else:
+            reason = f.clock.stale(aid, f.settings.telemetry_timeout_s)
         if reason is None:
             reason = _implausible(f, aid)
         if reason is None and not tel.armed:

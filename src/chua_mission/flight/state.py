@@ -10,7 +10,8 @@ telemetry, the altitude-holding setpoints and the vehicles' clock.
 
 Clocks: protocol retries always run on the wall clock (the peer retries on its wall clock); the
 control loop's time is the vehicles' simulated time in lockstep (time_boot_ms of the telemetry)
-and the monotonic clock otherwise.
+and otherwise the flight's clock (:mod:`chua_mission.flight.clock`): the monotonic clock, or
+the vehicles' own clock for simulators that do not run at real-time speed.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ import numpy as np
 from chua_mission.errors import ChuaMissionError, ProtocolError
 from chua_mission.fleet import Fleet
 from chua_mission.flight import commands as cmd
+from chua_mission.flight.clock import WATCHDOG_S, WallClock, make_flight_clock
 from chua_mission.flight.log import FlightLog
 from chua_mission.flight.measure import MeasurementProvider, SwarmLayout
 from chua_mission.flight.vehicle import VehicleLink
@@ -127,6 +129,8 @@ class Flight:
     p_s, p_goal: (2,) mission-plane endpoints to upload (m). key: 32-byte mission signing key
     for CHUA_RATE (never logged). lockstep: the vehicles advance one period per setpoint.
     horizon: keep flying until the mission horizon T instead of stopping once settled.
+    clock: what a real-time flight's time is (:mod:`chua_mission.flight.clock`): ``"wall"``,
+    ``"vehicle"`` or a clock object; default the fleet's (``fleet.clock``).
     """
 
     def __init__(self, mission: Any, fleet: Fleet, world: World, settings: FlightSettings,
@@ -137,7 +141,8 @@ class Flight:
                  print_fn: Callable[[str], None] | None = None,
                  rate_loss: Callable[[str, float], bool] | None = None,
                  check: bool = True, check_trials: int | None = None,
-                 distributed: bool = False, keep_streams: bool = False):
+                 distributed: bool = False, keep_streams: bool = False,
+                 clock: str | WallClock | None = None):
         self.mission, self.fleet, self.world, self.settings = mission, fleet, world, settings
         self.keep_streams = keep_streams  # leave streams the flight does not read on
         self.log = log
@@ -173,7 +178,13 @@ class Flight:
         self.period = settings.period
         self.t = 0.0  # mission time of the current period, s
         self.t0_ms: int | None = None
-        self.t0_wall: float | None = None  # monotonic clock at the transit's start
+        self.clock = make_flight_clock(clock or fleet.clock, fleet.speed)
+        self.clock.bind(self.links, self.active)
+        if self.clock.name == "vehicle" and (lockstep or distributed):
+            raise ValueError("the vehicle clock flies centralised real-time flights only "
+                             "(lockstep flights run on the vehicles' periods; the agents of "
+                             "a distributed flight run on the wall clock)")
+        self.t0_clock: float | None = None  # the flight clock at the transit's start
         self.phase = "connect"
         self.progress = 0.0
         self.rate_now = 0.0
@@ -202,10 +213,10 @@ class Flight:
 
     def mission_clock(self) -> float:
         """Mission time for receive stamps: the period's (vehicle) time in lockstep, the
-        monotonic clock in real time."""
-        if self.lockstep or self.t0_wall is None:
+        flight clock in real time."""
+        if self.lockstep or self.t0_clock is None:
             return self.t
-        return time.monotonic() - self.t0_wall
+        return self.clock.now() - self.t0_clock
 
     async def command(self, aid: str, command: int, params: tuple[float, ...] = ()) -> Any:
         """One command with the spec's retries; a TEMPORARILY_REJECTED answer ("retrying
@@ -256,20 +267,21 @@ class Flight:
             if self.t0_ms is not None:
                 self.t = (ms - self.t0_ms) / 1000.0
         else:
-            self.t = time.monotonic() - self.t0_wall if self.t0_wall is not None else 0.0
+            self.t = self.clock.now() - self.t0_clock if self.t0_clock is not None else 0.0
+            self.clock.sample()
 
     # ------------------------------------------------------------------ one period
     async def wait_fresh(self, fut: asyncio.Future) -> None:
-        """Wait for the period's telemetry. Real time: up to 1.5 periods. Lockstep: up to
-        LOCKSTEP_WATCHDOG_S of wall time (a lockstep vehicle always answers a setpoint, so a
-        shorter wait would only mix samples of two periods when the machine stalls), but only
-        LOCKSTEP_LATE_S while a vehicle that already missed the previous period is still
-        missing (a lost link)."""
+        """Wait for the period's telemetry. Real time: up to 1.5 periods of the flight clock.
+        Lockstep: up to LOCKSTEP_WATCHDOG_S of wall time (a lockstep vehicle always answers a
+        setpoint, so a shorter wait would only mix samples of two periods when the machine
+        stalls), but only LOCKSTEP_LATE_S while a vehicle that already missed the previous
+        period is still missing (a lost link)."""
         if self.lockstep:
             late = bool(self.missing & self.gate.pending)
             timeout = LOCKSTEP_LATE_S if late else LOCKSTEP_WATCHDOG_S
         else:
-            timeout = 1.5 * self.period
+            timeout = self.clock.wall(1.5 * self.period)
         try:
             await asyncio.wait_for(asyncio.shield(fut), timeout)
             self.missing = set()
@@ -300,20 +312,35 @@ class Flight:
 
     async def ticks_until(self, cond: Callable[[], bool], limit_s: float, what: str,
                           build: Callable[[], dict[str, Any]]) -> None:
-        """Periods of ``build``'s setpoints until ``cond()``; refuse after ``limit_s``."""
+        """Periods of ``build``'s setpoints until ``cond()``; refuse after ``limit_s`` (of
+        the flight clock in real time; a vehicle clock that stands still gives up after its
+        wall-clock watchdog)."""
         start_wall = time.monotonic()
+        start = self.clock.now()
         start_ticks = self.counters["ticks"]
         while not cond():
             await self.tick(build)
             self.counters["ticks"] += 1
             done_ticks = self.counters["ticks"] - start_ticks
-            # lockstep: give up only when both vehicle time and wall time (protocol retries
-            # run on the wall clock) have passed the limit
-            wall_over = time.monotonic() - start_wall > limit_s
-            if wall_over and (not self.lockstep or done_ticks * self.period > limit_s):
+            if self.lockstep:
+                # give up only when both vehicle time and wall time (protocol retries run on
+                # the wall clock) have passed the limit
+                over = (time.monotonic() - start_wall > limit_s
+                        and done_ticks * self.period > limit_s)
+            else:
+                over = self.clock.now() - start > limit_s
+                if self.clock.stalled() > WATCHDOG_S:
+                    raise FlightRefused(f"could not {what}: the vehicles' clock stood still "
+                                        f"for {WATCHDOG_S:g} s of wall time")
+            if over:
                 raise FlightRefused(f"could not {what} within {limit_s:g} s")
             if not self.lockstep:
-                await asyncio.sleep(max(0.0, self.period - 0.002))
+                await self.pace()
+
+    async def pace(self) -> None:
+        """Real time, outside the transit: wait out one control period of the flight
+        clock."""
+        await asyncio.sleep(max(0.0, self.clock.wall(self.period) - 0.002))
 
     # ------------------------------------------------------------------ setpoints
     def vertical(self, up: float, v_up: float) -> tuple[float, float]:

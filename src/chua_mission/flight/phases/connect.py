@@ -70,20 +70,35 @@ async def connect(f: Flight) -> None:
 
 
 def _check_clocks(f: Flight, clocks: dict[str, tuple[float, int]]) -> None:
-    """Real time: every vehicle's time_boot_ms must advance with the wall clock. A lockstep
-    emulator's does not (it advances one period per setpoint): flying it in real time would
-    run the mission on a clock that is not the vehicles'."""
+    """Real time: every vehicle's time_boot_ms must advance. A lockstep emulator's does not
+    (it advances one period per setpoint): flying it in real time would run the mission on a
+    clock that is not the vehicles'. The median of the vehicles' real-time factors (vehicle s
+    per wall s) calibrates the flight clock; the wall clock refuses vehicles whose clock runs
+    at another speed than real time (a simulator slowed down or sped up: its mission, periods
+    and timeouts would not be the vehicles')."""
     now = time.monotonic()
-    stuck = []
+    stuck, factors = [], []
     for aid, (t0, ms0) in clocks.items():
         wall = now - t0
         ms = f.links[aid].telemetry.local.time_boot_ms
-        if wall >= 0.9 * CLOCK_CHECK_S and (ms - ms0) / 1e3 < 0.25 * wall:
+        if wall < 0.9 * CLOCK_CHECK_S:
+            continue
+        factors.append((ms - ms0) / 1e3 / wall)
+        if factors[-1] < f.clock.stuck_factor:
             stuck.append(f"{f.who(aid)} ({(ms - ms0) / 1e3:.3g} s in {wall:.3g} s)")
     if stuck:
         raise FlightRefused("vehicle clock not advancing with the wall clock: "
                             + ", ".join(stuck[:5]) + ": a lockstep emulator? fly it with "
                             "--lockstep")
+    if not factors:
+        return
+    factor = float(sorted(factors)[len(factors) // 2])
+    f.clock.calibrate(factor)
+    f.event("vehicle-clock", clock=f.clock.name, speed=f.clock.speed,
+            realtime_factor=round(factor, 4))
+    why = f.clock.refusal(factor)
+    if why is not None:
+        raise FlightRefused(why)
 
 
 async def _one(f: Flight, aid: str, clocks: dict[str, tuple[float, int]]) -> None:

@@ -190,7 +190,7 @@ async def transit(f: Flight) -> None:
                 mon.control(START, start_usec, f.t0_ms, u=ref.u)
                 t_resend = time.monotonic()
             await asyncio.sleep(max(0.0, f.period - 0.002))
-    f.t0_wall = time.monotonic() + max(0.0, start_usec / 1e6 - time.time())
+    f.t0_clock = f.clock.now() + max(0.0, start_usec / 1e6 - time.time())
     f.t = 0.0
     f.say(f"transit started: {n} agents fly it, {f.settings.rate_hz:g} Hz, "
           f"{'lockstep' if f.lockstep else 'real time'}; the ground station watches")

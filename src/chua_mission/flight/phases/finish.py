@@ -73,7 +73,10 @@ def summary(f: Flight, complete: bool, error: str | None = None) -> dict[str, An
         "error": error,
         "mission": m.name,
         "fleet": f.fleet.name,
-        "clock": "lockstep" if f.lockstep else "realtime",
+        "clock": "lockstep" if f.lockstep else f.clock.summary_name,
+        # vehicle s per wall s over the transit, from the vehicles' time_boot_ms (real time)
+        "realtime_factor": None if f.lockstep else _rounded(f.clock.realtime_factor()),
+        "speed": f.clock.speed,
         "rate_hz": f.settings.rate_hz,
         "forced": f.forced,
         "metrics": metrics,
@@ -107,6 +110,10 @@ def degradations(f: Flight) -> list[str]:
     if f.forced:
         out.append("flown with --force although `chua-mission check` failed")
     return out
+
+
+def _rounded(x: float | None) -> float | None:
+    return None if x is None else round(float(x), 4)
 
 
 def pct(a: np.ndarray) -> dict[str, float | None]:

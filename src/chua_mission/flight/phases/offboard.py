@@ -26,7 +26,7 @@ async def enter_offboard(f: Flight, build: Callable[[], dict[str, Any]]) -> None
         await f.tick(build)
         f.counters["ticks"] += 1
         if not f.lockstep:
-            await asyncio.sleep(max(0.0, f.period - 0.002))
+            await f.pace()
     task = asyncio.ensure_future(f.on_all({
         a: f.command(a, mavlink.MAV_CMD_DO_SET_MODE, cmd.set_mode_params(f.flavour[a],
                                                                            "offboard"))

@@ -60,6 +60,15 @@ def apply_failure_policy(f: Flight, new: list[str]) -> str | None:
     return None
 
 
+def clock_words(f: Flight) -> str:
+    """``real time`` or ``real time on the vehicles' clock (0.30 vehicle s per wall s)``."""
+    if f.clock.name == "wall":
+        return "real time"
+    c = f.clock.calibrated
+    return ("real time on the vehicles' clock"
+            + (f" ({c:.2f} vehicle s per wall s at connect)" if c is not None else ""))
+
+
 async def transit(f: Flight) -> None:
     f.phase = "transit"
     f.event("transit", agents=sorted(f.active()))
@@ -82,12 +91,13 @@ async def _loop(f: Flight) -> None:
     out = Outputs(ids, nl, f.spec, offs, f.world.altitude, f.period)
     book = Book(f, out.kinds)
     f.t0_ms = f.vehicle_time_ms()
-    f.t0_wall = time.monotonic()
+    f.clock.start()
+    f.t0_clock = f.clock.now()
     f.t = 0.0
     sample = gl.start_rate()
     net.send(sample)
     f.say(f"transit started: {len(f.active())} agents, {f.settings.rate_hz:g} Hz, "
-          f"{'lockstep' if f.lockstep else 'real time'}")
+          f"{'lockstep' if f.lockstep else clock_words(f)}")
     active = f.active()
     sends_all = len(active) == n
     last_tel = np.zeros((n, 6))  # the last finite telemetry of each vehicle (NED)
@@ -103,7 +113,7 @@ async def _loop(f: Flight) -> None:
             while sample.time < f.t - 0.5 * f.period:
                 sample = gl.advance(f.period)
                 f.counters["reference_catch_up"] += 1
-        f.period_starts.append(time.perf_counter())
+        f.period_starts.append(f.clock.now())
         t_start_mono = time.monotonic()
         f.gate.snapshot(ids)
         # the newest telemetry this period uses arrived at (monotonic clock of the links)
@@ -167,10 +177,11 @@ async def _loop(f: Flight) -> None:
         if not f.lockstep:
             # real time: the period starts when every vehicle has reported since the last
             # one (telemetry streams at the control rate), or 1.5 periods after the last
-            # setpoints; telemetry faster than twice the rate does not speed it up
-            early = f.period_starts[-1] + 0.5 * f.period - time.perf_counter()
+            # setpoints; telemetry faster than twice the rate does not speed it up (all
+            # on the flight clock)
+            early = f.period_starts[-1] + 0.5 * f.period - f.clock.now()
             if early > 0:
-                await asyncio.sleep(early)
+                await asyncio.sleep(f.clock.wall(early))
         f.update_time()
         watch(f)
         if len(f.failed) != n - len(active):
