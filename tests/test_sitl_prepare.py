@@ -6,6 +6,7 @@ healthy (PX4 SIH reports xy position control unhealthy for a few seconds after b
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import pytest
 
@@ -122,3 +123,34 @@ def test_more_px4_instances_than_the_ports_allow_are_refused(tmp_path):
     with pytest.raises(ConfigError, match="at most 40"):
         sitl.start(["px4"] * 41, tmp_path)
 
+
+
+def test_a_fleet_started_at_another_speed_runs_every_instance_at_it_and_says_so(tmp_path):
+    # stand-in binaries that record how they were started (and stay up, as an instance does)
+    fake = "#!/bin/sh\necho \"$@ factor=$PX4_SIM_SPEED_FACTOR\" > started.txt\nexec sleep 30\n"
+    for name in ("px4", "arducopter"):
+        (tmp_path / name).write_text(fake)
+        (tmp_path / name).chmod(0o755)
+    (tmp_path / "etc" / "init.d-posix").mkdir(parents=True)
+    (tmp_path / "etc" / "init.d-posix" / "rcS").write_text("")
+    (tmp_path / "copter.parm").write_text("")
+    run = tmp_path / "run"
+    insts = sitl.start(["px4", "ardupilot"], run, px4=str(tmp_path / "px4"),
+                       px4_rootfs=str(tmp_path / "etc"),
+                       arducopter=str(tmp_path / "arducopter"), speed=0.5)
+    try:
+        started = {i.kind: (Path(i.directory) / "started.txt").read_text() for i in insts}
+    finally:
+        assert sitl.stop(run) == 2
+    assert "factor=0.5" in started["px4"]
+    assert "--speedup 0.5 " in started["ardupilot"]
+    from chua_mission.fleet import load_fleet
+
+    path = tmp_path / "fleet.toml"
+    path.write_text(sitl.fleet_toml("t", [("generating-leader", 1, None), ("leader", 2, None)],
+                                    insts, {"px4": "px4-sih", "ardupilot": "arducopter-sitl"},
+                                    speed=0.5))
+    fleet = load_fleet(path)
+    assert (fleet.speed, fleet.clock) == (0.5, "vehicle")  # `fly` flies on their clock
+    with pytest.raises(ConfigError, match="--speed = 0: must be in 0.01..100"):
+        sitl.start(["px4"], run, px4=str(tmp_path / "px4"), speed=0)

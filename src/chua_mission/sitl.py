@@ -136,10 +136,18 @@ def _px4_bin(binary: Path, run_dir: Path) -> Path:
 def start(kinds: list[str], run_dir: str | Path, *, px4: str | None = None,
           px4_rootfs: str | None = None, arducopter: str | None = None,
           ardupilot_defaults: list[str] | None = None, fresh: bool = False, base=BASE,
-          grid_m: float = 20.0, wind: Wind = CALM) -> list[Instance]:
+          grid_m: float = 20.0, wind: Wind = CALM, speed: float = 1.0) -> list[Instance]:
     """Start one instance per entry of ``kinds``: PX4 instance I is system I+1, ArduCopter
     instance J system (number of PX4 instances) + J + 1. ``wind``: ArduCopter flies in it
-    (:func:`ardupilot_wind_parm`, a defaults file after the others); PX4 SIH cannot."""
+    (:func:`ardupilot_wind_parm`, a defaults file after the others); PX4 SIH cannot.
+    ``speed``: simulated seconds per wall second of every instance (ArduCopter
+    ``--speedup``, PX4 ``PX4_SIM_SPEED_FACTOR``); the fleet file then says so
+    (``fleet_toml(speed=...)``) and ``fly`` flies on the vehicles' clock."""
+    from chua_mission.fleet import SPEED_RANGE
+
+    if not SPEED_RANGE[0] <= speed <= SPEED_RANGE[1]:
+        raise ConfigError("--speed", speed, f"must be in {SPEED_RANGE[0]:g}..{SPEED_RANGE[1]:g} "
+                          "simulated seconds per wall second")
     run = Path(run_dir).resolve()
     for k in kinds:
         if k not in KINDS:
@@ -193,10 +201,12 @@ def start(kinds: list[str], run_dir: str | Path, *, px4: str | None = None,
                            PX4_SIM_MODEL=env.get("PX4_SIM_MODEL", "sihsim_quadx"),
                            PX4_HOME_LAT=str(home[0]), PX4_HOME_LON=str(home[1]),
                            PX4_HOME_ALT=str(home[2]))
+                if speed != 1.0:
+                    env["PX4_SIM_SPEED_FACTOR"] = f"{speed:g}"
                 argv = [str(_px4_bin(px4_path, run)), "-i", str(i), "-d", str(rootfs.resolve())]
             else:
-                argv = [str(ap_path), "--model", "+", "--speedup", "1", "-I", str(i), "--sysid",
-                        str(sid), "--defaults", ",".join(defaults),
+                argv = [str(ap_path), "--model", "+", "--speedup", f"{speed:g}", "-I", str(i),
+                        "--sysid", str(sid), "--defaults", ",".join(defaults),
                         "--home", f"{home[0]},{home[1]},{home[2]},0"] + (["--wipe"] if fresh
                                                                           else [])
             with open(d / "out.log", "ab") as log:
@@ -401,7 +411,7 @@ GCS_LINK_BASE_PORT = 15700  # distributed PX4 fleets: fly's local port on the GC
 
 def fleet_toml(name: str, agents: list[tuple[str, int, int | None]],
                instances: list[Instance], profiles: dict[str, str],
-               distributed: bool = False) -> str:
+               distributed: bool = False, speed: float = 1.0) -> str:
     """A fleet file: agent k (role, cluster, follower) flown by instance k; also the
     companion links and the swarm mesh on 127.0.0.1 of a distributed flight (``fly
     --distributed`` and one ``chua-mission agent`` per vehicle).
@@ -411,9 +421,12 @@ def fleet_toml(name: str, agents: list[tuple[str, int, int | None]],
     0.055-0.062 s for ``fly`` on the onboard-mode instance (14540+I), and flew 10-25 % wider
     (docs/agents.md). ``distributed``: the onboard-mode instance to the agents, the GCS link
     to the ground station (from the fixed local port GCS_LINK_BASE_PORT+I: PX4 answers only
-    the first client of that link); else ``fly`` keeps the onboard-mode instance."""
+    the first client of that link); else ``fly`` keeps the onboard-mode instance.
+    ``speed`` != 1: the instances run at that speed, ``fly`` on their clock."""
+    head = [] if speed == 1.0 else [f"speed = {speed!r}  # simulated s per wall s: fly "
+                                    "flies on the vehicles' clock"]
     lines = [f"# SITL fleet started by `chua-mission sitl start` ({len(instances)} instances)",
-             "", "[fleet]", f'name = "{name}"', "",
+             "", "[fleet]", f'name = "{name}"', *head, "",
              "# distributed flights: the swarm network, a mesh on this machine",
              "[swarm]", f'gcs = "127.0.0.1:{SWARM_BASE_PORT}"', ""]
     for k, ((role, cluster, follower), inst) in enumerate(zip(agents, instances,

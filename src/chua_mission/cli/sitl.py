@@ -48,6 +48,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                     help="ArduCopter flies in this wind (m/s, degrees it comes from, m/s of "
                     "turbulence: SIM_WIND_SPD, SIM_WIND_DIR, SIM_WIND_TURB); default the "
                     "mission's [wind]; PX4 SIH has no wind in this build (refused)")
+    st.add_argument("--speed", type=float, default=1.0, metavar="S",
+                    help="run every instance S simulated seconds per wall second (ArduCopter "
+                    "--speedup, PX4 PX4_SIM_SPEED_FACTOR), e.g. 0.5 when the machine cannot "
+                    "hold the fleet in real time; written into the fleet file, so `fly` "
+                    "flies on the vehicles' clock (default 1, real time)")
     st.add_argument("--no-wait", action="store_true",
                     help="do not wait for the instances to be ready (ArduCopter ~41 s)")
     sp = ss.add_parser("stop", help="stop the fleet recorded in the run directory")
@@ -94,9 +99,15 @@ def run(args: argparse.Namespace) -> int:
     kinds = ([args.autopilot] * len(agents) if args.autopilot != "mixed"
              else ["px4" if k % 2 == 0 else "ardupilot" for k in range(len(agents))])
     wind = parse_wind(args.wind) if args.wind is not None else load_wind(mission)
+    if args.speed != 1.0 and args.distributed:
+        from chua_mission.errors import ConfigError
+
+        raise ConfigError("--speed", args.speed, "the agents of a distributed flight run on "
+                          "the wall clock: start a fleet at another speed for `fly` without "
+                          "--distributed")
     insts = sitl.start(kinds, args.run_dir, px4=args.px4, px4_rootfs=args.px4_rootfs,
                        arducopter=args.arducopter, ardupilot_defaults=args.ardupilot_defaults,
-                       fresh=args.fresh, wind=wind)
+                       fresh=args.fresh, wind=wind, speed=args.speed)
     if not wind.calm:
         print(f"ArduCopter flies in the wind: {wind.describe()} (SIM_WIND_* in "
               f"{Path(args.run_dir) / 'wind.parm'})")
@@ -106,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
               f"{inst.connection}")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(sitl.fleet_toml(f"sitl-{mission.name}", agents, insts, profiles,
-                                   distributed=args.distributed))
+                                   distributed=args.distributed, speed=args.speed))
     print(f"fleet file: {out}")
     if not args.no_wait:
         print("waiting for every instance to report its position "
