@@ -71,7 +71,8 @@ def clock_words(f: Flight) -> str:
 
 async def transit(f: Flight) -> None:
     f.phase = "transit"
-    f.event("transit", agents=sorted(f.active()))
+    f.event("transit", agents=sorted(f.active()),
+            clock="lockstep" if f.lockstep else f.clock.name)
     build(f)
     with quiet_collector():
         await _loop(f)
