@@ -1,4 +1,5 @@
-"""The layers of DESIGN.md import downward only: read every module's imports (AST, no import)."""
+"""The layers import downward only (docs/architecture.md, 'Layers import downward
+only'): read every module's imports (AST, no import)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Frame conversions round trip (DESIGN rule 6)."""
+"""Frame conversions round trip (docs/architecture.md, 'Frames in one place')."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""The two clocks of the emulator: real time and lockstep (DESIGN rule 5).
+"""The two clocks of the emulator: real time and lockstep (docs/architecture.md,
+'Time is injected').
 
 Both give the wall time (``now()``, s, monotonic) that protocol timers use, since the client
 on the other end retries on the wall clock. They differ in what advances a vehicle:

@@ -1,7 +1,7 @@
 """Flight agents: one object per vehicle, holding exactly what the paper's Table info allows.
 
-DESIGN rule 2 (information allocation is structural). Each class is constructed with, and can
-reach, only the data its row of Table info lists:
+docs/architecture.md, 'Information allocation is structural'. Each class is constructed with, and
+can reach, only the data its row of Table info lists:
 
 ==================  =====================================  ==========================  ===========
 agent               stores                                 measures                    receives
@@ -23,7 +23,7 @@ relations only, so a later deployment with one agent process per vehicle can fee
 objects from the swarm network instead of from the runner. Every class uses ``__slots__``:
 no attribute can be attached to an agent after construction.
 
-The commands are the model's per-agent laws (DESIGN rule 1, one law two uses):
+The commands are the model's per-agent laws (docs/architecture.md, 'One law, two uses'):
 :func:`chua_mission.model.laws.leader_velocity` (eq:leader) and
 :func:`chua_mission.model.laws.follower_acceleration` (eq:follower_law). The generating leader
 advances the reference with the model's :class:`chua_mission.model.reference.Reference`

@@ -2,7 +2,8 @@
 
 An agent reads only these (its relative measurements and the rate it received) and returns
 only these (its command), so a deployment with one agent process per vehicle can fill them
-from the swarm network instead of from the runner (Table info; DESIGN rule 2).
+from the swarm network instead of from the runner (Table info; docs/architecture.md,
+'Information allocation is structural').
 Units: metres, seconds, mission plane (ENU, x east, y north).
 """
 

@@ -1,6 +1,7 @@
 """Flight log directory: .tlog per link, incremental trajectory, summary.json, inputs copied.
 
-Layout of a log directory (DESIGN rule 7: written as it goes, so a crash leaves it readable)::
+Layout of a log directory (docs/architecture.md, 'Bad input never crashes silently and
+never loses data': written as it goes, so a crash leaves it readable)::
 
     <dir>/mission.toml          the mission file used (copied byte for byte)
     <dir>/fleet.toml            the fleet file used (copied; `demo` writes its embedded fleet)

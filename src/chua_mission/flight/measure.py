@@ -1,8 +1,8 @@
 """Swarm layout and the measurement provider: each agent gets only its allowed relations.
 
-The runner sees every vehicle's state (it talks to every autopilot), but an agent must not
-(DESIGN rule 2, Table info). :class:`MeasurementProvider` is the one place that turns the
-fleet's states into per-agent relative measurements:
+The runner sees every vehicle's state (it talks to every autopilot), but an agent must not (Table
+info; docs/architecture.md, 'Information allocation is structural'). :class:`MeasurementProvider`
+is the one place that turns the fleet's states into per-agent relative measurements:
 
 - a leader gets relative positions p_i - p_j of its leader neighbours j, nothing else (no
   velocities, no follower state: nothing flows from followers to leaders);

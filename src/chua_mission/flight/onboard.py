@@ -1,6 +1,7 @@
 """``chua-mission agent``: one agent of a distributed flight, beside its own autopilot.
 
-The process holds exactly its Table-info row (DESIGN rule 2): its own vehicle link (UDP, TCP
+The process holds exactly its Table-info row (docs/architecture.md,
+'Information allocation is structural'): its own vehicle link (UDP, TCP
 or serial to the autopilot: the fleet's ``companion`` connection), the agent object of
 :mod:`chua_mission.flight.agents` built by :func:`~chua_mission.flight.agents.build_agent`
 (the generating leader on the endpoints it downloads from its own autopilot, and the

@@ -1,10 +1,10 @@
 """The rate on the wire: signed CHUA_RATE from the generating leader to every other leader.
 
-DESIGN rule 3. :class:`RateSender` (generating leader) packs one CHUA_RATE per control period
-(system id of leader 1, sequence number, mission time, sdot, flags) and signs it with the
-mission key (MAVLink 2 message signing: link id, 48-bit timestamp in 10 us units since
-2015-01-01, first 6 bytes of SHA-256(key + header + payload + CRC + link id + timestamp)).
-Every frame advances the header sequence number
+docs/architecture.md, 'The rate is a MAVLink message on the wire'. :class:`RateSender` (generating
+leader) packs one CHUA_RATE per control period (system id of leader 1, sequence number, mission
+time, sdot, flags) and signs it with the mission key (MAVLink 2 message signing: link id, 48-bit
+timestamp in 10 us units since 2015-01-01, first 6 bytes of SHA-256(key + header + payload + CRC +
+link id + timestamp)). Every frame advances the header sequence number
 (:func:`~chua_mission.mavlink.dialect.pack_message`).
 
 :class:`RateFilter` is the receiving side, sans-IO: bytes in, accepted samples out, every

@@ -1,4 +1,6 @@
-"""The swarm network's messages on the wire: signed, flight-bound, sans-IO (DESIGN rule 3).
+"""The swarm network's messages on the wire: signed, flight-bound, sans-IO.
+
+docs/architecture.md, 'The rate is a MAVLink message on the wire'.
 
 Three messages of our dialect travel on the swarm network:
 

@@ -1,6 +1,7 @@
 """One autopilot as the runner sees it: a MAVLink link, its latest telemetry, and a machine driver.
 
-The asyncio layer only moves bytes (DESIGN rule 4): :class:`VehicleLink` owns a
+The asyncio layer only moves bytes (docs/architecture.md, 'Sans-IO protocols'):
+:class:`VehicleLink` owns a
 :class:`chua_mission.mavlink.link.Link` (UDP or TCP: transport, :class:`~chua_mission.mavlink.
 link.Framer`, malformed input counted in ``link.stats``) and a codec, turns messages into
 :class:`Telemetry`, writes every frame to the link's .tlog (one per record), drives sans-IO machines

@@ -27,7 +27,8 @@ holds the runner's settings (both are extension tables of :mod:`chua_mission.mis
                                   # delay to its command (model/lookahead.py); false: the
                                   # sampled states, the paper's laws exactly
 
-Frames (DESIGN rule 6): every conversion calls :mod:`chua_mission.mavlink.frames`. A vehicle
+Frames (docs/architecture.md, 'Frames in one place'): every conversion calls
+:mod:`chua_mission.mavlink.frames`. A vehicle
 reports LOCAL_POSITION_NED about its own local origin; :class:`VehicleFrame` holds that origin's
 place in the mission plane, found from HOME_POSITION (geodetic home plus the home's local
 position) or, when the autopilot sends none, from simultaneous GLOBAL_POSITION_INT and

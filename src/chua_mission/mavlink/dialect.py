@@ -1,12 +1,13 @@
 """The project's MAVLink 2 dialect, generated from dialect/chua.xml (which includes common.xml).
 
-DESIGN rule 3: the CHUA_RATE message lives in ``dialect/chua.xml``; the Python module is built
-from that XML with pymavlink's own generator (mavgen, Python, wire protocol 2.0) and is never
-edited by hand nor committed. The generated file is cached in a directory keyed by a SHA-256 of
-every XML it is built from (chua.xml and the common.xml/standard.xml/minimal.xml shipped with
-the installed pymavlink) plus the pymavlink version, so it is regenerated whenever any of them
-changes. The file is written to a temporary name and renamed into place (``os.replace``), so
-several processes importing at once never see a half-written module.
+docs/architecture.md, 'The rate is a MAVLink message on the wire': the CHUA_RATE message lives in
+``dialect/chua.xml``; the Python module is built from that XML with pymavlink's own generator
+(mavgen, Python, wire protocol 2.0) and is never edited by hand nor committed. The generated file
+is cached in a directory keyed by a SHA-256 of every XML it is built from (chua.xml and the
+common.xml/standard.xml/minimal.xml shipped with the installed pymavlink) plus the pymavlink
+version, so it is regenerated whenever any of them changes. The file is written to a temporary name
+and renamed into place (``os.replace``), so several processes importing at once never see a
+half-written module.
 
 Cache directory, first that is usable: ``$CHUA_MISSION_CACHE_DIR``,
 ``$XDG_CACHE_HOME/chua-mission``,

@@ -1,6 +1,6 @@
 """Frame conversions: the ONE place where mission plane, NED, geodetic and MAVLink integers meet.
 
-DESIGN rule 6. Frames used in the project:
+docs/architecture.md, 'Frames in one place'. Frames used in the project:
 
 - mission plane: local ENU metres about the mission origin, 2-D ``(x east, y north)``;
   3-D ENU adds ``up``.

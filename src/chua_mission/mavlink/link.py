@@ -1,10 +1,10 @@
 """MAVLink links: connection strings, a byte framer that survives garbage, asyncio UDP and TCP.
 
-The asyncio code only moves bytes (DESIGN rule 4): frames are cut out of datagrams or the TCP
-stream by :class:`Framer` (sans-IO), decoded with the project's dialect, optionally checked by
-a :class:`~chua_mission.mavlink.signing.SignatureFilter`, and handed to the owner either through
-an ``on_message(msg, addr)`` callback (no queueing; what the emulator wants) or an internal
-queue read with ``await link.recv()`` / ``async for msg in link``.
+The asyncio code only moves bytes (docs/architecture.md, 'Sans-IO protocols'): frames are cut out
+of datagrams or the TCP stream by :class:`Framer` (sans-IO), decoded with the project's dialect,
+optionally checked by a :class:`~chua_mission.mavlink.signing.SignatureFilter`, and handed to the
+owner either through an ``on_message(msg, addr)`` callback (no queueing; what the emulator wants)
+or an internal queue read with ``await link.recv()`` / ``async for msg in link``.
 
 Malformed input never raises: bytes that are not part of a valid frame are counted in
 ``link.stats.garbage_bytes``, frames whose CRC (or header) is wrong in

@@ -1,8 +1,8 @@
 """The sans-IO machine convention every MAVLink microservice here follows (after h11/aioquic).
 
-DESIGN rules 4 and 5. A *machine* is a plain object that implements one side of one MAVLink
-protocol exchange (mission upload, command/ack, ...). It never touches sockets, asyncio or the
-wall clock:
+docs/architecture.md, 'Sans-IO protocols' and 'Time is injected'. A *machine* is a plain object
+that implements one side of one MAVLink protocol exchange (mission upload, command/ack, ...). It
+never touches sockets, asyncio or the wall clock:
 
 - it is fed *decoded* pymavlink messages and the current time ``now`` (seconds, float, from an
   injected clock: real monotonic time for autopilots, simulated time in lockstep);
@@ -40,7 +40,7 @@ Events shared by all machines (module-specific ones subclass :class:`Event`)::
                                                            # .error() -> ProtocolError
     Retry(operation: str, attempt: int, what: str)         # a timeout fired, request resent
 
-Clocks (DESIGN rule 5)::
+Clocks (docs/architecture.md, 'Time is injected')::
 
     Clock            # protocol: now() -> float seconds
     MonotonicClock() # time.monotonic

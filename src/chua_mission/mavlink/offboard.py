@@ -1,7 +1,8 @@
 """Offboard/guided control rules of PX4 and ArduPilot: modes, entry/loss timing, type_mask.
 
 Pure state and functions, no I/O: the emulator uses them to enforce what an autopilot would
-enforce, the runner to know what it may do (DESIGN rule 4: one rule, both sides).
+enforce, the runner to know what it may do (docs/architecture.md, 'Sans-IO protocols': one rule,
+both sides).
 
 PX4 (https://docs.px4.io/main/en/flight_modes/offboard.html):
 - "The vehicle must be already be receiving a stream of MAVLink setpoint messages before this

@@ -1,8 +1,9 @@
 """The leader law (eq:leader) and the follower law (eq:follower_law), per agent and stacked.
 
-Written once, used twice (DESIGN rule 1): a flight agent calls the per-agent forms with what it
-measures of its own neighbourhood; the ideal simulation uses the stacked forms (or their RK4
-step matrices). ``tests/model/test_laws.py`` shows both give the same numbers.
+Written once, used twice (docs/architecture.md, 'One law, two uses'): a flight agent calls the
+per-agent forms with what it measures of its own neighbourhood; the ideal simulation uses the
+stacked forms (or their RK4 step matrices). ``tests/model/test_laws.py`` shows both give the same
+numbers.
 
 The per-agent signatures carry exactly the information of Table info:
 

@@ -19,7 +19,8 @@ the acceleration as feedforward, ``w' = k (w_k + h a - w) + g_ff a - c w``. Each
 held input is integrated exactly (first-order exponentials). The followers then measure the
 leaders' actual velocity, not their command.
 
-The laws are the model's stacked laws (:mod:`chua_mission.model.laws`, DESIGN rule 1); this
+The laws are the model's stacked laws (:mod:`chua_mission.model.laws`; docs/architecture.md,
+'One law, two uses'); this
 module only decides when they are evaluated and when their outputs act.
 
 Vectorized over trials: states carry a leading trial axis.

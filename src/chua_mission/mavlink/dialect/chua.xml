@@ -1,6 +1,7 @@
 <?xml version="1.0"?>
 <!--
-  chua-mission MAVLink dialect: common.xml plus the swarm network's messages (DESIGN rule 3):
+  chua-mission MAVLink dialect: common.xml plus the swarm network's messages (docs/architecture.md,
+  'The rate is a MAVLink message on the wire'):
   the rate broadcast (CHUA_RATE) and, for distributed flights, each agent's state
   (CHUA_STATE) and the ground station's orders (CHUA_CONTROL).
 
