@@ -1,4 +1,4 @@
-"""Hostile input against the emulator (issue 11): what a real client still gets.
+"""Hostile input against the emulator: what a real client still gets.
 
 Run: PYTHONPATH=src python benchmarks/bench_hostile_emulator.py [--seconds 5]
 

@@ -1,4 +1,4 @@
-"""The CLI's loose ends of issue 8: usage of the subcommand, PERCENT, system ids in help and
+"""The CLI's loose ends: usage of the subcommand, PERCENT, system ids in help and
 output, the demo's --force and its fleet.toml, formatted summaries."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Bad paths (issue 11, item 8): a directory or a binary file given as a mission, fleet,
+"""Bad paths: a directory or a binary file given as a mission, fleet,
 profile or output is a clear exit-2 error naming the option, the path and the rule, before any
 long work; missing parent directories of output files are created."""
 

@@ -1,5 +1,4 @@
-"""Mission check: gains the RK4 step cannot integrate are refused, naming the bound (issue 11,
-item 8)."""
+"""Mission check: gains the RK4 step cannot integrate are refused, naming the bound."""
 
 from __future__ import annotations
 

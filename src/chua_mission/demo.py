@@ -33,7 +33,7 @@ from chua_mission.model.trials import InitialState, draw_ensemble
 from chua_mission.model.wind import Wind, load_wind
 from chua_mission.profiles import VehicleProfile, resolve_profile
 
-# metrics compared with the ideal simulation and the tolerance rule of issue 4
+# metrics compared with the ideal simulation, with the tolerances of compare()
 COMPARED = ("T_A", "T_g", "rate_min", "rate_max", "leader_err_entry", "follower_peak",
             "stop_transient", "all_inside", "left_after_inside")
 
@@ -217,7 +217,7 @@ def compare(flight: dict[str, Any], ideal: dict[str, Any], period: float
             ) -> list[tuple[str, Any, Any, Any, bool | None]]:
     """Rows (metric, flight, ideal, difference, within tolerance) for the printed table.
 
-    Tolerances (issue 4): T_A and T_g within one control period; follower error peak within
+    Tolerances: T_A and T_g within one control period; follower error peak within
     20 % or 1 cm; all-inside time within 1 s; nobody leaving.
     """
     fm = flight.get("metrics", {})

@@ -1,4 +1,4 @@
-"""The check models what it flies: identified inner loops, the delay, the rate (issue 10)."""
+"""The check models what it flies: identified inner loops, the delay, the rate."""
 
 from __future__ import annotations
 
@@ -112,7 +112,7 @@ def test_sampled_run_with_a_fast_ideal_response_matches_the_ideal_sampled_run(m1
 
 
 def test_the_sitl_guide_mission_fails_on_arducopter_sitl_and_the_suggestion_flies():
-    """missions/sitl/1L2F-40m.toml, the mission flown on the real SITL (issue 10)."""
+    """missions/sitl/1L2F-40m.toml, the mission flown on the real SITL."""
     m = load_mission(MISSIONS / "sitl" / "1L2F-40m.toml")
     prof = resolve_profile("arducopter-sitl")
     rep = run_check(m, prof, trials=1)

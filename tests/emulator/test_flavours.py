@@ -1,5 +1,5 @@
 """Sans-IO tests: the PX4 and ArduPilot flavours answer as the real autopilots did in SITL
-(../shared/sitl/README.md "Measured behaviour" and "Quirks"; ArduPilot's mission code)."""
+(docs/fly.md, 'PX4 and ArduPilot differences', and ArduPilot's mission code)."""
 
 from __future__ import annotations
 

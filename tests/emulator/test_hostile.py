@@ -1,5 +1,5 @@
 """Sans-IO: hostile input never makes the emulated vehicle raise or send an unpackable message,
-and every protocol abuse gets an answer (issue 11: items 1 and 5; peer table: items 3 and 4)."""
+and every protocol abuse gets an answer; the peer table."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """Over real UDP: one vehicle's hostile input or fault never stops another, the push target
 gets each frame once, spoofed ports do not starve a client, FTP / odd mission types / bad
-PARAM_SETs are answered (issue 11 items 1, 3, 4, 5)."""
+PARAM_SETs are answered."""
 
 from __future__ import annotations
 

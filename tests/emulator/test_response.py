@@ -1,4 +1,4 @@
-"""The emulator flies the identified response: the SITL step tests replayed (issue 10)."""
+"""The emulator flies the identified response: the SITL step tests replayed."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from chua_mission.model.response import ResponseModel, simulate
 from chua_mission.profiles import resolve_profile
 
 VEHICLES = Path(__file__).resolve().parents[2] / "vehicles"
-VEL, ACC, VELACC = 3527, 3135, 3079  # the type_masks of sitl/steptest.py
+VEL, ACC, VELACC = 3527, 3135, 3079  # the step test's type_masks
 
 
 def _setpoint(target, mask, vel, acc):

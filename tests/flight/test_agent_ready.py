@@ -1,6 +1,6 @@
 """An agent beside its autopilot, against an emulated vehicle over UDP on 127.0.0.1.
 
-Not ready yet (issue 12, on PX4 SIH: agents started
+Not ready yet (on PX4 SIH: agents started
 right after `sitl start` were refused, "unhealthy sensors (SYS_STATUS bits 0x4000)", since a
 fresh PX4 SIH reports its xy position control unhealthy for a while after boot): the agent
 retries `fly`'s connect checks every second, for at most its start timeout.

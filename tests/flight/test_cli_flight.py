@@ -164,7 +164,7 @@ def test_ctrl_c_during_fly_holds_every_vehicle_and_leaves_a_readable_log(tmp_pat
 
 
 def test_fly_in_real_time_refuses_a_lockstep_emulator(tmp_path):
-    # issue 11 item 9: it used to fly on the emulator's stopped clock (10.75 ms periods)
+    # it used to fly on the emulator's stopped clock (10.75 ms periods)
     proc, conns = start_emulator("--count", "6", "--profile", "vehicles/emulated-ideal.toml",
                                  "--lockstep")
     try:

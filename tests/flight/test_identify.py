@@ -1,4 +1,4 @@
-"""``chua-mission identify`` end to end against the emulator over real UDP (issue 10).
+"""``chua-mission identify`` end to end against the emulator over real UDP.
 
 The emulated vehicle flies a known identified profile; the command (a subprocess, as a user
 runs it) takes off, runs the step test, writes the CSV and the profile, and the identified

@@ -1,4 +1,4 @@
-"""Telemetry plausibility against the vehicle profile's limits (issue 11, items 1 and 6)."""
+"""Telemetry plausibility against the vehicle profile's limits."""
 
 from __future__ import annotations
 

@@ -1,7 +1,6 @@
 """CHUA_RATE bound to one flight: a rate captured in an earlier flight (same key, under a minute
 old) is rejected in the next flight and cannot move the receivers' sequence state; a validly
-signed frame whose seq jumps further than the sender can have advanced is refused and counted
-(issue 11, item 2)."""
+signed frame whose seq jumps further than the sender can have advanced is refused and counted."""
 
 from __future__ import annotations
 

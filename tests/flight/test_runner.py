@@ -112,7 +112,7 @@ async def test_stale_rate_drops_the_leader_feedforward_and_is_reported(tmp_path)
     assert all(float(r["rate"]) > 0 for r in rows if 4.05 <= float(r["t"]) < 5.0)
     kinds = [e["event"] for e in events(res.log_dir)]
     assert "rate-stale" in kinds and "rate-restored" in kinds
-    # a flight whose leaders flew without the rate is degraded, never complete (issue 11)
+    # a flight whose leaders flew without the rate is degraded, never complete
     assert not res.flight["failed_vehicles"]
     assert not res.flight["complete"]
     assert any("without the rate" in d for d in res.flight["degraded"])
@@ -131,7 +131,7 @@ async def test_stale_telemetry_marks_the_vehicle_and_the_others_continue(tmp_pat
     failed = res.flight["failed_vehicles"]
     assert list(failed) == ["F2.2"] and "telemetry stale" in failed["F2.2"]
     assert "continue-without" in [e["event"] for e in events(res.log_dir)]
-    # a flight with a failed vehicle is degraded, never complete (issue 11)
+    # a flight with a failed vehicle is degraded, never complete
     assert not res.flight["complete"]
     assert any("F2.2" in d and "failed" in d for d in res.flight["degraded"])
     assert res.flight["metrics"]["T_g"] is not None  # the others flew on to the goal

@@ -1,4 +1,4 @@
-"""Tracking setpoints: the laws' commands integrated into position targets (issue 10)."""
+"""Tracking setpoints: the laws' commands integrated into position targets."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""A vehicle shared by the ground station and its companion's agent (issue 12, found on PX4
+"""A vehicle shared by the ground station and its companion's agent (found on PX4
 SITL): the autopilot forwards the companion's HEARTBEAT (same system id, no autopilot) to the
 ground station and sends its COMMAND_ACKs on every link. Neither may be taken for the
 vehicle's own: real UDP on 127.0.0.1, a scripted vehicle."""

@@ -1,6 +1,6 @@
 """The distributed swarm network's messages, sans-IO and over real UDP on 127.0.0.1: CHUA_STATE
 and CHUA_CONTROL round trips, what a receiver keeps (its Table-info row), forged, replayed,
-other-flight and unsigned frames, the START that binds an agent to its flight (issue 12)."""
+other-flight and unsigned frames, the START that binds an agent to its flight."""
 
 from __future__ import annotations
 

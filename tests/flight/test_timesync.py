@@ -1,4 +1,4 @@
-"""An agent's clock against the ground station's (issue 12, across hosts): the TIMESYNC
+"""An agent's clock against the ground station's (across hosts): the TIMESYNC
 estimator sans-IO, the signed frames through the swarm filter, a round trip over real UDP on
 127.0.0.1 with a skewed clock, and the START refusal rule."""
 

@@ -1,4 +1,4 @@
-"""Removing failed agents from the graphs: still connected and anchored? (issue 11, item 6)."""
+"""Removing failed agents from the graphs: still connected and anchored?"""
 
 from __future__ import annotations
 

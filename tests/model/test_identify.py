@@ -1,4 +1,4 @@
-"""The identified vehicle models: the fit, the shipped profiles and their data (issue 10)."""
+"""The identified vehicle models: the fit, the shipped profiles and their data."""
 
 from __future__ import annotations
 

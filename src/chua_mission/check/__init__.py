@@ -1,4 +1,4 @@
-"""Feasibility check of a mission on a vehicle profile (``chua-mission check``, issue 5).
+"""Feasibility check of a mission on a vehicle profile (``chua-mission check``).
 
 ``run_check(mission, profile) -> CheckReport``; ``report.ok`` gates ``fly``.
 """

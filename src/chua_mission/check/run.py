@@ -1,4 +1,5 @@
-"""``run_check``: is this mission flyable on this vehicle? (issue 5; paper Sections IV-E, V-A).
+"""``run_check``: is this mission flyable on this vehicle? (paper Sections IV-E,
+V-A).
 
 The paper's own warnings become measured checks: the band constrains the reference, not the
 vehicles; an anchored follower at rest behind a moving leader is commanded c_p |pdot| by its
@@ -125,8 +126,8 @@ def run_check(mission: Mission, profile: VehicleProfile, *, trials: int | None =
         results.append(wind)
     say("done", 1.0)
     if profile.flavour == "px4" and mission.n_followers:
-        notes.append("PX4 does not limit offboard acceleration setpoints by MPC_ACC_HOR_MAX "
-                     "(PX4 issue 18033): the follower acceleration check is the only limit")
+        notes.append("PX4 does not limit offboard acceleration setpoints by MPC_ACC_HOR_MAX: "
+                     "the follower acceleration check is the only limit")
     if profile.acceleration_as_velocity_feedforward and not inner.identified(profile):
         notes.append(f"{profile.name}: followers are flown as velocity setpoints with the "
                      "acceleration as feedforward; the checks model the paper's ideal inner "

@@ -1,4 +1,4 @@
-"""Path arguments of every command, checked before any long work (issue 11, item 8).
+"""Path arguments of every command, checked before any long work.
 
 An input (mission, fleet, profile) must be an existing regular file holding text: a directory
 or a binary file gets a :class:`~chua_mission.errors.ConfigError` naming the option, the path

@@ -50,7 +50,7 @@ class Commands:
             params = command_params(msg)
             if any(params[i - 1] != params[i - 1] for i in AP_COMPARED_PARAMS.get(cmd, ())):
                 # ArduCopter SITL with SIM_FLOAT_EXCEPT 1: "Floating point exception -
-                # aborting", no COMMAND_ACK, the process is gone (sitl/README.md Quirks)
+                # aborting", no COMMAND_ACK, the process is gone (measured)
                 self.crash(f"floating point exception: NaN in a compared param of command "
                            f"{cmd}")
                 return

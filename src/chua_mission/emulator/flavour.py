@@ -65,7 +65,7 @@ def custom_mode(flavour: str, mode: str) -> int:
 
 
 # ---------------------------------------------------------------------------------------------
-# PX4 rules as measured on PX4 SIH (sitl/README.md "Measured behaviour")
+# PX4 rules as measured on PX4 SIH (docs/fly.md, 'PX4 and ArduPilot differences')
 
 def px4_offboard_monitor(com_of_loss_t: float) -> offboard.OffboardMonitor:
     """PX4's OFFBOARD entry and loss as measured: DO_SET_MODE OFFBOARD is ACCEPTED when a valid

@@ -2,9 +2,9 @@
 
 A vehicle sends every frame to each of its push targets (``VehicleConfig.push_to``, like
 PX4 SITL's 14540 + i) and to the peers it has learned, each address once (a client that
-replies from a push target's port is one address, not two; issue 11 item 3).
+replies from a push target's port is one address, not two).
 
-Learning rule (issue 11 item 4: unauthenticated traffic must not cut a real client off):
+Learning rule (unauthenticated traffic must not cut a real client off):
 
 - a peer is learned only from a datagram that carried at least one valid MAVLink frame
   (CRC checked by the framer; with signing, one that passed the signature check), so random

@@ -35,7 +35,7 @@ FRAME_LOCAL_NED = mavlink.MAV_FRAME_LOCAL_NED
 
 _PX4 = {"offboard": offboard.PX4_OFFBOARD, "hold": offboard.PX4_HOLD, "land": offboard.PX4_LAND}
 # ArduCopter holds in BRAKE, not LOITER: LOITER follows the pilot's throttle, and with no RC
-# (SITL's RC3 = 1000) it descends and lands (measured on ArduCopter SITL, shared/sitl README)
+# (SITL's RC3 = 1000) it descends and lands (measured on ArduCopter SITL)
 _AP = {"offboard": offboard.AP_GUIDED, "hold": offboard.AP_BRAKE, "land": offboard.AP_LAND}
 
 

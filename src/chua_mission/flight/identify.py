@@ -1,7 +1,7 @@
-"""The step test on a live vehicle over MAVLink (``chua-mission identify``; issue 10).
+"""The step test on a live vehicle over MAVLink (``chua-mission identify``).
 
-What it does, top to bottom (the same sequence as ``sitl/steptest.py``, which measured the
-shipped profiles' data on PX4 SIH and ArduCopter SITL):
+What it does, top to bottom (the sequence that measured the shipped profiles'
+data on PX4 SIH and ArduCopter SITL; docs/vehicle-models.md):
 
 1. connect (:class:`~chua_mission.flight.vehicle.VehicleLink`), wait for HEARTBEAT, request
    LOCAL_POSITION_NED at the setpoint rate and GLOBAL_POSITION_INT (SET_MESSAGE_INTERVAL with
@@ -9,7 +9,7 @@ shipped profiles' data on PX4 SIH and ArduCopter SITL):
 2. take off unless already flying at the altitude. PX4: arm, NAV_TAKEOFF to home AMSL +
    altitude (lat/lon/yaw NaN: "here"). ArduPilot: GUIDED, arm, NAV_TAKEOFF with zeros and the
    relative altitude in param7, and NO setpoints until the climb is done (setpoints streamed
-   during the climb cancel an ArduCopter takeoff, sitl/README.md);
+   during the climb cancel an ArduCopter takeoff, docs/fly.md, 'PX4 and ArduPilot differences');
 3. follow our setpoints: PX4 streams hold-position setpoints for 1.2 s, then DO_SET_MODE
    OFFBOARD (PX4 rejects OFFBOARD without a recent setpoint); ArduPilot is already GUIDED;
    hold 2 s;
@@ -64,7 +64,7 @@ class StepTestSettings:
     step_mps: float = 2.0  # V, the velocity step
     accel_mps2: float = 1.0  # A, acceleration-only and ramp
     rate_hz: float = 50.0  # setpoint rate
-    duration_scale: float = 1.0  # phase durations times this (1: the sitl/steptest.py test)
+    duration_scale: float = 1.0  # phase durations times this (1: the shipped data's test)
     max_speed_mps: float | None = None  # default: 2 x the largest speed the test commands
     max_distance_m: float = 80.0  # m from the test start
     flavour: str | None = None  # px4 | ardupilot; None: from the HEARTBEAT

@@ -1,6 +1,6 @@
 """Telemetry plausibility: is a vehicle's new position/velocity sample physically possible?
 
-Issue 11 (items 1 and 6): a vehicle whose telemetry is non-finite, absurdly far away, faster than
+A vehicle whose telemetry is non-finite, absurdly far away, faster than
 its profile allows, or that jumps further between two samples than its speed and acceleration
 limits allow, is not to be believed: the runner marks it failed (and its neighbours stop
 tracking it). Pure functions, no I/O; the runner calls :func:`plausible` on every new sample.

@@ -16,7 +16,7 @@ is done here, as the filter's *gate*: run after the signature verifies and befor
 signing timestamp window or the rate's own ``seq`` move, so a frame refused for any of the
 reasons below changes no state and cannot lock out the genuine stream.
 
-Binding to one flight (issue 11, item 2): the runner draws a random 64-bit flight id per
+Binding to one flight: the runner draws a random 64-bit flight id per
 flight (:func:`new_flight_id`) and gives it to the sender and to every receiver; CHUA_RATE
 carries it (extension field ``flight_id``, covered by the signature). A rate of another
 flight, replayed within the signing window of a minute and with the same key, is therefore

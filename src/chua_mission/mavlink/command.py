@@ -21,12 +21,11 @@ Spec: https://mavlink.io/en/services/command.html ("Command Protocol"). Implemen
   identical command: an identical COMMAND_INT within the window is treated as a retry (its
   previous ACK is re-sent, it is not executed again).
 
-  Senders differ: this module's :class:`CommandClient` and PX4's own command sender (since
-  PX4 PR #14808) increment confirmation on each resend. MAVSDK's ``MavlinkCommandSender``
-  (src/mavsdk/core/mavlink_command_sender.cpp) resends the queued message unchanged on each
-  timeout, so its retransmissions keep the caller's confirmation (0 from MAVSDK's plugins)
-  and a vehicle following the spec executes them again; the commands MAVSDK retries (arm,
-  set mode, takeoff, message interval ...) are idempotent, so that is harmless.
+  Senders differ: this module's :class:`CommandClient` and PX4's own command sender
+  increment confirmation on each resend. MAVSDK's command sender resends the queued message
+  unchanged on each timeout, so its retransmissions keep the caller's confirmation (0 from
+  MAVSDK's plugins) and a vehicle following the spec executes them again; the commands MAVSDK
+  retries (arm, set mode, takeoff, message interval ...) are idempotent, so that is harmless.
 
 The version of the spec page we could read gives no numeric timeout for commands; we use the
 mission protocol's recommended values (1500 ms, 5 retries) and 5 s after IN_PROGRESS. All three

@@ -187,7 +187,8 @@ def timing_summary(tr: TimingResult) -> dict[str, Any]:
 
 
 def summary(exp: Experiment) -> dict[str, Any]:
-    """JSON-ready results (units: s, m, m/s) with at least the keys of issue 2."""
+    """JSON-ready results (units: s, m, m/s) with the keys the
+    summary tables and ``summary.json`` read."""
     m_ = exp.mission
     w = m_.windows
     ratio = {}

@@ -1,6 +1,6 @@
 """Identification of a :class:`~chua_mission.model.response.ResponseModel` from a step test.
 
-The step test (``sitl/steptest.py``, ``chua-mission identify``): at altitude, setpoints on the
+The step test (``chua-mission identify``): at altitude, setpoints on the
 north axis, back to back,
 
     vel_step 5 s velocity V (2 m/s)   stop1 4 s velocity 0
@@ -51,7 +51,7 @@ def tolerance(v_meas: np.ndarray) -> np.ndarray:
     """Allowed |model - measured| per sample, m/s: max(10 % of |v|, 0.2 m/s).
 
     The floor: near zero speed 10 % is below the estimators' own noise (PX4's EKF2 velocity
-    wanders by ~0.3 m/s in SIH, sitl/README.md) and below the small overshoots a first-order
+    wanders by ~0.3 m/s in SIH, measured) and below the small overshoots a first-order
     loop has no state for (ArduCopter's -0.19 m/s after stopping from 2.9 m/s).
     """
     return np.maximum(REL_TOL * np.abs(v_meas), ABS_TOL)
