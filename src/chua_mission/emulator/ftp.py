@@ -1,6 +1,6 @@
 """MAVLink FTP (FILE_TRANSFER_PROTOCOL) answered by a vehicle that has no files.
 
-Spec: https://mavlink.io/en/services/ftp.html. The emulated vehicle has no file system, but it
+Spec: MAVLink's FTP protocol. The emulated vehicle has no file system, but it
 answers every request at once so that a client (MAVSDK's component-metadata or parameter
 download, MAVProxy's ``ftp``) falls back immediately instead of waiting for its timeout:
 

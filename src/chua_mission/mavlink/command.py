@@ -1,6 +1,6 @@
 """MAVLink command microservice (COMMAND_LONG / COMMAND_INT -> COMMAND_ACK), both sides, sans-IO.
 
-Spec: https://mavlink.io/en/services/command.html ("Command Protocol"). Implemented:
+Spec: MAVLink's Command Protocol. Implemented:
 
 - client (:class:`CommandClient`): sends COMMAND_LONG (``confirmation`` 0) or COMMAND_INT,
   waits ``timeout`` for the COMMAND_ACK of the same command from the target system and, when

@@ -250,12 +250,12 @@ def _main(argv: list[str] | None = None) -> int:
 def pack_message(codec: Any, msg: Any, force_mavlink1: bool = False) -> bytes:
     """Pack ``msg`` into one frame with ``codec`` and advance the codec's sequence number.
 
-    pymavlink's ``msg.pack(codec)`` writes ``codec.seq`` into the header but does not advance
-    it; only ``MAVLink.send()`` does (``seq = (seq + 1) % 256``), and the asyncio links here
-    never call ``send()``. Without this every frame would carry seq 0, and receivers that use
-    seq for loss statistics (QGroundControl, MAVSDK) would see nonsense. Serialization spec
-    (https://mavlink.io/en/guide/serialization.html): "Components increment value for each
-    message sent." Signing (if enabled on the codec) happens inside ``pack``.
+    pymavlink's ``msg.pack(codec)`` writes ``codec.seq`` into the header but does not advance it;
+    only ``MAVLink.send()`` does (``seq = (seq + 1) % 256``), and the asyncio links here never call
+    ``send()``. Without this every frame would carry seq 0, and receivers that use seq for loss
+    statistics (QGroundControl, MAVSDK) would see nonsense. MAVLink's serialization rule:
+    "Components increment value for each message sent." Signing (if enabled on the codec) happens
+    inside ``pack``.
     """
     buf = msg.pack(codec, force_mavlink1=force_mavlink1)
     codec.seq = (codec.seq + 1) % 256

@@ -6,22 +6,20 @@ The emulator streams LOCAL_POSITION_NED / GLOBAL_POSITION_INT / ATTITUDE every p
 flight runner packs SET_POSITION_TARGET_LOCAL_NED for every vehicle every period, so both use
 this module instead: one precompiled ``struct.Struct`` for the header, the message class's own
 payload ``Struct`` (taken from the generated dialect, never typed in), and the
-CRC-16/MCRF4XX (MAVLink's X.25 CRC, https://mavlink.io/en/guide/serialization.html) over
+CRC-16/MCRF4XX (MAVLink's X.25 CRC) over
 header + payload + CRC_EXTRA, computed in C (pymavlink's ``fastcrc`` if installed, else
 :func:`binascii.crc_hqx` on bit-reflected bytes). Trailing zero bytes of the payload are
 truncated as MAVLink 2 prescribes. Tests (tests/mavlink/test_fastcodec.py) check every
 direction against pymavlink.
 
-Scope of the encoder: MAVLink 2 frames of message classes without array fields, unsigned or
-signed as pymavlink signs them (https://mavlink.io/en/guide/message_signing.html: incompat
-flag 0x01, link id, 48-bit timestamp advanced by one per frame, the first 6 bytes of
-SHA-256(key + frame + link id + timestamp)). Of the decoder: unsigned frames, and signed ones
-where asked (the swarm network: its receiver verifies the signature itself, as it does on
-pymavlink's messages). Everything else
-(messages with arrays, datagrams that are not exactly one such frame) goes through pymavlink
-(:func:`~chua_mission.mavlink.dialect.pack_message`) or
-:class:`~chua_mission.mavlink.link.Framer` as before, so behaviour never depends on which path
-a frame took.
+Scope of the encoder: MAVLink 2 frames of message classes without array fields, unsigned or signed
+as pymavlink signs them (MAVLink 2 message signing: incompat flag 0x01, link id, 48-bit timestamp
+advanced by one per frame, the first 6 bytes of SHA-256(key + frame + link id + timestamp)). Of the
+decoder: unsigned frames, and signed ones where asked (the swarm network: its receiver verifies the
+signature itself, as it does on pymavlink's messages). Everything else (messages with arrays,
+datagrams that are not exactly one such frame) goes through pymavlink
+(:func:`~chua_mission.mavlink.dialect.pack_message`) or :class:`~chua_mission.mavlink.link.Framer`
+as before, so behaviour never depends on which path a frame took.
 
 Sequence numbers: like :func:`~chua_mission.mavlink.dialect.pack_message`, every frame packed
 here uses ``codec.seq`` and advances it (mod 256), on the fast and the slow path alike, and

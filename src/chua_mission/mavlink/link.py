@@ -163,8 +163,8 @@ class Framer:
     so a valid frame inside the rejected span is still found (after the manner of
     rust-mavlink's backtracking parser; the C library's byte-wise parser can lose frames the
     same way pymavlink's ``parse_buffer`` does). A candidate of an unknown message id cannot
-    be checked at all (its CRC_EXTRA is unknown; serialization spec,
-    https://mavlink.io/en/guide/serialization.html#crc_extra), so it is *held*: if a frame
+    be checked at all (its CRC_EXTRA is unknown: MAVLink's serialization adds a
+    per-message seed to the CRC), so it is *held*: if a frame
     that passes its CRC starts inside its span, the candidate was garbage (counted malformed,
     and the bytes before that frame as garbage); otherwise it is a well-formed message of a
     dialect we do not have and is counted in ``unknown``, its bytes neither garbage nor

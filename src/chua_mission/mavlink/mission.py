@@ -1,6 +1,6 @@
 """MAVLink mission microservice, both sides, as sans-IO machines (see machines.py).
 
-Spec: https://mavlink.io/en/services/mission.html ("Mission Protocol"). Implemented:
+Spec: MAVLink's Mission Protocol. Implemented:
 
 - upload (client -> vehicle): MISSION_COUNT -> MISSION_REQUEST_INT(seq) / MISSION_ITEM_INT(seq)
   ... -> MISSION_ACK. Client: :class:`MissionUploader`; vehicle: :class:`MissionReceiver`.

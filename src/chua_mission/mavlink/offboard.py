@@ -4,7 +4,8 @@ Pure state and functions, no I/O: the emulator uses them to enforce what an auto
 enforce, the runner to know what it may do (docs/architecture.md, 'Sans-IO protocols': one rule,
 both sides).
 
-PX4 (https://docs.px4.io/main/en/flight_modes/offboard.html):
+PX4 (its offboard mode as PX4 documents it; what PX4 SIH was measured to do is in
+:mod:`chua_mission.emulator.flavour` and docs/fly.md):
 - "The vehicle must be already be receiving a stream of MAVLink setpoint messages before this
   mode can be engaged": setpoints must have streamed for more than 1 s at 2 Hz or more
   (:class:`OffboardMonitor` ``can_enter``).

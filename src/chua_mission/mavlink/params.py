@@ -1,6 +1,6 @@
 """MAVLink parameter microservice, vehicle and client sides, sans-IO (see machines.py).
 
-Spec: https://mavlink.io/en/services/parameter.html ("Parameter Protocol"). Implemented:
+Spec: MAVLink's Parameter Protocol. Implemented:
 
 - vehicle (:class:`ParamServer`): PARAM_REQUEST_LIST -> one PARAM_VALUE per parameter with
   ``param_index``/``param_count``; PARAM_REQUEST_READ by name (``param_index`` -1) or by index

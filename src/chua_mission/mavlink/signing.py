@@ -1,6 +1,6 @@
 """MAVLink 2 message signing: keys, signing outgoing frames, and a counting receive filter.
 
-Spec: https://mavlink.io/en/guide/message_signing.html. A signed frame carries link id (1 byte),
+Spec: MAVLink 2 message signing. A signed frame carries link id (1 byte),
 timestamp (48 bit, 10 us units since 2015-01-01 UTC) and the first 6 bytes of
 SHA-256(secret_key + frame[:-6]). Outgoing signing uses pymavlink's own implementation
 (``codec.signing``; pymavlink increments the timestamp by one per frame).

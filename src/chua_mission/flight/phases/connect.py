@@ -231,7 +231,7 @@ def vehicle_frame(f: Flight, aid: str, link: VehicleLink) -> VehicleFrame:
 
 
 async def timesync(link: VehicleLink) -> dict[str, float] | None:
-    """TIMESYNC round trip (https://mavlink.io/en/services/timesync.html): RTT and the
+    """TIMESYNC round trip (MAVLink's time synchronisation): RTT and the
     vehicle clock's offset from ours, logged (the control loop uses the vehicles' own
     time_boot_ms in lockstep and the monotonic clock otherwise). None if unanswered."""
     ts1 = time.monotonic_ns()
