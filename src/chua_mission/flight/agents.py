@@ -26,8 +26,9 @@ no attribute can be attached to an agent after construction.
 The commands are the model's per-agent laws (docs/architecture.md, 'One law, two uses'):
 :func:`chua_mission.model.laws.leader_velocity` (eq:leader) and
 :func:`chua_mission.model.laws.follower_acceleration` (eq:follower_law). The generating leader
-advances the reference with the model's :class:`chua_mission.model.reference.Reference`
-(eq:reference, eq:schedule, eq:chua), the same code the ideal simulation integrates.
+advances the reference with :class:`chua_mission.flight.reference.ReferenceGenerator`
+(eq:reference, eq:schedule, eq:chua): the model's oscillator stepper and rate, the same code
+the ideal simulation integrates.
 
 Units: metres, seconds, the mission plane (local ENU about the mission origin, x east, y north).
 """

@@ -135,7 +135,7 @@ def windows(params: RateParams, R_A: float) -> dict[str, tuple[float, float]]:
 # there exactly (h(0) = 0): no overshoot, no ideal stop. Phi(t) = t - T_r / 2 once t >= T_r
 # for both ramp shapes (int_0^1 phi = 1/2): the soft start costs T_r / 2 of transit time.
 # Psi(D) = D - d_b + I_h d_b with I_h = int_0^1 dy / h(y) (2 for "constant", about 2.103 for
-# "smooth"). Derivation and tests: notes/check-readme.md, tests/check/test_schedule_flyable.py.
+# "smooth"). Derivation and tests: docs/check.md, tests/check/test_check_schedule.py.
 
 START_SHAPES = ("linear", "smooth")
 BRAKE_SHAPES = ("constant", "smooth")
