@@ -23,7 +23,9 @@ def _series(name: str):
     return prof, parse_steps((VEHICLES / prof.response_data).read_text(), prof.response_data)
 
 
-@pytest.mark.parametrize("name", SHIPPED)
+# ArduCopter's dead time is chosen by a grid search (one fit per grid point): slow
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow)
+                                  if n == "arducopter-sitl" else n for n in SHIPPED])
 def test_refit_of_the_shipped_data_gives_the_shipped_numbers(name):
     prof, series = _series(name)
     assert prof.response_free, "the profile names the parameters its fit left free"
@@ -76,6 +78,7 @@ def test_px4_needs_drag_and_arducopter_does_not():
     assert px4.acceleration_gain / px4.drag_per_s < 1.2  # drag-limited acceleration-only
 
 
+@pytest.mark.slow
 def test_the_fit_recovers_a_velocity_integral_from_its_own_response():
     """Data made by a model with the integral (PX4's PID) on the shipped step sequence: the
     fit with the integral free finds it; without it the fit is worse."""
