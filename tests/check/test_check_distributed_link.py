@@ -137,6 +137,7 @@ def test_unknown_deployment_is_refused():
     assert isinstance(swarm_radio(lay, HZ), SwarmRadio)
 
 
+@pytest.mark.slow
 def test_cli_shows_the_distributed_lines(tmp_path, capsys):
     text = open("missions/paper-30.toml").read()
     path = tmp_path / "paper-30.toml"

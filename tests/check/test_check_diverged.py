@@ -10,6 +10,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from chua_mission.check.ensemble import DIVERGED_FACTOR, _after_divergence, _divergences
 from chua_mission.check.measured import _Context, _peak
@@ -86,6 +87,7 @@ def test_a_peak_of_inf_or_nan_is_inf_not_the_largest_float():
     assert val == math.inf and (trial, k, agent) == (0, 2, 1)
 
 
+@pytest.mark.slow
 def test_the_check_of_a_diverging_mission_names_the_divergence(tmp_path, capsys):
     """1L2F-40m with its follower gains x10 on arducopter-sitl: the sampled-data run grows
     until it overflows. Before, the check printed 1.798e+308 and numpy overflow warnings."""

@@ -28,8 +28,9 @@ def m1l2f():
     return _mission("sitl/1L2F-40m-cp8")
 
 
+@pytest.mark.slow
 def test_ideal_loops_pass_at_20_ms_and_the_follower_loop_fails_at_80_ms(m1l2f):
-    """What the check said before it knew the inner loop (the issue's starting point)."""
+    """What the check said before it knew the inner loop."""
     prof = resolve_profile("ardupilot-copter")
     assert not inner.identified(prof)
     rep = run_check(m1l2f, prof, trials=1)
@@ -40,6 +41,7 @@ def test_ideal_loops_pass_at_20_ms_and_the_follower_loop_fails_at_80_ms(m1l2f):
     assert slow.get("stability_leader").status is Status.PASS
 
 
+@pytest.mark.slow
 def test_arducopter_sitl_model_fails_the_follower_loop_and_says_what_would_fly(m1l2f):
     prof = resolve_profile("arducopter-sitl")
     rep = run_check(m1l2f, prof, trials=1)
@@ -111,6 +113,7 @@ def test_sampled_run_with_a_fast_ideal_response_matches_the_ideal_sampled_run(m1
     np.testing.assert_allclose(b.leader_err, a.leader_err, atol=2e-3)
 
 
+@pytest.mark.slow
 def test_the_sitl_guide_mission_fails_on_arducopter_sitl_and_the_suggestion_flies():
     """missions/sitl/1L2F-40m.toml, the mission flown on the real SITL."""
     m = load_mission(MISSIONS / "sitl" / "1L2F-40m.toml")
@@ -152,6 +155,7 @@ def test_gain_radius_leaves_out_only_the_velocity_integrals_drift():
 
 
 @pytest.mark.parametrize("profile", ["arducopter-sitl", "px4-sih"])
+@pytest.mark.slow
 def test_a_ring_of_nine_with_two_anchors_is_told_to_anchor_every_follower(profile):
     """The paper's cluster (a ring of nine, anchors 1 and 5) at the paper's gains behind a real
     loop: no scale of the gains stabilises it; anchoring every follower does, and the
@@ -175,6 +179,7 @@ def test_a_ring_of_nine_with_two_anchors_is_told_to_anchor_every_follower(profil
     assert lp.radius(50.0, tau) < 1.0
 
 
+@pytest.mark.slow
 def test_the_paper_size_sitl_cluster_flies_on_both_identified_models():
     """missions/sitl/1L9F-40m.toml, flown on 10 PX4 SIH and 10 ArduCopter SITL instances."""
     m = _mission("sitl/1L9F-40m")

@@ -62,6 +62,7 @@ async def _agent_beside(tmp_path, until_s: float, start_timeout_s: float, **kw):
     return str(exc.value), events, agent
 
 
+@pytest.mark.slow
 async def test_the_agent_waits_for_its_autopilots_sensors_then_connects(tmp_path):
     why, events, agent = await _agent_beside(tmp_path, until_s=2.0, start_timeout_s=6.0)
     kinds = [e["event"] for e in events]
@@ -108,6 +109,7 @@ def test_unused_streams_are_those_at_2_hz_or_more_it_does_not_read():
     assert unused_streams(counts, 10.0) == [30, 31]  # 5 in 10 s is 0.5 Hz
 
 
+@pytest.mark.slow
 async def test_fly_turns_off_the_streams_it_does_not_read_on_every_link(tmp_path):
     """The centralised runner too: PX4 SIH's offboard instance sent 373 messages/s on each of
     fly's links (ATTITUDE 100 Hz, HIGHRES_IMU, ODOMETRY, ...) beside LOCAL_POSITION_NED."""

@@ -8,6 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from chua_mission.cli import main
 
 HERE = Path(__file__).resolve().parent
@@ -15,6 +17,7 @@ SMALL = HERE / "small.toml"
 CLI = [sys.executable, "-m", "chua_mission"]
 
 
+@pytest.mark.slow
 def test_demo_prints_flight_beside_ideal_and_exits_0(tmp_path, capsys):
     rc = main(["demo", str(SMALL), "--seed", "2", "--duration", "9", "--log-dir",
                str(tmp_path / "log")])
@@ -27,6 +30,7 @@ def test_demo_prints_flight_beside_ideal_and_exits_0(tmp_path, capsys):
     assert (tmp_path / "log" / "mission.toml").read_text() == SMALL.read_text()
 
 
+@pytest.mark.slow
 def test_demo_realtime_shows_the_live_table(tmp_path, capsys):
     rc = main(["demo", str(SMALL), "--seed", "2", "--duration", "2", "--realtime",
                "--log-dir", str(tmp_path / "log")])
@@ -71,6 +75,7 @@ def fleet_file(path: Path, conns: dict[int, str], profile: str) -> Path:
     return path
 
 
+@pytest.mark.slow
 def test_fly_takes_off_from_the_ground_flies_and_lands_on_emulate(tmp_path):
     proc, conns = start_emulator("--count", "6", "--lockstep", "--profile",
                                  "vehicles/emulated-ideal.toml")
@@ -102,6 +107,7 @@ def test_fly_takes_off_from_the_ground_flies_and_lands_on_emulate(tmp_path):
                      "transit", "settle", "land"], names
 
 
+@pytest.mark.slow
 def test_fly_refuses_a_mission_that_fails_the_check_unless_forced(tmp_path):
     proc, conns = start_emulator("--count", "6", "--lockstep")  # px4-multicopter limits
     try:
@@ -130,6 +136,7 @@ def test_fly_refuses_a_mission_that_fails_the_check_unless_forced(tmp_path):
     assert kinds == {"L": {"velocity"}, "F": {"velocity+acceleration"}}
 
 
+@pytest.mark.slow
 def test_ctrl_c_during_fly_holds_every_vehicle_and_leaves_a_readable_log(tmp_path):
     import signal
     import time
@@ -163,6 +170,7 @@ def test_ctrl_c_during_fly_holds_every_vehicle_and_leaves_a_readable_log(tmp_pat
     assert rows[0].startswith("t,agent") and len(rows) > 6 * 50
 
 
+@pytest.mark.slow
 def test_fly_in_real_time_refuses_a_lockstep_emulator(tmp_path):
     # it used to fly on the emulator's stopped clock (10.75 ms periods)
     proc, conns = start_emulator("--count", "6", "--profile", "vehicles/emulated-ideal.toml",
@@ -180,6 +188,7 @@ def test_fly_in_real_time_refuses_a_lockstep_emulator(tmp_path):
     assert "sent to hold" not in out.stdout or "none sent" in out.stdout
 
 
+@pytest.mark.slow
 def test_fly_upload_that_the_vehicle_refuses_is_a_failed_flight_exit_1(tmp_path):
     # a vehicle that cannot be uploaded to used to exit 2, the code for bad input
     proc, conns = start_emulator("--count", "6", "--profile", "vehicles/emulated-ideal.toml",

@@ -94,6 +94,7 @@ def _followers_rms(log_dir) -> float:
     return float(np.sqrt(np.mean(e * e)))
 
 
+@pytest.mark.slow
 async def test_on_the_emulated_arducopter_the_compensated_laws_fly_half_the_paper_gains(
         tmp_path):
     """The small mission at half the paper's gains behind arducopter-sitl's identified loop
