@@ -218,6 +218,7 @@ def test_slow_text_is_a_decay_rate_and_time_constant():
 
 
 @pytest.mark.parametrize("profile", ["arducopter-sitl", "px4-sih"])
+@pytest.mark.slow
 def test_the_paper_allocation_is_stable_with_the_delay_compensated_laws(profile):
     """missions/sitl/1L9F-40m-paper.toml: the ring of nine, anchors 1 and 5, half the paper's
     gains. With [flight] delay_compensation both loops are stable, also with the vehicle's

@@ -25,6 +25,8 @@ from .netcaps import multicast_here
 
 HERE = Path(__file__).resolve().parent
 SMALL = HERE / "small.toml"  # 2 clusters of 3, 20 m; trial 2 reaches the goal at 7.5 s
+# every test here flies a whole distributed mission (agent tasks or processes): slow
+pytestmark = pytest.mark.slow
 
 
 def positions(log_dir) -> list[tuple]:

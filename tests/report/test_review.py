@@ -321,6 +321,7 @@ def _need_chromium() -> None:
                     "chromium; .ci/run does) to open the review page in a real browser")
 
 
+@pytest.mark.slow
 def test_the_page_renders_in_headless_chromium_with_its_images_and_no_errors(demo_page):
     _need_chromium()
     log, _ = demo_page
@@ -334,6 +335,7 @@ def test_the_page_renders_in_headless_chromium_with_its_images_and_no_errors(dem
     assert png_size(out.screenshot) == (1000, 1400)
 
 
+@pytest.mark.slow
 def test_the_browser_check_catches_a_broken_image_and_a_console_error(tmp_path):
     _need_chromium()
     page = tmp_path / "broken.html"
