@@ -42,6 +42,7 @@ async def _identify(profile_name: str, out: Path, *extra: str) -> tuple[int, str
 
 
 @pytest.mark.parametrize("name", ["px4-sih", "arducopter-sitl"])
+@pytest.mark.slow
 async def test_identify_recovers_the_emulated_vehicles_response(tmp_path, name):
     out = tmp_path / f"my-{name}.toml"
     rc, so, se = await _identify(name, out)
@@ -62,6 +63,7 @@ async def test_identify_recovers_the_emulated_vehicles_response(tmp_path, name):
     assert series.phase[0] == "vel_step" and series.v.max() > 1.2
 
 
+@pytest.mark.slow
 async def test_identify_aborts_when_the_speed_limit_is_exceeded(tmp_path):
     out = tmp_path / "p.toml"
     rc, so, se = await _identify("arducopter-sitl", out, "--max-speed", "2.2", "--step", "2.0",

@@ -68,6 +68,7 @@ async def wait_until(cond, timeout=20.0):
 # the acceptance: demo agrees with simulate
 
 
+@pytest.mark.slow
 async def test_demo_on_a_short_route_agrees_with_the_ideal_simulation(tmp_path):
     m = load_mission(ROOT / "missions" / "paper-30.toml").replace(D=30.0, R_A=20.0, T=22.0)
     res = await run_demo(m, trial=1, log_dir=tmp_path / "log")
@@ -118,6 +119,7 @@ async def test_stale_rate_drops_the_leader_feedforward_and_is_reported(tmp_path)
     assert any("without the rate" in d for d in res.flight["degraded"])
 
 
+@pytest.mark.slow
 async def test_stale_telemetry_marks_the_vehicle_and_the_others_continue(tmp_path):
     def configure(cfgs):
         out = list(cfgs)
@@ -209,6 +211,7 @@ async def test_a_denied_request_for_sys_status_is_no_refusal(tmp_path):
     assert len(denied) == 6 and {e["message"] for e in denied} == {"SYS_STATUS"}
 
 
+@pytest.mark.slow
 async def test_unsigned_forged_and_replayed_rates_from_another_process_change_nothing(tmp_path):
     captured: list[bytes] = []
 
@@ -450,6 +453,7 @@ async def test_a_diverging_follower_aborts_the_transit_and_the_flight_is_not_com
     assert "hold" in kinds  # every vehicle sent to hold after the abort
 
 
+@pytest.mark.slow
 async def test_by_default_a_failed_vehicle_holds_the_whole_swarm(tmp_path):
     def configure(cfgs):
         out = list(cfgs)
@@ -464,6 +468,7 @@ async def test_by_default_a_failed_vehicle_holds_the_whole_swarm(tmp_path):
     assert not res.flight["complete"] and res.flight["duration_s"] < 5.0
 
 
+@pytest.mark.slow
 async def test_continue_is_refused_when_the_rest_would_lose_its_anchor(tmp_path):
     # small.toml: followers 1-2 per cluster, follower 1 anchored; losing F2.1 leaves F2.2
     # without an anchored follower in its component, so the swarm holds even on "continue"

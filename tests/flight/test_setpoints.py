@@ -6,6 +6,7 @@ import dataclasses
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from chua_mission.demo import run_demo
 from chua_mission.flight.log import read_trajectory
@@ -39,6 +40,7 @@ def test_tracking_targets_stay_within_reach_of_the_measured_state():
     assert np.hypot(*w[1]) <= 1.5 + 1e-12
 
 
+@pytest.mark.slow
 async def test_tracking_leaders_remove_px4_sih_s_velocity_deficit(tmp_path):
     """On the emulator flying PX4 SIH's identified loop (steady-state gain 0.78), velocity
     setpoints leave the leaders metres behind their slots; position + velocity targets do not."""

@@ -9,6 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from chua_mission.demo import run_demo
 from chua_mission.flight.log import read_trajectory, trajectory_positions
@@ -34,6 +35,7 @@ async def _shape_rms(tmp_path: Path, name: str, wind: dict | None) -> tuple[floa
     return float(np.sqrt(np.mean(e ** 2))), kinds
 
 
+@pytest.mark.slow
 async def test_arducopter_followers_hold_the_formation_in_6_m_s_and_gusts(tmp_path):
     calm, kinds = await _shape_rms(tmp_path, "calm", None)
     windy, _ = await _shape_rms(tmp_path, "windy", {"speed_m_s": 6.0, "from_deg": 60.0,
