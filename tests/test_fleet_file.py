@@ -143,6 +143,7 @@ def free_block(n: int) -> int:
     raise AssertionError("no free block of UDP ports")
 
 
+@pytest.mark.slow
 def test_fly_flies_the_fleet_emulate_starts_from_the_same_file_with_an_offset(tmp_path):
     fleet = six(tmp_path / "fleet.toml")
     offset = str(free_block(6))

@@ -90,6 +90,7 @@ def test_npz_holds_histories_and_initial_conditions(tmp_path):
     assert "[swarm]" in str(z["mission_toml"])
 
 
+@pytest.mark.slow
 def test_timing_only_distribution(tmp_path, capsys):
     out = tmp_path / "t.json"
     figs = tmp_path / "figs"

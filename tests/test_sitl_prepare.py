@@ -34,6 +34,7 @@ def _config(until_s: float, from_s: float = 0.0) -> VehicleConfig:
                          faults=replace(NO_FAULTS, unhealthy=(XY_CONTROL, from_s, until_s)))
 
 
+@pytest.mark.slow
 async def test_ready_waits_until_every_sensor_is_healthy():
     async with EmulatedFleet([_config(1.5)], clock="realtime") as emu:
         said: list[str] = []
@@ -53,6 +54,7 @@ async def test_a_vehicle_that_stays_unhealthy_is_named_with_its_bits():
     assert "ardupilot instance 0" in msg and "SYS_STATUS unhealthy bits 0x4000" in msg, msg
 
 
+@pytest.mark.slow
 async def test_a_moment_of_health_before_the_unhealthy_spell_is_not_ready():
     """PX4 SIH, fresh: healthy 0.5 s after boot, then xy control unhealthy for a while (the
     agents started then were refused: "unhealthy sensors (SYS_STATUS bits 0x4000)")."""

@@ -35,6 +35,7 @@ def flyable_report(px4, flyable):
     return run_check(flyable, px4, trials=TRIALS)
 
 
+@pytest.mark.slow
 def test_paper_mission_fails_at_the_start_and_the_ideal_stop(paper_report):
     rep = paper_report
     assert not rep.ok
@@ -55,6 +56,7 @@ def test_paper_mission_fails_at_the_start_and_the_ideal_stop(paper_report):
     assert rep.get("link_budget").status is Status.PASS
 
 
+@pytest.mark.slow
 def test_flyable_mission_passes(flyable_report):
     rep = flyable_report
     assert rep.ok, [(r.name, r.run, r.value) for r in rep.failures]
@@ -91,6 +93,7 @@ def test_tight_profile_fails_each_limit_check(px4, flyable):
     assert " / " in sep.where.agent and sep.limit == 3.0
 
 
+@pytest.mark.slow
 def test_low_setpoint_rate_fails_stability_and_the_sampled_run_diverges(px4, flyable):
     rep = run_check(flyable.replace(T=60.0), px4, trials=1, rate_hz=5.0)
     assert rep.get("stability_follower").status is Status.FAIL
@@ -110,6 +113,7 @@ def test_bad_arguments_are_named(px4, flyable):
             run_check(flyable, px4, **kw)
 
 
+@pytest.mark.slow
 def test_geometry_fails_when_the_formation_does_not_fit(px4, flyable):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
@@ -148,6 +152,7 @@ def test_cli_exit_codes_and_json(tmp_path, capsys):
     assert "--trials" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_cli_flyable_exits_0_and_json_to_stdout(tmp_path, capsys):
     rc = main(["check", _short(tmp_path, "paper-30-flyable", 120.0), "--vehicle",
                str(builtin_profile_path("px4-multicopter")), "--trials", "1", "--json", "-"])
@@ -187,6 +192,7 @@ def test_trials_in_chunks_give_the_same_report(px4, flyable, monkeypatch):
         assert a.where == b.where, a.key
 
 
+@pytest.mark.slow
 def test_setpoint_types_and_a_leaders_only_mission(px4):
     from chua_mission.tomlfields import load_toml
 

@@ -52,6 +52,7 @@ def hostile(client, target: int) -> None:
 
 
 @pytest.mark.parametrize("clock", ["realtime", "lockstep"])
+@pytest.mark.slow
 async def test_hostile_setpoints_to_vehicle_1_leave_vehicle_2_streaming(client_factory, clock):
     async with Fleet([airborne(1), airborne(2)], clock=clock) as fleet:
         c1 = await client_factory(fleet[0].port)

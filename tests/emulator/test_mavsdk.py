@@ -46,6 +46,7 @@ def gcs() -> Mavsdk:
     return Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
 
 
+@pytest.mark.slow
 async def test_mavsdk_connects_arms_missions_and_flies_offboard():
     async with Fleet([VehicleConfig(system_id=1, home=HOME)]) as fleet:
         ev = fleet[0]

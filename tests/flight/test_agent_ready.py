@@ -81,6 +81,7 @@ async def test_an_autopilot_that_never_gets_ready_is_named_at_the_start_timeout(
     assert "connected" not in [e["event"] for e in events]
 
 
+@pytest.mark.slow
 async def test_the_agent_turns_off_streams_it_does_not_read(tmp_path):
     why, events, agent = await _agent_beside(tmp_path, until_s=0.0, start_timeout_s=4.0)
     off = next(e for e in events if e["event"] == "streams-off")
@@ -94,6 +95,7 @@ async def test_the_agent_turns_off_streams_it_does_not_read(tmp_path):
     assert agent.emulated[STREAM_IDS["GLOBAL_POSITION_INT"]] > 0
 
 
+@pytest.mark.slow
 async def test_keep_streams_leaves_them(tmp_path):
     why, events, agent = await _agent_beside(tmp_path / "k", until_s=0.0, start_timeout_s=4.0,
                                              keep_streams=True)

@@ -68,6 +68,7 @@ def test_representative_run_is_closest_to_median_arrival() -> None:
     assert F.representative_run(R()) == 3  # median of the finite values is 61
 
 
+@pytest.mark.slow
 def test_write_figures_writes_all_six(short_runs, tmp_path: Path) -> None:
     m, chaotic, constant = short_runs
     rng = np.random.default_rng(0)

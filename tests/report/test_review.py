@@ -28,6 +28,8 @@ from chua_mission.report.page import write_review
 SMALL = Path(__file__).resolve().parents[1] / "flight" / "small.toml"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 ALL = [stem for stem, _, _ in R.FIGURES]
+# every test reads the logs of demo flights (the fixtures fly them) or opens Chromium: slow
+pytestmark = pytest.mark.slow
 
 
 def _fly(log_dir: Path, **kw) -> Path:
@@ -321,7 +323,6 @@ def _need_chromium() -> None:
                     "chromium; .ci/run does) to open the review page in a real browser")
 
 
-@pytest.mark.slow
 def test_the_page_renders_in_headless_chromium_with_its_images_and_no_errors(demo_page):
     _need_chromium()
     log, _ = demo_page
@@ -335,7 +336,6 @@ def test_the_page_renders_in_headless_chromium_with_its_images_and_no_errors(dem
     assert png_size(out.screenshot) == (1000, 1400)
 
 
-@pytest.mark.slow
 def test_the_browser_check_catches_a_broken_image_and_a_console_error(tmp_path):
     _need_chromium()
     page = tmp_path / "broken.html"
