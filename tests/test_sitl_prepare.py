@@ -46,6 +46,7 @@ async def test_ready_waits_until_every_sensor_is_healthy():
         assert said[-1].startswith("ardupilot instance 0 (system 1) ready after")
 
 
+@pytest.mark.slow
 async def test_a_vehicle_that_stays_unhealthy_is_named_with_its_bits():
     async with EmulatedFleet([_config(1e9)], clock="realtime") as emu:
         with pytest.raises(ConfigError) as exc:

@@ -67,6 +67,7 @@ def test_arducopter_sitl_model_fails_the_follower_loop_and_says_what_would_fly(m
     assert ok.ok, [(r.name, r.value) for r in ok.failures]
 
 
+@pytest.mark.slow
 def test_three_leaders_fly_on_both_identified_models():
     m = _mission("sitl/3L-40m")
     for name in ("arducopter-sitl", "px4-sih"):
@@ -98,6 +99,7 @@ def test_velocity_feedforward_loop_depends_on_the_rate():
     assert lp.feedback(50.0, 0.5)[1] == pytest.approx(0.5 * np.hstack([K, C])[0])
 
 
+@pytest.mark.slow
 def test_sampled_run_with_a_fast_ideal_response_matches_the_ideal_sampled_run(m1l2f):
     from chua_mission.check.run import _ensemble, _sampled_setup
     from chua_mission.model.sampled import simulate_sampled

@@ -73,6 +73,7 @@ def test_flyable_mission_passes(flyable_report):
     assert {"value", "limit", "margin", "where", "status"} <= set(d["checks"][0])
 
 
+@pytest.mark.slow
 def test_tight_profile_fails_each_limit_check(px4, flyable):
     tight = dataclasses.replace(px4, xy_vel_max=2.0, xy_acc_max=0.3, jerk_max=0.05,
                                 safety_radius_m=1.5, link_capacity_Bps=5000.0,

@@ -137,6 +137,7 @@ def _ring_matrices(ks, cs, kp, cp, anchors=(0, 4), n=9):
     ((8.0, 8.0, 20.0, 20.0), True),  # the paper's
     ((8.0, 3.0, 20.0, 10.0), False),  # they do not: the full matrix
 ])
+@pytest.mark.slow
 def test_per_mode_radii_are_the_full_matrices(gains, decoupled, monkeypatch):
     """The per-graph-mode eigenvalue problems give the full matrix's radii (to rounding)."""
     from chua_mission.check import stability

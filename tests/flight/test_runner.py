@@ -164,6 +164,7 @@ async def test_a_vehicle_leaving_offboard_or_disarming_is_marked_and_failsafed(t
     assert "disarmed" in failed["F2.1"] or "left offboard" in failed["F2.1"]
 
 
+@pytest.mark.slow
 async def test_command_and_mission_retries_recover_from_dropped_and_rejected_answers(tmp_path):
     def configure(cfgs):
         out = []
@@ -195,6 +196,7 @@ async def test_ardupilot_upload_recovers_from_invalid_sequence_answers(tmp_path)
     assert abs(np.linalg.norm(np.array(back[0]) - np.array(back[1])) - 20.0) < 0.02
 
 
+@pytest.mark.slow
 async def test_a_denied_request_for_sys_status_is_no_refusal(tmp_path):
     # 12 PX4 SIH instances: one denied REQUEST_MESSAGE SYS_STATUS (its stream had nothing new
     # since the last send) and `fly` refused the flight

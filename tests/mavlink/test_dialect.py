@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import pymavlink
+import pytest
 
 from chua_mission.mavlink import dialect
 from chua_mission.mavlink.dialect import CHUA_RATE_ID, mavlink, new_codec
@@ -57,6 +58,7 @@ def test_message_id_free_in_every_pymavlink_dialect() -> None:
     assert CHUA_RATE_ID < 2**24
 
 
+@pytest.mark.slow
 def test_regenerates_into_fresh_cache_and_concurrently(tmp_path: Path) -> None:
     """Four fresh processes build the module into an empty cache at once: all import it."""
     code = (

@@ -128,6 +128,7 @@ class PtyBridge:
         os.close(self.slave)
 
 
+@pytest.mark.slow
 async def test_an_agent_on_a_serial_companion_link_flies_the_centralised_flight(tmp_path):
     from chua_mission.demo import run_demo
     from chua_mission.mission import load_mission

@@ -43,6 +43,7 @@ def on_station(mission, bearing, xi0, kappa):
                         np.array([kappa]), np.array([-1]), np.array([-1]))
 
 
+@pytest.mark.slow
 def test_fast_path_equals_direct_transcription_10s(mission, ensemble):
     chaotic, constant, _ = ensemble
     init = concat(chaotic.select(slice(0, 1)), constant.select(slice(0, 1)))
@@ -59,6 +60,7 @@ def test_fast_path_equals_direct_transcription_10s(mission, ensemble):
 
 
 @pytest.mark.filterwarnings("ignore:.*R_geom")
+@pytest.mark.slow
 def test_stop_rule_overshoot_and_agreement_across_arrival(mission):
     m = mission.replace(D=12.0, R_A=5.0, T=12.0)
     rng = np.random.RandomState(5)
@@ -90,6 +92,7 @@ def test_arrival_step_is_the_overshoot_when_leaders_start_on_station(mission):
     assert fast.follower_err[0, 200:ig].max() > 1e-3
 
 
+@pytest.mark.slow
 def test_leader_error_bound_eq_leader_bound(mission, ensemble):
     _, _, res = ensemble
     lam = mission.lambda_L
@@ -99,6 +102,7 @@ def test_leader_error_bound_eq_leader_bound(mission, ensemble):
     assert np.all(tot[before] <= bound[before] * (1 + 1e-9) + 1e-12)
 
 
+@pytest.mark.slow
 def test_done_when_paper_figures(mission, ensemble):
     _, _, res = ensemble
     met = res.metrics
@@ -123,6 +127,7 @@ def test_done_when_paper_figures(mission, ensemble):
         assert rmse[h][ch].mean() > 10 * rmse[h][co].mean()
 
 
+@pytest.mark.slow
 def test_timing_path_matches_full_simulation(mission, ensemble):
     chaotic, _, res = ensemble
     tr = simulate_timing(mission, chaotic.xi0)
@@ -228,6 +233,7 @@ def test_explicit_initial_state_is_flown_as_given(mission):
     assert np.abs(rest.follower_pos[0, -1] - res.follower_pos[0, -1]).max() > 1e-2
 
 
+@pytest.mark.slow
 def test_multi_step_blocks_equal_single_steps(mission, ensemble):
     # whole 200 s runs through arrivals and region crossings: blocks fall back to single
     # steps exactly where they must, and otherwise give the same RK4 to rounding
