@@ -37,6 +37,7 @@ def test_loss_is_a_percentage_in_help_and_error(capsys):
     assert "--fault = 'loss=150': loss is a percentage in [0, 100]" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_emulate_help_and_lines_agree_on_system_ids(tmp_path):
     helptext = " ".join(build_parser().commands["emulate"].format_help().split())
     assert "vehicle k = 1..N has system id k" in helptext
@@ -60,6 +61,7 @@ def test_emulate_help_and_lines_agree_on_system_ids(tmp_path):
         assert got == want
 
 
+@pytest.mark.slow
 def test_demo_writes_the_fleet_it_flew_and_refuses_a_failing_check_unless_forced(
         tmp_path, capsys):
     rc = main(["demo", SMALL, "--duration", "2", "--log-dir", str(tmp_path / "a")])

@@ -294,11 +294,9 @@ def expected_exit(page: Path, argv: list[str]) -> int | None:
 CHEAP = sorted({tuple(a): p.name for p in reversed(PAGES) for a in commands(p)
                 if cheap(a)}.items())
 CHEAP = [(page, argv) for argv, page in CHEAP]  # each distinct command once
-# the paper's 30-agent missions take 8-11 s each on a loaded 2-core machine
-CHEAP = [pytest.param(page, argv, marks=pytest.mark.slow) if "paper-30" in " ".join(argv)
-         else (page, argv) for page, argv in CHEAP]
 
 
+@pytest.mark.slow  # a real check each, 2-11 s on a loaded 2-core machine
 @pytest.mark.parametrize("page, argv", CHEAP, ids=lambda x: x if isinstance(x, str)
                          else " ".join(x)[:60])
 def test_cheap_documented_commands_run(page, argv, tmp_path, capsys):

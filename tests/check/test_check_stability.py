@@ -96,6 +96,7 @@ def test_follower_stability_agrees_with_sampled_simulation(paper, latency):
             assert not np.all(np.isfinite(e_end) & (e_end < 10 * e0)), (f, e_end)
 
 
+@pytest.mark.slow
 def test_leader_stability_agrees_with_sampled_simulation(paper):
     loop = leader_loop(paper.M_L)
     f_crit = lowest_stable_rate(loop, 0.0)
@@ -108,6 +109,7 @@ def test_leader_stability_agrees_with_sampled_simulation(paper):
     assert np.all(good.leader_err[-1] < good.leader_err[0])
 
 
+@pytest.mark.slow
 def test_sampled_loop_tends_to_the_ideal_equations(paper):
     from chua_mission.model.simulation import simulate
 

@@ -15,6 +15,7 @@ from collections import Counter
 from pathlib import Path
 
 import pymavlink
+import pytest
 from pymavlink import mavutil
 
 from chua_mission.flight.log import FlightLog, TlogWriter, read_tlog
@@ -119,6 +120,7 @@ def _pymavlink_overlay(root: Path) -> Path:
     return dst / "dialects" / "v20"
 
 
+@pytest.mark.slow
 def test_documented_install_lets_mavlogdump_decode_chua_rate(tmp_path):
     key = bytes(range(32))
     tx = RateSender(key, 1)
