@@ -23,8 +23,8 @@ SUFFIXES = {".py", ".md", ".toml", ".xml", ".txt", ".cfg", ".sh", ""}
 
 # written split so that this file does not match itself
 DESIGN = re.compile("DESIGN" + r"(\.md| rule)")
-ISSUE = re.compile(r"\b(issues?|PR|pull request)\s+#?\d+|#\d{3,}\b", re.IGNORECASE)
-URL = re.compile(r"https?://[^\s\"'`)>]+")
+ISSUE = re.compile(r"\b(issues?|PR|pull request)\s+#?\d+|#\d{3,}\b|\bthe issue\b", re.IGNORECASE)
+URL = re.compile(r"(https?://|\bgithub\.com/)[^\s\"'`)>]+")
 ALLOWED_URLS = {"http://x"}  # tests/flight/test_fleet.py: a user's bad connection string
 MODULE = re.compile(r"\bchua_mission(?:\.\w+)+")
 PATH = re.compile(r"(?<![\w./~<*-])((?:[\w-]+/)+[\w-]+\.(?:py|md|toml|xml|csv))\b")
@@ -132,6 +132,7 @@ def test_cited_modules_and_paths_exist() -> None:
 def test_the_checks_see_what_they_forbid(tmp_path: Path) -> None:
     assert DESIGN.search("(" + "DESIGN rule 4)") and DESIGN.search("see " + "DESIGN.md")
     assert ISSUE.search("(issue 11, item 2)") and ISSUE.search("PX4 PR #14808")
+    assert ISSUE.search("the issue's tolerances") and URL.search("(github.com/a/b, built)")
     assert ISSUE.search("PX4 issue 18033") and not ISSUE.search(COLOURS.sub("", "color: #222;"))
     assert URL.search("Spec: https://example.org/page.html").group(0) not in ALLOWED_URLS
     assert not module_exists("chua_mission.model.reference.Reference")

@@ -50,7 +50,7 @@ def centralised(tmp_path_factory):
 
 ROUTER = pytest.param("processes", "mavlink-router", marks=pytest.mark.skipif(
     not os.environ.get(ROUTER_VAR), reason=f"set {ROUTER_VAR} to a mavlink-routerd executable "
-    "(github.com/mavlink-router/mavlink-router, built with meson and ninja) to fly the swarm "
+    "(mavlink-router's, built with meson and ninja) to fly the swarm "
     "network through it"))
 
 

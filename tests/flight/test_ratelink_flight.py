@@ -44,7 +44,7 @@ def test_rates_replayed_from_the_previous_flight_are_rejected_and_genuine_ones_a
         assert len(rx1.feed(data)) == 1
         captured.append(data)
     tx2, rx2, now2 = flight()  # the next flight, same key, seconds later
-    late = captured[3915]  # the frame of the issue: seq 3915
+    late = captured[3915]  # a late frame of flight 1: seq 3915
     assert rx2.feed(late) == []  # before the first genuine rate
     got = []
     for seq in range(500):

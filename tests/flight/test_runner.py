@@ -65,7 +65,7 @@ async def wait_until(cond, timeout=20.0):
 
 
 # ---------------------------------------------------------------------------------------------
-# the acceptance: demo agrees with simulate
+# acceptance: demo agrees with simulate
 
 
 @pytest.mark.slow
