@@ -1,9 +1,8 @@
 """The two autopilot faces of the emulated vehicle: PX4 and ArduCopter mode numbers and rules.
 
-PX4 custom_mode is main_mode << 16 | sub_mode << 24 (px4_custom_mode.h); ArduCopter's is the
-mode number (ArduCopter/mode.h). Both sets of definitions are the shared ones of
-``mavlink/offboard.py``; this module maps the emulator's internal modes onto them and holds
-the per-flavour constants (versions, defaults, live parameters).
+PX4 custom_mode is main_mode << 16 | sub_mode << 24; ArduCopter's is the mode number. Both sets of
+definitions are the shared ones of ``mavlink/offboard.py``; this module maps the emulator's
+internal modes onto them and holds the per-flavour constants (versions, defaults, live parameters).
 
 Internal modes: ``idle`` (on the ground, not flying itself), ``hold``, ``takeoff``, ``land``,
 ``offboard`` (PX4 OFFBOARD / ArduCopter GUIDED), ``posctl`` (PX4 POSCTL/ALTCTL, a position
@@ -83,9 +82,9 @@ AP_AIRBORNE_M = 0.5  # m: a takeoff climb below this is still "land complete" (l
 AP_LOITER_DESCENT = 2.5  # m/s: LOITER with throttle at minimum (SITL RC3 = 1000) descends at
 # the pilot's maximum descent rate (PILOT_SPEED_DN 0 -> PILOT_SPEED_UP, 250 cm/s default)
 
-# The params ArduPilot's handlers compare or convert to integers, per command (GCS_Common.cpp,
-# GCS_Mavlink.cpp of Copter). With SIM_FLOAT_EXCEPT 1 (SITL's default) a NaN there traps and
-# the process dies (fault fpe=trap); on a flight controller the comparison is just false.
+# The params ArduPilot's handlers compare or convert to integers, per command (its common and
+# Copter MAVLink command handlers). With SIM_FLOAT_EXCEPT 1 (SITL's default) a NaN there traps
+# and the process dies (fault fpe=trap); on a flight controller the comparison is just false.
 AP_COMPARED_PARAMS = {
     176: (1, 2),  # MAV_CMD_DO_SET_MODE: (uint32_t)param1, param2
     511: (1, 2, 3),  # MAV_CMD_SET_MESSAGE_INTERVAL: (uint32_t)param1, param2, is_zero(param3)

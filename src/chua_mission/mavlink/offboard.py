@@ -11,13 +11,13 @@ PX4 (its offboard mode as PX4 documents it; what PX4 SIH was measured to do is i
   (:class:`OffboardMonitor` ``can_enter``).
 - offboard loss: no setpoint for COM_OF_LOSS_T (default 1.0 s) -> failsafe (hold)
   (``lost``).
-- custom_mode = main_mode << 16 | sub_mode << 24 (px4_custom_mode.h).
-- SET_POSITION_TARGET_LOCAL_NED: per axis, the fields not ignored are used (mavlink_receiver);
+- custom_mode = main_mode << 16 | sub_mode << 24.
+- SET_POSITION_TARGET_LOCAL_NED: per axis, the fields not ignored are used (PX4's MAVLink receiver);
   the position controller needs every axis to have at least one of position, velocity,
   acceleration, x and y with the same components, and rejects force setpoints
   (:func:`classify_px4`). A rejected setpoint does not count for the stream.
 
-ArduPilot Copter (GCS_Mavlink.cpp handle_message_set_position_target_local_ned):
+ArduPilot Copter (its handler of SET_POSITION_TARGET_LOCAL_NED):
 - GUIDED mode, custom_mode = mode number (:data:`ARDUPILOT_COPTER_MODES`).
 - a field (position, velocity, acceleration) is used only when all three of its axis bits are
   clear and ignored only when all three are set; accepted combinations: position, velocity,
@@ -66,7 +66,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 # ---------------------------------------------------------------------------------------------
-# PX4 custom_mode (px4_custom_mode.h)
+# PX4 custom_mode: main_mode << 16 | sub_mode << 24
 
 PX4_MAIN = {
     "MANUAL": 1, "ALTCTL": 2, "POSCTL": 3, "AUTO": 4, "ACRO": 5, "OFFBOARD": 6,
@@ -148,7 +148,7 @@ def px4_mode_from_set_mode(param1: float, param2: float, param3: float) -> int:
 
 
 # ---------------------------------------------------------------------------------------------
-# ArduPilot Copter modes (ArduCopter/mode.h)
+# ArduPilot Copter modes (the mode numbers ArduCopter defines)
 
 ARDUPILOT_COPTER_MODES = {
     "STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6,
