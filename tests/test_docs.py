@@ -296,6 +296,7 @@ CHEAP = sorted({tuple(a): p.name for p in reversed(PAGES) for a in commands(p)
 CHEAP = [(page, argv) for argv, page in CHEAP]  # each distinct command once
 
 
+@pytest.mark.slow  # a real check each, 2-11 s on a loaded 2-core machine
 @pytest.mark.parametrize("page, argv", CHEAP, ids=lambda x: x if isinstance(x, str)
                          else " ".join(x)[:60])
 def test_cheap_documented_commands_run(page, argv, tmp_path, capsys):

@@ -1,4 +1,4 @@
-"""The check models what it flies: identified inner loops, the delay, the rate (issue 10)."""
+"""The check models what it flies: identified inner loops, the delay, the rate."""
 
 from __future__ import annotations
 
@@ -28,8 +28,9 @@ def m1l2f():
     return _mission("sitl/1L2F-40m-cp8")
 
 
+@pytest.mark.slow
 def test_ideal_loops_pass_at_20_ms_and_the_follower_loop_fails_at_80_ms(m1l2f):
-    """What the check said before it knew the inner loop (the issue's starting point)."""
+    """What the check said before it knew the inner loop."""
     prof = resolve_profile("ardupilot-copter")
     assert not inner.identified(prof)
     rep = run_check(m1l2f, prof, trials=1)
@@ -40,6 +41,7 @@ def test_ideal_loops_pass_at_20_ms_and_the_follower_loop_fails_at_80_ms(m1l2f):
     assert slow.get("stability_leader").status is Status.PASS
 
 
+@pytest.mark.slow
 def test_arducopter_sitl_model_fails_the_follower_loop_and_says_what_would_fly(m1l2f):
     prof = resolve_profile("arducopter-sitl")
     rep = run_check(m1l2f, prof, trials=1)
@@ -65,6 +67,7 @@ def test_arducopter_sitl_model_fails_the_follower_loop_and_says_what_would_fly(m
     assert ok.ok, [(r.name, r.value) for r in ok.failures]
 
 
+@pytest.mark.slow
 def test_three_leaders_fly_on_both_identified_models():
     m = _mission("sitl/3L-40m")
     for name in ("arducopter-sitl", "px4-sih"):
@@ -96,6 +99,7 @@ def test_velocity_feedforward_loop_depends_on_the_rate():
     assert lp.feedback(50.0, 0.5)[1] == pytest.approx(0.5 * np.hstack([K, C])[0])
 
 
+@pytest.mark.slow
 def test_sampled_run_with_a_fast_ideal_response_matches_the_ideal_sampled_run(m1l2f):
     from chua_mission.check.run import _ensemble, _sampled_setup
     from chua_mission.model.sampled import simulate_sampled
@@ -111,8 +115,9 @@ def test_sampled_run_with_a_fast_ideal_response_matches_the_ideal_sampled_run(m1
     np.testing.assert_allclose(b.leader_err, a.leader_err, atol=2e-3)
 
 
+@pytest.mark.slow
 def test_the_sitl_guide_mission_fails_on_arducopter_sitl_and_the_suggestion_flies():
-    """missions/sitl/1L2F-40m.toml, the mission flown on the real SITL (issue 10)."""
+    """missions/sitl/1L2F-40m.toml, the mission flown on the real SITL."""
     m = load_mission(MISSIONS / "sitl" / "1L2F-40m.toml")
     prof = resolve_profile("arducopter-sitl")
     rep = run_check(m, prof, trials=1)
@@ -152,6 +157,7 @@ def test_gain_radius_leaves_out_only_the_velocity_integrals_drift():
 
 
 @pytest.mark.parametrize("profile", ["arducopter-sitl", "px4-sih"])
+@pytest.mark.slow
 def test_a_ring_of_nine_with_two_anchors_is_told_to_anchor_every_follower(profile):
     """The paper's cluster (a ring of nine, anchors 1 and 5) at the paper's gains behind a real
     loop: no scale of the gains stabilises it; anchoring every follower does, and the
@@ -175,6 +181,7 @@ def test_a_ring_of_nine_with_two_anchors_is_told_to_anchor_every_follower(profil
     assert lp.radius(50.0, tau) < 1.0
 
 
+@pytest.mark.slow
 def test_the_paper_size_sitl_cluster_flies_on_both_identified_models():
     """missions/sitl/1L9F-40m.toml, flown on 10 PX4 SIH and 10 ArduCopter SITL instances."""
     m = _mission("sitl/1L9F-40m")
@@ -213,6 +220,7 @@ def test_slow_text_is_a_decay_rate_and_time_constant():
 
 
 @pytest.mark.parametrize("profile", ["arducopter-sitl", "px4-sih"])
+@pytest.mark.slow
 def test_the_paper_allocation_is_stable_with_the_delay_compensated_laws(profile):
     """missions/sitl/1L9F-40m-paper.toml: the ring of nine, anchors 1 and 5, half the paper's
     gains. With [flight] delay_compensation both loops are stable, also with the vehicle's

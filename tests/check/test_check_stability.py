@@ -96,6 +96,7 @@ def test_follower_stability_agrees_with_sampled_simulation(paper, latency):
             assert not np.all(np.isfinite(e_end) & (e_end < 10 * e0)), (f, e_end)
 
 
+@pytest.mark.slow
 def test_leader_stability_agrees_with_sampled_simulation(paper):
     loop = leader_loop(paper.M_L)
     f_crit = lowest_stable_rate(loop, 0.0)
@@ -108,6 +109,7 @@ def test_leader_stability_agrees_with_sampled_simulation(paper):
     assert np.all(good.leader_err[-1] < good.leader_err[0])
 
 
+@pytest.mark.slow
 def test_sampled_loop_tends_to_the_ideal_equations(paper):
     from chua_mission.model.simulation import simulate
 
@@ -137,6 +139,7 @@ def _ring_matrices(ks, cs, kp, cp, anchors=(0, 4), n=9):
     ((8.0, 8.0, 20.0, 20.0), True),  # the paper's
     ((8.0, 3.0, 20.0, 10.0), False),  # they do not: the full matrix
 ])
+@pytest.mark.slow
 def test_per_mode_radii_are_the_full_matrices(gains, decoupled, monkeypatch):
     """The per-graph-mode eigenvalue problems give the full matrix's radii (to rounding)."""
     from chua_mission.check import stability

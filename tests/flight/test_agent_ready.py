@@ -1,6 +1,6 @@
 """An agent beside its autopilot, against an emulated vehicle over UDP on 127.0.0.1.
 
-Not ready yet (issue 12, on PX4 SIH: agents started
+Not ready yet (on PX4 SIH: agents started
 right after `sitl start` were refused, "unhealthy sensors (SYS_STATUS bits 0x4000)", since a
 fresh PX4 SIH reports its xy position control unhealthy for a while after boot): the agent
 retries `fly`'s connect checks every second, for at most its start timeout.
@@ -62,6 +62,7 @@ async def _agent_beside(tmp_path, until_s: float, start_timeout_s: float, **kw):
     return str(exc.value), events, agent
 
 
+@pytest.mark.slow
 async def test_the_agent_waits_for_its_autopilots_sensors_then_connects(tmp_path):
     why, events, agent = await _agent_beside(tmp_path, until_s=2.0, start_timeout_s=6.0)
     kinds = [e["event"] for e in events]
@@ -80,6 +81,7 @@ async def test_an_autopilot_that_never_gets_ready_is_named_at_the_start_timeout(
     assert "connected" not in [e["event"] for e in events]
 
 
+@pytest.mark.slow
 async def test_the_agent_turns_off_streams_it_does_not_read(tmp_path):
     why, events, agent = await _agent_beside(tmp_path, until_s=0.0, start_timeout_s=4.0)
     off = next(e for e in events if e["event"] == "streams-off")
@@ -93,6 +95,7 @@ async def test_the_agent_turns_off_streams_it_does_not_read(tmp_path):
     assert agent.emulated[STREAM_IDS["GLOBAL_POSITION_INT"]] > 0
 
 
+@pytest.mark.slow
 async def test_keep_streams_leaves_them(tmp_path):
     why, events, agent = await _agent_beside(tmp_path / "k", until_s=0.0, start_timeout_s=4.0,
                                              keep_streams=True)
@@ -108,6 +111,7 @@ def test_unused_streams_are_those_at_2_hz_or_more_it_does_not_read():
     assert unused_streams(counts, 10.0) == [30, 31]  # 5 in 10 s is 0.5 Hz
 
 
+@pytest.mark.slow
 async def test_fly_turns_off_the_streams_it_does_not_read_on_every_link(tmp_path):
     """The centralised runner too: PX4 SIH's offboard instance sent 373 messages/s on each of
     fly's links (ATTITUDE 100 Hz, HIGHRES_IMU, ODOMETRY, ...) beside LOCAL_POSITION_NED."""

@@ -65,9 +65,10 @@ async def wait_until(cond, timeout=20.0):
 
 
 # ---------------------------------------------------------------------------------------------
-# the issue's acceptance: demo agrees with simulate
+# acceptance: demo agrees with simulate
 
 
+@pytest.mark.slow
 async def test_demo_on_a_short_route_agrees_with_the_ideal_simulation(tmp_path):
     m = load_mission(ROOT / "missions" / "paper-30.toml").replace(D=30.0, R_A=20.0, T=22.0)
     res = await run_demo(m, trial=1, log_dir=tmp_path / "log")
@@ -112,12 +113,13 @@ async def test_stale_rate_drops_the_leader_feedforward_and_is_reported(tmp_path)
     assert all(float(r["rate"]) > 0 for r in rows if 4.05 <= float(r["t"]) < 5.0)
     kinds = [e["event"] for e in events(res.log_dir)]
     assert "rate-stale" in kinds and "rate-restored" in kinds
-    # a flight whose leaders flew without the rate is degraded, never complete (issue 11)
+    # a flight whose leaders flew without the rate is degraded, never complete
     assert not res.flight["failed_vehicles"]
     assert not res.flight["complete"]
     assert any("without the rate" in d for d in res.flight["degraded"])
 
 
+@pytest.mark.slow
 async def test_stale_telemetry_marks_the_vehicle_and_the_others_continue(tmp_path):
     def configure(cfgs):
         out = list(cfgs)
@@ -131,7 +133,7 @@ async def test_stale_telemetry_marks_the_vehicle_and_the_others_continue(tmp_pat
     failed = res.flight["failed_vehicles"]
     assert list(failed) == ["F2.2"] and "telemetry stale" in failed["F2.2"]
     assert "continue-without" in [e["event"] for e in events(res.log_dir)]
-    # a flight with a failed vehicle is degraded, never complete (issue 11)
+    # a flight with a failed vehicle is degraded, never complete
     assert not res.flight["complete"]
     assert any("F2.2" in d and "failed" in d for d in res.flight["degraded"])
     assert res.flight["metrics"]["T_g"] is not None  # the others flew on to the goal
@@ -162,6 +164,7 @@ async def test_a_vehicle_leaving_offboard_or_disarming_is_marked_and_failsafed(t
     assert "disarmed" in failed["F2.1"] or "left offboard" in failed["F2.1"]
 
 
+@pytest.mark.slow
 async def test_command_and_mission_retries_recover_from_dropped_and_rejected_answers(tmp_path):
     def configure(cfgs):
         out = []
@@ -193,6 +196,7 @@ async def test_ardupilot_upload_recovers_from_invalid_sequence_answers(tmp_path)
     assert abs(np.linalg.norm(np.array(back[0]) - np.array(back[1])) - 20.0) < 0.02
 
 
+@pytest.mark.slow
 async def test_a_denied_request_for_sys_status_is_no_refusal(tmp_path):
     # 12 PX4 SIH instances: one denied REQUEST_MESSAGE SYS_STATUS (its stream had nothing new
     # since the last send) and `fly` refused the flight
@@ -209,6 +213,7 @@ async def test_a_denied_request_for_sys_status_is_no_refusal(tmp_path):
     assert len(denied) == 6 and {e["message"] for e in denied} == {"SYS_STATUS"}
 
 
+@pytest.mark.slow
 async def test_unsigned_forged_and_replayed_rates_from_another_process_change_nothing(tmp_path):
     captured: list[bytes] = []
 
@@ -450,6 +455,7 @@ async def test_a_diverging_follower_aborts_the_transit_and_the_flight_is_not_com
     assert "hold" in kinds  # every vehicle sent to hold after the abort
 
 
+@pytest.mark.slow
 async def test_by_default_a_failed_vehicle_holds_the_whole_swarm(tmp_path):
     def configure(cfgs):
         out = list(cfgs)
@@ -464,6 +470,7 @@ async def test_by_default_a_failed_vehicle_holds_the_whole_swarm(tmp_path):
     assert not res.flight["complete"] and res.flight["duration_s"] < 5.0
 
 
+@pytest.mark.slow
 async def test_continue_is_refused_when_the_rest_would_lose_its_anchor(tmp_path):
     # small.toml: followers 1-2 per cluster, follower 1 anchored; losing F2.1 leaves F2.2
     # without an anchored follower in its component, so the swarm holds even on "continue"

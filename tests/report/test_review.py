@@ -28,6 +28,8 @@ from chua_mission.report.page import write_review
 SMALL = Path(__file__).resolve().parents[1] / "flight" / "small.toml"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 ALL = [stem for stem, _, _ in R.FIGURES]
+# every test reads the logs of demo flights (the fixtures fly them) or opens Chromium: slow
+pytestmark = pytest.mark.slow
 
 
 def _fly(log_dir: Path, **kw) -> Path:

@@ -1,10 +1,10 @@
 """The rate on the wire: signed CHUA_RATE from the generating leader to every other leader.
 
-DESIGN rule 3. :class:`RateSender` (generating leader) packs one CHUA_RATE per control period
-(system id of leader 1, sequence number, mission time, sdot, flags) and signs it with the
-mission key (MAVLink 2 message signing: link id, 48-bit timestamp in 10 us units since
-2015-01-01, first 6 bytes of SHA-256(key + header + payload + CRC + link id + timestamp)).
-Every frame advances the header sequence number
+docs/architecture.md, 'The rate is a MAVLink message on the wire'. :class:`RateSender` (generating
+leader) packs one CHUA_RATE per control period (system id of leader 1, sequence number, mission
+time, sdot, flags) and signs it with the mission key (MAVLink 2 message signing: link id, 48-bit
+timestamp in 10 us units since 2015-01-01, first 6 bytes of SHA-256(key + header + payload + CRC +
+link id + timestamp)). Every frame advances the header sequence number
 (:func:`~chua_mission.mavlink.dialect.pack_message`).
 
 :class:`RateFilter` is the receiving side, sans-IO: bytes in, accepted samples out, every
@@ -16,7 +16,7 @@ is done here, as the filter's *gate*: run after the signature verifies and befor
 signing timestamp window or the rate's own ``seq`` move, so a frame refused for any of the
 reasons below changes no state and cannot lock out the genuine stream.
 
-Binding to one flight (issue 11, item 2): the runner draws a random 64-bit flight id per
+Binding to one flight: the runner draws a random 64-bit flight id per
 flight (:func:`new_flight_id`) and gives it to the sender and to every receiver; CHUA_RATE
 carries it (extension field ``flight_id``, covered by the signature). A rate of another
 flight, replayed within the signing window of a minute and with the same key, is therefore

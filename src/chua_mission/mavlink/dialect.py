@@ -1,12 +1,13 @@
 """The project's MAVLink 2 dialect, generated from dialect/chua.xml (which includes common.xml).
 
-DESIGN rule 3: the CHUA_RATE message lives in ``dialect/chua.xml``; the Python module is built
-from that XML with pymavlink's own generator (mavgen, Python, wire protocol 2.0) and is never
-edited by hand nor committed. The generated file is cached in a directory keyed by a SHA-256 of
-every XML it is built from (chua.xml and the common.xml/standard.xml/minimal.xml shipped with
-the installed pymavlink) plus the pymavlink version, so it is regenerated whenever any of them
-changes. The file is written to a temporary name and renamed into place (``os.replace``), so
-several processes importing at once never see a half-written module.
+docs/architecture.md, 'The rate is a MAVLink message on the wire': the CHUA_RATE message lives in
+``dialect/chua.xml``; the Python module is built from that XML with pymavlink's own generator
+(mavgen, Python, wire protocol 2.0) and is never edited by hand nor committed. The generated file
+is cached in a directory keyed by a SHA-256 of every XML it is built from (chua.xml and the
+common.xml/standard.xml/minimal.xml shipped with the installed pymavlink) plus the pymavlink
+version, so it is regenerated whenever any of them changes. The file is written to a temporary name
+and renamed into place (``os.replace``), so several processes importing at once never see a
+half-written module.
 
 Cache directory, first that is usable: ``$CHUA_MISSION_CACHE_DIR``,
 ``$XDG_CACHE_HOME/chua-mission``,
@@ -249,12 +250,12 @@ def _main(argv: list[str] | None = None) -> int:
 def pack_message(codec: Any, msg: Any, force_mavlink1: bool = False) -> bytes:
     """Pack ``msg`` into one frame with ``codec`` and advance the codec's sequence number.
 
-    pymavlink's ``msg.pack(codec)`` writes ``codec.seq`` into the header but does not advance
-    it; only ``MAVLink.send()`` does (``seq = (seq + 1) % 256``), and the asyncio links here
-    never call ``send()``. Without this every frame would carry seq 0, and receivers that use
-    seq for loss statistics (QGroundControl, MAVSDK) would see nonsense. Serialization spec
-    (https://mavlink.io/en/guide/serialization.html): "Components increment value for each
-    message sent." Signing (if enabled on the codec) happens inside ``pack``.
+    pymavlink's ``msg.pack(codec)`` writes ``codec.seq`` into the header but does not advance it;
+    only ``MAVLink.send()`` does (``seq = (seq + 1) % 256``), and the asyncio links here never call
+    ``send()``. Without this every frame would carry seq 0, and receivers that use seq for loss
+    statistics (QGroundControl, MAVSDK) would see nonsense. MAVLink's serialization rule:
+    "Components increment value for each message sent." Signing (if enabled on the codec) happens
+    inside ``pack``.
     """
     buf = msg.pack(codec, force_mavlink1=force_mavlink1)
     codec.seq = (codec.seq + 1) % 256

@@ -1,10 +1,10 @@
 """MAVLink links: connection strings, a byte framer that survives garbage, asyncio UDP and TCP.
 
-The asyncio code only moves bytes (DESIGN rule 4): frames are cut out of datagrams or the TCP
-stream by :class:`Framer` (sans-IO), decoded with the project's dialect, optionally checked by
-a :class:`~chua_mission.mavlink.signing.SignatureFilter`, and handed to the owner either through
-an ``on_message(msg, addr)`` callback (no queueing; what the emulator wants) or an internal
-queue read with ``await link.recv()`` / ``async for msg in link``.
+The asyncio code only moves bytes (docs/architecture.md, 'Sans-IO protocols'): frames are cut out
+of datagrams or the TCP stream by :class:`Framer` (sans-IO), decoded with the project's dialect,
+optionally checked by a :class:`~chua_mission.mavlink.signing.SignatureFilter`, and handed to the
+owner either through an ``on_message(msg, addr)`` callback (no queueing; what the emulator wants)
+or an internal queue read with ``await link.recv()`` / ``async for msg in link``.
 
 Malformed input never raises: bytes that are not part of a valid frame are counted in
 ``link.stats.garbage_bytes``, frames whose CRC (or header) is wrong in
@@ -163,8 +163,8 @@ class Framer:
     so a valid frame inside the rejected span is still found (after the manner of
     rust-mavlink's backtracking parser; the C library's byte-wise parser can lose frames the
     same way pymavlink's ``parse_buffer`` does). A candidate of an unknown message id cannot
-    be checked at all (its CRC_EXTRA is unknown; serialization spec,
-    https://mavlink.io/en/guide/serialization.html#crc_extra), so it is *held*: if a frame
+    be checked at all (its CRC_EXTRA is unknown: MAVLink's serialization adds a
+    per-message seed to the CRC), so it is *held*: if a frame
     that passes its CRC starts inside its span, the candidate was garbage (counted malformed,
     and the bytes before that frame as garbage); otherwise it is a well-formed message of a
     dialect we do not have and is counted in ``unknown``, its bytes neither garbage nor
