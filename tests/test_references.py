@@ -45,8 +45,6 @@ def _files() -> list[Path]:
 
 FILES = _files()
 SELF = Path(__file__).resolve()
-# tests/sitl/ is the lead's this session; its one issue number goes when it is next edited
-NOT_YET = {("tests/sitl/test_sitl_distributed.py", 1)}
 
 
 def _rel(p: Path) -> str:
@@ -60,8 +58,6 @@ def test_no_citation_of_what_the_repository_does_not_hold(pattern: re.Pattern) -
         if p == SELF:
             continue
         for n, line in enumerate(p.read_text(errors="replace").splitlines(), 1):
-            if (_rel(p), n) in NOT_YET:
-                continue
             line = COLOURS.sub("", line)
             for m in pattern.finditer(line):
                 if pattern is URL and m.group(0) in ALLOWED_URLS:

@@ -1,4 +1,4 @@
-"""Distributed flights on real PX4 SIH and ArduCopter SITL (issue 12): one `chua-mission agent`
+"""Distributed flights on real PX4 SIH and ArduCopter SITL: one `chua-mission agent`
 process per vehicle (PX4: on its onboard-mode instance 14540+I, the ground station on its
 GCS-link instance 18570+I, as `sitl start --distributed` writes them; ArduCopter: SERIAL1), the
 swarm network a mesh on 127.0.0.1, `fly --distributed` starting and watching.
