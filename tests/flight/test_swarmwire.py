@@ -85,12 +85,14 @@ def test_forged_replayed_unsigned_and_other_flight_states_change_nothing():
         got += rx.feed(data)
         got += rx.feed(forged) + rx.feed(old) + rx.feed(unsigned)
         got += rx.feed(good[max(0, k - 1)]) if k else []  # the previous frame again
-        got += rx.feed(data[:20] + b"\x00" + data[21:])  # a flipped byte
+        got += rx.feed(data[:20] + bytes([data[20] ^ 0xFF]) + data[21:])  # a flipped byte
     assert [s.seq for s in got] == [0, 1, 2, 3, 4]
     assert [s.pos[0] for s in got] == [0, 1, 2, 3, 4]
     c = rx.counters
     assert c.bad_signature == 5 and c.wrong_flight == 5 and c.unsigned == 5
-    assert c.replayed == 4 and c.malformed == 5
+    # each flipped datagram is malformed at least once; the parser then resyncs on the rest of
+    # the datagram, which holds another frame start (0xFD) in some flight ids and signatures
+    assert c.replayed == 4 and c.malformed >= 5
 
 
 def test_start_binds_a_receiver_to_its_flight():
