@@ -120,7 +120,7 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
                    distributed: str | None = None, network: str = "hub",
                    wind: Wind | None = None,
                    companions=None, clock_skew: dict[str, float] | None = None,
-                   **runner_kw: Any) -> DemoResult:
+                   impair: Any = None, **runner_kw: Any) -> DemoResult:
     """Fly trial ``trial`` on an embedded emulated fleet and simulate it ideally.
 
     configure: optional ``f(list[VehicleConfig]) -> list[VehicleConfig]`` (fault injection);
@@ -138,7 +138,9 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
     loopback address and one port number); clock_skew: agent id -> s its clock reads off
     (real time: the agents' TIMESYNC takes it out); companions: optional ``async
     f(connection strings) -> {agent id: companion connection}`` (an agent's own link, e.g. a
-    serial bridge);
+    serial bridge); impair: a :class:`~chua_mission.mavlink.impair.ImpairSpec` for every
+    vehicle link (the emulator's side) and the swarm network (the summary's ``impairment``
+    says what it did);
     runner_kw: passed to :class:`Runner` (airborne, land, ...).
     """
     from chua_mission.flight.world import load_flight_settings, load_world
@@ -167,7 +169,12 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
     # reported, but does not stop the demo
     runner_kw.setdefault("force", True)
     runner_kw.setdefault("check_trials", 1)
-    async with EmulatedFleet(configs, clock="lockstep" if lockstep else "realtime") as emu:
+    if impair is not None:
+        runner_kw["impair"] = impair
+    async with EmulatedFleet(configs, clock="lockstep" if lockstep else "realtime",
+                             impair=impair) as emu:
+        if impair is not None:
+            runner_kw["impair_report"] = emu.impair_counts
         conns = [emu.vehicle(c.system_id).connection_string for c in configs]
         if reconnect is not None:
             conns = await reconnect(conns)

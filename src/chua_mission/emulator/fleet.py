@@ -18,6 +18,15 @@ sans-IO :class:`~chua_mission.emulator.vehicle.Vehicle`; this module only moves 
   step packed together into datagrams of at most MAX_DATAGRAM bytes -> sendto every peer and
   push address (loss and latency applied per datagram).
 
+Impairment (``Fleet(..., impair=spec)``, :mod:`chua_mission.mavlink.impair`): every
+vehicle's link loses, delays, reorders and duplicates datagrams, seeded per vehicle and
+direction. Real time: both directions, in wall time. Lockstep: the uplink only, in vehicle
+time (the telemetry carries the lockstep clock to the client, which waits for every period's
+sample): a datagram with a setpoint for the vehicle still ends its period when it arrives,
+its content reaches the vehicle when its delay in vehicle time has passed (or never, if
+lost); other datagrams (commands, transfers) are lost, cut or duplicated but not delayed,
+since vehicle time stands still between setpoints.
+
 Isolation: a vehicle whose step, timers or packing raise is silenced alone (``guarded``:
 logged once, ``EmulatedVehicle.failed`` says why, ``stats.step_errors``); the loops go on.
 
@@ -51,6 +60,7 @@ from chua_mission.emulator.vehicle import Vehicle
 from chua_mission.mavlink.dialect import mavlink as mav
 from chua_mission.mavlink.dialect import new_codec
 from chua_mission.mavlink.fastcodec import FastDecoder, FastEncoder
+from chua_mission.mavlink.impair import ImpairCounts, ImpairedSender, ImpairSpec
 from chua_mission.mavlink.link import Framer
 from chua_mission.mavlink.link import LinkStats as FramingStats
 from chua_mission.mavlink.signing import SignatureFilter, SigningCounts, enable_signing
@@ -90,7 +100,8 @@ class LinkStats:
 class EmulatedVehicle(asyncio.DatagramProtocol):
     """One vehicle on one UDP port: the transport around a sans-IO :class:`Vehicle`."""
 
-    def __init__(self, config: VehicleConfig, clock: Clock):
+    def __init__(self, config: VehicleConfig, clock: Clock,
+                 impair: ImpairSpec | None = None):
         self.config = config
         self.clock = clock
         self.vehicle = Vehicle(config)
@@ -116,6 +127,14 @@ class EmulatedVehicle(asyncio.DatagramProtocol):
             self._sig = SignatureFilter(config.signing_key, allow_unsigned=("HEARTBEAT",))
             self.stats.signing = self._sig.counts
         self._last_heartbeat_wall = 0.0
+        self._up: ImpairedSender | None = None  # the impaired uplink and downlink
+        self._down: ImpairedSender | None = None
+        if impair is not None:
+            name = f"vehicle{config.system_id}"
+            self._up = ImpairedSender(impair, name, self._deliver_late,
+                                      lockstep=clock.lockstep)
+            if not clock.lockstep:
+                self._down = ImpairedSender(impair, name, self._sendto)
         self._loop: asyncio.AbstractEventLoop | None = None
         self.closed = asyncio.Event()
 
@@ -160,10 +179,38 @@ class EmulatedVehicle(asyncio.DatagramProtocol):
             if self.clock.lockstep:
                 self._lockstep_lost(data, addr)
             return
-        if self._latency > 0:
+        if self._up is not None:
+            self._impaired_in(data, addr)
+        elif self._latency > 0:
             self._loop.call_later(self._latency, self._deliver, data, addr)
         else:
             self._deliver(data, addr)
+
+    def _impaired_in(self, data: bytes, addr: tuple[str, int]) -> None:
+        """Through the uplink's impairment (see the module docstring)."""
+        if not self.clock.lockstep:
+            self._up.send(data, addr, "up")
+            return
+        v = self.vehicle
+        ticks = any(m.get_msgId() == _MSGID_SETPOINT and v.is_setpoint_for_me(m)
+                    for m in self._parse(data))
+        self._up.send(data, addr, "up", v.t, delay=ticks)
+        if ticks:  # the period ends on arrival, whatever became of its content
+            self.guarded(v.step)
+            self.flush()
+
+    def _deliver_late(self, data: bytes, addr: tuple[str, int]) -> None:
+        """An impaired uplink's datagram arrives (lockstep: it does not advance the vehicle:
+        its carrier did when it came)."""
+        self._deliver(data, addr, tick=False)
+
+    def impair_counts(self) -> dict[str, dict[str, int]] | None:
+        if self._up is None:
+            return None
+        out = {"up": self._up.counts()["total"]}
+        if self._down is not None:
+            out["down"] = self._down.counts()["total"]
+        return out
 
     def _parse(self, data: bytes) -> list[Any]:
         """Frames of one datagram (malformed bytes counted in ``stats.framing``)."""
@@ -172,10 +219,10 @@ class EmulatedVehicle(asyncio.DatagramProtocol):
             return [m]
         return self._framer.feed_datagram(data)
 
-    def _deliver(self, data: bytes, addr: tuple[str, int]) -> None:
+    def _deliver(self, data: bytes, addr: tuple[str, int], tick: bool = True) -> None:
         v = self.vehicle
         now = self.clock.now()
-        lockstep = self.clock.lockstep
+        lockstep = self.clock.lockstep and tick
         valid = False
         for msg in self._parse(data):
             if self._sig is not None and not self._sig.accept(msg):
@@ -260,7 +307,9 @@ class EmulatedVehicle(asyncio.DatagramProtocol):
                     continue
                 st.datagrams_out += 1
                 st.bytes_out += len(dg)
-                if self._latency > 0:
+                if self._down is not None:
+                    self._down.send(dg, addr, "down")
+                elif self._latency > 0:
                     self._loop.call_later(self._latency, self._sendto, dg, addr)
                 else:
                     tr.sendto(dg, addr)
@@ -277,6 +326,8 @@ class EmulatedVehicle(asyncio.DatagramProtocol):
         self.flush()
 
     def poll(self, now: float) -> None:
+        if self._up is not None and self.clock.lockstep:
+            self._up.pump(self.vehicle.t)
         self.guarded(self.vehicle.poll, now)
         if self.clock.lockstep and now - self._last_heartbeat_wall >= 1.0:
             self.vehicle.outbox.append(self.vehicle._heartbeat())
@@ -290,12 +341,14 @@ class Fleet:
     clock: ``"realtime"`` (default), ``"lockstep"`` or a clock object (``clock.py``).
     """
 
-    def __init__(self, configs: Sequence[VehicleConfig], *, clock: str | Clock | None = None):
+    def __init__(self, configs: Sequence[VehicleConfig], *, clock: str | Clock | None = None,
+                 impair: ImpairSpec | None = None):
         ids = [c.system_id for c in configs]
         if len(set(ids)) != len(ids):
             raise ValueError(f"system ids {ids}: must be unique")
         self.configs = list(configs)
         self.clock = make_clock(clock)
+        self.impair = impair
         self.vehicles: list[EmulatedVehicle] = []
         self._tasks: list[asyncio.Task] = []
         # real time: set to a list to record how late (s) each fleet step ran after its deadline
@@ -322,13 +375,27 @@ class Fleet:
     def lockstep(self) -> bool:
         return self.clock.lockstep
 
+    def impair_counts(self) -> dict[str, Any] | None:
+        """What the impairment did on each vehicle's link ("sysN": up, down) and in all."""
+        if self.impair is None:
+            return None
+        out: dict[str, Any] = {}
+        total = ImpairCounts()
+        for v in self.vehicles:
+            c = v.impair_counts() or {}
+            out[f"sys{v.system_id}"] = c
+            for d in c.values():
+                total.add(ImpairCounts(**d))
+        out["total"] = total.as_dict()
+        return out
+
     # ------------------------------------------------------------------ life cycle
     async def start(self) -> Fleet:
         loop = asyncio.get_running_loop()
         for cfg in self.configs:
             try:
                 _, proto = await loop.create_datagram_endpoint(
-                    lambda cfg=cfg: EmulatedVehicle(cfg, self.clock),
+                    lambda cfg=cfg: EmulatedVehicle(cfg, self.clock, self.impair),
                     local_addr=(cfg.host, cfg.port))
             except OSError as exc:
                 await self.stop()

@@ -31,6 +31,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import json
+import math
 import shutil
 import struct
 import time
@@ -291,3 +292,11 @@ def trajectory_positions(path: str | Path, agents: list[str]) -> Any:
         rows.setdefault(r["t"], {})[r["agent"]] = (float(r["x"]), float(r["y"]))
     full = [[at[a] for a in agents] for at in rows.values() if all(a in at for a in agents)]
     return np.array(full, dtype=float).reshape(-1, len(agents), 2)
+
+
+def formation_rms(rows: list[dict[str, Any]], t_from: float = 0.0) -> float:
+    """RMS over agents and periods of the formation error |(ex, ey)| of trajectory rows
+    (:func:`read_trajectory`) from mission time ``t_from`` on, m."""
+    e2 = [float(r["ex"]) ** 2 + float(r["ey"]) ** 2 for r in rows
+          if float(r["t"]) >= t_from and r["ex"] not in ("", "nan")]
+    return math.sqrt(sum(e2) / len(e2)) if e2 else math.nan

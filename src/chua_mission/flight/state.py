@@ -137,7 +137,8 @@ class Flight:
                  print_fn: Callable[[str], None] | None = None,
                  rate_loss: Callable[[str, float], bool] | None = None,
                  check: bool = True, check_trials: int | None = None,
-                 distributed: bool = False, keep_streams: bool = False):
+                 distributed: bool = False, keep_streams: bool = False,
+                 impair: Any = None, impair_report: Callable[[], Any] | None = None):
         self.mission, self.fleet, self.world, self.settings = mission, fleet, world, settings
         self.keep_streams = keep_streams  # leave streams the flight does not read on
         self.log = log
@@ -151,6 +152,9 @@ class Flight:
         self.status_cb = status
         # swarm-network loss model (tests, what-if runs): (leader id, mission time) -> dropped
         self.rate_loss = rate_loss
+        # impaired links (mavlink.impair.ImpairSpec): this process's swarm network; and what
+        # the impairment of the vehicle links did, when another part of the process knows
+        self.impair, self.impair_report = impair, impair_report
         self.run_check, self.check_trials = check, check_trials
         self.say = print_fn or (lambda s: None)
         fleet.check_matches(mission.n_clusters, mission.n_followers)

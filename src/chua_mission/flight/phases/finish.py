@@ -80,6 +80,7 @@ def summary(f: Flight, complete: bool, error: str | None = None) -> dict[str, An
         "failed_vehicles": f.failed,
         "rate_filter": f.net.filter_counters() if f.net is not None else {},
         "counters": f.counters,
+        "impairment": impairment(f),
         "latency_ms": pct(lat),
         "wakeup_ms": pct(np.array(f.wake) * 1e3),
         "period_ms": pct(per),
@@ -88,6 +89,16 @@ def summary(f: Flight, complete: bool, error: str | None = None) -> dict[str, An
         [list(map(float, p)) for p in f.read_back],
         "duration_s": f.rows["t"][-1] if f.rows["t"] else 0.0,
     }
+
+
+def impairment(f: Flight) -> dict[str, Any] | None:
+    """The links' impairment as asked for and what it did (None: clean links)."""
+    if f.impair is None:
+        return None
+    net = getattr(f.net, "impair_counts", None)
+    return {"spec": f.impair.as_dict(),
+            "swarm_network": net() if net is not None else None,
+            "vehicle_links": f.impair_report() if f.impair_report is not None else None}
 
 
 RATE_STALE_DEGRADED_S = 0.5  # s of leader-time without the rate that makes a flight degraded

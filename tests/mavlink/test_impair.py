@@ -1,0 +1,172 @@
+"""The link impairment model (sans-IO) and its spec; its sender over real UDP on 127.0.0.1."""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+
+import pytest
+
+from chua_mission.errors import ConfigError
+from chua_mission.mavlink.impair import Impairment, ImpairedSender, ImpairSpec, parse_impair
+
+PERIOD = 0.02  # s between datagrams in the statistics below (a 50 Hz stream)
+
+
+def run(spec: ImpairSpec, n: int, name: str = "link") -> tuple[Impairment, list[tuple]]:
+    """Offer datagrams 0..n-1, one per PERIOD; (the model, [(arrival time, datagram)])."""
+    imp = Impairment(spec, name)
+    out = []
+    for i in range(n):
+        now = i * PERIOD
+        imp.offer(i, now)
+        out += [(now, x) for x in imp.due(now)]
+    t = n * PERIOD + 10.0
+    out += [(t, x) for x in imp.due(t)]
+    return imp, out
+
+
+def loss_runs(spec: ImpairSpec, n: int) -> tuple[float, float]:
+    """(loss share, mean length of runs of consecutive losses) of a seeded run."""
+    _, out = run(spec, n)
+    got = {x for _, x in out}
+    runs, cur = [], 0
+    for i in range(n):
+        if i in got:
+            if cur:
+                runs.append(cur)
+            cur = 0
+        else:
+            cur += 1
+    if cur:
+        runs.append(cur)
+    return 1 - len(got) / n, sum(runs) / len(runs)
+
+
+def test_the_spec_of_the_issue_parses_and_round_trips():
+    s = parse_impair("loss=10%,burst=4,delay=40ms,jitter=20ms,dup=1%,cut=5s-7s")
+    assert (s.loss, s.burst, s.delay_s, s.jitter_s, s.dup, s.cuts) == (
+        0.1, 4.0, 0.04, 0.02, 0.01, ((5.0, 7.0),))
+    assert parse_impair(str(s)) == s
+    assert parse_impair("cut=9s-10s,cut=1.5s-2s,seed=7").cuts == ((1.5, 2.0), (9.0, 10.0))
+    assert parse_impair("delay=0.05s").delay_s == 0.05
+
+
+@pytest.mark.parametrize(("text", "field", "rule"), [
+    ("loss=10", "--impair loss", "percentage"),
+    ("loss=100%", "--impair loss", "[0%, 100%)"),
+    ("burst=4", "--impair burst", "needs loss > 0%"),
+    ("loss=10%,burst=0.5", "--impair burst", ">= 1"),
+    ("loss=80%,burst=2", "--impair burst", "too short"),
+    ("delay=40", "--impair delay", "40ms"),
+    ("delay=10ms,jitter=20ms", "--impair jitter", "must not exceed delay"),
+    ("cut=7s-5s", "--impair cut", "T1 < T2"),
+    ("cut=5s", "--impair cut", "T1-T2"),
+    ("dup=200%", "--impair dup", "[0%, 100%]"),
+    ("jam=1", "--impair jam", "unknown key"),
+    ("loss=1%,loss=2%", "--impair loss", "given twice"),
+    ("loss", "--impair", "KEY=VALUE"),
+    ("", "--impair", "KEY=VALUE"),
+    ("seed=-1", "--impair seed", "integer"),
+])
+def test_bad_specs_name_field_value_and_rule(text, field, rule):
+    with pytest.raises(ConfigError) as exc:
+        parse_impair(text)
+    msg = str(exc.value)
+    assert field in msg and rule in msg
+
+
+def test_burst_loss_has_the_asked_rate_and_mean_burst_length():
+    # 10 % in bursts of 4 over 200 000 datagrams: the estimates' standard errors are about
+    # 0.2 % (rate) and 0.05 (run length); the tolerances are several of them
+    loss, burst = loss_runs(parse_impair("loss=10%,burst=4"), 200_000)
+    assert loss == pytest.approx(0.10, abs=0.01)
+    assert burst == pytest.approx(4.0, abs=0.3)
+    # independent loss: runs of mean length 1 / (1 - p)
+    loss, burst = loss_runs(parse_impair("loss=10%"), 200_000)
+    assert loss == pytest.approx(0.10, abs=0.01)
+    assert burst == pytest.approx(1 / 0.9, abs=0.05)
+
+
+def test_a_seeded_run_repeats_and_links_differ():
+    spec = parse_impair("loss=10%,burst=4,delay=40ms,jitter=20ms,dup=1%,seed=3")
+    a, b, c = run(spec, 5000), run(spec, 5000), run(spec, 5000, name="other")
+    assert a[1] == b[1] and a[0].counts == b[0].counts
+    assert c[1] != a[1]
+    assert run(parse_impair("loss=10%,seed=4"), 5000)[1] != run(parse_impair(
+        "loss=10%,seed=5"), 5000)[1]
+
+
+def test_delay_and_jitter_bound_every_arrival_and_reorder():
+    spec = parse_impair("delay=40ms,jitter=20ms")
+    imp = Impairment(spec, "x")
+    sent = {}
+    arrivals = []
+    for i in range(2000):
+        now = i * PERIOD
+        sent[i] = now
+        imp.offer(i, now)
+        # poll finely: arrival time within 1 ms of when it was due
+        for k in range(20):
+            t = now + k * 0.001
+            arrivals += [(t, x) for x in imp.due(t)]
+    for k in range(1, 80):  # after the last one
+        t = now + k * 0.001
+        arrivals += [(t, x) for x in imp.due(t)]
+    d = [t - sent[x] for t, x in arrivals]
+    assert min(d) >= 0.020 - 1e-9 and max(d) <= 0.060 + 0.001
+    assert 0.039 < sum(d) / len(d) < 0.042  # uniform about 40 ms (+ the 1 ms poll)
+    order = [x for _, x in arrivals]
+    assert sorted(order) == list(range(2000))  # nothing lost, nothing doubled
+    assert order != sorted(order) and imp.counts.reordered > 0  # jitter > spacing reorders
+    # without jitter, order is kept
+    _, out = run(parse_impair("delay=40ms"), 500)
+    assert [x for _, x in out] == list(range(500))
+
+
+def test_a_cut_drops_everything_in_its_window_only():
+    imp, out = run(parse_impair("cut=1s-1.5s"), 200)  # 0 .. 3.98 s
+    got = {x for _, x in out}
+    lost = set(range(200)) - got
+    assert lost == {i for i in range(200) if 1.0 <= i * PERIOD < 1.5}
+    assert imp.counts.cut == 25 and imp.counts.lost == 0
+
+
+def test_duplicates_arrive_twice():
+    imp, out = run(parse_impair("dup=10%,seed=1"), 10_000)
+    xs = [x for _, x in out]
+    extra = len(xs) - len(set(xs))
+    assert extra == imp.counts.duplicated
+    assert 800 < extra < 1200
+    assert imp.counts.delivered == len(xs) == 10_000 + extra
+
+
+def test_no_delay_for_an_item_offered_without_it():
+    imp = Impairment(parse_impair("delay=40ms"), "x")
+    imp.offer("now", 1.0, delay=False)
+    assert imp.due(1.0) == ["now"] and imp.counts.delayed == 0
+
+
+async def test_the_sender_delays_datagrams_on_the_wall_clock_over_udp():
+    loop = asyncio.get_running_loop()
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.setblocking(False)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    got: list[tuple[float, bytes]] = []
+    try:
+        sender = ImpairedSender(parse_impair("delay=50ms,dup=100%"), "udp",
+                                lambda d, a: tx.sendto(d, a))
+        t0 = loop.time()
+        sender.send(b"x", rx.getsockname(), "rx")
+        assert sender.counts()["total"]["delayed"] == 2  # both copies held
+        for _ in range(2):
+            data = await asyncio.wait_for(loop.sock_recv(rx, 100), 5.0)
+            got.append((loop.time() - t0, data))
+        assert [d for _, d in got] == [b"x", b"x"]
+        assert got[0][0] >= 0.05 - 0.002  # not before its delay
+        assert sender.counts()["rx"]["delivered"] == 2
+        sender.close()
+    finally:
+        rx.close()
+        tx.close()
