@@ -7,6 +7,7 @@ import asyncio
 import time
 from pathlib import Path
 
+from chua_mission.cli.impair import add_impair_argument, impair_spec
 from chua_mission.cli.paths import check_input, check_output_dir, check_profile
 from chua_mission.cli.progress import num, transit_bar
 from chua_mission.cli.review import add_review_argument, after_flight
@@ -48,6 +49,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="one `chua-mission agent` process per emulated vehicle flies the "
                    "transit over a swarm hub on 127.0.0.1; this process starts and watches "
                    "(lockstep: the same metrics as the centralised demo, to the last digit)")
+    add_impair_argument(p, "; every vehicle link (the emulator's side) and the swarm network "
+                        "(centralised: leader 1's rate; --distributed: real time only)")
     add_review_argument(p)
     p.set_defaults(func=run)
 
@@ -78,6 +81,7 @@ def run(args: argparse.Namespace) -> int:
     from chua_mission.model.wind import parse_wind
 
     wind = None if args.wind is None else parse_wind(args.wind)
+    impair = impair_spec(args)
     path = _mission_path(args.mission)
     check_input(path, "mission")
     check_profile(args.profile, "--profile")
@@ -115,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
                                       mission_path=path, status=status, print_fn=say,
                                       T=args.duration, force=args.force,
                                       distributed="processes" if args.distributed
-                                      else None, wind=wind))
+                                      else None, wind=wind, impair=impair))
     except (FlightRefused, ProtocolError) as exc:  # a failed flight (exit 1), not bad input
         what = "refused" if isinstance(exc, FlightRefused) else "failed"
         print(f"chua-mission demo: {what}: {exc} (log: {log_dir})")
@@ -128,6 +132,8 @@ def run(args: argparse.Namespace) -> int:
     rows = compare(result.flight, result.ideal, settings.period)
     console.print(comparison_table(rows, mission, result, settings))
     f = result.flight
+    if f.get("impairment") is not None:
+        console.print(impairment_line(f["impairment"]))
     console.print(f"wall time {wall:.1f} s for {f['duration_s']:.1f} s of mission time "
                   f"({f['clock']}); telemetry-to-setpoint latency p99 "
                   f"{_ms(f['latency_ms']['p99'])}; log: {result.log_dir}")
@@ -142,6 +148,18 @@ def run(args: argparse.Namespace) -> int:
         ok = ok and not bad
     after_flight(result.log_dir, args.review)
     return 0 if ok else 1
+
+
+def impairment_line(imp: dict) -> str:
+    """What the links' impairment did, in one line (from the summary's ``impairment``)."""
+    parts = []
+    for name, key in (("vehicle links", "vehicle_links"), ("swarm network", "swarm_network")):
+        c = (imp.get(key) or {}).get("total")
+        if c:
+            parts.append(f"{name}: {c['offered']} datagrams, {c['lost']} lost, {c['cut']} "
+                         f"cut, {c['duplicated']} duplicated, {c['delayed']} delayed, "
+                         f"{c['reordered']} reordered")
+    return f"links impaired ({imp['spec']['spec']}): " + "; ".join(parts)
 
 
 def _ms(x) -> str:

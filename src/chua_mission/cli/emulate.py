@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import json
 import signal
 import sys
 from dataclasses import replace
+from typing import Any
 
+from chua_mission.cli.impair import add_impair_argument, impair_spec
 from chua_mission.cli.paths import check_input, check_profile
 from chua_mission.emulator.config import (
     DEFAULT_BASE_PORT,
@@ -74,6 +77,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--stream", action="append", default=[], metavar="MESSAGE=HZ",
                    help="initial stream rate, e.g. LOCAL_POSITION_NED=50 (repeatable; 0 = off; "
                         "clients can change it with MAV_CMD_SET_MESSAGE_INTERVAL)")
+    add_impair_argument(p, "; each vehicle's link, both ways in real time, the uplink in "
+                        "lockstep (in vehicle time)")
     p.add_argument("--signing-key", help="MAVLink 2 signing key, 64 hex digits")
     p.add_argument("--wind", metavar="SPEED,FROM_DEG[,TURB[,SEED]]", default=None,
                    help="fly in wind: mean speed m/s, direction it comes from (degrees from "
@@ -188,13 +193,13 @@ def _fault_target(text: str) -> tuple[list[int | None], str]:
 
 
 async def serve(configs: list[VehicleConfig], lockstep: bool,
-                labels: tuple[str, ...] = ()) -> int:
+                labels: tuple[str, ...] = (), impair: Any = None) -> int:
     loop = asyncio.get_running_loop()
     stop = asyncio.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
     try:
-        fleet = Fleet(configs, clock="lockstep" if lockstep else "realtime")
+        fleet = Fleet(configs, clock="lockstep" if lockstep else "realtime", impair=impair)
         try:
             await fleet.start()
         except OSError as exc:
@@ -212,10 +217,14 @@ async def serve(configs: list[VehicleConfig], lockstep: bool,
                 print(f"vehicle {k + 1}: sysid {v.system_id} {v.connection_string} "
                       f"({core.flavour}, {core.profile.name}, {clock}{push}){agent}",
                       flush=True)
+            if impair is not None:
+                print(f"links impaired: {impair}", flush=True)
             print(f"emulating {len(fleet)} vehicle(s); Ctrl-C to stop", flush=True)
             await stop.wait()
         finally:
             await fleet.stop()
+            if impair is not None:
+                print(f"impairment: {json.dumps(fleet.impair_counts()['total'])}", flush=True)
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)
@@ -224,5 +233,6 @@ async def serve(configs: list[VehicleConfig], lockstep: bool,
 
 
 def run(args: argparse.Namespace) -> int:
+    impair = impair_spec(args)
     configs = build_configs(args)
-    return asyncio.run(serve(configs, args.lockstep, args.labels))
+    return asyncio.run(serve(configs, args.lockstep, args.labels, impair))

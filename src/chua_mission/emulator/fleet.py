@@ -25,7 +25,8 @@ time (the telemetry carries the lockstep clock to the client, which waits for ev
 sample): a datagram with a setpoint for the vehicle still ends its period when it arrives,
 its content reaches the vehicle when its delay in vehicle time has passed (or never, if
 lost); other datagrams (commands, transfers) are lost, cut or duplicated but not delayed,
-since vehicle time stands still between setpoints.
+since vehicle time stands still between setpoints; the two kinds draw from separate seeded
+streams.
 
 Isolation: a vehicle whose step, timers or packing raise is silenced alone (``guarded``:
 logged once, ``EmulatedVehicle.failed`` says why, ``stats.step_errors``); the loops go on.
@@ -194,7 +195,9 @@ class EmulatedVehicle(asyncio.DatagramProtocol):
         v = self.vehicle
         ticks = any(m.get_msgId() == _MSGID_SETPOINT and v.is_setpoint_for_me(m)
                     for m in self._parse(data))
-        self._up.send(data, addr, "up", v.t, delay=ticks)
+        # two random streams: the setpoints' draws never depend on how many heartbeats and
+        # retries (wall-clock timers) came between them, so a lockstep flight repeats
+        self._up.send(data, addr, "setpoints" if ticks else "other", v.t, delay=ticks)
         if ticks:  # the period ends on arrival, whatever became of its content
             self.guarded(v.step)
             self.flush()
@@ -207,7 +210,10 @@ class EmulatedVehicle(asyncio.DatagramProtocol):
     def impair_counts(self) -> dict[str, dict[str, int]] | None:
         if self._up is None:
             return None
-        out = {"up": self._up.counts()["total"]}
+        up = self._up.counts()
+        out = {"up": up["total"]}
+        if "setpoints" in up:  # lockstep: the setpoints alone (the period carriers)
+            out["setpoints"] = up["setpoints"]
         if self._down is not None:
             out["down"] = self._down.counts()["total"]
         return out
@@ -326,8 +332,6 @@ class EmulatedVehicle(asyncio.DatagramProtocol):
         self.flush()
 
     def poll(self, now: float) -> None:
-        if self._up is not None and self.clock.lockstep:
-            self._up.pump(self.vehicle.t)
         self.guarded(self.vehicle.poll, now)
         if self.clock.lockstep and now - self._last_heartbeat_wall >= 1.0:
             self.vehicle.outbox.append(self.vehicle._heartbeat())
@@ -384,8 +388,9 @@ class Fleet:
         for v in self.vehicles:
             c = v.impair_counts() or {}
             out[f"sys{v.system_id}"] = c
-            for d in c.values():
-                total.add(ImpairCounts(**d))
+            for key in ("up", "down"):
+                if key in c:
+                    total.add(ImpairCounts(**c[key]))
         out["total"] = total.as_dict()
         return out
 

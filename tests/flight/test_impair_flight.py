@@ -1,0 +1,74 @@
+"""Lockstep flights over impaired links (mavlink/impair.py): burst loss, delay with jitter
+and a cut-off on every vehicle link (the emulator's side) and on leader 1's rate."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from chua_mission.demo import run_demo
+from chua_mission.flight.log import formation_rms, read_trajectory
+from chua_mission.mavlink.impair import parse_impair
+from chua_mission.mission import load_mission
+
+THREE = Path(__file__).with_name("three-leaders.toml")
+ISSUE = "loss=10%,burst=4,delay=40ms,jitter=20ms,seed=1"
+T = 12.0  # s of mission time: the leaders converge from the perturbed start, then transit
+
+
+async def fly(tmp_path: Path, name: str, spec: str | None, T: float = T):
+    res = await run_demo(load_mission(THREE), log_dir=tmp_path / name, T=T, ideal=False,
+                         impair=None if spec is None else parse_impair(spec))
+    rows = read_trajectory(Path(res.log_dir) / "trajectory.csv")
+    return res, rows
+
+
+async def test_burst_loss_and_jitter_keep_the_formation_within_1_5x_of_clean(tmp_path):
+    clean, rows_c = await fly(tmp_path, "clean", None)
+    bad, rows_b = await fly(tmp_path, "impaired", ISSUE)
+    for res in (clean, bad):
+        f = res.flight
+        assert f["complete"], f["degraded"]
+        assert f["counters"]["lockstep_watchdog"] == 0
+    assert clean.flight["impairment"] is None
+    rms_c, rms_b = formation_rms(rows_c), formation_rms(rows_b)
+    print(f"formation error RMS clean {rms_c:.4f} m, impaired {rms_b:.4f} m, "
+          f"ratio {rms_b / rms_c:.3f}")
+    assert rms_b > rms_c  # the impairment does something ...
+    assert rms_b <= 1.5 * rms_c  # ... and the formation survives it
+    imp = json.loads((Path(bad.log_dir) / "summary.json").read_text())["impairment"]
+    assert imp["spec"]["spec"] == ISSUE
+    veh, net = imp["vehicle_links"]["total"], imp["swarm_network"]["total"]
+    for c in (veh, net):
+        assert 0.05 < c["lost"] / c["offered"] < 0.15
+        assert c["delayed"] > 0 and c["reordered"] > 0 and c["cut"] == 0
+    # the leaders flew part of the time on an older rate, never long without one
+    assert 0 < bad.flight["counters"]["rate_stale_periods"] * 0.02 <= 0.5
+
+
+async def test_an_impaired_lockstep_flight_repeats_to_the_last_digit(tmp_path):
+    spec = "loss=20%,burst=3,delay=30ms,jitter=20ms,dup=5%,seed=2"
+    a, rows_a = await fly(tmp_path, "a", spec, T=4.0)
+    b, rows_b = await fly(tmp_path, "b", spec, T=4.0)
+    assert [(r["t"], r["x"], r["y"]) for r in rows_a] == [(r["t"], r["x"], r["y"])
+                                                          for r in rows_b]
+    ia, ib = a.flight["impairment"], b.flight["impairment"]
+    assert ia["swarm_network"] == ib["swarm_network"]
+    # the setpoints' stream (heartbeats and retries run on the wall clock: their own)
+    va, vb = ia["vehicle_links"], ib["vehicle_links"]
+    assert [va[k]["setpoints"] for k in sorted(va) if k != "total"] == [
+        vb[k]["setpoints"] for k in sorted(vb) if k != "total"]
+    assert va["sys2"]["setpoints"]["duplicated"] > 0 and va["sys2"]["setpoints"]["lost"] > 0
+
+
+async def test_a_cut_of_the_swarm_network_makes_the_leaders_drop_the_rate(tmp_path):
+    res, rows = await fly(tmp_path, "cut", "cut=3s-4s", T=6.0)
+    f = res.flight
+    # the cut stops leader 1's rate: the other leaders drop their feedforward once it is
+    # older than rate_timeout_s (0.3 s), and the flight says it was degraded
+    stale = sorted(float(r["t"]) for r in rows if "rate-stale" in r["flags"])
+    assert stale and 3.25 <= stale[0] <= 3.35 and stale[-1] < 4.1
+    assert not f["complete"]
+    assert any("without the rate" in d for d in f["degraded"])
+    net = f["impairment"]["swarm_network"]["total"]
+    assert net["cut"] == 2 * 50  # L2 and L3, 50 periods each
