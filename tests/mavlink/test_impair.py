@@ -8,7 +8,7 @@ import socket
 import pytest
 
 from chua_mission.errors import ConfigError
-from chua_mission.mavlink.impair import Impairment, ImpairedSender, ImpairSpec, parse_impair
+from chua_mission.mavlink.impair import ImpairedSender, Impairment, ImpairSpec, parse_impair
 
 PERIOD = 0.02  # s between datagrams in the statistics below (a 50 Hz stream)
 
@@ -170,3 +170,34 @@ async def test_the_sender_delays_datagrams_on_the_wall_clock_over_udp():
     finally:
         rx.close()
         tx.close()
+
+
+async def test_an_impaired_link_delays_and_counts_both_ways_over_udp():
+    from chua_mission.mavlink.dialect import mavlink
+    from chua_mission.mavlink.link import open_link
+
+    hb = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)
+    loop = asyncio.get_running_loop()
+    async with await open_link("udpin:127.0.0.1:0", system_id=1) as server:
+        host, port = server.local_address
+        async with await open_link(f"udpout:{host}:{port}", system_id=2) as client:
+            client.impair(parse_impair("delay=40ms"), "client")
+            t0 = loop.time()
+            client.send(hb)
+            assert client.impair_counts()["out"]["delayed"] == 1
+            msg = await asyncio.wait_for(server.recv(), 5.0)
+            assert msg.get_type() == "HEARTBEAT" and loop.time() - t0 >= 0.04 - 0.002
+            # and the way back, through the client's incoming impairment
+            t1 = loop.time()
+            server.send(hb)
+            msg = await asyncio.wait_for(client.recv(), 5.0)
+            assert loop.time() - t1 >= 0.04 - 0.002
+            assert client.impair_counts()["in"]["delivered"] == 1
+
+
+async def test_only_udp_links_are_impaired():
+    from chua_mission.mavlink.link import Link, parse_endpoint
+
+    link = Link(parse_endpoint("tcp:127.0.0.1:5760"), system_id=1)
+    with pytest.raises(ConfigError, match="UDP links only"):
+        link.impair(parse_impair("loss=1%"), "x")

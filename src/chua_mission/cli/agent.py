@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 from chua_mission.cli.fly import add_key_arguments, initial_xi0, parse_key
+from chua_mission.cli.impair import LOCKSTEP_DISTRIBUTED, add_impair_argument, impair_spec
 from chua_mission.cli.interrupt import interruptible
 from chua_mission.cli.paths import check_input, check_output_dir
 from chua_mission.errors import ConfigError
@@ -54,6 +55,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--clock-skew", type=float, default=0.0, metavar="S",
                    help="read this computer's clock S seconds off (|S| <= 10), to try the "
                    "time sync with the ground station on one computer (default 0)")
+    add_impair_argument(p, "; real time only: its vehicle link (UDP) and its swarm network "
+                        "on the wall clock")
     p.set_defaults(func=run)
 
 
@@ -77,6 +80,9 @@ def run(args: argparse.Namespace) -> int:
     if args.seed < 1:
         raise ConfigError("--seed", args.seed, "must be a trial number >= 1")
     key = parse_key(args, required=True)
+    impair = impair_spec(args)
+    if impair is not None and args.lockstep:
+        raise ConfigError("--impair", args.impair, LOCKSTEP_DISTRIBUTED)
     check_input(args.mission, "mission")
     check_input(args.fleet, "--fleet")
     check_output_dir(args.log_dir, "--log-dir")
@@ -113,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
     agent = OnboardAgent(mission, fleet, world, settings, log, args.agent, key=key, xi0=xi0,
                          lockstep=args.lockstep,
                          start_timeout_s=args.start_timeout, clock_skew_s=args.clock_skew,
-                         keep_streams=args.keep_streams,
+                         keep_streams=args.keep_streams, impair=impair,
                          print_fn=lambda s: print(s, flush=True))
     try:
         summ = asyncio.run(interruptible(agent.run(), lambda: agent.stopping))

@@ -49,8 +49,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="one `chua-mission agent` process per emulated vehicle flies the "
                    "transit over a swarm hub on 127.0.0.1; this process starts and watches "
                    "(lockstep: the same metrics as the centralised demo, to the last digit)")
-    add_impair_argument(p, "; every vehicle link (the emulator's side) and the swarm network "
-                        "(centralised: leader 1's rate; --distributed: real time only)")
+    add_impair_argument(p, "; every vehicle link (the emulator's side) and leader 1's rate "
+                        "(not with --distributed)")
     add_review_argument(p)
     p.set_defaults(func=run)
 
@@ -82,6 +82,10 @@ def run(args: argparse.Namespace) -> int:
 
     wind = None if args.wind is None else parse_wind(args.wind)
     impair = impair_spec(args)
+    if impair is not None and args.distributed:
+        raise ConfigError("--impair", args.impair, "is not available with --distributed yet "
+                          "(the agent processes fly unimpaired): fly `fly --distributed "
+                          "--impair` and `agent --impair` in real time")
     path = _mission_path(args.mission)
     check_input(path, "mission")
     check_profile(args.profile, "--profile")

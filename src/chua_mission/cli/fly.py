@@ -9,6 +9,7 @@ import time
 
 import numpy as np
 
+from chua_mission.cli.impair import LOCKSTEP_DISTRIBUTED, add_impair_argument, impair_spec
 from chua_mission.cli.interrupt import interruptible
 from chua_mission.cli.paths import check_input, check_output_dir
 from chua_mission.cli.progress import qty, transit_bar
@@ -58,6 +59,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="the agents fly the transit: one `chua-mission agent` per vehicle on "
                    "the fleet's [swarm] network (needs --key or --key-file, the agents' key); "
                    "this process uploads, checks, takes off, starts and watches")
+    add_impair_argument(p, "; real time: every vehicle link and the swarm network on the "
+                        "wall clock; --lockstep: leader 1's rate in mission time (impair the "
+                        "vehicle links on the emulator's side: emulate --lockstep --impair)")
     add_review_argument(p)
     p.set_defaults(func=run)
 
@@ -149,6 +153,9 @@ def run(args: argparse.Namespace) -> int:
     if args.seed < 1:
         raise ConfigError("--seed", args.seed, "must be a trial number >= 1")
     key = parse_key(args, required=args.distributed) or new_key()
+    impair = impair_spec(args)
+    if impair is not None and args.lockstep and args.distributed:
+        raise ConfigError("--impair", args.impair, LOCKSTEP_DISTRIBUTED)
     check_input(args.mission, "mission")
     check_input(args.fleet, "--fleet")
     check_output_dir(args.log_dir, "--log-dir")
@@ -173,7 +180,8 @@ def run(args: argparse.Namespace) -> int:
     runner = Runner(mission, fleet, world, settings, log, p_s=p_s, p_goal=p_goal, key=key,
                     lockstep=args.lockstep, airborne=args.airborne, land=args.land,
                     force=args.force, print_fn=print, status=status,
-                    distributed=args.distributed, keep_streams=args.keep_streams)
+                    distributed=args.distributed, keep_streams=args.keep_streams,
+                    impair=impair, impair_links=impair is not None and not args.lockstep)
     try:
         result = asyncio.run(interruptible(runner.run(xi0), lambda: runner.stopping))
     except (FlightRefused, ProtocolError) as exc:  # a failed flight (exit 1), not bad input

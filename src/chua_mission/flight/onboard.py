@@ -55,6 +55,7 @@ from chua_mission.flight.inputs import ReceivedRate
 from chua_mission.flight.log import FlightLog
 from chua_mission.flight.neighbours import Neighbourhood
 from chua_mission.flight.phases import connect
+from chua_mission.flight.phases.finish import impairment
 from chua_mission.flight.phases.upload import download_endpoints, plane_points
 from chua_mission.flight.reference import ReferenceGenerator
 from chua_mission.flight.state import (
@@ -99,11 +100,13 @@ class OnboardAgent:
     def __init__(self, mission: Any, fleet: Any, world: Any, settings: Any, log: FlightLog,
                  aid: str, *, key: bytes, xi0: np.ndarray | None, lockstep: bool = False,
                  start_timeout_s: float = 300.0, print_fn=None,
-                 clock_skew_s: float = 0.0, keep_streams: bool = False) -> None:
+                 clock_skew_s: float = 0.0, keep_streams: bool = False,
+                 impair: Any = None) -> None:
         z = np.zeros(2)
         self.f = Flight(mission, fleet, world, settings, log, p_s=z, p_goal=z, key=key,
                         lockstep=lockstep, print_fn=print_fn, check=False,
-                        keep_streams=keep_streams)
+                        keep_streams=keep_streams, impair=impair,
+                        impair_links=impair is not None and not lockstep)
         f = self.f
         if aid not in f.spec:
             raise FlightRefused(f"--agent {aid}: not an agent of the fleet "
@@ -195,7 +198,7 @@ class OnboardAgent:
                                   known={a.system_id for a in f.fleet.agents}
                                   | {GCS_SYSTEM_ID})
         self.sock = SwarmSocket(f.fleet, self.aid, self._datagram,
-                                tlog=f.log.tlog("swarm").write)
+                                tlog=f.log.tlog("swarm").write, impair=f.impair)
         await self.sock.open()
         f.closers.append(self.sock.close)
         self.sender = SignedSender(f.key, self.sid, AGENT_COMPONENT_ID)
@@ -256,7 +259,8 @@ class OnboardAgent:
         tl = f.log.tlog(f"{aid}-sys{self.sid}")
         link = VehicleLink(aid, self.spec.agent_connection, self.sid, own_system_id=self.sid,
                            own_component_id=AGENT_COMPONENT_ID, tlog=tl.write,
-                           local_port=self.spec.companion_port)
+                           local_port=self.spec.companion_port,
+                           impair=f.impair if f.impair_links else None)
         await link.open()
         f.links[aid] = link
         f.tasks.append(asyncio.create_task(cmd.heartbeats([link], msg=companion_heartbeat())))
@@ -531,6 +535,7 @@ class OnboardAgent:
             "counters": self.counters,
             "swarm_filter": self.filter.counters.as_dict() if self.filter else {},
             "clock_sync": None if f.lockstep else self.sync.as_dict(),
+            "impairment": impairment(f, self.sock),
             "swarm_bytes": {"out": self.sock.bytes_out if self.sock else 0,
                             "in": self.sock.bytes_in if self.sock else 0},
             "cpu_s_per_period": self.cpu_s / periods,  # the process's, over the transit

@@ -138,7 +138,8 @@ class Flight:
                  rate_loss: Callable[[str, float], bool] | None = None,
                  check: bool = True, check_trials: int | None = None,
                  distributed: bool = False, keep_streams: bool = False,
-                 impair: Any = None, impair_report: Callable[[], Any] | None = None):
+                 impair: Any = None, impair_links: bool = False,
+                 impair_report: Callable[[], Any] | None = None):
         self.mission, self.fleet, self.world, self.settings = mission, fleet, world, settings
         self.keep_streams = keep_streams  # leave streams the flight does not read on
         self.log = log
@@ -152,9 +153,12 @@ class Flight:
         self.status_cb = status
         # swarm-network loss model (tests, what-if runs): (leader id, mission time) -> dropped
         self.rate_loss = rate_loss
-        # impaired links (mavlink.impair.ImpairSpec): this process's swarm network; and what
-        # the impairment of the vehicle links did, when another part of the process knows
-        self.impair, self.impair_report = impair, impair_report
+        # impaired links (mavlink.impair.ImpairSpec): this process's swarm network, and with
+        # impair_links its vehicle links (wall clock); impair_report: what the impairment
+        # of the vehicle links did when another part of the process impairs them (the demo's
+        # emulator)
+        self.impair, self.impair_links = impair, impair_links
+        self.impair_report = impair_report
         self.run_check, self.check_trials = check, check_trials
         self.say = print_fn or (lambda s: None)
         fleet.check_matches(mission.n_clusters, mission.n_followers)

@@ -19,6 +19,10 @@ Participants are the agents (by id) and the ground station (``"gcs"``). Three de
   sends every message once to it: the subnet's broadcast address across hosts, or
   127.255.255.255 among processes on one computer (loopback only).
 
+With ``impair`` (:mod:`chua_mission.mavlink.impair`, wall clock) every datagram sent goes
+through the impairment of its destination (named by participant: ``router`` or ``group``
+when one datagram serves every receiver); the tlog records what was sent and what arrived.
+
 The messages are the same MAVLink frames in every case, so a router needs no knowledge of our
 dialect (MAVLink 2 routing forwards by header).
 """
@@ -30,6 +34,7 @@ import contextlib
 import socket
 import struct
 from collections.abc import Callable, Iterable
+from typing import Any
 
 from chua_mission.errors import ConfigError
 from chua_mission.fleet import Fleet
@@ -48,7 +53,7 @@ class SwarmSocket(asyncio.DatagramProtocol):
 
     def __init__(self, fleet: Fleet, me: str, on_datagram: Callable[[bytes], None],
                  tlog: Callable[[bytes], None] | None = None,
-                 bind: tuple[str, int] | None = None) -> None:
+                 bind: tuple[str, int] | None = None, impair: Any = None) -> None:
         plan = fleet.swarm
         if plan is None:
             raise ConfigError("swarm", None, "a distributed flight needs the fleet's [swarm] "
@@ -91,6 +96,8 @@ class SwarmSocket(asyncio.DatagramProtocol):
         self.transport: asyncio.DatagramTransport | None = None
         self.sent = self.received = self.bytes_out = self.bytes_in = 0
         self.unreachable: set[str] = set()
+        self.impair = impair  # mavlink.impair.ImpairSpec, on the wall clock
+        self.impaired: Any = None
 
     async def open(self) -> None:
         loop = asyncio.get_running_loop()
@@ -122,6 +129,10 @@ class SwarmSocket(asyncio.DatagramProtocol):
             raise ConfigError(f"swarm network of {self.me}", f"{self.bind[0]}:{self.bind[1]}",
                               f"cannot bind or join: {exc}") from None
         self.transport, _ = await loop.create_datagram_endpoint(lambda: self, sock=sock)
+        if self.impair is not None:
+            from chua_mission.mavlink.impair import ImpairedSender
+
+            self.impaired = ImpairedSender(self.impair, f"swarm-{self.me}", self._sendto)
 
     @property
     def local_address(self) -> tuple[str, int]:
@@ -138,17 +149,28 @@ class SwarmSocket(asyncio.DatagramProtocol):
         pass
 
     def targets(self, to: Iterable[str]) -> list[tuple[str, int]]:
+        return [addr for _, addr in self._labelled(to)]
+
+    def _labelled(self, to: Iterable[str]) -> list[tuple[str, tuple[str, int]]]:
         if self.plan.group is not None:
-            return [self.plan.group]
+            return [("group", self.plan.group)]
         if self.router is not None:
-            return [self.router]
+            return [("router", self.router)]
         out = []
         for name in to:
             if name in self.addr and name != self.me:
-                out.append(self.addr[name])
+                out.append((name, self.addr[name]))
             else:
                 self.unreachable.add(name)
         return out
+
+    def _sendto(self, data: bytes, addr: tuple[str, int]) -> None:
+        tr = self.transport
+        if tr is not None and not tr.is_closing():
+            tr.sendto(data, addr)
+
+    def impair_counts(self) -> dict[str, Any] | None:
+        return None if self.impaired is None else self.impaired.counts()
 
     def send(self, data: bytes, to: Iterable[str]) -> None:
         tr = self.transport
@@ -156,11 +178,17 @@ class SwarmSocket(asyncio.DatagramProtocol):
             return
         if self.tlog is not None:
             self.tlog(data)
-        for addr in self.targets(to):
-            tr.sendto(data, addr)
+        imp = self.impaired
+        for label, addr in self._labelled(to):
+            if imp is not None:
+                imp.send(data, addr, label)
+            else:
+                tr.sendto(data, addr)
             self.sent += 1
             self.bytes_out += len(data)
 
     def close(self) -> None:
+        if self.impaired is not None:
+            self.impaired.close()
         if self.transport is not None:
             self.transport.close()

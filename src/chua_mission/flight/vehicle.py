@@ -129,7 +129,8 @@ class VehicleLink:
     def __init__(self, name: str, connection: str, system_id: int, *,
                  own_system_id: int = 245, own_component_id: int = 190,
                  tlog: Callable[[bytes], None] | None = None,
-                 clock: Callable[[], float] = time.monotonic, local_port: int | None = None):
+                 clock: Callable[[], float] = time.monotonic, local_port: int | None = None,
+                 impair: Any = None):
         self.name = name
         self.connection = connection
         try:
@@ -139,6 +140,7 @@ class VehicleLink:
                               exc.rule) from None
         self.system_id = system_id
         self.local_port = local_port  # udpout: send from this port (None: OS-chosen)
+        self.impair = impair  # mavlink.impair.ImpairSpec: the link impaired on the wall clock
         self.codec = new_codec(own_system_id, own_component_id)  # packs what we send
         self._fast_in = FastDecoder(mavlink, ("LOCAL_POSITION_NED",)).fields
         self._pack_setpoint = FastEncoder(self.codec).packer(_SETPOINT)
@@ -169,6 +171,8 @@ class VehicleLink:
             raise ProtocolError(f"{self.name} (system {self.system_id}, "
                                 f"{self.connection}): cannot connect: {exc}") from None
         self.link.on_datagram = self._datagram  # UDP only; a TCP stream goes to the framer
+        if self.impair is not None and self.kind in ("udpin", "udpout"):  # not TCP, serial
+            self.link.impair(self.impair, f"{self.name}-sys{self.system_id}")
         if self.kind != "udpin":  # serial: (device, baud), the one end of the cable
             self.peer = (self.host, self.port)  # udpin: replies go to the first sender
 

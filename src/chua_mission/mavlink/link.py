@@ -44,6 +44,9 @@ Public API::
               UDP datagram (counted in stats) before the framer; True = consumed (a hot-path
               decoder took it), so the framer and signature filter never see it; set it only
               on a link without signing
+          .impair(spec, name)   UDP, wall clock: both directions through
+              :class:`~chua_mission.mavlink.impair.ImpairedSender` s (seeded by ``name``);
+              .impair_counts() -> {"in": counts, "out": counts} | None
     await run_client(link, machine, *, clock=None, addr=None, raise_on_failure=True) -> result
           drive a client machine over a queue-mode link; raises ProtocolError on failure
 """
@@ -304,7 +307,29 @@ class Link:
         self._writer: asyncio.StreamWriter | None = None
         self._serial: Any = None  # serialport.SerialPort
         self._reader_task: asyncio.Task[None] | None = None
+        self._imp_in: Any = None  # mavlink.impair.ImpairedSender of each direction
+        self._imp_out: Any = None
         self.closed = False
+
+    def impair(self, spec: Any, name: str) -> None:
+        """Impair this UDP link both ways on the wall clock (:mod:`~chua_mission.mavlink.
+        impair`); ``name`` seeds its random streams."""
+        from chua_mission.mavlink.impair import ImpairedSender
+
+        if self.endpoint.scheme not in ("udpin", "udpout"):
+            raise ConfigError("--impair", str(spec), f"impairs UDP links only, not "
+                              f"{self.endpoint}")
+        self._imp_in = ImpairedSender(spec, name + "<", lambda d, a: self._deliver(d, a, True))
+        self._imp_out = ImpairedSender(spec, name + ">", self._sendto)
+
+    def impair_counts(self) -> dict[str, Any] | None:
+        if self._imp_in is None:
+            return None
+        return {"in": self._imp_in.counts()["total"], "out": self._imp_out.counts()["total"]}
+
+    def _sendto(self, data: bytes, addr: tuple[str, int]) -> None:
+        if not self.closed:
+            self._transport.sendto(data, addr)
 
     # -- receiving ------------------------------------------------------------------------
     def _deliver(self, data: bytes, addr: tuple[str, int], datagram: bool) -> None:
@@ -363,11 +388,18 @@ class Link:
             return
         if self._transport is None:
             raise ChuaMissionError(f"{self.endpoint}: link is not open")
+        out = self._imp_out
         if addr is not None:
-            self._transport.sendto(data, addr)
+            if out is not None:
+                out.send(data, addr, "out")
+            else:
+                self._transport.sendto(data, addr)
         else:
             for peer in self.peers:
-                self._transport.sendto(data, peer)
+                if out is not None:
+                    out.send(data, peer, "out")
+                else:
+                    self._transport.sendto(data, peer)
 
     @property
     def local_address(self) -> tuple[str, int]:
@@ -382,6 +414,9 @@ class Link:
         if self.closed:
             return
         self.closed = True
+        for imp in (self._imp_in, self._imp_out):
+            if imp is not None:
+                imp.close()
         if self._transport is not None:
             self._transport.close()
         if self._writer is not None:
@@ -410,6 +445,9 @@ class _UdpProtocol(asyncio.DatagramProtocol):
         addr = addr[:2]
         if self.learn_peers and addr not in self.link.peers:
             self.link.peers.append(addr)
+        if self.link._imp_in is not None:
+            self.link._imp_in.send(data, addr, "in")
+            return
         self.link._deliver(data, addr, datagram=True)
 
     def error_received(self, exc: Exception) -> None:  # e.g. ICMP port unreachable

@@ -43,7 +43,8 @@ async def open_links(f: Flight) -> None:
         a = f.spec[aid]
         tl = f.log.tlog(f"{aid}-sys{a.system_id}")
         link = VehicleLink(aid, a.connection, a.system_id, tlog=tl.write,
-                           local_port=a.connection_port)
+                           local_port=a.connection_port,
+                           impair=f.impair if f.impair_links else None)
         link.on_local = lambda lk, aid=aid: f.gate.mark(aid)
         await link.open()
         f.links[aid] = link

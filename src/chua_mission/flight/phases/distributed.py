@@ -106,7 +106,8 @@ class Monitor:
     async def open(self) -> None:
         """Open the socket and wait until every agent is on the swarm network."""
         f = self.f
-        self.sock = SwarmSocket(f.fleet, GCS, self._datagram, tlog=f.log.tlog("swarm").write)
+        self.sock = SwarmSocket(f.fleet, GCS, self._datagram, tlog=f.log.tlog("swarm").write,
+                                impair=f.impair)
         await self.sock.open()
         f.tasks.append(asyncio.create_task(self._heartbeats()))
         f.event("swarm-network", mode="distributed", flight_id=f"{self.flight_id:016x}",
@@ -156,6 +157,9 @@ class Monitor:
 
     def filter_counters(self) -> dict[str, dict[str, int]]:
         return {GCS: self.filter.counters.as_dict()}
+
+    def impair_counts(self) -> dict[str, Any] | None:
+        return None if self.sock is None else self.sock.impair_counts()
 
     def send(self, sample: Any) -> None:  # the centralised network's API: nothing to send
         pass

@@ -91,14 +91,18 @@ def summary(f: Flight, complete: bool, error: str | None = None) -> dict[str, An
     }
 
 
-def impairment(f: Flight) -> dict[str, Any] | None:
-    """The links' impairment as asked for and what it did (None: clean links)."""
+def impairment(f: Flight, net: Any = None) -> dict[str, Any] | None:
+    """The links' impairment as asked for and what it did (None: clean links). ``net``: the
+    swarm network (default the flight's)."""
     if f.impair is None:
         return None
-    net = getattr(f.net, "impair_counts", None)
-    return {"spec": f.impair.as_dict(),
-            "swarm_network": net() if net is not None else None,
-            "vehicle_links": f.impair_report() if f.impair_report is not None else None}
+    counts = getattr(net if net is not None else f.net, "impair_counts", None)
+    links = f.impair_report() if f.impair_report is not None else None
+    if f.impair_links:
+        links = {aid: lk.link.impair_counts() for aid, lk in f.links.items()
+                 if lk.link is not None}
+    return {"spec": f.impair.as_dict(), "swarm_network": counts() if counts else None,
+            "vehicle_links": links}
 
 
 RATE_STALE_DEGRADED_S = 0.5  # s of leader-time without the rate that makes a flight degraded
