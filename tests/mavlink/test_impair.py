@@ -201,3 +201,55 @@ async def test_only_udp_links_are_impaired():
     link = Link(parse_endpoint("tcp:127.0.0.1:5760"), system_id=1)
     with pytest.raises(ConfigError, match="UDP links only"):
         link.impair(parse_impair("loss=1%"), "x")
+
+
+@pytest.mark.parametrize("argv", [
+    ["demo", "tests/flight/small.toml", "--impair", "loss=10"],
+    ["emulate", "--impair", "delay=10ms,jitter=20ms"],
+    ["fly", "missions/first-flight-3.toml", "--fleet", "missions/fleets/none.toml",
+     "--impair", "cut=7s-5s"],
+])
+def test_a_bad_impair_option_exits_2_naming_it(argv, capsys):
+    from chua_mission.cli import main
+
+    assert main(argv) == 2
+    assert "--impair" in capsys.readouterr().err
+
+
+async def test_an_impaired_swarm_socket_cuts_each_destination_over_udp():
+    from chua_mission.fleet import Fleet, FleetAgent, SwarmPlan
+    from chua_mission.flight.swarmsock import SwarmSocket
+    from chua_mission.profiles import resolve_profile
+
+    ports = []
+    for _ in range(2):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", 0))
+        ports.append(s)
+    prof = resolve_profile("emulated-ideal")
+    addrs = [s.getsockname() for s in ports]
+    agents = (FleetAgent("L1", "generating-leader", 1, None, 1, "udpout:127.0.0.1:1", prof,
+                         swarm=addrs[0]),
+              FleetAgent("L2", "leader", 2, None, 2, "udpout:127.0.0.1:2", prof,
+                         swarm=addrs[1]))
+    for s in ports:
+        s.close()
+    fleet = Fleet("t", agents, swarm=SwarmPlan(gcs=None))
+    got: list[bytes] = []
+    arrived = asyncio.Event()
+    rx = SwarmSocket(fleet, "L2", lambda d: (got.append(d), arrived.set()))
+    tx = SwarmSocket(fleet, "L1", lambda d: None, impair=parse_impair("delay=30ms,dup=100%"))
+    await rx.open()
+    await tx.open()
+    try:
+        tx.send(b"state", ["L2"])
+        await asyncio.wait_for(arrived.wait(), 5.0)
+        while len(got) < 2:
+            arrived.clear()
+            await asyncio.wait_for(arrived.wait(), 5.0)
+        assert got == [b"state", b"state"]
+        c = tx.impair_counts()
+        assert c["L2"]["duplicated"] == 1 and c["total"]["delivered"] == 2
+    finally:
+        tx.close()
+        rx.close()
