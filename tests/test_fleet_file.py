@@ -291,3 +291,15 @@ def test_connection_port_is_for_udpout_read_moved_and_written_back(tmp_path):
     with pytest.raises(ConfigError, match=r"connection_port = 15700: only for a udpout "
                                           r"connection \(the local port fly sends from\)"):
         load_fleet(f)
+
+
+def test_a_fleet_file_can_impair_its_links(tmp_path):
+    from chua_mission.fleet import fleet_toml
+
+    fleet = load_fleet(six(tmp_path / "f.toml", 'impair = "loss=10%,burst=4,delay=40ms"'))
+    assert str(fleet.impair) == "loss=10%,burst=4,delay=40ms"
+    (tmp_path / "back.toml").write_text(fleet_toml(fleet))
+    assert load_fleet(tmp_path / "back.toml").impair == fleet.impair
+    assert load_fleet(six(tmp_path / "g.toml")).impair is None
+    with pytest.raises(ConfigError, match=r"fleet\.impair burst.*needs loss"):
+        load_fleet(six(tmp_path / "h.toml", 'impair = "burst=4"'))

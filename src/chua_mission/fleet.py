@@ -8,6 +8,8 @@ number, MAVLink system id, connection string and vehicle profile::
     profile = "px4-multicopter"          # default profile (a vehicles/ name or a path)
     port_offset = 0                      # added to every port below (fly/emulate
                                          # --port-offset N replaces it)
+    impair = "loss=10%,burst=4"          # optional: fly's and agent's links impaired
+                                         # (mavlink/impair.py; --impair SPEC replaces it)
 
     [[agent]]
     role = "generating-leader"           # generating-leader | leader | follower
@@ -134,6 +136,7 @@ class Fleet:
     emulator: dict = field(default_factory=dict, compare=False)  # [emulator], raw
     port_offset: int = 0  # already applied to every agent's connection
     swarm: SwarmPlan | None = None  # [swarm]: the swarm network of distributed flights
+    impair: Any = None  # [fleet] impair: mavlink.impair.ImpairSpec of fly's and agent's links
 
     def by_id(self) -> dict[str, FleetAgent]:
         return {a.agent_id: a for a in self.agents}
@@ -271,7 +274,7 @@ def load_fleet(path: str | Path, port_offset: int | None = None) -> Fleet:
     root = Table(load_toml(path), "", src)
     root.reject_unknown({"fleet", "agent", "emulator", "swarm"})
     head = root.table("fleet", required=False)
-    head.reject_unknown({"name", "profile", "port_offset"})
+    head.reject_unknown({"name", "profile", "port_offset", "impair"})
     name = head.str("name", Path(path).stem)
     if port_offset is None:
         port_offset = head.int("port_offset", 0, ge=-65535, le=65535)
@@ -357,7 +360,12 @@ def load_fleet(path: str | Path, port_offset: int | None = None) -> Fleet:
         raise root.error("agent", "role", "exactly one agent must be the generating-leader")
     swarm_plan = _load_swarm(root.table("swarm", required=False), port_offset, offset_field,
                              src)
-    return Fleet(name, tuple(agents), src, emulator, port_offset, swarm_plan)
+    impair = None
+    if head.has("impair"):
+        from chua_mission.mavlink.impair import parse_impair
+
+        impair = parse_impair(head.str("impair"), head.field("impair"), src)
+    return Fleet(name, tuple(agents), src, emulator, port_offset, swarm_plan, impair)
 
 
 def fleet_toml(fleet: Fleet, comment: str | None = None) -> str:
@@ -381,7 +389,10 @@ def fleet_toml(fleet: Fleet, comment: str | None = None) -> str:
         return q(f"{a[0]}:{a[1]}")
 
     lines = [f"# {line}" for line in (comment or "").splitlines()]
-    lines += ["[fleet]", f"name = {q(fleet.name)}", ""]
+    lines += ["[fleet]", f"name = {q(fleet.name)}"]
+    if fleet.impair is not None:
+        lines.append(f"impair = {q(str(fleet.impair))}")
+    lines.append("")
     sw = fleet.swarm
     if sw is not None:
         lines.append("[swarm]")

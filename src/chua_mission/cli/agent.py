@@ -81,14 +81,15 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--seed", args.seed, "must be a trial number >= 1")
     key = parse_key(args, required=True)
     impair = impair_spec(args)
-    if impair is not None and args.lockstep:
-        raise ConfigError("--impair", args.impair, LOCKSTEP_DISTRIBUTED)
     check_input(args.mission, "mission")
     check_input(args.fleet, "--fleet")
     check_output_dir(args.log_dir, "--log-dir")
     mission = load_mission(args.mission)
     fleet = load_fleet(args.fleet, args.port_offset)
     fleet.check_matches(mission.n_clusters, mission.n_followers)
+    impair = impair or fleet.impair  # --impair replaces the fleet file's
+    if impair is not None and args.lockstep:
+        raise ConfigError("--impair", str(impair), LOCKSTEP_DISTRIBUTED)
     if args.agent not in fleet.by_id():
         raise ConfigError("--agent", args.agent, "not an agent of the fleet (" + ", ".join(
             a.agent_id for a in fleet.agents) + ")")

@@ -154,8 +154,6 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--seed", args.seed, "must be a trial number >= 1")
     key = parse_key(args, required=args.distributed) or new_key()
     impair = impair_spec(args)
-    if impair is not None and args.lockstep and args.distributed:
-        raise ConfigError("--impair", args.impair, LOCKSTEP_DISTRIBUTED)
     check_input(args.mission, "mission")
     check_input(args.fleet, "--fleet")
     check_output_dir(args.log_dir, "--log-dir")
@@ -164,6 +162,9 @@ def run(args: argparse.Namespace) -> int:
     mission = load_mission(args.mission)
     fleet = load_fleet(args.fleet, args.port_offset)
     fleet.check_matches(mission.n_clusters, mission.n_followers)
+    impair = impair or fleet.impair  # --impair replaces the fleet file's
+    if impair is not None and args.lockstep and args.distributed:
+        raise ConfigError("--impair", str(impair), LOCKSTEP_DISTRIBUTED)
     world = load_world(mission)
     start = args.start
     if start is None and "start" not in mission.extensions.get("flight", {}):
