@@ -72,3 +72,16 @@ async def test_a_cut_of_the_swarm_network_makes_the_leaders_drop_the_rate(tmp_pa
     assert any("without the rate" in d for d in f["degraded"])
     net = f["impairment"]["swarm_network"]["total"]
     assert net["cut"] == 2 * 50  # L2 and L3, 50 periods each
+
+
+async def test_30_percent_burst_loss_stays_safe_and_says_how_it_ended(tmp_path):
+    res, rows = await fly(tmp_path, "loss30", "loss=30%,burst=4,delay=40ms,jitter=20ms,seed=1")
+    f = res.flight
+    # safe: it completes, or it is degraded and says why; never the divergence guard
+    assert f["complete"] or f["degraded"]
+    assert not any("divergence" in d for d in f["degraded"]), f["degraded"]
+    assert f["counters"]["lockstep_watchdog"] == 0
+    c = f["impairment"]["vehicle_links"]["total"]
+    assert 0.2 < c["lost"] / c["offered"] < 0.4
+    print(f"30 % loss: complete {f['complete']}, degraded {f['degraded']}, formation error "
+          f"RMS {formation_rms(rows):.4f} m")
