@@ -4,8 +4,9 @@ One model for every UDP link the project opens (the swarm networks of ``flight``
 emulator's vehicle links), written sans-IO: :class:`Impairment` takes each datagram with the
 current time and says when (if ever, and how often) it arrives; the transport moves the bytes.
 The clock is the caller's: the vehicles' simulated time in lockstep, the monotonic wall clock
-otherwise, so a lockstep flight over impaired links is as deterministic as one over clean
-ones (every random draw comes from one seeded generator per link and direction).
+(seconds since the link opened) otherwise, so a lockstep flight over impaired links is as
+deterministic as one over clean ones (every random draw comes from one seeded generator per
+link and direction).
 
 The spec, ``--impair`` on the command line (:func:`parse_impair`)::
 
@@ -290,7 +291,8 @@ class ImpairedSender:
     """The I/O side: datagrams through per-destination :class:`Impairment` s to ``sendto``.
 
     ``send(data, addr, label)``: ``label`` names the destination (its random stream; a
-    stable name, not an OS-chosen port). Wall clock (``lockstep=False``): what is delayed
+    stable name, not an OS-chosen port). Wall clock (``lockstep=False``): seconds since this
+    sender was made (so ``cut`` windows count from when the link opened); what is delayed
     goes out from an event-loop timer. Lockstep: the owner calls ``pump(now)`` with its
     simulated time (each period), and ``send`` releases what is due at its ``now``.
     """
@@ -299,7 +301,8 @@ class ImpairedSender:
                  lockstep: bool = False) -> None:
         self.spec, self.name, self.sendto, self.lockstep = spec, name, sendto, lockstep
         self.paths: dict[str, Impairment] = {}
-        self._wall = time.monotonic
+        t0 = time.monotonic()
+        self._wall = lambda: time.monotonic() - t0
         self._timer: Any = None
 
     def path(self, label: str) -> Impairment:
