@@ -23,6 +23,7 @@ import numpy as np
 
 from chua_mission.emulator.config import VehicleConfig
 from chua_mission.emulator.fleet import Fleet as EmulatedFleet
+from chua_mission.errors import ConfigError
 from chua_mission.fleet import Fleet, FleetAgent, fleet_toml
 from chua_mission.flight.log import IDEAL_KEYS, FlightLog, write_ideal
 from chua_mission.flight.runner import Runner, new_key
@@ -170,6 +171,10 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
     runner_kw.setdefault("force", True)
     runner_kw.setdefault("check_trials", 1)
     if impair is not None:
+        if distributed is not None:
+            raise ConfigError("--impair", str(impair), "is not available on the distributed "
+                              "demo yet (its agents would fly unimpaired): use `fly "
+                              "--distributed --impair` and `agent --impair` in real time")
         runner_kw["impair"] = impair
     async with EmulatedFleet(configs, clock="lockstep" if lockstep else "realtime",
                              impair=impair) as emu:

@@ -82,10 +82,6 @@ def run(args: argparse.Namespace) -> int:
 
     wind = None if args.wind is None else parse_wind(args.wind)
     impair = impair_spec(args)
-    if impair is not None and args.distributed:
-        raise ConfigError("--impair", args.impair, "is not available with --distributed yet "
-                          "(the agent processes fly unimpaired): fly `fly --distributed "
-                          "--impair` and `agent --impair` in real time")
     path = _mission_path(args.mission)
     check_input(path, "mission")
     check_profile(args.profile, "--profile")
