@@ -171,10 +171,11 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
     runner_kw.setdefault("force", True)
     runner_kw.setdefault("check_trials", 1)
     if impair is not None:
-        if distributed is not None:
-            raise ConfigError("--impair", str(impair), "is not available on the distributed "
-                              "demo yet (its agents would fly unimpaired): use `fly "
-                              "--distributed --impair` and `agent --impair` in real time")
+        if distributed is not None and not lockstep:
+            raise ConfigError("--impair", str(impair), "is not available on the real-time "
+                              "distributed demo (its agents would impair the vehicle links "
+                              "a second time): use `fly --distributed --impair` and `agent "
+                              "--impair` in real time, or the lockstep demo")
         runner_kw["impair"] = impair
     async with EmulatedFleet(configs, clock="lockstep" if lockstep else "realtime",
                              impair=impair) as emu:
@@ -198,7 +199,7 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
                     a.agent_id)) for a in fleet.agents))
             swarm = await SwarmDemo.start(distributed, mission, mission_path, fleet, world,
                                           settings, key, trial, init.xi0[0], lockstep,
-                                          log.dir / "agents", network, clock_skew)
+                                          log.dir / "agents", network, clock_skew, impair)
             fleet = swarm.fleet
             runner_kw["distributed"] = True
         (log.dir / "fleet.toml").write_text(fleet_toml(fleet, "the demo's embedded emulated "

@@ -103,8 +103,10 @@ class SwarmDemo:
     async def start(cls, how: str, mission: Any, mission_path: Any, fleet: Fleet, world: Any,
                     settings: Any, key: bytes, trial: int, xi0: Any, lockstep: bool,
                     log_root: Path, network: str = "hub",
-                    clock_skew: dict[str, float] | None = None) -> SwarmDemo:
-        """``clock_skew``: agent id -> seconds its clock reads off (``agent --clock-skew``)."""
+                    clock_skew: dict[str, float] | None = None, impair: Any = None
+                    ) -> SwarmDemo:
+        """``clock_skew``: agent id -> seconds its clock reads off (``agent --clock-skew``);
+        ``impair``: the agents' links (``agent --impair``, through the fleet file)."""
         if how not in ("tasks", "processes"):
             raise ValueError(f"distributed = {how!r}: must be 'tasks' or 'processes'")
         if network not in ("hub", "mesh", "hosts", "broadcast", "multicast", "mavlink-router"):
@@ -161,13 +163,15 @@ class SwarmDemo:
                                          FlightLog(d.logs[a.agent_id], mission_path),
                                          a.agent_id, key=key, xi0=xi0, lockstep=lockstep,
                                          start_timeout_s=60.0,
-                                         clock_skew_s=skew.get(a.agent_id, 0.0))
+                                         clock_skew_s=skew.get(a.agent_id, 0.0),
+                                         impair=impair)
                     d.tasks[a.agent_id] = asyncio.create_task(agent.run())
                 return d
             if mission_path is None:
                 raise ValueError("distributed = 'processes' needs the mission file's path")
             fleet_path = log_root / "fleet.toml"
-            fleet_path.write_text(fleet_toml(d.fleet, "the distributed demo's fleet: agents "
+            fleet_path.write_text(fleet_toml(replace(d.fleet, impair=impair),
+                                             "the distributed demo's fleet: agents "
                                              f"exchange on 127.0.0.1 ({network})"))
             d._keydir = tempfile.TemporaryDirectory(prefix="chua-key-")
             key_path = Path(d._keydir.name) / "mission.key"

@@ -85,3 +85,59 @@ async def test_30_percent_burst_loss_stays_safe_and_says_how_it_ended(tmp_path):
     assert 0.2 < c["lost"] / c["offered"] < 0.4
     print(f"30 % loss: complete {f['complete']}, degraded {f['degraded']}, formation error "
           f"RMS {formation_rms(rows):.4f} m")
+
+
+async def test_distributed_lockstep_agents_fly_impaired_links_within_1_5x(tmp_path):
+    # the agents impair what they receive from each other in mission time (flight/
+    # neighbours.py), the emulator the vehicle uplinks; clean, the distributed lockstep
+    # flight is the centralised one to the last digit (tests/flight/test_distributed.py)
+    clean, rows_c = await fly(tmp_path, "clean", None)
+    runs = [await run_demo(load_mission(THREE), log_dir=tmp_path / f"dist{i}", T=T,
+                           ideal=False, mission_path=THREE, distributed="tasks",
+                           impair=parse_impair(ISSUE)) for i in range(2)]
+    res = runs[0]
+    f = res.flight
+    assert f["complete"], f["degraded"]
+    assert f["counters"]["lockstep_watchdog"] == 0
+    for aid, a in res.agents.items():
+        assert a["complete"], (aid, a.get("outcome"))
+        assert a["counters"]["lockstep_watchdog"] == 0
+        c = a["impairment"]["swarm_network"]["total"]
+        assert c["lost"] > 0 and c["delayed"] > 0, aid
+    rows, again = (read_trajectory(Path(r.log_dir) / "trajectory.csv") for r in runs)
+    assert [(r["t"], r["x"], r["y"]) for r in rows] == [(r["t"], r["x"], r["y"])
+                                                        for r in again]  # it repeats
+    rms_c, rms_d = formation_rms(rows_c), formation_rms(rows)
+    print(f"distributed: formation error RMS clean {rms_c:.4f} m, impaired {rms_d:.4f} m, "
+          f"ratio {rms_d / rms_c:.3f}")
+    assert rms_c < rms_d <= 1.5 * rms_c
+
+
+def test_late_and_doubled_states_keep_the_newest_last_and_are_kept_once():
+    import numpy as np
+
+    from chua_mission.flight.measure import SwarmLayout
+    from chua_mission.flight.neighbours import Neighbourhood
+    from chua_mission.flight.swarmwire import ReceivedState
+
+    m = load_mission(THREE)
+    lay = SwarmLayout.from_matrices(m.leader_graph.adjacency(), m.follower_graph.adjacency(),
+                                    m.gamma_array)
+    hood = Neighbourhood(lay, "L1", lockstep=True, impair=parse_impair("delay=40ms"))
+    assert hood.nbrs == ["L2"] and not hood.sync
+    z = np.zeros(2)
+
+    def st(seq):
+        return ReceivedState("L2", seq, seq * 0.02, z, 0.0, z, z, float("nan"), 0, seq * 0.02)
+
+    for seq in (0, 2, 1, 2, 3):  # 1 late, 2 doubled
+        hood.keep(st(seq))
+    assert [s.seq for s in hood.states["L2"]] == [0, 1, 2, 3]
+    assert hood.newest("L2").seq == 3
+    # the lockstep wait goes by what the datagrams carried, the laws by what arrived
+    hood.arrive(st(4))
+    assert hood.ready(4, None, leader=False) and hood.newest("L2").seq == 3
+    hood.release(4 * 0.02 + 0.039)
+    assert hood.newest("L2").seq == 3  # not yet: 40 ms after its time of validity
+    hood.release(4 * 0.02 + 0.04)
+    assert hood.newest("L2").seq == 4

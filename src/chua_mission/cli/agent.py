@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 from chua_mission.cli.fly import add_key_arguments, initial_xi0, parse_key
-from chua_mission.cli.impair import LOCKSTEP_DISTRIBUTED, add_impair_argument, impair_spec
+from chua_mission.cli.impair import add_impair_argument, impair_spec
 from chua_mission.cli.interrupt import interruptible
 from chua_mission.cli.paths import check_input, check_output_dir
 from chua_mission.errors import ConfigError
@@ -55,8 +55,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--clock-skew", type=float, default=0.0, metavar="S",
                    help="read this computer's clock S seconds off (|S| <= 10), to try the "
                    "time sync with the ground station on one computer (default 0)")
-    add_impair_argument(p, "; real time only: its vehicle link (UDP) and its swarm network "
-                        "on the wall clock")
+    add_impair_argument(p, "; real time: its vehicle link (UDP) and what it sends on the "
+                        "swarm network, on the wall clock; --lockstep: what it receives from "
+                        "the other agents, in mission time")
     p.set_defaults(func=run)
 
 
@@ -88,8 +89,6 @@ def run(args: argparse.Namespace) -> int:
     fleet = load_fleet(args.fleet, args.port_offset)
     fleet.check_matches(mission.n_clusters, mission.n_followers)
     impair = impair or fleet.impair  # --impair replaces the fleet file's
-    if impair is not None and args.lockstep:
-        raise ConfigError("--impair", str(impair), LOCKSTEP_DISTRIBUTED)
     if args.agent not in fleet.by_id():
         raise ConfigError("--agent", args.agent, "not an agent of the fleet (" + ", ".join(
             a.agent_id for a in fleet.agents) + ")")

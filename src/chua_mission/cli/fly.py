@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 
-from chua_mission.cli.impair import LOCKSTEP_DISTRIBUTED, add_impair_argument, impair_spec
+from chua_mission.cli.impair import add_impair_argument, impair_spec
 from chua_mission.cli.interrupt import interruptible
 from chua_mission.cli.paths import check_input, check_output_dir
 from chua_mission.cli.progress import qty, transit_bar
@@ -61,7 +61,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "this process uploads, checks, takes off, starts and watches")
     add_impair_argument(p, "; real time: every vehicle link and the swarm network on the "
                         "wall clock; --lockstep: leader 1's rate in mission time (impair the "
-                        "vehicle links on the emulator's side: emulate --lockstep --impair)")
+                        "vehicle links on the emulator's side: emulate --lockstep --impair; "
+                        "--distributed: the agents' own --impair)")
     add_review_argument(p)
     p.set_defaults(func=run)
 
@@ -163,8 +164,6 @@ def run(args: argparse.Namespace) -> int:
     fleet = load_fleet(args.fleet, args.port_offset)
     fleet.check_matches(mission.n_clusters, mission.n_followers)
     impair = impair or fleet.impair  # --impair replaces the fleet file's
-    if impair is not None and args.lockstep and args.distributed:
-        raise ConfigError("--impair", str(impair), LOCKSTEP_DISTRIBUTED)
     world = load_world(mission)
     start = args.start
     if start is None and "start" not in mission.extensions.get("flight", {}):

@@ -12,12 +12,6 @@ HELP = ("impair the links: loss with bursts, delay with jitter (reordering follo
         "simulated time; docs/emulator.md)")
 
 
-LOCKSTEP_DISTRIBUTED = ("is not available on a distributed lockstep flight: the agents wait for "
-                        "each neighbour's state of every period, and the states are not yet "
-                        "aligned by their time of validity, so a lost one stalls the lockstep "
-                        "(fly it in real time, or centralised)")
-
-
 def add_impair_argument(p: argparse.ArgumentParser, what: str = "") -> None:
     p.add_argument("--impair", metavar="SPEC", default=None, help=HELP + what)
 

@@ -24,9 +24,9 @@ direction. Real time: both directions, in wall time. Lockstep: the uplink only, 
 time (the telemetry carries the lockstep clock to the client, which waits for every period's
 sample): a datagram with a setpoint for the vehicle still ends its period when it arrives,
 its content reaches the vehicle when its delay in vehicle time has passed (or never, if
-lost); other datagrams (commands, transfers) are lost, cut or duplicated but not delayed,
-since vehicle time stands still between setpoints; the two kinds draw from separate seeded
-streams.
+lost); other datagrams (commands, transfers) go through whole: vehicle time stands still
+between setpoints, and a lost command would be retried on the wall clock while setpoints
+tick, so the transit would start at a vehicle time that depends on the machine's load.
 
 Isolation: a vehicle whose step, timers or packing raise is silenced alone (``guarded``:
 logged once, ``EmulatedVehicle.failed`` says why, ``stats.step_errors``); the loops go on.
@@ -193,14 +193,13 @@ class EmulatedVehicle(asyncio.DatagramProtocol):
             self._up.send(data, addr, "up")
             return
         v = self.vehicle
-        ticks = any(m.get_msgId() == _MSGID_SETPOINT and v.is_setpoint_for_me(m)
-                    for m in self._parse(data))
-        # two random streams: the setpoints' draws never depend on how many heartbeats and
-        # retries (wall-clock timers) came between them, so a lockstep flight repeats
-        self._up.send(data, addr, "setpoints" if ticks else "other", v.t, delay=ticks)
-        if ticks:  # the period ends on arrival, whatever became of its content
-            self.guarded(v.step)
-            self.flush()
+        if not any(m.get_msgId() == _MSGID_SETPOINT and v.is_setpoint_for_me(m)
+                   for m in self._parse(data)):
+            self._deliver(data, addr)  # not a period's carrier: whole (see the module)
+            return
+        self._up.send(data, addr, "setpoints", v.t)
+        self.guarded(v.step)  # the period ends on arrival, whatever became of its content
+        self.flush()
 
     def _deliver_late(self, data: bytes, addr: tuple[str, int]) -> None:
         """An impaired uplink's datagram arrives (lockstep: it does not advance the vehicle:

@@ -7,6 +7,14 @@ due. In lockstep each vehicle's simulated time advances only with its own agent'
 so an agent waits for both: neighbours in either direction stay within one period of each
 other and the swarm within its graph's diameter (leaders would otherwise run ahead of their
 followers without bound: nothing flows from followers to leaders).
+
+Impaired links in lockstep (``impair``, :mod:`chua_mission.mavlink.impair`): every datagram
+still arrives at once and ends the wait for its period (it carries the lockstep clock, as a
+setpoint does on the emulator's impaired uplink), but what it says reaches the agent when
+its delay in mission time has passed since its time of validity, or never if it was lost:
+:meth:`Neighbourhood.release` hands over what is due at the start of each period, so the
+laws take each neighbour's newest state that has arrived. Each sender (and leader 1's rate)
+has its own seeded stream, drawn in the sender's order, so the flight repeats.
 """
 
 from __future__ import annotations
@@ -15,6 +23,8 @@ import asyncio
 import contextlib
 import time
 from collections.abc import Callable
+from dataclasses import replace
+from typing import Any
 
 import numpy as np
 
@@ -32,7 +42,8 @@ HISTORY = 16  # states kept per neighbour (lockstep: a neighbour is at most one 
 class Neighbourhood:
     """Agent ``aid``'s view of its neighbours. ``to``: who receives this agent's state."""
 
-    def __init__(self, layout: SwarmLayout, aid: str, lockstep: bool) -> None:
+    def __init__(self, layout: SwarmLayout, aid: str, lockstep: bool,
+                 impair: Any = None) -> None:
         self.aid, self.lockstep = aid, lockstep
         self.nbrs = list(neighbours(layout, aid))
         kept_by = list(keepers(layout, aid))
@@ -47,6 +58,56 @@ class Neighbourhood:
         self.watchdog = 0  # of which LOCKSTEP_WATCHDOG_S ones (a neighbour silent in wall time)
         self.predicted = 0  # states predicted forward (real time)
         self.used: dict[str, int] = {}  # measured(): the period of each neighbour's state
+        # lockstep over impaired links: one impairment per sender and for the rate; the
+        # newest period each one's datagrams carried (their content may still be on its way)
+        self.imp: dict[str, Any] = {}
+        self.carried: dict[str, int] = {j: -1 for j in self.nbrs}
+        self.rate_carried = -1
+        if impair is not None:
+            from chua_mission.mavlink.impair import Impairment
+
+            self.imp = {j: Impairment(impair, f"{j}>{aid}") for j in self.nbrs}
+            self.imp["rate"] = Impairment(impair, f"rate>{aid}")
+
+    def arrive(self, rec: ReceivedState) -> None:
+        """A neighbour's (or measuring agent's) state off the network."""
+        imp = self.imp.get(rec.agent)
+        if imp is None:
+            self.keep(rec)
+            return
+        self.carried[rec.agent] = max(self.carried[rec.agent], rec.seq)
+        imp.offer(rec, rec.t)
+
+    def arrive_rate(self, rec: ReceivedRate) -> None:
+        """Lockstep: leader 1's rate off the network (applied in its own period)."""
+        imp = self.imp.get("rate")
+        if imp is None:
+            self.rates.append(rec)
+            return
+        self.rate_carried = max(self.rate_carried, rec.seq)
+        imp.offer(rec, rec.sent_time)
+
+    def release(self, t: float) -> None:
+        """Impaired links: what has arrived by mission time ``t`` (see the module)."""
+        for j, imp in self.imp.items():
+            for rec in imp.due(t):
+                if j == "rate":
+                    self.rates.append(replace(rec, received_at=t))
+                else:
+                    self.keep(rec)
+
+    def impair_counts(self) -> dict[str, Any] | None:
+        if not self.imp:
+            return None
+        from chua_mission.mavlink.impair import ImpairCounts
+
+        total = ImpairCounts()
+        out: dict[str, Any] = {}
+        for j, imp in sorted(self.imp.items()):
+            out[j] = imp.counts.as_dict()
+            total.add(imp.counts)
+        out["total"] = total.as_dict()
+        return out
 
     @property
     def senders(self) -> list[str]:
@@ -58,7 +119,15 @@ class Neighbourhood:
         if hist is None:  # an agent that measures this one: its period only
             self.ticks[rec.agent] = max(self.ticks[rec.agent], rec.seq)
             return
-        hist.append(rec)
+        if hist and rec.seq <= hist[-1].seq:  # late or doubled (an impaired link)
+            if any(st.seq == rec.seq for st in hist):
+                return  # a duplicate: never used twice
+            i = len(hist)
+            while i and hist[i - 1].seq > rec.seq:
+                i -= 1
+            hist.insert(i, rec)  # in order of period: the newest stays the last
+        else:
+            hist.append(rec)
         if len(hist) > HISTORY:
             del hist[0]
 
@@ -88,12 +157,15 @@ class Neighbourhood:
     def ready(self, k: int, last_rate: ReceivedRate | None, leader: bool) -> bool:
         """Lockstep: every kept neighbour's state of period ``k`` is here (and, for a
         leader, rate ``k``), and every agent measuring this one has reached ``k``."""
-        if any(self.newest(j, k) is None for j in self.nbrs if j not in self.lost):
+        if self.imp:  # impaired: the datagrams of period k have come, whatever they said
+            if any(self.carried[j] < k for j in self.nbrs if j not in self.lost):
+                return False
+        elif any(self.newest(j, k) is None for j in self.nbrs if j not in self.lost):
             return False
         if any(self.ticks[j] < k for j in self.sync):
             return False
         if leader:
-            return any(r.seq >= k for r in self.rates) or (
+            return self.rate_carried >= k or any(r.seq >= k for r in self.rates) or (
                 last_rate is not None and last_rate.seq >= k)
         return True
 
@@ -143,8 +215,9 @@ class Neighbourhood:
     def measured(self, own_pos: np.ndarray, own_vel: np.ndarray, t_valid: float, k: int
                  ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
         """(positions, velocities) by agent id: this agent's and its live neighbours'. In
-        lockstep the neighbours' states of period ``k``; in real time their newest,
-        predicted to ``t_valid`` with their velocity (at most MAX_PREDICT_S)."""
+        lockstep the neighbours' states of period ``k``; in real time (and in lockstep over
+        impaired links) their newest, predicted to ``t_valid`` with their velocity (at most
+        MAX_PREDICT_S)."""
         pos = {self.aid: own_pos}
         vel = {self.aid: own_vel}
         self.used = {}  # the period of each neighbour's state used
@@ -154,7 +227,7 @@ class Neighbourhood:
             st = (self.newest(j, k) if self.lockstep else None) or self.newest(j)
             self.used[j] = st.seq
             dt = t_valid - st.t
-            if dt != 0.0 and not self.lockstep:
+            if dt != 0.0 and (not self.lockstep or self.imp):  # an older state: predicted
                 dt = min(max(dt, -MAX_PREDICT_S), MAX_PREDICT_S)
                 pos[j] = st.pos + st.vel * dt
                 self.predicted += 1

@@ -125,7 +125,9 @@ class OnboardAgent:
         lay = f.layout
         self.is_leader = aid in lay.leaders
         self.is_gl = aid == lay.generating_leader
-        self.hood = Neighbourhood(lay, aid, lockstep)
+        # impaired links: in lockstep on the receiving side, in mission time (Neighbourhood);
+        # in real time on the sending side and the vehicle link, on the wall clock
+        self.hood = Neighbourhood(lay, aid, lockstep, impair if lockstep else None)
         self.nbrs, self.to = self.hood.nbrs, self.hood.to
         self.lost = self.hood.lost  # neighbour -> why it was dropped
         self.control: ReceivedControl | None = None
@@ -166,7 +168,7 @@ class OnboardAgent:
     def _datagram(self, data: bytes) -> None:
         for rec in self.filter.feed(data):
             if isinstance(rec, ReceivedState):
-                self.hood.keep(rec)
+                self.hood.arrive(rec)
             elif isinstance(rec, ReceivedControl):
                 if self.control is None:  # the first START binds the agent to its flight
                     if rec.command == START:
@@ -180,7 +182,7 @@ class OnboardAgent:
                     self._offset_ns = self.sync.offset_ns
             elif isinstance(rec, ReceivedRate):
                 if self.f.lockstep:  # applied in its own period (Neighbourhood.due_rates)
-                    self.hood.rates.append(rec)
+                    self.hood.arrive_rate(rec)
                 elif isinstance(self.agent, Leader):
                     self.agent.receive(rec)
         self.changed.set()
@@ -198,7 +200,8 @@ class OnboardAgent:
                                   known={a.system_id for a in f.fleet.agents}
                                   | {GCS_SYSTEM_ID})
         self.sock = SwarmSocket(f.fleet, self.aid, self._datagram,
-                                tlog=f.log.tlog("swarm").write, impair=f.impair)
+                                tlog=f.log.tlog("swarm").write,
+                                impair=None if f.lockstep else f.impair)
         await self.sock.open()
         f.closers.append(self.sock.close)
         self.sender = SignedSender(f.key, self.sid, AGENT_COMPONENT_ID)
@@ -535,7 +538,7 @@ class OnboardAgent:
             "counters": self.counters,
             "swarm_filter": self.filter.counters.as_dict() if self.filter else {},
             "clock_sync": None if f.lockstep else self.sync.as_dict(),
-            "impairment": impairment(f, self.sock),
+            "impairment": impairment(f, self.hood if f.lockstep else self.sock),
             "swarm_bytes": {"out": self.sock.bytes_out if self.sock else 0,
                             "in": self.sock.bytes_in if self.sock else 0},
             "cpu_s_per_period": self.cpu_s / periods,  # the process's, over the transit

@@ -106,6 +106,8 @@ async def transit(a: OnboardAgent) -> None:
             def ready(k=k, leader=leader) -> bool:
                 return hood.ready(k, a.agent.last_rate if leader else None, leader)
             await hood.wait(ready, a.changed, lambda: a.control.command != START)
+            if hood.imp:
+                hood.release(t_valid)
             for r in hood.due_rates(k):
                 if leader:
                     a.agent.receive(r)

@@ -106,8 +106,10 @@ class Monitor:
     async def open(self) -> None:
         """Open the socket and wait until every agent is on the swarm network."""
         f = self.f
+        # impaired links: real time here (wall clock); in lockstep the agents impair what
+        # they receive from each other (flight.neighbours), the station's links stay whole
         self.sock = SwarmSocket(f.fleet, GCS, self._datagram, tlog=f.log.tlog("swarm").write,
-                                impair=f.impair)
+                                impair=None if f.lockstep else f.impair)
         await self.sock.open()
         f.tasks.append(asyncio.create_task(self._heartbeats()))
         f.event("swarm-network", mode="distributed", flight_id=f"{self.flight_id:016x}",
