@@ -121,7 +121,8 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
                    distributed: str | None = None, network: str = "hub",
                    wind: Wind | None = None,
                    companions=None, clock_skew: dict[str, float] | None = None,
-                   impair: Any = None, **runner_kw: Any) -> DemoResult:
+                   impair: Any = None, impair_vehicle_links: bool = True,
+                   **runner_kw: Any) -> DemoResult:
     """Fly trial ``trial`` on an embedded emulated fleet and simulate it ideally.
 
     configure: optional ``f(list[VehicleConfig]) -> list[VehicleConfig]`` (fault injection);
@@ -140,8 +141,8 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
     (real time: the agents' TIMESYNC takes it out); companions: optional ``async
     f(connection strings) -> {agent id: companion connection}`` (an agent's own link, e.g. a
     serial bridge); impair: a :class:`~chua_mission.mavlink.impair.ImpairSpec` for every
-    vehicle link (the emulator's side) and the swarm network (the summary's ``impairment``
-    says what it did);
+    vehicle link (the emulator's side; not with ``impair_vehicle_links=False``) and the swarm
+    network (the summary's ``impairment`` says what it did);
     runner_kw: passed to :class:`Runner` (airborne, land, ...).
     """
     from chua_mission.flight.world import load_flight_settings, load_world
@@ -178,8 +179,8 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
                               "--impair` in real time, or the lockstep demo")
         runner_kw["impair"] = impair
     async with EmulatedFleet(configs, clock="lockstep" if lockstep else "realtime",
-                             impair=impair) as emu:
-        if impair is not None:
+                             impair=impair if impair_vehicle_links else None) as emu:
+        if impair is not None and impair_vehicle_links:
             runner_kw["impair_report"] = emu.impair_counts
         conns = [emu.vehicle(c.system_id).connection_string for c in configs]
         if reconnect is not None:

@@ -141,3 +141,19 @@ def test_late_and_doubled_states_keep_the_newest_last_and_are_kept_once():
     assert hood.newest("L2").seq == 3  # not yet: 40 ms after its time of validity
     hood.release(4 * 0.02 + 0.04)
     assert hood.newest("L2").seq == 4
+
+
+async def test_a_cut_of_the_distributed_swarm_network_makes_the_agents_hold_in_time(tmp_path):
+    res = await run_demo(load_mission(THREE), log_dir=tmp_path / "cut", T=6.0, ideal=False,
+                         mission_path=THREE, distributed="tasks",
+                         impair=parse_impair("cut=2s-4s"), impair_vehicle_links=False)
+    assert not res.flight["complete"]
+    limit = 0.5  # s, [flight] telemetry_timeout_s: a neighbour silent longer is stale
+    for aid, a in res.agents.items():
+        assert not a["complete"] and "stale" in a["outcome"], (aid, a["outcome"])
+        holds = [json.loads(line) for line in
+                 (Path(res.log_dir) / "agents" / aid / "events.jsonl").read_text().splitlines()
+                 if '"hold"' in line]
+        t = holds[0]["at"]
+        print(f"{aid}: {a['outcome']} at t = {t:.2f} s")
+        assert 2.0 + limit - 0.02 <= t <= 2.0 + limit + 0.1, (aid, t)
