@@ -23,6 +23,7 @@ import numpy as np
 
 from chua_mission.emulator.config import VehicleConfig
 from chua_mission.emulator.fleet import Fleet as EmulatedFleet
+from chua_mission.errors import ConfigError
 from chua_mission.fleet import Fleet, FleetAgent, fleet_toml
 from chua_mission.flight.log import IDEAL_KEYS, FlightLog, write_ideal
 from chua_mission.flight.runner import Runner, new_key
@@ -120,7 +121,8 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
                    distributed: str | None = None, network: str = "hub",
                    wind: Wind | None = None,
                    companions=None, clock_skew: dict[str, float] | None = None,
-                   speed: float = 1.0, **runner_kw: Any) -> DemoResult:
+                   speed: float = 1.0, impair: Any = None,
+                   impair_vehicle_links: bool = True, **runner_kw: Any) -> DemoResult:
     """Fly trial ``trial`` on an embedded emulated fleet and simulate it ideally.
 
     configure: optional ``f(list[VehicleConfig]) -> list[VehicleConfig]`` (fault injection);
@@ -140,6 +142,9 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
     f(connection strings) -> {agent id: companion connection}`` (an agent's own link, e.g. a
     serial bridge); speed: real time, the emulators' vehicle seconds per wall second (the
     embedded fleet says so: != 1 flies on the vehicles' clock unless ``clock`` says otherwise);
+    impair: a :class:`~chua_mission.mavlink.impair.ImpairSpec` for every
+    vehicle link (the emulator's side; not with ``impair_vehicle_links=False``) and the swarm
+    network (the summary's ``impairment`` says what it did);
     runner_kw: passed to :class:`Runner` (airborne, land, ...).
     """
     from chua_mission.flight.world import load_flight_settings, load_world
@@ -168,8 +173,18 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
     # reported, but does not stop the demo
     runner_kw.setdefault("force", True)
     runner_kw.setdefault("check_trials", 1)
+    if impair is not None:
+        if distributed is not None and not lockstep:
+            raise ConfigError("--impair", str(impair), "is not available on the real-time "
+                              "distributed demo (its agents would impair the vehicle links "
+                              "a second time): use `fly --distributed --impair` and `agent "
+                              "--impair` in real time, or the lockstep demo")
+        runner_kw["impair"] = impair
     async with EmulatedFleet(configs, clock="lockstep" if lockstep else "realtime",
-                             speed=speed) as emu:
+                             speed=speed,
+                             impair=impair if impair_vehicle_links else None) as emu:
+        if impair is not None and impair_vehicle_links:
+            runner_kw["impair_report"] = emu.impair_counts
         conns = [emu.vehicle(c.system_id).connection_string for c in configs]
         if reconnect is not None:
             conns = await reconnect(conns)
@@ -189,7 +204,7 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
                     a.agent_id)) for a in fleet.agents))
             swarm = await SwarmDemo.start(distributed, mission, mission_path, fleet, world,
                                           settings, key, trial, init.xi0[0], lockstep,
-                                          log.dir / "agents", network, clock_skew)
+                                          log.dir / "agents", network, clock_skew, impair)
             fleet = swarm.fleet
             runner_kw["distributed"] = True
         (log.dir / "fleet.toml").write_text(fleet_toml(fleet, "the demo's embedded emulated "

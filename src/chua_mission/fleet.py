@@ -13,6 +13,8 @@ number, MAVLink system id, connection string and vehicle profile::
                                          # vehicles' clock
     clock = "wall"                       # wall | vehicle: what fly's mission time is
                                          # (default "vehicle" when speed != 1)
+    impair = "loss=10%,burst=4"          # optional: fly's and agent's links impaired
+                                         # (mavlink/impair.py; --impair SPEC replaces it)
 
     [[agent]]
     role = "generating-leader"           # generating-leader | leader | follower
@@ -142,6 +144,7 @@ class Fleet:
     swarm: SwarmPlan | None = None  # [swarm]: the swarm network of distributed flights
     speed: float = 1.0  # [fleet] speed: the simulators' vehicle seconds per wall second
     clock: str = "wall"  # [fleet] clock: "wall" or "vehicle" (flight.clock)
+    impair: Any = None  # [fleet] impair: mavlink.impair.ImpairSpec of fly's and agent's links
 
     def by_id(self) -> dict[str, FleetAgent]:
         return {a.agent_id: a for a in self.agents}
@@ -279,7 +282,7 @@ def load_fleet(path: str | Path, port_offset: int | None = None) -> Fleet:
     root = Table(load_toml(path), "", src)
     root.reject_unknown({"fleet", "agent", "emulator", "swarm"})
     head = root.table("fleet", required=False)
-    head.reject_unknown({"name", "profile", "port_offset", "speed", "clock"})
+    head.reject_unknown({"name", "profile", "port_offset", "speed", "clock", "impair"})
     name = head.str("name", Path(path).stem)
     speed, clock = _fleet_clock(head)
     if port_offset is None:
@@ -366,8 +369,13 @@ def load_fleet(path: str | Path, port_offset: int | None = None) -> Fleet:
         raise root.error("agent", "role", "exactly one agent must be the generating-leader")
     swarm_plan = _load_swarm(root.table("swarm", required=False), port_offset, offset_field,
                              src)
-    return Fleet(name, tuple(agents), src, emulator, port_offset, swarm_plan, speed, clock)
+    impair = None
+    if head.has("impair"):
+        from chua_mission.mavlink.impair import parse_impair
 
+        impair = parse_impair(head.str("impair"), head.field("impair"), src)
+    return Fleet(name, tuple(agents), src, emulator, port_offset, swarm_plan, speed, clock,
+                 impair)
 
 
 def _fleet_clock(head: Table) -> tuple[float, str]:
@@ -411,6 +419,8 @@ def fleet_toml(fleet: Fleet, comment: str | None = None) -> str:
         lines.append(f"speed = {fleet.speed!r}")
     if fleet.clock != ("vehicle" if fleet.speed != 1.0 else "wall"):
         lines.append(f"clock = {q(fleet.clock)}")
+    if fleet.impair is not None:
+        lines.append(f"impair = {q(str(fleet.impair))}")
     lines.append("")
     sw = fleet.swarm
     if sw is not None:

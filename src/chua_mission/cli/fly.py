@@ -9,6 +9,7 @@ import time
 
 import numpy as np
 
+from chua_mission.cli.impair import add_impair_argument, impair_spec
 from chua_mission.cli.interrupt import interruptible
 from chua_mission.cli.paths import check_input, check_output_dir
 from chua_mission.cli.progress import qty, transit_bar
@@ -63,6 +64,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="the agents fly the transit: one `chua-mission agent` per vehicle on "
                    "the fleet's [swarm] network (needs --key or --key-file, the agents' key); "
                    "this process uploads, checks, takes off, starts and watches")
+    add_impair_argument(p, "; real time: every vehicle link and the swarm network on the "
+                        "wall clock; --lockstep: leader 1's rate in mission time (impair the "
+                        "vehicle links on the emulator's side: emulate --lockstep --impair; "
+                        "--distributed: the agents' own --impair)")
     add_review_argument(p)
     p.set_defaults(func=run)
 
@@ -180,6 +185,7 @@ def run(args: argparse.Namespace) -> int:
     if args.seed < 1:
         raise ConfigError("--seed", args.seed, "must be a trial number >= 1")
     key = parse_key(args, required=args.distributed) or new_key()
+    impair = impair_spec(args)
     check_input(args.mission, "mission")
     check_input(args.fleet, "--fleet")
     check_output_dir(args.log_dir, "--log-dir")
@@ -189,6 +195,7 @@ def run(args: argparse.Namespace) -> int:
     fleet = load_fleet(args.fleet, args.port_offset)
     fleet.check_matches(mission.n_clusters, mission.n_followers)
     clock = flight_clock(args, fleet)
+    impair = impair or fleet.impair  # --impair replaces the fleet file's
     world = load_world(mission)
     start = args.start
     if start is None and "start" not in mission.extensions.get("flight", {}):
@@ -206,7 +213,8 @@ def run(args: argparse.Namespace) -> int:
                     lockstep=args.lockstep, airborne=args.airborne, land=args.land,
                     force=args.force, print_fn=print, status=status,
                     distributed=args.distributed, keep_streams=args.keep_streams,
-                    clock=clock)
+                    clock=clock,
+                    impair=impair, impair_links=impair is not None and not args.lockstep)
     try:
         result = asyncio.run(interruptible(runner.run(xi0), lambda: runner.stopping))
     except (FlightRefused, ProtocolError) as exc:  # a failed flight (exit 1), not bad input

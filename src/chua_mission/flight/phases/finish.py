@@ -83,6 +83,7 @@ def summary(f: Flight, complete: bool, error: str | None = None) -> dict[str, An
         "failed_vehicles": f.failed,
         "rate_filter": f.net.filter_counters() if f.net is not None else {},
         "counters": f.counters,
+        "impairment": impairment(f),
         "latency_ms": pct(lat),
         "wakeup_ms": pct(np.array(f.wake) * 1e3),
         "period_ms": pct(per),
@@ -91,6 +92,20 @@ def summary(f: Flight, complete: bool, error: str | None = None) -> dict[str, An
         [list(map(float, p)) for p in f.read_back],
         "duration_s": f.rows["t"][-1] if f.rows["t"] else 0.0,
     }
+
+
+def impairment(f: Flight, net: Any = None) -> dict[str, Any] | None:
+    """The links' impairment as asked for and what it did (None: clean links). ``net``: the
+    swarm network (default the flight's)."""
+    if f.impair is None:
+        return None
+    counts = getattr(net if net is not None else f.net, "impair_counts", None)
+    links = f.impair_report() if f.impair_report is not None else None
+    if f.impair_links:
+        links = {aid: lk.link.impair_counts() for aid, lk in f.links.items()
+                 if lk.link is not None}
+    return {"spec": f.impair.as_dict(), "swarm_network": counts() if counts else None,
+            "vehicle_links": links}
 
 
 RATE_STALE_DEGRADED_S = 0.5  # s of leader-time without the rate that makes a flight degraded
