@@ -206,7 +206,7 @@ async def test_only_udp_links_are_impaired():
 @pytest.mark.parametrize("argv", [
     ["demo", "tests/flight/small.toml", "--impair", "loss=10"],
     ["emulate", "--impair", "delay=10ms,jitter=20ms"],
-    ["fly", "missions/first-flight-3.toml", "--fleet", "missions/fleets/none.toml",
+    ["fly", "missions/first-flight-3.toml", "--fleet", "missions/fleets/nope.toml",
      "--impair", "cut=7s-5s"],
 ])
 def test_a_bad_impair_option_exits_2_naming_it(argv, capsys):
