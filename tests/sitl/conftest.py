@@ -87,13 +87,15 @@ ardupilot_fleet = _fleet_fixture("ardupilot")
 PROFILES = {"px4": "px4-sih", "ardupilot": "arducopter-sitl"}  # identified on these builds
 
 
-def fleet_file(path: Path, mission: Path, instances, distributed: bool = False) -> Path:
+def fleet_file(path: Path, mission: Path, instances, distributed: bool = False,
+               speed: float = 1.0) -> Path:
     from chua_mission import sitl as launcher
     from chua_mission.mission import load_mission
 
     m = load_mission(mission)
     path.write_text(launcher.fleet_toml(f"test-{m.name}", launcher.mission_agents(m),
-                                        list(instances), PROFILES, distributed=distributed))
+                                        list(instances), PROFILES, distributed=distributed,
+                                        speed=speed))
     return path
 
 
