@@ -217,20 +217,26 @@ def _slow_or_unstable(loop_name: str, scaled: Any, fastest: tuple[float, float],
     return text, stable[0]
 
 
+def scaled_loop(mission: Any, profile: VehicleProfile, loop_name: str, s: float,
+                rate_hz: float) -> stability.Loop:
+    """``loop_name`` ("leader" or "follower") of ``mission`` as ``profile`` flies it, with that
+    loop's gains scaled by ``s`` (M_L; or K_F and C_F)."""
+    M, K, C = ((s * mission.M_L, None, None) if loop_name == "leader"
+               else (mission.M_L, s * mission.K_F, s * mission.C_F))
+    lp = loops(M, K, C, profile, rate_hz, compensated(mission))
+    return lp[0] if loop_name == "leader" else lp[1]
+
+
 def margin_text(mission: Any, profile: VehicleProfile, loop_name: str, rate_hz: float,
                 tau: float) -> str:
     """For a stable loop without the gain margin: the largest scale of its gains that stays
     stable with them multiplied by ``stability.GAIN_MARGIN`` (what a flight in gusts needs:
     a loop at its bound rings up when the autopilot's jerk and acceleration limits add lag)."""
     g = mission.gains
-    pred = compensated(mission)
 
     def radius(s: float) -> float:
-        M, K, C = ((s * mission.M_L, None, None) if loop_name == "leader"
-                   else (mission.M_L, s * mission.K_F, s * mission.C_F))
-        lp = loops(M, K, C, profile, rate_hz, pred)
-        return (lp[0] if loop_name == "leader" else lp[1]).radius(rate_hz, tau,
-                                                                    stability.GAIN_MARGIN)
+        return scaled_loop(mission, profile, loop_name, s, rate_hz).radius(
+            rate_hz, tau, stability.GAIN_MARGIN)
 
     found = _largest_stable_scale(radius, lo=0.01, target=1.0 - 1e-9, iters=12)
     m = f"{stability.GAIN_MARGIN:g}"
@@ -257,13 +263,12 @@ def suggest(mission: Any, profile: VehicleProfile, loop_name: str, rate_hz: floa
         lp = loops(M, K, C, profile, rate, pred)
         return (lp[0] if loop_name == "leader" else lp[1]).gain_radius(rate, tau)
 
+    def scaled(s: float) -> float:
+        return scaled_loop(mission, profile, loop_name, s, rate_hz).gain_radius(rate_hz, tau)
+
     if loop_name == "leader":
-        def scaled(s: float) -> float:
-            return radius_with(s * M_L, None, None)
         ds = None
     else:
-        def scaled(s: float) -> float:
-            return radius_with(M_L, s * K_F, s * C_F)
         # dampers alone: C_F = c_s L_F + c_p Gamma scales with (c_s, c_p)
         ds = _largest_stable_scale(lambda s: radius_with(M_L, K_F, s * C_F), lo=0.05)
     gs = _largest_stable_scale(scaled)
