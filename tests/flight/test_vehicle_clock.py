@@ -4,6 +4,7 @@ slower and faster than real time flown as the lockstep flight of the same missio
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import time
 from dataclasses import replace
@@ -244,7 +245,11 @@ def test_fly_takes_the_fleet_files_speed_and_says_which_clock_flew(tmp_path):
         proc.terminate()
         proc.wait(10)
     assert refused.returncode == 1, refused.stdout + refused.stderr
-    assert "runs at 2.0" in refused.stdout and "--clock vehicle" in refused.stdout
+    # the factor measured at connect: 2.00 on a quiet machine, less where the emulator's
+    # process is starved (1.93 in one CI run), always outside the wall clock's 0.6..1.5
+    measured = re.search(r"runs at (\d+\.\d\d) s per wall second", refused.stdout)
+    assert measured and float(measured.group(1)) > 1.5, refused.stdout
+    assert "--clock vehicle" in refused.stdout
     assert out.returncode == 0, out.stdout + out.stderr
     assert "on the vehicles' clock" in out.stdout
     s = json.loads((tmp_path / "b" / "summary.json").read_text())
