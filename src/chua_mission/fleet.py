@@ -15,6 +15,8 @@ number, MAVLink system id, connection string and vehicle profile::
                                          # (default "vehicle" when speed != 1)
     impair = "loss=10%,burst=4"          # optional: fly's and agent's links impaired
                                          # (mavlink/impair.py; --impair SPEC replaces it)
+    radio = "sik"                        # optional: the radio the links ride on, for the
+                                         # pre-flight check's link budget (check --radio)
 
     [[agent]]
     role = "generating-leader"           # generating-leader | leader | follower
@@ -145,6 +147,7 @@ class Fleet:
     speed: float = 1.0  # [fleet] speed: the simulators' vehicle seconds per wall second
     clock: str = "wall"  # [fleet] clock: "wall" or "vehicle" (flight.clock)
     impair: Any = None  # [fleet] impair: mavlink.impair.ImpairSpec of fly's and agent's links
+    radio: Any = None  # [fleet] radio: check.radio.Radio of the pre-flight link budget
 
     def by_id(self) -> dict[str, FleetAgent]:
         return {a.agent_id: a for a in self.agents}
@@ -282,7 +285,8 @@ def load_fleet(path: str | Path, port_offset: int | None = None) -> Fleet:
     root = Table(load_toml(path), "", src)
     root.reject_unknown({"fleet", "agent", "emulator", "swarm"})
     head = root.table("fleet", required=False)
-    head.reject_unknown({"name", "profile", "port_offset", "speed", "clock", "impair"})
+    head.reject_unknown({"name", "profile", "port_offset", "speed", "clock", "impair",
+                         "radio"})
     name = head.str("name", Path(path).stem)
     speed, clock = _fleet_clock(head)
     if port_offset is None:
@@ -374,8 +378,16 @@ def load_fleet(path: str | Path, port_offset: int | None = None) -> Fleet:
         from chua_mission.mavlink.impair import parse_impair
 
         impair = parse_impair(head.str("impair"), head.field("impair"), src)
+    radio = None
+    if head.has("radio"):
+        from chua_mission.check.radio import parse_radio
+
+        try:
+            radio = parse_radio(head.str("radio"), head.field("radio"))
+        except ConfigError as e:
+            raise ConfigError(e.field, e.value, e.rule, src) from None
     return Fleet(name, tuple(agents), src, emulator, port_offset, swarm_plan, speed, clock,
-                 impair)
+                 impair, radio)
 
 
 def _fleet_clock(head: Table) -> tuple[float, str]:
@@ -421,6 +433,8 @@ def fleet_toml(fleet: Fleet, comment: str | None = None) -> str:
         lines.append(f"clock = {q(fleet.clock)}")
     if fleet.impair is not None:
         lines.append(f"impair = {q(str(fleet.impair))}")
+    if fleet.radio is not None:
+        lines.append(f"radio = {q(fleet.radio.spec())}")
     lines.append("")
     sw = fleet.swarm
     if sw is not None:

@@ -61,6 +61,7 @@ from chua_mission.errors import ConfigError
 from chua_mission.profiles import VehicleProfile
 
 if TYPE_CHECKING:
+    from chua_mission.check.radio import Radio
     from chua_mission.mission import Mission
     from chua_mission.model.trials import InitialState
 
@@ -69,8 +70,8 @@ CHUNK_TRIALS = 16  # trials simulated together (peak RSS ~350 MB for paper-30, a
 
 def run_check(mission: Mission, profile: VehicleProfile, *, trials: int | None = None,
               rate_hz: float | None = None, latency_s: float | None = None,
-              wire_size: WireSize | None = None, progress: Progress | None = None
-              ) -> CheckReport:
+              wire_size: WireSize | None = None, progress: Progress | None = None,
+              radio: Radio | None = None) -> CheckReport:
     """Check ``mission`` (a :class:`chua_mission.mission.Mission`) against ``profile``.
 
     trials: ensemble size (default the mission's ``trials.count``); rate_hz, latency_s: the
@@ -78,7 +79,8 @@ def run_check(mission: Mission, profile: VehicleProfile, *, trials: int | None =
     the profile's); wire_size: ``(msg_name, signed) -> bytes`` of one MAVLink frame (default
     computed from pymavlink's message definitions and the chua dialect XML); progress:
     optional ``f(stage, fraction)``, told each stage and the fraction of the work done (0..1,
-    or None). Returns a
+    or None); radio: the :class:`~chua_mission.check.radio.Radio` the links ride on (default:
+    the profile's per-link capacity). Returns a
     :class:`CheckReport`; ``report.ok`` is False when any check FAILs.
     """
     t0 = time.perf_counter()
@@ -118,13 +120,16 @@ def run_check(mission: Mission, profile: VehicleProfile, *, trials: int | None =
         stab = pool.submit(_stability_checks, mission, profile, rate_hz, dl.total)
         results = _ensemble_checks(mission, profile, init, rate_hz, dl.total, say)
         results += stab.result()
-    results += _link_checks(mission, profile, rate_hz, wire_size)
+    results += _link_checks(mission, profile, rate_hz, wire_size, radio)
     results.append(_setpoint_types_check(mission, profile))
     results.append(_geometry_check(mission))
     wind = _wind_check(mission, profile)
     if wind is not None:
         results.append(wind)
     say("done", 1.0)
+    if radio is not None:
+        notes.append(f"link budget on the radio {radio}: MAVLink frames only, the radio's own "
+                     "framing and sync take more of the air")
     if profile.flavour == "px4" and mission.n_followers:
         notes.append("PX4 does not limit offboard acceleration setpoints by MPC_ACC_HOR_MAX: "
                      "the follower acceleration check is the only limit")

@@ -15,6 +15,7 @@ from chua_mission.check.limits import (
     link_bytes_per_s,
     swarm_radio,
 )
+from chua_mission.check.radio import Radio
 from chua_mission.check.report import CheckResult, Status, Where
 from chua_mission.model.layout import SwarmLayout, keepers
 from chua_mission.model.wind import load_wind
@@ -100,8 +101,16 @@ def _mismatch_checks(mission: Any, profile: VehicleProfile, rate_hz: float, late
     return out
 
 
-def _link_checks(mission: Any, prof: VehicleProfile, rate_hz: float, wire_size: WireSize
-                 ) -> list[CheckResult]:
+# frames of a flight besides its streams: vehicle links (mission transfer, parameters,
+# commands, messages) and the swarm radio of a distributed flight (all signed)
+VEHICLE_LINK_FRAMES = ("MISSION_COUNT", "MISSION_REQUEST_INT", "MISSION_ITEM_INT", "MISSION_ACK",
+                       "PARAM_SET", "PARAM_VALUE", "COMMAND_LONG", "COMMAND_ACK", "STATUSTEXT")
+SWARM_FRAMES = ("CHUA_STATE", "CHUA_RATE", "CHUA_CONTROL", "HEARTBEAT", "TIMESYNC")
+
+
+def _vehicle_streams(prof: VehicleProfile, rate_hz: float
+                     ) -> tuple[tuple[Stream, ...], tuple[Stream, ...]]:
+    """The streams of a follower's and of a leader's vehicle link at control rate ``rate_hz``."""
     tele = prof.telemetry_rate_hz or rate_hz
     common = (
         Stream("SET_POSITION_TARGET_LOCAL_NED", rate_hz, False, "to vehicle", "setpoints"),
@@ -114,27 +123,56 @@ def _link_checks(mission: Any, prof: VehicleProfile, rate_hz: float, wire_size: 
         Stream("EXTENDED_SYS_STATE", 1.0, False, "from vehicle", "telemetry"),
     )
     rate_msg = Stream("CHUA_RATE", rate_hz, True, "to vehicle", "rate broadcast (signed)")
-    leader = common + (rate_msg,)
+    return common, common + (rate_msg,)
+
+
+RADIO_MIN_RATE_HZ = 1.0  # the slowest control rate the radio advice considers
+
+
+def _fitting_rate(load_at: Any, cap: float, rate_hz: float) -> str:
+    """What control rate makes ``load_at(rate)`` (bytes/s, rising with the rate) fit ``cap``:
+    advice for a named radio."""
+    lo, hi = RADIO_MIN_RATE_HZ, rate_hz
+    if load_at(lo) > cap:
+        return f"; does not fit even at {lo:g} Hz"
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if load_at(mid) <= cap else (lo, mid)
+    return f"; fits at a control rate up to {math.floor(lo * 10) / 10:g} Hz"
+
+
+def _link_checks(mission: Any, prof: VehicleProfile, rate_hz: float, wire_size: WireSize,
+                 radio: Radio | None = None) -> list[CheckResult]:
+    """The link budget against the profile's per-link capacity, or against ``radio``'s
+    channel when one is named (:mod:`chua_mission.check.radio`)."""
+    common, leader = _vehicle_streams(prof, rate_hz)
     per_leader = link_bytes_per_s(leader, wire_size)
     per_follower = link_bytes_per_s(common, wire_size)
-    cap = prof.link_capacity_Bps
+    cap = radio.bytes_per_s if radio else prof.link_capacity_Bps
+    on = f" on {radio.name}" if radio else ""
     worst = max(per_leader, per_follower)
     status = _link_status(worst, cap)
     sizes = ", ".join(f"{s.msg} {wire_size(s.msg, s.signed)} B x {s.rate_hz:g} Hz"
                       for s in leader if s.rate_hz > 1.0)
-    out = [CheckResult("link_budget", "link budget (busiest link: a leader)", "static",
+    out = [CheckResult("link_budget", f"link budget (busiest link: a leader){on}", "static",
                        worst, cap, "B/s", status, Where("leader 1"),
                        f"leader link {per_leader:.0f} B/s, follower link {per_follower:.0f} B/s "
-                       f"(MAVLink 2 frames: {sizes})")]
+                       f"(MAVLink 2 frames: {sizes})"
+                       + (f"; each vehicle's link its own {radio}" if radio else "")
+                       + (_fitting_rate(lambda r: max(link_bytes_per_s(x, wire_size) for x in
+                                                      _vehicle_streams(prof, r)), cap, rate_hz)
+                          if radio and status is Status.FAIL else ""))]
     total = per_leader * mission.n_clusters + per_follower * mission.n_clusters * \
         mission.n_followers
     out.append(CheckResult(
         "link_budget_shared", "link budget if every vehicle shares one channel", "static",
         total, cap, "B/s", Status.PASS if total <= cap else Status.WARN, Where(),
         f"{mission.n_agents} vehicles; only a concern when the links share one radio channel"))
-    out += _distributed_link_checks(mission, prof, rate_hz, wire_size,
+    out += _distributed_link_checks(mission, cap, rate_hz, wire_size,
                                     f"leader link {per_leader:.0f} B/s, follower link "
-                                    f"{per_follower:.0f} B/s", total)
+                                    f"{per_follower:.0f} B/s", total, radio)
+    if radio:
+        out.append(_frame_check(leader, wire_size, radio))
     min_rate = max(1.0 / prof.offboard_loss_timeout_s,
                    PX4_MIN_OFFBOARD_HZ if prof.flavour == "px4" else 0.0)
     out.append(CheckResult(
@@ -151,20 +189,33 @@ def _link_status(load: float, cap: float) -> Status:
     return Status.WARN if load > LINK_WARN_FRACTION * cap else Status.PASS
 
 
-def _distributed_link_checks(mission: Any, prof: VehicleProfile, rate_hz: float,
-                             wire_size: WireSize, central: str, central_total: float
-                             ) -> list[CheckResult]:
+def _frame_check(streams: tuple[Stream, ...], wire_size: WireSize, radio: Radio
+                 ) -> CheckResult:
+    """The largest frame the flight sends or receives against the radio's frame."""
+    frames = [(s.msg, s.signed) for s in streams] + [(m, False) for m in VEHICLE_LINK_FRAMES] \
+        + [(m, True) for m in SWARM_FRAMES]
+    size, msg, signed = max((wire_size(m, sg), m, sg) for m, sg in frames)
+    return CheckResult(
+        "radio_frame", f"largest frame fits {radio.name}'s frames", "static", size,
+        radio.max_frame, "B", Status.PASS if size <= radio.max_frame else Status.FAIL,
+        Where(), f"{msg}{' (signed)' if signed else ''} {size} B, full payload; {radio}")
+
+
+def _distributed_link_checks(mission: Any, cap: float, rate_hz: float,
+                             wire_size: WireSize, central: str, central_total: float,
+                             radio: Radio | None = None) -> list[CheckResult]:
     """The swarm radio of a distributed flight (`chua-mission agent` on each vehicle,
     :func:`~chua_mission.check.limits.swarm_radio`): the busiest vehicle's radio and the whole
     channel, in the default mesh deployment; router and multicast (or broadcast: the same
     bytes, one datagram per message to everyone), and the centralised
-    figures, in the detail."""
+    figures, in the detail. ``cap``: bytes/s of one link; with a ``radio`` named the mesh is
+    one channel of it, which must carry every agent's frames (FAIL above, not WARN)."""
     layout = SwarmLayout.from_matrices(mission.leader_graph.adjacency(),
                                        mission.follower_graph.adjacency(), mission.gamma_array)
     radios = {d: swarm_radio(layout, rate_hz, d, wire_size)
               for d in ("mesh", "router", "multicast")}
     mesh, mc = radios["mesh"], radios["multicast"]
-    cap = prof.link_capacity_Bps
+    on = f" on {radio.name}" if radio else ""
     a, b = mesh.busiest, mc.busiest
     fanout = len(keepers(layout, a)) + 1  # the agents that measure it and the ground station
     detail = (f"mesh: {a} sends {mesh.tx[a]:.0f} B/s (CHUA_STATE {wire_size('CHUA_STATE', True)}"
@@ -173,17 +224,33 @@ def _distributed_link_checks(mission: Any, prof: VehicleProfile, rate_hz: float,
               f"{mc.tx[b]:.0f} B/s and receives every frame, {mc.rx[b]:.0f} B/s; the "
               f"autopilot link is on the vehicle; centralised: {central}")
     load = mesh.load(a)
+    status = _link_status(load, cap)
+    if radio and status is Status.FAIL:
+        def busiest(r: float) -> float:
+            m = swarm_radio(layout, r, "mesh", wire_size)
+            return m.load(m.busiest)
+
+        detail += _fitting_rate(busiest, cap, rate_hz)
     out = [CheckResult("link_budget_distributed",
-                       "link budget, distributed (busiest vehicle's swarm radio, mesh)",
-                       "static", load, cap, "B/s", _link_status(load, cap), Where(a), detail)]
+                       f"link budget, distributed (busiest vehicle's swarm radio, mesh){on}",
+                       "static", load, cap, "B/s", status, Where(a), detail)]
+    fit = ""
+    if radio:
+        shared = ("link budget, distributed: the swarm's one channel (mesh)" + on,
+                  _link_status(mesh.channel, cap))
+        if shared[1] is Status.FAIL:
+            fit = _fitting_rate(lambda r: swarm_radio(layout, r, "mesh", wire_size).channel,
+                                cap, rate_hz)
+    else:
+        shared = ("link budget, distributed, if every vehicle shares one channel (mesh)",
+                  Status.PASS if mesh.channel <= cap else Status.WARN)
     out.append(CheckResult(
-        "link_budget_distributed_shared",
-        "link budget, distributed, if every vehicle shares one channel (mesh)", "static",
-        mesh.channel, cap, "B/s", Status.PASS if mesh.channel <= cap else Status.WARN, Where(),
+        "link_budget_distributed_shared", shared[0], "static",
+        mesh.channel, cap, "B/s", shared[1], Where(),
         f"{mission.n_agents} agents and the ground station: mesh {mesh.channel:.0f} B/s, "
         f"router {radios['router'].channel:.0f} B/s, multicast or broadcast "
         f"{mc.channel:.0f} B/s; "
-        f"centralised {central_total:.0f} B/s"))
+        f"centralised {central_total:.0f} B/s" + fit))
     return out
 
 

@@ -37,6 +37,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="setpoint rate of the sampled-data run (default: the profile's)")
     p.add_argument("--latency", type=float, default=None, metavar="S",
                    help="setpoint latency, s (default: the profile's)")
+    p.add_argument("--radio", metavar="SPEC", default=None,
+                   help="the radio the links ride on, for the link budget: sik, esp-now, wifi, "
+                   "optionally with rate=BITS and frame=BYTES (e.g. sik,rate=128kbit or "
+                   "rate=19.2kbit,frame=64); default: the profile's per-link capacity")
     p.add_argument("--quiet", action="store_true", help="no table, only the verdict line")
     p.add_argument("--progress", choices=("auto", "on", "off"), default="auto",
                    help="progress bar on stderr (auto: when stderr is a terminal)")
@@ -50,6 +54,10 @@ def _validate(args: argparse.Namespace) -> None:
         raise ConfigError("--rate", args.rate, "must be a number > 0 (Hz)")
     if args.latency is not None and not (math.isfinite(args.latency) and args.latency >= 0):
         raise ConfigError("--latency", args.latency, "must be a number >= 0 (s)")
+    if args.radio is not None:
+        from chua_mission.check.radio import parse_radio
+
+        args.radio = parse_radio(args.radio)
     check_input(args.mission, "mission")
     check_profile(args.vehicle, "--vehicle")
     check_output_file(args.json, "--json", stdout_ok=True)  # creates missing parent folders
@@ -146,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
     show = args.progress == "on" or (args.progress == "auto" and sys.stderr.isatty())
     with progress_bar(show, f"checking {mission.name} on {profile.name}") as cb:
         report = run_check(mission, profile, trials=args.trials, rate_hz=args.rate,
-                           latency_s=args.latency, progress=cb)
+                           latency_s=args.latency, progress=cb, radio=args.radio)
     if not args.quiet and args.json != "-":
         print_report(report)
     if args.json:

@@ -18,7 +18,8 @@ def check(f: Flight) -> None:
     profiles = {a.profile.name: a.profile for a in f.fleet.agents}
     for prof in profiles.values():
         f.say(f"checking the mission on {prof.name} ...")
-        report = run_check(f.mission, prof, trials=f.check_trials, rate_hz=f.settings.rate_hz)
+        report = run_check(f.mission, prof, trials=f.check_trials, rate_hz=f.settings.rate_hz,
+                           radio=f.fleet.radio)
         fails = [f"{r.name} ({r.run}): {r.value:.4g} {r.unit} vs {r.limit:.4g}"
                  for r in report.failures]
         f.event("check", profile=prof.name, ok=report.ok, failures=fails,
