@@ -182,7 +182,9 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
         runner_kw["impair"] = impair
     async with EmulatedFleet(configs, clock="lockstep" if lockstep else "realtime",
                              speed=speed,
-                             impair=impair if impair_vehicle_links else None) as emu:
+                             impair=impair if impair_vehicle_links else None,
+                             agents={c.system_id: r[0] for c, r in zip(configs, roles,
+                                                                          strict=True)}) as emu:
         if impair is not None and impair_vehicle_links:
             runner_kw["impair_report"] = emu.impair_counts
         conns = [emu.vehicle(c.system_id).connection_string for c in configs]

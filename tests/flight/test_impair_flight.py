@@ -157,3 +157,35 @@ async def test_a_cut_of_the_distributed_swarm_network_makes_the_agents_hold_in_t
         t = holds[0]["at"]
         print(f"{aid}: {a['outcome']} at t = {t:.2f} s")
         assert 2.0 + limit - 0.02 <= t <= 2.0 + limit + 0.1, (aid, t)
+
+
+async def test_one_agent_cut_off_makes_its_neighbours_hold_within_the_stale_timeout(tmp_path):
+    # L3 cut off the distributed swarm network from 2 s to 4 s (what it sends and receives):
+    # its neighbour L2 finds it stale after telemetry_timeout_s and applies the mission's
+    # failure policy (hold-all); L3 finds L2 stale at the same time; L1, which measures only
+    # L2, holds because L2 does (CHUA_STATE's hold flag), one period later
+    res = await run_demo(load_mission(THREE), log_dir=tmp_path / "cut", T=6.0, ideal=False,
+                         mission_path=THREE, distributed="tasks",
+                         impair=parse_impair("cut=L3:2s-4s"), impair_vehicle_links=False)
+    assert not res.flight["complete"]
+    limit = 0.5  # s, [flight] telemetry_timeout_s
+    at = {}
+    for aid, a in res.agents.items():
+        assert not a["complete"], aid
+        holds = [json.loads(line) for line in
+                 (Path(res.log_dir) / "agents" / aid / "events.jsonl").read_text().splitlines()
+                 if '"hold"' in line]
+        at[aid] = (holds[0]["at"], holds[0]["reason"])
+    assert at["L2"][1].startswith("neighbour L3 stale") and "hold-all" in at["L2"][1]
+    assert at["L3"][1].startswith("neighbour L2 stale")
+    assert at["L1"][1] == "neighbour L2 holds"
+    for aid in ("L2", "L3"):
+        assert 2.0 + limit - 0.02 <= at[aid][0] <= 2.0 + limit + 0.1, (aid, at[aid])
+    assert at["L2"][0] <= at["L1"][0] <= at["L2"][0] + 0.1
+    # only the links at L3 were cut
+    for aid, a in res.agents.items():
+        net = a["impairment"]["swarm_network"]
+        for link, c in net.items():
+            if link != "total" and "L3" not in link and aid != "L3":
+                assert c["cut"] == 0, (aid, link, c)
+    assert res.agents["L3"]["impairment"]["swarm_network"]["total"]["cut"] > 0

@@ -62,6 +62,9 @@ def test_the_spec_of_the_issue_parses_and_round_trips():
     ("delay=10ms,jitter=20ms", "--impair jitter", "must not exceed delay"),
     ("cut=7s-5s", "--impair cut", "T1 < T2"),
     ("cut=5s", "--impair cut", "T1-T2"),
+    ("cut=3:2s-4s", "--impair cut", "agent id such as L3"),
+    ("cut=L3:4s-2s", "--impair cut", "T1 < T2"),
+    ("cut=L3:", "--impair cut", "AGENT:T1-T2"),
     ("dup=200%", "--impair dup", "[0%, 100%]"),
     ("jam=1", "--impair jam", "unknown key"),
     ("loss=1%,loss=2%", "--impair loss", "given twice"),
@@ -130,6 +133,26 @@ def test_a_cut_drops_everything_in_its_window_only():
     lost = set(range(200)) - got
     assert lost == {i for i in range(200) if 1.0 <= i * PERIOD < 1.5}
     assert imp.counts.cut == 25 and imp.counts.lost == 0
+
+
+def test_an_agent_cut_drops_only_the_links_at_that_agent():
+    spec = parse_impair("cut=L3:1s-1.5s,cut=F1.2:0s-0.1s")
+    assert spec.cuts == () and spec.agent_cuts == (("F1.2", 0.0, 0.1), ("L3", 1.0, 1.5))
+    assert parse_impair(str(spec)) == spec and str(spec) == "cut=F1.2:0s-0.1s,cut=L3:1s-1.5s"
+    window = {i for i in range(200) if 1.0 <= i * PERIOD < 1.5}
+    for ends, cut in ((("L2", "L3"), window), (("L3",), window), (("L1", "L2"), set()),
+                      ((), set())):
+        imp = Impairment(spec, "x", ends)
+        for i in range(200):
+            imp.offer(i, i * PERIOD)
+        got = {x for x in imp.due(10.0)}
+        assert set(range(200)) - got == cut, ends
+        assert imp.counts.cut == len(cut)
+    # a whole-network cut still cuts every link, beside the agent's
+    both = Impairment(parse_impair("cut=0s-0.5s,cut=L3:1s-1.5s"), "y", ("L1",))
+    for i in range(200):
+        both.offer(i, i * PERIOD)
+    assert both.counts.cut == 25
 
 
 def test_duplicates_arrive_twice():

@@ -220,7 +220,8 @@ async def serve(configs: list[VehicleConfig], lockstep: bool,
         loop.add_signal_handler(sig, stop.set)
     try:
         fleet = Fleet(configs, clock="lockstep" if lockstep else "realtime", speed=speed,
-                      impair=impair)
+                      impair=impair,  # labels: the fleet file's agents, when one is read
+                      agents={c.system_id: a for c, a in zip(configs, labels, strict=False)})
         try:
             await fleet.start()
         except OSError as exc:

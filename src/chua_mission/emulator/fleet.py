@@ -49,7 +49,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import random
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -102,7 +102,7 @@ class EmulatedVehicle(asyncio.DatagramProtocol):
     """One vehicle on one UDP port: the transport around a sans-IO :class:`Vehicle`."""
 
     def __init__(self, config: VehicleConfig, clock: Clock,
-                 impair: ImpairSpec | None = None):
+                 impair: ImpairSpec | None = None, agent: str | None = None):
         self.config = config
         self.clock = clock
         self.vehicle = Vehicle(config)
@@ -132,10 +132,11 @@ class EmulatedVehicle(asyncio.DatagramProtocol):
         self._down: ImpairedSender | None = None
         if impair is not None:
             name = f"vehicle{config.system_id}"
-            self._up = ImpairedSender(impair, name, self._deliver_late,
+            ends = () if agent is None else (agent,)
+            self._up = ImpairedSender(impair, name, self._deliver_late, ends=ends,
                                       lockstep=clock.lockstep)
             if not clock.lockstep:
-                self._down = ImpairedSender(impair, name, self._sendto)
+                self._down = ImpairedSender(impair, name, self._sendto, ends=ends)
         self._loop: asyncio.AbstractEventLoop | None = None
         self.closed = asyncio.Event()
 
@@ -342,17 +343,20 @@ class Fleet:
 
     configs: one :class:`VehicleConfig` per vehicle (system ids must be unique).
     clock: ``"realtime"`` (default), ``"lockstep"`` or a clock object (``clock.py``); speed:
-    vehicle seconds per wall second of a ``"realtime"`` clock (1: real time).
+    vehicle seconds per wall second of a ``"realtime"`` clock (1: real time). impair: every
+    vehicle link impaired; agents: system id -> the agent id it flies (that agent's cuts).
     """
 
     def __init__(self, configs: Sequence[VehicleConfig], *, clock: str | Clock | None = None,
-                 speed: float = 1.0, impair: ImpairSpec | None = None):
+                 speed: float = 1.0, impair: ImpairSpec | None = None,
+                 agents: Mapping[int, str] | None = None):
         ids = [c.system_id for c in configs]
         if len(set(ids)) != len(ids):
             raise ValueError(f"system ids {ids}: must be unique")
         self.configs = list(configs)
         self.clock = make_clock(clock, speed)
         self.impair = impair
+        self.agents = dict(agents or {})
         self.vehicles: list[EmulatedVehicle] = []
         self._tasks: list[asyncio.Task] = []
         # real time: set to a list to record how late (s) each fleet step ran after its deadline
@@ -400,7 +404,8 @@ class Fleet:
         for cfg in self.configs:
             try:
                 _, proto = await loop.create_datagram_endpoint(
-                    lambda cfg=cfg: EmulatedVehicle(cfg, self.clock, self.impair),
+                    lambda cfg=cfg: EmulatedVehicle(cfg, self.clock, self.impair,
+                                                    self.agents.get(cfg.system_id)),
                     local_addr=(cfg.host, cfg.port))
             except OSError as exc:
                 await self.stop()

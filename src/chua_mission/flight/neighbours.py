@@ -66,8 +66,9 @@ class Neighbourhood:
         if impair is not None:
             from chua_mission.mavlink.impair import Impairment
 
-            self.imp = {j: Impairment(impair, f"{j}>{aid}") for j in self.nbrs}
-            self.imp["rate"] = Impairment(impair, f"rate>{aid}")
+            self.imp = {j: Impairment(impair, f"{j}>{aid}", (j, aid)) for j in self.nbrs}
+            self.imp["rate"] = Impairment(impair, f"rate>{aid}",
+                                          (layout.generating_leader, aid))
 
     def arrive(self, rec: ReceivedState) -> None:
         """A neighbour's (or measuring agent's) state off the network."""

@@ -68,6 +68,7 @@ class SwarmNetwork:
             from chua_mission.mavlink.impair import ImpairedSender
 
             self.impaired = ImpairedSender(f.impair, "swarm-rate", self._sendto,
+                                           ends=(f.layout.generating_leader,),
                                            lockstep=f.lockstep)
         f.event("swarm-network", flight_id=f"{self.flight_id:016x}",
                 receivers=sorted(self.receivers))

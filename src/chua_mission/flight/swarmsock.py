@@ -132,7 +132,8 @@ class SwarmSocket(asyncio.DatagramProtocol):
         if self.impair is not None:
             from chua_mission.mavlink.impair import ImpairedSender
 
-            self.impaired = ImpairedSender(self.impair, f"swarm-{self.me}", self._sendto)
+            self.impaired = ImpairedSender(self.impair, f"swarm-{self.me}", self._sendto,
+                                           ends=(self.me,))
 
     @property
     def local_address(self) -> tuple[str, int]:

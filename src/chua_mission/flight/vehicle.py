@@ -173,7 +173,7 @@ class VehicleLink:
                                 f"{self.connection}): cannot connect: {exc}") from None
         self.link.on_datagram = self._datagram  # UDP only; a TCP stream goes to the framer
         if self.impair is not None and self.kind in ("udpin", "udpout"):  # not TCP, serial
-            self.link.impair(self.impair, f"{self.name}-sys{self.system_id}")
+            self.link.impair(self.impair, f"{self.name}-sys{self.system_id}", ends=(self.name,))
         if self.kind != "udpin":  # serial: (device, baud), the one end of the cable
             self.peer = (self.host, self.port)  # udpin: replies go to the first sender
 

@@ -23,7 +23,8 @@ The spec, ``--impair`` on the command line (:func:`parse_impair`)::
   when the draws differ by more than their spacing (reordering follows from jitter).
 - ``dup``: the share of datagrams delivered twice (the copy with its own delay draw).
 - ``cut``: T1-T2 (seconds of the caller's clock): nothing gets through in [T1, T2);
-  repeat the key for several cuts.
+  repeat the key for several cuts. ``cut=AGENT:T1-T2`` cuts one agent off: only the links
+  it sends or receives on (each link names the agents at its ends).
 - ``seed``: the generators' seed (default 0); each link's own stream is derived from it
   and the link's name.
 
@@ -31,10 +32,11 @@ Public API::
 
     parse_impair(text, field="--impair") -> ImpairSpec        (ConfigError on bad input)
     ImpairSpec: loss, burst, delay_s, jitter_s, dup, cuts, seed; str() round trip; as_dict()
-    Impairment(spec, name)   .offer(item, now, delay=True)   .due(now) -> [item, ...]
+    Impairment(spec, name, ends=())   .offer(item, now, delay=True)   .due(now) -> [item, ...]
         .next_due -> float | None    .counts (ImpairCounts)    .pending
     ImpairCounts: offered, delivered, lost, cut, duplicated, delayed, reordered; as_dict()
-    ImpairedSender(spec, name, sendto, lockstep=False)   .send(data, addr, label, now=None)
+    ImpairedSender(spec, name, sendto, ends=(), lockstep=False)
+        .send(data, addr, label, now=None)
         .pump(now=None)   .counts() -> {label: counts, "total": counts}   .close()
 """
 
@@ -53,6 +55,7 @@ from chua_mission.errors import ConfigError
 
 KEYS = ("loss", "burst", "delay", "jitter", "dup", "cut", "seed")
 _TIME_RE = re.compile(r"^([0-9]+(?:\.[0-9]*)?|\.[0-9]+)(ms|s)$")
+_AGENT_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_.-]*$")
 
 
 @dataclass(frozen=True)
@@ -66,6 +69,7 @@ class ImpairSpec:
     dup: float = 0.0  # share of datagrams delivered twice
     cuts: tuple[tuple[float, float], ...] = ()  # [T1, T2) windows, s of the caller's clock
     seed: int = 0
+    agent_cuts: tuple[tuple[str, float, float], ...] = ()  # (agent, T1, T2): its links only
 
     def __str__(self) -> str:
         parts = []
@@ -80,6 +84,7 @@ class ImpairSpec:
         if self.dup:
             parts.append(f"dup={_pct(self.dup)}")
         parts += [f"cut={a:g}s-{b:g}s" for a, b in self.cuts]
+        parts += [f"cut={who}:{a:g}s-{b:g}s" for who, a, b in self.agent_cuts]
         if self.seed:
             parts.append(f"seed={self.seed}")
         return ",".join(parts) or "none"
@@ -87,6 +92,7 @@ class ImpairSpec:
     def as_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["cuts"] = [list(c) for c in self.cuts]
+        d["agent_cuts"] = [list(c) for c in self.agent_cuts]
         d["spec"] = str(self)
         return d
 
@@ -109,6 +115,7 @@ def parse_impair(text: str, field: str = "--impair", source: str | None = None) 
         raise bad("", text, "must be KEY=VALUE,... with keys " + ", ".join(KEYS))
     kw: dict[str, Any] = {}
     cuts: list[tuple[float, float]] = []
+    agent_cuts: list[tuple[str, float, float]] = []
     for part in text.split(","):
         key, eq, value = part.strip().partition("=")
         key, value = key.strip().lower(), value.strip()
@@ -141,13 +148,22 @@ def parse_impair(text: str, field: str = "--impair", source: str | None = None) 
                 raise bad(key, value, "must be a time such as 40ms or 0.04s")
             kw[key] = t
         elif key == "cut":
-            a, dash, b = value.partition("-")
+            who, colon, window = value.rpartition(":")
+            who = who.strip()
+            if colon and not _AGENT_RE.match(who):
+                raise bad(key, value, "must be T1-T2 or AGENT:T1-T2 with an agent id such as "
+                          "L3 or F1.2")
+            a, dash, b = window.partition("-")
             t1, t2 = _seconds(a.strip()), _seconds(b.strip())
             if not dash or t1 is None or t2 is None:
-                raise bad(key, value, "must be T1-T2 such as 5s-7s")
+                raise bad(key, value, "must be T1-T2 such as 5s-7s, or AGENT:T1-T2 such as "
+                          "L3:2s-4s")
             if not t1 < t2:
                 raise bad(key, value, "must end after it starts (T1 < T2)")
-            cuts.append((t1, t2))
+            if colon:
+                agent_cuts.append((who, t1, t2))
+            else:
+                cuts.append((t1, t2))
             kw[key] = True
         else:  # seed
             if not value.isdigit():
@@ -166,7 +182,7 @@ def parse_impair(text: str, field: str = "--impair", source: str | None = None) 
                   "arrives before it is sent")
     return ImpairSpec(loss=loss, burst=burst, delay_s=delay, jitter_s=jitter,
                       dup=kw.get("dup", 0.0), cuts=tuple(sorted(cuts)),
-                      seed=kw.get("seed", 0))
+                      seed=kw.get("seed", 0), agent_cuts=tuple(sorted(agent_cuts)))
 
 
 def _percent(value: str) -> float | None:
@@ -215,8 +231,12 @@ class Impairment:
     in ``offer`` makes that item's delay zero (loss, cuts and duplication still apply).
     """
 
-    def __init__(self, spec: ImpairSpec, name: str) -> None:
+    def __init__(self, spec: ImpairSpec, name: str, ends: Any = ()) -> None:
         self.spec = spec
+        # the cut windows of this link: the whole network's and those of the agents at its ends
+        ends = set(ends)
+        self.cuts = tuple(sorted(spec.cuts + tuple((a, b) for who, a, b in spec.agent_cuts
+                                                   if who in ends)))
         self.rng = random.Random(f"{spec.seed}:{name}")
         self.counts = ImpairCounts()
         self.bad = False  # the Gilbert-Elliott state
@@ -256,7 +276,7 @@ class Impairment:
         c.offered += 1
         order = self._n
         self._n += 1
-        if any(a <= now < b for a, b in s.cuts):
+        if any(a <= now < b for a, b in self.cuts):
             c.cut += 1
             return
         if self._lost():
@@ -297,9 +317,10 @@ class ImpairedSender:
     simulated time (each period), and ``send`` releases what is due at its ``now``.
     """
 
-    def __init__(self, spec: ImpairSpec, name: str, sendto: Any, *,
+    def __init__(self, spec: ImpairSpec, name: str, sendto: Any, *, ends: Any = (),
                  lockstep: bool = False) -> None:
         self.spec, self.name, self.sendto, self.lockstep = spec, name, sendto, lockstep
+        self.ends = frozenset(ends)  # the agents at this sender's end (and each label's)
         self.paths: dict[str, Impairment] = {}
         t0 = time.monotonic()
         self._wall = lambda: time.monotonic() - t0
@@ -308,7 +329,8 @@ class ImpairedSender:
     def path(self, label: str) -> Impairment:
         imp = self.paths.get(label)
         if imp is None:
-            imp = self.paths[label] = Impairment(self.spec, f"{self.name}>{label}")
+            imp = self.paths[label] = Impairment(self.spec, f"{self.name}>{label}",
+                                                 self.ends | {label})
         return imp
 
     def send(self, data: bytes, addr: Any, label: str, now: float | None = None,

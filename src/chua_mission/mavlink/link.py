@@ -44,7 +44,7 @@ Public API::
               UDP datagram (counted in stats) before the framer; True = consumed (a hot-path
               decoder took it), so the framer and signature filter never see it; set it only
               on a link without signing
-          .impair(spec, name)   UDP, wall clock: both directions through
+          .impair(spec, name, ends)   UDP, wall clock: both directions through
               :class:`~chua_mission.mavlink.impair.ImpairedSender` s (seeded by ``name``);
               .impair_counts() -> {"in": counts, "out": counts} | None
     await run_client(link, machine, *, clock=None, addr=None, raise_on_failure=True) -> result
@@ -311,16 +311,18 @@ class Link:
         self._imp_out: Any = None
         self.closed = False
 
-    def impair(self, spec: Any, name: str) -> None:
+    def impair(self, spec: Any, name: str, ends: Any = ()) -> None:
         """Impair this UDP link both ways on the wall clock (:mod:`~chua_mission.mavlink.
-        impair`); ``name`` seeds its random streams."""
+        impair`); ``name`` seeds its random streams; ``ends``: the agents at its ends (their
+        cuts)."""
         from chua_mission.mavlink.impair import ImpairedSender
 
         if self.endpoint.scheme not in ("udpin", "udpout"):
             raise ConfigError("--impair", str(spec), f"impairs UDP links only, not "
                               f"{self.endpoint}")
-        self._imp_in = ImpairedSender(spec, name + "<", lambda d, a: self._deliver(d, a, True))
-        self._imp_out = ImpairedSender(spec, name + ">", self._sendto)
+        self._imp_in = ImpairedSender(spec, name + "<", lambda d, a: self._deliver(d, a, True),
+                                      ends=ends)
+        self._imp_out = ImpairedSender(spec, name + ">", self._sendto, ends=ends)
 
     def impair_counts(self) -> dict[str, Any] | None:
         if self._imp_in is None:
