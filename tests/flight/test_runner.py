@@ -103,14 +103,16 @@ async def test_demo_on_a_short_route_agrees_with_the_ideal_simulation(tmp_path):
 
 async def test_stale_rate_drops_the_leader_feedforward_and_is_reported(tmp_path):
     res = await run_demo(small(), log_dir=tmp_path / "log", T=8.0, ideal=False,
-                         rate_loss=lambda lid, t: lid == "L2" and 3.0 <= t < 4.0)
+                         rate_loss=lambda lid, t: lid == "L2" and 3.0 <= t < 5.0)
     rows = rows_of(res.log_dir, "L2")
     stale = [r for r in rows if "rate-stale" in r["flags"]]
     assert stale, "L2 never reported a stale rate"
     assert all(float(r["rate"]) == 0.0 for r in stale)
     ts = [float(r["t"]) for r in stale]
-    assert 3.05 <= min(ts) <= 3.2 and max(ts) < 4.0  # after rate_timeout_s = 0.1 s
-    assert all(float(r["rate"]) > 0 for r in rows if 4.05 <= float(r["t"]) < 5.0)
+    assert 3.45 <= min(ts) <= 3.6 and max(ts) < 5.0  # after rate_timeout_s = 0.5 s
+    # before it, the last rate held
+    assert all(float(r["rate"]) > 0 for r in rows if 3.0 <= float(r["t"]) < 3.45)
+    assert all(float(r["rate"]) > 0 for r in rows if 5.05 <= float(r["t"]) < 6.0)
     kinds = [e["event"] for e in events(res.log_dir)]
     assert "rate-stale" in kinds and "rate-restored" in kinds
     # a flight whose leaders flew without the rate is degraded, never complete

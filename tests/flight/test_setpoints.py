@@ -30,6 +30,47 @@ def test_tracking_integrates_leader_velocity_and_follower_acceleration_exactly()
     assert np.allclose(x[1], [5.0 + 0.1 + 0.1, 0.005 + 0.1 * 0.1 + 0.005])
 
 
+def test_tracking_integrates_over_the_time_since_the_last_step_when_given():
+    # real time: a period stretched by late telemetry (33 ms instead of 20) moves the targets
+    # as far as the commands say, not one nominal period
+    tr = Tracking(nl=1, period=0.02)
+    P = np.zeros((2, 2))
+    V = np.zeros((2, 2))
+    CMD = np.array([[1.5, 0.0], [0.0, 2.0]])
+    x, w = tr.step(P, V, CMD, 0.033)
+    assert np.allclose(x[0], [1.5 * 0.033, 0.0])
+    assert np.allclose(x[1], [0.0, 0.5 * 2.0 * 0.033**2]) and np.allclose(w[1], [0.0, 0.066])
+    x, _ = tr.step(P, V, CMD, -0.01)  # a clock that went back moves nothing
+    assert np.allclose(x[0], [1.5 * 0.033, 0.0])
+    x, _ = tr.step(P, V, CMD)  # no dt: one period
+    assert np.allclose(x[0], [1.5 * 0.053, 0.0])
+
+
+def test_outputs_advance_the_targets_by_the_flight_time_between_sends():
+    from types import SimpleNamespace
+
+    from chua_mission.flight.outputs import Outputs
+
+    prof = resolve_profile("px4-sih")
+    assert prof.setpoints in ("tracking", "tracking-leaders")  # leaders tracked
+    spec = {"L1": SimpleNamespace(profile=prof)}
+    sent = []
+    link = SimpleNamespace(send_setpoint=lambda ms, mask, **kw: sent.append(kw["pos"]))
+    out = Outputs(["L1"], 1, spec, np.zeros((1, 3)), 10.0, 0.02)
+    P = np.array([[0.0, 0.0, 10.0]])
+    V = np.zeros((1, 3))
+    CMD = np.array([[0.0, 1.0]])  # 1 m/s north
+    for now in (5.0, 5.05, 5.08):  # the first send: one period; then the elapsed time
+        out.send([link], P, V, CMD, int(now * 1000), now=now)
+    north = [p[0] for p in sent]
+    assert np.allclose(north, [0.02, 0.07, 0.10])
+    lock = Outputs(["L1"], 1, spec, np.zeros((1, 3)), 10.0, 0.02)
+    sent.clear()
+    for ms in (5000, 5050, 5080):  # lockstep (now=None): one period per send
+        lock.send([link], P, V, CMD, ms)
+    assert np.allclose([p[0] for p in sent], [0.02, 0.04, 0.06])
+
+
 def test_tracking_targets_stay_within_reach_of_the_measured_state():
     tr = Tracking(nl=1, period=1.0, max_lead_m=2.0, max_lead_m_s=1.5)
     P = np.zeros((2, 2))

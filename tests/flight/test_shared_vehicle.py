@@ -78,3 +78,25 @@ async def test_a_command_ack_addressed_to_the_companion_does_not_answer_the_stat
     s.sendto(ack(mavlink.MAV_RESULT_DENIED, 245), addr)
     with pytest.raises(ProtocolError, match="DENIED"):
         await asyncio.wait_for(task, 5.0)
+
+
+async def test_telemetry_older_than_the_newest_is_dropped_a_reboot_is_not(vehicle):
+    # a link that reorders (radio jitter, a late duplicate) delivers an older
+    # LOCAL_POSITION_NED after a newer one: it must not replace the newer state, nor count as
+    # the period's news; a jump back of more than 10 s is a rebooted autopilot
+    s, link = vehicle
+    link.send(cmd.gcs_heartbeat())
+    _, addr = await _from(s)
+
+    def local(ms: int, x: float):
+        return _frame(1, 1, mavlink.MAVLink_local_position_ned_message(ms, x, 0, -10, 1, 0, 0))
+
+    for k, (ms, x) in enumerate(((20_000, 2.0), (19_980, 1.0), (20_020, 3.0)), 1):
+        s.sendto(local(ms, x), addr)
+        await link.wait_for(lambda t, k=k: link.local_count + link.older_samples >= k, 5.0,
+                            "LOCAL_POSITION_NED")
+    assert (link.telemetry.local.time_boot_ms, link.telemetry.local.x) == (20_020, 3.0)
+    assert (link.local_count, link.older_samples) == (2, 1)
+    s.sendto(local(500, 9.0), addr)  # 19.5 s back: the autopilot restarted
+    await link.wait_for(lambda t: t.local.time_boot_ms == 500, 5.0, "LOCAL_POSITION_NED")
+    assert (link.local_count, link.older_samples) == (3, 1)

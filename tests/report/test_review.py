@@ -47,14 +47,15 @@ def demo_log(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def degraded_log(tmp_path_factory) -> Path:
     """F2.2's link goes silent at 4 s: it is marked failed and the swarm aborts (hold-all);
-    L2 hears no rate from 1.0 to 1.5 s of mission time (stale: its feedforward off)."""
+    L2 hears no rate from 1.0 to 2.5 s of mission time (stale after rate_timeout_s, 0.5 s:
+    its feedforward off)."""
     def configure(cfgs):
         out = list(cfgs)
         out[5] = replace(out[5], faults=FaultConfig(outage=(4.0, 1000.0)))  # F2.2
         return out
 
     return _fly(tmp_path_factory.mktemp("review") / "degraded", T=10.0, configure=configure,
-                ideal=False, rate_loss=lambda lid, t: lid == "L2" and 1.0 <= t < 1.5)
+                ideal=False, rate_loss=lambda lid, t: lid == "L2" and 1.0 <= t < 2.5)
 
 
 def png_size(data: bytes) -> tuple[int, int]:
@@ -193,7 +194,7 @@ def test_a_degraded_flight_names_the_failed_vehicle_and_marks_the_abort(degraded
     assert [n for n, _, _ in R.phases(rec)][-1] == "hold"
     # L2's stale rate: shaded on the rate panel, its share of periods in the agent table
     stale = rec.tracks["L2"].flagged("rate-stale")
-    assert 0.05 <= stale.mean() and rec.tracks["L2"].t[stale].min() >= 1.0
+    assert 0.05 <= stale.mean() and rec.tracks["L2"].t[stale].min() >= 1.45
     assert R.describe(rec)["L2"]["stale_rate"] == pytest.approx(stale.mean())
     assert R.describe(rec)["L1"]["stale_rate"] == 0.0
     labels = [t.get_text() for t in R.reference_figure(rec).axes[1].get_legend().get_texts()]

@@ -151,7 +151,7 @@ async def transit(a: OnboardAgent) -> None:
         CMD = np.asarray(command, dtype=float).reshape(1, 2)
         if look is not None:
             look.sent(CMD[0])
-        out.send([link], P, V, CMD, f.ms())
+        out.send([link], P, V, CMD, f.ms(), now=None if f.lockstep else a.t)
         last_cmd = (float(CMD[0, 0]), float(CMD[0, 1]))
         f.log.trajectory_rows([(a.t, aid, a.sid, P[0, 0], P[0, 1], P[0, 2], V[0, 0],
                                 V[0, 1], out.kinds[0], CMD[0, 0], CMD[0, 1], math.nan,

@@ -69,11 +69,14 @@ class Outputs:
         self.trk = tracked(self.ids, nl, spec)
         self.kinds = setpoint_kinds(self.ids, nl, spec)
         self.tracker = Tracking(nl, period) if any(self.trk) else None
+        self._last_now: float | None = None  # real time: the flight time of the last send
 
     def send(self, links: Sequence[Any], P: np.ndarray, V: np.ndarray, CMD: np.ndarray,
-             ms: int, skip: Sequence[bool] | None = None) -> None:
+             ms: int, skip: Sequence[bool] | None = None, now: float | None = None) -> None:
         """Send each agent's setpoint on ``links`` (same order as ids). P, V: (n, 3) mission
-        frame; CMD: (n, 2) the laws' commands; skip[j]: send nothing to agent j."""
+        frame; CMD: (n, 2) the laws' commands; skip[j]: send nothing to agent j; now: the
+        flight time of a real-time flight (the tracking targets advance by the time since the
+        previous send), None in lockstep (one period per send)."""
         n, nl, ff, alt = self.n, self.nl, self.ff, self.alt
         ez = alt - P[:, 2]
         SP = np.empty((n, 3))
@@ -88,7 +91,11 @@ class Outputs:
             VT[:, 2] = K_ALT_V * ez[nl:]
             VTN = frames.enu_to_ned(VT).tolist()
         if self.tracker is not None:
-            XT, WT = self.tracker.step(P[:, :2], V[:, :2], CMD)  # (n, 2) virtual targets
+            dt = None
+            if now is not None:
+                dt = None if self._last_now is None else now - self._last_now
+                self._last_now = now
+            XT, WT = self.tracker.step(P[:, :2], V[:, :2], CMD, dt)  # (n, 2) virtual targets
             PT = np.empty((n, 3))
             PT[:, :2] = XT - self.offs[:, :2]
             PT[:, 2] = alt - self.offs[:, 2]

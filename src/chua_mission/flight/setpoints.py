@@ -11,6 +11,12 @@ each agent, a *virtual* state that integrates its command exactly as the paper's
 - follower: x_v <- x_v + w T + a T^2 / 2, w <- w + a T, setpoint position x_v, velocity w,
   acceleration a.
 
+T is the time since the previous setpoint: the nominal period in lockstep, the elapsed flight
+time in real time, where a period stretches whenever a vehicle's telemetry is late (the loop
+waits up to 1.5 periods for it): integrating a nominal period per tick there would move the
+targets slower than the commands (on links with 40 +- 20 ms of delay the periods ran at 33 ms
+p50, and the leaders fell 5 m behind until the divergence guard aborted).
+
 The autopilot's position controller then closes the loop on x_v (PX4: MPC_XY_P with velocity
 and acceleration feedforward; ArduCopter GUIDED likewise), removing the steady-state deficit.
 The laws still see only the measured states: the virtual state is never fed back into them,
@@ -36,11 +42,13 @@ class Tracking:
         self.x: np.ndarray | None = None  # (n, 2) virtual positions, mission plane, m
         self.w: np.ndarray | None = None  # (n, 2) virtual velocities, m/s
 
-    def step(self, P: np.ndarray, V: np.ndarray, CMD: np.ndarray) -> tuple[np.ndarray,
-                                                                            np.ndarray]:
+    def step(self, P: np.ndarray, V: np.ndarray, CMD: np.ndarray, dt: float | None = None
+             ) -> tuple[np.ndarray, np.ndarray]:
         """Measured positions P and velocities V (n, 2), commands CMD (n, 2: leaders m/s,
-        followers m/s^2) -> (position, velocity) targets (n, 2) for the coming period."""
-        nl, T = self.nl, self.T
+        followers m/s^2) -> (position, velocity) targets (n, 2) for the coming period.
+        ``dt``: s since the previous step (default: the period)."""
+        nl = self.nl
+        T = self.T if dt is None else max(0.0, float(dt))
         if self.x is None:
             self.x, self.w = P.astype(float).copy(), V.astype(float).copy()
         x, w = self.x, self.w

@@ -45,6 +45,9 @@ FRAME_LOCAL_NED = mavlink.MAV_FRAME_LOCAL_NED
 _SETPOINT = mavlink.MAVLink_set_position_target_local_ned_message
 
 
+# a LOCAL_POSITION_NED this much older than the newest (ms) is a reboot, not a late copy
+REBOOT_JUMP_MS = 10_000
+
 class LocalPosition:
     """LOCAL_POSITION_NED as the hot path decodes it (attribute names as pymavlink's message,
     so telemetry code reads either); built from :meth:`FastDecoder.fields`, no pymavlink
@@ -152,6 +155,7 @@ class VehicleLink:
         self.peer: tuple[str, int] | None = None
         self.received = 0
         self.local_count = 0  # LOCAL_POSITION_NED received
+        self.older_samples = 0  # LOCAL_POSITION_NED older than the newest, dropped
         self.sent = 0
         self._machines: list[Any] = []
         self._wake = asyncio.Event()
@@ -262,6 +266,12 @@ class VehicleLink:
 
     def _local(self, m: Any, now: float) -> None:
         tel = self.telemetry
+        prev = tel.local
+        if prev is not None and 0 < prev.time_boot_ms - m.time_boot_ms < REBOOT_JUMP_MS:
+            # older than the sample we have (a link that reorders, a late duplicate): never
+            # used, never counted as the period's news; a jump back further is a reboot
+            self.older_samples += 1
+            return
         tel.local, tel.local_at = m, now
         self.local_count += 1
         g = tel.global_pos

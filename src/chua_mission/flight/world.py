@@ -12,7 +12,7 @@ holds the runner's settings (both are extension tables of :mod:`chua_mission.mis
 
     [flight]
     rate_hz = 50.0                # control period 1/rate_hz
-    rate_timeout_s = 0.1          # a leader drops its feedforward when sdot is older
+    rate_timeout_s = 0.5          # a leader drops its feedforward when sdot is older
     telemetry_timeout_s = 0.5     # a vehicle is marked stale when its telemetry is older
     failsafe = "hold"             # hold | land: what the runner does to a failed vehicle
     start = "perturbed"           # perturbed: the paper's start where the vehicles are;
@@ -73,7 +73,11 @@ class FlightSettings:
     """Runner settings ([flight] table, overridable from the command line)."""
 
     rate_hz: float = 50.0  # Hz
-    rate_timeout_s: float = 0.1  # s
+    # s: a leader holds the last sdot (it changes slowly) over a gap this long, then drops its
+    # feedforward; as long as telemetry may be old before the vehicle is stale. On a lossy
+    # radio (10 % in bursts of 4, 40 +- 20 ms) 0.1 s left PX4 SIH leaders 2.9 leader-seconds
+    # without the rate, degraded
+    rate_timeout_s: float = 0.5
     telemetry_timeout_s: float = 0.5  # s
     failsafe: str = "hold"
     on_failure: str = "hold-all"  # a vehicle failed in the transit: the swarm holds, or continue

@@ -84,6 +84,8 @@ def summary(f: Flight, complete: bool, error: str | None = None) -> dict[str, An
         "rate_filter": f.net.filter_counters() if f.net is not None else {},
         "counters": f.counters,
         "impairment": impairment(f),
+        "older_telemetry": {aid: lk.older_samples for aid, lk in f.links.items()
+                            if getattr(lk, "older_samples", 0)},
         "latency_ms": pct(lat),
         "wakeup_ms": pct(np.array(f.wake) * 1e3),
         "period_ms": pct(per),

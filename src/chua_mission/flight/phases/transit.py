@@ -159,7 +159,8 @@ async def _loop(f: Flight) -> None:
         # setpoints: horizontal from the laws, vertical holding the altitude (ENU -> NED)
         fut = f.gate.arm(active)
         out.send(links, P, V, CMD, f.ms(),
-                 None if sends_all else [a not in active for a in ids])
+                 None if sends_all else [a not in active for a in ids],
+                 None if f.lockstep else f.t)
         f.counters["setpoints"] += len(active)
         t_sent = time.monotonic()
         f.latency.append(t_sent - last_arrival)
