@@ -257,3 +257,33 @@ def test_nothing_forbidden_is_reachable_from_a_leader_or_a_follower():
                                                                              ReceivedRate))]
     # and leader 1 does hold them (the walk would find them)
     assert [o for o in reachable(agents["L1"]) if isinstance(o, ReferenceGenerator)]
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_follower_groups_give_every_follower_its_own_step_bit_for_bit(seed):
+    """The centralised runner's grouped evaluation is each Follower.step, to the last bit
+    (the lockstep metrics do not move), and a group mixing different data cannot form."""
+    from chua_mission.flight.agents import FollowerGroups
+
+    layout, agents, _ = swarm()
+    rng = np.random.default_rng(seed)
+    pos, vel = random_state(rng, layout)
+    ids = list(layout.agents)
+    prov = MeasurementProvider(layout)
+    followers = [agents[a] for a in layout.followers]
+    want = np.array([agents[a].step(prov.follower_relations(a, pos, vel)).acceleration
+                     for a in layout.followers])
+    groups = FollowerGroups(layout, followers, ids)
+    assert len(groups.groups) == FG.n  # follower l of every cluster together
+    got = np.full((len(followers), 2), np.nan)
+    groups.step(np.array([pos[a] for a in ids]), np.array([vel[a] for a in ids]), got)
+    assert got.tobytes() == want.tobytes()
+    # one follower with other weights is a group of its own, still bit for bit
+    odd = agents["F2.3"]
+    odd._weights = odd._weights * 1.5
+    want[layout.followers.index("F2.3")] = odd.step(
+        prov.follower_relations("F2.3", pos, vel)).acceleration
+    groups = FollowerGroups(layout, followers, ids)
+    assert len(groups.groups) == FG.n + 1
+    groups.step(np.array([pos[a] for a in ids]), np.array([vel[a] for a in ids]), got)
+    assert got.tobytes() == want.tobytes()

@@ -7,6 +7,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from chua_mission.flight import safety
+from chua_mission.flight.world import VehicleFrame
 from chua_mission.profiles import resolve_profile
 
 
@@ -15,13 +16,15 @@ def _flight(samples):
     tel = SimpleNamespace(local=None)
     f = SimpleNamespace(links={"L1": SimpleNamespace(telemetry=tel)}, plausibility={},
                         limits={}, spec={"L1": SimpleNamespace(
-                            profile=resolve_profile("px4-multicopter"))})
+                            profile=resolve_profile("px4-multicopter"))},
+                        frames={"L1": VehicleFrame((0.0, 0.0), 0.0)})
     it = iter(samples)
 
-    def advance():
+    def advance():  # pos, vel: mission plane (east, north, up); telemetry NED
         ms, pos, vel = next(it)
-        tel.local = SimpleNamespace(time_boot_ms=ms)
-        f.state = lambda aid: (np.array(pos[:2], float), float(pos[2]), np.array(vel, float))
+        (n, e, d), (vn, ve, vd) = (VehicleFrame.to_ned(np.array(v, float)).tolist()
+                                   for v in (pos, vel))
+        tel.local = SimpleNamespace(time_boot_ms=ms, x=n, y=e, z=d, vx=vn, vy=ve, vz=vd)
 
     return f, advance
 

@@ -58,7 +58,7 @@ Vec = np.ndarray  # (2,) mission-plane vector, metres or metres per second
 
 __all__ = ["GeneratingLeader", "Leader", "Follower", "LeaderRelations", "FollowerRelations",
            "ReceivedRate", "LeaderCommand", "FollowerCommand", "RateSample", "build_agent",
-           "build_agents"]
+           "build_agents", "FollowerGroups"]
 
 
 def _wire(sdot: float) -> float:
@@ -284,6 +284,55 @@ class Follower:
             a = laws.follower_acceleration(rel_p, rel_v, self._rho_diff, self._weights,
                                            self.k_s, self.c_s)
         return FollowerCommand(np.asarray(a, dtype=float))
+
+
+class FollowerGroups:
+    """Every follower's eq:follower_law in a few calls instead of one per agent (the
+    centralised runner, which measures every vehicle, evaluates them all each period).
+
+    Followers whose stored data are the same (their offsets rho_l - rho_m and rho_l, weights,
+    gains, anchoring, and neighbours by follower index: follower l of every cluster, the
+    follower graph being the clusters' common one) form a group, and one
+    :func:`~chua_mission.model.laws.follower_acceleration` call over the group's leading axis
+    gives each member the very numbers its :meth:`Follower.step` gives (tested bit for bit):
+    each reads only the rows of the neighbours its row of Table info names. ``ids``: the
+    agent order of the position arrays (``layout.agents``).
+    """
+
+    def __init__(self, layout, followers: list[Follower], ids: list[str]) -> None:
+        row = {a: j for j, a in enumerate(ids)}
+        groups: dict[tuple, list[Follower]] = {}
+        for a in followers:
+            key = (tuple(layout.index_of[m] for m in a.neighbours), a.k_s, a.c_s, a.gamma,
+                   a.k_p, a.c_p, a._rho_diff.tobytes(), a._weights.tobytes(),
+                   None if a.rho is None else a.rho.tobytes())
+            groups.setdefault(key, []).append(a)
+        nl = len(layout.leaders)
+        self.groups = []
+        for members in groups.values():
+            a = members[0]
+            own = np.array([row[x.agent_id] for x in members])  # (c,)
+            nbr = np.array([[row[m] for m in x.neighbours] for x in members],
+                           dtype=int).reshape(len(members), len(a.neighbours))  # (c, k)
+            lead = (np.array([row[layout.anchor_of[x.agent_id]] for x in members])
+                    if a.anchored else None)
+            self.groups.append((a, own, nbr, lead, own - nl))
+
+    def step(self, P: np.ndarray, V: np.ndarray, out: np.ndarray) -> None:
+        """Accelerations (m/s^2) of every follower into ``out`` (rows in follower order, as
+        ``ids[nl:]``) from mission-plane positions P and velocities V, (n, 2) in ``ids``
+        order."""
+        for a, own, nbr, lead, dst in self.groups:
+            q, w = P[own], V[own]  # (c, 2)
+            rel_p = q[:, None, :] - P[nbr]  # (c, k, 2)
+            rel_v = w[:, None, :] - V[nbr]
+            if lead is None:
+                out[dst] = laws.follower_acceleration(rel_p, rel_v, a._rho_diff, a._weights,
+                                                      a.k_s, a.c_s)
+            else:
+                out[dst] = laws.follower_acceleration(
+                    rel_p, rel_v, a._rho_diff, a._weights, a.k_s, a.c_s, a.gamma, a.k_p,
+                    a.c_p, q - P[lead], w - V[lead], a.rho)
 
 
 def build_agent(layout, aid: str, sigma: np.ndarray, rho: np.ndarray, gains, *,

@@ -60,6 +60,7 @@ IDEAL_KEYS = (
 )
 
 # t, agent, system_id, x, y, z, vx, vy, setpoint_type, sp_x, sp_y, ex, ey, rate (str), flags
+_STAMP = struct.Struct(">Q").pack  # a .tlog record's timestamp, microseconds
 _ROW = "%.6f,%s,%d,%.6f,%.6f,%.6f,%.6f,%.6f,%s,%.6f,%.6f,%.6f,%.6f,%s,%s"
 
 
@@ -109,8 +110,10 @@ class TlogWriter:
         return 0 if self._framer is None else self._framer.stats.unknown
 
     def write(self, packet: bytes, t: float | None = None) -> None:
-        ts = int((self._clock() if t is None else t) * 1e6)
-        self._fh.write(struct.pack(">Q", ts) + bytes(packet))
+        """One record: ``packet`` (bytes, bytearray or memoryview of one frame)."""
+        # the runner writes ~3000 records a second at 30 vehicles: one C-level pack and one
+        # buffered write each (the file's 64 kB buffer batches them; flushed every 256)
+        self._fh.write(_STAMP(int((self._clock() if t is None else t) * 1e6)) + packet)
         self.packets += 1
         self._pending += 1
         if self._pending >= 256:

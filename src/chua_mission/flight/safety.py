@@ -62,8 +62,11 @@ def _implausible(f: Flight, aid: str) -> str | None:
     memo = f.plausibility.get(aid)
     if memo is not None and memo[0] == loc.time_boot_ms:
         return None  # no new sample since the last period
-    pos, up, vel = f.state(aid)
-    new = TelemetrySample((float(pos[0]), float(pos[1]), up), tuple(map(float, vel)))
+    # f.state(aid) in plain floats (the same numbers: NED -> ENU is a swap and a sign, then
+    # the vehicle's offset), without four small arrays per vehicle and period
+    fr = f.frames[aid]
+    new = TelemetrySample((loc.y + fr.offset[0], loc.x + fr.offset[1], -loc.z + fr.up),
+                          (loc.vy, loc.vx, -loc.vz))
     if aid not in f.limits:
         f.limits[aid] = ProfileLimits.from_profile(f.spec[aid].profile,
                                                    margin=PLAUSIBILITY_MARGIN)

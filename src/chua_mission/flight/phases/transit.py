@@ -17,7 +17,12 @@ import time
 
 import numpy as np
 
-from chua_mission.flight.agents import GeneratingLeader, build_agents, drop_neighbour
+from chua_mission.flight.agents import (
+    FollowerGroups,
+    GeneratingLeader,
+    build_agents,
+    drop_neighbour,
+)
 from chua_mission.flight.book import Book
 from chua_mission.flight.outputs import Outputs, mission_states
 from chua_mission.flight.reference import ReferenceGenerator
@@ -87,6 +92,7 @@ async def _loop(f: Flight) -> None:
     gl: GeneratingLeader = f.agents[gl_id]  # type: ignore[assignment]
     others = [(lid, f.agents[lid]) for lid in lay.leaders[1:]]
     followers = [(fid, f.agents[fid]) for fid in lay.followers]
+    groups = FollowerGroups(lay, [a for _, a in followers], list(ids))
     links = [f.links[a] for a in ids]
     offs = np.array([[*f.frames[a].offset, f.frames[a].up] for a in ids])  # (n, 3)
     out = Outputs(ids, nl, f.spec, offs, f.world.altitude, f.period)
@@ -132,8 +138,7 @@ async def _loop(f: Flight) -> None:
         P2, V2 = P[:, :2], V[:, :2]
         if look is not None:  # the laws get the states predicted over the delay
             P2, V2 = look.predict(P2, V2, None if f.lockstep else f.t)
-        pos = dict(zip(ids, P2, strict=True))  # what the laws get
-        vel2 = dict(zip(ids, V2, strict=True))
+        pos = dict(zip(ids, P2, strict=True))  # what the leaders' laws get
         r = gl.reference_position.copy()
         s = gl.s
         sdot_point = gl.point_rate()
@@ -142,9 +147,14 @@ async def _loop(f: Flight) -> None:
                      f.provider.leader_relations(gl_id, pos), sample.sdot)
         await net.wait_delivered()
         lc = [c1] + [a.step(f.t, f.provider.leader_relations(lid, pos)) for lid, a in others]
-        fa = [a.step(f.provider.follower_relations(fid, pos, vel2)).acceleration
-              for fid, a in followers]
-        CMD = np.array([c.velocity for c in lc] + fa)  # (n, 2)
+        CMD = np.empty((n, 2))  # the laws' commands, leaders then followers
+        CMD[:nl] = [c.velocity for c in lc]
+        if f.provider.dropped:  # a failed vehicle left some neighbourhoods: one by one
+            vel2 = dict(zip(ids, V2, strict=True))
+            CMD[nl:] = [a.step(f.provider.follower_relations(fid, pos, vel2)).acceleration
+                        for fid, a in followers] or np.empty((0, 2))
+        else:  # every follower's own law, grouped (bit for bit each Follower.step)
+            groups.step(P2, V2, CMD[nl:])
         if look is not None:
             # as CHUA_STATE carries them (float32: a distributed flight's agents predict the
             # same); in real time a late tick's commands act from when they are sent
