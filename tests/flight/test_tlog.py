@@ -21,7 +21,7 @@ from pymavlink import mavutil
 from chua_mission.flight.log import FlightLog, TlogWriter, read_tlog
 from chua_mission.flight.ratelink import RateSender
 from chua_mission.flight.vehicle import VehicleLink
-from chua_mission.mavlink.dialect import install_into_pymavlink, new_codec, pack_message
+from chua_mission.mavlink.dialect import install_into_pymavlink, mavlink, new_codec, pack_message
 
 GARBAGE = b"\xfd\x09\x00\x00garbage\xfe\x03\x00" + bytes(range(40))
 
@@ -156,3 +156,43 @@ def test_install_refuses_a_missing_directory(tmp_path):
     else:
         raise AssertionError("no error")
 
+
+
+async def test_setpoints_on_the_wire_and_in_the_tlog_are_pymavlinks_bytes(tmp_path):
+    """Real UDP on 127.0.0.1: every setpoint the runner's hot path sends (fast packer, one
+    C-level pack per tlog record) is byte for byte what pymavlink's own encoder packs for
+    the same fields and sequence number, and pymavlink's tlog reader gets them all back."""
+    import asyncio
+    import random
+
+    log = FlightLog(tmp_path / "log")
+    veh = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    veh.bind(("127.0.0.1", 0))
+    veh.setblocking(False)
+    link = VehicleLink("F1.1", f"udpout:127.0.0.1:{veh.getsockname()[1]}", 4,
+                       tlog=log.tlog("F1.1-sys4").write)
+    await link.open()
+    ref = new_codec(245, 190)  # the runner's own system and component ids
+    rng = random.Random(3)
+    loop = asyncio.get_running_loop()
+    want = []
+    try:
+        for k in range(300):
+            ms = rng.randrange(2**32)
+            mask = rng.choice([3527, 3135, 3079, 3576])
+            pos, vel, acc = ([rng.uniform(-40, 40) if rng.random() < 0.8 else 0.0
+                              for _ in range(3)] for _ in range(3))
+            link.send_setpoint(ms, mask, pos=pos, vel=vel, acc=acc)
+            ref.seq = k % 256
+            want.append(bytes(ref.set_position_target_local_ned_encode(
+                ms, 4, 1, mavlink.MAV_FRAME_LOCAL_NED, mask, *pos, *vel, *acc, 0.0,
+                0.0).pack(ref)))  # pymavlink's encoder, the same sequence number
+            got, _ = await asyncio.wait_for(loop.sock_recvfrom(veh, 4096), 5.0)
+            assert got == want[-1], k
+    finally:
+        link.close()
+        veh.close()
+        log.close()
+    path = tmp_path / "log" / "links" / "F1.1-sys4.tlog"
+    assert [p for _, p in read_tlog(path)] == want
+    assert _read_all(path) == {"SET_POSITION_TARGET_LOCAL_NED": len(want)}
