@@ -20,8 +20,8 @@ It prints % of one core, RSS, the ratios fly / mavsdk and fly / mavsdk-server, a
 average before and after each run. Then the agent process of a distributed flight
 (``chua-mission agent``, one vehicle, real time): its % of one core over the transit.
 
-    python benchmarks/bench_peers.py            # 1, 5, 10, 30 vehicles, 30 s windows (~12 min)
-    python benchmarks/bench_peers.py --quick    # 1 and 30 vehicles, 10 s windows (~4 min)
+    python benchmarks/bench_peers.py            # 1, 5, 10, 30 vehicles, 30 s windows (~13 min)
+    python benchmarks/bench_peers.py --quick    # 1 and 30 vehicles, 10 s windows
 
 The machine's load moves every absolute figure: compare the ratios of one run.
 """
