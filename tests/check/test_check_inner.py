@@ -225,8 +225,9 @@ def test_the_paper_allocation_is_stable_with_the_delay_compensated_laws(profile)
     """missions/sitl/1L9F-40m-paper.toml: the ring of nine, anchors 1 and 5, half the paper's
     gains. With [flight] delay_compensation both loops are stable, also with the vehicle's
     dead time and gains 20 % off the predictor's model; without it the follower loop is not.
-    At the paper's gains arducopter-sitl fails that margin (and the cluster diverged on
-    ArduCopter SITL), px4-sih keeps it."""
+    At the paper's gains both fail that margin (the cluster diverged on ArduCopter SITL; on
+    px4-sih, whose followers' setpoints now carry their predicted velocity, the loop is as
+    stiff as the gains say)."""
     from chua_mission.check.static import _stability_checks
 
     m = _mission("sitl/1L9F-40m-paper")
@@ -244,10 +245,7 @@ def test_the_paper_allocation_is_stable_with_the_delay_compensated_laws(profile)
     robust = {r.key: r for r in _stability_checks(paper, prof, 50.0, tau)}
     assert robust["stability_follower"].status is Status.PASS
     r = robust["stability_follower_mismatch"]
-    if profile == "px4-sih":
-        assert r.status is Status.PASS and r.value < 1.0
-    else:
-        assert r.status is Status.FAIL and 1.0 < r.value < 1.1, r.detail
+    assert r.status is Status.FAIL and 1.0 < r.value < 1.1, r.detail
     flight = dict(m.extensions["flight"], delay_compensation=False)
     off = m.replace(extensions={**m.extensions, "flight": flight})
     assert not inner.compensated(off)

@@ -46,7 +46,11 @@ def test_the_horizon_is_the_checks_delay_and_each_profile_has_its_model():
     spec = {"L1": _Agent("arducopter-sitl"), "F1.1": _Agent("px4-sih")}
     look = lookahead(["L1", "F1.1"], {"L1"}, spec, 50.0)
     r = px.response
-    assert look.model.vgain[1] == pytest.approx(r.velocity_loop_gain)  # velocity one ahead
+    # velocity one period ahead carrying the predicted velocity and the drag: where the
+    # prediction holds, a double integrator of gain k h + g_ff
+    assert look.model.gain[1] == pytest.approx(r.velocity_loop_gain * 0.02
+                                               + r.acceleration_ff_gain)
+    assert look.model.lam[1] == 0.0 and look.model.vgain[1] == 0.0
     assert look.model.lam[0] == pytest.approx(ac.response.velocity_loop_gain)  # reaches it
     assert list(look.horizon_s) == pytest.approx([0.2, 0.24])
 
@@ -94,18 +98,20 @@ def _followers_rms(log_dir) -> float:
     return float(np.sqrt(np.mean(e * e)))
 
 
+@pytest.mark.parametrize("profile", ["arducopter-sitl", "px4-sih"])
 @pytest.mark.slow
-async def test_on_the_emulated_arducopter_the_compensated_laws_fly_half_the_paper_gains(
-        tmp_path):
-    """The small mission at half the paper's gains behind arducopter-sitl's identified loop
-    (0.2 s from a sample to its effect; follower loop radius 1.05 with the sampled states,
-    0.98 with the predicted ones, 0.983 with the predictor's model 20 % off): the paper's laws
+async def test_on_the_emulated_identified_loops_the_compensated_laws_fly_half_the_paper_gains(
+        tmp_path, profile):
+    """The small mission at half the paper's gains behind an identified loop (arducopter-sitl:
+    0.2 s from a sample to its effect, follower loop radius 1.05 with the sampled states, 0.98
+    with the predicted ones, 0.983 with the predictor's model 20 % off; px4-sih: 0.24 s, its
+    followers' setpoints then carrying their predicted velocity and drag): the paper's laws
     on the sampled states diverge (the guard aborts the transit, or the followers fly far
     wider); fed the predicted states they fly it."""
     base = load_mission(HERE / "small.toml")
     m = base.replace(gains=replace(base.gains, k_s=4.0, c_s=4.0, k_p=10.0, c_p=10.0))
     # the identified loop without the estimate's random wander: runs repeat to the digit
-    prof = replace(resolve_profile("arducopter-sitl"), estimate_wander_m=0.0)
+    prof = replace(resolve_profile(profile), estimate_wander_m=0.0)
     on = replace(load_flight_settings(m), delay_compensation=True)
     res = await run_demo(m, trial=2, log_dir=tmp_path / "on", T=14.0, ideal=False,
                          profile=prof, settings=on)
@@ -113,6 +119,7 @@ async def test_on_the_emulated_arducopter_the_compensated_laws_fly_half_the_pape
     # never calls itself complete; what matters here is that the loop holds)
     assert not res.flight["failed_vehicles"] and not _aborted(res.log_dir)
     rms_on = _followers_rms(res.log_dir)
+    print(profile, "followers RMS", rms_on)
     assert rms_on < 0.8, rms_on
     # one agent per vehicle (lockstep): each predicts its neighbours from the commands their
     # CHUA_STATE carried, and flies what the centralised runner flew, to the last digit
@@ -122,4 +129,5 @@ async def test_on_the_emulated_arducopter_the_compensated_laws_fly_half_the_pape
     assert _positions(dist.log_dir) == _positions(res.log_dir)
     off = await run_demo(m, trial=2, log_dir=tmp_path / "off", T=14.0, ideal=False,
                          profile=prof)
+    print(profile, "off:", _aborted(off.log_dir), _followers_rms(off.log_dir))
     assert _aborted(off.log_dir) or _followers_rms(off.log_dir) > 2 * rms_on

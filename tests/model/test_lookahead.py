@@ -14,6 +14,7 @@ from chua_mission.model.lookahead import (
     AxisModel,
     Lookahead,
     axis_model,
+    drag_feedforward,
     history_length,
     predict,
     segments,
@@ -71,15 +72,19 @@ def test_kinematic_agents_move_at_their_command_and_the_runner_keeps_its_history
     assert xm[0, 0] == pytest.approx(0.02 * 2.0) and xm[1, 0] == pytest.approx(xp[1, 0])
 
 
-def _emulated(profile_name: str, velocity_ff: bool, steps: int = 1500):
+def _emulated(profile_name: str, velocity_ff: bool, steps: int = 1500,
+              compensated: bool = False):
     """One follower axis behind the emulator's identified inner loop (50 Hz), driven by a
-    law-like acceleration command; the predictor's error over the dead time."""
+    law-like acceleration command; the predictor's error over the dead time. ``compensated``:
+    the setpoint carries the predicted velocity and the drag at it (flight/outputs.py)."""
     prof = resolve_profile(profile_name)
     r = prof.response
     h = 0.02
     loop, pm = InnerLoop(r, h), PointMass((0.0, 0.0, -10.0), (0.0, 0.0, 0.0))
-    look = Lookahead(AxisModel.of([axis_model(r, False, h, velocity_ff)]),
+    look = Lookahead(AxisModel.of([axis_model(r, False, h, velocity_ff,
+                                              compensated=compensated)]),
                      np.array([r.dead_time_s]), h)
+    drag = drag_feedforward(r, velocity_ff)
     d = int(round(r.dead_time_s / h))
     xs, vs, preds = [], [], []
     for k in range(steps):
@@ -90,8 +95,10 @@ def _emulated(profile_name: str, velocity_ff: bool, steps: int = 1500):
         preds.append(look.predict(np.array([[x, 0.0]]), np.array([[v, 0.0]])))
         a = 0.8 * math.sin(0.9 * t) + 0.5 * math.sin(2.3 * t + 1.0)  # m/s^2
         look.sent(np.array([[a, 0.0]]))
-        vcmd = v + h * a if velocity_ff else None
-        an, ae = loop.horizontal(vcmd, None if velocity_ff else None, a, 0.0, pm.v)
+        vc = preds[-1][1][0, 0] if compensated else v  # the velocity the setpoint carries
+        vcmd = vc + h * a if velocity_ff else None
+        a_sp = a + drag * vc if compensated else a
+        an, ae = loop.horizontal(vcmd, None if velocity_ff else None, a_sp, 0.0, pm.v)
         pm.step_acceleration(an, ae, 0.0, h, Limits())
     xs, vs = np.array(xs), np.array(vs)
     px = np.array([p[0][0, 0] for p in preds])
@@ -113,6 +120,21 @@ def test_the_prediction_over_the_dead_time_matches_the_emulated_identified_vehic
     err_x, err_v, raw_x, raw_v = _emulated(profile, ff)
     assert err_x < 0.01 and err_v < 0.05, (err_x, err_v)
     assert err_x < 0.1 * raw_x and err_v < 0.1 * raw_v, (err_x, raw_x, err_v, raw_v)
+
+
+@pytest.mark.parametrize("profile,ff", [("arducopter-sitl", False), ("px4-sih", True)])
+def test_the_compensated_carriage_makes_the_vehicle_the_predictors_double_integrator(profile,
+                                                                                    ff):
+    """With the setpoint carrying the predicted velocity and the identified drag at it, the
+    predictor's model is a double integrator of gain g (k h + g_ff on PX4 SIH's velocity one
+    period ahead): over the dead time it stays as close to the emulated identified vehicle
+    (limits, PX4's velocity integral, 1.34 1/s of drag) as the first-order model was."""
+    err_x, err_v, raw_x, raw_v = _emulated(profile, ff, compensated=True)
+    assert err_x < 0.01 and err_v < 0.05, (err_x, err_v)
+    assert err_x < 0.1 * raw_x and err_v < 0.1 * raw_v, (err_x, raw_x, err_v, raw_v)
+    g, lam, kv = axis_model(resolve_profile(profile).response, False, 0.02, ff,
+                            compensated=True)
+    assert lam == 0.0 and kv == 0.0 and g > 0.9
 
 
 def test_a_predicted_loop_with_no_horizon_is_the_plain_loop_and_a_perfect_one_undoes_the_delay():

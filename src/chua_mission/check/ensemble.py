@@ -30,6 +30,7 @@ from chua_mission.check.measured import (
 )
 from chua_mission.check.report import CheckResult, Status
 from chua_mission.model.laws import followers_acceleration_stacked, leaders_velocity_stacked
+from chua_mission.model.lookahead import profile_drag_feedforward
 from chua_mission.model.sampled import SampledRun, SampledSetup, simulate_sampled
 from chua_mission.model.simulation import SimResult, simulate
 from chua_mission.model.trials import InitialState, draw_ensemble, explicit_state
@@ -194,6 +195,7 @@ def _simulated_checks(mission: Any, profile: VehicleProfile, init: InitialState,
     say(f"sampled-data run: {rate_hz:g} Hz, {latency_s * 1e3:g} ms latency", 0.5)
     setup = _sampled_setup(mission, res, init)
     ref = _reference_on_grid(res, rate_hz, mission.T)
+    compensated = inner.compensated(mission)
     # an unstable loop grows until it overflows: reported below as a divergence, not warned
     with np.errstate(over="ignore", invalid="ignore"):
         srun = simulate_sampled(setup, mission.T, rate_hz, latency_s, reference=ref,
@@ -205,7 +207,9 @@ def _simulated_checks(mission: Any, profile: VehicleProfile, init: InitialState,
                                 leader_position_gain=inner.leader_position_gain(profile),
                                 lookahead=inner.lookahead_models(
                                     profile, mission.n_clusters, mission.n_followers, rate_hz)
-                                if inner.compensated(mission) else None)
+                                if compensated else None,
+                                follower_compensated=profile_drag_feedforward(profile)
+                                if compensated and profile.setpoints != "tracking" else None)
         div = _divergences(ctx, srun)
         sampled = _sampled_checks(ctx, profile, mission, srun, err_budget)
     results += [_after_divergence(r, div) for r in sampled]

@@ -95,7 +95,7 @@ def lookahead_models(profile: VehicleProfile, n_leaders: int, n_followers: int,
     """The predictor's models of the leaders and the followers flown with ``profile``."""
     h = 1.0 / rate_hz
     return (AxisModel.of([profile_axis_model(profile, True, h)] * n_leaders),
-            AxisModel.of([profile_axis_model(profile, False, h)] * max(n_followers, 1)))
+            AxisModel.of([profile_axis_model(profile, False, h, True)] * max(n_followers, 1)))
 
 
 MISMATCH = 0.2  # the predictor's robustness margin: plant dead time and gains off by +-20 %
@@ -140,7 +140,8 @@ def loops(M_L: np.ndarray, K_F: np.ndarray | None, C_F: np.ndarray | None,
     if K_F is not None and K_F.size:
         h = 1.0 / rate_hz if follower_velocity_ff(profile) else None
         out.append(stability.follower_loop(K_F, C_F, r, h, predictor=pr,
-                                           extra_delay_s=extra))
+                                           extra_delay_s=extra,
+                                           compensated=profile.setpoints != "tracking"))
     return out
 
 

@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from chua_mission.model.lookahead import axis_model, segments
+from chua_mission.model.lookahead import axis_model, drag_feedforward, segments
 from chua_mission.model.sampled import expm
 
 GAIN_MARGIN = 2.0  # the loop must stay stable with every gain doubled (6 dB), see stability_margin
@@ -103,7 +103,11 @@ class Predicted:
     the acceleration ``l``), by the predictor's model ``y' = A_m y + B_m w``.
     ``model_of(rate_hz)`` gives ``(A_m, B_m)``, ``io_of(rate_hz)`` ``(S, R)``.
     ``extra_delay_s``: how much longer the plant's delay is than the predictor's horizon
-    (model mismatch; may be negative).
+    (model mismatch; may be negative). ``carried_of(rate_hz)`` (None: none): the setpoints
+    also carry the prediction itself, ``w = S x + S^ y^ + R l`` (a follower's velocity one
+    period ahead from its predicted velocity, the drag at it; flight/outputs.py); the
+    predictor then runs on the laws' outputs ``l``, ``y' = A_m y + B_m l``, as the flight's
+    does (:func:`chua_mission.model.lookahead.axis_model`, ``compensated``).
     """
 
     C: Array
@@ -111,6 +115,7 @@ class Predicted:
     model_of: Callable[[float], tuple[Array, Array]]
     io_of: Callable[[float], tuple[Array, Array]]
     extra_delay_s: float = 0.0
+    carried_of: Callable[[float], Array] | None = None
 
 
 def predictor_matrices(A_m: Array, B_m: Array, horizon_s: float, h: float
@@ -135,7 +140,8 @@ def predicted_loop_matrix(A: Array, B: Array, pr: Predicted, rate_hz: float,
     """One-period matrix of the loop ``xdot = A x + B w`` whose law acts on predicted states
     (:class:`Predicted`): state ``col(x_k, w_{k-1}, ..., w_{k-D})`` with ``D`` the longer of
     the plant's ``d + 1`` (delay ``latency_s + pr.extra_delay_s``, ``d`` as in
-    :func:`closed_loop_matrix`) and the predictor's ``J`` (horizon ``latency_s``)."""
+    :func:`closed_loop_matrix`) and the predictor's ``J`` (horizon ``latency_s``); with
+    ``pr.carried_of`` also ``l_{k-1}, ..., l_{k-J}``, the predictor's inputs."""
     h = 1.0 / rate_hz
     tau = latency_s + pr.extra_delay_s
     if h <= 0 or tau < 0 or latency_s < 0:
@@ -151,20 +157,33 @@ def predicted_loop_matrix(A: Array, B: Array, pr: Predicted, rate_hz: float,
     E_rest, G0 = _phi_gamma(A, B, h - tau_r)
     _, G_tau = _phi_gamma(A, B, tau_r)
     G1 = E_rest @ G_tau
-    D = max(d + 1, len(Q))
-    nz = nx + m * D
+    on_law = pr.carried_of is not None
+    D = max(d + 1, 1 if on_law else len(Q))
+    nl = F.shape[0]
+    J = len(Q) if on_law else 0
+    nz = nx + m * D + nl * J
     Z = np.zeros((nz, nz))
 
     def w_block(j: int) -> slice:  # w_{k-j}, j = 1..D
         return slice(nx + m * (j - 1), nx + m * j)
 
-    # l_k = -F (P C x_k + sum_j Q_j w_{k-j}); w_k = S x_k + R l_k, as rows over z
-    L = np.zeros((F.shape[0], nz))
-    L[:, :nx] = -F @ P @ pr.C
+    def l_block(j: int) -> slice:  # l_{k-j}, j = 1..J (on_law)
+        return slice(nx + m * D + nl * (j - 1), nx + m * D + nl * j)
+
+    # y^_k = P C x_k + sum_j Q_j (w or l)_{k-j}; l_k = -F y^_k; w_k = S x_k (+ S^ y^_k)
+    # + R l_k, as rows over z
+    Y = np.zeros((P.shape[0], nz))
+    Y[:, :nx] = P @ pr.C
     for j, q in enumerate(Q, start=1):
-        L[:, w_block(j)] = -F @ q
+        Y[:, l_block(j) if on_law else w_block(j)] = q
+    L = -F @ Y
     W = R @ L
     W[:, :nx] += S
+    if on_law:
+        W += pr.carried_of(rate_hz) @ Y
+        Z[l_block(1)] = L
+        for j in range(2, J + 1):
+            Z[l_block(j), l_block(j - 1)] = np.eye(nl)
     Z[:nx, :nx] = Phi
     if d == 0:
         Z[:nx] += G0 @ W
@@ -272,15 +291,16 @@ def _axis_matrices(g: float, lam: float, n: int) -> tuple[Array, Array]:
 
 def _with_predictor(loop: Loop, n: int, F_y: Array, model_of: Callable[[float], tuple[Array,
                     Array]], io_of: Callable[[float], tuple[Array, Array]] | None = None,
-                    extra_delay_s: float = 0.0) -> Loop:
+                    extra_delay_s: float = 0.0,
+                    carried_of: Callable[[float], Array] | None = None) -> Loop:
     """``loop`` with its law fed the predicted ``(positions, velocities)``, the first ``2 n``
-    (kinematic: ``n``) coordinates of its state."""
+    (kinematic: ``n``) coordinates of its state (``carried_of``: :class:`Predicted`)."""
     nx, m = loop.B.shape
     ny = F_y.shape[1]
     C = np.eye(ny, nx)
     io = io_of or (lambda _rate: (np.zeros((m, nx)), np.eye(m)))
-    return dataclasses.replace(loop, predicted=Predicted(C, F_y, model_of, io, extra_delay_s),
-                               basis=None)
+    return dataclasses.replace(loop, predicted=Predicted(C, F_y, model_of, io, extra_delay_s,
+                                                         carried_of), basis=None)
 
 
 def _predictor_model(plant: Any, predictor: Any) -> Any:
@@ -390,11 +410,17 @@ def _leader_loop(M_L: Array, n: int, k: float | None, c: float, ki: float,
 
 def follower_loop(K_F: Array, C_F: Array, response: Any = None,
                   velocity_ff_period: float | None = None, predictor: Any = None,
-                  extra_delay_s: float = 0.0) -> Loop:
+                  extra_delay_s: float = 0.0, compensated: bool = False) -> Loop:
     """:func:`follower_loop_plain`, and with ``predictor`` (``True``: the plant's own model
     ``response``; a :class:`~chua_mission.model.response.ResponseModel`: that one; None: off)
     the laws fed the states predicted over the latency (:mod:`chua_mission.model.lookahead`),
-    the plant's delay ``extra_delay_s`` longer than the predictor's horizon."""
+    the plant's delay ``extra_delay_s`` longer than the predictor's horizon. ``compensated``
+    (with a predictor and an identified plant): the setpoints carry the predicted velocity
+    ``v^`` as a flight with delay compensation sends them (flight/outputs.py): ``v_sp = v^ +
+    h a``, the acceleration ``a + d v^`` with the predictor model's drag
+    (:func:`~chua_mission.model.lookahead.drag_feedforward` d; the leader's share of it
+    cancels the leader's drag, an input the error coordinates drop), and the predictor is the
+    flight's (:func:`~chua_mission.model.lookahead.axis_model`)."""
     loop = follower_loop_plain(K_F, C_F, response, velocity_ff_period)
     if predictor is None or predictor is False:
         return loop
@@ -403,6 +429,26 @@ def follower_loop(K_F: Array, C_F: Array, response: Any = None,
     model = _predictor_model(response, predictor)
     vff = velocity_ff_period is not None and response is not None
     nx, m = loop.B.shape
+    F_y = np.hstack([K_F, np.asarray(C_F, dtype=float)])
+    if compensated and response is not None:
+        d = drag_feedforward(model, vff)
+
+        def law_model(rate_hz: float) -> tuple[Array, Array]:
+            g, lam, _ = axis_model(model, False, 1.0 / rate_hz, vff, compensated=True)
+            return _axis_matrices(g, lam, n)
+
+        def law_io(rate_hz: float) -> tuple[Array, Array]:
+            R = np.vstack([np.eye(n) / rate_hz, np.eye(n)]) if vff else np.eye(n)
+            return np.zeros((m, nx)), R
+
+        def carried_of(_rate_hz: float) -> Array:
+            S_hat = np.zeros((m, 2 * n))
+            if vff:
+                S_hat[:n, n:] = np.eye(n)  # v_sp = v^ + h l
+            S_hat[m - n:, n:] = d * np.eye(n)  # a = l + d v^
+            return S_hat
+
+        return _with_predictor(loop, n, F_y, law_model, law_io, extra_delay_s, carried_of)
 
     def model_of(rate_hz: float) -> tuple[Array, Array]:
         if not vff:
@@ -421,8 +467,7 @@ def follower_loop(K_F: Array, C_F: Array, response: Any = None,
             S = np.zeros((m, nx))
             S[:n, n:2 * n] = np.eye(n)  # v_sp = edot + h l
             return S, np.vstack([np.eye(n) / rate_hz, np.eye(n)])
-    return _with_predictor(loop, n, np.hstack([K_F, np.asarray(C_F, dtype=float)]), model_of,
-                           io_of, extra_delay_s)
+    return _with_predictor(loop, n, F_y, model_of, io_of, extra_delay_s)
 
 
 def follower_loop_plain(K_F: Array, C_F: Array, response: Any = None,

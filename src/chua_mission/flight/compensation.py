@@ -6,8 +6,11 @@ vehicle dead time, :func:`chua_mission.check.inner.delay`, the delay the check m
 :mod:`chua_mission.model.lookahead` from each vehicle's identified inner loop and the commands
 already sent: the centralised runner holds every vehicle's; an agent of a distributed flight
 its own, and its neighbours' from their CHUA_STATE (each carries the command the neighbour
-applied in the previous period). Only the laws' inputs change (the laws are
-:mod:`chua_mission.model.laws`); logs, errors and setpoints use the measured states.
+applied in the previous period). Followers' setpoints then carry their predicted velocity
+and their identified drag at it (:class:`~chua_mission.flight.outputs.Outputs`
+``compensated``), and the predictor models them so (``axis_model``'s ``compensated``).
+Only the laws' inputs change (the laws are :mod:`chua_mission.model.laws`); logs, errors and
+setpoints use the measured states.
 """
 
 from __future__ import annotations
@@ -31,7 +34,7 @@ def lookahead(ids: Sequence[str], leaders: set[str] | Sequence[str], spec: Mappi
     """A predictor over agents ``ids`` (``spec``: id -> fleet agent with its ``profile``);
     of each delay the link and the dead time lie after the tick that sends the command."""
     period = 1.0 / rate_hz
-    model = AxisModel.of([profile_axis_model(spec[a].profile, a in leaders, period)
+    model = AxisModel.of([profile_axis_model(spec[a].profile, a in leaders, period, True)
                           for a in ids])
     dl = [delay(spec[a].profile, rate_hz, spec[a].profile.latency_s) for a in ids]
     return Lookahead(model, np.array([d.total for d in dl]), period,

@@ -31,7 +31,7 @@ async def transit(a: OnboardAgent) -> None:
     fr = f.frames[aid]
     offs = np.array([[*fr.offset, fr.up]])
     out = Outputs([aid], 1 if a.is_leader else 0, f.spec, offs, f.world.altitude,
-                  f.period)
+                  f.period, f.settings.delay_compensation)
     horizon = f.settings.max_time_s or f.mission.T
     if f.lockstep:  # the first period uses the sample of the START's time
         f.t0_ms = c.t0_ms
@@ -128,6 +128,7 @@ async def transit(a: OnboardAgent) -> None:
                 return
             flags |= STATE_NEIGHBOUR_LOST
         agent = a.agent
+        carried = None  # a follower's setpoint: the measured velocity (Outputs.send)
         if hood.unheard():  # real time, the first periods: a neighbour's first state is
             command = np.zeros(2)  # still on its way; hold still until every one is heard
             a.counters["unheard_periods"] += 1
@@ -148,10 +149,12 @@ async def transit(a: OnboardAgent) -> None:
         else:
             pos, vel = measured(P, V, t_valid, k)
             command = agent.step(f.provider.follower_relations(aid, pos, vel)).acceleration
+            if look is not None:  # the setpoint carries the predicted velocity
+                carried = np.asarray(vel[aid], dtype=float).reshape(1, 2)
         CMD = np.asarray(command, dtype=float).reshape(1, 2)
         if look is not None:
             look.sent(CMD[0])
-        out.send([link], P, V, CMD, f.ms())
+        out.send([link], P, V, CMD, f.ms(), carried=carried)
         last_cmd = (float(CMD[0, 0]), float(CMD[0, 1]))
         f.log.trajectory_rows([(a.t, aid, a.sid, P[0, 0], P[0, 1], P[0, 2], V[0, 0],
                                 V[0, 1], out.kinds[0], CMD[0, 0], CMD[0, 1], math.nan,

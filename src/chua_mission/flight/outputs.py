@@ -11,6 +11,13 @@ Per agent, by its profile's ``[offboard] setpoints``:
   a position target with its velocity (and acceleration) as feedforward
   (:class:`~chua_mission.flight.setpoints.Tracking`).
 
+With ``compensated`` (the flight's delay compensation) a follower's setpoint carries the
+velocity predicted to when it acts (the one the laws got) instead of the measured one: the
+velocity one period ahead is ``v^ + h a``, and the acceleration carries the identified drag
+at ``v^`` (:func:`~chua_mission.model.lookahead.drag_feedforward`). The autopilot's output is
+then ``g a`` (its velocity loop no longer pulls the vehicle back to the velocity of a sample
+one delay old, and the law need not hold an error against the drag).
+
 The vertical axis holds the transit altitude: leaders by velocity ``K_ALT_V e``, followers by
 acceleration ``K_ALT_P e - K_ALT_D v_up``. Mission plane ENU in, NED on the wire.
 """
@@ -27,6 +34,7 @@ from chua_mission.flight.setpoints import Tracking
 from chua_mission.flight.state import K_ALT_D, K_ALT_P, K_ALT_V
 from chua_mission.mavlink import frames
 from chua_mission.mavlink.offboard import MASK_POS_VEL, MASK_POS_VEL_ACC
+from chua_mission.model.lookahead import profile_drag_feedforward
 
 
 def tracked(ids: Sequence[str], nl: int, spec: dict[str, Any]) -> list[bool]:
@@ -57,34 +65,43 @@ class Outputs:
 
     spec: agent id -> :class:`~chua_mission.fleet.FleetAgent`; offs: (n, 3) each vehicle's
     local origin in the mission frame (east, north, up); alt: transit altitude (m above the
-    mission origin); period: control period (s).
+    mission origin); period: control period (s); compensated: followers' setpoints carry
+    the predicted velocity and the drag (module docstring).
     """
 
     def __init__(self, ids: Sequence[str], nl: int, spec: dict[str, Any], offs: np.ndarray,
-                 alt: float, period: float) -> None:
+                 alt: float, period: float, compensated: bool = False) -> None:
         self.ids, self.nl, self.n = list(ids), nl, len(ids)
         self.offs, self.alt, self.period = np.asarray(offs, dtype=float), alt, period
         self.ff = np.array([spec[x].profile.acceleration_as_velocity_feedforward
                             for x in self.ids[nl:]], dtype=bool)
         self.trk = tracked(self.ids, nl, spec)
+        self.drag = np.array([profile_drag_feedforward(spec[x].profile) if compensated
+                              else 0.0 for x in self.ids[nl:]])  # (n - nl,) 1/s
         self.kinds = setpoint_kinds(self.ids, nl, spec)
         self.tracker = Tracking(nl, period) if any(self.trk) else None
 
     def send(self, links: Sequence[Any], P: np.ndarray, V: np.ndarray, CMD: np.ndarray,
-             ms: int, skip: Sequence[bool] | None = None) -> None:
+             ms: int, skip: Sequence[bool] | None = None,
+             carried: np.ndarray | None = None) -> None:
         """Send each agent's setpoint on ``links`` (same order as ids). P, V: (n, 3) mission
-        frame; CMD: (n, 2) the laws' commands; skip[j]: send nothing to agent j."""
+        frame; CMD: (n, 2) the laws' commands; skip[j]: send nothing to agent j; carried:
+        (n, 2) the horizontal velocities the followers' setpoints carry (the predicted ones,
+        module docstring; None: V's)."""
         n, nl, ff, alt = self.n, self.nl, self.ff, self.alt
+        Vc = V[:, :2] if carried is None else np.asarray(carried, dtype=float)
         ez = alt - P[:, 2]
         SP = np.empty((n, 3))
         SP[:, :2] = CMD
+        if self.drag.any():  # the acceleration the autopilot needs against its drag
+            SP[nl:, :2] += self.drag[:, None] * Vc[nl:]
         SP[:nl, 2] = K_ALT_V * ez[:nl]  # leaders: velocity up
         SP[nl:, 2] = K_ALT_P * ez[nl:] - K_ALT_D * V[nl:, 2]  # followers: acceleration up
         SPN = frames.enu_to_ned(SP).tolist()
         VTN = None
         if ff.any():
             VT = np.empty((n - nl, 3))
-            VT[:, :2] = V[nl:, :2] + CMD[nl:] * self.period
+            VT[:, :2] = Vc[nl:] + CMD[nl:] * self.period
             VT[:, 2] = K_ALT_V * ez[nl:]
             VTN = frames.enu_to_ned(VT).tolist()
         if self.tracker is not None:

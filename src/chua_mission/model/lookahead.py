@@ -26,6 +26,15 @@ per agent (:func:`axis_model`):
   ``k (v_sp - v) + g_ff u - c v``): ``g = k h + g_ff, k_v = k, lam = k + c``;
   double-integrator followers ``g = 1, lam = 0``. ``k_v = 0`` but there.
 
+With ``compensated`` (delay compensation: a follower's setpoint carries the velocity ``v^``
+predicted to when it acts instead of ``v_s``, ``v_sp = v^ + h u``, and its acceleration the
+identified drag at ``v^``, ``u + d v^`` with :func:`drag_feedforward` d; flight/outputs.py)
+the loop's output is ``k (v^ - v) + c (v^ - v) + g u``: where the prediction holds
+(``v^ = v``) the follower is a double integrator of gain g, ``lam = k_v = 0``, the model of
+every agent's predictor, centralised or distributed alike (a neighbour's ``v^`` is not on
+the wire). The check measures the loop with ``v^`` the prediction itself
+(:func:`chua_mission.check.stability.follower_loop`).
+
 Neither the acceleration and jerk limits nor the velocity integral's state are modelled (the
 check measures what that mismatch costs). Pure numpy, vectorised over agents.
 """
@@ -58,14 +67,38 @@ class AxisModel:
         return AxisModel(self.gain[idx], self.lam[idx], self.vgain[idx])
 
 
+def drag_feedforward(response: ResponseModel | None, velocity_ff: bool = False) -> float:
+    """The acceleration (m/s^2) a follower's setpoint carries per m/s of its measured velocity
+    so that the autopilot's output cancels the identified drag: ``c / g_ff`` on the velocity
+    one period ahead with the acceleration as feedforward, ``c_acc / g_acc`` on acceleration
+    setpoints (``response`` None: 0, the paper's ideal vehicles have none). The setpoint's
+    acceleration is then ``u + drag_feedforward * v_s``, ``u`` the law's command."""
+    if response is None:
+        return 0.0
+    if velocity_ff:
+        return response.drag_per_s / response.acceleration_ff_gain
+    return response.acc_drag / response.acceleration_gain
+
+
+def profile_drag_feedforward(profile) -> float:
+    """:func:`drag_feedforward` of a follower flown with ``profile`` (0 where followers get
+    tracking targets or the profile has no identified ``[response]``)."""
+    if not profile.response_identified or profile.setpoints == "tracking":
+        return 0.0
+    return drag_feedforward(profile.response, profile.acceleration_as_velocity_feedforward)
+
+
 def axis_model(response: ResponseModel | None, leader: bool, period: float,
                velocity_ff: bool = False, reaches_command: bool = True,
-               kinematic: bool = False) -> tuple[float, float, float]:
+               kinematic: bool = False, compensated: bool = False
+               ) -> tuple[float, float, float]:
     """``(g, lam, k_v)`` of one agent (module docstring). ``response`` None: the paper's ideal
     vehicles (kinematic leaders, double-integrator followers); ``period``: the control period
     h (s); ``velocity_ff``: followers flown as velocity one period ahead with the acceleration
     as feedforward; ``reaches_command``: a leader's loop removes the drag offset (tracking
-    setpoints or a velocity integral); ``kinematic``: the profile's leaders are kinematic."""
+    setpoints or a velocity integral); ``kinematic``: the profile's leaders are kinematic;
+    ``compensated``: followers' setpoints carry the predicted velocity and the drag (module
+    docstring)."""
     if response is None or (leader and kinematic):
         return (1.0, math.inf, 0.0) if leader else (1.0, 0.0, 0.0)
     r = response
@@ -73,15 +106,19 @@ def axis_model(response: ResponseModel | None, leader: bool, period: float,
     if leader:
         return (k + c, k + c, 0.0) if reaches_command else (k, k + c, 0.0)
     if velocity_ff:
-        return k * period + r.acceleration_ff_gain, k + c, k
-    return r.acceleration_gain, r.acc_drag, 0.0
+        g = k * period + r.acceleration_ff_gain
+        return (g, 0.0, 0.0) if compensated else (g, k + c, k)
+    return (r.acceleration_gain, 0.0 if compensated else r.acc_drag, 0.0)
 
 
-def profile_axis_model(profile, leader: bool, period: float) -> tuple[float, float, float]:
+def profile_axis_model(profile, leader: bool, period: float, compensated: bool = False
+                       ) -> tuple[float, float, float]:
     """:func:`axis_model` of an agent flown with ``profile`` (a
     :class:`~chua_mission.profiles.VehicleProfile`, read by attribute): its identified
     ``[response]`` (none: the paper's ideal vehicles), how its followers are flown and whether
-    its leaders reach their command (tracking setpoints or a velocity integral)."""
+    its leaders reach their command (tracking setpoints or a velocity integral);
+    ``compensated``: followers' setpoints carry the predicted velocity and the drag (module
+    docstring; not followers on tracking targets)."""
     if not profile.response_identified:
         return axis_model(None, leader, period)
     r = profile.response
@@ -89,7 +126,8 @@ def profile_axis_model(profile, leader: bool, period: float) -> tuple[float, flo
         leader and profile.setpoints == "tracking-leaders")
     return axis_model(r, leader, period, profile.acceleration_as_velocity_feedforward,
                       tracking or r.velocity_loop_integral_gain > 0,
-                      profile.velocity_tracking == "kinematic")
+                      profile.velocity_tracking == "kinematic",
+                      compensated and profile.setpoints != "tracking")
 
 
 def segments(horizon_s: float, period: float) -> list[tuple[float, int]]:

@@ -198,7 +198,8 @@ def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: f
                      response: ResponseModel | None = None,
                      follower_velocity_ff: bool = False,
                      leader_position_gain: float | None = None,
-                     lookahead: tuple[AxisModel, AxisModel] | None = None) -> SampledRun:
+                     lookahead: tuple[AxisModel, AxisModel] | None = None,
+                     follower_compensated: float | None = None) -> SampledRun:
     """Run the sampled-data loop for ``T`` seconds at ``rate_hz`` with ``latency_s`` delay.
 
     The vehicles are at rest before t = 0: until the first command takes effect
@@ -216,6 +217,11 @@ def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: f
     velocity setpoints. ``lookahead``: the laws fed the states predicted over ``latency_s``
     (:func:`chua_mission.model.lookahead.predict`) with the leaders' and the followers'
     models, from the commands already sent; None: the sampled states (the paper's laws).
+    ``follower_compensated`` (1/s; with ``lookahead``): the followers' setpoints carry their
+    predicted velocity (the velocity one period ahead from it) and this much acceleration per
+    m/s of it (the identified drag, :func:`chua_mission.model.lookahead.drag_feedforward`), as
+    flight/outputs.py sends them with delay compensation; the records are what is sent.
+    None: the sampled velocity, no drag.
     Returns a :class:`SampledRun`.
     """
     if rate_hz <= 0 or latency_s < 0 or T <= 0:
@@ -319,7 +325,11 @@ def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: f
             past_w[0] = w
         if kp:  # the target one period ahead, at most MAX_LEAD_M from the measured position
             xv = _clamp_lead(xv + v_cmd * h, p, MAX_LEAD_M)
-        queue.append((v_cmd, a_cmd, w + h * a_cmd, xv))
+        vf = w + h * a_cmd
+        if follower_compensated is not None:  # the setpoint carries the prediction
+            vf = w_in + h * a_cmd
+            a_cmd = a_cmd + follower_compensated * w_in
+        queue.append((v_cmd, a_cmd, vf, xv))
 
         # records at t_k
         out_s[k] = s

@@ -89,7 +89,8 @@ async def _loop(f: Flight) -> None:
     followers = [(fid, f.agents[fid]) for fid in lay.followers]
     links = [f.links[a] for a in ids]
     offs = np.array([[*f.frames[a].offset, f.frames[a].up] for a in ids])  # (n, 3)
-    out = Outputs(ids, nl, f.spec, offs, f.world.altitude, f.period)
+    out = Outputs(ids, nl, f.spec, offs, f.world.altitude, f.period,
+                  f.settings.delay_compensation)
     book = Book(f, out.kinds)
     f.t0_ms = f.vehicle_time_ms()
     f.clock.start()
@@ -159,7 +160,8 @@ async def _loop(f: Flight) -> None:
         # setpoints: horizontal from the laws, vertical holding the altitude (ENU -> NED)
         fut = f.gate.arm(active)
         out.send(links, P, V, CMD, f.ms(),
-                 None if sends_all else [a not in active for a in ids])
+                 None if sends_all else [a not in active for a in ids],
+                 None if look is None else V2)
         f.counters["setpoints"] += len(active)
         t_sent = time.monotonic()
         f.latency.append(t_sent - last_arrival)
