@@ -131,3 +131,42 @@ async def test_on_the_emulated_identified_loops_the_compensated_laws_fly_half_th
                          profile=prof)
     print(profile, "off:", _aborted(off.log_dir), _followers_rms(off.log_dir))
     assert _aborted(off.log_dir) or _followers_rms(off.log_dir) > 2 * rms_on
+
+
+class _Link:
+    def __init__(self) -> None:
+        self.sent: list[dict] = []
+
+    def send_setpoint(self, ms, mask, **kw) -> None:
+        self.sent.append(kw)
+
+
+@pytest.mark.parametrize("compensated", [False, True])
+def test_a_compensated_followers_setpoint_carries_its_predicted_velocity_and_drag(compensated):
+    """PX4 SIH's followers fly the velocity one period ahead with the acceleration as
+    feedforward: compensated, from the predicted velocity v^ (v^ + h a) with the identified
+    drag at v^ in the acceleration (a + c / g_ff v^); off, the paper's (v_s + h a, a)."""
+    from chua_mission.flight.outputs import Outputs
+    from chua_mission.mavlink import frames
+
+    spec = {"L1": _Agent("px4-sih"), "F1.1": _Agent("px4-sih")}
+    out = Outputs(["L1", "F1.1"], 1, spec, np.zeros((2, 3)), 10.0, 0.02, compensated)
+    links = [_Link(), _Link()]
+    P = np.array([[0.0, 0.0, 10.0], [3.0, 0.0, 10.0]])
+    V = np.array([[1.0, 0.0, 0.0], [1.0, 0.5, 0.0]])
+    CMD = np.array([[1.0, 0.0], [0.4, -0.2]])
+    Vhat = np.array([[1.1, 0.0], [1.3, 0.6]])
+    out.send(links, P, V, CMD, 0, carried=Vhat)
+    got = links[1].sent[0]
+    vel, acc = frames.ned_to_enu(np.array(got["vel"])), frames.ned_to_enu(np.array(got["acc"]))
+    r = spec["F1.1"].profile.response
+    vc = Vhat[1] if compensated else V[1, :2]
+    d = r.drag_per_s / r.acceleration_ff_gain if compensated else 0.0
+    assert vel[:2] == pytest.approx(vc + 0.02 * CMD[1])
+    assert acc[:2] == pytest.approx(CMD[1] + d * vc)
+    # arducopter-sitl: acceleration setpoints and no identified drag, the same either way
+    ac = {"L1": _Agent("arducopter-sitl"), "F1.1": _Agent("arducopter-sitl")}
+    lk = [_Link(), _Link()]
+    Outputs(["L1", "F1.1"], 1, ac, np.zeros((2, 3)), 10.0, 0.02, compensated).send(
+        lk, P, V, CMD, 0, carried=Vhat)
+    assert frames.ned_to_enu(np.array(lk[1].sent[0]["acc"]))[:2] == pytest.approx(CMD[1])

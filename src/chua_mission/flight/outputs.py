@@ -76,6 +76,7 @@ class Outputs:
         self.ff = np.array([spec[x].profile.acceleration_as_velocity_feedforward
                             for x in self.ids[nl:]], dtype=bool)
         self.trk = tracked(self.ids, nl, spec)
+        self.compensated = compensated
         self.drag = np.array([profile_drag_feedforward(spec[x].profile) if compensated
                               else 0.0 for x in self.ids[nl:]])  # (n - nl,) 1/s
         self.kinds = setpoint_kinds(self.ids, nl, spec)
@@ -86,10 +87,11 @@ class Outputs:
              carried: np.ndarray | None = None) -> None:
         """Send each agent's setpoint on ``links`` (same order as ids). P, V: (n, 3) mission
         frame; CMD: (n, 2) the laws' commands; skip[j]: send nothing to agent j; carried:
-        (n, 2) the horizontal velocities the followers' setpoints carry (the predicted ones,
-        module docstring; None: V's)."""
+        (n, 2) the horizontal velocities the followers' setpoints carry when compensated (the
+        predicted ones, module docstring; None or not compensated: V's)."""
         n, nl, ff, alt = self.n, self.nl, self.ff, self.alt
-        Vc = V[:, :2] if carried is None else np.asarray(carried, dtype=float)
+        Vc = V[:, :2] if carried is None or not self.compensated else \
+            np.asarray(carried, dtype=float)
         ez = alt - P[:, 2]
         SP = np.empty((n, 3))
         SP[:, :2] = CMD
