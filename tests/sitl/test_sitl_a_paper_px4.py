@@ -47,7 +47,8 @@ def test_the_paper_allocation_flies_on_ten_px4_sih(sitl_dir, tmp_path):
     assert len(errs) == 9
     every = [e for v in errs.values() for e in v]
     rms = math.sqrt(sum(e * e for e in every) / len(every))
-    # measured 2026-12-23 (docs/flying-sitl.md): 0.29-0.35 m RMS, 0.69-0.86 m max; before
+    # measured 2026-12-23 (docs/flying-sitl.md), 3 flights: 0.29-0.37 m RMS, 0.69-0.91 m
+    # max; before
     # the setpoints carried the prediction and the drag the check failed this mission on
     # px4-sih and a forced flight lagged 0.96 m RMS, 2.2 m max (the 0.15 / 0.6 m aimed at
     # is not met: the paper's laws on ideal vehicles fly this route at 0.13-0.15 m, 0.52 m)
