@@ -19,7 +19,8 @@ from .conftest import PROFILES, ROOT, events, fleet_file, fly, summary
 
 pytestmark = pytest.mark.slow
 PAPER = ROOT / "missions" / "sitl" / "1L9F-40m-paper.toml"
-SPEED = 1.0  # real time: at half speed the flight takes over 5 min of wall time
+SPEED = 1.0  # real time: at half speed `fly` took over 5 min of wall time (3 min here at
+# load 8-10, most of it the pre-flight check; 13 min at load 11-22)
 
 
 def test_the_paper_allocation_flies_on_ten_px4_sih(sitl_dir, tmp_path):
@@ -47,7 +48,7 @@ def test_the_paper_allocation_flies_on_ten_px4_sih(sitl_dir, tmp_path):
     assert len(errs) == 9
     every = [e for v in errs.values() for e in v]
     rms = math.sqrt(sum(e * e for e in every) / len(every))
-    # measured 2026-12-23 (docs/flying-sitl.md), 3 flights: 0.29-0.37 m RMS, 0.69-0.91 m
+    # measured 2026-12-23 (docs/flying-sitl.md), 4 flights: 0.29-0.37 m RMS, 0.69-0.91 m
     # max; before
     # the setpoints carried the prediction and the drag the check failed this mission on
     # px4-sih and a forced flight lagged 0.96 m RMS, 2.2 m max (the 0.15 / 0.6 m aimed at
