@@ -95,7 +95,8 @@ async def _loop(f: Flight) -> None:
     groups = FollowerGroups(lay, [a for _, a in followers], list(ids))
     links = [f.links[a] for a in ids]
     offs = np.array([[*f.frames[a].offset, f.frames[a].up] for a in ids])  # (n, 3)
-    out = Outputs(ids, nl, f.spec, offs, f.world.altitude, f.period)
+    out = Outputs(ids, nl, f.spec, offs, f.world.altitude, f.period,
+                  f.settings.delay_compensation)
     book = Book(f, out.kinds)
     f.t0_ms = f.vehicle_time_ms()
     f.clock.start()
@@ -170,7 +171,7 @@ async def _loop(f: Flight) -> None:
         fut = f.gate.arm(active)
         out.send(links, P, V, CMD, f.ms(),
                  None if sends_all else [a not in active for a in ids],
-                 None if f.lockstep else f.t)
+                 None if look is None else V2, None if f.lockstep else f.t)
         f.counters["setpoints"] += len(active)
         t_sent = time.monotonic()
         f.latency.append(t_sent - last_arrival)
