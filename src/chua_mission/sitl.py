@@ -297,12 +297,14 @@ HEALTHY_HOLD_S = 3.0  # s every sensor must stay healthy before an instance is r
 
 
 async def prepare(instances: list[Instance], timeout_s: float = 90.0,
-                  say=lambda s: None, tuning: dict[str, dict[str, float]] | None = None
-                  ) -> None:
+                  say=lambda s: None, tuning: dict[str, dict[str, float]] | None = None,
+                  speed: float = 1.0) -> None:
     """Wait for every instance's HEARTBEAT and LOCAL_POSITION_NED; PX4: set the no-RC
     parameters (saved in the instance's parameters.bson); every kind: set ``tuning[kind]``
     (its fleet profile's ``[tuning]``, REAL32). Connections are closed after, so ``fly`` can
-    take ArduCopter's one-client TCP port."""
+    take ArduCopter's one-client TCP port. ``timeout_s`` and the healthy hold are in the
+    instances' time: instances started at ``speed`` S take 1/S of them in wall time (30
+    ArduCopter at 0.4 boot in ~103 s of wall time)."""
     from chua_mission.flight import commands as cmd
     from chua_mission.flight.vehicle import VehicleLink
     from chua_mission.mavlink.dialect import mavlink
@@ -330,11 +332,13 @@ async def prepare(instances: list[Instance], timeout_s: float = 90.0,
                                                    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
                                                    (mid, -1.0)))
 
+    wall_s, hold_s = timeout_s / speed, HEALTHY_HOLD_S / speed
+
     async def one(inst: Instance) -> None:
         link = VehicleLink(f"{inst.kind}-{inst.index}", inst.connection, inst.system_id,
                            local_port=inst.connection_port)
         t0 = time.monotonic()
-        for _ in range(int(timeout_s / 0.5)):  # the TCP port opens once SITL is up
+        for _ in range(int(wall_s / 0.5)):  # the TCP port opens once SITL is up
             try:
                 await link.open()
                 break
@@ -342,18 +346,18 @@ async def prepare(instances: list[Instance], timeout_s: float = 90.0,
                 await asyncio.sleep(0.5)
         else:
             raise ConfigError(f"{inst.kind} instance {inst.index}", inst.connection,
-                              f"did not accept a connection within {timeout_s:g} s")
+                              f"did not accept a connection within {wall_s:g} s")
         try:
             task = asyncio.ensure_future(cmd.heartbeats([link]))
             try:
                 await link.wait_for(lambda t: t.heartbeat is not None,
-                                    max(timeout_s - (time.monotonic() - t0), 1.0), "HEARTBEAT")
+                                    max(wall_s - (time.monotonic() - t0), 1.0), "HEARTBEAT")
                 if inst.kind == "px4":
                     await quiet(link, inst)
                 # ArduCopter streams nothing it was not asked for (unused params 0)
                 link.send(cmd.command_long(inst.system_id, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
                                            (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 1e5)))
-                left = timeout_s - (time.monotonic() - t0)
+                left = wall_s - (time.monotonic() - t0)
                 await link.wait_for(lambda t: t.heartbeat is not None and t.local is not None,
                                     max(left, 1.0), "HEARTBEAT and LOCAL_POSITION_NED")
                 if inst.kind == "px4":
@@ -376,11 +380,11 @@ async def prepare(instances: list[Instance], timeout_s: float = 90.0,
                                            (mavlink.MAVLINK_MSG_ID_SYS_STATUS, 2e5)))
                 try:
                     while True:
-                        left = timeout_s - (time.monotonic() - t0)
+                        left = wall_s - (time.monotonic() - t0)
                         await link.wait_for(lambda t: t.unhealthy == 0, max(left, 1.0),
                                             "SYS_STATUS with every sensor healthy")
                         try:
-                            await link.wait_for(lambda t: t.unhealthy != 0, HEALTHY_HOLD_S,
+                            await link.wait_for(lambda t: t.unhealthy != 0, hold_s,
                                                 "a sensor unhealthy again")
                         except ProtocolError:
                             break  # healthy throughout
@@ -388,7 +392,7 @@ async def prepare(instances: list[Instance], timeout_s: float = 90.0,
                     bits = link.telemetry.unhealthy
                     raise ConfigError(f"{inst.kind} instance {inst.index}", inst.connection,
                                       f"did not report every sensor healthy within "
-                                      f"{timeout_s:g} s (SYS_STATUS unhealthy bits "
+                                      f"{wall_s:g} s (SYS_STATUS unhealthy bits "
                                       f"{'none seen' if bits is None else f'{bits:#x}'})"
                                       ) from None
             finally:
