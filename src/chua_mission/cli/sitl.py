@@ -48,11 +48,13 @@ def register(sub: argparse._SubParsersAction) -> None:
                     help="ArduCopter flies in this wind (m/s, degrees it comes from, m/s of "
                     "turbulence: SIM_WIND_SPD, SIM_WIND_DIR, SIM_WIND_TURB); default the "
                     "mission's [wind]; PX4 SIH has no wind in this build (refused)")
-    st.add_argument("--speed", type=float, default=1.0, metavar="S",
+    st.add_argument("--speed", type=float, default=None, metavar="S",
                     help="run every instance S simulated seconds per wall second (ArduCopter "
                     "--speedup, PX4 PX4_SIM_SPEED_FACTOR), e.g. 0.5 when the machine cannot "
                     "hold the fleet in real time; written into the fleet file, so `fly` "
-                    "flies on the vehicles' clock (default 1, real time)")
+                    "flies on the vehicles' clock. Default: measured once the instances are "
+                    "ready (their CPU and clocks against the cores, with a share left for "
+                    "the runner): 1 (real time) when the machine holds it")
     st.add_argument("--no-wait", action="store_true",
                     help="do not wait for the instances to be ready (ArduCopter ~41 s)")
     sp = ss.add_parser("stop", help="stop the fleet recorded in the run directory")
@@ -99,35 +101,89 @@ def run(args: argparse.Namespace) -> int:
     kinds = ([args.autopilot] * len(agents) if args.autopilot != "mixed"
              else ["px4" if k % 2 == 0 else "ardupilot" for k in range(len(agents))])
     wind = parse_wind(args.wind) if args.wind is not None else load_wind(mission)
-    if args.speed != 1.0 and args.distributed:
+    if args.speed not in (None, 1.0) and args.distributed:
         from chua_mission.errors import ConfigError
 
         raise ConfigError("--speed", args.speed, "the agents of a distributed flight run on "
                           "the wall clock: start a fleet at another speed for `fly` without "
                           "--distributed")
+    speed = 1.0 if args.speed is None else args.speed
     insts = sitl.start(kinds, args.run_dir, px4=args.px4, px4_rootfs=args.px4_rootfs,
                        arducopter=args.arducopter, ardupilot_defaults=args.ardupilot_defaults,
-                       fresh=args.fresh, wind=wind, speed=args.speed)
+                       fresh=args.fresh, wind=wind, speed=speed)
     if not wind.calm:
         print(f"ArduCopter flies in the wind: {wind.describe()} (SIM_WIND_* in "
               f"{Path(args.run_dir) / 'wind.parm'})")
-    for inst in insts:
-        print(f"{inst.kind} instance {inst.index} pid {inst.pid} system {inst.system_id} "
-              f"home {inst.home[0]:.7f} {inst.home[1]:.7f} {inst.home[2]:.1f} "
-              f"{inst.connection}")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(sitl.fleet_toml(f"sitl-{mission.name}", agents, insts, profiles,
-                                   distributed=args.distributed, speed=args.speed))
+    _print_instances(insts)
+
+    def write_fleet() -> None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(sitl.fleet_toml(f"sitl-{mission.name}", agents, insts, profiles,
+                                       distributed=args.distributed, speed=speed))
+
+    write_fleet()
     print(f"fleet file: {out}")
     if not args.no_wait:
         print("waiting for every instance to report its position "
               "(ArduCopter boots on its first connection, ~41 s) ...")
         try:
-            asyncio.run(sitl.prepare(insts, say=print, tuning=tuning))
+            asyncio.run(sitl.prepare(insts, say=print, tuning=tuning, speed=speed))
+            if args.speed is None:
+                chosen = _choose_speed(insts, len(agents), args.distributed)
+                if chosen != speed:
+                    insts = _set_speed(insts, chosen, kinds, args, wind, tuning)
+                    speed = chosen
+                    write_fleet()
+                    print(f"fleet file: {out} (speed = {speed:g})")
         except BaseException:
             sitl.stop(args.run_dir)
             raise
+    elif args.speed is None:
+        print("--no-wait: the speed is not measured; the instances run in real time")
     print(f"ready: chua-mission fly {args.mission} --fleet {out}"
           f"{' --distributed (and one agent per vehicle)' if args.distributed else ''}   "
           f"(stop with: chua-mission sitl stop --run-dir {args.run_dir})")
     return 0
+
+
+def _print_instances(insts) -> None:
+    for inst in insts:
+        print(f"{inst.kind} instance {inst.index} pid {inst.pid} system {inst.system_id} "
+              f"home {inst.home[0]:.7f} {inst.home[1]:.7f} {inst.home[2]:.1f} "
+              f"{inst.connection}")
+
+
+def _choose_speed(insts, agents: int, distributed: bool) -> float:
+    """Measure the ready fleet in real time and choose the speed the machine holds."""
+    from chua_mission import sitl_speed
+
+    load = asyncio.run(sitl_speed.measure(insts))
+    n = sitl_speed.cores()
+    chosen = sitl_speed.choose_speed(load, n, agents)
+    print(f"measured in real time: {load.describe()}; {n} cores, {agents} agents for the "
+          f"runner: speed {chosen:g}" + ("" if chosen == 1.0 else
+                                         " (the machine does not hold them in real time)"))
+    if chosen != 1.0 and distributed:
+        print("the agents of a distributed flight run on the wall clock: the fleet stays in "
+              "real time (start it with --speed to override)")
+        return 1.0
+    return chosen
+
+
+def _set_speed(insts, speed: float, kinds, args, wind, tuning):
+    """Run the ready fleet at ``speed``: ArduCopter takes SIM_SPEEDUP at once; PX4 SIH reads
+    its speed factor at start, so a fleet with PX4 instances starts again at it."""
+    from chua_mission import sitl, sitl_speed
+
+    if all(i.kind == "ardupilot" for i in insts):
+        load = asyncio.run(sitl_speed.measure(insts, speedup=speed))
+        print(f"SIM_SPEEDUP = {speed:g} on every instance: {load.describe()}")
+        return insts
+    print(f"starting the fleet again at speed {speed:g} (PX4 SIH reads its speed at start) ...")
+    sitl.stop(args.run_dir)
+    insts = sitl.start(kinds, args.run_dir, px4=args.px4, px4_rootfs=args.px4_rootfs,
+                       arducopter=args.arducopter, ardupilot_defaults=args.ardupilot_defaults,
+                       fresh=False, wind=wind, speed=speed)
+    _print_instances(insts)
+    asyncio.run(sitl.prepare(insts, say=print, tuning=tuning, speed=speed))
+    return insts

@@ -1,0 +1,146 @@
+"""The speed a SITL fleet runs at when ``sitl start`` is not told one: measured, not guessed.
+
+A fleet of simulators and the runner that flies them share the machine's cores. Each
+simulator's CPU grows with its speed (it simulates that many seconds per wall second), and so
+does the runner's (its control period is in vehicle time, ``fly`` on the vehicles' clock): at
+speed S the whole flight takes S times its CPU per vehicle second. So ``sitl start`` starts
+the instances in real time, waits until they are ready, measures over a short window the
+CPU their processes took (``/proc``) and how far their clocks advanced (time_boot_ms of
+LOCAL_POSITION_NED), and picks the highest speed whose demand fits the cores with a share
+left for the runner (:func:`choose_speed`, a function of the measured figures). A machine
+that falls behind in real time shows it twice: the instances' clocks advance slower than the
+wall clock, and their CPU, divided by that factor, is their demand per vehicle second.
+
+Speed 1 when the demand fits: real deployments and small fleets are unchanged.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+# CPU (cores) a hovering instance takes per vehicle second, over what it takes on the ground
+# while the readiness wait measures it: measured on 30 ArduCopter SITL at speed 0.4
+FLIGHT_CPU = 1.3
+# the runner's CPU per agent per vehicle second at 50 Hz (fly on the vehicles' clock, 30
+# agents on 30 ArduCopter at speed 0.4): it runs in one process, on one core
+RUNNER_CPU = 0.02
+CPU_BUDGET = 0.75  # share of the cores the fleet and the runner may take (the rest: jitter)
+RUNNER_CORE = 0.7  # share of one core the runner may take (a single process)
+SPEED_STEP = 0.05  # chosen speeds are multiples of this
+SPEED_MIN = 0.1
+MEASURE_S = 4.0  # s of wall time the load is measured over
+
+
+@dataclass(frozen=True)
+class Load:
+    """What a measurement window saw: ``instances`` simulators took ``cpu`` cores (CPU s per
+    wall s, all together) while their clocks advanced ``factor`` vehicle s per wall s (the
+    median), at the speed they were started at."""
+
+    instances: int
+    cpu: float
+    factor: float
+    window_s: float
+
+    def describe(self) -> str:
+        return (f"{self.instances} instances took {self.cpu:.2f} cores over {self.window_s:.1f} s "
+                f"while their clocks ran {self.factor:.3f} vehicle s per wall s")
+
+
+def choose_speed(load: Load, cores: int, agents: int, *, flight: float = FLIGHT_CPU,
+                 runner: float = RUNNER_CPU, budget: float = CPU_BUDGET,
+                 runner_core: float = RUNNER_CORE) -> float:
+    """The highest speed (vehicle s per wall s, a multiple of SPEED_STEP, at least SPEED_MIN)
+    at which the fleet in flight and a runner of ``agents`` agents fit ``budget`` of
+    ``cores`` and the runner ``runner_core`` of its one core; 1 when real time fits.
+
+    Demand per vehicle second: the instances' measured CPU over their measured clock factor
+    (a starved fleet's clocks lag: its CPU is what it got, not what it needs), times
+    ``flight`` (flying costs more than waiting on the ground), plus ``runner`` per agent."""
+    fleet = flight * load.cpu / max(load.factor, 0.05)
+    runs = runner * agents
+    speed = min(budget * cores / (fleet + runs), runner_core / runs if runs else math.inf)
+    if speed >= 1.0:
+        return 1.0
+    return max(SPEED_MIN, math.floor(speed / SPEED_STEP + 1e-9) * SPEED_STEP)
+
+
+def cores() -> int:
+    """The cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+_TICK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+
+def cpu_seconds(sessions: set[int], proc: Path = Path("/proc")) -> float:
+    """User and system CPU seconds so far of every process in ``sessions`` (each instance runs
+    in its own session, led by the PID ``sitl start`` recorded)."""
+    total = 0
+    for entry in os.scandir(proc):
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = Path(entry.path, "stat").read_text()
+        except OSError:  # gone meanwhile
+            continue
+        f = stat[stat.rindex(")") + 2:].split()  # from field 3 (state) on
+        if int(f[3]) in sessions:  # field 6: session id
+            total += int(f[11]) + int(f[12])  # fields 14, 15: utime, stime
+    return total / _TICK
+
+
+async def measure(instances, window_s: float = MEASURE_S, speedup: float | None = None
+                  ) -> Load:
+    """Connect to every instance, (``speedup``: first set ArduCopter's SIM_SPEEDUP to it),
+    and measure their CPU and clock factor over ``window_s`` of wall time; the links are
+    closed after."""
+    from chua_mission.errors import ConfigError
+    from chua_mission.flight import commands as cmd
+    from chua_mission.flight.vehicle import VehicleLink
+    from chua_mission.mavlink.dialect import mavlink
+    from chua_mission.mavlink.params import REAL32, ParamWriter
+
+    links = [VehicleLink(f"{i.kind}-{i.index}", i.connection, i.system_id,
+                         local_port=i.connection_port) for i in instances]
+    hb = None
+    try:
+        await asyncio.gather(*[lk.open() for lk in links])
+        hb = asyncio.ensure_future(cmd.heartbeats(links))
+
+        async def start(inst, link) -> None:
+            if speedup is not None and inst.kind == "ardupilot":
+                await link.run_machine(ParamWriter("SIM_SPEEDUP", speedup, param_type=REAL32,
+                                                   target_system=inst.system_id))
+            link.send(cmd.command_long(inst.system_id, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                                       (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 1e5)))
+            await link.wait_for(lambda t: t.local is not None, 10.0, "LOCAL_POSITION_NED")
+
+        res = await asyncio.gather(*[start(i, lk) for i, lk in zip(instances, links, strict=True)],
+                                   return_exceptions=True)
+        errs = [str(r) for r in res if isinstance(r, BaseException)]
+        if errs:
+            raise ConfigError("sitl", "speed measurement", "; ".join(errs))
+        sessions = {i.pid for i in instances}
+        await asyncio.sleep(0.5)  # the new speed settles
+        t0, c0 = time.monotonic(), cpu_seconds(sessions)
+        ms0 = [lk.telemetry.local.time_boot_ms for lk in links]
+        await asyncio.sleep(window_s)
+        t1, c1 = time.monotonic(), cpu_seconds(sessions)
+        ms1 = [lk.telemetry.local.time_boot_ms for lk in links]
+    finally:
+        if hb is not None:
+            hb.cancel()
+        for lk in links:
+            lk.close()
+    wall = t1 - t0
+    factors = sorted((b - a) / 1e3 / wall for a, b in zip(ms0, ms1, strict=True))
+    return Load(len(instances), (c1 - c0) / wall, factors[len(factors) // 2], wall)
