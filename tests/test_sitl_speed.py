@@ -13,21 +13,24 @@ CPU_BUDGET, FLIGHT_CPU = sitl_speed.CPU_BUDGET, sitl_speed.FLIGHT_CPU
 RUNNER_CPU, SPEED_MIN = sitl_speed.RUNNER_CPU, sitl_speed.SPEED_MIN
 
 
-def load(n: int, per_instance: float, factor: float = 1.0) -> Load:
-    return Load(instances=n, cpu=n * per_instance, factor=factor, window_s=4.0)
+AP = FLIGHT_CPU["ardupilot"]
+
+
+def load(n: int, per_instance: float, factor: float = 1.0, kind: str = "ardupilot") -> Load:
+    return Load(instances=n, cpu={kind: n * per_instance}, factor=factor, window_s=4.0)
 
 
 def test_small_fleets_and_fleets_that_fit_stay_in_real_time():
     assert choose_speed(load(3, 0.05), cores=2, agents=3) == 1.0
     assert choose_speed(load(10, 0.05), cores=2, agents=10) == 1.0
     # exactly at the budget: still real time
-    per = (CPU_BUDGET * 2 - RUNNER_CPU * 10) / FLIGHT_CPU / 10
+    per = (CPU_BUDGET * 2 - RUNNER_CPU * 10) / AP / 10
     assert choose_speed(load(10, per), cores=2, agents=10) == 1.0
 
 
 def test_a_fleet_beyond_the_cores_runs_slower_in_proportion():
     # 30 instances at 5 % of a core each on the ground, 2 cores
-    demand = FLIGHT_CPU * 30 * 0.05 + RUNNER_CPU * 30
+    demand = AP * 30 * 0.05 + RUNNER_CPU * 30
     s = choose_speed(load(30, 0.05), cores=2, agents=30)
     assert s < 1.0 and s <= CPU_BUDGET * 2 / demand < s + 0.05
     assert round(s / 0.05, 9) == int(round(s / 0.05))  # a multiple of the step
@@ -40,9 +43,19 @@ def test_a_fleet_beyond_the_cores_runs_slower_in_proportion():
 
 def test_a_starved_fleet_is_judged_by_its_lagging_clocks_not_by_the_cpu_it_got():
     # saturated: 30 instances got the 2 cores, but their clocks ran at 0.6 of real time
-    starved = choose_speed(Load(30, 1.9, 0.6, 4.0), cores=2, agents=30)
-    as_if_held = choose_speed(Load(30, 1.9, 1.0, 4.0), cores=2, agents=30)
+    starved = choose_speed(load(30, 1.9 / 30, factor=0.6), cores=2, agents=30)
+    as_if_held = choose_speed(load(30, 1.9 / 30), cores=2, agents=30)
     assert starved < as_if_held < 1.0
+
+
+def test_flying_arducopters_cost_more_than_waiting_px4_sih_the_same():
+    # the same CPU measured on the ground: the ArduCopter fleet will take more in flight
+    assert FLIGHT_CPU["ardupilot"] > FLIGHT_CPU["px4"] == 1.0
+    assert choose_speed(load(10, 0.12, kind="ardupilot"), cores=2, agents=10) < \
+        choose_speed(load(10, 0.12, kind="px4"), cores=2, agents=10)
+    mixed = Load(20, {"px4": 1.2, "ardupilot": 0.4}, 1.0, 4.0)
+    demand = 1.2 + AP * 0.4 + RUNNER_CPU * 20
+    assert choose_speed(mixed, cores=2, agents=20) <= CPU_BUDGET * 2 / demand
 
 
 def test_the_runner_alone_can_set_the_speed_and_the_speed_has_a_floor():
@@ -101,5 +114,5 @@ async def test_measure_reads_the_clocks_of_emulated_vehicles_over_udp():
         got = await measure(insts, window_s=1.5)
     assert got.instances == 2 and got.window_s >= 1.5
     assert got.factor == pytest.approx(0.5, abs=0.1)
-    assert got.cpu > 0.0  # this process's session: the emulator runs in it
+    assert got.cpu["px4"] > 0.0  # this process's session: the emulator runs in it
 

@@ -23,11 +23,14 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-# CPU (cores) a hovering instance takes per vehicle second, over what it takes on the ground
-# while the readiness wait measures it: measured on 30 ArduCopter SITL at speed 0.4
-FLIGHT_CPU = 1.3
-# the runner's CPU per agent per vehicle second at 50 Hz (fly on the vehicles' clock, 30
-# agents on 30 ArduCopter at speed 0.4): it runs in one process, on one core
+# CPU a flying instance takes per vehicle second, over what it takes ready on the ground (where
+# sitl start measures it), by kind: 30 ArduCopter SITL took 3.6-4.0 % of a core per vehicle
+# second each on the ground, ready, and 7.3-7.8 % hovering and in the transit; PX4 SIH
+# simulates the same whether it flies or not (about 12 % on the ground, 9.6 % flying, 10 of
+# them at speed 1)
+FLIGHT_CPU = {"ardupilot": 2.0, "px4": 1.0}
+# the runner's CPU per agent per vehicle second at 50 Hz (fly on the vehicles' clock: 0.20 of
+# a core for 30 agents at speed 0.4, 0.017); it runs in one process, on one core
 RUNNER_CPU = 0.02
 CPU_BUDGET = 0.75  # share of the cores the fleet and the runner may take (the rest: jitter)
 RUNNER_CORE = 0.7  # share of one core the runner may take (a single process)
@@ -38,21 +41,22 @@ MEASURE_S = 4.0  # s of wall time the load is measured over
 
 @dataclass(frozen=True)
 class Load:
-    """What a measurement window saw: ``instances`` simulators took ``cpu`` cores (CPU s per
-    wall s, all together) while their clocks advanced ``factor`` vehicle s per wall s (the
-    median), at the speed they were started at."""
+    """What a measurement window saw: ``instances`` simulators took ``cpu[kind]`` cores (CPU s
+    per wall s, all of that kind together) while their clocks advanced ``factor`` vehicle s per
+    wall s (the median), at the speed they were started at."""
 
     instances: int
-    cpu: float
+    cpu: dict[str, float]
     factor: float
     window_s: float
 
     def describe(self) -> str:
-        return (f"{self.instances} instances took {self.cpu:.2f} cores over {self.window_s:.1f} s "
-                f"while their clocks ran {self.factor:.3f} vehicle s per wall s")
+        cpu = " + ".join(f"{c:.2f} ({k})" for k, c in sorted(self.cpu.items()))
+        return (f"{self.instances} instances took {cpu} cores over {self.window_s:.1f} s while "
+                f"their clocks ran {self.factor:.3f} vehicle s per wall s")
 
 
-def choose_speed(load: Load, cores: int, agents: int, *, flight: float = FLIGHT_CPU,
+def choose_speed(load: Load, cores: int, agents: int, *, flight: dict[str, float] = FLIGHT_CPU,
                  runner: float = RUNNER_CPU, budget: float = CPU_BUDGET,
                  runner_core: float = RUNNER_CORE) -> float:
     """The highest speed (vehicle s per wall s, a multiple of SPEED_STEP, at least SPEED_MIN)
@@ -61,13 +65,14 @@ def choose_speed(load: Load, cores: int, agents: int, *, flight: float = FLIGHT_
 
     Demand per vehicle second: the instances' measured CPU over their measured clock factor
     (a starved fleet's clocks lag: its CPU is what it got, not what it needs), times
-    ``flight`` (flying costs more than waiting on the ground), plus ``runner`` per agent."""
-    fleet = flight * load.cpu / max(load.factor, 0.05)
+    ``flight[kind]`` (flying ArduCopter costs more than waiting on the ground), plus
+    ``runner`` per agent."""
+    fleet = sum(flight.get(k, 1.0) * c for k, c in load.cpu.items()) / max(load.factor, 0.05)
     runs = runner * agents
     speed = min(budget * cores / (fleet + runs), runner_core / runs if runs else math.inf)
     if speed >= 1.0:
         return 1.0
-    return max(SPEED_MIN, math.floor(speed / SPEED_STEP + 1e-9) * SPEED_STEP)
+    return round(max(SPEED_MIN, math.floor(speed / SPEED_STEP + 1e-9) * SPEED_STEP), 6)
 
 
 def cores() -> int:
@@ -129,12 +134,13 @@ async def measure(instances, window_s: float = MEASURE_S, speedup: float | None 
         errs = [str(r) for r in res if isinstance(r, BaseException)]
         if errs:
             raise ConfigError("sitl", "speed measurement", "; ".join(errs))
-        sessions = {i.pid for i in instances}
+        kinds = sorted({i.kind for i in instances})
+        sessions = {k: {i.pid for i in instances if i.kind == k} for k in kinds}
         await asyncio.sleep(0.5)  # the new speed settles
-        t0, c0 = time.monotonic(), cpu_seconds(sessions)
+        t0, c0 = time.monotonic(), {k: cpu_seconds(sessions[k]) for k in kinds}
         ms0 = [lk.telemetry.local.time_boot_ms for lk in links]
         await asyncio.sleep(window_s)
-        t1, c1 = time.monotonic(), cpu_seconds(sessions)
+        t1, c1 = time.monotonic(), {k: cpu_seconds(sessions[k]) for k in kinds}
         ms1 = [lk.telemetry.local.time_boot_ms for lk in links]
     finally:
         if hb is not None:
@@ -143,4 +149,5 @@ async def measure(instances, window_s: float = MEASURE_S, speedup: float | None 
             lk.close()
     wall = t1 - t0
     factors = sorted((b - a) / 1e3 / wall for a, b in zip(ms0, ms1, strict=True))
-    return Load(len(instances), (c1 - c0) / wall, factors[len(factors) // 2], wall)
+    return Load(len(instances), {k: (c1[k] - c0[k]) / wall for k in kinds},
+                factors[len(factors) // 2], wall)
