@@ -103,16 +103,13 @@ def cpu_seconds(sessions: set[int], proc: Path = Path("/proc")) -> float:
     return total / _TICK
 
 
-async def measure(instances, window_s: float = MEASURE_S, speedup: float | None = None
-                  ) -> Load:
-    """Connect to every instance, (``speedup``: first set ArduCopter's SIM_SPEEDUP to it),
-    and measure their CPU and clock factor over ``window_s`` of wall time; the links are
-    closed after."""
+async def measure(instances, window_s: float = MEASURE_S) -> Load:
+    """Connect to every instance and measure their CPU and clock factor over ``window_s`` of
+    wall time; the links are closed after."""
     from chua_mission.errors import ConfigError
     from chua_mission.flight import commands as cmd
     from chua_mission.flight.vehicle import VehicleLink
     from chua_mission.mavlink.dialect import mavlink
-    from chua_mission.mavlink.params import REAL32, ParamWriter
 
     links = [VehicleLink(f"{i.kind}-{i.index}", i.connection, i.system_id,
                          local_port=i.connection_port) for i in instances]
@@ -122,9 +119,6 @@ async def measure(instances, window_s: float = MEASURE_S, speedup: float | None 
         hb = asyncio.ensure_future(cmd.heartbeats(links))
 
         async def start(inst, link) -> None:
-            if speedup is not None and inst.kind == "ardupilot":
-                await link.run_machine(ParamWriter("SIM_SPEEDUP", speedup, param_type=REAL32,
-                                                   target_system=inst.system_id))
             link.send(cmd.command_long(inst.system_id, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
                                        (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 1e5)))
             await link.wait_for(lambda t: t.local is not None, 10.0, "LOCAL_POSITION_NED")
@@ -136,7 +130,6 @@ async def measure(instances, window_s: float = MEASURE_S, speedup: float | None 
             raise ConfigError("sitl", "speed measurement", "; ".join(errs))
         kinds = sorted({i.kind for i in instances})
         sessions = {k: {i.pid for i in instances if i.kind == k} for k in kinds}
-        await asyncio.sleep(0.5)  # the new speed settles
         t0, c0 = time.monotonic(), {k: cpu_seconds(sessions[k]) for k in kinds}
         ms0 = [lk.telemetry.local.time_boot_ms for lk in links]
         await asyncio.sleep(window_s)

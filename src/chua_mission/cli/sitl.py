@@ -171,15 +171,13 @@ def _choose_speed(insts, agents: int, distributed: bool) -> float:
 
 
 def _set_speed(insts, speed: float, kinds, args, wind, tuning):
-    """Run the ready fleet at ``speed``: ArduCopter takes SIM_SPEEDUP at once; PX4 SIH reads
-    its speed factor at start, so a fleet with PX4 instances starts again at it."""
-    from chua_mission import sitl, sitl_speed
+    """Start the ready fleet again at ``speed`` (ArduCopter's --speedup, PX4 SIH's speed
+    factor: both are read at start). ArduCopter takes SIM_SPEEDUP live too, but 30 instances
+    switched that way from real time to 0.4 flew their leaders' velocity targets short (0.75
+    m/s of 0.94; leaders 0.6-1.2 m RMS against 0.22-0.43 m started at 0.4, one flight each)."""
+    from chua_mission import sitl
 
-    if all(i.kind == "ardupilot" for i in insts):
-        load = asyncio.run(sitl_speed.measure(insts, speedup=speed))
-        print(f"SIM_SPEEDUP = {speed:g} on every instance: {load.describe()}")
-        return insts
-    print(f"starting the fleet again at speed {speed:g} (PX4 SIH reads its speed at start) ...")
+    print(f"starting the fleet again at speed {speed:g} ...")
     sitl.stop(args.run_dir)
     insts = sitl.start(kinds, args.run_dir, px4=args.px4, px4_rootfs=args.px4_rootfs,
                        arducopter=args.arducopter, ardupilot_defaults=args.ardupilot_defaults,
