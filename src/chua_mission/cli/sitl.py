@@ -181,7 +181,7 @@ def _set_speed(insts, speed: float, kinds, args, wind, tuning):
     sitl.stop(args.run_dir)
     insts = sitl.start(kinds, args.run_dir, px4=args.px4, px4_rootfs=args.px4_rootfs,
                        arducopter=args.arducopter, ardupilot_defaults=args.ardupilot_defaults,
-                       fresh=False, wind=wind, speed=speed)
+                       fresh=args.fresh, wind=wind, speed=speed)
     _print_instances(insts)
     asyncio.run(sitl.prepare(insts, say=print, tuning=tuning, speed=speed))
     return insts
