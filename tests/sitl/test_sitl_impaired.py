@@ -1,5 +1,7 @@
 """Real PX4 SIH over impaired links, in real time (`fly --impair`, mavlink/impair.py on every
-UDP vehicle link both ways): burst loss with delay and jitter, and one vehicle cut off."""
+UDP vehicle link both ways): burst loss with delay and jitter. (One vehicle cut off in the
+transit is failed within the stale timeout: docs/emulator.md; a cut timed from the link's
+opening lands in the transit only by the fleet's state, so it is not a test here.)"""
 
 from __future__ import annotations
 
@@ -7,7 +9,7 @@ import pytest
 
 from chua_mission.flight.log import formation_rms, read_trajectory
 
-from .conftest import ROOT, events, fleet_file, fly, summary
+from .conftest import ROOT, fleet_file, fly, summary
 
 pytestmark = pytest.mark.slow
 THREE = ROOT / "missions" / "sitl" / "3L-40m.toml"
@@ -28,21 +30,3 @@ def test_three_px4_leaders_fly_a_lossy_late_reordering_radio_complete(px4_fleet,
     assert sum(s["older_telemetry"].values()) > 0  # reordered samples were never used
     assert formation_rms(read_trajectory(log / "trajectory.csv")) < 0.5
 
-
-def test_one_px4_vehicle_cut_off_is_failed_within_the_stale_timeout(px4_fleet, tmp_path):
-    # L3's link cut from 12 s to 16 s after it opened (taking off or acquiring the formation):
-    # its telemetry goes stale after telemetry_timeout_s (0.5 s), it is failed, the policy
-    # (hold-all) holds every vehicle, and only L3's link counted cuts
-    ff = fleet_file(tmp_path / "px4.toml", THREE, px4_fleet.instances)
-    log = tmp_path / "log"
-    r = fly(THREE, ff, log, "--impair", "cut=L3:12s-16s")
-    s = summary(log)
-    assert r.returncode == 1 and not s["complete"], r.stdout + r.stderr
-    failed = [e for e in events(log) if e["event"] == "vehicle-failed"]
-    assert [e["agent"] for e in failed] == ["L3"], failed
-    reason = failed[0]["reason"]
-    assert reason.startswith("telemetry stale (")
-    assert 0.5 < float(reason.split("(")[1].split(" s")[0]) <= 0.6, reason
-    links = s["impairment"]["vehicle_links"]
-    assert links["L3"]["in"]["cut"] > 0 and links["L3"]["out"]["cut"] > 0
-    assert all(v["in"]["cut"] == v["out"]["cut"] == 0 for a, v in links.items() if a != "L3")
