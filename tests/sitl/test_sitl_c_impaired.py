@@ -1,7 +1,8 @@
 """Real PX4 SIH over impaired links, in real time (`fly --impair`, mavlink/impair.py on every
 UDP vehicle link both ways): burst loss with delay and jitter. (One vehicle cut off in the
 transit is failed within the stale timeout: docs/emulator.md; a cut timed from the link's
-opening lands in the transit only by the fleet's state, so it is not a test here.)"""
+opening lands in the transit only by the fleet's state, so it is not a test here.) Named to
+run before test_sitl_flights.py, whose last PX4 flight kills the session fleet's L3."""
 
 from __future__ import annotations
 
