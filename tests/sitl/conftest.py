@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 import os
 import subprocess
 import sys
@@ -115,3 +116,21 @@ def summary(log_dir: Path) -> dict:
 
 def events(log_dir: Path) -> list[dict]:
     return [json.loads(x) for x in (log_dir / "events.jsonl").read_text().splitlines() if x]
+
+
+def follower_errors_of_a_checked_flight(proc, log: Path, followers: int) -> list[float]:
+    """A flight that must have completed and passed the pre-flight check unforced: every
+    follower's formation error |(ex, ey)| over its trajectory rows, m."""
+    s = summary(log)
+    kinds = [e["event"] for e in events(log)]
+    assert proc.returncode == 0 and s["complete"], (kinds, proc.stdout[-3000:])
+    checks = [e for e in events(log) if e["event"] == "check"]
+    assert checks and all(c["ok"] for c in checks), checks  # not forced: the check passes
+    from chua_mission.flight.log import read_trajectory
+
+    errs: dict[str, list[float]] = {}
+    for r in read_trajectory(log / "trajectory.csv"):
+        if r["agent"].startswith("F"):
+            errs.setdefault(r["agent"], []).append(math.hypot(float(r["ex"]), float(r["ey"])))
+    assert len(errs) == followers
+    return [e for v in errs.values() for e in v]

@@ -12,10 +12,9 @@ import math
 import pytest
 
 from chua_mission import sitl as launcher
-from chua_mission.flight.log import read_trajectory
 from chua_mission.profiles import resolve_profile
 
-from .conftest import PROFILES, ROOT, events, fleet_file, fly, summary
+from .conftest import PROFILES, ROOT, fleet_file, fly, follower_errors_of_a_checked_flight
 
 pytestmark = pytest.mark.slow
 PAPER = ROOT / "missions" / "sitl" / "1L9F-40m-paper.toml"
@@ -36,17 +35,7 @@ def test_the_paper_allocation_flies_on_ten_px4_sih(sitl_dir, tmp_path):
         proc = fly(PAPER, fleet, log, timeout=900.0)
     finally:
         launcher.stop(run)
-    s = summary(log)
-    kinds = [e["event"] for e in events(log)]
-    assert proc.returncode == 0 and s["complete"], (kinds, proc.stdout[-3000:])
-    checks = [e for e in events(log) if e["event"] == "check"]
-    assert checks and all(c["ok"] for c in checks), checks  # not forced: the check passes
-    errs: dict[str, list[float]] = {}
-    for r in read_trajectory(log / "trajectory.csv"):
-        if r["agent"].startswith("F"):
-            errs.setdefault(r["agent"], []).append(math.hypot(float(r["ex"]), float(r["ey"])))
-    assert len(errs) == 9
-    every = [e for v in errs.values() for e in v]
+    every = follower_errors_of_a_checked_flight(proc, log, 9)
     rms = math.sqrt(sum(e * e for e in every) / len(every))
     # measured 2026-12-23 (docs/flying-sitl.md), 4 flights: 0.29-0.37 m RMS, 0.69-0.91 m
     # max; before

@@ -9,9 +9,7 @@ import math
 
 import pytest
 
-from chua_mission.flight.log import read_trajectory
-
-from .conftest import ROOT, _start, events, fleet_file, fly, summary
+from .conftest import ROOT, _start, fleet_file, fly, follower_errors_of_a_checked_flight
 
 pytestmark = pytest.mark.slow
 PAPER = ROOT / "missions" / "sitl" / "1L9F-40m-paper.toml"
@@ -31,17 +29,7 @@ def test_the_paper_allocation_flies_on_ten_arducopters(ardupilot_ten, tmp_path):
     ff = fleet_file(tmp_path / "fleet.toml", PAPER, ardupilot_ten.instances)
     log = tmp_path / "log"
     proc = fly(PAPER, ff, log, timeout=900.0)
-    s = summary(log)
-    kinds = [e["event"] for e in events(log)]
-    assert proc.returncode == 0 and s["complete"], (kinds, proc.stdout[-3000:])
-    checks = [e for e in events(log) if e["event"] == "check"]
-    assert checks and all(c["ok"] for c in checks), checks  # not forced: the check passes
-    errs: dict[str, list[float]] = {}
-    for r in read_trajectory(log / "trajectory.csv"):
-        if r["agent"].startswith("F"):
-            errs.setdefault(r["agent"], []).append(math.hypot(float(r["ex"]), float(r["ey"])))
-    assert len(errs) == 9
-    every = [e for v in errs.values() for e in v]
+    every = follower_errors_of_a_checked_flight(proc, log, 9)
     rms = math.sqrt(sum(e * e for e in every) / len(every))
     # measured 2026-12-23, 3 flights: 0.194-0.197 m RMS, 0.63-0.65 m max (the target, 0.15
     # and 0.6 m, is not met yet)
