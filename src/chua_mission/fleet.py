@@ -382,10 +382,7 @@ def load_fleet(path: str | Path, port_offset: int | None = None) -> Fleet:
     if head.has("radio"):
         from chua_mission.check.radio import parse_radio
 
-        try:
-            radio = parse_radio(head.str("radio"), head.field("radio"))
-        except ConfigError as e:
-            raise ConfigError(e.field, e.value, e.rule, src) from None
+        radio = parse_radio(head.str("radio"), head.field("radio"), src)
     return Fleet(name, tuple(agents), src, emulator, port_offset, swarm_plan, speed, clock,
                  impair, radio)
 

@@ -71,20 +71,25 @@ def _rate_text(bits: float) -> str:
     return f"{bits:g} bit/s"
 
 
-def parse_radio(text: str, field: str = "--radio") -> Radio:
-    """A :class:`Radio` from a spec (module docstring); ConfigError naming what is wrong."""
+def parse_radio(text: str, field: str = "--radio", source: str | None = None) -> Radio:
+    """A :class:`Radio` from a spec (module docstring); ConfigError naming what is wrong (and
+    ``source``, the file it came from)."""
+
+    def bad(why: str) -> ConfigError:
+        return ConfigError(field, text, why, source)
+
     rule = (f"a shipped radio ({', '.join(RADIOS)}) and/or rate=BITS (e.g. 64kbit) and "
             "frame=BYTES, comma-separated")
     parts = [p.strip() for p in str(text).split(",") if p.strip()]
     if not parts:
-        raise ConfigError(field, text, f"must name {rule}")
+        raise bad(f"must name {rule}")
     name, rate, frame = "custom", None, None
     for i, part in enumerate(parts):
         key, eq, value = part.partition("=")
         key = key.strip().lower()
         if not eq:
             if i or key not in RADIOS:
-                raise ConfigError(field, text, f"{part!r} is not a shipped radio: must be {rule}")
+                raise bad(f"{part!r} is not a shipped radio: must be {rule}")
             base = RADIOS[key]
             name, rate, frame = base.name, base.bit_rate, base.max_frame
             continue
@@ -93,20 +98,18 @@ def parse_radio(text: str, field: str = "--radio") -> Radio:
             m = _RATE.match(value)
             bits = float(m.group(1)) * _UNITS[(m.group(2) or "bit").lower()] if m else math.nan
             if not (math.isfinite(bits) and bits > 0):
-                raise ConfigError(field, text, f"rate={value!r}: must be a bit rate > 0 "
-                                  "(e.g. 64kbit, 1Mbit, 19200)")
+                raise bad(f"rate={value!r}: must be a bit rate > 0 (e.g. 64kbit, 1Mbit, 19200)")
             rate = bits
         elif key == "frame":
             if not (value.isdigit() and 12 < int(value) <= 65507):
-                raise ConfigError(field, text, f"frame={value!r}: must be a whole number of "
-                                  "bytes above a MAVLink 2 frame's 12 bytes of overhead, up to "
-                                  "65507")
+                raise bad(f"frame={value!r}: must be a whole number of bytes above a MAVLink 2 "
+                          "frame's 12 bytes of overhead, up to 65507")
             frame = int(value)
         else:
-            raise ConfigError(field, text, f"unknown key {key!r}: must be {rule}")
+            raise bad(f"unknown key {key!r}: must be {rule}")
         if name in RADIOS:
             name = f"{name} (modified)"
     if rate is None or frame is None:
-        raise ConfigError(field, text, "a custom radio needs both rate= and frame= (or start "
-                          f"from a shipped one: {', '.join(RADIOS)})")
+        raise bad("a custom radio needs both rate= and frame= (or start from a shipped one: "
+                  f"{', '.join(RADIOS)})")
     return Radio(name, rate, frame)
