@@ -19,6 +19,7 @@ from chua_mission.flight import commands as cmd
 from chua_mission.flight.plausibility import ProfileLimits, TelemetrySample, plausible
 from chua_mission.flight.state import Flight
 from chua_mission.flight.world import STATION_WATCHDOG_S
+from chua_mission.mavlink import frames
 from chua_mission.mavlink.dialect import mavlink
 
 
@@ -62,11 +63,12 @@ def _implausible(f: Flight, aid: str) -> str | None:
     memo = f.plausibility.get(aid)
     if memo is not None and memo[0] == loc.time_boot_ms:
         return None  # no new sample since the last period
-    # f.state(aid) in plain floats (the same numbers: NED -> ENU is a swap and a sign, then
-    # the vehicle's offset), without four small arrays per vehicle and period
+    # f.state(aid) in plain floats (the same numbers: NED -> ENU, then the vehicle's offset),
+    # without four small arrays per vehicle and period
     fr = f.frames[aid]
-    new = TelemetrySample((loc.y + fr.offset[0], loc.x + fr.offset[1], -loc.z + fr.up),
-                          (loc.vy, loc.vx, -loc.vz))
+    e, n, u = frames.ned_to_enu_floats(loc.x, loc.y, loc.z)
+    new = TelemetrySample((e + fr.offset[0], n + fr.offset[1], u + fr.up),
+                          frames.ned_to_enu_floats(loc.vx, loc.vy, loc.vz))
     if aid not in f.limits:
         f.limits[aid] = ProfileLimits.from_profile(f.spec[aid].profile,
                                                    margin=PLAUSIBILITY_MARGIN)

@@ -89,6 +89,12 @@ def ned_to_enu(v: ArrayLike) -> NDArray[np.float64]:
     return enu_to_ned(v)
 
 
+def ned_to_enu_floats(north: float, east: float, down: float) -> tuple[float, float, float]:
+    """:func:`ned_to_enu` of one 3-D vector in plain floats (the same numbers), for per-sample
+    hot paths where a numpy array per vector costs more than the conversion."""
+    return east, north, -down
+
+
 # ---------------------------------------------------------------------------------------------
 # geodetic <-> ECEF <-> local tangent plane
 
