@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -129,7 +130,7 @@ def _vehicle_streams(prof: VehicleProfile, rate_hz: float
 RADIO_MIN_RATE_HZ = 1.0  # the slowest control rate the radio advice considers
 
 
-def _fitting_rate(load_at: Any, cap: float, rate_hz: float) -> str:
+def _fitting_rate(load_at: Callable[[float], float], cap: float, rate_hz: float) -> str:
     """What control rate makes ``load_at(rate)`` (bytes/s, rising with the rate) fit ``cap``:
     advice for a named radio."""
     lo, hi = RADIO_MIN_RATE_HZ, rate_hz
