@@ -112,6 +112,35 @@ def test_the_wall_clock_refuses_vehicles_at_another_speed_and_is_unchanged_other
         make_flight_clock("sundial")
 
 
+def _connect_check(clock, links: dict[str, FakeLink], clocks: dict) -> None:
+    from chua_mission.flight.phases.connect import _check_clocks
+
+    f = SimpleNamespace(clock=clock, links=links, who=str, event=lambda *a, **k: None)
+    _check_clocks(f, clocks)
+
+
+def test_the_connect_check_times_the_clock_between_sample_arrivals_not_up_to_now():
+    # a loaded machine: the newest sample (500 ms on) arrived 0.5 s after the first and was
+    # read 0.4 s before the check; up to now the clock would read 0.56 and be refused
+    t0 = time.monotonic() - 0.9
+    link = FakeLink(1500)
+    link.telemetry.local_at = t0 + 0.5
+    wall = WallClock()
+    _connect_check(wall, {"L1": link}, {"L1": (t0, 1000)})
+    assert wall.calibrated == pytest.approx(1.0, abs=0.01)
+    link.telemetry.local.time_boot_ms = 1250  # a clock at half speed is still refused
+    with pytest.raises(FlightRefused, match="runs at 0.50 s per wall second"):
+        _connect_check(WallClock(), {"L1": link}, {"L1": (t0, 1000)})
+
+
+def test_the_connect_check_calls_a_clock_that_sends_nothing_new_stuck():
+    t0 = time.monotonic() - 0.9
+    link = FakeLink(1000)  # no sample since the first: a lockstep emulator
+    link.telemetry.local_at = t0
+    with pytest.raises(FlightRefused, match="not advancing with the wall clock"):
+        _connect_check(WallClock(), {"L1": link}, {"L1": (t0, 1000)})
+
+
 # ---------------------------------------------------------------------------------------------
 # the fleet file
 

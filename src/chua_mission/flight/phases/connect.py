@@ -76,17 +76,24 @@ def _check_clocks(f: Flight, clocks: dict[str, tuple[float, int]]) -> None:
     clock that is not the vehicles'. The median of the vehicles' real-time factors (vehicle s
     per wall s) calibrates the flight clock; the wall clock refuses vehicles whose clock runs
     at another speed than real time (a simulator slowed down or sped up: its mission, periods
-    and timeouts would not be the vehicles')."""
+    and timeouts would not be the vehicles').
+
+    The factor is measured between the arrivals of two samples (time_boot_ms over the wall
+    time between their receipts), not up to now: on a loaded machine the newest sample may
+    have been read a good part of the window ago, which read as a slow clock. Whether the
+    clock advances at all is judged up to now (a lockstep emulator sends nothing new)."""
     now = time.monotonic()
     stuck, factors = [], []
     for aid, (t0, ms0) in clocks.items():
         wall = now - t0
-        ms = f.links[aid].telemetry.local.time_boot_ms
+        tel = f.links[aid].telemetry
+        ms = tel.local.time_boot_ms
         if wall < 0.9 * CLOCK_CHECK_S:
             continue
-        factors.append((ms - ms0) / 1e3 / wall)
-        if factors[-1] < f.clock.stuck_factor:
+        if (ms - ms0) / 1e3 / wall < f.clock.stuck_factor:
             stuck.append(f"{f.who(aid)} ({(ms - ms0) / 1e3:.3g} s in {wall:.3g} s)")
+        elif tel.local_at - t0 >= 0.5 * CLOCK_CHECK_S:
+            factors.append((ms - ms0) / 1e3 / (tel.local_at - t0))
     if stuck:
         raise FlightRefused("vehicle clock not advancing with the wall clock: "
                             + ", ".join(stuck[:5]) + ": a lockstep emulator? fly it with "
@@ -136,7 +143,7 @@ async def _one(f: Flight, aid: str, clocks: dict[str, tuple[float, int]]) -> Non
             raise NotReady(f"{f.who(aid)}: {exc} (for {name})") from None
     await link.wait_for(lambda t: t.sys_status is not None and t.local is not None, 5.0,
                         "SYS_STATUS and LOCAL_POSITION_NED")
-    clocks[aid] = (time.monotonic(), link.telemetry.local.time_boot_ms)
+    clocks[aid] = (link.telemetry.local_at, link.telemetry.local.time_boot_ms)
     with contextlib.suppress(ProtocolError):
         await link.wait_for(lambda t: t.home is not None and t.pairs, 2.0,
                             "HOME_POSITION and GLOBAL_POSITION_INT")
