@@ -6,9 +6,11 @@ This 2-core machine cannot hold 30 instances and the runner in real time, so `si
 measures the ready fleet, chooses a lower speed, starts the instances again at it, writes it
 into the fleet file, and `fly` flies on the vehicles' clock. Its own fleet, started and stopped in
 this module (named to run before the 3-instance session fleets of the other modules, which
-use ArduCopter instances 0-2's ports). Measured 2026-12-23 (load average 4.5-9.1): speed
-0.35 chosen, 423 s of wall time (`sitl start` 181 s, `fly` 242 s), formation error 0.057 m RMS;
-two earlier runs of the default path failed (docs/flying-sitl.md).
+use ArduCopter instances 0-2's ports). Measured 2026-12-23, two runs in a row: speed 0.45
+chosen, 368 s of wall time each (`sitl start` 153-158 s, `fly` 210-215 s), formation error
+0.047 and 0.050 m RMS (docs/flying-sitl.md). Before the mission's station tolerance came down
+to 0.15 m, the last follower to arrive started the transit 0.5 m off its slot and in one run
+of two diverged.
 """
 
 from __future__ import annotations
@@ -26,14 +28,12 @@ from chua_mission.flight.log import formation_rms, read_trajectory
 
 from .conftest import ROOT, events, fly, summary
 
-# not yet dependable: of the last two runs of the final code one passed and one had follower
-# F3.5 diverge (docs/flying-sitl.md); a failing CI lands nothing, so CI leaves it out until
-# that is understood, and says so
+# opt-in: it holds the whole 2-core machine for 6 min (CI already takes ~40 min)
 THIRTY_VAR = "CHUA_SITL_THIRTY"
 pytestmark = [pytest.mark.slow, pytest.mark.skipif(
     os.environ.get(THIRTY_VAR) != "1",
-    reason=f"set {THIRTY_VAR}=1 to fly the 30-ArduCopter swarm (7 min; not yet dependable: "
-           "one follower diverged in one of the last two runs)")]
+    reason=f"set {THIRTY_VAR}=1 to fly the 30-ArduCopter swarm (6 min holding the whole "
+           "machine)")]
 MISSION = ROOT / "missions" / "sitl" / "3x10-60m.toml"
 
 
