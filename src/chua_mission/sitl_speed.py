@@ -12,6 +12,13 @@ that falls behind in real time shows it twice: the instances' clocks advance slo
 wall clock, and their CPU, divided by that factor, is their demand per vehicle second.
 
 Speed 1 when the demand fits: real deployments and small fleets are unchanged.
+
+A fleet that cannot even wait on the ground in real time is measured slower: 30 PX4 SIH in
+real time took both cores (load average 223) and 23 of them lost their PARAM_VALUE echoes
+before anything was measured. So the measurement runs at :func:`measuring_speed`, the speed
+at which the instances waiting on the ground fit the budget by their known cost
+(``GROUND_CPU``); what is chosen still comes from what was measured, at whatever speed (CPU
+per vehicle second is CPU over the clock factor).
 """
 
 from __future__ import annotations
@@ -32,6 +39,10 @@ FLIGHT_CPU = {"ardupilot": 2.0, "px4": 1.0}
 # the runner's CPU per agent per vehicle second at 50 Hz (fly on the vehicles' clock: 0.20 of
 # a core for 30 agents at speed 0.4, 0.017); it runs in one process, on one core
 RUNNER_CPU = 0.02
+# cores one instance takes on the ground, ready, per vehicle second (where the measurement
+# starts them): PX4 SIH about 13 % of a core (shared/sitl README, two running), ArduCopter
+# 3.6-4.0 % (30 running, sitl start's measurement)
+GROUND_CPU = {"ardupilot": 0.04, "px4": 0.13}
 CPU_BUDGET = 0.75  # share of the cores the fleet and the runner may take (the rest: jitter)
 RUNNER_CORE = 0.7  # share of one core the runner may take (a single process)
 SPEED_STEP = 0.05  # chosen speeds are multiples of this
@@ -73,6 +84,16 @@ def choose_speed(load: Load, cores: int, agents: int, *, flight: dict[str, float
     if speed >= 1.0:
         return 1.0
     return round(max(SPEED_MIN, math.floor(speed / SPEED_STEP + 1e-9) * SPEED_STEP), 6)
+
+
+def measuring_speed(kinds: list[str], cores: int) -> float:
+    """The speed to start a fleet of ``kinds`` (one per instance) at for the measurement: the
+    highest at which they wait on the ground within the budget of ``cores`` by
+    ``GROUND_CPU`` (:func:`choose_speed` of that load, no runner, no flight); 1 when it fits
+    (30 ArduCopter on 2 cores: 1; 30 PX4 SIH: 0.35)."""
+    cpu = {k: kinds.count(k) * GROUND_CPU.get(k, max(GROUND_CPU.values())) for k in set(kinds)}
+    return choose_speed(Load(len(kinds), cpu, 1.0, 0.0), cores, 0,
+                        flight=dict.fromkeys(cpu, 1.0))
 
 
 def cores() -> int:

@@ -108,6 +108,13 @@ def run(args: argparse.Namespace) -> int:
                           "the wall clock: start a fleet at another speed for `fly` without "
                           "--distributed")
     speed = 1.0 if args.speed is None else args.speed
+    if args.speed is None and not args.distributed and not args.no_wait:
+        from chua_mission import sitl_speed
+
+        speed = sitl_speed.measuring_speed(kinds, sitl_speed.cores())
+        if speed != 1.0:
+            print(f"{len(kinds)} instances do not wait on the ground in real time on "
+                  f"{sitl_speed.cores()} cores: measuring them at speed {speed:g}")
     insts = sitl.start(kinds, args.run_dir, px4=args.px4, px4_rootfs=args.px4_rootfs,
                        arducopter=args.arducopter, ardupilot_defaults=args.ardupilot_defaults,
                        fresh=args.fresh, wind=wind, speed=speed)
@@ -129,7 +136,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             asyncio.run(sitl.prepare(insts, say=print, tuning=tuning, speed=speed))
             if args.speed is None:
-                chosen = _choose_speed(insts, len(agents), args.distributed)
+                chosen = _choose_speed(insts, len(agents), args.distributed, speed)
                 if chosen != speed:
                     insts = _set_speed(insts, chosen, kinds, args, wind, tuning)
                     speed = chosen
@@ -153,14 +160,16 @@ def _print_instances(insts) -> None:
               f"{inst.connection}")
 
 
-def _choose_speed(insts, agents: int, distributed: bool) -> float:
-    """Measure the ready fleet in real time and choose the speed the machine holds."""
+def _choose_speed(insts, agents: int, distributed: bool, started: float) -> float:
+    """Measure the ready fleet (started at speed ``started``) and choose the speed the machine
+    holds."""
     from chua_mission import sitl_speed
 
     load = asyncio.run(sitl_speed.measure(insts))
     n = sitl_speed.cores()
     chosen = sitl_speed.choose_speed(load, n, agents)
-    print(f"measured in real time: {load.describe()}; {n} cores, {agents} agents for the "
+    at = "in real time" if started == 1.0 else f"at speed {started:g}"
+    print(f"measured {at}: {load.describe()}; {n} cores, {agents} agents for the "
           f"runner: speed {chosen:g}" + ("" if chosen == 1.0 else
                                          " (the machine does not hold them in real time)"))
     if chosen != 1.0 and distributed:
