@@ -124,7 +124,8 @@ def test_a_fleet_that_cannot_wait_in_real_time_is_measured_slower_small_ones_in_
     assert measuring_speed(["ardupilot"] * 30, cores=2) == 1.0  # 1.2 cores on the ground
     assert measuring_speed(["px4"] * 10, cores=2) == 1.0
     px4 = measuring_speed(["px4"] * 30, cores=2)  # 3.9 cores in real time
-    assert px4 < 1.0 and px4 * 30 * ground["px4"] <= CPU_BUDGET * 2 < (px4 + 0.05) * 30 * ground["px4"]
+    waiting = 30 * ground["px4"]
+    assert px4 < 1.0 and px4 * waiting <= CPU_BUDGET * 2 < (px4 + 0.05) * waiting
     mixed = measuring_speed(["px4", "ardupilot"] * 15, cores=2)
     assert px4 < mixed < 1.0
     assert measuring_speed(["px4"] * 30, cores=4) > px4
