@@ -536,3 +536,21 @@ async def test_a_failsafe_during_the_takeoff_refuses_the_flight_at_once(tmp_path
     assert summary["complete"] is False and "failsafe during the takeoff" in summary["error"]
     kinds = [e["event"] for e in events(tmp_path / "log")]
     assert "hold" in kinds and "transit" not in kinds
+
+
+def test_at_rest_is_the_mean_speed_over_the_window_not_the_latest_sample():
+    from collections import deque
+
+    from chua_mission.flight.phases.acquire import REST_SPEED, REST_WINDOW_S, at_rest
+
+    period = 0.02
+    n = round(REST_WINDOW_S / period)
+    rng = np.random.default_rng(1)
+    # hovering with 2 cm of position jitter (a jittery velocity estimate): at rest
+    hover = deque(np.array([5.0, 3.0]) + rng.normal(0.0, 0.005, (n + 1, 2)))
+    assert at_rest(hover, period)
+    # closing on its station at 1.5 x the rest speed: not at rest, however still one sample is
+    slow = deque(np.array([[1.5 * REST_SPEED * k * period, 0.0] for k in range(n + 1)]))
+    assert not at_rest(slow, period)
+    # too short a window says nothing yet
+    assert not at_rest(deque(list(hover)[: n // 2]), period)

@@ -1,13 +1,15 @@
 """Phase 6, acquire: fly every agent to its station (position setpoints), then hold it there.
 
 Stations: leader i at p_s + sigma_i, follower (i, j) at p_s + sigma_i + rho_ij, at the mission
-altitude. The phase ends when every agent is within the station tolerance and slower than
-0.2 m/s (``acquire_timeout_s`` at most). Used when ``start = "acquire"`` (the default of
-``fly``); the paper's perturbed start keeps the vehicles where they are instead.
+altitude. The phase ends when every agent is within the station tolerance and at rest: its
+mean speed over the last REST_WINDOW_S below REST_SPEED (``acquire_timeout_s`` at most).
+Used when ``start = "acquire"`` (the default of ``fly``); the paper's perturbed start keeps
+the vehicles where they are instead.
 """
 
 from __future__ import annotations
 
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -15,6 +17,20 @@ import numpy as np
 from chua_mission.flight import commands as cmd
 from chua_mission.flight.phases.offboard import enter_offboard
 from chua_mission.flight.state import Flight
+
+REST_SPEED = 0.2  # m/s
+# the speed at rest is the mean over this window (the displacement over its periods), not the
+# latest sample: hovering PX4 SIH reports velocity estimates jittering 0.2-0.5 m/s, and 30 of
+# them were not all below 0.2 m/s in any sample over 100 s of vehicle time (11 above at a time)
+REST_WINDOW_S = 1.0
+
+
+def at_rest(past, period: float) -> bool:
+    """Whether positions ``past`` (one per period, oldest first, a full window of
+    REST_WINDOW_S) moved slower than REST_SPEED on average."""
+    n = len(past) - 1
+    return (n >= max(1, round(REST_WINDOW_S / period))
+            and float(np.linalg.norm(past[-1] - past[0])) < REST_SPEED * n * period)
 
 
 def stations(f: Flight) -> dict[str, np.ndarray]:
@@ -41,10 +57,17 @@ async def acquire(f: Flight) -> None:
         return out
 
     tol = f.settings.station_tolerance_m
+    n = max(1, round(REST_WINDOW_S / f.period))
+    seen: dict[str, deque] = {}  # each agent's positions at the last n + 1 periods
 
     def there() -> bool:
-        return all(np.linalg.norm(f.state(a)[0] - station[a]) < tol
-                   and np.linalg.norm(f.state(a)[2][:2]) < 0.2 for a in f.active())
+        done = True
+        for a in f.active():
+            p = np.asarray(f.state(a)[0], dtype=float)
+            past = seen.setdefault(a, deque(maxlen=n + 1))
+            past.append(p)
+            done = done and np.linalg.norm(p - station[a]) < tol and at_rest(past, f.period)
+        return done
 
     await enter_offboard(f, build)
     f.event("acquire", tolerance_m=tol)
