@@ -21,7 +21,7 @@ from chua_mission.flight.state import Flight
 REST_SPEED = 0.2  # m/s
 # the speed at rest is the mean over this window (the displacement over its periods), not the
 # latest sample: hovering PX4 SIH reports velocity estimates jittering 0.2-0.5 m/s, and 30 of
-# them were not all below 0.2 m/s in any sample over 100 s of vehicle time (11 above at a time)
+# them were not all below 0.2 m/s in any sample over 98 s of vehicle time (11 above at a time)
 REST_WINDOW_S = 1.0
 
 
