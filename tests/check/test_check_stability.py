@@ -150,7 +150,11 @@ def test_per_mode_radii_are_the_full_matrices(gains, decoupled, monkeypatch):
     M_L = np.array([[1.0, -0.5, 0.0], [-0.5, 1.0, -0.5], [0.0, -0.5, 0.5]])
     r = resolve_profile("px4-sih").response
     loops = [follower_loop(K, C, r, velocity_ff_period=0.02), follower_loop(K, C, r),
-             follower_loop(K, C), leader_loop(M_L, 3.7, 1.3, 0.5, 1.8)]
+             follower_loop(K, C), leader_loop(M_L, 3.7, 1.3, 0.5, 1.8),
+             # the laws on predicted states: the whole loop matrix projected on the modes
+             follower_loop(K, C, r, 0.02, predictor=True, extra_delay_s=0.01,
+                           compensated=True),
+             follower_loop(K, C, r, predictor=True)]
     for lp in loops:
         for rate, tau, gain in [(50.0, 0.1, 1.0), (50.0, 0.07, 2.0), (80.0, 0.05, 0.7)]:
             assert (lp.mode_matrices(rate, tau, gain) is not None) == (

@@ -216,8 +216,8 @@ class Loop:
     # the laws fed states predicted over the delay (None: the sampled states, the paper's)
     predicted: Predicted | None = None
     # an orthonormal basis (n, n) of the graph's eigenvectors, n the size of every block of
-    # A, B and F (None: no decoupling); see the module docstring. Not used with a predictor,
-    # whose loop matrix is built whole
+    # A, B and F (None: no decoupling); see the module docstring. With a predictor the loop
+    # matrix is built whole and then projected on the basis (:func:`_mode_blocks`)
     basis: Array | None = None
 
     def feedback(self, rate_hz: float, gain: float = 1.0) -> Array:
@@ -227,8 +227,11 @@ class Loop:
                       ) -> list[Array] | None:
         """The one-period matrix of each graph mode (its eigenvalues together are the loop's),
         or None where the basis does not diagonalise every block of A, B and F."""
-        if self.basis is None or self.predicted is not None or not DECOUPLE_MODES:
+        if self.basis is None or not DECOUPLE_MODES:
             return None
+        if self.predicted is not None:
+            Z = self.matrix(rate_hz, latency_s, gain)
+            return None if Z.shape[0] <= FULL_UP_TO else _mode_blocks(self.basis, Z)
         h = 1.0 / rate_hz
         d = int(math.floor(latency_s / h + 1e-12))
         if self.A.shape[0] + self.B.shape[1] * (d + 1) <= FULL_UP_TO:
@@ -300,7 +303,7 @@ def _with_predictor(loop: Loop, n: int, F_y: Array, model_of: Callable[[float], 
     C = np.eye(ny, nx)
     io = io_of or (lambda _rate: (np.zeros((m, nx)), np.eye(m)))
     return dataclasses.replace(loop, predicted=Predicted(C, F_y, model_of, io, extra_delay_s,
-                                                         carried_of), basis=None)
+                                                         carried_of))
 
 
 def _predictor_model(plant: Any, predictor: Any) -> Any:
@@ -321,21 +324,29 @@ def graph_basis(*mats: Array) -> Array | None:
     return np.linalg.eigh(combo)[1]
 
 
-def _modes(Q: Array, A: Array, B: Array, F: Array) -> list[tuple[Array, Array, Array]] | None:
-    """Per graph mode j, (A_j, B_j, F_j): entry (r, c) of each is the j-th diagonal element of
-    block (r, c) of ``Q^T X Q`` (X = A, B, F with (n, n) blocks); None unless every block is
-    diagonal in ``Q`` to 1e-9 of the largest."""
+def _mode_blocks(Q: Array, X: Array) -> Array | None:
+    """``(n, r, c)``: entry (r, c) of mode j is the j-th diagonal element of block (r, c) of
+    ``Q^T X Q`` (X made of (n, n) blocks); None unless X is and every block is diagonal in
+    ``Q`` to 1e-9 of the largest."""
     n = Q.shape[0]
-    out = []
-    for X in (A, B, F):
-        r, c = X.shape[0] // n, X.shape[1] // n
-        blocks = X.reshape(r, n, c, n).transpose(0, 2, 1, 3)  # (r, c, n, n)
-        D = Q.T @ blocks @ Q
-        diag = np.diagonal(D, axis1=2, axis2=3)  # (r, c, n)
-        off = D - diag[..., None] * np.eye(n)
-        if np.abs(off).max(initial=0.0) > 1e-9 * max(1.0, np.abs(D).max(initial=0.0)):
-            return None
-        out.append(np.moveaxis(diag, -1, 0))  # (n, r, c)
+    if X.shape[0] % n or X.shape[1] % n:
+        return None
+    r, c = X.shape[0] // n, X.shape[1] // n
+    blocks = X.reshape(r, n, c, n).transpose(0, 2, 1, 3)  # (r, c, n, n)
+    D = Q.T @ blocks @ Q
+    diag = np.diagonal(D, axis1=2, axis2=3)  # (r, c, n)
+    off = D - diag[..., None] * np.eye(n)
+    if np.abs(off).max(initial=0.0) > 1e-9 * max(1.0, np.abs(D).max(initial=0.0)):
+        return None
+    return np.moveaxis(diag, -1, 0)
+
+
+def _modes(Q: Array, A: Array, B: Array, F: Array) -> list[tuple[Array, Array, Array]] | None:
+    """Per graph mode j, (A_j, B_j, F_j) (:func:`_mode_blocks` of each); None unless each
+    decouples."""
+    out = [_mode_blocks(Q, X) for X in (A, B, F)]
+    if any(o is None for o in out):
+        return None
     return list(zip(*out, strict=True))
 
 
