@@ -2,7 +2,9 @@
 per-graph-mode stability analysis (check/stability.py) saves against the full matrices (both
 with one BLAS thread, as run_check runs them).
 
-Run: .venv/bin/python benchmarks/bench_check_swarm.py [--old] [--repeat R]
+Run: .venv/bin/python benchmarks/bench_check_swarm.py [--old] [--repeat R] [--mission M]
+(``--mission missions/sitl/1L9F-40m-paper.toml``: the paper's allocation, whose delay-compensated
+follower loops on px4-sih are the largest matrices the check solves)
 Prints, per profile, the whole check's wall-clock and process CPU seconds (run_check, the
 mission's ensemble) and the stability checks alone (with their suggestions) solved per graph
 mode and, in the same process, as full matrices (the earlier code path) with the ratio.
@@ -35,13 +37,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=1, help="runs per figure (best is kept)")
     ap.add_argument("--old", action="store_true",
                     help="also the whole check on the full matrices (minutes)")
+    ap.add_argument("--mission", default=MISSION, help=f"mission file (default {MISSION})")
     args = ap.parse_args(argv)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
-        m = load_mission(MISSION)
+        m = load_mission(args.mission)
     print(f"python {platform.python_version()} on {platform.machine()}, {os.cpu_count()} "
           f"cores, load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}, "
-          f"{MISSION} ({m.n_agents} agents), best of {args.repeat}", flush=True)
+          f"{args.mission} ({m.n_agents} agents), best of {args.repeat}", flush=True)
     print(f"{'profile':16s} {'part':44s} {'wall s':>8s} {'cpu s':>8s}")
     for name in PROFILES:
         prof = resolve_profile(name)
