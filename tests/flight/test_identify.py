@@ -18,15 +18,17 @@ from chua_mission.cli.identify import profile_text
 from chua_mission.emulator.config import VehicleConfig
 from chua_mission.emulator.fleet import Fleet
 from chua_mission.model.identify import parse_steps
+from chua_mission.model.wind import CALM, Wind
 from chua_mission.profiles import load_profile, resolve_profile
 
 SRC = Path(__file__).resolve().parents[2] / "src"
 TIMEOUT = 150.0
 
 
-async def _identify(profile_name: str, out: Path, *extra: str) -> tuple[int, str, str]:
+async def _identify(profile_name: str, out: Path, *extra: str, wind: Wind = CALM
+                    ) -> tuple[int, str, str]:
     prof = resolve_profile(profile_name)
-    cfg = VehicleConfig(system_id=1, profile=prof, period_s=0.02)
+    cfg = VehicleConfig(system_id=1, profile=prof, period_s=0.02, wind=wind)
     async with Fleet([cfg], clock="realtime") as fleet:
         env = dict(os.environ, PYTHONPATH=str(SRC))
         proc = await asyncio.create_subprocess_exec(
@@ -64,6 +66,24 @@ async def test_identify_recovers_the_emulated_vehicles_response(tmp_path, name):
 
 
 @pytest.mark.slow
+async def test_identify_learns_the_airframe_drag_in_wind(tmp_path):
+    """The emulated ArduCopter with the shipped drag (c 0.084 1/s, k 0.0081 1/m) in a steady
+    6 m/s from 60 deg: the drag test's leans at airspeeds 6, 4 and 8 m/s give them back."""
+    out = tmp_path / "windy.toml"
+    truth = resolve_profile("arducopter-sitl")
+    rc, so, se = await _identify("arducopter-sitl", out, "--wind", "6,60",
+                                 wind=Wind(speed_m_s=6.0, from_deg=60.0))
+    assert rc == 0, so + se
+    assert "drag test: drag_upwind" in so and "airframe drag:" in so
+    print(so[so.index("  drag_hold:"):])  # the windows and the fit (pytest -rP shows them)
+    got = load_profile(out)
+    assert got.air_drag_per_s == pytest.approx(truth.air_drag_per_s, abs=0.015), so
+    assert got.air_drag_per_m == pytest.approx(truth.air_drag_per_m, abs=0.002), so
+    assert "fitted by chua-mission identify to the lean in 6 m/s from 60 deg" in \
+        out.read_text()
+
+
+@pytest.mark.slow
 async def test_identify_aborts_when_the_speed_limit_is_exceeded(tmp_path):
     out = tmp_path / "p.toml"
     rc, so, se = await _identify("arducopter-sitl", out, "--max-speed", "2.2", "--step", "2.0",
@@ -84,6 +104,28 @@ def test_bad_arguments_are_named(tmp_path, capsys):
     assert main(["identify", "udpout:127.0.0.1:1", "--profile-out", str(tmp_path / "x.toml"),
                  "--step", "20"]) == 2
     assert "--step = 20.0" in capsys.readouterr().err
+
+
+def test_a_calm_or_too_slow_wind_is_refused(tmp_path, capsys):
+    from chua_mission.cli import main
+
+    base = ["identify", "udpout:127.0.0.1:1", "--profile-out", str(tmp_path / "x.toml")]
+    assert main([*base, "--wind", "0.5,60"]) == 2
+    assert "--wind = '0.5,60'" in capsys.readouterr().err
+    assert main([*base, "--wind", "3,60", "--drag-speed", "3"]) == 2
+    assert "--drag-speed" in capsys.readouterr().err
+
+
+def test_set_emulator_drag_replaces_or_adds_the_keys():
+    from chua_mission.cli.identify import set_emulator_drag
+
+    text = '[emulator]\nvelocity_loop_gain = 4.0\nair_drag_per_s = 0.5\n\n[parameters]\n'
+    out = set_emulator_drag(text, 0.08, 0.008, "# fitted\n")
+    assert out.count("air_drag_per_s") == 1 and "air_drag_per_s = 0.08\n" in out
+    assert out.index("air_drag_per_m = 0.008") < out.index("[parameters]")
+    assert "velocity_loop_gain = 4.0" in out
+    added = set_emulator_drag('[profile]\nname = "a"\n', 0.1, 0.0, "")
+    assert added.endswith("[emulator]\nair_drag_per_s = 0.1\nair_drag_per_m = 0\n")
 
 
 def test_profile_text_replaces_name_and_response():

@@ -4,8 +4,10 @@ Flies the bounded step test of :mod:`chua_mission.flight.identify` on a live veh
 samples to ``FILE`` with ``-steps.csv`` for ``.toml`` beside the profile, fits the response
 model (:mod:`chua_mission.model.identify`) and writes the profile: the base profile's limits,
 offboard and link tables (``--base``, default the shipped one of the flavour) with the
-identified ``[response]``. Exit 0 on success, 1 when the test aborted or the vehicle did not
-answer, 2 for bad input.
+identified ``[response]``. With ``--wind`` (the wind the vehicle flies in) it flies the drag
+test after the step test and writes the fitted linear and quadratic airframe drag to the
+profile's ``[emulator]`` table (``air_drag_per_s``, ``air_drag_per_m``). Exit 0 on success, 1
+when the test aborted or the vehicle did not answer, 2 for bad input.
 """
 
 from __future__ import annotations
@@ -70,6 +72,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="profile whose limits/offboard/link tables the output keeps (default "
                         "px4-multicopter or ardupilot-copter)")
     p.add_argument("--name", default=None, help="profile name (default: the file's stem)")
+    p.add_argument("--wind", default=None, metavar="SPEED,FROM[,TURB]",
+                   help="the wind the vehicle flies in (as given to sitl start --wind: m/s, "
+                        "degrees it comes from, turbulence m/s): after the step test hold, fly "
+                        "downwind and upwind, and fit the airframe drag from the lean")
+    p.add_argument("--drag-speed", type=float, default=2.0, metavar="MPS",
+                   help="speed of the drag test's downwind and upwind legs (default 2)")
     p.set_defaults(func=run)
 
 
@@ -84,6 +92,18 @@ def _validate(args: argparse.Namespace) -> None:
     if args.max_speed is not None and not (math.isfinite(args.max_speed)
                                            and args.max_speed > args.step):
         raise ConfigError("--max-speed", args.max_speed, f"must be > --step {args.step:g}")
+    if args.wind is not None:
+        from chua_mission.model.wind import parse_wind
+
+        wind = parse_wind(args.wind)
+        if wind.speed_m_s < 1.0:
+            raise ConfigError("--wind", args.wind, "must be at least 1 m/s: the drag test "
+                              "measures the lean at the wind speed and at it +- --drag-speed")
+        if not (math.isfinite(args.drag_speed) and 0.5 <= args.drag_speed
+                <= wind.speed_m_s - 0.5):
+            raise ConfigError("--drag-speed", args.drag_speed, "must be a number in [0.5, "
+                              f"the wind speed - 0.5 = {wind.speed_m_s - 0.5:g}] (the upwind "
+                              "and downwind legs at distinct airspeeds)")
     if not 1 <= args.system_id <= 255:
         raise ConfigError("--system-id", args.system_id, "must be in 1..255")
     out = Path(args.profile_out)
@@ -105,9 +125,38 @@ def profile_text(base_text: str, name: str, response_table: str, comment: str) -
     return text.rstrip() + "\n\n" + comment + response_table
 
 
+def set_emulator_drag(text: str, per_s: float, per_m: float, comment: str) -> str:
+    """``text`` with ``air_drag_per_s`` and ``air_drag_per_m`` in its ``[emulator]`` table
+    (replaced where the table has them; a table added without one)."""
+    text = re.sub(r"(?m)^air_drag_per_[sm] *=.*\n", "", text)
+    keys = f"{comment}air_drag_per_s = {per_s:.4g}\nair_drag_per_m = {per_m:.4g}\n"
+    if re.search(r"(?m)^\[emulator\]$", text):
+        return re.sub(r"(?m)^\[emulator\]\n", lambda m: m.group(0) + keys, text, count=1)
+    return text.rstrip() + "\n\n[emulator]\n" + keys
+
+
+def fit_airframe_drag(rec, st, say) -> tuple[float, float, str]:
+    """The drag test's windows, printed, and the fit: (c, k, the profile's comment)."""
+    from chua_mission.model.wind import fit_drag
+
+    windows = rec.drag_windows(st.wind)
+    for name, rn, re_, an, ae in windows:
+        say(f"  {name}: airspeed {math.hypot(rn, re_):.2f} m/s, thrust against the drag "
+            f"{math.hypot(an, ae):.3f} m/s^2")
+    fit = fit_drag([w[1:] for w in windows], st.wind.turbulence_m_s)
+    say(f"airframe drag: air_drag_per_s {fit.per_s:.4f} 1/s, air_drag_per_m {fit.per_m:.4f} "
+        f"1/m (rms {fit.rms_m_s2:.3f} m/s^2 over {len(windows)} windows)")
+    comment = (f"# linear (1/s) and quadratic (1/m) airframe drag: fitted by chua-mission "
+               f"identify to the lean in {st.wind.describe()} at airspeeds "
+               + ", ".join(f"{x:.2f}" for x in fit.airspeeds_m_s)
+               + f" m/s (rms {fit.rms_m_s2:.3f} m/s^2)\n")
+    return fit.per_s, fit.per_m, comment
+
+
 def run(args: argparse.Namespace) -> int:
     from chua_mission.flight.identify import StepTestSettings, run_step_test
     from chua_mission.model.identify import fit_response, format_steps, parse_steps
+    from chua_mission.model.wind import parse_wind
     from chua_mission.profiles import format_response, load_profile, resolve_profile
 
     _validate(args)
@@ -116,7 +165,8 @@ def run(args: argparse.Namespace) -> int:
     st = StepTestSettings(altitude_m=args.altitude, step_mps=args.step, accel_mps2=args.accel,
                           rate_hz=args.rate, duration_scale=args.duration_scale,
                           max_speed_mps=args.max_speed, max_distance_m=args.max_distance,
-                          flavour=args.flavour)
+                          flavour=args.flavour, drag_speed_mps=args.drag_speed,
+                          wind=None if args.wind is None else parse_wind(args.wind))
 
     def say(msg: str) -> None:
         print(msg, flush=True)
@@ -153,8 +203,16 @@ def run(args: argparse.Namespace) -> int:
         say(f"note: the fitted acc_max {m.acc_max:.3g} m/s^2 is above the base profile's "
             f"limits.xy_acc_max {base.xy_acc_max:g} m/s^2, at which the emulator saturates: "
             "raise it in the written profile to emulate the measured response")
-    out.write_text(profile_text(Path(base.source).read_text(), args.name or out.stem,
-                                format_response(m, csv_path.name, FREE[rec.flavour]), comment))
+    text = profile_text(Path(base.source).read_text(), args.name or out.stem,
+                        format_response(m, csv_path.name, FREE[rec.flavour]), comment)
+    if st.wind is not None:
+        try:
+            c, k, drag_comment = fit_airframe_drag(rec, st, say)
+        except (ValueError, ChuaMissionError) as exc:
+            print(f"chua-mission identify: the drag fit: {exc}", file=sys.stderr)
+            return 1
+        text = set_emulator_drag(text, c, k, drag_comment)
+    out.write_text(text)
     load_profile(out)  # what we wrote must load
     say(f"wrote {out}")
     return 0 if fit.within_tolerance else 1

@@ -15,6 +15,8 @@ from chua_mission.emulator.envelope import int32
 from chua_mission.emulator.flavour import AP_VERSION, PX4_VERSION
 from chua_mission.mavlink import frames
 from chua_mission.mavlink.dialect import mavlink as mav
+from chua_mission.mavlink.frames import G0
+from chua_mission.model.wind import airframe_drag
 
 Msg = Any
 
@@ -179,13 +181,24 @@ class Telemetry:
         raise KeyError(mid)
 
     def _tilt(self) -> tuple[float, float]:
-        """(roll, pitch), rad: the small-angle tilt that produces the horizontal
-        acceleration (body axes)."""
-        a = self.body.a
+        """(roll, pitch), rad: the tilt whose thrust gives the vehicle's horizontal
+        acceleration less the airframe drag at its velocity relative to the air (the
+        profile's ``air_drag_per_*``, model/wind.py; the inverse of
+        ``frames.tilt_acceleration_ned``): a vehicle holding against the wind, or flying
+        through still air, leans as a real one does; on the ground it is level."""
+        a, v, air = self.body.a, self.body.v, self.air
+        prof = self.profile
+        if not self.armed or self.landed:
+            dn = de = 0.0
+        else:
+            dn, de = airframe_drag(prof.air_drag_per_s, prof.air_drag_per_m, v[0] - air[0],
+                                   v[1] - air[1])
+        an, ae = a[0] - dn, a[1] - de
         cy, sy = math.cos(self.yaw), math.sin(self.yaw)
-        ax_b = cy * a[0] + sy * a[1]
-        ay_b = -sy * a[0] + cy * a[1]
-        return math.atan2(ay_b, 9.80665), -math.atan2(ax_b, 9.80665)
+        ax_b = cy * an + sy * ae
+        ay_b = -sy * an + cy * ae
+        pitch = -math.atan2(ax_b, G0)
+        return math.atan2(ay_b * math.cos(pitch), G0), pitch
 
     def _quaternion(self) -> list[float]:
         """The attitude (roll, pitch, yaw; ZYX) as w, x, y, z."""

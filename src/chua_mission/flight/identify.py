@@ -19,7 +19,14 @@ data on PX4 SIH and ArduCopter SITL; docs/vehicle-models.md):
    (and holds) when the horizontal speed exceeds ``max_speed_mps``, the vehicle is farther than
    ``max_distance_m`` from where the test started, telemetry stops for 1 s, or the vehicle
    leaves OFFBOARD/GUIDED;
-5. hold: position setpoints at the current point for 1 s, then PX4 AUTO.LOITER (ArduPilot
+5. with a wind given (``wind``: the wind the vehicle flies in, e.g. ``sitl start --wind``),
+   the drag test (:data:`DRAGTEST`, durations times ``duration_scale``): hold position, fly
+   ``drag_speed_mps`` downwind, then upwind (velocity setpoints along the direction the wind
+   blows), recording ATTITUDE. Over the last 60 % of each phase the mean lean
+   (``frames.tilt_acceleration_ned``) is the acceleration the thrust gives against the drag at
+   the mean velocity relative to the air: three airspeeds (w, w - V, w + V) to which
+   :func:`chua_mission.model.wind.fit_drag` fits the linear and quadratic airframe drag;
+6. hold: position setpoints at the current point for 1 s, then PX4 AUTO.LOITER (ArduPilot
    stays in GUIDED on that position target). The vehicle is left hovering.
 
 Each LOCAL_POSITION_NED is stamped on arrival (monotonic clock); the record resamples them at
@@ -47,11 +54,18 @@ from chua_mission.flight.vehicle import (
     VehicleLink,
 )
 from chua_mission.mavlink.dialect import mavlink
+from chua_mission.mavlink.frames import tilt_acceleration_ned
 from chua_mission.model.identify import STEPTEST
+from chua_mission.model.wind import Wind
 
 MSG_LOCAL = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 MSG_GLOBAL = mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+MSG_ATTITUDE = mavlink.MAVLINK_MSG_ID_ATTITUDE
 SAMPLE_HZ = 10.0
+# the drag test: (phase, duration s, velocity along the wind's direction in units of V)
+DRAGTEST = (("drag_hold", 10.0, 0.0), ("drag_downwind", 10.0, 1.0),
+            ("drag_upwind", 10.0, -1.0))
+DRAG_SETTLED = 0.4  # the first 40 % of a drag phase is its transient: left out of the means
 
 
 class StepTestAborted(ChuaMissionError):
@@ -72,6 +86,8 @@ class StepTestSettings:
     takeoff_timeout_s: float = 90.0
     arm_timeout_s: float = 40.0  # ArduCopter's pre-arm checks need ~23 s after boot
     position_timeout_s: float = 60.0  # until LOCAL_POSITION_NED flows (EKF origin set)
+    wind: Wind | None = None  # the wind the vehicle flies in: fly the drag test in it
+    drag_speed_mps: float = 2.0  # V of the drag test's downwind and upwind legs
 
     def phases(self) -> list[tuple[str, float, str]]:
         return [(n, d * self.duration_scale, k) for n, d, k in STEPTEST]
@@ -93,6 +109,34 @@ class StepRecord:
     phase_starts: list[tuple[str, float, float, str]] = field(default_factory=list)
     # (name, start monotonic, duration s, kind)
     origin: tuple[float, float, float] = (0.0, 0.0, 0.0)  # NED at the test start
+    attitude: list[tuple[float, float, float, float]] = field(default_factory=list)
+    # (t_monotonic, roll, pitch, yaw) during the drag test
+    drag_phases: list[tuple[str, float, float]] = field(default_factory=list)
+    # (name, start monotonic, duration s)
+
+    def drag_windows(self, wind: Wind) -> list[tuple[str, float, float, float, float]]:
+        """Per drag phase (name, r_n, r_e, a_n, a_e): the mean velocity relative to the
+        mean wind and the mean acceleration of the thrust (the lean) less the vehicle's own
+        over its settled part: what the thrust carries against the drag."""
+        S = np.array(self.samples)
+        A = np.array(self.attitude) if self.attitude else np.zeros((0, 4))
+        wn, we = wind.mean_ned()
+        out = []
+        for name, start, dur in self.drag_phases:
+            lo, hi = start + DRAG_SETTLED * dur, start + dur
+            sv = S[(S[:, 0] >= lo) & (S[:, 0] <= hi)]
+            sa = A[(A[:, 0] >= lo) & (A[:, 0] <= hi)]
+            if len(sv) < 3 or len(sa) < 3:
+                raise StepTestAborted(f"{name}: fewer than 3 LOCAL_POSITION_NED or ATTITUDE "
+                                      "samples in its settled part")
+            acc = np.array([tilt_acceleration_ned(r, p, y) for _, r, p, y in sa])
+            # thrust + drag = the vehicle's acceleration: what is left of its approach to the
+            # leg's velocity (the slope of its velocity) is not drag
+            an = float(np.polyfit(sv[:, 0], sv[:, 4], 1)[0])
+            ae = float(np.polyfit(sv[:, 0], sv[:, 5], 1)[0])
+            out.append((name, float(sv[:, 4].mean()) - wn, float(sv[:, 5].mean()) - we,
+                        float(acc[:, 0].mean()) - an, float(acc[:, 1].mean()) - ae))
+        return out
 
     def rows(self, settings: StepTestSettings) -> list[tuple]:
         """Rows of :data:`chua_mission.model.identify.COLUMNS`, 10 Hz from each phase start."""
@@ -178,6 +222,14 @@ async def _fly(link: VehicleLink, st: StepTestSettings, say: Say) -> StepRecord:
                         st.position_timeout_s, "LOCAL_POSITION_NED and GLOBAL_POSITION_INT "
                         "(is the position estimate ready? ArduCopter SITL needs ~41 s after "
                         "its first client)")
+    if st.wind is not None:
+        await _command(link, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, _zeros(MSG_ATTITUDE, 5e4))
+
+        def on_message(lk: VehicleLink, m) -> None:
+            if m.get_type() == "ATTITUDE":
+                rec.attitude.append((time.monotonic(), m.roll, m.pitch, m.yaw))
+
+        link.on_message = on_message
     link.on_local = lambda lk: rec.samples.append(
         (lk.telemetry.local_at, lk.telemetry.local.x, lk.telemetry.local.y,
          lk.telemetry.local.z, lk.telemetry.local.vx, lk.telemetry.local.vy,
@@ -244,6 +296,8 @@ async def _fly(link: VehicleLink, st: StepTestSettings, say: Say) -> StepRecord:
 
             t0 = await streamer.run(dur, sp, guard=guard)
             rec.phase_starts.append((name, t0, dur, kind))
+        if st.wind is not None:
+            await _drag_test(link, st, rec, guard, streamer, say)
     except StepTestAborted as exc:
         say(f"ABORT: {exc}; holding")
         await _hold(link, fl, streamer)
@@ -251,6 +305,27 @@ async def _fly(link: VehicleLink, st: StepTestSettings, say: Say) -> StepRecord:
     await _hold(link, fl, streamer)
     say(f"step test done: {len(rec.samples)} LOCAL_POSITION_NED samples; vehicle holding")
     return rec
+
+
+async def _drag_test(link: VehicleLink, st: StepTestSettings, rec: StepRecord,
+                     guard: Callable[[], None], streamer: _Streamer, say: Say) -> None:
+    """Hold, downwind, upwind (module docstring, step 5)."""
+    wn, we = st.wind.mean_ned()
+    speed = math.hypot(wn, we)
+    un, ue = (wn / speed, we / speed) if speed > 0 else (1.0, 0.0)
+    V = st.drag_speed_mps
+    for name, dur, along in DRAGTEST:
+        dur *= st.duration_scale
+        say(f"drag test: {name} ({dur:.1f} s)")
+        loc = link.telemetry.local
+        here = (loc.x, loc.y, loc.z)
+        if along == 0.0:
+            setpoint = (cmd.MASK_POSITION, here, (0, 0, 0), (0, 0, 0))
+        else:
+            setpoint = (cmd.MASK_VELOCITY, (0, 0, 0), (along * V * un, along * V * ue, 0.0),
+                        (0, 0, 0))
+        t0 = await streamer.run(dur, lambda t, s=setpoint: s, guard=guard)
+        rec.drag_phases.append((name, t0, dur))
 
 
 async def _takeoff(link: VehicleLink, fl: str, st: StepTestSettings, alt: Callable[[], float],

@@ -95,6 +95,20 @@ def ned_to_enu_floats(north: float, east: float, down: float) -> tuple[float, fl
     return east, north, -down
 
 
+G0 = 9.80665  # m/s^2, standard gravity
+
+
+def tilt_acceleration_ned(roll: float, pitch: float, yaw: float) -> tuple[float, float]:
+    """The horizontal acceleration (north, east), m/s^2, that a multicopter's thrust gives at
+    ATTITUDE ``roll``, ``pitch``, ``yaw`` (rad, ZYX) when it holds its altitude: the thrust
+    axis -z_body rotated into NED and scaled to carry g, ``(-g tan pitch, g tan roll / cos
+    pitch)`` in the yaw-rotated frame."""
+    fwd = -G0 * math.tan(pitch)
+    right = G0 * math.tan(roll) / math.cos(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    return fwd * cy - right * sy, fwd * sy + right * cy
+
+
 # ---------------------------------------------------------------------------------------------
 # geodetic <-> ECEF <-> local tangent plane
 

@@ -153,10 +153,19 @@ class Gusts:
         return (self.mean[0] + x[0] * un - x[1] * ue, self.mean[1] + x[0] * ue + x[1] * un)
 
 
+def airframe_drag(c: float, k: float, rn: float, re: float) -> tuple[float, float]:
+    """The whole airframe drag (north, east), m/s^2, at velocity (rn, re) relative to the
+    air: -c r - k |r| r (what a multicopter's thrust carries at steady velocity, so what it
+    leans for; the emulator's ATTITUDE)."""
+    f = c + k * math.hypot(rn, re)
+    return -f * rn, -f * re
+
+
 def drag_disturbance(c: float, k: float, v: list[float] | tuple[float, ...],
                      w: tuple[float, float]) -> tuple[float, float]:
     """Acceleration (north, east) m/s^2 the wind w adds to a vehicle at velocity v through
-    linear drag c (1/s) and quadratic drag k (1/m): c w + k (|v| v - |v - w| (v - w))."""
+    linear drag c (1/s) and quadratic drag k (1/m): c w + k (|v| v - |v - w| (v - w)), i.e.
+    airframe_drag(v - w) - airframe_drag(v) written out (the emulator steps it every period)."""
     vn, ve = v[0], v[1]
     dn, de = c * w[0], c * w[1]
     if k == 0.0:
@@ -164,6 +173,67 @@ def drag_disturbance(c: float, k: float, v: list[float] | tuple[float, ...],
     rn, re = vn - w[0], ve - w[1]
     sv, sr = math.hypot(vn, ve), math.hypot(rn, re)
     return dn + k * (sv * vn - sr * rn), de + k * (sv * ve - sr * re)
+
+
+@dataclass(frozen=True)
+class DragFit:
+    """Linear and quadratic airframe drag fitted to leans measured at steady air-relative
+    velocities (:func:`fit_drag`)."""
+
+    per_s: float  # c, 1/s
+    per_m: float  # k, 1/m
+    rms_m_s2: float  # RMS of the fit's residual over the windows' two axes, m/s^2
+    airspeeds_m_s: tuple[float, ...]  # |r| of each window
+
+
+def fit_drag(windows: list[tuple[float, float, float, float]], turbulence_m_s: float = 0.0
+             ) -> DragFit:
+    """Fit c (1/s) and k (1/m) of the drag law of :func:`drag_disturbance` to ``windows``,
+    each (r_n, r_e, a_n, a_e): a vehicle's mean velocity relative to the mean air r = v - w
+    (m/s) over a window at steady velocity and the mean horizontal acceleration its thrust
+    gave there (m/s^2; the lean, ``frames.tilt_acceleration_ned``). At steady velocity the
+    thrust carries the drag: a = -airframe_drag(r) = c r + k |r| r. In turbulence of
+    standard deviation s per axis the window's mean of |r + g| (r + g) over the gusts g
+    is, to second order, r (|r| + 1.5 s^2 / |r|) (the 2-D Laplacian of |r| r is 3 r / |r|):
+    the quadratic basis takes that. Least squares over both axes of every window, c and k at
+    least 0; it needs two windows at different nonzero airspeeds (else :class:`ValueError`).
+    """
+    s2 = 1.5 * turbulence_m_s ** 2
+    rows, rhs, speeds = [], [], []
+    for rn, re, an, ae in windows:
+        sp = math.hypot(rn, re)
+        speeds.append(sp)
+        q = sp + s2 / sp if sp > 1e-6 else 0.0
+        rows += [(rn, q * rn), (re, q * re)]
+        rhs += [an, ae]
+    nonzero = sorted(x for x in speeds if x > 0.3)
+    if len(nonzero) < 2 or nonzero[-1] - nonzero[0] < 0.5:
+        raise ValueError("the drag fit needs windows at two or more airspeeds 0.5 m/s apart "
+                         f"(got {', '.join(f'{x:.2f}' for x in speeds)} m/s)")
+
+    def solve(cols: tuple[int, ...]) -> list[float]:
+        m = [[r[j] for j in cols] for r in rows]
+        ata = [[sum(a[i] * a[j] for a in m) for j in range(len(cols))] for i in range(len(cols))]
+        atb = [sum(a[i] * b for a, b in zip(m, rhs, strict=True)) for i in range(len(cols))]
+        if len(cols) == 1:
+            return [atb[0] / ata[0][0]]
+        det = ata[0][0] * ata[1][1] - ata[0][1] * ata[1][0]
+        return [(ata[1][1] * atb[0] - ata[0][1] * atb[1]) / det,
+                (ata[0][0] * atb[1] - ata[1][0] * atb[0]) / det]
+
+    c, k = solve((0, 1))
+    if c < 0 or k < 0:  # the nonnegative least squares: the better of the one-term fits
+        best = None
+        for j in (0, 1):
+            x = max(solve((j,))[0], 0.0)
+            cand = (x, 0.0) if j == 0 else (0.0, x)
+            err = sum((cand[0] * r[0] + cand[1] * r[1] - b) ** 2 for r, b in zip(rows, rhs,
+                                                                              strict=True))
+            if best is None or err < best[0]:
+                best = (err, cand)
+        c, k = best[1]
+    res = [c * r[0] + k * r[1] - b for r, b in zip(rows, rhs, strict=True)]
+    return DragFit(c, k, math.sqrt(sum(x * x for x in res) / len(res)), tuple(speeds))
 
 
 def wind_from_table(t: Table) -> Wind:
