@@ -4,7 +4,10 @@
 the commands and their derivatives reconstructed along the solution; ``sampled``: the same
 laws evaluated every 1/rate s, held and applied after the profile's latency
 (:func:`chua_mission.model.sampled.simulate_sampled`). :func:`_simulated_checks` runs both on
-one chunk of trials and measures them (:mod:`chua_mission.check.measured`).
+one chunk of trials and measures them (:mod:`chua_mission.check.measured`). With the mission's
+``[wind]`` and a profile with airframe drag the sampled-data run's followers fly in it
+(:func:`_wind_disturbance`): the follower acceleration it measures is what holding against
+the wind and its gusts takes too, and a check it fails names the wind.
 """
 
 
@@ -34,7 +37,8 @@ from chua_mission.model.lookahead import profile_drag_feedforward
 from chua_mission.model.sampled import SampledRun, SampledSetup, simulate_sampled
 from chua_mission.model.simulation import SimResult, simulate
 from chua_mission.model.trials import InitialState, draw_ensemble, explicit_state
-from chua_mission.profiles import VehicleProfile
+from chua_mission.model.wind import GUST_ALTITUDE_M, EnsembleWind, Wind, load_wind
+from chua_mission.profiles import VehicleProfile, position_gain
 
 DIVERGED_FACTOR = 10.0  # a sampled run whose error ends 10x above its initial error diverged
 DIVERGED_FLOOR_M = 0.1  # m, initial errors below this count as this (formations acquired at rest)
@@ -158,9 +162,38 @@ def _ideal_separation(res: SimResult) -> tuple[np.ndarray, np.ndarray]:
     return dmin, pairs
 
 
+def _wind_disturbance(mission: Any, profile: VehicleProfile, trials: int, trial_offset: int
+                      ) -> tuple[Wind | None, EnsembleWind | None, tuple | None]:
+    """The mission's wind on the sampled-data run's followers: (the wind, its push through
+    the profile's airframe drag, the autopilot's rejection gains (k, k_i, K) or None);
+    (None, None, None) in calm air, without followers or without airframe drag (the static
+    wind check says so). Trial j of the ensemble flies in gusts seeded ``seed + j`` (one
+    process per trial, or per follower when the gusts are not shared). ArduCopter rejects
+    the push on acceleration-only followers as the emulator's vehicle does
+    (``InnerLoop.reject``): its identified velocity loop, ``disturbance_integral_gain`` and
+    position gain."""
+    wind = load_wind(mission)
+    c, k = profile.air_drag_per_s, profile.air_drag_per_m
+    if wind.calm or not (c or k) or not mission.n_followers:
+        return None, None, None
+    altitude = float(mission.extensions.get("world", {}).get("altitude", GUST_ALTITUDE_M))
+    shape = (trials, mission.n_clusters, mission.n_followers)
+    seeds = trial_offset if wind.shared else trial_offset * mission.n_clusters * \
+        mission.n_followers
+    push = EnsembleWind(wind, c, k, shape, max(altitude, GUST_ALTITUDE_M), seeds)
+    reject = None
+    if profile.flavour == "ardupilot" and inner.identified(profile) and \
+            not inner.follower_velocity_ff(profile) and profile.velocity_tracking != "kinematic":
+        reject = (profile.response.velocity_loop_gain, profile.disturbance_integral_gain,
+                  position_gain(profile) or 1.0)
+    return wind, push, reject
+
+
 def _simulated_checks(mission: Any, profile: VehicleProfile, init: InitialState,
-                      rate_hz: float, latency_s: float, say: Progress) -> list[CheckResult]:
-    """The checks that need the ideal and the sampled-data runs of the runs ``init``."""
+                      rate_hz: float, latency_s: float, say: Progress, trial_offset: int = 0
+                      ) -> list[CheckResult]:
+    """The checks that need the ideal and the sampled-data runs of the runs ``init``
+    (``trial_offset``: the first one's index in the ensemble, for the wind's seeds)."""
     results: list[CheckResult] = []
     R = init.n_runs
     every = max(1, int(round(0.1 / mission.dt)))  # record the ideal run every ~100 ms
@@ -192,7 +225,9 @@ def _simulated_checks(mission: Any, profile: VehicleProfile, init: InitialState,
     results.append(_separation_check(ctx, profile, "ideal", dmin, pairs, t_rec))
     results.append(_windows_check(mission, res))
 
-    say(f"sampled-data run: {rate_hz:g} Hz, {latency_s * 1e3:g} ms latency", 0.5)
+    wind, push, reject = _wind_disturbance(mission, profile, R, trial_offset)
+    say(f"sampled-data run: {rate_hz:g} Hz, {latency_s * 1e3:g} ms latency"
+        + ("" if wind is None else f", followers in {wind.describe()}"), 0.5)
     setup = _sampled_setup(mission, res, init)
     ref = _reference_on_grid(res, rate_hz, mission.T)
     compensated = inner.compensated(mission)
@@ -209,12 +244,16 @@ def _simulated_checks(mission: Any, profile: VehicleProfile, init: InitialState,
                                     profile, mission.n_clusters, mission.n_followers, rate_hz)
                                 if compensated else None,
                                 follower_compensated=profile_drag_feedforward(profile)
-                                if compensated and profile.setpoints != "tracking" else None)
+                                if compensated and profile.setpoints != "tracking" else None,
+                                disturbance=push, reject=reject)
         div = _divergences(ctx, srun)
         sampled = _sampled_checks(ctx, profile, mission, srun, err_budget)
-    results += [_after_divergence(r, div) for r in sampled]
-    results += _divergence_check(ctx, srun, div)
-    return results
+    sampled = [_after_divergence(r, div) for r in sampled] + _divergence_check(ctx, srun, div)
+    if wind is not None:  # a sampled-data check the wind fails names it
+        sampled = [r if r.status is not Status.FAIL else dataclasses.replace(
+            r, detail=f"{r.detail}; " * bool(r.detail) + f"followers flown in "
+            f"{wind.describe()}") for r in sampled]
+    return results + sampled
 
 
 def _sampled_checks(ctx: _Context, prof: VehicleProfile, mission: Any, run: SampledRun,

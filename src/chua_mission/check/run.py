@@ -154,7 +154,7 @@ def _ensemble_checks(mission: Mission, profile: VehicleProfile, init: InitialSta
 
         chunk_say(f"trials {lo + 1}-{hi} of {R}", 0.0)
         part = _simulated_checks(mission, profile, init.select(slice(lo, hi)), rate_hz,
-                                 delay_s, chunk_say)
+                                 delay_s, chunk_say, lo)
         part = [r if r.where.trial is None else dataclasses.replace(
             r, where=dataclasses.replace(r.where, trial=r.where.trial + lo)) for r in part]
         results = part if not results else _merge(results, part)

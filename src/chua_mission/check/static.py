@@ -19,7 +19,7 @@ from chua_mission.check.limits import (
 from chua_mission.check.radio import Radio
 from chua_mission.check.report import CheckResult, Status, Where
 from chua_mission.model.layout import SwarmLayout, keepers
-from chua_mission.model.wind import load_wind
+from chua_mission.model.wind import airframe_drag, load_wind
 from chua_mission.profiles import VehicleProfile
 
 LINK_WARN_FRACTION = 0.5  # WARN when a link is more than half full
@@ -292,7 +292,7 @@ def _wind_check(mission: Any, prof: VehicleProfile) -> CheckResult | None:
         return None
     peak = wind.speed_m_s + WIND_GUST_SD * wind.turbulence_m_s
     c, k = prof.air_drag_per_s, prof.air_drag_per_m
-    hold = c * peak + k * peak * peak
+    hold = -airframe_drag(c, k, peak, 0.0)[0]  # c peak + k peak^2
     cap = prof.xy_acc_max
     name = f"wind: acceleration to hold against {wind.describe()}"
     if not (c or k):

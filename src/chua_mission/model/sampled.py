@@ -19,6 +19,17 @@ the acceleration as feedforward, ``w' = k (w_k + h a - w) + g_ff a - c w``. Each
 held input is integrated exactly (first-order exponentials). The followers then measure the
 leaders' actual velocity, not their command.
 
+With a ``disturbance`` (the wind's push through the airframe drag,
+:class:`chua_mission.model.wind.EnsembleWind`) every follower feels it, held over each period
+at its sampled velocity. Followers flown by acceleration alone see it as a deviation from the
+path the same commands fly in still air; with ``reject`` (ArduCopter: the PID around the
+target it shapes from every setpoint, ``emulator/dynamics.InnerLoop.reject``) the autopilot
+adds ``-k e - k_i int e``, ``e = K dp + dv``, against that deviation (:class:`_Deviation`,
+exact by superposition: the loop is linear and the commands are the same on both paths); the
+recorded follower acceleration is then the command plus that feedback, what the thrust must
+give; before t = 0 it already holds against the push of the start (the hover the flight
+starts from). Followers flown as velocity feel it in their identified loop's forcing.
+
 The laws are the model's stacked laws (:mod:`chua_mission.model.laws`; docs/architecture.md,
 'One law, two uses'); this
 module only decides when they are evaluated and when their outputs act.
@@ -169,6 +180,33 @@ class _LoopSegment:
                      for r in range(3))
 
 
+class _Deviation:
+    """Exact solution over a segment of length T of the deviation (dp, dv, I) a held push f
+    drives off the still-air path behind an acceleration-only axis with drag c and the
+    autopilot's rejection (gains k, k_i, position gain K; module docstring):
+    dp' = dv, dv' = -c dv + f - k (K dp + dv) - k_i I, I' = K dp + dv."""
+
+    def __init__(self, c: float, k: float, ki: float, kp: float) -> None:
+        self.M = np.zeros((4, 4))
+        self.M[0, 1] = 1.0
+        self.M[1] = [-k * kp, -(c + k), -ki, 1.0]
+        self.M[2] = [kp, 1.0, 0.0, 0.0]
+        self.k, self.ki, self.kp = k, ki, kp
+        self._E: dict[float, np.ndarray] = {}
+
+    def feedback(self, dp, dv, integ):
+        """What the autopilot adds now, m/s^2."""
+        return -self.k * (self.kp * dp + dv) - self.ki * integ
+
+    def __call__(self, dp, dv, integ, f, T: float):
+        E = self._E.get(T)
+        if E is None:
+            E = self._E[T] = expm(self.M * T)
+        z = (dp, dv, integ, f)
+        return tuple(sum(E[r, j] * z[j] for j in range(4) if E[r, j] != 0.0)
+                     for r in range(3))
+
+
 def _clamp_lead(target: np.ndarray, measured: np.ndarray, r: float) -> np.ndarray:
     """Pull each position target to within ``r`` of the measured position (as
     :class:`~chua_mission.flight.setpoints.Tracking` does)."""
@@ -199,7 +237,9 @@ def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: f
                      follower_velocity_ff: bool = False,
                      leader_position_gain: float | None = None,
                      lookahead: tuple[AxisModel, AxisModel] | None = None,
-                     follower_compensated: float | None = None) -> SampledRun:
+                     follower_compensated: float | None = None,
+                     disturbance=None,
+                     reject: tuple[float, float, float] | None = None) -> SampledRun:
     """Run the sampled-data loop for ``T`` seconds at ``rate_hz`` with ``latency_s`` delay.
 
     The vehicles are at rest before t = 0: until the first command takes effect
@@ -222,6 +262,9 @@ def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: f
     m/s of it (the identified drag, :func:`chua_mission.model.lookahead.drag_feedforward`), as
     flight/outputs.py sends them with delay compensation; the records are what is sent.
     None: the sampled velocity, no drag.
+    ``disturbance``: the wind on the followers (module docstring; an object with ``push(w)``
+    and ``step(dt)``, :class:`chua_mission.model.wind.EnsembleWind`); ``reject``: (k, k_i,
+    K) of the autopilot's rejection of it on acceleration-only followers (None: none).
     Returns a :class:`SampledRun`.
     """
     if rate_hz <= 0 or latency_s < 0 or T <= 0:
@@ -287,6 +330,18 @@ def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: f
     applied_a = np.zeros_like(q)  # follower acceleration acting now
     prev_a = np.zeros_like(q)  # the followers are not accelerating before t = 0
     rows = np.arange(trials)
+    push = np.zeros_like(q)  # the wind's push on the followers over this period
+    dev = None  # deviation off the still-air path of acceleration-only followers in wind
+    if disturbance is not None and not (response is not None and follower_velocity_ff):
+        c_acc = 0.0 if response is None else response.acc_drag
+        dev = _Deviation(c_acc, *(reject or (0.0, 0.0, 0.0)))
+        dp, dv, di = np.zeros_like(q), np.zeros_like(q), np.zeros_like(q)
+        if reject is not None:  # hovering before t = 0: already holding against the push
+            f0 = disturbance.push(w)
+            if reject[1] > 0:
+                di = f0 / reject[1]
+            elif reject[0] * reject[2] > 0:
+                dp = f0 / (reject[0] * reject[2])
     if lookahead is not None:  # commands sent, newest first
         J = max(1, history_length(latency_s, h))
         past_l = np.zeros((J,) + p.shape)
@@ -339,8 +394,12 @@ def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: f
         ln = _norms(ptilde)
         out_le_arg[k] = np.argmax(ln, axis=1)
         out_le[k] = ln[rows, out_le_arg[k]]
+        if disturbance is not None:
+            push = disturbance.push(w)
         if nf:
-            an = _norms(a_cmd).reshape(trials, -1)
+            thrust = a_cmd if dev is None or reject is None else \
+                a_cmd + dev.feedback(dp, dv, di)
+            an = _norms(thrust).reshape(trials, -1)
             out_fa_arg[k] = np.argmax(an, axis=1)
             out_fa[k] = an[rows, out_fa_arg[k]]
             jn = _norms(a_cmd - prev_a).reshape(trials, -1) / h
@@ -373,10 +432,16 @@ def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: f
                 applied_v, applied_a, applied_vf, applied_x = queue[idx]
             if length <= 0:
                 continue
+            if dev is not None:  # the wind's deviation, superposed (module docstring)
+                dp1, dv1, di = dev(dp, dv, di, push, length)
+                q_dev, w_dev = dp1 - dp, dv1 - dv
+                dp, dv = dp1, dv1
             if response is None:
                 p = p + applied_v * length
                 q = q + w * length + 0.5 * applied_a * length * length
                 w = w + applied_a * length
+                if dev is not None:
+                    q, w = q + q_dev, w + w_dev
                 continue
             m = response
             lam = m.velocity_loop_gain + m.drag_per_s
@@ -385,14 +450,18 @@ def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: f
             else:
                 p, vl = _first_order(p, vl, lam, m.velocity_loop_gain * applied_v, length)
             if follower_velocity_ff and seg_f is not None:
-                q, w, iw = seg_f(q, w, iw, applied_vf, 0.0, m.acceleration_ff_gain * applied_a,
-                                 length)
+                q, w, iw = seg_f(q, w, iw, applied_vf, 0.0,
+                                 m.acceleration_ff_gain * applied_a + push, length)
             elif follower_velocity_ff:
                 b = m.velocity_loop_gain * applied_vf + m.acceleration_ff_gain * applied_a
-                q, w = _first_order(q, w, lam, b, length)
+                q, w = _first_order(q, w, lam, b + push, length)
             else:
                 q, w = _first_order(q, w, m.acc_drag, m.acceleration_gain * applied_a,
                                     length)
+                if dev is not None:
+                    q, w = q + q_dev, w + w_dev
+        if disturbance is not None:
+            disturbance.step(h)
         while len(queue) > d + 1:
             queue.popleft()
         if reference is None:

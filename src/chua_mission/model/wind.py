@@ -165,14 +165,43 @@ def drag_disturbance(c: float, k: float, v: list[float] | tuple[float, ...],
                      w: tuple[float, float]) -> tuple[float, float]:
     """Acceleration (north, east) m/s^2 the wind w adds to a vehicle at velocity v through
     linear drag c (1/s) and quadratic drag k (1/m): c w + k (|v| v - |v - w| (v - w)), i.e.
-    airframe_drag(v - w) - airframe_drag(v) written out (the emulator steps it every period)."""
+    airframe_drag(v - w) - airframe_drag(v) written out (the emulator steps it every period).
+    Plain floats or numpy arrays alike (the check's ensembles, :class:`EnsembleWind`)."""
     vn, ve = v[0], v[1]
     dn, de = c * w[0], c * w[1]
     if k == 0.0:
         return dn, de
     rn, re = vn - w[0], ve - w[1]
-    sv, sr = math.hypot(vn, ve), math.hypot(rn, re)
+    sv, sr = (vn * vn + ve * ve) ** 0.5, (rn * rn + re * re) ** 0.5
     return dn + k * (sv * vn - sr * rn), de + k * (sv * ve - sr * re)
+
+
+class EnsembleWind:
+    """The wind's push on the followers of an ensemble of trials (the check's sampled-data
+    runs): one :class:`Gusts` per trial (``shared``: every follower of a trial in the same
+    gusts; else one per follower), seeded ``wind.seed + j`` for the j-th process, stepped once
+    per period; ``push(w)`` is :func:`drag_disturbance` at the followers' velocities ``w``
+    (trials, ..., 2), m/s^2 of the same shape."""
+
+    def __init__(self, wind: Wind, c: float, k: float, shape: tuple[int, ...],
+                 altitude_m: float, seed_offset: int = 0):
+        self.c, self.k, self.shape = c, k, shape
+        n = shape[0] if wind.shared else int(math.prod(shape))
+        self.gusts = [Gusts(wind, altitude_m, wind.seed + seed_offset + j) for j in range(n)]
+        self.air = [list(g.step(0.0)) for g in self.gusts]  # the stationary start
+
+    def step(self, dt: float) -> None:
+        self.air = [list(g.step(dt)) for g in self.gusts]
+
+    def push(self, w):
+        import numpy as np
+
+        air = np.array(self.air).reshape(
+            (self.shape[0],) + (1,) * (len(self.shape) - 1) + (2,)
+            if len(self.air) == self.shape[0] else self.shape + (2,))
+        dn, de = drag_disturbance(self.c, self.k, (w[..., 0], w[..., 1]),
+                                  (air[..., 0], air[..., 1]))
+        return np.stack(np.broadcast_arrays(dn, de), axis=-1)
 
 
 @dataclass(frozen=True)
