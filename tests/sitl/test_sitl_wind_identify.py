@@ -1,11 +1,16 @@
 """`chua-mission identify --wind` on real ArduCopter SITL: the session's ArduCopter instance 0
-is put in a steady 6 m/s from 60 deg (SIM_WIND_SPD, SIM_WIND_DIR by PARAM_SET, as `sitl start
---wind` sets them by a defaults file), flies the step test and the drag test (hold, downwind,
-upwind), and the airframe drag it fits must carry the lean the shipped `arducopter-sitl`
-profile's hand-identified drag predicts at the wind speed (docs/vehicle-models.md)."""
+is put in a steady 3 m/s from 60 deg at every altitude (SIM_WIND_SPD, SIM_WIND_DIR and
+SIM_WIND_T 1 by PARAM_SET: with SITL's default SIM_WIND_T 0 the wind below SIM_WIND_T_ALT,
+60 m, is SIM_WIND_SPD sqrt(altitude / 60)), flies the step test and the drag test (hold,
+downwind, upwind) at 10 m, and the airframe drag it fits must give back the leans from which
+the shipped `arducopter-sitl` drag was identified: SITL holding in SIM_WIND_SPD 3 and 6 at
+10 m with the default profile, that is in 3 sqrt(1/6) and 6 sqrt(1/6) m/s
+(docs/vehicle-models.md)."""
 
 from __future__ import annotations
 
+import asyncio
+import math
 import subprocess
 import sys
 
@@ -14,27 +19,36 @@ import pytest
 from chua_mission.model.wind import airframe_drag
 from chua_mission.profiles import load_profile, resolve_profile
 
-from .test_sitl_wind import _set_wind
-
 pytestmark = pytest.mark.slow
+SQRT_PROFILE = math.sqrt(10.0 / 60.0)  # SITL's SIM_WIND_T 0 at 10 m
+
+
+def _set(instances, **params: float) -> None:
+    from chua_mission import sitl as launcher
+
+    asyncio.run(launcher.prepare(list(instances), timeout_s=60.0,
+                                 tuning={"ardupilot": dict(params)}))
 
 
 def test_identify_learns_the_airframe_drag_in_wind(ardupilot_fleet, tmp_path):
     inst = ardupilot_fleet.instances[0]
-    _set_wind(ardupilot_fleet.instances, 6.0, 60.0, 0.0)
+    _set(ardupilot_fleet.instances, SIM_WIND_SPD=3.0, SIM_WIND_DIR=60.0, SIM_WIND_TURB=0.0,
+         SIM_WIND_T=1.0)
     out = tmp_path / "windy-copter.toml"
     try:
         r = subprocess.run([sys.executable, "-m", "chua_mission", "identify", inst.connection,
                             "--system-id", str(inst.system_id), "--profile-out", str(out),
-                            "--altitude", "5", "--wind", "6,60"],
+                            "--altitude", "10", "--wind", "3,60", "--drag-speed", "1.5"],
                            capture_output=True, text=True, timeout=300)
     finally:
-        _set_wind(ardupilot_fleet.instances, 0.0, 0.0, 0.0)
+        _set(ardupilot_fleet.instances, SIM_WIND_SPD=0.0, SIM_WIND_DIR=0.0, SIM_WIND_TURB=0.0,
+             SIM_WIND_T=0.0)
     print(r.stdout)
     assert "airframe drag:" in r.stdout, r.stdout + r.stderr
     got = load_profile(out)
     shipped = resolve_profile("arducopter-sitl")
-    for speed in (4.0, 6.0, 8.0):  # the drag test's airspeeds
-        lean = -airframe_drag(got.air_drag_per_s, got.air_drag_per_m, speed, 0.0)[0]
-        want = -airframe_drag(shipped.air_drag_per_s, shipped.air_drag_per_m, speed, 0.0)[0]
-        assert lean == pytest.approx(want, rel=0.25), (speed, r.stdout)
+    for named in (3.0, 6.0):  # the SIM_WIND_SPD of the shipped values' two leans
+        lean = -airframe_drag(got.air_drag_per_s, got.air_drag_per_m, named * SQRT_PROFILE,
+                              0.0)[0]
+        want = -airframe_drag(shipped.air_drag_per_s, shipped.air_drag_per_m, named, 0.0)[0]
+        assert lean == pytest.approx(want, rel=0.25), (named, r.stdout)
