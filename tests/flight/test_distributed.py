@@ -204,11 +204,14 @@ async def test_an_agent_cut_off_the_swarm_network_makes_its_neighbours_and_the_s
     (why,) = [d for d in f["degraded"] if d.startswith("transit aborted")]
     assert "silent" in why and "L2" in why
     a = res.agents
-    # L1 measures L2: its own stale rule or the station's HOLD (the same 0.5 s of vehicle
-    # time, whichever is read first) holds it
+    # L1 measures L2: its own stale rule or the station's HOLD (the same 1 s neighbour
+    # timeout of vehicle time, whichever is read first) holds it
     assert a["L1"]["outcome"] in ("held: HOLD from the ground station",) or \
         "neighbour L2 stale" in a["L1"]["outcome"], a["L1"]["outcome"]
-    assert "stale" in a["L2"]["outcome"]  # L2 hears no L1 either
+    # L2 hears no L1 either: it holds for its stale neighbour, or, when the station's silence
+    # rule (the same 1 s) came first, the station's hold took its vehicle out of offboard
+    assert "stale" in a["L2"]["outcome"] or "left offboard" in a["L2"]["outcome"], \
+        a["L2"]["outcome"]
     assert not any(x["complete"] for x in a.values())
     assert all(2.0 <= x["duration_s"] < 3.5 for x in a.values())  # within the stale timeout
 
@@ -231,8 +234,8 @@ async def test_killing_one_agent_process_fails_its_vehicle_and_holds_the_swarm(t
     # time): whichever rule the station reads first names it
     assert ("silent" in why or "telemetry stale" in why) and "F1.2" in why, why
     assert res.agents["F1.2"]["exit_code"] == -signal.SIGKILL
-    # F1.1 measures F1.2: its own stale rule or the station's HOLD (the same 0.5 s of vehicle
-    # time, whichever is read first) holds it
+    # F1.1 measures F1.2: its own stale rule or the station's HOLD (the same 1 s neighbour
+    # timeout of vehicle time, whichever is read first) holds it
     out = res.agents["F1.1"]["outcome"]
     assert "neighbour F1.2" in out or out == "held: HOLD from the ground station", out
     assert all(res.agents[a]["exit_code"] == 1 for a in ("L1", "L2", "F1.1", "F2.1", "F2.2"))
@@ -336,9 +339,10 @@ async def test_real_time_across_hosts_with_skewed_clocks_flies_as_if_they_agreed
     # the agents read the mission file: the timeout goes there
     path = tmp_path / "small-stale.toml"
     path.write_text(SMALL.read_text().replace(
-        "[flight]\n", f"[flight]\ntelemetry_timeout_s = {SKEW_STALE_S}\n", 1))
+        "[flight]\n", f"[flight]\ntelemetry_timeout_s = {SKEW_STALE_S}\n"
+        f"neighbour_timeout_s = {SKEW_STALE_S}\n", 1))
     m = load_mission(path)
-    assert load_flight_settings(m).telemetry_timeout_s == SKEW_STALE_S
+    assert load_flight_settings(m).neighbour_timeout_s == SKEW_STALE_S
     assert max(abs(s) for s in SKEW.values()) > SKEW_STALE_S
     res = await run_demo(m, trial=2, log_dir=tmp_path / "hosts", mission_path=path,
                          ideal=False, distributed="processes", network="hosts",

@@ -148,7 +148,7 @@ async def test_a_cut_of_the_distributed_swarm_network_makes_the_agents_hold_in_t
                          mission_path=THREE, distributed="tasks",
                          impair=parse_impair("cut=2s-4s"), impair_vehicle_links=False)
     assert not res.flight["complete"]
-    limit = 0.5  # s, [flight] telemetry_timeout_s: a neighbour silent longer is stale
+    limit = 1.0  # s, [flight] neighbour_timeout_s: a neighbour silent longer is stale
     for aid, a in res.agents.items():
         assert not a["complete"] and "stale" in a["outcome"], (aid, a["outcome"])
         holds = [json.loads(line) for line in
@@ -161,14 +161,14 @@ async def test_a_cut_of_the_distributed_swarm_network_makes_the_agents_hold_in_t
 
 async def test_one_agent_cut_off_makes_its_neighbours_hold_within_the_stale_timeout(tmp_path):
     # L3 cut off the distributed swarm network from 2 s to 4 s (what it sends and receives):
-    # its neighbour L2 finds it stale after telemetry_timeout_s and applies the mission's
+    # its neighbour L2 finds it stale after neighbour_timeout_s and applies the mission's
     # failure policy (hold-all); L3 finds L2 stale at the same time; L1, which measures only
     # L2, holds because L2 does (CHUA_STATE's hold flag), one period later
     res = await run_demo(load_mission(THREE), log_dir=tmp_path / "cut", T=6.0, ideal=False,
                          mission_path=THREE, distributed="tasks",
                          impair=parse_impair("cut=L3:2s-4s"), impair_vehicle_links=False)
     assert not res.flight["complete"]
-    limit = 0.5  # s, [flight] telemetry_timeout_s
+    limit = 1.0  # s, [flight] neighbour_timeout_s
     at = {}
     for aid, a in res.agents.items():
         assert not a["complete"], aid
@@ -189,3 +189,111 @@ async def test_one_agent_cut_off_makes_its_neighbours_hold_within_the_stale_time
             if link != "total" and "L3" not in link and aid != "L3":
                 assert c["cut"] == 0, (aid, link, c)
     assert res.agents["L3"]["impairment"]["swarm_network"]["total"]["cut"] > 0
+
+
+# ---------------------------------------------------------------- the acquisition's watch
+def _l3_far_and_cut(outage: tuple[float, float] | None):
+    """L3 (system 3) 15 m north of where the trial starts it, so its acquisition lasts
+    seconds; ``outage``: nothing gets through its link (either way) in that vehicle time."""
+    from dataclasses import replace
+
+    from chua_mission.emulator.config import FaultConfig
+
+    def configure(cfgs):
+        out = []
+        for c in cfgs:
+            if c.system_id == 3:
+                n, e, d = c.initial_position_ned
+                c = replace(c, initial_position_ned=(n + 15.0, e, d),
+                            faults=c.faults if outage is None else FaultConfig(outage=outage))
+            out.append(c)
+        return out
+
+    return configure
+
+
+def _acquire(**kw):
+    from dataclasses import replace
+
+    from chua_mission.flight.world import load_flight_settings
+
+    return replace(load_flight_settings(load_mission(THREE)), start="acquire", **kw)
+
+
+def _events(res) -> list[dict]:
+    return [json.loads(line) for line in
+            (Path(res.log_dir) / "events.jsonl").read_text().splitlines()]
+
+
+async def test_stale_telemetry_during_the_acquisition_holds_the_flight(tmp_path):
+    # lockstep: L3's link goes silent from 5.0 s to 7.0 s of its vehicle time, while it flies
+    # to its station; the watch finds its telemetry stale and hold-all holds every vehicle
+    # before the transit (without the watch L3 flew on when its link came back)
+    res = await run_demo(load_mission(THREE), log_dir=tmp_path / "acq", T=6.0, ideal=False,
+                         configure=_l3_far_and_cut((5.0, 7.0)), settings=_acquire())
+    f = res.flight
+    assert not f["complete"]
+    assert list(f["failed_vehicles"]) == ["L3"], f["failed_vehicles"]
+    assert f["failed_vehicles"]["L3"].startswith("telemetry stale"), f["failed_vehicles"]
+    (why,) = [d for d in f["degraded"] if " aborted: " in d]
+    assert why.startswith("acquire aborted: L3 (telemetry stale") and "hold-all" in why
+    kinds = [e["event"] for e in _events(res)]
+    assert "acquire" in kinds and "transit" not in kinds  # held before the transit
+    assert kinds.index("vehicle-failed") < kinds.index("abort") < kinds.index("hold")
+    assert f["duration_s"] == 0.0 and not f["metrics"]
+
+
+async def test_a_vehicle_lost_in_the_acquisition_is_left_out_under_continue(tmp_path):
+    # the same silence under on_failure = "continue": the chain L1 - L2 stays connected
+    # without L3, so L1 and L2 fly the transit to the goal without it; degraded, not complete
+    res = await run_demo(load_mission(THREE), log_dir=tmp_path / "cont", T=14.0, ideal=False,
+                         configure=_l3_far_and_cut((5.0, 7.0)),
+                         settings=_acquire(on_failure="continue"))
+    f = res.flight
+    assert not f["complete"] and list(f["failed_vehicles"]) == ["L3"]
+    assert not any(" aborted: " in d for d in f["degraded"]), f["degraded"]
+    kinds = [e["event"] for e in _events(res)]
+    assert kinds.index("continue-without") < kinds.index("transit")
+    assert f["metrics"]["T_g"] is not None  # the others flew on to the goal
+
+
+async def test_a_cut_of_one_vehicle_in_the_acquisition_holds_the_flight(tmp_path):
+    # --impair cut=L3:...: in lockstep the cut drops L3's setpoints (the uplink); its
+    # autopilot's own failsafe (PX4: no setpoint for COM_OF_LOSS_T) leaves offboard, and the
+    # acquisition's watch sees it and holds every vehicle
+    res = await run_demo(load_mission(THREE), log_dir=tmp_path / "cut", T=6.0, ideal=False,
+                         configure=_l3_far_and_cut(None), settings=_acquire(),
+                         impair=parse_impair("cut=L3:3.5s-5.5s"))
+    f = res.flight
+    assert not f["complete"] and list(f["failed_vehicles"]) == ["L3"], f["failed_vehicles"]
+    print("cut in the acquisition:", f["failed_vehicles"]["L3"])
+    (why,) = [d for d in f["degraded"] if " aborted: " in d]
+    assert why.startswith("acquire aborted: L3 (") and "hold-all" in why
+    assert "transit" not in [e["event"] for e in _events(res)]
+
+
+async def test_a_real_time_cut_in_the_acquisition_holds_the_flight_over_udp(tmp_path):
+    # real time over UDP on 127.0.0.1: once the acquisition runs, L3's link is cut both ways
+    # for 2 s of its vehicle time; its telemetry goes stale on the wall clock and the flight
+    # holds before the transit (no timing asserted: the machine may be loaded)
+    import asyncio
+
+    async def during(emu, runner):
+        async def acquiring():
+            while runner.phase != "acquire":
+                await asyncio.sleep(0.01)
+        await asyncio.wait_for(acquiring(), 120.0)
+        v = emu.vehicle(3)
+        v._outage = (v.vehicle.t, v.vehicle.t + 2.0)  # the link's outage fault, from now
+        await asyncio.Event().wait()
+
+    res = await run_demo(load_mission(THREE), log_dir=tmp_path / "rt", T=6.0, ideal=False,
+                         lockstep=False, configure=_l3_far_and_cut(None), during=during,
+                         settings=_acquire())
+    f = res.flight
+    assert not f["complete"]
+    assert "L3" in f["failed_vehicles"], f["failed_vehicles"]
+    assert f["failed_vehicles"]["L3"].startswith("telemetry stale"), f["failed_vehicles"]
+    (why,) = [d for d in f["degraded"] if " aborted: " in d]
+    assert why.startswith("acquire aborted: ") and "L3 (telemetry stale" in why
+    assert "transit" not in [e["event"] for e in _events(res)]

@@ -34,7 +34,9 @@ from chua_mission.flight.swarmsock import GCS, keepers, neighbours
 from chua_mission.flight.swarmwire import ReceivedState
 from chua_mission.flight.world import LOCKSTEP_LATE_S, LOCKSTEP_WATCHDOG_S
 
-MAX_PREDICT_S = 0.2  # s, farthest a neighbour's state is predicted forward in real time
+MAX_PREDICT_S = 0.2  # s, farthest a state is predicted back (a clock offset) or, by default,
+# forward; an agent predicts its neighbours forward up to their stale timeout
+# ([flight] neighbour_timeout_s): a burst of lost states is flown through on dead reckoning
 HISTORY = 16  # states kept per neighbour (lockstep: a neighbour is at most one period ahead;
 # the delay-compensated laws read up to 13 periods of a neighbour's commands at 50 Hz)
 
@@ -43,8 +45,9 @@ class Neighbourhood:
     """Agent ``aid``'s view of its neighbours. ``to``: who receives this agent's state."""
 
     def __init__(self, layout: SwarmLayout, aid: str, lockstep: bool,
-                 impair: Any = None) -> None:
+                 impair: Any = None, horizon: float = MAX_PREDICT_S) -> None:
         self.aid, self.lockstep = aid, lockstep
+        self.horizon = horizon  # s, farthest a neighbour's state is predicted forward
         self.nbrs = list(neighbours(layout, aid))
         kept_by = list(keepers(layout, aid))
         self.sync = [j for j in kept_by if j not in self.nbrs] if lockstep else []
@@ -217,8 +220,8 @@ class Neighbourhood:
                  ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
         """(positions, velocities) by agent id: this agent's and its live neighbours'. In
         lockstep the neighbours' states of period ``k``; in real time (and in lockstep over
-        impaired links) their newest, predicted to ``t_valid`` with their velocity (at most
-        MAX_PREDICT_S)."""
+        impaired links) their newest, dead-reckoned to ``t_valid`` with their velocity (by
+        their time of validity; forward at most ``horizon``, back at most MAX_PREDICT_S)."""
         pos = {self.aid: own_pos}
         vel = {self.aid: own_vel}
         self.used = {}  # the period of each neighbour's state used
@@ -229,7 +232,7 @@ class Neighbourhood:
             self.used[j] = st.seq
             dt = t_valid - st.t
             if dt != 0.0 and (not self.lockstep or self.imp):  # an older state: predicted
-                dt = min(max(dt, -MAX_PREDICT_S), MAX_PREDICT_S)
+                dt = min(max(dt, -MAX_PREDICT_S), self.horizon)
                 pos[j] = st.pos + st.vel * dt
                 self.predicted += 1
             else:

@@ -23,7 +23,8 @@ flight id), then per control period:
    own link (:class:`~chua_mission.flight.outputs.Outputs`), and for leader 1 the next
    period's signed CHUA_RATE.
 
-A neighbour whose newest state is older than ``[flight] telemetry_timeout_s`` is stale: with
+A neighbour's newest state is dead-reckoned to the period's time (position + velocity x age,
+by its time of validity) for up to ``[flight] neighbour_timeout_s``; older, it is stale: with
 ``on_failure = "hold-all"`` the agent holds (its autopilot's hold mode) and says so in its
 state's HOLD flag, which makes its neighbours hold in turn; with ``"continue"`` it drops the
 neighbour from its law when :func:`~chua_mission.model.graphs.reduce_graphs` shows the rest
@@ -132,7 +133,8 @@ class OnboardAgent:
         self.is_gl = aid == lay.generating_leader
         # impaired links: in lockstep on the receiving side, in mission time (Neighbourhood);
         # in real time on the sending side and the vehicle link, on the wall clock
-        self.hood = Neighbourhood(lay, aid, lockstep, impair if lockstep else None)
+        self.hood = Neighbourhood(lay, aid, lockstep, impair if lockstep else None,
+                                  horizon=settings.neighbour_timeout_s)
         self.nbrs, self.to = self.hood.nbrs, self.hood.to
         self.lost = self.hood.lost  # neighbour -> why it was dropped
         self.control: ReceivedControl | None = None
@@ -443,7 +445,7 @@ class OnboardAgent:
         if held:
             return f"neighbour {', '.join(held)} holds"
         if f.settings.on_failure == "hold-all":
-            return f"neighbour {names} stale (> {f.settings.telemetry_timeout_s:g} s): " \
+            return f"neighbour {names} stale (> {f.settings.neighbour_timeout_s:g} s): " \
                    "failure policy hold-all"
         from chua_mission.model.graphs import reduce_graphs
 

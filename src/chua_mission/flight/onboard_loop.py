@@ -120,7 +120,7 @@ async def transit(a: OnboardAgent) -> None:
         if ctl.command == HOLD:
             await a._hold("HOLD from the ground station")
             return
-        stale = hood.stale(t_valid, f.settings.telemetry_timeout_s)
+        stale = hood.stale(t_valid, f.settings.neighbour_timeout_s)
         if stale:
             why = a._policy(stale, t_valid)
             if why is not None:

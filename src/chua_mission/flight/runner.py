@@ -81,7 +81,8 @@ class Runner(Flight):
                 await acquire.acquire(self)
             else:
                 await offboard.enter_offboard(self, self.hold_setpoints)
-            await (distributed if self.distributed else transit).transit(self)
+            if self.aborted is None:  # not held by the failure policy before the transit
+                await (distributed if self.distributed else transit).transit(self)
             await finish.finish(self)
         except (asyncio.CancelledError, KeyboardInterrupt):
             err = "interrupted"

@@ -1,5 +1,13 @@
 """The in-flight safety watch: stale or implausible telemetry, lost offboard or a disarm mark a
-vehicle failed.
+vehicle failed; the mission's failure policy then decides whether the others fly on.
+
+One watch for every phase in which our setpoints fly the vehicles (:data:`FLYING`): the
+offboard hand-over, the acquisition of the stations, the transit and its settling. In the
+hand-over the vehicles are not yet in offboard, so leaving it is not checked there. The
+autopilots keep their own failsafes beside it (the emulator models them, `mavlink/offboard.py`):
+PX4 leaves OFFBOARD for Hold when no setpoint came for COM_OF_LOSS_T, ArduPilot stops a
+velocity or acceleration target after GUID_TIMEOUT and holds a position target (the
+acquisition's) without a timeout; neither knows that the ground station's telemetry went stale.
 
 Implausible: non-finite, or a position/velocity jump beyond what the vehicle's profile limits
 allow between two samples (:mod:`chua_mission.flight.plausibility`, margin 3).
@@ -22,10 +30,12 @@ from chua_mission.flight.world import STATION_WATCHDOG_S
 from chua_mission.mavlink import frames
 from chua_mission.mavlink.dialect import mavlink
 
+FLYING = ("offboard", "acquire", "transit", "settle")  # the phases the watch covers
+
 
 def watch(f: Flight) -> None:
     """Stale telemetry, lost offboard, disarm: mark, report, failsafe; others continue."""
-    if f.phase not in ("transit", "settle"):
+    if f.phase not in FLYING:
         return
     now_wall = time.monotonic()
     now_ms = f.vehicle_time_ms() if f.lockstep else 0
@@ -47,7 +57,8 @@ def watch(f: Flight) -> None:
             reason = _implausible(f, aid)
         if reason is None and not tel.armed:
             reason = "disarmed in flight"
-        if reason is None and tel.custom_mode != cmd.offboard_mode(f.flavour[aid]):
+        if (reason is None and f.phase != "offboard"
+                and tel.custom_mode != cmd.offboard_mode(f.flavour[aid])):
             reason = f"left offboard (custom_mode {tel.custom_mode:#x})"
         if reason is not None:
             fail(f, aid, reason)
@@ -78,6 +89,58 @@ def _implausible(f: Flight, aid: str) -> str | None:
         f.plausibility[aid] = (loc.time_boot_ms, new)
         return None
     return f"implausible telemetry: {why}"
+
+
+def apply_failure_policy(f: Flight, new: list[str]) -> str | None:
+    """Vehicles ``new`` just failed. ``hold-all``: the reason to abort the flight.
+    ``continue``: drop them from their neighbours' laws if the remaining leader graph stays
+    connected and every follower component anchored (model.graphs.reduce_graphs), else the
+    reason to abort. Before the transit the laws are not built yet: the transit drops every
+    vehicle failed by then (:func:`drop_failed`)."""
+    names = ", ".join(f"{a} ({f.failed[a]})" for a in new)
+    if f.settings.on_failure == "hold-all":
+        return f"{names} failed: failure policy hold-all"
+    from chua_mission.model.graphs import reduce_graphs
+
+    lay, m = f.layout, f.mission
+    fl = [lay.index_of[a] - 1 for a in f.failed if a in lay.leaders]
+    ff = [(lay.cluster_of[a] - 1, lay.index_of[a] - 1) for a in f.failed if a in lay.followers]
+    red = reduce_graphs(m.leader_graph, m.follower_graph, m.gamma_array, fl, ff)
+    if not red.ok:
+        return f"{names} failed and the rest cannot continue: {'; '.join(red.reasons)}"
+    for a in new:
+        f.provider.drop(a)
+    drop_failed(f, new)
+    f.event("continue-without", agents=new)
+    f.say(f"{names} failed: the others continue without it (graphs still connected and "
+          "anchored)")
+    return None
+
+
+def drop_failed(f: Flight, which: list[str]) -> None:
+    """Take the vehicles ``which`` out of every agent's laws."""
+    from chua_mission.flight.agents import drop_neighbour
+
+    for a in which:
+        for agent in f.agents.values():
+            drop_neighbour(agent, a)
+
+
+def policy(f: Flight) -> str | None:
+    """Apply the failure policy to the vehicles failed since the last call; the reason to
+    abort the flight, or None (fly on). Every phase the watch covers calls it each period."""
+    new = sorted(set(f.failed) - f.policed)
+    if not new:
+        return None
+    f.policed.update(new)
+    return apply_failure_policy(f, new)
+
+
+def abort(f: Flight, why: str, who: str = "every vehicle holds") -> None:
+    """Abort the flight for ``why`` (the finish phase holds every vehicle)."""
+    f.aborted, f.aborted_in = why, f.phase
+    f.event("abort", reason=why)
+    f.say(f"ABORT: {why}: {who}")
 
 
 def fail(f: Flight, aid: str, reason: str) -> None:

@@ -179,6 +179,7 @@ class Flight:
         self.status: dict[str, AgentStatus] = {
             a: AgentStatus(a, self.spec[a].system_id) for a in self.layout.agents}
         self.failed: dict[str, str] = {}  # agent -> reason (failsafe applied)
+        self.policed: set[str] = set()  # failed agents the failure policy was applied to
         self.plausibility: dict[str, tuple[int, Any]] = {}  # agent -> (time_boot_ms, sample)
         self.limits: dict[str, Any] = {}  # agent -> plausibility.ProfileLimits
         self.gate = Gate(self.links)
@@ -199,7 +200,8 @@ class Flight:
         self.counters = {"ticks": 0, "late_ticks": 0, "lockstep_watchdog": 0, "setpoints": 0,
                          "rate_missing": 0,
                          "rate_stale_periods": 0, "reference_catch_up": 0}
-        self.aborted: str | None = None  # why the transit was aborted (divergence guard)
+        self.aborted: str | None = None  # why the flight was aborted (divergence guard, ...)
+        self.aborted_in = "transit"  # the phase it was aborted in
         self.stopping = False  # an interrupt landed: the flight is holding its vehicles
         self.latency: list[float] = []  # s, newest telemetry used arrived -> setpoints sent
         self.wake: list[float] = []  # s, newest telemetry used arrived -> period starts
@@ -322,11 +324,21 @@ class Flight:
                           build: Callable[[], dict[str, Any]]) -> None:
         """Periods of ``build``'s setpoints until ``cond()``; refuse after ``limit_s`` (of
         the flight clock in real time; a vehicle clock that stands still gives up after its
-        wall-clock watchdog)."""
+        wall-clock watchdog). A vehicle that fails meanwhile goes to the failure policy
+        (:func:`~chua_mission.flight.safety.policy`); if that aborts the flight, the periods
+        end there with ``aborted`` set."""
+        from chua_mission.flight.safety import abort, policy
+
         start_wall = time.monotonic()
         start = self.clock.now()
         start_ticks = self.counters["ticks"]
-        while not cond():
+        while True:
+            why = policy(self)
+            if why is not None:
+                abort(self, why)
+                return
+            if cond():
+                return
             await self.tick(build)
             self.counters["ticks"] += 1
             done_ticks = self.counters["ticks"] - start_ticks

@@ -14,6 +14,8 @@ holds the runner's settings (both are extension tables of :mod:`chua_mission.mis
     rate_hz = 50.0                # control period 1/rate_hz
     rate_timeout_s = 0.5          # a leader drops its feedforward when sdot is older
     telemetry_timeout_s = 0.5     # a vehicle is marked stale when its telemetry is older
+    neighbour_timeout_s = 1.0     # distributed: a neighbour's state older than this is stale;
+                                  # until then it is dead-reckoned (position + velocity x age)
     failsafe = "hold"             # hold | land: what the runner does to a failed vehicle
     start = "perturbed"           # perturbed: the paper's start where the vehicles are;
                                   # acquire: fly to the stations first (`fly`'s default
@@ -79,6 +81,12 @@ class FlightSettings:
     # without the rate, degraded
     rate_timeout_s: float = 0.5
     telemetry_timeout_s: float = 0.5  # s
+    # s: an agent dead-reckons a neighbour's newest CHUA_STATE (position + velocity x age, by
+    # its time of validity) this long, then it is stale (the failure policy). Longer than the
+    # vehicle's own telemetry timeout: a swarm radio losing 10 % in bursts of 4 is silent for
+    # more than 0.5 s about once per 40 s flight of 10 agents, for more than 1 s about once per
+    # thousand such flights
+    neighbour_timeout_s: float = 1.0
     failsafe: str = "hold"
     on_failure: str = "hold-all"  # a vehicle failed in the transit: the swarm holds, or continue
     start: str = "perturbed"
@@ -172,6 +180,7 @@ def load_flight_settings(mission: Any, **overrides: Any) -> FlightSettings:
         rate_hz=t.float("rate_hz", d.rate_hz, gt=0, le=1000),
         rate_timeout_s=t.float("rate_timeout_s", d.rate_timeout_s, gt=0),
         telemetry_timeout_s=t.float("telemetry_timeout_s", d.telemetry_timeout_s, gt=0),
+        neighbour_timeout_s=t.float("neighbour_timeout_s", d.neighbour_timeout_s, gt=0),
         failsafe=t.str("failsafe", d.failsafe, choices=FAILSAFES),
         on_failure=t.str("on_failure", d.on_failure, choices=ON_FAILURE),
         start=t.str("start", d.start, choices=STARTS),

@@ -2,7 +2,10 @@
 
 Stations: leader i at p_s + sigma_i, follower (i, j) at p_s + sigma_i + rho_ij, at the mission
 altitude. The phase ends when every agent is within the station tolerance and slower than
-0.2 m/s (``acquire_timeout_s`` at most). Used when ``start = "acquire"`` (the default of
+0.2 m/s (``acquire_timeout_s`` at most). The safety watch runs every period, as in the
+transit: a vehicle whose telemetry goes stale (or that leaves offboard, disarms, jumps) fails,
+and the mission's failure policy holds the flight (``hold-all``: ``aborted`` set, no transit)
+or flies on without it. Used when ``start = "acquire"`` (the default of
 ``fly``); the paper's perturbed start keeps the vehicles where they are instead.
 """
 
@@ -47,6 +50,9 @@ async def acquire(f: Flight) -> None:
                    and np.linalg.norm(f.state(a)[2][:2]) < 0.2 for a in f.active())
 
     await enter_offboard(f, build)
+    if f.aborted is not None:
+        return
+    f.phase = "acquire"
     f.event("acquire", tolerance_m=tol)
     f.say("acquiring the formation at the stations ...")
     await f.ticks_until(there, f.settings.acquire_timeout_s, "reach the stations", build)

@@ -34,10 +34,9 @@ from chua_mission.flight.book import Book
 from chua_mission.flight.inputs import ReceivedRate
 from chua_mission.flight.neighbours import MAX_PREDICT_S
 from chua_mission.flight.outputs import setpoint_kinds
-from chua_mission.flight.phases.transit import apply_failure_policy
 from chua_mission.flight.ratelink import new_flight_id
 from chua_mission.flight.reference import ReferenceGenerator
-from chua_mission.flight.safety import fail, watch
+from chua_mission.flight.safety import abort, fail, policy, watch
 from chua_mission.flight.state import Flight, FlightRefused
 from chua_mission.flight.swarmsock import GCS, SwarmSocket, keepers
 from chua_mission.flight.swarmwire import (
@@ -175,6 +174,10 @@ async def transit(f: Flight) -> None:
     f.phase = "transit"
     f.event("transit", agents=sorted(f.active()))
     mon: Monitor = f.net
+    if f.failed:  # failed before the transit, the failure policy let the others fly on
+        _abort(f, mon, f"{', '.join(sorted(f.failed))} failed before the transit: the agents "
+               "start with every vehicle")
+        return
     m = f.mission
     lay = f.layout
     ids, nl, n = lay.agents, len(lay.leaders), len(lay.agents)
@@ -214,7 +217,7 @@ async def transit(f: Flight) -> None:
     active = f.active()
     k = 0
     period_start = time.perf_counter()
-    lim = f.settings.telemetry_timeout_s
+    lim = f.settings.neighbour_timeout_s  # an agent silent longer on the swarm network
     late = False  # lockstep: the last wait for the agents' states gave up
     kept_by = {a: list(keepers(f.layout, a)) for a in ids}
     while True:
@@ -267,7 +270,7 @@ async def transit(f: Flight) -> None:
         sdot_applied, stale = [], []
         for j, a in enumerate(ids):
             st = sts[a]
-            dt = 0.0 if f.lockstep else min(max(f.t - st.t, -MAX_PREDICT_S), MAX_PREDICT_S)
+            dt = 0.0 if f.lockstep else min(max(f.t - st.t, -MAX_PREDICT_S), lim)
             P[j, :2] = st.pos + st.vel * dt if dt else st.pos
             P[j, 2] = st.z
             V[j, :2] = st.vel
@@ -304,13 +307,11 @@ async def transit(f: Flight) -> None:
             period_start += f.period
             await asyncio.sleep(max(0.0, period_start - time.perf_counter()))
         watch(f)
-        if len(f.failed) != n - len(active):
-            new = sorted(set(active) - f.active())
-            active = f.active()
-            why = apply_failure_policy(f, new)
-            if why is not None:
-                _abort(f, mon, why)
-                break
+        why = policy(f)
+        active = f.active()
+        if why is not None:
+            _abort(f, mon, why)
+            break
     f.phase = "settle"
 
 
@@ -324,7 +325,5 @@ def _behind(mon: Monitor, ids, period: float) -> str:
 
 
 def _abort(f: Flight, mon: Monitor, why: str) -> None:
-    f.aborted = why
-    f.event("abort", reason=why)
+    abort(f, why, "every agent and vehicle holds")
     mon.control(HOLD, times=3)
-    f.say(f"ABORT: {why}: every agent and vehicle holds")

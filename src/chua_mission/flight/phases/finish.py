@@ -117,7 +117,7 @@ def degradations(f: Flight) -> list[str]:
     """Why the flight, even if it reached the goal, did not fly as planned (empty: it did)."""
     out = []
     if f.aborted:
-        out.append(f"transit aborted: {f.aborted}")
+        out.append(f"{f.aborted_in} aborted: {f.aborted}")
     for aid, why in f.failed.items():
         out.append(f"{f.who(aid)} failed: {why}")
     stale_s = f.counters["rate_stale_periods"] * f.period

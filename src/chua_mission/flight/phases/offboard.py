@@ -40,6 +40,9 @@ async def enter_offboard(f: Flight, build: Callable[[], dict[str, Any]]) -> None
             for a in f.active())
 
     await f.ticks_until(in_offboard, 10.0, "enter offboard/GUIDED on every vehicle", build)
+    if f.aborted is not None:  # a vehicle failed meanwhile: the failure policy holds
+        task.cancel()
+        return
     await task
     f.event("offboard", vehicles=sorted(f.active()))
     f.say("every vehicle follows our setpoints (PX4 OFFBOARD / ArduPilot GUIDED)")

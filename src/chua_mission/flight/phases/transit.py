@@ -17,16 +17,11 @@ import time
 
 import numpy as np
 
-from chua_mission.flight.agents import (
-    FollowerGroups,
-    GeneratingLeader,
-    build_agents,
-    drop_neighbour,
-)
+from chua_mission.flight.agents import FollowerGroups, GeneratingLeader, build_agents
 from chua_mission.flight.book import Book
 from chua_mission.flight.outputs import Outputs, mission_states
 from chua_mission.flight.reference import ReferenceGenerator
-from chua_mission.flight.safety import fail, watch
+from chua_mission.flight.safety import abort, drop_failed, fail, policy, watch
 from chua_mission.flight.state import Flight, quiet_collector
 
 
@@ -37,32 +32,7 @@ def build(f: Flight) -> None:
     ref = ReferenceGenerator(p_s, p_goal, m.oscillator, f.xi0, m.rate_params, m.dt, f.period)
     f.agents = build_agents(f.layout, m.sigma_array, m.rho_array, m.gains, ref,
                             f.settings.rate_timeout_s)
-
-
-def apply_failure_policy(f: Flight, new: list[str]) -> str | None:
-    """Vehicles ``new`` just failed. ``hold-all``: the reason to abort the transit.
-    ``continue``: drop them from their neighbours' laws if the remaining leader graph stays
-    connected and every follower component anchored (model.graphs.reduce_graphs), else the
-    reason to abort."""
-    names = ", ".join(f"{a} ({f.failed[a]})" for a in new)
-    if f.settings.on_failure == "hold-all":
-        return f"{names} failed: failure policy hold-all"
-    from chua_mission.model.graphs import reduce_graphs
-
-    lay, m = f.layout, f.mission
-    fl = [lay.index_of[a] - 1 for a in f.failed if a in lay.leaders]
-    ff = [(lay.cluster_of[a] - 1, lay.index_of[a] - 1) for a in f.failed if a in lay.followers]
-    red = reduce_graphs(m.leader_graph, m.follower_graph, m.gamma_array, fl, ff)
-    if not red.ok:
-        return f"{names} failed and the rest cannot continue: {'; '.join(red.reasons)}"
-    for a in new:
-        f.provider.drop(a)
-        for agent in f.agents.values():
-            drop_neighbour(agent, a)
-    f.event("continue-without", agents=new)
-    f.say(f"{names} failed: the others continue without it (graphs still connected and "
-          "anchored)")
-    return None
+    drop_failed(f, sorted(f.failed))  # failed before the transit, the policy let it fly on
 
 
 def clock_words(f: Flight) -> str:
@@ -197,13 +167,9 @@ async def _loop(f: Flight) -> None:
                 await asyncio.sleep(f.clock.wall(early))
         f.update_time()
         watch(f)
-        if len(f.failed) != n - len(active):
-            new = sorted(set(active) - f.active())
-            active = f.active()
-            sends_all = len(active) == n
-            why = apply_failure_policy(f, new)
-            if why is not None:
-                f.aborted = why
-                f.event("abort", reason=why)
-                f.say(f"ABORT: {why}: every vehicle holds")
-                break
+        why = policy(f)
+        active = f.active()
+        sends_all = len(active) == n
+        if why is not None:
+            abort(f, why)
+            break
