@@ -297,3 +297,60 @@ async def test_a_real_time_cut_in_the_acquisition_holds_the_flight_over_udp(tmp_
     (why,) = [d for d in f["degraded"] if " aborted: " in d]
     assert why.startswith("acquire aborted: ") and "L3 (telemetry stale" in why
     assert "transit" not in [e["event"] for e in _events(res)]
+
+
+# ---------------------------------------------------------------- commands under loss
+def test_command_retries_grow_with_the_links_loss():
+    from chua_mission.mavlink.command import COMMAND_MAX_RETRIES, COMMAND_RETRIES, retries_for
+
+    assert retries_for(0.0) == COMMAND_RETRIES == 5
+    assert retries_for(0.3) == 20  # 0.51^21 < 1e-6: (1 - 0.3)^2 answered per attempt
+    assert retries_for(0.1) > COMMAND_RETRIES
+    assert retries_for(0.6) == retries_for(1.0) == COMMAND_MAX_RETRIES
+
+
+def test_the_downlinks_loss_is_measured_from_the_frame_sequence():
+    from chua_mission.flight.vehicle import VehicleLink
+
+    link = VehicleLink("L1", "udpout:127.0.0.1:14550", 1)
+    for seq in range(0, 200):
+        if seq % 4 != 0:  # one frame in four lost
+            link._sequence(1, seq & 0xFF)
+    link._sequence(1, 100)  # a late one: counts nothing
+    assert abs(link.measured_loss() - 0.25) < 0.01
+
+
+async def test_30_percent_loss_on_every_command_gets_through_connect(tmp_path):
+    # the emulator loses 30 % of every datagram both ways (commands and their ACKs too) while
+    # the flight connects and uploads; the flight declares loss=30%, so every command gets
+    # retries_for(0.3) resends: it gets through (with the protocol's 5 it was refused at
+    # connect on PX4 SIH), then flies 30 % burst loss on its setpoints and completes or holds
+    from dataclasses import replace
+
+    from chua_mission.emulator.config import FaultConfig
+
+    def lossy(cfgs):
+        return [replace(c, faults=FaultConfig(link_loss=0.3)) for c in cfgs]
+
+    dropped = {}
+
+    async def during(emu, runner):
+        import asyncio
+
+        while runner.phase in ("connect", "upload"):
+            await asyncio.sleep(0.01)
+        for v in emu.vehicles:  # from the takeoff on, the declared burst loss only
+            dropped[v.system_id] = v.stats.dropped_in + v.stats.dropped_out
+            v._loss = 0.0
+        await asyncio.Event().wait()
+
+    res = await run_demo(load_mission(THREE), log_dir=tmp_path / "loss30", T=4.0, ideal=False,
+                         configure=lossy, during=during,
+                         impair=parse_impair("loss=30%,burst=4,seed=1"))
+    f = res.flight
+    assert f["error"] is None, f["error"]  # not refused
+    assert dropped and all(n > 0 for n in dropped.values()), dropped
+    assert f["complete"] or f["degraded"]
+    assert not any("divergence" in d for d in f["degraded"]), f["degraded"]
+    print(f"30 % loss through connect: complete {f['complete']}, degraded {f['degraded']}, "
+          f"dropped while connecting {dropped}")

@@ -24,7 +24,7 @@ from collections.abc import Iterable
 from typing import Any
 
 from chua_mission.mavlink import offboard
-from chua_mission.mavlink.command import CommandClient
+from chua_mission.mavlink.command import COMMAND_RETRIES, CommandClient
 from chua_mission.mavlink.dialect import mavlink
 
 MASK_VELOCITY = offboard.MASK_VELOCITY  # 3527
@@ -39,9 +39,10 @@ _PX4 = {"offboard": offboard.PX4_OFFBOARD, "hold": offboard.PX4_HOLD, "land": of
 _AP = {"offboard": offboard.AP_GUIDED, "hold": offboard.AP_BRAKE, "land": offboard.AP_LAND}
 
 
-def command(target_system: int, cmd: int, params: tuple[float, ...] = ()) -> CommandClient:
+def command(target_system: int, cmd: int, params: tuple[float, ...] = (),
+            retries: int = COMMAND_RETRIES) -> CommandClient:
     """A COMMAND_LONG client machine for ``cmd`` to ``target_system`` (component 1)."""
-    return CommandClient(cmd, params, target_system=target_system)
+    return CommandClient(cmd, params, target_system=target_system, retries=retries)
 
 
 def command_long(target_system: int, cmd: int, params: tuple[float, ...] = ()) -> Any:

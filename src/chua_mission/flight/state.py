@@ -42,6 +42,7 @@ from chua_mission.flight.world import (
     World,
 )
 from chua_mission.mavlink import frames
+from chua_mission.mavlink.command import retries_for
 from chua_mission.mavlink.dialect import mavlink
 
 K_ALT_V = 1.0  # 1/s, altitude hold gain of velocity setpoints
@@ -229,11 +230,15 @@ class Flight:
         return self.clock.now() - self.t0_clock
 
     async def command(self, aid: str, command: int, params: tuple[float, ...] = ()) -> Any:
-        """One command with the spec's retries; a TEMPORARILY_REJECTED answer ("retrying
-        later should work") is retried up to 3 more times, 0.5 s apart."""
+        """One command with the spec's retries (as many more as the link's loss needs:
+        :func:`~chua_mission.mavlink.command.retries_for` the declared impairment's loss or
+        the loss measured on the vehicle's telemetry, whichever is higher); a
+        TEMPORARILY_REJECTED answer ("retrying later should work") is retried up to 3 more
+        times, 0.5 s apart."""
         link = self.links[aid]
+        retries = self.retries(aid)
         for attempt in range(4):
-            machine = cmd.command(link.system_id, command, params)
+            machine = cmd.command(link.system_id, command, params, retries)
             try:
                 return await link.run_machine(machine)
             except ProtocolError:
@@ -241,6 +246,13 @@ class Flight:
                 if attempt == 3 or code != mavlink.MAV_RESULT_TEMPORARILY_REJECTED:
                     raise
                 await asyncio.sleep(0.5)
+
+    def retries(self, aid: str) -> int:
+        """A command's resends to ``aid`` now: :func:`~chua_mission.mavlink.command.
+        retries_for` the declared impairment's loss or the loss measured on the vehicle's
+        telemetry, whichever is higher."""
+        declared = self.impair.loss if self.impair is not None else 0.0
+        return retries_for(max(declared, self.links[aid].measured_loss()))
 
     async def on_all(self, coros: dict[str, Any]) -> dict[str, Any]:
         """Run one coroutine per vehicle; refuse the flight naming every vehicle that failed."""

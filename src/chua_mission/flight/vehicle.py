@@ -156,6 +156,10 @@ class VehicleLink:
         self.received = 0
         self.local_count = 0  # LOCAL_POSITION_NED received
         self.older_samples = 0  # LOCAL_POSITION_NED older than the newest, dropped
+        # the downlink's loss, from the gaps in the vehicle's frame sequence numbers
+        self._seq: dict[int, int] = {}  # component -> last sequence number
+        self.frames_seen = 0
+        self.frames_missed = 0
         self.sent = 0
         self._machines: list[Any] = []
         self._wake = asyncio.Event()
@@ -209,6 +213,10 @@ class VehicleLink:
             self.peer = addr
         lp = self._fast_in(data)  # the control loop's hot path (mavlink/fastcodec.py)
         if lp is not None and lp[1] == self.system_id:
+            if data[0] == 0xFD:  # one frame: v2 seq at byte 4, component 6; v1 at 2 and 4
+                self._sequence(data[6], data[4])
+            elif data[0] == 0xFE:
+                self._sequence(data[4], data[2])
             if self.tlog is not None:
                 self.tlog(data)  # exactly one CRC-checked frame
             self.received += 1
@@ -225,8 +233,28 @@ class VehicleLink:
             self.tlog(bytes(m.get_msgbuf()))
         if m.get_srcSystem() != self.system_id:
             return  # another vehicle on a shared port, or a GCS
+        self._sequence(m.get_srcComponent(), m.get_seq())
         self.received += 1
         self._message(m, self.clock())
+
+    def _sequence(self, component: int, seq: int) -> None:
+        """Count the frames missing before this one (a frame older than the last, reordered
+        or doubled, counts nothing; a reordered one was counted missing: the estimate errs
+        high, towards more retries)."""
+        last = self._seq.get(component)
+        if last is None:
+            self._seq[component] = seq
+            return
+        gap = (seq - last - 1) & 0xFF
+        if gap < 128:
+            self._seq[component] = seq
+            self.frames_missed += gap
+            self.frames_seen += 1
+
+    def measured_loss(self) -> float:
+        """The share of the vehicle's frames that did not arrive (0 before 50 arrived)."""
+        n = self.frames_seen + self.frames_missed
+        return self.frames_missed / n if self.frames_seen >= 50 else 0.0
 
     def _message(self, m: Any, now: float) -> None:
         t = m.get_type()

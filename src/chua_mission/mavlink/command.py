@@ -69,6 +69,24 @@ from chua_mission.mavlink.machines import Event, Machine, Output
 COMMAND_TIMEOUT = 1.5  # s
 COMMAND_RETRIES = 5
 COMMAND_IN_PROGRESS_TIMEOUT = 5.0  # s, after MAV_RESULT_IN_PROGRESS
+COMMAND_MAX_RETRIES = 30  # on the lossiest link: 31 attempts, 46.5 s at most
+UNANSWERED = 1e-6  # the chance of a command going unanswered that the retries are sized for
+
+
+def retries_for(loss: float) -> int:
+    """Resends for a link losing ``loss`` (0..1) of the datagrams each way: an attempt is
+    answered when the command and its ACK both get through, (1 - loss)^2, and the attempts
+    are 1.5 s apart, so on a burst-loss link (bursts of a few frames at tens of Hz) nearly
+    independent; enough that all fail with chance UNANSWERED, never fewer than the
+    protocol's 5, at most COMMAND_MAX_RETRIES. The protocol itself bounds neither: resend
+    "with confirmation incremented" until answered."""
+    if not 0.0 <= loss < 1.0:
+        return COMMAND_MAX_RETRIES
+    answered = (1.0 - loss) ** 2
+    if answered >= 1.0:
+        return COMMAND_RETRIES
+    attempts = math.ceil(math.log(UNANSWERED) / math.log(1.0 - answered))
+    return max(COMMAND_RETRIES, min(COMMAND_MAX_RETRIES, attempts - 1))
 
 NAN = float("nan")
 

@@ -24,6 +24,7 @@ from chua_mission.flight.vehicle import (
     VehicleLink,
 )
 from chua_mission.flight.world import VehicleFrame
+from chua_mission.mavlink.command import COMMAND_RETRIES
 from chua_mission.mavlink.dialect import mavlink
 
 MSG_LOCAL = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
@@ -141,8 +142,7 @@ async def _one(f: Flight, aid: str, clocks: dict[str, tuple[float, int]]) -> Non
                 f.event("request-denied", agent=aid, message=name)
                 continue
             raise NotReady(f"{f.who(aid)}: {exc} (for {name})") from None
-    await link.wait_for(lambda t: t.sys_status is not None and t.local is not None, 5.0,
-                        "SYS_STATUS and LOCAL_POSITION_NED")
+    await first_samples(f, aid)
     clocks[aid] = (link.telemetry.local_at, link.telemetry.local.time_boot_ms)
     with contextlib.suppress(ProtocolError):
         await link.wait_for(lambda t: t.home is not None and t.pairs, 2.0,
@@ -157,6 +157,33 @@ async def _one(f: Flight, aid: str, clocks: dict[str, tuple[float, int]]) -> Non
                             "(critical/emergency)")
     f.frames[aid] = vehicle_frame(f, aid, link)
     await check_tuning(f, aid)
+
+
+async def first_samples(f: Flight, aid: str) -> None:
+    """Wait for the vehicle's first SYS_STATUS and LOCAL_POSITION_NED: 5 s, and on a lossy
+    link (``Flight.command``'s retries above the protocol's 5) 1 s more per extra retry, asking
+    for the missing ones (REQUEST_MESSAGE) each second after the first five (a lockstep vehicle
+    streams only as its periods advance, so a lost one is not followed by another)."""
+    link = f.links[aid]
+
+    def seen(t) -> bool:
+        return t.sys_status is not None and t.local is not None
+
+    extra = f.retries(aid) - COMMAND_RETRIES
+    with contextlib.suppress(ProtocolError):
+        await link.wait_for(seen, 5.0, "")
+        return
+    for _ in range(extra):
+        for mid, got in ((MSG_SYS_STATUS, link.telemetry.sys_status),
+                         (MSG_LOCAL, link.telemetry.local)):
+            if got is None:
+                with contextlib.suppress(ProtocolError):
+                    await f.command(aid, mavlink.MAV_CMD_REQUEST_MESSAGE, (mid, 0.0))
+        with contextlib.suppress(ProtocolError):
+            await link.wait_for(seen, 1.0, "")
+            return
+    asked = f", asked {extra} times more" if extra > 0 else ""
+    await link.wait_for(seen, 0.0, f"SYS_STATUS and LOCAL_POSITION_NED (5 s{asked})")
 
 
 # what the flight reads of a vehicle's streams (and the protocols' answers); a stream of
