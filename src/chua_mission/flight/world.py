@@ -83,9 +83,9 @@ class FlightSettings:
     telemetry_timeout_s: float = 0.5  # s
     # s: an agent dead-reckons a neighbour's newest CHUA_STATE (position + velocity x age, by
     # its time of validity) this long, then it is stale (the failure policy). Longer than the
-    # vehicle's own telemetry timeout: a swarm radio losing 10 % in bursts of 4 is silent for
-    # more than 0.5 s about once per 40 s flight of 10 agents, for more than 1 s about once per
-    # thousand such flights
+    # vehicle's own telemetry timeout: on a swarm radio losing 10 % in bursts of 4 (40 +- 20
+    # ms), some neighbour of 1 leader + 9 followers is silent for more than 0.5 s in 86 % of
+    # 40 s flights, for more than 1 s in 0.3 % (benchmarks/bench_radio.py --links-only)
     neighbour_timeout_s: float = 1.0
     failsafe: str = "hold"
     on_failure: str = "hold-all"  # a vehicle failed in the transit: the swarm holds, or continue
