@@ -182,8 +182,11 @@ async def first_samples(f: Flight, aid: str) -> None:
         with contextlib.suppress(ProtocolError):
             await link.wait_for(seen, 1.0, "")
             return
-    asked = f", asked {extra} times more" if extra > 0 else ""
-    await link.wait_for(seen, 0.0, f"SYS_STATUS and LOCAL_POSITION_NED (5 s{asked})")
+    if seen(link.telemetry):
+        return
+    asked = f" (asked again {extra} times)" if extra > 0 else ""
+    raise ProtocolError(f"{link.name} (system {link.system_id}, {link.connection}): SYS_STATUS "
+                        f"and LOCAL_POSITION_NED not seen within {5 + max(extra, 0)} s{asked}")
 
 
 # what the flight reads of a vehicle's streams (and the protocols' answers); a stream of
