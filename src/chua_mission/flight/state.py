@@ -42,6 +42,7 @@ from chua_mission.flight.world import (
     World,
 )
 from chua_mission.mavlink import frames
+from chua_mission.mavlink.command import retries_for
 from chua_mission.mavlink.dialect import mavlink
 
 K_ALT_V = 1.0  # 1/s, altitude hold gain of velocity setpoints
@@ -179,6 +180,7 @@ class Flight:
         self.status: dict[str, AgentStatus] = {
             a: AgentStatus(a, self.spec[a].system_id) for a in self.layout.agents}
         self.failed: dict[str, str] = {}  # agent -> reason (failsafe applied)
+        self.policed: set[str] = set()  # failed agents the failure policy was applied to
         self.plausibility: dict[str, tuple[int, Any]] = {}  # agent -> (time_boot_ms, sample)
         self.limits: dict[str, Any] = {}  # agent -> plausibility.ProfileLimits
         self.gate = Gate(self.links)
@@ -199,7 +201,8 @@ class Flight:
         self.counters = {"ticks": 0, "late_ticks": 0, "lockstep_watchdog": 0, "setpoints": 0,
                          "rate_missing": 0,
                          "rate_stale_periods": 0, "reference_catch_up": 0}
-        self.aborted: str | None = None  # why the transit was aborted (divergence guard)
+        self.aborted: str | None = None  # why the flight was aborted (divergence guard, ...)
+        self.aborted_in = "transit"  # the phase it was aborted in
         self.stopping = False  # an interrupt landed: the flight is holding its vehicles
         self.latency: list[float] = []  # s, newest telemetry used arrived -> setpoints sent
         self.wake: list[float] = []  # s, newest telemetry used arrived -> period starts
@@ -227,11 +230,15 @@ class Flight:
         return self.clock.now() - self.t0_clock
 
     async def command(self, aid: str, command: int, params: tuple[float, ...] = ()) -> Any:
-        """One command with the spec's retries; a TEMPORARILY_REJECTED answer ("retrying
-        later should work") is retried up to 3 more times, 0.5 s apart."""
+        """One command with the spec's retries (as many more as the link's loss needs:
+        :func:`~chua_mission.mavlink.command.retries_for` the declared impairment's loss or
+        the loss measured on the vehicle's telemetry, whichever is higher); a
+        TEMPORARILY_REJECTED answer ("retrying later should work") is retried up to 3 more
+        times, 0.5 s apart."""
         link = self.links[aid]
+        retries = self.retries(aid)
         for attempt in range(4):
-            machine = cmd.command(link.system_id, command, params)
+            machine = cmd.command(link.system_id, command, params, retries)
             try:
                 return await link.run_machine(machine)
             except ProtocolError:
@@ -239,6 +246,13 @@ class Flight:
                 if attempt == 3 or code != mavlink.MAV_RESULT_TEMPORARILY_REJECTED:
                     raise
                 await asyncio.sleep(0.5)
+
+    def retries(self, aid: str) -> int:
+        """A command's resends to ``aid`` now: :func:`~chua_mission.mavlink.command.
+        retries_for` the declared impairment's loss or the loss measured on the vehicle's
+        telemetry, whichever is higher."""
+        declared = self.impair.loss if self.impair is not None else 0.0
+        return retries_for(max(declared, self.links[aid].measured_loss()))
 
     async def on_all(self, coros: dict[str, Any]) -> dict[str, Any]:
         """Run one coroutine per vehicle; refuse the flight naming every vehicle that failed."""
@@ -322,11 +336,21 @@ class Flight:
                           build: Callable[[], dict[str, Any]]) -> None:
         """Periods of ``build``'s setpoints until ``cond()``; refuse after ``limit_s`` (of
         the flight clock in real time; a vehicle clock that stands still gives up after its
-        wall-clock watchdog)."""
+        wall-clock watchdog). A vehicle that fails meanwhile goes to the failure policy
+        (:func:`~chua_mission.flight.safety.policy`); if that aborts the flight, the periods
+        end there with ``aborted`` set."""
+        from chua_mission.flight.safety import abort, policy
+
         start_wall = time.monotonic()
         start = self.clock.now()
         start_ticks = self.counters["ticks"]
-        while not cond():
+        while True:
+            why = policy(self)
+            if why is not None:
+                abort(self, why)
+                return
+            if cond():
+                return
             await self.tick(build)
             self.counters["ticks"] += 1
             done_ticks = self.counters["ticks"] - start_ticks
