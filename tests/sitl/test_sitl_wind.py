@@ -1,7 +1,7 @@
 """Followers in wind on real ArduCopter SITL: the session's ArduCopter fleet is put in a wind
 (SIM_WIND_SPD, SIM_WIND_DIR, SIM_WIND_TURB and SIM_WIND_T 1, set by PARAM_SET as `sitl start
---wind` sets them by a defaults file) and flies the cluster with gains that keep a gain margin
-of 2 through `chua-mission fly`; the formation's shape error (every pairwise distance against the
+--wind` sets them by a defaults file) and flies the cluster with gains that keep a gain margin of 2 through
+`chua-mission fly`; the formation's shape error (every pairwise distance against the
 formation's) must stay within the target the docs give (docs/vehicle-models.md)."""
 
 from __future__ import annotations
