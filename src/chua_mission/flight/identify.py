@@ -254,6 +254,14 @@ async def _fly(link: VehicleLink, st: StepTestSettings, say: Say) -> StepRecord:
         await streamer.run(8.0, lambda t: (cmd.MASK_POSITION, hold, (0, 0, 0), (0, 0, 0)),
                            until=lambda: task.done() and tel.custom_mode == cmd.offboard_mode(fl))
         await task
+    elif tel.custom_mode != cmd.offboard_mode(fl):  # ArduPilot flying in another mode (a
+        # flight that ended holding in BRAKE): GUIDED holds where it is, as PX4 enters OFFBOARD
+        say(f"GUIDED (from {cmd.mode_name(fl, tel.custom_mode)}) ...")
+        await _command(link, mavlink.MAV_CMD_DO_SET_MODE, cmd.set_mode_params(fl, "offboard"),
+                       3.0)
+        with contextlib.suppress(ProtocolError):
+            await link.wait_for(lambda t: t.custom_mode == cmd.offboard_mode(fl), 3.0,
+                                "HEARTBEAT in GUIDED")
     if tel.custom_mode != cmd.offboard_mode(fl):
         raise ProtocolError(f"system {link.system_id}: not in "
                             f"{'OFFBOARD' if fl == 'px4' else 'GUIDED'} (mode "
