@@ -27,6 +27,8 @@ async def enter_offboard(f: Flight, build: Callable[[], dict[str, Any]]) -> None
         f.counters["ticks"] += 1
         if not f.lockstep:
             await f.pace()
+    if f.aborted is not None:  # a vehicle failed while the setpoints streamed: no mode change
+        return
     task = asyncio.ensure_future(f.on_all({
         a: f.command(a, mavlink.MAV_CMD_DO_SET_MODE, cmd.set_mode_params(f.flavour[a],
                                                                            "offboard"))
