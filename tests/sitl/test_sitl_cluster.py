@@ -1,7 +1,8 @@
 """The paper's information allocation on a real autopilot: the ring of nine with anchors 1 and
-5 (missions/sitl/1L9F-40m-paper.toml, half the paper's gains, delay-compensated laws) on 10
-ArduCopter SITL instances. Its own fleet of 10, started and stopped in this module (named to
-run before the 3-instance session fleets of the other modules, which use the same ports)."""
+5 (missions/sitl/1L9F-40m-paper-stiff.toml: springs at 3/4 of the paper's, dampers at 3/8,
+delay-compensated laws) on 10 ArduCopter SITL instances. Its own fleet of 10, started and
+stopped in this module (named to run before the 3-instance session fleets of the other
+modules, which use the same ports)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import pytest
 from .conftest import ROOT, _start, fleet_file, fly, follower_errors_of_a_checked_flight
 
 pytestmark = pytest.mark.slow
-PAPER = ROOT / "missions" / "sitl" / "1L9F-40m-paper.toml"
+PAPER = ROOT / "missions" / "sitl" / "1L9F-40m-paper-stiff.toml"
 
 
 @pytest.fixture(scope="module")
@@ -31,6 +32,6 @@ def test_the_paper_allocation_flies_on_ten_arducopters(ardupilot_ten, tmp_path):
     proc = fly(PAPER, ff, log, timeout=900.0)
     every = follower_errors_of_a_checked_flight(proc, log, 9)
     rms = math.sqrt(sum(e * e for e in every) / len(every))
-    # measured 2026-12-23, 3 flights: 0.194-0.197 m RMS, 0.63-0.65 m max (the target, 0.15
-    # and 0.6 m, is not met yet)
-    assert rms <= 0.3 and max(every) <= 1.0, (rms, max(every))
+    # the target: 0.15 m RMS, 0.6 m max (docs/flying-sitl.md has the flights; half the
+    # paper's gains, 1L9F-40m-paper.toml, flew 0.194-0.197 m RMS, 0.63-0.65 m max)
+    assert rms <= 0.15 and max(every) <= 0.6, (rms, max(every))
