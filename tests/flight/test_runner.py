@@ -538,6 +538,54 @@ async def test_a_failsafe_during_the_takeoff_refuses_the_flight_at_once(tmp_path
     assert "hold" in kinds and "transit" not in kinds
 
 
+def _landed(outage_of_system_2=None):
+    from chua_mission.emulator.config import FaultConfig
+
+    def configure(cfgs):
+        out = []
+        for c in cfgs:
+            c = replace(c, start_mode="landed", initial_position_ned=(
+                c.initial_position_ned[0], c.initial_position_ned[1], 0.0))
+            if c.system_id == 2 and outage_of_system_2 is not None:
+                c = replace(c, faults=FaultConfig(outage=outage_of_system_2))
+            out.append(c)
+        return out
+    return configure
+
+
+async def test_a_vehicle_gone_silent_during_the_takeoff_refuses_the_flight(tmp_path):
+    """Lockstep: L2's link carries nothing from 1 s to 3 s of its vehicle time, while every
+    vehicle climbs on its own. The takeoff no longer waits it out: it refuses once L2's
+    telemetry is older than telemetry_timeout_s, and every vehicle holds."""
+    with pytest.raises(FlightRefused) as exc:
+        await run_demo(small(), log_dir=tmp_path / "log", T=8.0, ideal=False,
+                       configure=_landed((1.0, 3.0)), airborne=False)
+    msg = str(exc.value)
+    assert "L2 (system 2): telemetry stale (" in msg and "during the takeoff" in msg, msg
+    summary = json.loads((tmp_path / "log" / "summary.json").read_text())
+    assert summary["complete"] is False and "during the takeoff" in summary["error"]
+    kinds = [e["event"] for e in events(tmp_path / "log")]
+    assert "hold" in kinds and "offboard" not in kinds and "transit" not in kinds
+
+
+async def test_a_real_time_cut_during_the_takeoff_refuses_the_flight_over_udp(tmp_path):
+    """Real time over UDP on 127.0.0.1: once every vehicle climbs, L2's link is cut both
+    ways for 2 s of its vehicle time; the flight is refused (no timing asserted)."""
+    async def during(emu, runner):
+        await wait_until(lambda: runner.phase == "takeoff" and all(
+            v.vehicle.mode == "takeoff" for v in emu.vehicles))
+        v = emu.vehicle(2)
+        v._outage = (v.vehicle.t, v.vehicle.t + 2.0)  # the link's outage fault, from now
+        await asyncio.Event().wait()
+
+    with pytest.raises(FlightRefused, match=r"L2 \(system 2\): telemetry stale .*during the "
+                       r"takeoff"):
+        await run_demo(small(), log_dir=tmp_path / "log", T=8.0, ideal=False,
+                       lockstep=False, configure=_landed(), during=during, airborne=False)
+    kinds = [e["event"] for e in events(tmp_path / "log")]
+    assert "hold" in kinds and "transit" not in kinds
+
+
 def test_at_rest_is_the_mean_speed_over_the_window_not_the_latest_sample():
     from collections import deque
 

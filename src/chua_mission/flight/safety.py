@@ -37,22 +37,10 @@ def watch(f: Flight) -> None:
     """Stale telemetry, lost offboard, disarm: mark, report, failsafe; others continue."""
     if f.phase not in FLYING:
         return
-    now_wall = time.monotonic()
     now_ms = f.vehicle_time_ms() if f.lockstep else 0
     for aid in list(f.active()):
-        link = f.links[aid]
-        tel = link.telemetry
-        reason = None
-        if f.lockstep:
-            age = (now_ms - tel.local.time_boot_ms) / 1000.0
-            age_wall = now_wall - tel.local_at
-            if age > f.settings.telemetry_timeout_s or age_wall > STATION_WATCHDOG_S:
-                reason = (f"telemetry stale ({max(age, 0):.2f} s vehicle time)"
-                          if age_wall <= STATION_WATCHDOG_S else
-                          f"telemetry stale: nothing for {age_wall:.1f} s of wall time "
-                          f"(lockstep watchdog {STATION_WATCHDOG_S:g} s)")
-        else:
-            reason = f.clock.stale(aid, f.settings.telemetry_timeout_s)
+        tel = f.links[aid].telemetry
+        reason = stale(f, aid, now_ms)
         if reason is None:
             reason = _implausible(f, aid)
         if reason is None and not tel.armed:
@@ -62,6 +50,26 @@ def watch(f: Flight) -> None:
             reason = f"left offboard (custom_mode {tel.custom_mode:#x})"
         if reason is not None:
             fail(f, aid, reason)
+
+
+def stale(f: Flight, aid: str, now_ms: int | None = None) -> str | None:
+    """Why ``aid``'s telemetry is stale (older than ``telemetry_timeout_s``: of vehicle time
+    in lockstep, with a wall-clock watchdog; of the flight clock in real time), or None.
+    ``now_ms``: the vehicles' time in lockstep (default: read it)."""
+    tel = f.links[aid].telemetry
+    if not f.lockstep:
+        return f.clock.stale(aid, f.settings.telemetry_timeout_s)
+    if tel.local is None:
+        return None  # not heard yet: connect waits for the first sample
+    now_ms = f.vehicle_time_ms() if now_ms is None else now_ms
+    age = (now_ms - tel.local.time_boot_ms) / 1000.0
+    age_wall = time.monotonic() - tel.local_at
+    if age <= f.settings.telemetry_timeout_s and age_wall <= STATION_WATCHDOG_S:
+        return None
+    if age_wall <= STATION_WATCHDOG_S:
+        return f"telemetry stale ({max(age, 0):.2f} s vehicle time)"
+    return (f"telemetry stale: nothing for {age_wall:.1f} s of wall time "
+            f"(lockstep watchdog {STATION_WATCHDOG_S:g} s)")
 
 
 PLAUSIBILITY_MARGIN = 3.0

@@ -7,9 +7,11 @@ disarms 10 s after arming, measured on ArduCopter SITL); PX4's AUTO.TAKEOFF igno
 The phase ends when every vehicle is within ``takeoff_tolerance_m`` of the altitude and
 climbing slower than 0.3 m/s (120 s at most); a vehicle that disarms on the way, or whose
 HEARTBEAT says MAV_STATE_CRITICAL / EMERGENCY (a failsafe: PX4 SIH showed one, sensors lost
-just after takeoff, the vehicle landing at 0.1 m and refusing mode changes), refuses the
-flight at once, with what its autopilot said (STATUSTEXT). A timeout names the vehicles below
-the altitude, with what they said.
+just after takeoff, the vehicle landing at 0.1 m and refusing mode changes), or whose
+telemetry goes stale (``telemetry_timeout_s``, as the safety watch judges it later: the
+vehicles climb on their own, but a vehicle we cannot hear is not flown into the formation),
+refuses the flight at once, with what its autopilot said (STATUSTEXT). A timeout names the
+vehicles below the altitude, with what they said.
 
 A vehicle already armed and at the altitude (a second flight after a hold) is not asked to
 take off again. ``--airborne`` flights skip the phase but refuse any vehicle not armed.
@@ -25,6 +27,7 @@ import asyncio
 from typing import Any
 
 from chua_mission.flight import commands as cmd
+from chua_mission.flight.safety import stale
 from chua_mission.flight.state import Flight, FlightRefused
 from chua_mission.mavlink import offboard
 from chua_mission.mavlink.dialect import mavlink
@@ -86,6 +89,10 @@ async def takeoff(f: Flight) -> None:
                 raise FlightRefused(f"{f.who(a)}: failsafe during the takeoff (HEARTBEAT "
                                     f"system_status {tel.failsafe_state}; it said: "
                                     f"{said(a)})")
+        for a in f.active():  # the vehicles climb on their own: we must still hear them
+            why = stale(f, a)
+            if why is not None:
+                raise FlightRefused(f"{f.who(a)}: {why} during the takeoff")
         return task.done() and all(at_altitude(f, a) for a in f.active())
 
     def no_setpoints() -> dict[str, Any]:
