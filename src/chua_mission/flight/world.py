@@ -20,7 +20,8 @@ holds the runner's settings (both are extension tables of :mod:`chua_mission.mis
     start = "perturbed"           # perturbed: the paper's start where the vehicles are;
                                   # acquire: fly to the stations first (`fly`'s default
                                   # when the key is absent; `demo` uses perturbed)
-    station_tolerance_m = 0.5     # acquisition tolerance
+    station_tolerance_m = 0.5     # acquisition tolerance (a vehicle whose estimate wanders
+                                  # wider: 3 x its profile's estimate_wander_m)
     acquire_timeout_s = 120.0
     settle_s = 5.0                # all inside A for this long after T_g: the transit is done
     max_time_s = 0.0              # stop the transit loop at this mission time (0 = mission T)
