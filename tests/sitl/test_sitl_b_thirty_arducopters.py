@@ -16,7 +16,6 @@ off its slot and in one run of two diverged.
 from __future__ import annotations
 
 import math
-import os
 import re
 import subprocess
 import sys
@@ -28,12 +27,9 @@ from chua_mission.flight.log import formation_rms, read_trajectory
 
 from .conftest import ROOT, events, fly, summary
 
-# opt-in: it holds the whole 2-core machine for 6 min (CI already takes ~40 min)
-THIRTY_VAR = "CHUA_SITL_THIRTY"
-pytestmark = [pytest.mark.slow, pytest.mark.skipif(
-    os.environ.get(THIRTY_VAR) != "1",
-    reason=f"set {THIRTY_VAR}=1 to fly the 30-ArduCopter swarm (6 min holding the whole "
-           "machine)")]
+# in CI with the rest of the SITL tests (6-7 min holding the whole machine); skipped, saying
+# so, only where CHUA_SITL does not name the SITL binaries (conftest.sitl_dir)
+pytestmark = pytest.mark.slow
 MISSION = ROOT / "missions" / "sitl" / "3x10-60m.toml"
 
 

@@ -34,7 +34,7 @@ REST_WINDOW_S = 1.0
 # inside HOLD_SIGMAS of it 1 - exp(-HOLD_SIGMAS^2 / 2) = 98.9 % of the time. Thirty PX4 SIH
 # holding their stations at speed 0.35 reported 0.147 m from them at the median, 0.344 m at
 # the 95th percentile (sigma 0.133 m per axis; px4-sih: 0.12 m): within 0.15 m all at once
-# in none of 1052 samples over 210 s, within 0.36 m in 60-78 % of them
+# in none of 1052 samples over 210 s, within 0.36 m in 64 % of them
 HOLD_SIGMAS = 3.0
 
 
