@@ -133,6 +133,25 @@ def test_the_connect_check_times_the_clock_between_sample_arrivals_not_up_to_now
         _connect_check(WallClock(), {"L1": link}, {"L1": (t0, 1000)})
 
 
+def test_the_connect_check_takes_each_vehicles_clock_offset_while_every_sample_is_fresh():
+    links = {"P": FakeLink(49_800), "A": FakeLink(49_300)}
+    c = VehicleClock(0.3)
+    c.bind(links, lambda: links.keys())
+    t0 = time.monotonic() - 0.9
+    _connect_check(c, links, {"P": (t0, 49_530), "A": (t0, 49_030)})  # 0.3 s per wall s
+    # then the runner's loop stood still (a long pre-flight check): the first samples read
+    # after it are P's oldest buffered one and A's newest
+    links["P"].report(49_860)
+    links["A"].report(63_270)
+    c.now()
+    # P's newest arrive: both advanced 14 s since connect, neither is stale (offsets taken
+    # at this first read instead would put A 13.9 s behind P)
+    links["P"].report(63_800)
+    links["A"].report(63_300)
+    assert c.now() == pytest.approx(14.0)
+    assert c.stale("P", 0.5) is None and c.stale("A", 0.5) is None
+
+
 def test_the_connect_check_calls_a_clock_that_sends_nothing_new_stuck():
     t0 = time.monotonic() - 0.9
     link = FakeLink(1000)  # no sample since the first: a lockstep emulator

@@ -130,7 +130,8 @@ class WallClock:
         self.calibrated = factor
 
     def start(self) -> None:
-        """Zero the per-vehicle offsets and the factor (the transit's start)."""
+        """Zero the per-vehicle offsets and the factor (at connect and the transit's
+        start)."""
         self._veh.restart()
         self._factor.reset(time.monotonic(), self._veh.read())
 

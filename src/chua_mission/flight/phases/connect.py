@@ -103,6 +103,12 @@ def _check_clocks(f: Flight, clocks: dict[str, tuple[float, int]]) -> None:
         return
     factor = float(sorted(factors)[len(factors) // 2])
     f.clock.calibrate(factor)
+    # each vehicle's clock offset, taken now while every vehicle's newest sample is fresh: a
+    # vehicle first read after the loop stood still (the check of a 30-agent mission: 22-25 s
+    # per profile) may be read from its oldest buffered sample while another is read from its
+    # newest, and joined at the same reading the two would differ by the stall (15 ArduCopter
+    # 14.1 s behind 15 PX4 SIH, all failed "stale" entering offboard). The transit restarts it.
+    f.clock.start()
     f.event("vehicle-clock", clock=f.clock.name, speed=f.clock.speed,
             realtime_factor=round(factor, 4))
     why = f.clock.refusal(factor)
