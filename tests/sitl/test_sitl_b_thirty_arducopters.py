@@ -6,9 +6,9 @@ This 2-core machine cannot hold 30 instances and the runner in real time, so `si
 measures the ready fleet, chooses a lower speed, starts the instances again at it, writes it
 into the fleet file, and `fly` flies on the vehicles' clock. Its own fleet, started and stopped in
 this module (named to run before the 3-instance session fleets of the other modules, which
-use ArduCopter instances 0-2's ports). Measured 2026-12-23, three runs, all passed: speed
-0.45, 0.45 and 0.4 chosen, 368-389 s of wall time each (`sitl start` 153-166 s, `fly`
-210-222 s), formation error 0.047-0.050 m RMS (docs/flying-sitl.md). Before the mission's
+use ArduCopter instances 0-2's ports). Measured 2026-12-23/24, four runs, all passed: speed
+0.45, 0.45, 0.4 and 0.4 chosen, 368-408 s of wall time each (`sitl start` 153-167 s, `fly`
+210-242 s), formation error 0.047-0.050 m RMS (docs/flying-sitl.md). Before the mission's
 station tolerance came down to 0.15 m, the last follower to arrive started the transit 0.5 m
 off its slot and in one run of two diverged.
 """
