@@ -21,7 +21,9 @@ MISSION = ROOT / "missions" / "sitl" / "1L2F-40m-tuned.toml"
 
 def test_wind_parm_names_the_sitl_parameters() -> None:
     text = sitl.ardupilot_wind_parm(Wind(speed_m_s=6.0, from_deg=60.0, turbulence_m_s=2.0))
-    assert text.splitlines() == ["SIM_WIND_SPD 6", "SIM_WIND_DIR 60", "SIM_WIND_TURB 2"]
+    # SIM_WIND_T 1: the wind named at every altitude, not SITL's sqrt(altitude / 60 m) profile
+    assert text.splitlines() == ["SIM_WIND_SPD 6", "SIM_WIND_DIR 60", "SIM_WIND_TURB 2",
+                                 "SIM_WIND_T 1"]
 
 
 def test_px4_sih_refuses_wind_before_starting_anything(tmp_path: Path) -> None:
@@ -62,7 +64,7 @@ def test_arducopter_gets_the_wind_defaults_file_last(tmp_path: Path) -> None:
         defaults = argv[argv.index("--defaults") + 1].split(",")
         assert defaults == [str(parm.resolve()), str(run.resolve() / "wind.parm")]
         assert (run / "wind.parm").read_text() == \
-            "SIM_WIND_SPD 3\nSIM_WIND_DIR 60\nSIM_WIND_TURB 1\n"
+            "SIM_WIND_SPD 3\nSIM_WIND_DIR 60\nSIM_WIND_TURB 1\nSIM_WIND_T 1\n"
     finally:
         sitl.stop(run)
 

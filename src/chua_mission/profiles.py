@@ -81,6 +81,10 @@ class VehicleProfile:
     # "fixed": the dead time was chosen outside the fit (the rest fitted at it); "grid": the
     # fit's own grid search chose it
     response_fit_dead_time: str = "grid"
+    # deg: the largest lean the autopilot's position controller commands ([limits]
+    # tilt_max_deg); None: the autopilot's parameter in [tuning]/[parameters], else its
+    # default (tilt_limit_deg)
+    tilt_max_deg: float | None = None
 
     @property
     def finite_jerk(self) -> bool:
@@ -150,6 +154,7 @@ def load_profile(path: str | Path) -> VehicleProfile:
         response_free=free,
         response_identified=root.has("response"),
         response_fit_dead_time=fit_dead_time,
+        tilt_max_deg=lim.float("tilt_max_deg", None, gt=0, lt=90),
     )
 
 
@@ -206,6 +211,47 @@ def position_gain(profile: VehicleProfile, flavour: str | None = None) -> float 
     name = POSITION_GAIN_PARAM[flavour]
     return float(profile.tuning.get(name, profile.parameters.get(
         name, POSITION_GAIN_DEFAULT[flavour])))
+
+
+# the autopilot's lean-angle limit on what its position controller commands (the velocity
+# PID's output included): ArduCopter PSC_ANGLE_MAX (deg; 0: ANGLE_MAX, centidegrees, default
+# 3000 in ArduCopter's source and on the SITL build), PX4 MPC_TILTMAX_AIR (deg, default 45)
+TILT_DEFAULT_DEG = {"px4": 45.0, "ardupilot": 30.0}
+TILT_PARAMS = {"ardupilot": ("PSC_ANGLE_MAX", "ANGLE_MAX"), "px4": ("MPC_TILTMAX_AIR",)}
+
+
+def tilt_from_parameters(flavour: str, params: dict[str, float]) -> float | None:
+    """The lean-angle limit (deg) that an autopilot of ``flavour`` with these parameter
+    values flies with (TILT_PARAMS); None when they do not say."""
+    if flavour == "ardupilot":
+        if params.get("PSC_ANGLE_MAX", 0.0) > 0:
+            return float(params["PSC_ANGLE_MAX"])
+        return float(params["ANGLE_MAX"]) / 100.0 if "ANGLE_MAX" in params else None
+    return float(params["MPC_TILTMAX_AIR"]) if "MPC_TILTMAX_AIR" in params else None
+
+
+def tilt_limit_deg(profile: VehicleProfile) -> float | None:
+    """The lean-angle limit (deg) a vehicle of ``profile`` flies with: its ``[limits]
+    tilt_max_deg``, else the autopilot's parameter in its [tuning], else in its [parameters],
+    else the autopilot's default; None for the emulated-ideal flavour without one (no
+    autopilot: no lean limit)."""
+    if profile.tilt_max_deg is not None:
+        return profile.tilt_max_deg
+    if profile.flavour == "emulated":
+        return None
+    flavour = "ardupilot" if profile.flavour == "ardupilot" else "px4"
+    tilt = tilt_from_parameters(flavour, {**profile.parameters, **profile.tuning})
+    return TILT_DEFAULT_DEG[flavour] if tilt is None else tilt
+
+
+def lean_authority(profile: VehicleProfile) -> float | None:
+    """The horizontal acceleration (m/s^2) the lean-angle limit allows, g tan(tilt): what
+    holds the vehicle against the wind and carries the laws' commands on top; None without
+    a limit (:func:`tilt_limit_deg`)."""
+    from chua_mission.mavlink.frames import tilt_acceleration_limit
+
+    tilt = tilt_limit_deg(profile)
+    return None if tilt is None else tilt_acceleration_limit(tilt)
 
 
 def builtin_profile_path(name: str) -> Path:

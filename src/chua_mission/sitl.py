@@ -238,11 +238,13 @@ def start(kinds: list[str], run_dir: str | Path, *, px4: str | None = None,
 
 def ardupilot_wind_parm(wind: Wind) -> str:
     """An ArduCopter defaults file that puts SITL's vehicle in ``wind``: SIM_WIND_SPD (m/s),
-    SIM_WIND_DIR (degrees the wind comes from, as ``Wind.from_deg``) and SIM_WIND_TURB (its
+    SIM_WIND_DIR (degrees the wind comes from, as ``Wind.from_deg``), SIM_WIND_TURB (its
     turbulence, m/s; SITL's own unseeded, nearly white random gusts, not the emulator's Dryden
-    model: only the intensity carries over)."""
+    model: only the intensity carries over) and SIM_WIND_T 1, the same wind at every altitude
+    (SITL's default profile scales SIM_WIND_SPD by sqrt(altitude / 60 m) below 60 m: 0.41 of it
+    at 10 m), so the wind named is the wind at the vehicles, as in the emulator."""
     return (f"SIM_WIND_SPD {wind.speed_m_s:g}\nSIM_WIND_DIR {wind.from_deg:g}\n"
-            f"SIM_WIND_TURB {wind.turbulence_m_s:g}\n")
+            f"SIM_WIND_TURB {wind.turbulence_m_s:g}\nSIM_WIND_T 1\n")
 
 
 def _alive(pid: int) -> bool:

@@ -31,9 +31,11 @@ def _setpoint(target, mask, pos=(0.0, 0.0, -10.0), acc=(0.0, 0.0, 0.0)):
 
 
 def _fly(wind: Wind, mask: int, seconds: float, drag: float = 0.05, flavour: str = "ardupilot",
-         integral: float = 0.0, sid: int = 1) -> list[tuple[float, float]]:
+         integral: float = 0.0, sid: int = 1, tilt: float | None = None
+         ) -> list[tuple[float, float]]:
     prof = dataclasses.replace(resolve_profile("arducopter-sitl"), air_drag_per_s=0.0,
-                               air_drag_per_m=drag, disturbance_integral_gain=integral)
+                               air_drag_per_m=drag, disturbance_integral_gain=integral,
+                               tilt_max_deg=tilt)
     v = Vehicle(VehicleConfig(system_id=sid, profile=prof, flavour=flavour, start_mode="offboard",
                               period_s=DT, initial_position_ned=(0.0, 0.0, -10.0), wind=wind))
     out = []
@@ -65,6 +67,17 @@ def test_arducopter_holds_its_target_against_the_wind(mask: int) -> None:
     assert p[1] == pytest.approx(-0.8 / K, rel=0.02)
     q = _fly(FROM_EAST, mask, 40.0, integral=1.0)[-1]
     assert abs(q[1]) < 0.005
+
+
+def test_arducopter_cannot_lean_past_its_angle_limit() -> None:
+    """12 m/s from the east, drag k w^2 = 7.2 m/s^2: more than g tan 30 = 5.66 m/s^2 (the
+    profile's ANGLE_MAX 3000 cd), so the hold saturates and the vehicle is blown west at the
+    rest (the integral not winding up meanwhile); with a 45 deg limit (9.81 m/s^2) it holds."""
+    strong = Wind(speed_m_s=12.0, from_deg=90.0)
+    blown = _fly(strong, POS, 6.0, integral=1.0)
+    assert blown[-1][1] < -10.0  # (7.2 - 5.66) t^2 / 2 = 28 m at 6 s, less as it picks up speed
+    held = _fly(strong, POS, 40.0, integral=1.0, tilt=45.0)[-1]
+    assert abs(held[1]) < 0.05
 
 
 def test_calm_air_is_the_same_flight_to_the_last_digit() -> None:

@@ -59,27 +59,32 @@ async def test_identify_recovers_the_emulated_vehicles_response(tmp_path, name):
         assert getattr(r, k) == pytest.approx(getattr(truth, k), rel=0.15), k
     if name == "px4-sih":
         assert r.drag_per_s == pytest.approx(truth.drag_per_s, abs=0.1)
+        assert got.tilt_max_deg is None and "did not answer its lean-angle" in so
     else:
         assert r.acc_max == pytest.approx(truth.acc_max, rel=0.15)
+        # the emulated ArduCopter answers the profile's ANGLE_MAX 3000, PSC_ANGLE_MAX 0
+        assert got.tilt_max_deg == 30.0, so
+        assert "lean-angle limit 30 deg (PSC_ANGLE_MAX 0, ANGLE_MAX 3000)" in so
     series = parse_steps((tmp_path / f"my-{name}-steps.csv").read_text())
     assert series.phase[0] == "vel_step" and series.v.max() > 1.2
 
 
 @pytest.mark.slow
 async def test_identify_learns_the_airframe_drag_in_wind(tmp_path):
-    """The emulated ArduCopter with the shipped drag (c 0.084 1/s, k 0.0081 1/m) in a steady
-    6 m/s from 60 deg: the drag test's leans at airspeeds 6, 4 and 8 m/s give them back."""
+    """The emulated ArduCopter with the shipped drag (c 0.231 1/s, k 0.0354 1/m) in a steady
+    3 m/s from 60 deg, the drag test SITL's was identified by: its leans at airspeeds 3, 1.5
+    and 4.5 m/s give them back."""
     out = tmp_path / "windy.toml"
     truth = resolve_profile("arducopter-sitl")
-    rc, so, se = await _identify("arducopter-sitl", out, "--wind", "6,60",
-                                 wind=Wind(speed_m_s=6.0, from_deg=60.0))
+    rc, so, se = await _identify("arducopter-sitl", out, "--wind", "3,60", "--drag-speed", "1.5",
+                                 wind=Wind(speed_m_s=3.0, from_deg=60.0))
     assert rc == 0, so + se
     assert "drag test: drag_upwind" in so and "airframe drag:" in so
     print(so[so.index("  drag_hold:"):])  # the windows and the fit (pytest -rP shows them)
     got = load_profile(out)
-    assert got.air_drag_per_s == pytest.approx(truth.air_drag_per_s, abs=0.015), so
-    assert got.air_drag_per_m == pytest.approx(truth.air_drag_per_m, abs=0.002), so
-    assert "fitted by chua-mission identify to the lean in 6 m/s from 60 deg" in \
+    assert got.air_drag_per_s == pytest.approx(truth.air_drag_per_s, rel=0.1), so
+    assert got.air_drag_per_m == pytest.approx(truth.air_drag_per_m, rel=0.15), so
+    assert "fitted by chua-mission identify to the lean in 3 m/s from 60 deg" in \
         out.read_text()
 
 

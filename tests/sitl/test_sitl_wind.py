@@ -1,7 +1,7 @@
 """Followers in wind on real ArduCopter SITL: the session's ArduCopter fleet is put in a wind
-(SIM_WIND_SPD, SIM_WIND_DIR, SIM_WIND_TURB, set by PARAM_SET as `sitl start --wind` sets them
-by a defaults file) and flies the cluster with gains that keep a gain margin of 2 through
-`chua-mission fly`; the formation's shape error (every pairwise distance against the
+(SIM_WIND_SPD, SIM_WIND_DIR, SIM_WIND_TURB and SIM_WIND_T 1, set by PARAM_SET as `sitl start
+--wind` sets them by a defaults file) and flies the cluster with gains that keep a gain margin
+of 2 through `chua-mission fly`; the formation's shape error (every pairwise distance against the
 formation's) must stay within the target the docs give (docs/vehicle-models.md)."""
 
 from __future__ import annotations
@@ -26,7 +26,8 @@ MARGIN = ROOT / "missions" / "sitl" / "1L2F-40m-margin.toml"
 def _set_wind(instances, speed: float, from_deg: float, turbulence: float) -> None:
     from chua_mission import sitl as launcher
 
-    wind = {"SIM_WIND_SPD": speed, "SIM_WIND_DIR": from_deg, "SIM_WIND_TURB": turbulence}
+    wind = {"SIM_WIND_SPD": speed, "SIM_WIND_DIR": from_deg, "SIM_WIND_TURB": turbulence,
+            "SIM_WIND_T": 1.0 if speed else 0.0}  # as sitl start --wind: at every altitude
     asyncio.run(launcher.prepare(list(instances), timeout_s=60.0, tuning={"ardupilot": wind}))
 
 

@@ -2,15 +2,13 @@
 is put in a steady 3 m/s from 60 deg at every altitude (SIM_WIND_SPD, SIM_WIND_DIR and
 SIM_WIND_T 1 by PARAM_SET: with SITL's default SIM_WIND_T 0 the wind below SIM_WIND_T_ALT,
 60 m, is SIM_WIND_SPD sqrt(altitude / 60)), flies the step test and the drag test (hold,
-downwind, upwind) at 10 m, and the airframe drag it fits must give back the leans from which
-the shipped `arducopter-sitl` drag was identified: SITL holding in SIM_WIND_SPD 3 and 6 at
-10 m with the default profile, that is in 3 sqrt(1/6) and 6 sqrt(1/6) m/s
+downwind, upwind) at 10 m, and the airframe drag it fits must give the shipped
+`arducopter-sitl` drag's leans (identified by this test) in 3 and 6 m/s within 25 %
 (docs/vehicle-models.md)."""
 
 from __future__ import annotations
 
 import asyncio
-import math
 import subprocess
 import sys
 
@@ -20,7 +18,6 @@ from chua_mission.model.wind import airframe_drag
 from chua_mission.profiles import load_profile, resolve_profile
 
 pytestmark = pytest.mark.slow
-SQRT_PROFILE = math.sqrt(10.0 / 60.0)  # SITL's SIM_WIND_T 0 at 10 m
 
 
 def _set(instances, **params: float) -> None:
@@ -47,8 +44,7 @@ def test_identify_learns_the_airframe_drag_in_wind(ardupilot_fleet, tmp_path):
     assert "airframe drag:" in r.stdout, r.stdout + r.stderr
     got = load_profile(out)
     shipped = resolve_profile("arducopter-sitl")
-    for named in (3.0, 6.0):  # the SIM_WIND_SPD of the shipped values' two leans
-        lean = -airframe_drag(got.air_drag_per_s, got.air_drag_per_m, named * SQRT_PROFILE,
-                              0.0)[0]
-        want = -airframe_drag(shipped.air_drag_per_s, shipped.air_drag_per_m, named, 0.0)[0]
-        assert lean == pytest.approx(want, rel=0.25), (named, r.stdout)
+    for airspeed in (3.0, 6.0):  # the shipped drag was identified by this test
+        lean = -airframe_drag(got.air_drag_per_s, got.air_drag_per_m, airspeed, 0.0)[0]
+        want = -airframe_drag(shipped.air_drag_per_s, shipped.air_drag_per_m, airspeed, 0.0)[0]
+        assert lean == pytest.approx(want, rel=0.25), (airspeed, r.stdout)

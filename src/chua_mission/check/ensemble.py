@@ -6,8 +6,10 @@ laws evaluated every 1/rate s, held and applied after the profile's latency
 (:func:`chua_mission.model.sampled.simulate_sampled`). :func:`_simulated_checks` runs both on
 one chunk of trials and measures them (:mod:`chua_mission.check.measured`). With the mission's
 ``[wind]`` and a profile with airframe drag the sampled-data run's followers fly in it
-(:func:`_wind_disturbance`): the follower acceleration it measures is what holding against
-the wind and its gusts takes too, and a check it fails names the wind.
+(:func:`_wind_disturbance`): its follower acceleration is the laws' command (against
+``xy_acc_max``), its follower lean the command plus the autopilot's hold against the wind
+and its gusts (against the lean-angle limit, ``profiles.lean_authority``), and a check it
+fails names the wind.
 """
 
 
@@ -25,9 +27,11 @@ from chua_mission.check.measured import (
     _command_checks,
     _Context,
     _norm,
+    _peak,
     _separation_check,
     _station_spacing,
     _stop_checks,
+    _upper,
     _windows_check,
     nan_as_inf,
 )
@@ -38,7 +42,7 @@ from chua_mission.model.sampled import SampledRun, SampledSetup, simulate_sample
 from chua_mission.model.simulation import SimResult, simulate
 from chua_mission.model.trials import InitialState, draw_ensemble, explicit_state
 from chua_mission.model.wind import GUST_ALTITUDE_M, EnsembleWind, Wind, load_wind
-from chua_mission.profiles import VehicleProfile, position_gain
+from chua_mission.profiles import VehicleProfile, lean_authority, position_gain, tilt_limit_deg
 
 DIVERGED_FACTOR = 10.0  # a sampled run whose error ends 10x above its initial error diverged
 DIVERGED_FLOOR_M = 0.1  # m, initial errors below this count as this (formations acquired at rest)
@@ -281,6 +285,15 @@ def _sampled_checks(ctx: _Context, prof: VehicleProfile, mission: Any, run: Samp
         per_agent(run.follower_acc_max, run.follower_acc_arg, nfl),
         per_agent(run.follower_jerk_max, run.follower_jerk_arg, nfl),
         per_agent(run.follower_speed_max, run.follower_speed_arg, nfl), mission)
+    lean = lean_authority(prof)
+    if run.follower_lean_max is not None and lean is not None:
+        val, tr, k, ag = _peak(per_agent(run.follower_lean_max, run.follower_lean_arg, nfl), t)
+        res.append(_upper(
+            "follower_lean", "follower lean: the command plus the autopilot's hold against "
+            "the wind", label, val, lean, "m/s^2", ctx.where(ctx.follower(ag), t[k], tr),
+            f"against the {tilt_limit_deg(prof):g} deg lean limit, g tan(tilt) (the command "
+            f"alone is the follower acceleration, against xy_acc_max {prof.xy_acc_max:g} "
+            "m/s^2)"))
     res += _stop_checks(ctx, prof, label, mission, t, _norm(v), run.follower_err.T, t,
                         err_budget)
     if run.min_sep is not None:

@@ -20,7 +20,7 @@ from chua_mission.check.radio import Radio
 from chua_mission.check.report import CheckResult, Status, Where
 from chua_mission.model.layout import SwarmLayout, keepers
 from chua_mission.model.wind import airframe_drag, load_wind
-from chua_mission.profiles import VehicleProfile
+from chua_mission.profiles import VehicleProfile, lean_authority, tilt_limit_deg
 
 LINK_WARN_FRACTION = 0.5  # WARN when a link is more than half full
 PX4_MIN_OFFBOARD_HZ = 2.0  # PX4 leaves offboard below 2 Hz of setpoints
@@ -280,31 +280,56 @@ def _geometry_check(mission: Any) -> CheckResult:
 
 
 WIND_GUST_SD = 3.0  # the gust the wind check holds against: mean + 3 standard deviations
-WIND_WARN_FRACTION = 0.5  # WARN when holding takes more than half the acceleration
+
+
+def held_wind_m_s(c: float, k: float, authority: float) -> float:
+    """The airspeed (m/s) whose drag ``c w + k w^2`` takes the whole lean ``authority``."""
+    if k > 0:
+        return (-c + math.sqrt(c * c + 4.0 * k * authority)) / (2.0 * k)
+    return authority / c if c > 0 else math.inf
 
 
 def _wind_check(mission: Any, prof: VehicleProfile) -> CheckResult | None:
-    """Acceleration authority left after holding against the mission's ``[wind]``: the drag
-    of the mean wind plus a gust of WIND_GUST_SD standard deviations (the profile's airframe
-    drag, model/wind.py) against the profile's ``xy_acc_max``; None in calm air."""
+    """Lean authority left after holding against the mission's ``[wind]``: the drag of the
+    mean wind plus a gust of WIND_GUST_SD standard deviations (the profile's airframe drag,
+    model/wind.py) against what the autopilot's lean-angle limit gives, g tan(tilt)
+    (profiles.lean_authority: ArduCopter's position controller limits its acceleration
+    target, the velocity PID that holds against the wind included, to it; PX4 its thrust
+    tilt). FAIL when the hold takes all of it, naming the wind the vehicle holds; WARN when
+    what is left is less than ``xy_acc_max`` (the limit on the laws' own setpoints: the
+    sampled check measures what they command on top of the hold); None in calm air. A
+    profile without a lean limit (emulated-ideal) holds within ``xy_acc_max``."""
     wind = load_wind(mission)
     if wind.calm:
         return None
     peak = wind.speed_m_s + WIND_GUST_SD * wind.turbulence_m_s
     c, k = prof.air_drag_per_s, prof.air_drag_per_m
     hold = -airframe_drag(c, k, peak, 0.0)[0]  # c peak + k peak^2
-    cap = prof.xy_acc_max
-    name = f"wind: acceleration to hold against {wind.describe()}"
+    tilt = tilt_limit_deg(prof)
+    lean = lean_authority(prof)
+    cap = prof.xy_acc_max if lean is None else lean
+    limit_text = (f"the profile's xy_acc_max {cap:g} m/s^2" if lean is None else
+                  f"the {tilt:g} deg lean limit's {cap:.2f} m/s^2")
+    name = f"wind: lean to hold against {wind.describe()}"
     if not (c or k):
         return CheckResult("wind", name, "static", math.nan, cap, "m/s^2", Status.WARN,
                            Where(), f"{prof.name} has no airframe drag ([emulator] "
                            "air_drag_per_s, air_drag_per_m): the check cannot say what the "
-                           "wind takes of its acceleration")
+                           "wind takes of its lean")
+    left = cap - hold
     status = Status.FAIL if hold >= cap else (
-        Status.WARN if hold > WIND_WARN_FRACTION * cap else Status.PASS)
+        Status.WARN if lean is not None and left < prof.xy_acc_max else Status.PASS)
     detail = (f"peak {peak:g} m/s (mean + {WIND_GUST_SD:g} sd of the gusts): drag "
-              f"{hold:.2f} m/s^2 of the profile's {cap:g} m/s^2, {cap - hold:.2f} m/s^2 left "
-              "for the laws")
+              f"{hold:.2f} m/s^2 of {limit_text}, {left:.2f} m/s^2 left for the laws "
+              f"(their setpoints limited to xy_acc_max {prof.xy_acc_max:g} m/s^2)")
+    if status is not Status.PASS:
+        held = held_wind_m_s(c, k, cap)
+        gusts = WIND_GUST_SD * wind.turbulence_m_s
+        detail += (f"; it holds {held:.1f} m/s of airspeed"
+                   + (f": a mean wind up to {max(held - gusts, 0.0):.1f} m/s with "
+                      f"{wind.turbulence_m_s:g} m/s turbulence" if gusts else ""))
     if status is Status.FAIL:
         detail += f"; the vehicle cannot hold in {wind.describe()}"
+    elif status is Status.WARN:
+        detail += ": the laws' commands may find less than their limit"
     return CheckResult("wind", name, "static", hold, cap, "m/s^2", status, Where(), detail)

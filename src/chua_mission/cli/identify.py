@@ -4,10 +4,12 @@ Flies the bounded step test of :mod:`chua_mission.flight.identify` on a live veh
 samples to ``FILE`` with ``-steps.csv`` for ``.toml`` beside the profile, fits the response
 model (:mod:`chua_mission.model.identify`) and writes the profile: the base profile's limits,
 offboard and link tables (``--base``, default the shipped one of the flavour) with the
-identified ``[response]``. With ``--wind`` (the wind the vehicle flies in) it flies the drag
-test after the step test and writes the fitted linear and quadratic airframe drag to the
-profile's ``[emulator]`` table (``air_drag_per_s``, ``air_drag_per_m``). Exit 0 on success, 1
-when the test aborted or the vehicle did not answer, 2 for bad input.
+identified ``[response]`` and the lean-angle limit the vehicle's parameters give
+(``[limits] tilt_max_deg``, ``profiles.tilt_from_parameters``). With ``--wind`` (the wind
+the vehicle flies in) it flies the drag test after the step test and writes the fitted linear
+and quadratic airframe drag to the profile's ``[emulator]`` table (``air_drag_per_s``,
+``air_drag_per_m``). Exit 0 on success, 1 when the test aborted or the vehicle did not answer,
+2 for bad input.
 """
 
 from __future__ import annotations
@@ -135,6 +137,16 @@ def set_emulator_drag(text: str, per_s: float, per_m: float, comment: str) -> st
     return text.rstrip() + "\n\n[emulator]\n" + keys
 
 
+def set_tilt_limit(text: str, tilt_deg: float, comment: str) -> str:
+    """``text`` with ``tilt_max_deg`` in its ``[limits]`` table (replaced where it has it)."""
+    text = re.sub(r"(?m)^# the autopilot's lean-angle limit.*\n", "", text)
+    text = re.sub(r"(?m)^tilt_max_deg *=.*\n", "", text)
+    key = f"{comment}tilt_max_deg = {tilt_deg:g}\n"
+    if re.search(r"(?m)^\[limits\]$", text):
+        return re.sub(r"(?m)^\[limits\]\n", lambda m: m.group(0) + key, text, count=1)
+    return text.rstrip() + "\n\n[limits]\n" + key
+
+
 def fit_airframe_drag(rec, st, say) -> tuple[float, float, str]:
     """The drag test's windows, printed, and the fit: (c, k, the profile's comment)."""
     from chua_mission.model.wind import fit_drag
@@ -157,7 +169,13 @@ def run(args: argparse.Namespace) -> int:
     from chua_mission.flight.identify import StepTestSettings, run_step_test
     from chua_mission.model.identify import fit_response, format_steps, parse_steps
     from chua_mission.model.wind import parse_wind
-    from chua_mission.profiles import format_response, load_profile, resolve_profile
+    from chua_mission.profiles import (
+        TILT_PARAMS,
+        format_response,
+        load_profile,
+        resolve_profile,
+        tilt_from_parameters,
+    )
 
     _validate(args)
     out = Path(args.profile_out)
@@ -205,6 +223,15 @@ def run(args: argparse.Namespace) -> int:
             "raise it in the written profile to emulate the measured response")
     text = profile_text(Path(base.source).read_text(), args.name or out.stem,
                         format_response(m, csv_path.name, FREE[rec.flavour]), comment)
+    tilt = tilt_from_parameters(rec.flavour, rec.tilt_params)
+    if tilt is not None:
+        names = ", ".join(f"{n} {v:g}" for n, v in rec.tilt_params.items())
+        say(f"lean-angle limit {tilt:g} deg ({names})")
+        text = set_tilt_limit(text, tilt, f"# the autopilot's lean-angle limit, deg: read from "
+                              f"the vehicle by chua-mission identify ({names})\n")
+    else:
+        say("the vehicle did not answer its lean-angle parameters "
+            f"({', '.join(TILT_PARAMS[rec.flavour])}): the profile keeps its own")
     if st.wind is not None:
         try:
             c, k, drag_comment = fit_airframe_drag(rec, st, say)

@@ -115,7 +115,7 @@ class Control:
             # shapes from every setpoint (an acceleration-only one too)
             hold = tuple(k_xy if pos[i] is not None or vel[i] is None else 0.0
                          for i in range(2))
-            rn, re = self.loop.reject(dp, dv, hold)
+            rn, re = self.loop.reject(dp, dv, hold, (a[0], a[1]), self.lean_max)
             push = (push[0] + rn, push[1] + re)
         self.body.step(a, kin, self.dt, self.limits, push)
 

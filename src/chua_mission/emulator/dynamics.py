@@ -205,7 +205,8 @@ class InnerLoop:
         ce = m.acc_drag if ve_sp is None else m.drag_per_s
         return a[0] - cn * v[0], a[1] - ce * v[1]
 
-    def reject(self, dp: list[float], dv: list[float], hold: tuple[float, float]
+    def reject(self, dp: list[float], dv: list[float], hold: tuple[float, float],
+               base: tuple[float, float] = (0.0, 0.0), lean: float = math.inf
                ) -> tuple[float, float]:
         """What the autopilot adds against a disturbance this period, per axis (north,
         east): ``dp``, ``dv`` how far it has pushed the vehicle off the path the same
@@ -220,13 +221,25 @@ class InnerLoop:
         acceleration only (the setpoint that acts now, after the dead time), whose identified
         response has no feedback; only the integral on one given a velocity or position,
         whose identified loop already reacts to the measured state. It is not limited by the
-        loop's acc_max (the shaping's limit; ArduCopter limits the PID by its lean angle,
-        30 degrees = 5.7 m/s^2). In still air the deviation is 0: the same flight."""
+        loop's acc_max (the shaping's limit) but by the lean-angle limit, as ArduCopter's
+        position controller limits its acceleration target: ``base`` the loop's own
+        acceleration this period, ``lean`` g tan(ANGLE_MAX) (profiles.lean_authority; 30 deg:
+        5.66 m/s^2); base + the rejection is held within ``lean`` in norm, and the integral
+        stops growing while it is (ArduCopter's limit flag). In still air the deviation is 0:
+        the same flight."""
         dev, k, ki = self.dev, self.model.velocity_loop_gain, self.disturbance_integral_gain
         out = [0.0, 0.0]
+        errs = [0.0, 0.0]
         for i, acc_only in enumerate(self.acc_only):
-            err = hold[i] * dp[i] + dv[i]  # the velocity loop's error (sign flipped)
+            err = errs[i] = hold[i] * dp[i] + dv[i]  # the velocity loop's error (sign flipped)
             dev[i] += err * self.dt
             integral = -ki * dev[i]
             out[i] = -k * err + integral if acc_only else integral
+        tn, te = base[0] + out[0], base[1] + out[1]
+        n = math.hypot(tn, te)
+        if n > lean:
+            for i in range(2):
+                dev[i] -= errs[i] * self.dt
+            s = lean / n
+            return tn * s - base[0], te * s - base[1]
         return out[0], out[1]

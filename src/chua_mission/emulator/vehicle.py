@@ -49,6 +49,7 @@ mode numbers, constants and measured rules.
 
 from __future__ import annotations
 
+import math
 import random
 from collections import deque
 from dataclasses import dataclass
@@ -85,6 +86,7 @@ from chua_mission.mavlink.dialect import mavlink as mav
 from chua_mission.mavlink.mission import MissionServer
 from chua_mission.mavlink.params import ParamChanged, ParamServer
 from chua_mission.model.wind import GUST_ALTITUDE_M, GaussMarkov, Gusts
+from chua_mission.profiles import lean_authority
 
 Msg = Any
 
@@ -122,6 +124,8 @@ class Vehicle(Commands, Control, Services, Telemetry):
         self.k_v = prof.velocity_loop_gain
         # identified horizontal response
         self.loop = InnerLoop(prof.response, self.dt, prof.disturbance_integral_gain)
+        # m/s^2: the lean-angle limit on ArduCopter's hold against the wind (InnerLoop.reject)
+        self.lean_max = lean_authority(prof) or math.inf
         self.home = frames.GeoOrigin(*config.home)
         self.yaw = 0.0
         self.rng = random.Random(config.seed)

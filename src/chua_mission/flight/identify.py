@@ -57,6 +57,7 @@ from chua_mission.mavlink.dialect import mavlink
 from chua_mission.mavlink.frames import tilt_acceleration_ned
 from chua_mission.model.identify import STEPTEST
 from chua_mission.model.wind import Wind
+from chua_mission.profiles import TILT_PARAMS
 
 MSG_LOCAL = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 MSG_GLOBAL = mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
@@ -113,6 +114,8 @@ class StepRecord:
     # (t_monotonic, roll, pitch, yaw) during the drag test
     drag_phases: list[tuple[str, float, float]] = field(default_factory=list)
     # (name, start monotonic, duration s)
+    # the lean-angle parameters the vehicle answered (profiles.TILT_PARAMS)
+    tilt_params: dict[str, float] = field(default_factory=dict)
 
     def drag_windows(self, wind: Wind) -> list[tuple[str, float, float, float, float]]:
         """Per drag phase (name, r_n, r_e, a_n, a_e): the mean velocity relative to the
@@ -214,6 +217,7 @@ async def _fly(link: VehicleLink, st: StepTestSettings, say: Say) -> StepRecord:
                             f"says {st.flavour}")
     fl = got
     rec = StepRecord(fl, ap)
+    rec.tilt_params = await _read_params(link, TILT_PARAMS[fl])
     say(f"{fl} autopilot; requesting LOCAL_POSITION_NED at {st.rate_hz:g} Hz")
     await _command(link, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
                    _zeros(MSG_LOCAL, 1e6 / st.rate_hz))
@@ -313,6 +317,19 @@ async def _fly(link: VehicleLink, st: StepTestSettings, say: Say) -> StepRecord:
     await _hold(link, fl, streamer)
     say(f"step test done: {len(rec.samples)} LOCAL_POSITION_NED samples; vehicle holding")
     return rec
+
+
+async def _read_params(link: VehicleLink, names: tuple[str, ...]) -> dict[str, float]:
+    """The values of ``names`` the vehicle answers (one PARAM_REQUEST_READ each; an
+    unanswered one left out)."""
+    from chua_mission.mavlink.params import ParamReader
+
+    out = {}
+    for name in names:
+        with contextlib.suppress(ProtocolError):
+            _, out[name] = await link.run_machine(ParamReader(
+                name, target_system=link.system_id, timeout=0.5, retries=2))
+    return out
 
 
 async def _drag_test(link: VehicleLink, st: StepTestSettings, rec: StepRecord,

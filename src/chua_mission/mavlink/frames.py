@@ -109,6 +109,12 @@ def tilt_acceleration_ned(roll: float, pitch: float, yaw: float) -> tuple[float,
     return fwd * cy - right * sy, fwd * sy + right * cy
 
 
+def tilt_acceleration_limit(tilt_deg: float) -> float:
+    """The largest horizontal acceleration, m/s^2, a multicopter holding its altitude gets from
+    its thrust tilted by at most ``tilt_deg`` from the vertical: g tan(tilt)."""
+    return G0 * math.tan(math.radians(tilt_deg))
+
+
 # ---------------------------------------------------------------------------------------------
 # geodetic <-> ECEF <-> local tangent plane
 

@@ -26,9 +26,10 @@ path the same commands fly in still air; with ``reject`` (ArduCopter: the PID ar
 target it shapes from every setpoint, ``emulator/dynamics.InnerLoop.reject``) the autopilot
 adds ``-k e - k_i int e``, ``e = K dp + dv``, against that deviation (:class:`_Deviation`,
 exact by superposition: the loop is linear and the commands are the same on both paths); the
-recorded follower acceleration is then the command plus that feedback, what the thrust must
-give; before t = 0 it already holds against the push of the start (the hover the flight
-starts from). Followers flown as velocity feel it in their identified loop's forcing.
+recorded follower lean (``follower_lean_max``) is then the command plus that feedback, what
+the thrust must give (the command alone is ``follower_acc_max``); before t = 0 it already
+holds against the push of the start (the hover the flight starts from). Followers flown as
+velocity feel it in their identified loop's forcing, and their recorded lean is the command.
 
 The laws are the model's stacked laws (:mod:`chua_mission.model.laws`; docs/architecture.md,
 'One law, two uses'); this
@@ -112,6 +113,10 @@ class SampledRun:
     min_sep_pair: np.ndarray | None
     leader_err_arg: np.ndarray | None = None
     follower_err_arg: np.ndarray | None = None
+    # with a disturbance: the largest follower lean (the command plus the autopilot's
+    # rejection of the push, what the thrust must give, m/s^2) and its follower; else None
+    follower_lean_max: np.ndarray | None = None
+    follower_lean_arg: np.ndarray | None = None
 
 
 def _reference_stepper(chua: ChuaParams, params: RateParams, dt: float):
@@ -299,6 +304,8 @@ def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: f
     out_lc = np.empty((K, trials, N_L, 2))
     out_fa = np.empty((K, trials))
     out_fa_arg = np.empty((K, trials), dtype=np.int32)
+    out_fl = np.zeros((K, trials)) if disturbance is not None else None
+    out_fl_arg = np.zeros((K, trials), dtype=np.int32) if disturbance is not None else None
     out_fj = np.zeros((K, trials))
     out_fj_arg = np.zeros((K, trials), dtype=np.int32)
     out_fv = np.empty((K, trials))
@@ -397,11 +404,15 @@ def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: f
         if disturbance is not None:
             push = disturbance.push(w)
         if nf:
-            thrust = a_cmd if dev is None or reject is None else \
-                a_cmd + dev.feedback(dp, dv, di)
-            an = _norms(thrust).reshape(trials, -1)
+            an = _norms(a_cmd).reshape(trials, -1)
             out_fa_arg[k] = np.argmax(an, axis=1)
             out_fa[k] = an[rows, out_fa_arg[k]]
+            if out_fl is not None:  # the lean: the command plus the autopilot's hold
+                thrust = a_cmd if dev is None or reject is None else \
+                    a_cmd + dev.feedback(dp, dv, di)
+                ln_ = _norms(thrust).reshape(trials, -1)
+                out_fl_arg[k] = np.argmax(ln_, axis=1)
+                out_fl[k] = ln_[rows, out_fl_arg[k]]
             jn = _norms(a_cmd - prev_a).reshape(trials, -1) / h
             out_fj_arg[k] = np.argmax(jn, axis=1)
             out_fj[k] = jn[rows, out_fj_arg[k]]
@@ -470,4 +481,4 @@ def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: f
 
     return SampledRun(rate_hz, latency_s, out_t, out_s, out_sdot, out_lc, out_fa, out_fa_arg,
                       out_fj, out_fj_arg, out_fv, out_fv_arg, out_le, out_fe, out_sep,
-                      out_pair, out_le_arg, out_fe_arg)
+                      out_pair, out_le_arg, out_fe_arg, out_fl, out_fl_arg)
