@@ -5,7 +5,9 @@ data on PX4 SIH and ArduCopter SITL; docs/vehicle-models.md):
 
 1. connect (:class:`~chua_mission.flight.vehicle.VehicleLink`), wait for HEARTBEAT, request
    LOCAL_POSITION_NED at the setpoint rate and GLOBAL_POSITION_INT (SET_MESSAGE_INTERVAL with
-   zeros in the unused parameters: ArduCopter denies NaN in param3);
+   zeros in the unused parameters: ArduCopter denies NaN in param3), and read the lean-angle
+   parameters (``profiles.TILT_PARAMS``: PSC_ANGLE_MAX and ANGLE_MAX, or MPC_TILTMAX_AIR; one
+   PARAM_REQUEST_READ each, an unanswered one left out);
 2. take off unless already flying at the altitude. PX4: arm, NAV_TAKEOFF to home AMSL +
    altitude (lat/lon/yaw NaN: "here"). ArduPilot: GUIDED, arm, NAV_TAKEOFF with zeros and the
    relative altitude in param7, and NO setpoints until the climb is done (setpoints streamed
