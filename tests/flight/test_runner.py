@@ -586,6 +586,31 @@ async def test_a_real_time_cut_during_the_takeoff_refuses_the_flight_over_udp(tm
     assert "hold" in kinds and "transit" not in kinds
 
 
+async def test_a_pre_flight_check_that_holds_the_loop_does_not_refuse_the_takeoff(
+        tmp_path, monkeypatch):
+    """Real time over UDP: the check reads no telemetry while it runs (5.3 s on 10 ArduCopter
+    SITL, where every vehicle's newest sample was then that old when the takeoff began). The
+    takeoff judges staleness only after its first period has read what arrived meanwhile."""
+    import time
+
+    import chua_mission.check as check
+
+    real = check.run_check
+
+    def slow(*a, **kw):
+        time.sleep(1.5)  # holds the event loop, as the check's computation does
+        return real(*a, **kw)
+
+    monkeypatch.setattr(check, "run_check", slow)
+    # one leader: no swarm network to open (nothing between the check and the takeoff reads)
+    one = load_mission(ROOT / "missions" / "first-flight-1.toml")
+    res = await run_demo(one, log_dir=tmp_path / "log", T=4.0, ideal=False,
+                         lockstep=False, configure=_landed(), airborne=False)
+    kinds = [e["event"] for e in events(res.log_dir)]
+    assert "check" in kinds and "takeoff" in kinds and "transit" in kinds, kinds
+    assert not res.flight["failed_vehicles"], res.flight["failed_vehicles"]
+
+
 def test_at_rest_is_the_mean_speed_over_the_window_not_the_latest_sample():
     from collections import deque
 

@@ -69,6 +69,7 @@ async def takeoff(f: Flight) -> None:
         armed.add(aid)
 
     armed: set[str] = set()  # NAV_TAKEOFF accepted
+    first_tick = f.counters["ticks"]
     seen_armed: set[str] = set()  # and a HEARTBEAT showed it armed since
     task = asyncio.ensure_future(f.on_all({a: one(a) for a in climbing}))
 
@@ -89,10 +90,14 @@ async def takeoff(f: Flight) -> None:
                 raise FlightRefused(f"{f.who(a)}: failsafe during the takeoff (HEARTBEAT "
                                     f"system_status {tel.failsafe_state}; it said: "
                                     f"{said(a)})")
-        for a in f.active():  # the vehicles climb on their own: we must still hear them
-            why = stale(f, a)
-            if why is not None:
-                raise FlightRefused(f"{f.who(a)}: {why} during the takeoff")
+        # the vehicles climb on their own, but we must still hear them: judged from the
+        # phase's first period on, once what arrived meanwhile is read (the pre-flight check
+        # before it reads nothing for seconds: 5.3 s on 10 ArduCopter SITL)
+        if f.counters["ticks"] > first_tick:
+            for a in f.active():
+                why = stale(f, a)
+                if why is not None:
+                    raise FlightRefused(f"{f.who(a)}: {why} during the takeoff")
         return task.done() and all(at_altitude(f, a) for a in f.active())
 
     def no_setpoints() -> dict[str, Any]:
