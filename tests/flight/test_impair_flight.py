@@ -272,6 +272,29 @@ async def test_a_cut_of_one_vehicle_in_the_acquisition_holds_the_flight(tmp_path
     assert "transit" not in [e["event"] for e in _events(res)]
 
 
+async def test_a_vehicle_lost_while_the_offboard_setpoints_stream_leaves_no_command_unsent(
+        tmp_path):
+    # L3 silent from 0.3 s of its vehicle time, in the 1.2 s of setpoints before the mode
+    # request: hold-all aborts in the request's first period, before its task starts. The
+    # mode commands were once made before the task ran ("coroutine 'Flight.command' was
+    # never awaited" under 30 % loss): now they are made when it runs.
+    import gc
+    import warnings
+
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        res = await run_demo(load_mission(THREE), log_dir=tmp_path / "off", T=6.0,
+                             ideal=False, configure=_l3_far_and_cut((0.3, 9.0)),
+                             settings=_acquire())
+        gc.collect()
+    f = res.flight
+    assert not f["complete"] and list(f["failed_vehicles"]) == ["L3"], f["failed_vehicles"]
+    (why,) = [d for d in f["degraded"] if " aborted: " in d]
+    assert why.startswith("offboard aborted: L3 ("), why
+    never = [str(w.message) for w in seen if "never awaited" in str(w.message)]
+    assert not never, never
+
+
 async def test_a_real_time_cut_in_the_acquisition_holds_the_flight_over_udp(tmp_path):
     # real time over UDP on 127.0.0.1: once the acquisition runs, L3's link is cut both ways
     # for 2 s of its vehicle time; its telemetry goes stale on the wall clock and the flight

@@ -29,10 +29,14 @@ async def enter_offboard(f: Flight, build: Callable[[], dict[str, Any]]) -> None
             await f.pace()
     if f.aborted is not None:  # a vehicle failed while the setpoints streamed: no mode change
         return
-    task = asyncio.ensure_future(f.on_all({
-        a: f.command(a, mavlink.MAV_CMD_DO_SET_MODE, cmd.set_mode_params(f.flavour[a],
-                                                                           "offboard"))
-        for a in f.active()}))
+
+    async def request() -> None:  # the commands made when it runs: a task cancelled before
+        # it starts (the failure policy aborting in the first period) leaves none un-awaited
+        await f.on_all({a: f.command(a, mavlink.MAV_CMD_DO_SET_MODE,
+                                     cmd.set_mode_params(f.flavour[a], "offboard"))
+                        for a in f.active()})
+
+    task = asyncio.ensure_future(request())
 
     def in_offboard() -> bool:
         if task.done() and task.exception() is not None:

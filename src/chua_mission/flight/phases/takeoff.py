@@ -71,7 +71,12 @@ async def takeoff(f: Flight) -> None:
     armed: set[str] = set()  # NAV_TAKEOFF accepted
     first_tick = f.counters["ticks"]
     seen_armed: set[str] = set()  # and a HEARTBEAT showed it armed since
-    task = asyncio.ensure_future(f.on_all({a: one(a) for a in climbing}))
+
+    async def all_of_them() -> None:  # one() made when it runs (a task cancelled before it
+        # starts leaves no coroutine un-awaited)
+        await f.on_all({a: one(a) for a in climbing})
+
+    task = asyncio.ensure_future(all_of_them())
 
     def said(a: str) -> str:
         return "; ".join(f.links[a].telemetry.statustext[-3:]) or "no STATUSTEXT"
