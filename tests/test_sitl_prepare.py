@@ -50,7 +50,7 @@ async def test_ready_waits_until_every_sensor_is_healthy():
 @pytest.mark.slow
 async def test_a_vehicle_that_stays_unhealthy_is_named_with_its_bits():
     async with EmulatedFleet([_config(1e9)], clock="realtime") as emu:
-        with pytest.raises(ConfigError) as exc:
+        with pytest.raises(sitl.NotReady) as exc:  # not bad input: `sitl start` exits 1
             await sitl.prepare([Inst("ardupilot", 0, 1, emu.connection_strings[0])], timeout_s=3.0)
     msg = str(exc.value)
     assert "ardupilot instance 0" in msg and "SYS_STATUS unhealthy bits 0x4000" in msg, msg
@@ -157,3 +157,30 @@ def test_a_fleet_started_at_another_speed_runs_every_instance_at_it_and_says_so(
     assert (fleet.speed, fleet.clock) == (0.5, "vehicle")  # `fly` flies on their clock
     with pytest.raises(ConfigError, match="--speed = 0: must be in 0.01..100"):
         sitl.start(["px4"], run, px4=str(tmp_path / "px4"), speed=0)
+
+
+def test_sitl_start_exits_1_when_the_instances_do_not_become_ready(tmp_path, monkeypatch,
+                                                                    capsys):
+    # a fleet that started but did not get ready (two PX4 SIH of a mixed 30 sent no
+    # PARAM_VALUE echo at a loaded machine) is a failed start, not bad input: exit 1, stopped
+    from chua_mission.cli import main
+
+    fake = tmp_path / "arducopter"
+    fake.write_text("#!/bin/sh\nexec sleep 30\n")
+    fake.chmod(0o755)
+    (tmp_path / "copter.parm").write_text("")
+
+    async def not_ready(insts, **_kw):
+        raise sitl.NotReady("ardupilot instance 0: PARAM_SET SYSID_THISMAV: no echo")
+
+    monkeypatch.setattr(sitl, "prepare", not_ready)
+    run = tmp_path / "run"
+    root = Path(__file__).resolve().parents[1]
+    rc = main(["sitl", "start", str(root / "missions" / "first-flight-1.toml"),
+               "--autopilot", "ardupilot", "--arducopter", str(fake),
+               "--ardupilot-defaults", str(tmp_path / "copter.parm"),
+               "--fleet-out", str(tmp_path / "f.toml"), "--run-dir", str(run), "--speed", "1"])
+    err = capsys.readouterr().err
+    assert rc == 1, err
+    assert "did not become ready" in err and "no echo" in err, err
+    assert sitl.stop(run) == 0  # already stopped

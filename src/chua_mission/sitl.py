@@ -42,7 +42,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from chua_mission.errors import ConfigError, ProtocolError
+from chua_mission.errors import ChuaMissionError, ConfigError, ProtocolError
 from chua_mission.model.wind import CALM, Wind
 
 KINDS = ("px4", "ardupilot")
@@ -56,6 +56,11 @@ EARTH_R = 6378137.0
 # PX4 parameters for flying without RC or a GCS failsafe (INT32 unless noted)
 PX4_PARAMS = {"COM_RC_IN_MODE": 4, "COM_OBL_RC_ACT": 5, "NAV_DLL_ACT": 0, "NAV_RCL_ACT": 0}
 PX4_REAL_PARAMS = {"MIS_TAKEOFF_ALT": 10.0}
+
+
+class NotReady(ChuaMissionError):
+    """Instances that started but did not become ready to fly (no answer, unhealthy sensors,
+    parameters not confirmed): a failure of the fleet, not bad input (`sitl start` exits 1)."""
 
 
 # Each instance runs under a parent that waits for it (its PID is the one recorded; the
@@ -407,7 +412,7 @@ async def prepare(instances: list[Instance], timeout_s: float = 90.0,
     res = await asyncio.gather(*[one(i) for i in instances], return_exceptions=True)
     errs = [str(r) for r in res if isinstance(r, BaseException)]
     if errs:
-        raise ConfigError("sitl", "prepare", "; ".join(errs))
+        raise NotReady("; ".join(errs))
 
 
 SWARM_BASE_PORT = 14700  # distributed flights: the ground station's swarm port, agents + k

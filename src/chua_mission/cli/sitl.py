@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import sys
 from pathlib import Path
 
 
@@ -142,6 +143,11 @@ def run(args: argparse.Namespace) -> int:
                     speed = chosen
                     write_fleet()
                     print(f"fleet file: {out} (speed = {speed:g})")
+        except sitl.NotReady as exc:  # the fleet failed, not the input: exit 1
+            sitl.stop(args.run_dir)
+            print(f"chua-mission sitl start: the instances did not become ready, stopped "
+                  f"them: {exc}", file=sys.stderr)
+            return 1
         except BaseException:
             sitl.stop(args.run_dir)
             raise
