@@ -196,3 +196,55 @@ async def test_setpoints_on_the_wire_and_in_the_tlog_are_pymavlinks_bytes(tmp_pa
     path = tmp_path / "log" / "links" / "F1.1-sys4.tlog"
     assert [p for _, p in read_tlog(path)] == want
     assert _read_all(path) == {"SET_POSITION_TARGET_LOCAL_NED": len(want)}
+
+
+async def test_messages_nobody_reads_are_tlogged_and_counted_without_being_decoded(tmp_path):
+    """Real UDP on 127.0.0.1: lone ATTITUDE frames (streamed, read by nothing in a flight)
+    are written to the tlog byte for byte and counted as the framer would, without going
+    through it; a listener attached gets them decoded, and a bad CRC is still refused."""
+    log = FlightLog(tmp_path / "log")
+    veh = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    veh.bind(("127.0.0.1", 0))
+    veh.setblocking(False)
+    link = VehicleLink("L1", "udpin:127.0.0.1:0", 1, tlog=log.tlog("L1-sys1").write)
+    await link.open()
+    framed = []
+    feed = link.link.framer.feed_datagram
+    link.link.framer.feed_datagram = lambda data: (framed.append(data), feed(data))[1]
+    codec = new_codec(1, 1)
+    heard = []
+    sent = []
+    try:
+        addr = link.link.local_address
+
+        def burst(i0: int, n: int) -> None:
+            for i in range(i0, i0 + n):
+                for m in (codec.attitude_encode(i * 20, 0.01 * i, 0.0, 1.0, 0.0, 0.0, 0.0),
+                          codec.local_position_ned_encode(i * 20, 1.0, 2.0, -10.0, 0, 0, 0)):
+                    sent.append(pack_message(codec, m))
+                    veh.sendto(sent[-1], addr)
+
+        async def until(ms: int) -> None:
+            await link.wait_for(lambda t: t.local is not None
+                                and t.local.time_boot_ms == ms, 5.0, "LOCAL_POSITION_NED")
+
+        burst(0, 30)
+        await until(29 * 20)
+        skipped = link.link.stats.messages_in
+        bad = bytearray(pack_message(codec, codec.attitude_encode(0, 0, 0, 0, 0, 0, 0)))
+        bad[-1] ^= 0xFF
+        veh.sendto(bytes(bad), addr)
+        with link.listening(lambda lk, m: heard.append(m.get_type())):
+            burst(30, 10)
+            await until(39 * 20)
+        malformed = link.link.stats.malformed_frames
+    finally:
+        link.close()
+        veh.close()
+        log.close()
+    assert skipped == 30 and link.received == 80
+    assert framed[0] == bytes(bad)  # the bad frame went to the framer, which refused it
+    assert len(framed) == 11 and malformed == 1
+    assert heard.count("ATTITUDE") == 10
+    assert [p for _, p in read_tlog(tmp_path / "log" / "links" / "L1-sys1.tlog")] == sent
+    assert link.frames_missed == 1  # the refused frame's sequence number, no other

@@ -164,3 +164,23 @@ def test_signed_swarm_frames_decode_as_pymavlink_parses_them_without_a_key():
     assert FastDecoder(mavlink, ("CHUA_STATE",)).decode(buf) is None  # unsigned decoder
     hb = pack_message(tx, mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
     assert dec.decode(hb).get_type() == "HEARTBEAT"
+
+
+def test_frame_check_names_what_pymavlinks_decode_accepts_and_nothing_else():
+    from chua_mission.mavlink.fastcodec import FrameCheck
+
+    chk = FrameCheck(mavlink).msgid
+    codec = new_codec(7, 1)
+    att = pack_message(codec, codec.attitude_encode(1234, 0.1, -0.2, 1.5, 0.01, 0.0, -0.03))
+    hb = pack_message(codec, codec.heartbeat_encode(2, 12, 129, 6 << 16, 4, 3))
+    for frame in (att, hb):
+        assert chk(frame) == new_codec(255, 0).decode(bytearray(frame)).get_msgId()
+    bad = bytearray(att)
+    bad[12] ^= 0x40  # a payload bit: the CRC no longer matches
+    unknown = bytearray(att)
+    unknown[7] = 0xF0  # a message id outside the dialect
+    signed = new_codec(7, 1)
+    enable_signing(signed, bytes(range(32)))
+    for data in (bytes(bad), bytes(unknown), att + hb, att[:-1], b"",
+                 pack_message(signed, signed.attitude_encode(1, 0, 0, 0, 0, 0, 0))):
+        assert chk(data) is None

@@ -8,8 +8,11 @@ link.Framer`, malformed input counted in ``link.stats``) and a codec, turns mess
 (mission upload/download, command/ack) with :meth:`run_machine`. The control loop's hot path
 rides on the Link's ``on_datagram`` hook: a datagram that is exactly one unsigned
 LOCAL_POSITION_NED of our vehicle is decoded by :class:`~chua_mission.mavlink.fastcodec.
-FastDecoder` into a slotted :class:`LocalPosition` without a pymavlink object; everything else
-goes through the Link's framer. Setpoints are packed by the fast encoder's
+FastDecoder` into a slotted :class:`LocalPosition` without a pymavlink object; a lone frame
+of a message nothing reads (ATTITUDE and the like, :data:`READ` says what is read) while no
+machine or listener is attached is CRC-checked (:class:`~chua_mission.mavlink.
+fastcodec.FrameCheck`), tlogged and counted as the framer's path would, and not decoded;
+everything else goes through the Link's framer. Setpoints are packed by the fast encoder's
 ``packer(SET_POSITION_TARGET_LOCAL_NED)`` with our codec (seq advances per frame) and sent as
 raw bytes on the Link.
 
@@ -33,7 +36,7 @@ from typing import Any
 
 from chua_mission.errors import ConfigError, ProtocolError
 from chua_mission.mavlink.dialect import mavlink, new_codec, pack_message
-from chua_mission.mavlink.fastcodec import FastDecoder, FastEncoder
+from chua_mission.mavlink.fastcodec import FastDecoder, FastEncoder, FrameCheck
 from chua_mission.mavlink.link import Link, open_link
 
 MAV_AUTOPILOT_PX4 = mavlink.MAV_AUTOPILOT_PX4  # 12
@@ -44,6 +47,13 @@ ARDUPILOT_GUIDED = 4  # ArduCopter custom_mode GUIDED
 FRAME_LOCAL_NED = mavlink.MAV_FRAME_LOCAL_NED
 _SETPOINT = mavlink.MAVLink_set_position_target_local_ned_message
 
+
+# the messages :meth:`VehicleLink._message` reads (the others only a machine, a waiter or a
+# listener can want)
+READ = frozenset(getattr(mavlink, f"MAVLINK_MSG_ID_{t}") for t in (
+    "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "HEARTBEAT", "HOME_POSITION", "SYS_STATUS",
+    "STATUSTEXT"))
+_FRAME_CHECK = FrameCheck(mavlink)
 
 # a LOCAL_POSITION_NED this much older than the newest (ms) is a reboot, not a late copy
 REBOOT_JUMP_MS = 10_000
@@ -207,8 +217,9 @@ class VehicleLink:
     # -- bytes in ------------------------------------------------------------------------
     def _datagram(self, data: bytes, addr) -> bool:
         """Every UDP datagram, before the Link's framer: take a lone LOCAL_POSITION_NED of
-        our vehicle on the hot path (True: consumed; tlogged here as the one frame it is).
-        Everything else goes to the framer and is tlogged frame by frame in _link_message."""
+        our vehicle on the hot path (True: consumed; tlogged here as the one frame it is), and
+        a lone frame of a message nothing reads (module docstring). Everything else goes to
+        the framer and is tlogged frame by frame in _link_message."""
         if self.peer is None:
             self.peer = addr
         lp = self._fast_in(data)  # the control loop's hot path (mavlink/fastcodec.py)
@@ -224,7 +235,20 @@ class VehicleLink:
             if self._waiters:
                 self._check_waiters()
             return True
-        return False
+        if self._machines or self.on_message is not None:
+            return False  # they may read any message: the framer decodes it (waiters read
+            # the Telemetry, which only READ messages change)
+        mid = _FRAME_CHECK.msgid(data)
+        if mid is None or mid in READ:
+            return False
+        # a frame nobody reads: what _link_message does with it, without decoding it
+        self.link.stats.messages_in += 1
+        if self.tlog is not None:
+            self.tlog(data)
+        if data[5] == self.system_id:
+            self._sequence(data[6], data[4])
+            self.received += 1
+        return True
 
     def _link_message(self, m: Any, addr) -> None:
         if self.tlog is not None:

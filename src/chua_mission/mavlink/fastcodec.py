@@ -39,6 +39,11 @@ Public API::
                                              # pymavlink's parser without a key)
         .fields(data) -> (msgid, src_system, src_component, values) | None
                                              # values in constructor order; no object built
+    FrameCheck(mav)
+        .msgid(data) -> int | None           # the message id of a datagram that is exactly
+                                             # one unsigned MAVLink 2 frame of the dialect
+                                             # with a good CRC (what pymavlink's decode
+                                             # accepts), its payload not decoded; else None
 """
 
 from __future__ import annotations
@@ -218,3 +223,25 @@ class FastDecoder:
         m._header = self._mav.MAVLink_header(cls.id, data[2], data[3], data[1], data[4],
                                              data[5], data[6])
         return m
+
+
+class FrameCheck:
+    """Is a datagram exactly one unsigned MAVLink 2 frame of a message of the dialect that
+    pymavlink's ``decode`` would accept (length, CRC with its CRC_EXTRA)? Its id if so, else
+    None; the payload is not unpacked. For a receiver that does not read some messages: such
+    a frame is logged and counted as it is, and nothing is decoded (a valid-CRC frame of a
+    known id always decodes, so nothing is lost)."""
+
+    def __init__(self, mav: Any):
+        self._extra = {mid: bytes((cls.crc_extra,)) for mid, cls in mav.mavlink_map.items()}
+
+    def msgid(self, data: bytes) -> int | None:
+        n = len(data)
+        if n < 12 or data[0] != 0xFD or data[2] != 0 or n != 12 + data[1]:
+            return None
+        mid = data[7] | (data[8] << 8) | (data[9] << 16)
+        extra = self._extra.get(mid)
+        if extra is None or crc16(data[1:n - 2] + extra, 0xFFFF) != \
+                data[n - 2] | (data[n - 1] << 8):
+            return None
+        return mid
