@@ -66,3 +66,23 @@ def test_bank_is_double_scroll_and_deterministic():
     assert np.abs(bank[:, 0]).max() < 3.0
     np.testing.assert_array_equal(bank, state_bank(m.oscillator, b.xi0, b.discard, b.count,
                                                    b.spacing, b.step))
+
+
+def test_one_run_step_is_the_general_step_bit_for_bit():
+    """The generating leader steps one run every period (its own path in step_T, one
+    region's map): the same bits as the general path on that run, inside, outside and
+    across |xi_1| = 1 (the textbook fallback)."""
+    rng = np.random.default_rng(1)
+    edge = rng.uniform(0.995, 1.005, 200) * rng.choice([-1, 1], 200)
+    xs = np.concatenate([rng.normal(0, 1.5, (400, 3)),
+                         np.column_stack([edge, rng.normal(0, 1, (200, 2))])])
+    st = ChuaStepper(P, 0.005)
+    crossed = 0
+    a = xs[-1].reshape(3, 1)
+    for x in list(xs) + [None] * 3000:  # the random states, then a trajectory from the last
+        xT = np.ascontiguousarray((x if x is not None else a[:, 0]).reshape(3, 1))
+        a, stages = st.step_T(xT)
+        b, stages_b = st._step_many(xT)
+        assert a.tobytes() == b.tobytes() and stages.tobytes() == stages_b.tobytes()
+        crossed += bool((np.abs(stages) > 1).any() and (np.abs(stages) <= 1).any())
+    assert crossed > 20  # the textbook fallback was taken

@@ -7,6 +7,7 @@ an array of shape ``(..., 3)``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -134,6 +135,11 @@ class ChuaStepper:
 
     def step_T(self, xT: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The same step on the transposed layout: xT (3, n) -> ((3, n), stages (4, n))."""
+        if xT.shape[1] == 1:  # one run (the generating leader, every period): one region's
+            return self._step_one(xT)  # map only, the same numbers
+        return self._step_many(xT)
+
+    def _step_many(self, xT: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         x1 = xT[0]
         inner = np.abs(x1) <= 1.0
         sgn = np.copysign(1.0, x1)
@@ -147,6 +153,25 @@ class ChuaStepper:
             new, stb = _rk4_with_stages(xT[:, bad].T, self.h, self.p)
             out[:3, bad] = new.T
             out[3:, bad] = stb.T
+        return out[:3], out[3:]
+
+    def _step_one(self, xT: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`step_T` of one run, (3, 1): the map of its region alone (:meth:`_step_many`
+        computes both and picks one per run with np.where), the same operations on the same
+        numbers (tested bit for bit)."""
+        x1 = float(xT[0, 0])
+        if abs(x1) <= 1.0:
+            out = self._WiT @ xT
+            ok = not float(np.abs(out[3:]).max()) > 1.0  # as margin 1 - |m| < 0
+        else:
+            sgn = math.copysign(1.0, x1)
+            out = self._WoT @ xT
+            out += self._wo * sgn
+            ok = not float((out[3:] * sgn).min()) < 1.0  # as margin m - 1 < 0
+        if not ok:  # a stage crossed |xi_1| = 1: the textbook RK4 of chua_rhs
+            new, stb = _rk4_with_stages(xT.T, self.h, self.p)
+            out[:3] = new.T
+            out[3:] = stb.T
         return out[:3], out[3:]
 
 
