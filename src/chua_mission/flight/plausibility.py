@@ -94,39 +94,47 @@ def plausible(prev_sample: TelemetrySample | None, new_sample: TelemetrySample, 
     if len(p) != 3 or len(v) != 3:
         return f"telemetry sample must have 3 position and 3 velocity components, not " \
                f"{len(p)} and {len(v)}"
-    if not all(map(math.isfinite, p)):
+    # plain float arithmetic, one line per check: the runner calls this for every vehicle
+    # and period (the reasons are only formatted for a sample that fails)
+    fin = math.isfinite
+    px, py, pz = p
+    vx, vy, vz = v
+    if not (fin(px) and fin(py) and fin(pz)):
         return f"non-finite position {_fmt(p)} m"
-    if not all(map(math.isfinite, v)):
+    if not (fin(vx) and fin(vy) and fin(vz)):
         return f"non-finite velocity {_fmt(v)} m/s"
-    dist = math.hypot(*p)
+    dist = math.hypot(px, py, pz)
     if dist > lim.max_distance_m:
         return (f"position {_fmt(p)} m is {dist:.6g} m from the mission origin, beyond "
                 f"{lim.max_distance_m:g} m")
     m = lim.margin
-    vxy, vz = math.hypot(v[0], v[1]), abs(v[2])
-    for name, speed, vmax in (("horizontal", vxy, _limit(lim.xy_vel_max)),
-                              ("vertical", vz, _limit(lim.z_vel_max))):
+    xy_v, z_v = _limit(lim.xy_vel_max), _limit(lim.z_vel_max)
+    for name, speed, vmax in (("horizontal", math.hypot(vx, vy), xy_v),
+                              ("vertical", abs(vz), z_v)):
         if vmax is not None and speed > m * vmax + lim.vel_slack:
             return (f"{name} speed {speed:.6g} m/s beyond the profile's {vmax:g} m/s x margin "
                     f"{m:g} (+ {lim.vel_slack:g} m/s)")
-    if prev_sample is None or not (dt > 0 and math.isfinite(dt)):
+    if prev_sample is None or not (dt > 0 and fin(dt)):
         return None
-    pp, pv = tuple(map(float, prev_sample.pos)), tuple(map(float, prev_sample.vel))
-    if not (all(map(math.isfinite, pp)) and all(map(math.isfinite, pv))):
+    qx, qy, qz = map(float, prev_sample.pos)
+    wx, wy, wz = map(float, prev_sample.vel)
+    if not (fin(qx) and fin(qy) and fin(qz) and fin(wx) and fin(wy) and fin(wz)):
         return None  # nothing to compare with (the previous sample was already refused)
-    axes = (("horizontal", math.hypot(p[0] - pp[0], p[1] - pp[1]), math.hypot(pv[0], pv[1]),
-             math.hypot(v[0] - pv[0], v[1] - pv[1]), lim.xy_vel_max, lim.xy_acc_max),
-            ("vertical", abs(p[2] - pp[2]), abs(pv[2]), abs(v[2] - pv[2]), lim.z_vel_max,
-             lim.z_acc_max))
-    for name, dp, v0, dv, vmax, amax in axes:
-        vmax, amax = _limit(vmax), _limit(amax)
-        reach = []
+    xy_a, z_a = _limit(lim.xy_acc_max), _limit(lim.z_acc_max)
+    for name, dp, v0, dv, vmax, amax in (
+            ("horizontal", math.hypot(px - qx, py - qy), math.hypot(wx, wy),
+             math.hypot(vx - wx, vy - wy), xy_v, xy_a),
+            ("vertical", abs(pz - qz), abs(wz), abs(vz - wz), z_v, z_a)):
         if amax is not None:
-            reach.append(v0 * dt + 0.5 * amax * dt * dt)
-        if vmax is not None:
-            reach.append(vmax * dt)
-        if reach:
-            bound = m * min(reach) + lim.pos_slack_m
+            reach = v0 * dt + 0.5 * amax * dt * dt
+            if vmax is not None:
+                reach = min(reach, vmax * dt)
+        elif vmax is not None:
+            reach = vmax * dt
+        else:
+            reach = None
+        if reach is not None:
+            bound = m * reach + lim.pos_slack_m
             if dp > bound:
                 return (f"{name} position jumped {dp:.6g} m in {dt:.6g} s, beyond the "
                         f"{bound:.6g} m the profile's speed/acceleration limits allow "
