@@ -262,7 +262,7 @@ def test_nothing_forbidden_is_reachable_from_a_leader_or_a_follower():
 @pytest.mark.parametrize("seed", range(5))
 def test_follower_groups_give_every_follower_its_own_step_bit_for_bit(seed):
     """The centralised runner's grouped evaluation is each Follower.step, to the last bit
-    (the lockstep metrics do not move), and a group mixing different data cannot form."""
+    (the lockstep metrics do not move), each row of a group with its own stored data."""
     from chua_mission.flight.agents import FollowerGroups
 
     layout, agents, _ = swarm()
@@ -274,16 +274,18 @@ def test_follower_groups_give_every_follower_its_own_step_bit_for_bit(seed):
     want = np.array([agents[a].step(prov.follower_relations(a, pos, vel)).acceleration
                      for a in layout.followers])
     groups = FollowerGroups(layout, followers, ids)
-    assert len(groups.groups) == FG.n  # follower l of every cluster together
+    # one group per neighbour count, anchoring and gains (here two: anchored or not)
+    assert len(groups.groups) == len({(len(x.neighbours), x.anchored) for x in followers})
     got = np.full((len(followers), 2), np.nan)
     groups.step(np.array([pos[a] for a in ids]), np.array([vel[a] for a in ids]), got)
     assert got.tobytes() == want.tobytes()
-    # one follower with other weights is a group of its own, still bit for bit
+    # one follower with other weights, still bit for bit in its group
     odd = agents["F2.3"]
     odd._weights = odd._weights * 1.5
     want[layout.followers.index("F2.3")] = odd.step(
         prov.follower_relations("F2.3", pos, vel)).acceleration
+    n_groups = len(groups.groups)
     groups = FollowerGroups(layout, followers, ids)
-    assert len(groups.groups) == FG.n + 1
+    assert len(groups.groups) == n_groups
     groups.step(np.array([pos[a] for a in ids]), np.array([vel[a] for a in ids]), got)
     assert got.tobytes() == want.tobytes()

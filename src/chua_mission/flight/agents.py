@@ -290,49 +290,50 @@ class FollowerGroups:
     """Every follower's eq:follower_law in a few calls instead of one per agent (the
     centralised runner, which measures every vehicle, evaluates them all each period).
 
-    Followers whose stored data are the same (their offsets rho_l - rho_m and rho_l, weights,
-    gains, anchoring, and neighbours by follower index: follower l of every cluster, the
-    follower graph being the clusters' common one) form a group, and one
-    :func:`~chua_mission.model.laws.follower_acceleration` call over the group's leading axis
-    gives each member the very numbers its :meth:`Follower.step` gives (tested bit for bit):
-    each reads only the rows of the neighbours its row of Table info names. ``ids``: the
-    agent order of the position arrays (``layout.agents``).
+    Followers with the same number of neighbours, anchoring and gains form a group, and one
+    :func:`~chua_mission.model.laws.follower_acceleration` call over the group's leading
+    axis, each row with its own stored data (offsets rho_l - rho_m and rho_l, weights),
+    gives each member the very numbers its :meth:`Follower.step` gives (tested bit for
+    bit): each reads only the rows of the neighbours its row of Table info names. ``ids``:
+    the agent order of the position arrays (``layout.agents``).
     """
 
     def __init__(self, layout, followers: list[Follower], ids: list[str]) -> None:
         row = {a: j for j, a in enumerate(ids)}
         groups: dict[tuple, list[Follower]] = {}
         for a in followers:
-            key = (tuple(layout.index_of[m] for m in a.neighbours), a.k_s, a.c_s, a.gamma,
-                   a.k_p, a.c_p, a._rho_diff.tobytes(), a._weights.tobytes(),
-                   None if a.rho is None else a.rho.tobytes())
+            key = (len(a.neighbours), a.anchored, a.k_s, a.c_s, a.gamma, a.k_p, a.c_p)
             groups.setdefault(key, []).append(a)
         nl = len(layout.leaders)
         self.groups = []
         for members in groups.values():
             a = members[0]
+            k = len(a.neighbours)
             own = np.array([row[x.agent_id] for x in members])  # (c,)
             nbr = np.array([[row[m] for m in x.neighbours] for x in members],
-                           dtype=int).reshape(len(members), len(a.neighbours))  # (c, k)
+                           dtype=int).reshape(len(members), k)  # (c, k)
             lead = (np.array([row[layout.anchor_of[x.agent_id]] for x in members])
                     if a.anchored else None)
-            self.groups.append((a, own, nbr, lead, own - nl))
+            data = (np.array([x._rho_diff for x in members]).reshape(len(members), k, 2),
+                    np.array([x._weights for x in members]).reshape(len(members), k),
+                    np.array([x.rho for x in members]) if a.anchored else None)
+            self.groups.append((a, own, nbr, lead, own - nl, data))
 
     def step(self, P: np.ndarray, V: np.ndarray, out: np.ndarray) -> None:
         """Accelerations (m/s^2) of every follower into ``out`` (rows in follower order, as
         ``ids[nl:]``) from mission-plane positions P and velocities V, (n, 2) in ``ids``
         order."""
-        for a, own, nbr, lead, dst in self.groups:
+        for a, own, nbr, lead, dst, (rho_diff, weights, rho) in self.groups:
             q, w = P[own], V[own]  # (c, 2)
             rel_p = q[:, None, :] - P[nbr]  # (c, k, 2)
             rel_v = w[:, None, :] - V[nbr]
             if lead is None:
-                out[dst] = laws.follower_acceleration(rel_p, rel_v, a._rho_diff, a._weights,
+                out[dst] = laws.follower_acceleration(rel_p, rel_v, rho_diff, weights,
                                                       a.k_s, a.c_s)
             else:
                 out[dst] = laws.follower_acceleration(
-                    rel_p, rel_v, a._rho_diff, a._weights, a.k_s, a.c_s, a.gamma, a.k_p,
-                    a.c_p, q - P[lead], w - V[lead], a.rho)
+                    rel_p, rel_v, rho_diff, weights, a.k_s, a.c_s, a.gamma, a.k_p,
+                    a.c_p, q - P[lead], w - V[lead], rho)
 
 
 def build_agent(layout, aid: str, sigma: np.ndarray, rho: np.ndarray, gains, *,

@@ -71,7 +71,10 @@ def follower_acceleration(rel_pos: np.ndarray, rel_vel: np.ndarray, rho_diff: np
     rel_pos: (..., k, 2) q_l - q_m over the k follower neighbours, m. rel_vel: (..., k, 2)
     qdot_l - qdot_m, m/s. rho_diff: (k, 2) stored rho_l - rho_m, m. weights: (k,) a_lm.
     For an anchored follower (gamma > 0): leader_rel_pos (..., 2) q_l - p_i, m;
-    leader_rel_vel (..., 2) qdot_l - pdot_i, m/s; rho (2,) stored rho_l, m.
+    leader_rel_vel (..., 2) qdot_l - pdot_i, m/s; rho (2,) stored rho_l, m. Over many
+    followers at once (a leading axis), rho_diff (..., k, 2), weights (..., k) and rho
+    (..., 2) may carry each one's own stored data: every row gets the numbers of its own
+    call.
 
     Returns -sum_m a_lm [k_s (e_l - e_m) + c_s (edot_l - edot_m)] - gamma (k_p e_l + c_p edot_l)
     with e_l - e_m = (q_l - q_m) - (rho_l - rho_m), e_l = (q_l - p_i) - rho_l.
@@ -79,7 +82,7 @@ def follower_acceleration(rel_pos: np.ndarray, rel_vel: np.ndarray, rho_diff: np
     rel_p = np.asarray(rel_pos, dtype=float) - np.asarray(rho_diff, dtype=float)
     rel_v = np.asarray(rel_vel, dtype=float)
     w = np.asarray(weights, dtype=float)
-    acc = -np.sum(w[:, None] * (k_s * rel_p + c_s * rel_v), axis=-2)
+    acc = -np.sum(w[..., None] * (k_s * rel_p + c_s * rel_v), axis=-2)
     if gamma > 0:
         if leader_rel_pos is None or leader_rel_vel is None or rho is None:
             raise ValueError("an anchored follower (gamma > 0) needs leader_rel_pos, "
