@@ -248,3 +248,39 @@ async def test_messages_nobody_reads_are_tlogged_and_counted_without_being_decod
     assert heard.count("ATTITUDE") == 10
     assert [p for _, p in read_tlog(tmp_path / "log" / "links" / "L1-sys1.tlog")] == sent
     assert link.frames_missed == 1  # the refused frame's sequence number, no other
+
+
+async def test_a_datagram_of_telemetry_and_unread_frames_is_taken_frame_by_frame(tmp_path):
+    """Real UDP on 127.0.0.1: LOCAL_POSITION_NED + ATTITUDE in one datagram (the emulator
+    packs a period's streams together) are tlogged frame by frame, byte for byte, the
+    position used, without the framer; with garbage appended the framer takes the datagram
+    (and writes only the frames, counting the garbage) as before."""
+    log = FlightLog(tmp_path / "log")
+    veh = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    veh.bind(("127.0.0.1", 0))
+    veh.setblocking(False)
+    link = VehicleLink("L1", "udpin:127.0.0.1:0", 1, tlog=log.tlog("L1-sys1").write)
+    await link.open()
+    framed = []
+    feed = link.link.framer.feed_datagram
+    link.link.framer.feed_datagram = lambda data: (framed.append(data), feed(data))[1]
+    codec = new_codec(1, 1)
+    sent = []
+    try:
+        addr = link.link.local_address
+        for i in range(30):
+            pair = [pack_message(codec, codec.local_position_ned_encode(
+                        i * 20, 1.0 * i, 2.0, -10.0, 0.5, 0.0, 0.0)),
+                    pack_message(codec, codec.attitude_encode(i * 20, 0.01, 0, 1, 0, 0, 0))]
+            sent += pair
+            veh.sendto(b"".join(pair) + (GARBAGE if i >= 25 else b""), addr)
+        await link.wait_for(lambda t: t.local is not None and t.local.time_boot_ms == 29 * 20,
+                            5.0, "the last LOCAL_POSITION_NED")
+        garbage = link.link.stats.garbage_bytes
+    finally:
+        link.close()
+        veh.close()
+        log.close()
+    assert len(framed) == 5 and garbage > 0  # the five with garbage, and only they
+    assert [p for _, p in read_tlog(tmp_path / "log" / "links" / "L1-sys1.tlog")] == sent
+    assert link.received == 60 and link.local_count == 30 and link.frames_missed == 0

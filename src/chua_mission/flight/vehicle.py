@@ -54,6 +54,7 @@ READ = frozenset(getattr(mavlink, f"MAVLINK_MSG_ID_{t}") for t in (
     "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "HEARTBEAT", "HOME_POSITION", "SYS_STATUS",
     "STATUSTEXT"))
 _FRAME_CHECK = FrameCheck(mavlink)
+_LOCAL_ID = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED  # 32: fits the id's low byte
 
 # a LOCAL_POSITION_NED this much older than the newest (ms) is a reboot, not a late copy
 REBOOT_JUMP_MS = 10_000
@@ -218,30 +219,53 @@ class VehicleLink:
     def _datagram(self, data: bytes, addr) -> bool:
         """Every UDP datagram, before the Link's framer: take a lone LOCAL_POSITION_NED of
         our vehicle on the hot path (True: consumed; tlogged here as the one frame it is), and
-        a lone frame of a message nothing reads (module docstring). Everything else goes to
-        the framer and is tlogged frame by frame in _link_message."""
+        a lone frame of a message nothing reads (module docstring); a datagram of several
+        such frames (the emulator packs a period's streams together) frame by frame.
+        Everything else goes to the framer and is tlogged frame by frame in _link_message."""
         if self.peer is None:
             self.peer = addr
-        lp = self._fast_in(data)  # the control loop's hot path (mavlink/fastcodec.py)
-        if lp is not None and lp[1] == self.system_id:
-            if data[0] == 0xFD:  # one frame: v2 seq at byte 4, component 6; v1 at 2 and 4
-                self._sequence(data[6], data[4])
-            elif data[0] == 0xFE:
-                self._sequence(data[4], data[2])
-            if self.tlog is not None:
-                self.tlog(data)  # exactly one CRC-checked frame
-            self.received += 1
-            self._local(LocalPosition(lp[1], lp[3]), self.clock())
-            if self._waiters:
-                self._check_waiters()
+        if self._local_frame(data):
             return True
         if self._machines or self.on_message is not None:
             return False  # they may read any message: the framer decodes it (waiters read
             # the Telemetry, which only READ messages change)
-        mid = _FRAME_CHECK.msgid(data)
+        frames = _FRAME_CHECK.split(data)
+        if frames is None:
+            return False  # not only checked frames (garbage, v1, signed): the framer
+        got = [(f, f[7] | (f[8] << 8) | (f[9] << 16)) for f in frames]
+        if any(mid in READ and not self._is_local(f) for f, mid in got):
+            return False  # a message to decode: the framer, as before
+        for f, mid in got:
+            if not self._local_frame(f):
+                self._unread_frame(f, mid)
+        return True
+
+    def _is_local(self, frame: bytes) -> bool:
+        return frame[7] == _LOCAL_ID and frame[8] == 0 and frame[9] == 0 \
+            and frame[5] == self.system_id
+
+    def _local_frame(self, data: bytes) -> bool:
+        """One LOCAL_POSITION_NED frame of our vehicle on the hot path (True: taken)."""
+        lp = self._fast_in(data)  # the control loop's hot path (mavlink/fastcodec.py)
+        if lp is None or lp[1] != self.system_id:
+            return False
+        if data[0] == 0xFD:  # one frame: v2 seq at byte 4, component 6; v1 at 2 and 4
+            self._sequence(data[6], data[4])
+        elif data[0] == 0xFE:
+            self._sequence(data[4], data[2])
+        if self.tlog is not None:
+            self.tlog(data)  # exactly one CRC-checked frame
+        self.received += 1
+        self._local(LocalPosition(lp[1], lp[3]), self.clock())
+        if self._waiters:
+            self._check_waiters()
+        return True
+
+    def _unread_frame(self, data: bytes, mid: int | None) -> bool:
+        """A checked frame (id ``mid``; None: not one) of a message nothing reads: what
+        _link_message does with it, without decoding it (True: taken)."""
         if mid is None or mid in READ:
             return False
-        # a frame nobody reads: what _link_message does with it, without decoding it
         self.link.stats.messages_in += 1
         if self.tlog is not None:
             self.tlog(data)

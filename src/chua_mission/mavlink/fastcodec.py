@@ -44,6 +44,7 @@ Public API::
                                              # one unsigned MAVLink 2 frame of the dialect
                                              # with a good CRC (what pymavlink's decode
                                              # accepts), its payload not decoded; else None
+        .split(data) -> list[bytes] | None   # the frames of a datagram of such frames only
 """
 
 from __future__ import annotations
@@ -245,3 +246,17 @@ class FrameCheck:
                 data[n - 2] | (data[n - 1] << 8):
             return None
         return mid
+
+    def split(self, data: bytes) -> list[bytes] | None:
+        """The frames of a datagram made of nothing but such frames back to back (what the
+        framer would cut out of it, in order), else None."""
+        out, i, n = [], 0, len(data)
+        while i < n:
+            if n - i < 12 or data[i] != 0xFD:
+                return None
+            frame = data[i:i + 12 + data[i + 1]]
+            if self.msgid(frame) is None:
+                return None
+            out.append(frame)
+            i += len(frame)
+        return out
