@@ -319,7 +319,11 @@ async def test_continue_policy_drops_a_lost_follower_and_the_swarm_reaches_the_g
     a = res.agents
     assert a["F1.1"]["outcome"] == "stopped by the ground station"
     assert a["F1.1"]["degraded"] == ["flew without F1.2"]
-    assert "stale and the rest cannot continue" in a["F1.2"]["outcome"]  # alone: unanchored
+    # alone (unanchored) it holds on its stale neighbours; on a loaded machine the ground
+    # station's wall-clock watchdog may send it to hold first (its agent then sees its own
+    # vehicle leave offboard: 2 of 4 runs at load 10-20, 1 of 8 at load 6): held either way
+    assert ("stale and the rest cannot continue" in a["F1.2"]["outcome"]
+            or "own vehicle left offboard" in a["F1.2"]["outcome"]), a["F1.2"]["outcome"]
     for x in ("L1", "L2", "F2.1", "F2.2"):
         assert a[x]["complete"], (x, a[x]["outcome"])
 
