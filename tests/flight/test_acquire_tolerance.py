@@ -64,8 +64,11 @@ async def test_a_timed_out_acquisition_names_who_was_not_there(tmp_path):
     settings = replace(load_flight_settings(load_mission(SMALL)), start="acquire",
                        acquire_timeout_s=0.5)
 
-    def configure(cfgs):  # vehicle 2 hovers 60 m from the stations, the others on theirs
-        return [replace(c, initial_position_ned=(c.initial_position_ned[0] + 60.0,
+    # vehicle 2 hovers 600 m from the stations, the others on theirs. Not 60 m: lockstep gives
+    # up only when the limit has passed in vehicle time and in wall time, and a quiet machine
+    # flies 0.5 s of wall time as several seconds of vehicle time, enough to close 60 m
+    def configure(cfgs):
+        return [replace(c, initial_position_ned=(c.initial_position_ned[0] + 600.0,
                                                  *c.initial_position_ned[1:]))
                 if c.system_id == 2 else c for c in cfgs]
 
