@@ -7,6 +7,7 @@ CHUA_RATE works.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
 import subprocess
@@ -198,23 +199,35 @@ async def test_setpoints_on_the_wire_and_in_the_tlog_are_pymavlinks_bytes(tmp_pa
     assert _read_all(path) == {"SET_POSITION_TARGET_LOCAL_NED": len(want)}
 
 
-async def test_messages_nobody_reads_are_tlogged_and_counted_without_being_decoded(tmp_path):
-    """Real UDP on 127.0.0.1: lone ATTITUDE frames (streamed, read by nothing in a flight)
-    are written to the tlog byte for byte and counted as the framer would, without going
-    through it; a listener attached gets them decoded, and a bad CRC is still refused."""
+@contextlib.asynccontextmanager
+async def _tlogged_link(tmp_path: Path):
+    """Real UDP on 127.0.0.1: a vehicle socket and L1's VehicleLink, tlogged to
+    tmp_path/log/links/L1-sys1.tlog, every datagram its framer gets recorded -> (vehicle
+    socket, link, the framer's datagrams, system 1's codec); all closed on exit."""
     log = FlightLog(tmp_path / "log")
     veh = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     veh.bind(("127.0.0.1", 0))
     veh.setblocking(False)
     link = VehicleLink("L1", "udpin:127.0.0.1:0", 1, tlog=log.tlog("L1-sys1").write)
     await link.open()
-    framed = []
+    framed: list[bytes] = []
     feed = link.link.framer.feed_datagram
     link.link.framer.feed_datagram = lambda data: (framed.append(data), feed(data))[1]
-    codec = new_codec(1, 1)
+    try:
+        yield veh, link, framed, new_codec(1, 1)
+    finally:
+        link.close()
+        veh.close()
+        log.close()
+
+
+async def test_messages_nobody_reads_are_tlogged_and_counted_without_being_decoded(tmp_path):
+    """Real UDP on 127.0.0.1: lone ATTITUDE frames (streamed, read by nothing in a flight)
+    are written to the tlog byte for byte and counted as the framer would, without going
+    through it; a listener attached gets them decoded, and a bad CRC is still refused."""
     heard = []
     sent = []
-    try:
+    async with _tlogged_link(tmp_path) as (veh, link, framed, codec):
         addr = link.link.local_address
 
         def burst(i0: int, n: int) -> None:
@@ -238,10 +251,6 @@ async def test_messages_nobody_reads_are_tlogged_and_counted_without_being_decod
             burst(30, 10)
             await until(39 * 20)
         malformed = link.link.stats.malformed_frames
-    finally:
-        link.close()
-        veh.close()
-        log.close()
     assert skipped == 30 and link.received == 80
     assert framed[0] == bytes(bad)  # the bad frame went to the framer, which refused it
     assert len(framed) == 11 and malformed == 1
@@ -255,18 +264,8 @@ async def test_a_datagram_of_telemetry_and_unread_frames_is_taken_frame_by_frame
     packs a period's streams together) are tlogged frame by frame, byte for byte, the
     position used, without the framer; with garbage appended the framer takes the datagram
     (and writes only the frames, counting the garbage) as before."""
-    log = FlightLog(tmp_path / "log")
-    veh = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    veh.bind(("127.0.0.1", 0))
-    veh.setblocking(False)
-    link = VehicleLink("L1", "udpin:127.0.0.1:0", 1, tlog=log.tlog("L1-sys1").write)
-    await link.open()
-    framed = []
-    feed = link.link.framer.feed_datagram
-    link.link.framer.feed_datagram = lambda data: (framed.append(data), feed(data))[1]
-    codec = new_codec(1, 1)
     sent = []
-    try:
+    async with _tlogged_link(tmp_path) as (veh, link, framed, codec):
         addr = link.link.local_address
         for i in range(30):
             pair = [pack_message(codec, codec.local_position_ned_encode(
@@ -277,10 +276,6 @@ async def test_a_datagram_of_telemetry_and_unread_frames_is_taken_frame_by_frame
         await link.wait_for(lambda t: t.local is not None and t.local.time_boot_ms == 29 * 20,
                             5.0, "the last LOCAL_POSITION_NED")
         garbage = link.link.stats.garbage_bytes
-    finally:
-        link.close()
-        veh.close()
-        log.close()
     assert len(framed) == 5 and garbage > 0  # the five with garbage, and only they
     assert [p for _, p in read_tlog(tmp_path / "log" / "links" / "L1-sys1.tlog")] == sent
     assert link.received == 60 and link.local_count == 30 and link.frames_missed == 0
