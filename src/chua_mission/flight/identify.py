@@ -219,7 +219,7 @@ async def _fly(link: VehicleLink, st: StepTestSettings, say: Say) -> StepRecord:
                             f"says {st.flavour}")
     fl = got
     rec = StepRecord(fl, ap)
-    rec.tilt_params = await _read_params(link, TILT_PARAMS[fl])
+    rec.tilt_params = await link.read_params(TILT_PARAMS[fl])
     say(f"{fl} autopilot; requesting LOCAL_POSITION_NED at {st.rate_hz:g} Hz")
     await _command(link, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
                    _zeros(MSG_LOCAL, 1e6 / st.rate_hz))
@@ -319,19 +319,6 @@ async def _fly(link: VehicleLink, st: StepTestSettings, say: Say) -> StepRecord:
     await _hold(link, fl, streamer)
     say(f"step test done: {len(rec.samples)} LOCAL_POSITION_NED samples; vehicle holding")
     return rec
-
-
-async def _read_params(link: VehicleLink, names: tuple[str, ...]) -> dict[str, float]:
-    """The values of ``names`` the vehicle answers (one PARAM_REQUEST_READ each; an
-    unanswered one left out)."""
-    from chua_mission.mavlink.params import ParamReader
-
-    out = {}
-    for name in names:
-        with contextlib.suppress(ProtocolError):
-            _, out[name] = await link.run_machine(ParamReader(
-                name, target_system=link.system_id, timeout=0.5, retries=2))
-    return out
 
 
 async def _drag_test(link: VehicleLink, st: StepTestSettings, rec: StepRecord,

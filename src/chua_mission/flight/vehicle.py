@@ -30,7 +30,7 @@ import asyncio
 import contextlib
 import math
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -422,6 +422,19 @@ class VehicleLink:
             raise ProtocolError(f"{self.name} (system {self.system_id}): "
                                 f"{machine.failure.operation}: {machine.failure.reason}")
         return machine.result
+
+    async def read_params(self, names: Iterable[str],
+                          timeout: float = 0.5, retries: int = 2) -> dict[str, float]:
+        """The values of the parameters ``names`` the vehicle answers, one
+        PARAM_REQUEST_READ each (``timeout`` s, ``retries``); an unanswered one is left out."""
+        from chua_mission.mavlink.params import ParamReader
+
+        out: dict[str, float] = {}
+        for name in names:
+            with contextlib.suppress(ProtocolError):
+                _, out[name] = await self.run_machine(ParamReader(
+                    name, target_system=self.system_id, timeout=timeout, retries=retries))
+        return out
 
     async def wait_for(self, predicate: Callable[[Telemetry], bool], timeout: float,
                        what: str) -> None:

@@ -249,15 +249,10 @@ async def check_tuning(f: Flight, aid: str) -> None:
     """Read each parameter of the profile's ``[tuning]`` (what its figures assume) from the
     vehicle; warn, naming the parameter and both values, where it differs or cannot be read.
     Not a refusal: the laws stay stable, the formation is only looser (docs/flying-sitl.md)."""
-    from chua_mission.mavlink.params import ParamReader
-
     link, prof = f.links[aid], f.spec[aid].profile
+    read = await link.read_params(prof.tuning)
     for name, want in prof.tuning.items():
-        try:
-            _, got = await link.run_machine(ParamReader(name, target_system=link.system_id,
-                                                        timeout=0.5, retries=2))
-        except ProtocolError:
-            got = None
+        got = read.get(name)
         if got is not None and math.isclose(got, want, rel_tol=1e-6, abs_tol=1e-6):
             continue
         seen = "could not be read" if got is None else f"= {got:g} on the vehicle"
