@@ -31,7 +31,8 @@ import sys
 import time
 
 from chua_mission.emulator.config import VehicleConfig
-from chua_mission.emulator.fleet import Fleet, numbered_configs
+from chua_mission.emulator.fleet import Fleet
+from chua_mission.emulator.fleet_file import numbered_configs
 from chua_mission.mavlink.dialect import mavlink as mav
 from chua_mission.mavlink.dialect import new_codec
 

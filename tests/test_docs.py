@@ -313,7 +313,7 @@ def test_cheap_documented_commands_run(page, argv, tmp_path, capsys):
 
 
 # ------------------------------------------------------------------ formats.md coverage
-LOADERS = ["mission.py", "fleet.py", "profiles.py", "flight/world.py", "emulator/config.py"]
+LOADERS = ["mission.py", "fleet.py", "profiles.py", "flight/world.py", "emulator/fleet_file.py"]
 READERS = {"float", "int", "str", "floats", "bool", "table", "tables", "raw", "has"}
 
 

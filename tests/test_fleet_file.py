@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 
 from chua_mission.cli import main
-from chua_mission.emulator.config import load_fleet as load_emulated
-from chua_mission.emulator.config import read_fleet_file
+from chua_mission.emulator.fleet_file import load_fleet as load_emulated
+from chua_mission.emulator.fleet_file import read_fleet_file
 from chua_mission.errors import ConfigError
 from chua_mission.fleet import load_fleet, shift_port
 

@@ -230,7 +230,8 @@ async def test_upload_recovers_from_late_copies_and_a_stall_over_udp(flavour):
     MISSION_ACK INVALID_SEQUENCE, transfer open; PX4: ignored), then a stalled transfer that
     the uploader starts over; both end with the plan stored and read back."""
     from chua_mission.mavlink.link import open_link, run_client
-    from chua_mission.mavlink.mission import MissionDownloader, MissionItem, MissionUploader
+    from chua_mission.mavlink.mission_client import MissionDownloader, MissionUploader
+    from chua_mission.mavlink.mission_item import MissionItem
 
     items = [MissionItem.waypoint(i, 47.3977 + 1e-4 * i, 8.5456, 10.0) for i in range(3)]
     for fault in ("duplicate-request", "stall-once"):

@@ -19,7 +19,7 @@ from chua_mission.emulator.vehicle import (
 )
 from chua_mission.errors import ConfigError
 from chua_mission.mavlink.dialect import mavlink as mav
-from chua_mission.mavlink.mission import MissionItem
+from chua_mission.mavlink.mission_item import MissionItem
 from chua_mission.profiles import builtin_profile_path, load_profile
 
 PX4 = load_profile(builtin_profile_path("px4-multicopter"))

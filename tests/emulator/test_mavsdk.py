@@ -8,7 +8,8 @@ import socket
 import pytest
 
 from chua_mission.emulator.config import VehicleConfig
-from chua_mission.emulator.fleet import Fleet, numbered_configs
+from chua_mission.emulator.fleet import Fleet
+from chua_mission.emulator.fleet_file import numbered_configs
 
 mavsdk = pytest.importorskip("mavsdk.asyncio")
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402

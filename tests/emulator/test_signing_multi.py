@@ -8,8 +8,10 @@ import hashlib
 from conftest import VEL_ONLY, open_client
 
 from chua_mission.emulator.config import VehicleConfig
-from chua_mission.emulator.fleet import Fleet, numbered_configs, signing_timestamp
+from chua_mission.emulator.fleet import Fleet
+from chua_mission.emulator.fleet_file import numbered_configs
 from chua_mission.mavlink.dialect import mavlink as mav
+from chua_mission.mavlink.signing import signing_timestamp
 
 KEY = bytes(range(32))
 ARM = mav.MAV_CMD_COMPONENT_ARM_DISARM

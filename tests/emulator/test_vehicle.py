@@ -7,8 +7,9 @@ import math
 import pytest
 from conftest import ACC_ONLY, NAN, POS_ONLY, VEL_ONLY
 
-from chua_mission.emulator.config import VehicleConfig, load_fleet
+from chua_mission.emulator.config import VehicleConfig
 from chua_mission.emulator.dynamics import Limits, PointMass
+from chua_mission.emulator.fleet_file import load_fleet
 from chua_mission.emulator.setpoints import STOP, classify_ardupilot, classify_px4
 from chua_mission.emulator.vehicle import AP_GUIDED, PX4_OFFBOARD, Vehicle, px4_custom_mode
 from chua_mission.errors import ConfigError

@@ -177,7 +177,7 @@ def test_a_fleet_at_another_speed_flies_on_the_vehicle_clock(tmp_path, fields, s
     p.write_text(FLEET_HEAD + fields + FLEET_AGENT)
     f = load_fleet(p)
     assert (f.speed, f.clock) == (speed, clock)
-    from chua_mission.emulator.config import read_fleet_file
+    from chua_mission.emulator.fleet_file import read_fleet_file
     from chua_mission.fleet import fleet_toml
 
     assert read_fleet_file(p).speed == speed  # `emulate --fleet` runs at the same speed

@@ -219,7 +219,8 @@ async def test_an_impaired_link_delays_and_counts_both_ways_over_udp():
 
 
 async def test_only_udp_links_are_impaired():
-    from chua_mission.mavlink.link import Link, parse_endpoint
+    from chua_mission.mavlink.endpoint import parse_endpoint
+    from chua_mission.mavlink.link import Link
 
     link = Link(parse_endpoint("tcp:127.0.0.1:5760"), system_id=1)
     with pytest.raises(ConfigError, match="UDP links only"):

@@ -1,4 +1,4 @@
-"""Links over real UDP on 127.0.0.1 (OS-chosen ports) and connection-string parsing."""
+"""Links over real UDP on 127.0.0.1 (OS-chosen ports)."""
 
 from __future__ import annotations
 
@@ -7,16 +7,13 @@ import socket
 
 import pytest
 
-from chua_mission.errors import ConfigError, ProtocolError
+from chua_mission.errors import ProtocolError
 from chua_mission.mavlink.command import CommandClient, CommandDeduplicator, command_ack_msg
 from chua_mission.mavlink.dialect import mavlink, new_codec
-from chua_mission.mavlink.link import Endpoint, Framer, open_link, parse_endpoint, run_client
-from chua_mission.mavlink.mission import (
-    MissionDownloader,
-    MissionItem,
-    MissionServer,
-    MissionUploader,
-)
+from chua_mission.mavlink.link import open_link, run_client
+from chua_mission.mavlink.mission_client import MissionDownloader, MissionUploader
+from chua_mission.mavlink.mission_item import MissionItem
+from chua_mission.mavlink.mission_server import MissionServer
 from chua_mission.mavlink.signing import SigningConfig, enable_signing
 
 ITEMS = [
@@ -84,7 +81,7 @@ async def test_mission_upload_and_download_over_udp() -> None:
 
 
 async def test_params_and_clear_over_udp() -> None:
-    from chua_mission.mavlink.mission import MissionClearer
+    from chua_mission.mavlink.mission_client import MissionClearer
     from chua_mission.mavlink.params import ParamClient, ParamServer
 
     class Both:  # one vehicle object serving two protocols
@@ -238,57 +235,6 @@ async def test_command_over_udp_with_signing_and_dedup() -> None:
         await asyncio.wait_for(third.wait(), 5)
         assert executed == [400, 400] and dedup.duplicates == 1
     vehicle.close()
-
-
-def test_framer_recovers_where_pymavlink_parse_buffer_loses_frames() -> None:
-    codec = new_codec(1, 1)
-    hb = codec.heartbeat_encode(2, 12, 0, 0, 0).pack(codec)
-    data = b"\xfd\x09junkjunkjunk" + hb + hb
-    assert [m.get_type() for m in new_codec(2, 1).parse_buffer(data) or []].count(
-        "HEARTBEAT"
-    ) < 2  # the reason Framer exists
-    f = Framer()
-    assert [m.get_type() for m in f.feed(data)] == ["HEARTBEAT", "HEARTBEAT"]
-    # stream mode: a frame split across feeds is reassembled
-    f2 = Framer()
-    assert f2.feed(hb[:7]) == [] and [m.get_type() for m in f2.feed(hb[7:])] == ["HEARTBEAT"]
-
-
-@pytest.mark.parametrize(
-    "text, expect",
-    [
-        ("udpin:0.0.0.0:14540", Endpoint("udpin", "0.0.0.0", 14540)),
-        ("udpout:10.0.0.5:14580", Endpoint("udpout", "10.0.0.5", 14580)),
-        ("tcp:127.0.0.1:5760", Endpoint("tcp", "127.0.0.1", 5760)),
-        ("serial:/dev/ttyACM0:921600", Endpoint("serial", device="/dev/ttyACM0", baud=921600)),
-        ("udpin:[::1]:14550", Endpoint("udpin", "::1", 14550)),
-        ("UDPOUT:vehicle-3.local:14583", Endpoint("udpout", "vehicle-3.local", 14583)),
-    ],
-)
-def test_parse_endpoint(text, expect) -> None:
-    ep = parse_endpoint(text)
-    assert ep == expect
-    assert parse_endpoint(str(ep)) == ep
-
-
-@pytest.mark.parametrize(
-    "text, rule",
-    [
-        ("udp:1.2.3.4:5", "scheme 'udp'"),
-        ("udpin:1.2.3.4", "HOST:PORT"),
-        ("udpin:1.2.3.4:70000", "port '70000'"),
-        ("udpout:1.2.3.4:0", "port 0"),
-        ("tcp::5760", "host is empty"),
-        ("tcp:bad_host!:5760", "neither an IP"),
-        ("serial:/dev/ttyACM0:12345", "baud rate"),
-        ("serial::57600", "device is empty"),
-        ("14540", "must be udpin"),
-    ],
-)
-def test_parse_endpoint_errors(text, rule) -> None:
-    with pytest.raises(ConfigError, match=rule) as exc:
-        parse_endpoint(text, field="fleet.agent[3].connection", source="fleet.toml")
-    assert str(exc.value).startswith(f"fleet.toml: fleet.agent[3].connection = {text!r}")
 
 
 async def test_tcp_link_round_trip() -> None:

@@ -9,17 +9,15 @@ import pytest
 from chua_mission.errors import ProtocolError
 from chua_mission.mavlink.dialect import mavlink
 from chua_mission.mavlink.machines import Completed, Failed, Retry, run_pair
-from chua_mission.mavlink.mission import (
-    MissionCleared,
+from chua_mission.mavlink.mission_client import (
     MissionClearer,
     MissionDownloader,
-    MissionItem,
-    MissionReceiver,
-    MissionServer,
-    MissionStored,
     MissionUploader,
     Restarted,
 )
+from chua_mission.mavlink.mission_item import MissionItem
+from chua_mission.mavlink.mission_server import MissionCleared, MissionServer, MissionStored
+from chua_mission.mavlink.mission_vehicle import MissionReceiver
 
 from .helpers import GCS_ID, VEHICLE_ID, Wire
 
@@ -333,36 +331,6 @@ def test_mission_current_and_set_current() -> None:
     bad = Wire(GCS_ID)([mavlink.MAVLink_mission_set_current_message(1, 1, 9)])[0]
     out = server.receive(bad, 0.0)
     assert out.send[0].get_type() == "STATUSTEXT" and server.current_seq == 2
-
-
-def test_mission_item_conversions() -> None:
-    wp = MissionItem.waypoint(0, 47.3977420, -122.0840575, 12.5)
-    assert (wp.x, wp.y) == (473977420, -1220840575)
-    assert wp.lat_deg == pytest.approx(47.397742) and wp.lon_deg == pytest.approx(-122.0840575)
-    legacy = Wire(GCS_ID)(
-        [
-            mavlink.MAVLink_mission_item_message(
-                1,
-                1,
-                0,
-                mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-                16,
-                0,
-                1,
-                0,
-                0,
-                0,
-                0,
-                47.397742,
-                8.545594,
-                12.5,
-            )
-        ]
-    )[0]
-    it = MissionItem.from_msg(legacy)
-    assert it.frame == mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
-    assert abs(it.x - 473977420) <= 20  # float32 spacing is 38e-7 deg at 47 deg
-    assert not wp.same_as(MissionItem.waypoint(0, 47.3977421, -122.0840575, 12.5))
 
 
 def test_uploader_with_source_system_ignores_acks_for_others() -> None:

@@ -83,7 +83,7 @@ async def test_an_unplugged_device_closes_the_link():
 
 def test_a_bad_baud_rate_or_device_is_refused_naming_the_rule():
     from chua_mission.errors import ConfigError
-    from chua_mission.mavlink.link import parse_endpoint
+    from chua_mission.mavlink.endpoint import parse_endpoint
 
     with pytest.raises(ConfigError, match="baud rate '1234'"):
         parse_endpoint("serial:/dev/ttyAMA0:1234")

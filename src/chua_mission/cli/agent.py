@@ -102,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
                                             for a in fleet.agents))
     conn = fleet.by_id()[args.agent].agent_connection
     if conn.startswith("serial:"):
-        from chua_mission.mavlink.link import parse_endpoint
+        from chua_mission.mavlink.endpoint import parse_endpoint
 
         field = "--connection" if args.connection else f"agent {args.agent}: companion"
         ep = parse_endpoint(conn, field)  # DEVICE:BAUD, a known baud rate

@@ -20,9 +20,9 @@ from chua_mission.emulator.config import (
     parse_fault,
     parse_faults,
     parse_signing_key,
-    read_fleet_file,
 )
 from chua_mission.emulator.fleet import Fleet
+from chua_mission.emulator.fleet_file import read_fleet_file
 from chua_mission.errors import ConfigError
 from chua_mission.model.wind import parse_wind
 from chua_mission.profiles import resolve_profile

@@ -107,7 +107,7 @@ def ardupilot_stored_mission(items: tuple, home: tuple[int, int, float]) -> tupl
       (int32 cm, truncated); NAV_WAYPOINT keeps only param1 (Copter's delay, uint16 s),
       params 2-4 read back 0; autocontinue 1, current 0.
 
-    ``home``: (lat degE7, lon degE7, alt m AMSL). Items are ``mavlink.mission.MissionItem``.
+    ``home``: (lat degE7, lon degE7, alt m AMSL). Items are ``mavlink.mission_item.MissionItem``.
     """
     from dataclasses import replace
 

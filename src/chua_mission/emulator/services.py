@@ -3,7 +3,7 @@
 :class:`Services` is a mixin of :class:`~chua_mission.emulator.vehicle.Vehicle`: the
 parameter set a vehicle starts with, what a changed parameter does to the emulated behaviour
 (limits, offboard loss timeout), and what the vehicle sends after the mission machine
-(``mavlink.mission.MissionServer``) has spoken (fault ``wrong-sequence`` of uploads, and
+(``mavlink.mission_server.MissionServer``) has spoken (fault ``wrong-sequence`` of uploads, and
 MISSION_CURRENT after a stored or cleared plan); an ArduPilot vehicle stores an uploaded plan
 as ArduPilot does (HOME at seq 0, frames as it reports them: ``flavour.ardupilot_stored_mission``).
 """
@@ -23,7 +23,7 @@ from chua_mission.emulator.flavour import (
 )
 from chua_mission.mavlink import frames
 from chua_mission.mavlink.dialect import mavlink as mav
-from chua_mission.mavlink.mission import MissionCleared, MissionStored
+from chua_mission.mavlink.mission_server import MissionCleared, MissionStored
 from chua_mission.profiles import POSITION_GAIN_PARAM, position_gain
 
 # fault names of config.FaultConfig.mission -> the shared MissionServer's

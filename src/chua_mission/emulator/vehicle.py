@@ -23,7 +23,7 @@ What it shows (PX4 flavour; ArduPilot differences in brackets):
   HOME_POSITION, any stream), REQUEST_AUTOPILOT_CAPABILITIES; others MAV_RESULT_UNSUPPORTED.
   Retries (confirmation > 0) of a command just executed get the same ACK and are not run again.
 - mission upload/download/clear and the parameter protocol: the shared vehicle-side machines
-  ``mavlink.mission.MissionServer`` and ``mavlink.params.ParamServer``; command retries:
+  ``mavlink.mission_server.MissionServer`` and ``mavlink.params.ParamServer``; command retries:
   ``mavlink.command.CommandDeduplicator``; offboard timing and type_mask rules:
   ``mavlink.offboard``.
 - SET_POSITION_TARGET_LOCAL_NED: type_mask rules in ``setpoints.py``. PX4 (as measured on
@@ -83,7 +83,7 @@ from chua_mission.emulator.telemetry import STREAM_IDS, Telemetry
 from chua_mission.mavlink import frames, offboard
 from chua_mission.mavlink.command import CommandDeduplicator
 from chua_mission.mavlink.dialect import mavlink as mav
-from chua_mission.mavlink.mission import MissionServer
+from chua_mission.mavlink.mission_server import MissionServer
 from chua_mission.mavlink.params import ParamChanged, ParamServer
 from chua_mission.model.wind import GUST_ALTITUDE_M, GaussMarkov, Gusts
 from chua_mission.profiles import lean_authority
@@ -133,8 +133,12 @@ class Vehicle(Commands, Control, Services, Telemetry):
         self.outbox: list[Msg] = []
         self.statustexts: deque[str] = deque(maxlen=100)  # what it announced, newest last
         self._classify = classify_px4 if self.flavour == "px4" else classify_ardupilot
+        self._init_mode_state(config)
+        self._init_services(config)
+        self._init_streams(config)
 
-        # mode state
+    def _init_mode_state(self, config: VehicleConfig) -> None:
+        """Armed, mode, land detector, setpoint and target at start."""
         self.armed = config.start_mode != "landed"
         self.crashed = False  # the process is gone (fault fpe=trap): silent, deaf
         self.failsafe = False  # a sensor failsafe (force_failsafe): CRITICAL, landing
@@ -147,7 +151,9 @@ class Vehicle(Commands, Control, Services, Telemetry):
         self.target: list[float] = list(self.body.p)  # hold/takeoff/land target (NED m)
         self._latency_ticks = int(round(config.latency_s / self.dt))
         self._pending: deque[tuple[int, Setpoint]] = deque()
-        # services
+
+    def _init_services(self, config: VehicleConfig) -> None:
+        """Parameters, offboard stream monitor, mission server and command state."""
         self.params = ParamServer(self._initial_params(), system_id=self.system_id,
                                   validate=self._param_valid, param_error=True)
         # offboard stream tracking in vehicle time (s): PX4 entry rule and COM_OF_LOSS_T, or
@@ -166,6 +172,9 @@ class Vehicle(Commands, Control, Services, Telemetry):
         self._in_progress: list[tuple[float, Msg, int]] = []  # (due wall time, cmd, final)
         self._fail_once_done: set[int] = set()
 
+    def _init_streams(self, config: VehicleConfig) -> None:
+        """Telemetry stream intervals, estimate noise and wander, wind."""
+        prof = self.profile
         # streams: msg id -> (interval s, next due vehicle time)
         self.intervals: dict[int, float] = {}
         self._next_due: dict[int, float] = {}

@@ -69,7 +69,7 @@ class TlogWriter:
 
     ``write(frame)`` writes bytes known to be exactly one frame (what we packed, or a frame a
     framer cut out); ``write_datagram(data)`` splits a received datagram into its frames with
-    :class:`~chua_mission.mavlink.link.Framer` and writes only those, counting the rest.
+    :class:`~chua_mission.mavlink.framer.Framer` and writes only those, counting the rest.
     """
 
     __slots__ = ("path", "_fh", "_clock", "_pending", "packets", "_framer")
@@ -88,7 +88,7 @@ class TlogWriter:
         Garbage, frames with a bad CRC and frames of message ids outside the dialect are
         not written (counted in :attr:`garbage_bytes`, :attr:`malformed`, :attr:`unknown`)."""
         if self._framer is None:
-            from chua_mission.mavlink.link import Framer
+            from chua_mission.mavlink.framer import Framer
 
             self._framer = Framer()
         msgs = self._framer.feed_datagram(data)

@@ -8,7 +8,7 @@ link id + timestamp)). Every frame advances the header sequence number
 (:func:`~chua_mission.mavlink.dialect.pack_message`).
 
 :class:`RateFilter` is the receiving side, sans-IO: bytes in, accepted samples out, every
-rejection counted by cause. Framing is :class:`~chua_mission.mavlink.link.Framer`'s and the
+rejection counted by cause. Framing is :class:`~chua_mission.mavlink.framer.Framer`'s and the
 signature and replay check is :class:`~chua_mission.mavlink.signing.SignatureFilter`'s (which
 verifies the signature *before* the replay window moves, so one forged packet with a
 far-future timestamp cannot lock out the genuine sender); only what is specific to the rate

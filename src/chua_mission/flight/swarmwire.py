@@ -13,7 +13,7 @@ Three messages of our dialect travel on the swarm network:
 All are MAVLink 2 frames signed with the mission key and carry the flight's random
 ``flight_id``. :class:`SwarmFilter` is the one receiving side for all three: bytes in,
 accepted records out, every rejection counted by cause. Framing is
-:class:`~chua_mission.mavlink.link.Framer`'s and the signature/replay check
+:class:`~chua_mission.mavlink.framer.Framer`'s and the signature/replay check
 :class:`~chua_mission.mavlink.signing.SignatureFilter`'s, which runs the filter's *gate*
 after the signature verifies and before any replay state moves, so a refused frame changes no
 state and cannot lock out a genuine stream. A signed HEARTBEAT (an agent announcing itself
@@ -51,7 +51,7 @@ from chua_mission.mavlink import dialect
 from chua_mission.mavlink.dialect import mavlink as mav
 from chua_mission.mavlink.dialect import new_codec
 from chua_mission.mavlink.fastcodec import FastDecoder, FastEncoder
-from chua_mission.mavlink.link import Framer
+from chua_mission.mavlink.framer import Framer
 from chua_mission.mavlink.signing import SignatureFilter, enable_signing, signing_timestamp
 
 AGENT_COMPONENT_ID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER: an agent on its companion computer

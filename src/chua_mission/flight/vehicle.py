@@ -3,7 +3,7 @@
 The asyncio layer only moves bytes (docs/architecture.md, 'Sans-IO protocols'):
 :class:`VehicleLink` owns a
 :class:`chua_mission.mavlink.link.Link` (UDP or TCP: transport, :class:`~chua_mission.mavlink.
-link.Framer`, malformed input counted in ``link.stats``) and a codec, turns messages into
+framer.Framer`, malformed input counted in ``link.stats``) and a codec, turns messages into
 :class:`Telemetry`, writes every frame to the link's .tlog (one per record), drives sans-IO machines
 (mission upload/download, command/ack) with :meth:`run_machine`. The control loop's hot path
 rides on the Link's ``on_datagram`` hook: a datagram that is exactly one unsigned

@@ -18,7 +18,7 @@ advanced by one per frame, the first 6 bytes of SHA-256(key + frame + link id + 
 decoder: unsigned frames, and signed ones where asked (the swarm network: its receiver verifies the
 signature itself, as it does on pymavlink's messages). Everything else (messages with arrays,
 datagrams that are not exactly one such frame) goes through pymavlink
-(:func:`~chua_mission.mavlink.dialect.pack_message`) or :class:`~chua_mission.mavlink.link.Framer`
+(:func:`~chua_mission.mavlink.dialect.pack_message`) or :class:`~chua_mission.mavlink.framer.Framer`
 as before, so behaviour never depends on which path a frame took.
 
 Sequence numbers: like :func:`~chua_mission.mavlink.dialect.pack_message`, every frame packed
@@ -162,7 +162,7 @@ class FastDecoder:
     """Decode a datagram that is exactly one unsigned MAVLink 2 frame of one of ``names``
     without the general framer: the same checks (length, CRC with CRC_EXTRA) and the same
     message object as pymavlink's ``decode``, several times faster. Returns None for anything
-    else, which the caller then gives to ``mavlink.link.Framer`` (which counts it if
+    else, which the caller then gives to ``mavlink.framer.Framer`` (which counts it if
     malformed). ``signed=True`` takes signed frames too (incompat flags exactly 0x01, the 13
     signature bytes after the CRC): decoded, not verified, like pymavlink's parser without a
     key."""

@@ -48,6 +48,7 @@ import math
 import random
 import re
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -148,19 +149,8 @@ def parse_impair(text: str, field: str = "--impair", source: str | None = None) 
                 raise bad(key, value, "must be a time such as 40ms or 0.04s")
             kw[key] = t
         elif key == "cut":
-            who, colon, window = value.rpartition(":")
-            who = who.strip()
-            if colon and not _AGENT_RE.match(who):
-                raise bad(key, value, "must be T1-T2 or AGENT:T1-T2 with an agent id such as "
-                          "L3 or F1.2")
-            a, dash, b = window.partition("-")
-            t1, t2 = _seconds(a.strip()), _seconds(b.strip())
-            if not dash or t1 is None or t2 is None:
-                raise bad(key, value, "must be T1-T2 such as 5s-7s, or AGENT:T1-T2 such as "
-                          "L3:2s-4s")
-            if not t1 < t2:
-                raise bad(key, value, "must end after it starts (T1 < T2)")
-            if colon:
+            who, t1, t2 = _parse_cut(value, bad)
+            if who is not None:
                 agent_cuts.append((who, t1, t2))
             else:
                 cuts.append((t1, t2))
@@ -169,20 +159,45 @@ def parse_impair(text: str, field: str = "--impair", source: str | None = None) 
             if not value.isdigit():
                 raise bad(key, value, "must be an integer >= 0")
             kw[key] = int(value)
-    loss = kw.get("loss", 0.0)
-    burst = kw.get("burst")
+    loss, burst = kw.get("loss", 0.0), kw.get("burst")
+    delay, jitter = kw.get("delay", 0.0), kw.get("jitter", 0.0)
+    _check_together(loss, burst, delay, jitter, bad)
+    return ImpairSpec(loss=loss, burst=burst, delay_s=delay, jitter_s=jitter,
+                      dup=kw.get("dup", 0.0), cuts=tuple(sorted(cuts)),
+                      seed=kw.get("seed", 0), agent_cuts=tuple(sorted(agent_cuts)))
+
+
+def _parse_cut(
+    value: str, bad: Callable[[str, Any, str], ConfigError]
+) -> tuple[str | None, float, float]:
+    """``T1-T2`` or ``AGENT:T1-T2`` -> (agent or None, t1, t2)."""
+    who, colon, window = value.rpartition(":")
+    who = who.strip()
+    if colon and not _AGENT_RE.match(who):
+        raise bad("cut", value, "must be T1-T2 or AGENT:T1-T2 with an agent id such as L3 or F1.2")
+    a, dash, b = window.partition("-")
+    t1, t2 = _seconds(a.strip()), _seconds(b.strip())
+    if not dash or t1 is None or t2 is None:
+        raise bad("cut", value, "must be T1-T2 such as 5s-7s, or AGENT:T1-T2 such as L3:2s-4s")
+    if not t1 < t2:
+        raise bad("cut", value, "must end after it starts (T1 < T2)")
+    return (who if colon else None), t1, t2
+
+
+def _check_together(
+    loss: float, burst: float | None, delay: float, jitter: float,
+    bad: Callable[[str, Any, str], ConfigError],
+) -> None:  # fmt: skip
+    """The rules that tie keys together: burst needs loss and a long enough mean run; jitter
+    must not exceed delay."""
     if burst is not None and loss == 0:
         raise bad("burst", burst, "needs loss > 0% (the mean length of a run of losses)")
     if burst is not None and loss / (burst * (1 - loss)) > 1:
         raise bad("burst", burst, f"is too short for loss={_pct(loss)}: a mean run of "
                   f"losses must be at least loss/(1 - loss) = {loss / (1 - loss):.3g}")
-    delay, jitter = kw.get("delay", 0.0), kw.get("jitter", 0.0)
     if jitter > delay:
         raise bad("jitter", _ms(jitter), f"must not exceed delay ({_ms(delay)}): no datagram "
                   "arrives before it is sent")
-    return ImpairSpec(loss=loss, burst=burst, delay_s=delay, jitter_s=jitter,
-                      dup=kw.get("dup", 0.0), cuts=tuple(sorted(cuts)),
-                      seed=kw.get("seed", 0), agent_cuts=tuple(sorted(agent_cuts)))
 
 
 def _percent(value: str) -> float | None:

@@ -279,12 +279,10 @@ def run_pair(
             batch, s2c = list(to_client(s2c)), []
             deliver(client, batch, c_events, c2s)
             continue
-        deadlines = [
-            d for d in (client.deadline, getattr(server, "deadline", None)) if d is not None
-        ]
-        if not deadlines:
+        due = _earliest_deadline(client, server)
+        if due is None:
             break
-        now = max(now, min(deadlines))
+        now = max(now, due)
         if now - t0 > max_time:
             break
         o = client.poll(now)
@@ -294,3 +292,9 @@ def run_pair(
         s_events += o.events
         s2c += o.send
     return c_events, s_events, now
+
+
+def _earliest_deadline(client: Any, server: Any) -> float | None:
+    """The earlier of the client's and the server's deadline (None: neither has one)."""
+    deadlines = [d for d in (client.deadline, getattr(server, "deadline", None)) if d is not None]
+    return min(deadlines) if deadlines else None

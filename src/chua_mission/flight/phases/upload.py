@@ -23,7 +23,8 @@ import numpy as np
 
 from chua_mission.flight.state import Flight, FlightRefused
 from chua_mission.mavlink.dialect import mavlink
-from chua_mission.mavlink.mission import MissionDownloader, MissionItem, MissionUploader
+from chua_mission.mavlink.mission_client import MissionDownloader, MissionUploader
+from chua_mission.mavlink.mission_item import MissionItem
 
 _FRAME_ALIAS = {  # MAV_FRAME_*_INT -> the frame it is an alias of in MISSION_ITEM_INT
     mavlink.MAV_FRAME_GLOBAL_INT: mavlink.MAV_FRAME_GLOBAL,

@@ -1,5 +1,6 @@
-"""Framer resynchronisation: a candidate frame that cannot be validated (unknown message id, bad
-CRC, longer than its datagram) never hides a valid frame that starts inside it."""
+"""Framer: frames cut out of streams and datagrams, and resynchronisation: a candidate frame
+that cannot be validated (unknown message id, bad CRC, longer than its datagram) never hides a
+valid frame that starts inside it."""
 
 from __future__ import annotations
 
@@ -8,7 +9,8 @@ import random
 import socket
 
 from chua_mission.mavlink.dialect import mavlink, new_codec, pack_message
-from chua_mission.mavlink.link import Framer, open_link
+from chua_mission.mavlink.framer import Framer
+from chua_mission.mavlink.link import open_link
 
 NAN = float("nan")
 
@@ -134,3 +136,17 @@ async def test_garbage_then_command_long_in_one_datagram_over_udp() -> None:
     assert [m.get_type() for m in got] == ["COMMAND_LONG"]
     assert got[0].get_srcSystem() == 255
     assert rx.stats.garbage_bytes == 3 and rx.stats.unknown == 0
+
+
+def test_framer_recovers_where_pymavlink_parse_buffer_loses_frames() -> None:
+    codec = new_codec(1, 1)
+    hb = codec.heartbeat_encode(2, 12, 0, 0, 0).pack(codec)
+    data = b"\xfd\x09junkjunkjunk" + hb + hb
+    assert [m.get_type() for m in new_codec(2, 1).parse_buffer(data) or []].count(
+        "HEARTBEAT"
+    ) < 2  # the reason Framer exists
+    f = Framer()
+    assert [m.get_type() for m in f.feed(data)] == ["HEARTBEAT", "HEARTBEAT"]
+    # stream mode: a frame split across feeds is reassembled
+    f2 = Framer()
+    assert f2.feed(hb[:7]) == [] and [m.get_type() for m in f2.feed(hb[7:])] == ["HEARTBEAT"]
