@@ -17,10 +17,12 @@ import warnings
 import numpy as np
 
 from chua_mission.mission import load_mission
+from chua_mission.model.direct import simulate_direct
 from chua_mission.model.experiment import run_experiment
 from chua_mission.model.formation import ring_offsets
 from chua_mission.model.graphs import path_graph
-from chua_mission.model.simulation import simulate, simulate_direct, simulate_timing
+from chua_mission.model.simulation import simulate
+from chua_mission.model.timing import simulate_timing
 from chua_mission.model.trials import concat, draw_ensemble, timing_states
 
 PAPER = os.path.join(os.path.dirname(__file__), "..", "missions", "paper-30.toml")

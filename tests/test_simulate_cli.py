@@ -9,7 +9,7 @@ import pytest
 from chua_mission.cli import main
 from chua_mission.mission import load_mission
 from chua_mission.model.graphs import path_graph
-from chua_mission.model.simulation import simulate_timing
+from chua_mission.model.timing import simulate_timing
 from chua_mission.model.trials import draw_ensemble
 
 PAPER = "missions/paper-30.toml"

@@ -3,7 +3,8 @@
 import numpy as np
 
 from chua_mission.mission import load_mission
-from chua_mission.model.simulation import simulate, simulate_direct
+from chua_mission.model.direct import simulate_direct
+from chua_mission.model.simulation import simulate
 from chua_mission.model.trials import draw_ensemble
 
 

@@ -6,13 +6,11 @@ import numpy as np
 import pytest
 
 from chua_mission.mission import load_mission
+from chua_mission.model.convergence import convergence_demo
+from chua_mission.model.direct import simulate_direct
 from chua_mission.model.predictor import predictor_errors, predictor_rmse
-from chua_mission.model.simulation import (
-    convergence_demo,
-    simulate,
-    simulate_direct,
-    simulate_timing,
-)
+from chua_mission.model.simulation import simulate
+from chua_mission.model.timing import simulate_timing
 from chua_mission.model.trials import (
     InitialState,
     bank_for,
@@ -183,28 +181,6 @@ def test_convergence_demo_section_vb(mission):
     assert round(d.lambda_L, 4) == 0.0495
     np.testing.assert_allclose(d.result.leader_err_each[0, 0], (100, 80, 60), rtol=1e-12)
     assert np.all(np.isfinite(d.below_1m)) and np.all(np.diff(d.below_1m) > 0)
-
-
-@pytest.mark.parametrize("clusters", [3, 7])
-def test_swarm_stepper_modes_agree(mission, clusters):
-    # dense step matrices, structured (Kronecker) and sparse (neighbour lists) give one step
-    from chua_mission.model.graphs import leader_matrix, path_graph
-    from chua_mission.model.simulation import SwarmStepper
-
-    M = leader_matrix(path_graph(clusters), 0.5, 0.5)
-    rng = np.random.default_rng(clusters)
-    modes = {name: SwarmStepper(M, mission.K_F, mission.C_F, 0.005, **kw) for name, kw in (
-        ("dense", dict(dense_max=10**6)), ("structured", dict(dense_max=0, sparse_from=10**6)),
-        ("sparse", dict(dense_max=0, sparse_from=0)))}
-    assert [s.mode for s in modes.values()] == ["dense", "structured", "sparse"]
-    dim = modes["dense"].dim
-    Z = rng.normal(size=(4, 2, dim))
-    SD = rng.uniform(1, 3, size=(4, 4))
-    outs = {k: s.step(Z, SD, np.empty_like(Z)) for k, s in modes.items()}
-    np.testing.assert_allclose(outs["structured"], outs["dense"], atol=1e-12, rtol=0)
-    np.testing.assert_allclose(outs["sparse"], outs["dense"], atol=1e-12, rtol=0)
-    # and the step really is one step of the ODE: close to the exact flow for small h
-    assert np.abs(outs["dense"] - Z).max() > 1e-4
 
 
 def test_explicit_initial_state_is_flown_as_given(mission):

@@ -35,7 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from chua_mission.model.lookahead import axis_model, drag_feedforward, segments
-from chua_mission.model.sampled import expm
+from chua_mission.model.exact_segments import expm
 
 GAIN_MARGIN = 2.0  # the loop must stay stable with every gain doubled (6 dB), see stability_margin
 DECOUPLE_MODES = True  # per graph mode where the basis allows (module docstring); False: the

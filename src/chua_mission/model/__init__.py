@@ -14,8 +14,10 @@ No I/O, no asyncio, no MAVLink may be imported here. Modules (equation labels of
   ``follower_acceleration``) and stacked; ``Gains``.
 * :mod:`.trials` - ``InitialState``, the paper's random-trial recipe (``draw_ensemble``), the
   ``[initial]`` run (``explicit_state``), timing-ensemble states.
-* :mod:`.simulation` - ``simulate`` (fast RK4 of the closed loop), ``simulate_direct`` (its
-  direct transcription), ``run_metrics``, ``simulate_timing``, ``convergence_demo``.
+* :mod:`.simulation` - ``simulate`` (fast RK4 of the closed loop), ``run_metrics``;
+  :mod:`.swarm_stepper` its swarm step; :mod:`.direct` - ``simulate_direct`` (its direct
+  transcription); :mod:`.timing` - ``simulate_timing``; :mod:`.convergence` -
+  ``convergence_demo``.
 * :mod:`.predictor` - the constant-velocity predictor of Section V-B.
 * :mod:`.experiment` - ``run_experiment`` / ``run_timing`` and JSON-ready ``summary``.
 * :mod:`.sampled` - the sampled-data closed loop used by the feasibility check.

@@ -17,16 +17,10 @@ from typing import Any
 
 import numpy as np
 
+from chua_mission.model.convergence import ConvergenceDemo, convergence_demo
 from chua_mission.model.predictor import HORIZONS, predictor_rmse
-from chua_mission.model.simulation import (
-    ConvergenceDemo,
-    Progress,
-    SimResult,
-    TimingResult,
-    convergence_demo,
-    simulate,
-    simulate_timing,
-)
+from chua_mission.model.simulation import Progress, SimResult, simulate
+from chua_mission.model.timing import TimingResult, simulate_timing
 from chua_mission.model.trials import InitialState, concat, draw_ensemble, explicit_state
 from chua_mission.model.trials import timing_states as _timing_states
 

@@ -253,15 +253,9 @@ def _lm(fun, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, iters: int = 40
     return x, cost
 
 
-def fit_response(series: StepSeries, free: Sequence[str] = FREE_DEFAULT,
-                 fixed: dict[str, float] | None = None, dt: float = FIT_DT,
-                 dead_times: np.ndarray | None = None) -> FitResult:
-    """Least-squares fit of the free parameters (names of :data:`PARAMS`) and the dead time.
-
-    fixed: values of the parameters that are not free (default: the :class:`ResponseModel`
-    defaults; the dead time is always fitted on the grid ``dead_times``, default every dt
-    from 0 to 0.4 s). Returns the best :class:`FitResult`.
-    """
+def _base_vector(free: Sequence[str], fixed: dict[str, float] | None) -> np.ndarray:
+    """The parameter vector the fit starts from (the :class:`ResponseModel` defaults, the loop
+    gain's start value, then ``fixed``), after checking the names in ``free`` and ``fixed``."""
     for name in free:
         if name not in PARAMS or name == "dead_time_s":
             raise ConfigError("free", name, f"must be one of {', '.join(PARAMS[1:])}")
@@ -271,6 +265,19 @@ def fit_response(series: StepSeries, free: Sequence[str] = FREE_DEFAULT,
         if name not in PARAMS:
             raise ConfigError("fixed", name, f"must be one of {', '.join(PARAMS)}")
         base[PARAMS.index(name)] = val
+    return base
+
+
+def fit_response(series: StepSeries, free: Sequence[str] = FREE_DEFAULT,
+                 fixed: dict[str, float] | None = None, dt: float = FIT_DT,
+                 dead_times: np.ndarray | None = None) -> FitResult:
+    """Least-squares fit of the free parameters (names of :data:`PARAMS`) and the dead time.
+
+    fixed: values of the parameters that are not free (default: the :class:`ResponseModel`
+    defaults; the dead time is always fitted on the grid ``dead_times``, default every dt
+    from 0 to 0.4 s). Returns the best :class:`FitResult`.
+    """
+    base = _base_vector(free, fixed)
     cols = [PARAMS.index(n) for n in free]
     # c_acc follows c unless it is free or fixed on its own
     tie_cacc = "acceleration_drag_per_s" not in free and \

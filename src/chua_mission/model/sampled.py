@@ -24,12 +24,13 @@ With a ``disturbance`` (the wind's push through the airframe drag,
 at its sampled velocity. Followers flown by acceleration alone see it as a deviation from the
 path the same commands fly in still air; with ``reject`` (ArduCopter: the PID around the
 target it shapes from every setpoint, ``emulator/dynamics.InnerLoop.reject``) the autopilot
-adds ``-k e - k_i int e``, ``e = K dp + dv``, against that deviation (:class:`_Deviation`,
-exact by superposition: the loop is linear and the commands are the same on both paths); the
-recorded follower lean (``follower_lean_max``) is then the command plus that feedback, what
-the thrust must give (the command alone is ``follower_acc_max``); before t = 0 it already
-holds against the push of the start (the hover the flight starts from). Followers flown as
-velocity feel it in their identified loop's forcing, and their recorded lean is the command.
+adds ``-k e - k_i int e``, ``e = K dp + dv``, against that deviation
+(:class:`~chua_mission.model.exact_segments.Deviation`, exact by superposition: the loop is linear
+and the commands are the same on both paths); the recorded follower lean
+(``follower_lean_max``) is then the command plus that feedback, what the thrust must give (the
+command alone is ``follower_acc_max``); before t = 0 it already holds against the push of the
+start (the hover the flight starts from). Followers flown as velocity feel it in their
+identified loop's forcing, and their recorded lean is the command.
 
 The laws are the model's stacked laws (:mod:`chua_mission.model.laws`; docs/architecture.md,
 'One law, two uses'); this
@@ -46,6 +47,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from chua_mission.model.exact_segments import Deviation, LoopSegment, first_order
 from chua_mission.model.formation import reference as route_point
 from chua_mission.model.laws import followers_acceleration_stacked, leaders_velocity_stacked
 from chua_mission.model.lookahead import AxisModel, history_length, predict
@@ -132,84 +134,6 @@ def _reference_stepper(chua: ChuaParams, params: RateParams, dt: float):
         return xi_new, s + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
 
     return step
-
-
-def _first_order(x: np.ndarray, v: np.ndarray, lam: float, b: np.ndarray, T: float
-                 ) -> tuple[np.ndarray, np.ndarray]:
-    """Exact solution over T of x' = v, v' = b - lam v with b held: (x(T), v(T))."""
-    if lam <= 0.0:
-        return x + v * T + 0.5 * b * T * T, v + b * T
-    vt = b / lam
-    e = math.exp(-lam * T)
-    return x + vt * T + (v - vt) * (1.0 - e) / lam, vt + (v - vt) * e
-
-
-def expm(M: np.ndarray) -> np.ndarray:
-    """Matrix exponential of a small square matrix (scaling and squaring of a Taylor series);
-    also the check's sampled-data stability (check/stability.py)."""
-    M = np.asarray(M, dtype=float)
-    norm = np.abs(M).sum(axis=1).max() if M.size else 0.0
-    squarings = max(0, int(math.ceil(math.log2(norm))) + 1) if norm > 0.5 else 0
-    X = M / (2.0**squarings)
-    out = np.eye(M.shape[0])
-    term = np.eye(M.shape[0])
-    for k in range(1, 20):
-        term = term @ X / k
-        out = out + term
-    for _ in range(squarings):
-        out = out @ out
-    return out
-
-
-class _LoopSegment:
-    """Exact solution over a segment of length T of one axis behind the identified loop with
-    a velocity integral and a position target:
-    x' = v, v' = k (u_c - v) + k_i I - c v + f, I' = u_c - v, u_c = u + k_p (x_t - x),
-    with u (velocity setpoint), x_t (position target, k_p the autopilot's position gain; 0:
-    none) and f (other forcing) held: the matrix exponential of the augmented
-    (x, v, I, u, x_t, f) system, one per segment length (cached)."""
-
-    def __init__(self, k: float, ki: float, c: float, kp: float = 0.0) -> None:
-        self.M = np.zeros((6, 6))
-        self.M[0, 1] = 1.0
-        self.M[1] = [-k * kp, -(k + c), ki, k, k * kp, 1.0]
-        self.M[2] = [-kp, -1.0, 0.0, 1.0, kp, 0.0]
-        self._E: dict[float, np.ndarray] = {}
-
-    def __call__(self, x, v, integ, u, xt, f, T: float):
-        E = self._E.get(T)
-        if E is None:
-            E = self._E[T] = expm(self.M * T)
-        z = (x, v, integ, u, xt, f)
-        return tuple(sum(E[r, j] * z[j] for j in range(6) if E[r, j] != 0.0)
-                     for r in range(3))
-
-
-class _Deviation:
-    """Exact solution over a segment of length T of the deviation (dp, dv, I) a held push f
-    drives off the still-air path behind an acceleration-only axis with drag c and the
-    autopilot's rejection (gains k, k_i, position gain K; module docstring):
-    dp' = dv, dv' = -c dv + f - k (K dp + dv) - k_i I, I' = K dp + dv."""
-
-    def __init__(self, c: float, k: float, ki: float, kp: float) -> None:
-        self.M = np.zeros((4, 4))
-        self.M[0, 1] = 1.0
-        self.M[1] = [-k * kp, -(c + k), -ki, 1.0]
-        self.M[2] = [kp, 1.0, 0.0, 0.0]
-        self.k, self.ki, self.kp = k, ki, kp
-        self._E: dict[float, np.ndarray] = {}
-
-    def feedback(self, dp, dv, integ):
-        """What the autopilot adds now, m/s^2."""
-        return -self.k * (self.kp * dp + dv) - self.ki * integ
-
-    def __call__(self, dp, dv, integ, f, T: float):
-        E = self._E.get(T)
-        if E is None:
-            E = self._E[T] = expm(self.M * T)
-        z = (dp, dv, integ, f)
-        return tuple(sum(E[r, j] * z[j] for j in range(4) if E[r, j] != 0.0)
-                     for r in range(3))
 
 
 def _clamp_lead(target: np.ndarray, measured: np.ndarray, r: float) -> np.ndarray:
@@ -325,9 +249,9 @@ def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: f
     ki = 0.0 if response is None else response.velocity_loop_integral_gain
     seg_l = seg_f = None
     if response is not None and (ki or kp):
-        seg_l = _LoopSegment(response.velocity_loop_gain, ki, response.drag_per_s, kp)
+        seg_l = LoopSegment(response.velocity_loop_gain, ki, response.drag_per_s, kp)
     if response is not None and ki:
-        seg_f = _LoopSegment(response.velocity_loop_gain, ki, response.drag_per_s)
+        seg_f = LoopSegment(response.velocity_loop_gain, ki, response.drag_per_s)
     il = np.zeros_like(p)
     iw = np.zeros_like(w)
     xv = np.array(p, dtype=float)  # leaders' virtual positions (tracking setpoints)
@@ -341,7 +265,7 @@ def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: f
     dev = None  # deviation off the still-air path of acceleration-only followers in wind
     if disturbance is not None and not (response is not None and follower_velocity_ff):
         c_acc = 0.0 if response is None else response.acc_drag
-        dev = _Deviation(c_acc, *(reject or (0.0, 0.0, 0.0)))
+        dev = Deviation(c_acc, *(reject or (0.0, 0.0, 0.0)))
         dp, dv, di = np.zeros_like(q), np.zeros_like(q), np.zeros_like(q)
         if reject is not None:  # hovering before t = 0: already holding against the push
             f0 = disturbance.push(w)
@@ -459,15 +383,15 @@ def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: f
             if seg_l is not None:  # velocity integral (PX4's PID) and/or position targets
                 p, vl, il = seg_l(p, vl, il, applied_v, applied_x, 0.0, length)
             else:
-                p, vl = _first_order(p, vl, lam, m.velocity_loop_gain * applied_v, length)
+                p, vl = first_order(p, vl, lam, m.velocity_loop_gain * applied_v, length)
             if follower_velocity_ff and seg_f is not None:
                 q, w, iw = seg_f(q, w, iw, applied_vf, 0.0,
                                  m.acceleration_ff_gain * applied_a + push, length)
             elif follower_velocity_ff:
                 b = m.velocity_loop_gain * applied_vf + m.acceleration_ff_gain * applied_a
-                q, w = _first_order(q, w, lam, b + push, length)
+                q, w = first_order(q, w, lam, b + push, length)
             else:
-                q, w = _first_order(q, w, m.acc_drag, m.acceleration_gain * applied_a,
+                q, w = first_order(q, w, m.acc_drag, m.acceleration_gain * applied_a,
                                     length)
                 if dev is not None:
                     q, w = q + q_dev, w + w_dev

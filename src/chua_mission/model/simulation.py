@@ -1,5 +1,5 @@
 """Fixed-step RK4 simulation of the whole closed loop (eq:chua, eq:schedule, eq:reference,
-eq:leader, eq:follower_law), vectorized over runs and agents, plus its direct transcription.
+eq:leader, eq:follower_law), vectorized over runs and agents, and its per-run metrics.
 
 The closed loop is a cascade: the oscillator and the progress s run open loop; given the rate
 at the four RK4 stages, the swarm is linear. :func:`simulate` integrates the oscillator with
@@ -15,7 +15,9 @@ advance 16 steps per numpy call with precomputed powers of the step maps (the Ch
 affine inside each linear region of f), falling back to single steps where a stage crosses
 |xi_1| = 1 or a run arrives. All of this is algebraically the RK4 step of eq:leader and
 eq:follower_law; it differs from the textbook evaluation only by rounding
-(``tests/model/test_simulation.py`` checks 1e-9 m against :func:`simulate_direct`).
+(``tests/model/test_simulation.py`` checks 1e-9 m against ``model/direct.py``'s
+``simulate_direct``). Reference timing alone is ``model/timing.py``; the large-displacement
+demonstration ``model/convergence.py``; the swarm step ``model/swarm_stepper.py``.
 
 Stop rule (eq:schedule): the rate is evaluated with the s of the last sample, so it is
 applied for the whole step in which s reaches D; s overshoots D by at most v_max dt, is then
@@ -35,168 +37,19 @@ from typing import Any
 
 import numpy as np
 
-from chua_mission.model import laws
 from chua_mission.model.formation import route
-from chua_mission.model.oscillator import ChuaStepper, chua_rhs
-from chua_mission.model.schedule import RateParams, rate, windows
+from chua_mission.model.oscillator import ChuaStepper
+from chua_mission.model.schedule import RateParams, rate
+from chua_mission.model.swarm_stepper import SwarmStepper
 from chua_mission.model.trials import InitialState
 
 Progress = Callable[[int, int], None]
-_C = np.array([0.0, 0.5, 0.5, 1.0])  # RK4 stage times (fractions of the step)
-_W = np.array([1.0, 2.0, 2.0, 1.0]) / 6.0  # RK4 weights
+RK4_STAGE_TIMES = np.array([0.0, 0.5, 0.5, 1.0])  # RK4 stage times (fractions of the step)
+RK4_WEIGHTS = np.array([1.0, 2.0, 2.0, 1.0]) / 6.0  # RK4 weights
 # s within this of a level counts as reaching it (m): rounding must not move a crossing to the
 # next sample (the constant rate reaches D = 130 m exactly at step 13000 of 5 ms).
 ARRIVAL_TOL = 1e-9
 
-
-def _t4(X: np.ndarray) -> np.ndarray:
-    """I + X + X^2/2 + X^3/6 + X^4/24: the RK4 step matrix of x' = (X/h) x."""
-    n = X.shape[0]
-    X2 = X @ X
-    X3 = X2 @ X
-    return np.eye(n) + X + X2 / 2 + X3 / 6 + X3 @ X / 24
-
-
-class SwarmStepper:
-    """Exact RK4 step of the swarm error dynamics given the rate at the four stages.
-
-    State per run and route-frame axis, ``z = (ptilde, f_1, ..., f_N_L)`` of dimension
-    N_L (1 + 2F): leader errors ``ptilde`` (N_L,) and per cluster the follower state
-    ``f_i = (e_i, w_i)`` (2F,) with e = q - p - rho and w = qdot (eq:follower_error).
-    ``ptilde' = -M_L ptilde`` (eq:leader_error) and ``f_i' = A_F f_i + g pdot_i`` with
-    ``pdot_i = sdot [along-route axis only] - (M_L ptilde)_i`` and g = (-1, C_F 1).
-
-    For RK4 on z' = A z + b sdot_k (stage k) the step is z+ = T4(hA) z + sum_k Q_k sdot_k.
-    Small swarms use the dense (dim x dim) matrices; larger ones the cluster structure:
-    T4(-h M_L) on the leaders, T4(h A_F) on every cluster, and a coupling that is a sum of four
-    Kronecker products, sum_j [Phi_j ptilde]_i A_F^j g with Phi_j = sum_{k>j} h^k/k! (-M)^(k-j);
-    above ``sparse_from`` leaders the powers of M_L act through its neighbour lists, so the cost
-    per step is linear in the number of agents.
-    """
-
-    def __init__(self, M_L: np.ndarray, K_F: np.ndarray, C_F: np.ndarray, h: float,
-                 dense_max: int = 160, sparse_from: int = 200):
-        nl, nf = M_L.shape[0], K_F.shape[0]
-        self.nl, self.nf, self.h = nl, nf, h
-        self.dim = nl * (1 + 2 * nf)
-        AF = np.block([[np.zeros((nf, nf)), np.eye(nf)], [-K_F, -C_F]])  # (2F, 2F)
-        g = np.concatenate([-np.ones(nf), C_F @ np.ones(nf)])  # (2F,)
-        self.mode = ("dense" if self.dim <= dense_max else
-                     "sparse" if nl >= sparse_from else "structured")
-        if self.mode == "dense":
-            A = np.zeros((self.dim, self.dim))
-            A[:nl, :nl] = -M_L
-            b = np.zeros(self.dim)
-            for i in range(nl):
-                sl = slice(nl + 2 * nf * i, nl + 2 * nf * (i + 1))
-                A[sl, sl] = AF
-                A[sl, :nl] = -np.outer(g, M_L[i])
-                b[sl] = g
-            self.PT = np.ascontiguousarray(_t4(h * A).T)  # (dim, dim)
-            self.Qin = _input_response(A, b, h)  # (4, dim)
-            self._blocks: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-            return
-        self.PFT = np.ascontiguousarray(_t4(h * AF).T)  # (2F, 2F)
-        V = [g]
-        for _ in range(3):
-            V.append(AF @ V[-1])
-        self.V = np.array(V)  # (4, 2F): A_F^j g
-        self.Qin = _input_response(AF, g, h)  # (4, 2F): one cluster's response to the rates
-        fact = [1, 1, 2, 6, 24]
-        # coef[j, m]: coefficient of (-M)^m ptilde in Phi_j ptilde; row 4: T4(-hM) ptilde
-        self.coef = np.zeros((5, 5))
-        for j in range(4):
-            for k in range(j + 1, 5):
-                self.coef[j, k - j] = h**k / fact[k]
-        self.coef[4] = [h**m / fact[m] for m in range(5)]
-        if self.mode == "structured":
-            mpow = [np.eye(nl)]
-            for _ in range(4):
-                mpow.append(mpow[-1] @ (-M_L))
-            mats = [sum(self.coef[j, m] * mpow[m] for m in range(5)) for j in range(5)]
-            # one product gives T4(-hM) ptilde and the four Phi_j ptilde, interleaved by node
-            self.LT = np.ascontiguousarray(np.stack(mats, axis=-1).transpose(1, 0, 2)
-                                           .reshape(nl, nl * 5))  # (N_L, 5 N_L)
-        else:
-            deg = np.count_nonzero(M_L - np.diag(np.diag(M_L)), axis=1)
-            dmax = max(int(deg.max()), 1)
-            self.nbr = np.zeros((nl, dmax), dtype=np.intp)
-            self.nbw = np.zeros((nl, dmax))
-            for i in range(nl):
-                js = [j for j in range(nl) if j != i and M_L[i, j] != 0]
-                self.nbr[i, :len(js)] = js
-                self.nbw[i, :len(js)] = [-M_L[i, j] for j in js]  # a_ij k_c >= 0
-            self.neg_mdiag = -np.diag(M_L)
-
-    def step(self, Z: np.ndarray, SD: np.ndarray, out: np.ndarray) -> np.ndarray:
-        """Z (R, 2, dim) -> out (R, 2, dim, C-contiguous); SD (R, 4) stage rates."""
-        R, nl, f2 = Z.shape[0], self.nl, 2 * self.nf
-        Z2 = Z.reshape(R * 2, self.dim)
-        if self.mode == "dense":
-            np.matmul(Z2, self.PT, out=out.reshape(R * 2, self.dim))
-            out[:, 0] += SD @ self.Qin
-            return out
-        L2 = Z2[:, :nl]
-        o2 = out.reshape(R * 2, self.dim)
-        F = o2[:, nl:].reshape(R * 2, nl, f2)  # a view into out: (2R, N_L, 2F)
-        np.matmul(Z2[:, nl:].reshape(R * 2, nl, f2), self.PFT, out=F)
-        if self.mode == "structured":
-            Y = (L2 @ self.LT).reshape(R * 2, nl, 5)
-            o2[:, :nl] = Y[:, :, 4]
-            F += Y[:, :, :4] @ self.V
-        else:
-            X = np.empty((5, R * 2, nl))  # (-M)^m ptilde, m = 0..4
-            X[0] = L2
-            for m in range(1, 5):
-                x, y = X[m - 1], X[m]
-                np.multiply(x, self.neg_mdiag, out=y)
-                for d in range(self.nbr.shape[1]):  # neighbour slot d of every leader
-                    y += self.nbw[:, d] * x[:, self.nbr[:, d]]
-            Y = self.coef @ X.reshape(5, -1)  # (5, 2R N_L)
-            o2[:, :nl] = Y[4].reshape(R * 2, nl)
-            F += (Y[:4].T @ self.V).reshape(R * 2, nl, f2)
-        F.reshape(R, 2, nl, f2)[:, 0] += (SD @ self.Qin)[:, None, :]
-        return out
-
-
-    def _block_maps(self, B: int) -> tuple[np.ndarray, np.ndarray]:
-        """Dense mode: z_{k+j}, j = 1..B, as ``z_k @ Wz + sigma_{k..k+B-1} @ Wsig``."""
-        if B not in self._blocks:
-            pw = [np.eye(self.dim)]
-            for _ in range(B):
-                pw.append(pw[-1] @ self.PT)  # (P^T)^j
-            Wz = np.concatenate(pw[1:], axis=1)  # (dim, B dim)
-            Wsig = np.zeros((4 * B, B * self.dim))
-            for j in range(B):  # output step k+j+1
-                for m in range(j + 1):  # input of step k+m
-                    Wsig[4 * m:4 * m + 4, j * self.dim:(j + 1) * self.dim] = self.Qin @ pw[j - m]
-            self._blocks[B] = (np.ascontiguousarray(Wz), Wsig)
-        return self._blocks[B]
-
-    def block(self, Z: np.ndarray, SD: np.ndarray, out: np.ndarray) -> np.ndarray:
-        """Dense mode only: B steps at once. Z (R, 2, dim), SD (B, 4, R) -> out (B, R, 2, dim).
-
-        The same linear recursion as B calls of :meth:`step`, with the powers of the step
-        matrix precomputed (equal to rounding).
-        """
-        B, R = SD.shape[0], Z.shape[0]
-        Wz, Wsig = self._block_maps(B)
-        Zb = (Z.reshape(R * 2, self.dim) @ Wz).reshape(R, 2, B, self.dim)
-        Zb[:, 0] += (SD.transpose(2, 0, 1).reshape(R, 4 * B) @ Wsig).reshape(R, B, self.dim)
-        out[...] = Zb.transpose(2, 0, 1, 3)
-        return out
-
-
-def _input_response(A: np.ndarray, b: np.ndarray, h: float) -> np.ndarray:
-    """Q_k with z+ = T4(hA) z + sum_k Q_k u_k for RK4 on z' = A z + b u_k at stage k, (4, n)."""
-    Ab = A @ b
-    A2b = A @ Ab
-    A3b = A @ A2b
-    return (h / 6) * np.array([
-        b + h * Ab + h**2 / 2 * A2b + h**3 / 4 * A3b,
-        2 * b + h * Ab + h**2 / 2 * A2b,
-        2 * b + h * Ab,
-        b])
 
 
 @dataclass(eq=False)
@@ -258,7 +111,7 @@ def _frame(u: np.ndarray) -> np.ndarray:
     return np.stack([u, perp], axis=1)
 
 
-def _rate_params(mission, kappa: np.ndarray, column: bool = True) -> RateParams:
+def mission_rate_params(mission, kappa: np.ndarray, column: bool = True) -> RateParams:
     """The mission's schedule (with any extension fields) with per-run kappa (R, 1) or (R,)."""
     k = np.asarray(kappa, dtype=float)
     return dataclasses.replace(mission.rate_params, kappa=k[:, None] if column else k)
@@ -296,7 +149,7 @@ def simulate(mission, init: InitialState, *, T: float | None = None, record_ever
                                     np.einsum("rab,rilb->rail", Rot, init.follower_vel)],
                                    axis=-1).reshape(R, 2, nl * 2 * nf)
     osc = ChuaStepper(mission.oscillator, h)
-    rp = _rate_params(mission, init.kappa, column=False)  # kappa (R,) against stages (4, R)
+    rp = mission_rate_params(mission, init.kappa, column=False)  # kappa (R,) against stages (4, R)
     D, R_A = mission.D, mission.R_A
     Rg = mission.R_geom
     perp = Rot[:, 1]  # (R, 2)
@@ -384,8 +237,8 @@ def simulate(mission, init: InitialState, *, T: float | None = None, record_ever
                     "nrail,rab->nrilb", F[sel][..., nf:], Rot).transpose(1, 0, 2, 3, 4)
             out["leader_err_each"][:, j] = np.sqrt(lsq[sel]).transpose(1, 0, 2)
 
-    tcol = (_C * h)[:, None]  # (4, 1) stage time offsets
-    wts = _W * h
+    tcol = (RK4_STAGE_TIMES * h)[:, None]  # (4, 1) stage time offsets
+    wts = RK4_WEIGHTS * h
 
     def one_step(k: int, nb: int) -> None:
         """Advance sample k (buffer slot nb) by one RK4 step into slot nb + 1."""
@@ -405,7 +258,7 @@ def simulate(mission, init: InitialState, *, T: float | None = None, record_ever
             bufZ[nb + 1, ar, 0, :nl] += over[:, None]  # r jumps back to the goal
         bufX[nb + 1] = xnew
 
-    tblk = (np.arange(block)[:, None] + _C[None, :])[:, :, None] * h  # (B, 4, 1)
+    tblk = (np.arange(block)[:, None] + RK4_STAGE_TIMES[None, :])[:, :, None] * h  # (B, 4, 1)
 
     def block_steps(k: int, nb: int) -> bool:
         """Advance ``block`` steps at once; False (nothing written) if a run's oscillator
@@ -505,208 +358,3 @@ def run_metrics(res: SimResult, settle: float = 5.0) -> dict[str, np.ndarray]:
             m["all_inside"][j] = t[i_in[j]]
             m["left_after_inside"][j] = not res.all_inside[j, i_in[j]:].all()
     return m
-
-
-# ----------------------------------------------------------------------------------------------
-# Direct transcription: the reference the fast path is checked against.
-
-
-def simulate_direct(mission, init: InitialState, T: float) -> dict[str, np.ndarray]:
-    """Textbook RK4 of the closed loop with the per-agent neighbour-sum laws, step by step.
-
-    A per-step Python loop of numpy calls: at every stage the oscillator field
-    (:func:`~chua_mission.model.oscillator.chua_rhs`), the rate
-    (:func:`~chua_mission.model.schedule.rate`), every leader's
-    :func:`~chua_mission.model.laws.leader_velocity` and every follower's
-    :func:`~chua_mission.model.laws.follower_acceleration` on its own neighbourhood, in the
-    mission plane. Same stop rule as :func:`simulate`. Vectorized over runs only.
-    Returns ``{"t", "s", "xi", "leader_pos", "follower_pos", "follower_vel"}`` at every step.
-    """
-    h = mission.dt
-    K = int(round(T / h))
-    p_s, u = route(mission.goal_array, mission.D, init.bearing)
-    sigma, rho = mission.sigma_array, mission.rho_array
-    nb = laws.neighbourhoods(mission.leader_graph, mission.follower_graph, mission.gamma_array)
-    gains = mission.gains
-    rp1 = _rate_params(mission, init.kappa, False)
-    D = mission.D
-    xi = np.array(init.xi0, dtype=float)
-    s = np.zeros(init.n_runs)
-    p = np.array(init.leader_pos, dtype=float)
-    q = np.array(init.follower_pos, dtype=float)
-    v = np.array(init.follower_vel, dtype=float)
-    hist = {k: [] for k in ("s", "xi", "leader_pos", "follower_pos", "follower_vel")}
-
-    def f(t, s_sample, xi_, s_, p_, q_, v_):
-        sdot = rate(t, s_sample, xi_[:, 0], rp1)
-        r = p_s + u * s_[:, None]
-        pdot = laws.leaders_velocity_per_agent(p_, r, sigma, u, sdot, nb, gains)
-        acc = laws.followers_acceleration_per_agent(q_, v_, p_, pdot, rho, nb, gains)
-        return chua_rhs(xi_, mission.oscillator), sdot, pdot, v_, acc
-
-    for k in range(K + 1):
-        for key, val in (("s", s), ("xi", xi), ("leader_pos", p), ("follower_pos", q),
-                         ("follower_vel", v)):
-            hist[key].append(val.copy())
-        if k == K:
-            break
-        t = k * h
-        y = (xi, s, p, q, v)
-        k1 = f(t, s, *y)
-        k2 = f(t + h / 2, s, *(a + h / 2 * b for a, b in zip(y, k1, strict=True)))
-        k3 = f(t + h / 2, s, *(a + h / 2 * b for a, b in zip(y, k2, strict=True)))
-        k4 = f(t + h, s, *(a + h * b for a, b in zip(y, k3, strict=True)))
-        new = [a + h / 6 * (b1 + 2 * b2 + 2 * b3 + b4)
-               for a, b1, b2, b3, b4 in zip(y, k1, k2, k3, k4, strict=True)]
-        arrived = (s < D) & (new[1] >= D - ARRIVAL_TOL)
-        new[1] = np.where(arrived, D, new[1])
-        xi, s, p, q, v = new
-    out = {k: np.stack(vals, axis=1) for k, vals in hist.items()}
-    out["t"] = np.arange(K + 1) * h
-    return out
-
-
-# ----------------------------------------------------------------------------------------------
-# Reference timing only (beyond the paper: arrival-time distributions).
-
-
-@dataclass(eq=False)
-class TimingResult:
-    """Reference entry and arrival times of many runs (no swarm), s; rates in m/s."""
-
-    T_A: np.ndarray  # (R,) first sample with D - s <= R_A (nan if not within T)
-    T_g: np.ndarray  # (R,) first sample with s >= D
-    rate_min: np.ndarray  # (R,) over the samples before T_g
-    rate_max: np.ndarray  # (R,)
-    xi0: np.ndarray  # (R, 3)
-    kappa: float
-    windows: dict[str, tuple[float, float]]
-
-    def quantiles(self, qs: tuple[float, ...] = (0.0, 0.01, 0.05, 0.25, 0.5, 0.75, 0.95, 0.99,
-                                                    1.0)) -> dict[str, dict[str, float]]:
-        """``{"T_A": {"q0.05": ..}, "T_g": {..}}`` over the runs that arrived."""
-        out = {}
-        for name in ("T_A", "T_g"):
-            v = getattr(self, name)
-            v = v[np.isfinite(v)]
-            out[name] = {f"q{q:g}": float(np.quantile(v, q)) if v.size else float("nan")
-                         for q in qs}
-            out[name]["mean"] = float(v.mean()) if v.size else float("nan")
-            out[name]["std"] = float(v.std(ddof=1)) if v.size > 1 else float("nan")
-        return out
-
-
-def simulate_timing(mission, xi0: np.ndarray, kappa: float | None = None,
-                    T: float | None = None, progress: Progress | None = None,
-                    compact_every: int = 400) -> TimingResult:
-    """Integrate only the oscillator and s (eq:chua, eq:schedule) for R runs.
-
-    The same stepper, rate function and stop rule as :func:`simulate`, so T_A and T_g equal
-    those of a full simulation from the same oscillator state; runs that have arrived are
-    dropped every ``compact_every`` steps.
-    """
-    h = mission.dt
-    T = mission.T if T is None else float(T)
-    K = int(round(T / h))
-    k_ = mission.kappa if kappa is None else float(kappa)
-    R = xi0.shape[0]
-    osc = ChuaStepper(mission.oscillator, h)
-    rp = dataclasses.replace(mission.rate_params, kappa=k_)
-    D, level_A = mission.D, mission.D - mission.R_A
-    xT = np.ascontiguousarray(np.asarray(xi0, dtype=float).T)  # (3, R)
-    s = np.zeros(R)
-    alive = np.arange(R)
-    T_A = np.full(R, np.nan)
-    T_g = np.full(R, np.nan)
-    rmin = np.full(R, np.inf)
-    rmax = np.full(R, -np.inf)
-    tcol = (_C * h)[:, None]
-    wts = _W * h
-    for k in range(K):
-        xT, st = osc.step_T(xT)
-        SD = rate(k * h + tcol, s, st, rp)  # (4, R_alive)
-        moving = s < D  # the rate range is taken over the samples before T_g
-        rmin[alive] = np.minimum(rmin[alive], np.where(moving, SD[0], np.inf))
-        rmax[alive] = np.maximum(rmax[alive], np.where(moving, SD[0], -np.inf))
-        s_new = s + wts @ SD
-        hitA = (s < level_A - ARRIVAL_TOL) & (s_new >= level_A - ARRIVAL_TOL)
-        if hitA.any():
-            T_A[alive[hitA]] = (k + 1) * h
-        hit = (s < D) & (s_new >= D - ARRIVAL_TOL)
-        if hit.any():
-            T_g[alive[hit]] = (k + 1) * h
-            s_new[hit] = D
-        s = s_new
-        if (k + 1) % compact_every == 0 or k == K - 1:
-            keep = s < D
-            if not keep.all():
-                alive, s, xT = alive[keep], s[keep], np.ascontiguousarray(xT[:, keep])
-            if progress is not None:
-                progress(k + 1, K)
-            if alive.size == 0:
-                break
-    if progress is not None:
-        progress(K, K)
-    return TimingResult(T_A, T_g, rmin, rmax, np.asarray(xi0), k_,
-                        windows=windows(rp, mission.R_A))
-
-
-# ----------------------------------------------------------------------------------------------
-# Section V-B: the separate large-displacement convergence demonstration.
-
-
-@dataclass(eq=False)
-class ConvergenceDemo:
-    """Result of :func:`convergence_demo`: the run and the leader settling times."""
-
-    result: SimResult  # one run (R = 1)
-    mission: Any  # the mission with the demo's gains
-    releases: tuple[float, ...]  # m, distance of each cluster from its station at t = 0
-    directions: np.ndarray  # (N_L, 2) unit release directions
-    below_1m: np.ndarray  # (N_L,) first recorded time after which |ptilde_i| < 1 m, s
-    lambda_L: float  # 1/s, of the demo's M_L
-
-
-def convergence_demo(mission, releases: tuple[float, ...] = (100.0, 80.0, 60.0),
-                     k_c: float = 0.25, k_g: float = 0.25, bearing: float | None = None,
-                     xi0: np.ndarray | None = None, directions: np.ndarray | None = None,
-                     record_every: int = 20, T: float | None = None) -> ConvergenceDemo:
-    """Release cluster i ``releases[i]`` m from its station and fly the same schedule.
-
-    The paper (Section V-B) gives k_c = k_g = 0.25 1/s (lambda_L = 0.0495 1/s) and releases of
-    100, 80 and 60 m; it does not give their directions. By default every cluster is moved
-    rigidly (leader and followers, at rest) to the left of the route (u rotated by +90 deg);
-    ``directions`` (N_L, 2) unit vectors override this. Bearing and oscillator
-    state default to those of trial 1 of the mission's recipe.
-    """
-    from chua_mission.model.trials import draw_ensemble, stations
-
-    demo = mission.replace(gains=dataclasses.replace(mission.gains, k_c=k_c, k_g=k_g))
-    nl = demo.n_clusters
-    rel = np.zeros(nl)
-    rel[:len(releases)] = releases[:nl]
-    if bearing is None or xi0 is None:
-        first, _ = draw_ensemble(demo, trials=1)
-        bearing = float(first.bearing[0]) if bearing is None else bearing
-        xi0 = first.xi0[0] if xi0 is None else xi0
-    b = np.array([bearing], dtype=float)
-    if directions is None:  # all clusters to the left of the route: (u rotated +90 deg)
-        _, u = route(demo.goal_array, demo.D, b)
-        directions = np.repeat(np.array([[-u[0, 1], u[0, 0]]]), nl, axis=0)
-    directions = np.asarray(directions, dtype=float)
-    lead0, foll0 = stations(demo, b)
-    shift = rel[:, None] * directions  # (N_L, 2)
-    lp = lead0 + shift
-    fp = foll0 + shift[:, None, :]
-    init = InitialState(b, np.asarray(xi0, dtype=float)[None], lp, fp, np.zeros_like(fp),
-                        np.array([demo.kappa]), np.array([-1]), np.array([-1]))
-    res = simulate(demo, init, T=T, record_every=record_every)
-    each = res.leader_err_each[0]  # (Kr, N_L)
-    below = np.full(nl, np.nan)
-    for i in range(nl):
-        above = np.flatnonzero(each[:, i] >= 1.0)
-        k = 0 if above.size == 0 else above[-1] + 1
-        if k < each.shape[0]:
-            below[i] = res.t_rec[k]
-    return ConvergenceDemo(res, demo, tuple(float(r) for r in rel), directions, below,
-                           demo.lambda_L)
