@@ -12,7 +12,7 @@ import platform
 import warnings
 
 from chua_mission.check import run_check
-from chua_mission.check.run import _ensemble, _reference_on_grid, _sampled_setup
+from chua_mission.check.ensemble import _ensemble, _reference_on_grid, _sampled_setup
 from chua_mission.check.stability import analyse, follower_loop, leader_loop
 from chua_mission.mission import load_mission
 from chua_mission.model.sampled import simulate_sampled

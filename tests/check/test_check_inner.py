@@ -101,7 +101,7 @@ def test_velocity_feedforward_loop_depends_on_the_rate():
 
 @pytest.mark.slow
 def test_sampled_run_with_a_fast_ideal_response_matches_the_ideal_sampled_run(m1l2f):
-    from chua_mission.check.run import _ensemble, _sampled_setup
+    from chua_mission.check.ensemble import _ensemble, _sampled_setup
     from chua_mission.model.sampled import simulate_sampled
     from chua_mission.model.simulation import simulate
 

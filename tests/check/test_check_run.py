@@ -169,7 +169,7 @@ def test_windows_check_fails_outside_the_windows():
 
     import numpy as np
 
-    from chua_mission.check.run import _windows_check
+    from chua_mission.check.measured import _windows_check
 
     mission = SimpleNamespace(windows={"entry": (30.0, 40.0), "arrival": (50.0, 60.0)},
                               dt=0.005)

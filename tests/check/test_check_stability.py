@@ -5,14 +5,13 @@ import math
 import numpy as np
 import pytest
 
+from chua_mission.check.loop_matrices import closed_loop_matrix, spectral_radius
 from chua_mission.check.stability import (
     Loop,
     analyse,
-    closed_loop_matrix,
     follower_loop,
     leader_loop,
     lowest_stable_rate,
-    spectral_radius,
 )
 from chua_mission.mission import load_mission
 from chua_mission.model.sampled import SampledSetup, simulate_sampled

@@ -22,7 +22,13 @@ from typing import Any
 
 import numpy as np
 
-from chua_mission.check import inner
+from chua_mission.check.inner import (
+    compensated,
+    follower_velocity_ff,
+    identified,
+    leader_position_gain,
+    lookahead_models,
+)
 from chua_mission.check.measured import (
     _command_checks,
     _Context,
@@ -186,8 +192,8 @@ def _wind_disturbance(mission: Any, profile: VehicleProfile, trials: int, trial_
         mission.n_followers
     push = EnsembleWind(wind, c, k, shape, max(altitude, GUST_ALTITUDE_M), seeds)
     reject = None
-    if profile.flavour == "ardupilot" and inner.identified(profile) and \
-            not inner.follower_velocity_ff(profile) and profile.velocity_tracking != "kinematic":
+    if profile.flavour == "ardupilot" and identified(profile) and \
+            not follower_velocity_ff(profile) and profile.velocity_tracking != "kinematic":
         reject = (profile.response.velocity_loop_gain, profile.disturbance_integral_gain,
                   position_gain(profile) or 1.0)
     return wind, push, reject
@@ -234,22 +240,9 @@ def _simulated_checks(mission: Any, profile: VehicleProfile, init: InitialState,
         + ("" if wind is None else f", followers in {wind.describe()}"), 0.5)
     setup = _sampled_setup(mission, res, init)
     ref = _reference_on_grid(res, rate_hz, mission.T)
-    compensated = inner.compensated(mission)
     # an unstable loop grows until it overflows: reported below as a divergence, not warned
     with np.errstate(over="ignore", invalid="ignore"):
-        srun = simulate_sampled(setup, mission.T, rate_hz, latency_s, reference=ref,
-                                separation=mission.n_agents > 1,  # one vehicle: no pair
-                                separation_every=max(1, int(round(rate_hz / 25.0))),
-                                response=profile.response if inner.identified(profile)
-                                else None,
-                                follower_velocity_ff=inner.follower_velocity_ff(profile),
-                                leader_position_gain=inner.leader_position_gain(profile),
-                                lookahead=inner.lookahead_models(
-                                    profile, mission.n_clusters, mission.n_followers, rate_hz)
-                                if compensated else None,
-                                follower_compensated=profile_drag_feedforward(profile)
-                                if compensated and profile.setpoints != "tracking" else None,
-                                disturbance=push, reject=reject)
+        srun = _run_sampled(mission, profile, setup, ref, rate_hz, latency_s, push, reject)
         div = _divergences(ctx, srun)
         sampled = _sampled_checks(ctx, profile, mission, srun, err_budget)
     sampled = [_after_divergence(r, div) for r in sampled] + _divergence_check(ctx, srun, div)
@@ -258,6 +251,26 @@ def _simulated_checks(mission: Any, profile: VehicleProfile, init: InitialState,
             r, detail=f"{r.detail}; " * bool(r.detail) + f"followers flown in "
             f"{wind.describe()}") for r in sampled]
     return results + sampled
+
+
+def _run_sampled(mission: Any, profile: VehicleProfile, setup: SampledSetup, ref: Any,
+                 rate_hz: float, latency_s: float, push: Any, reject: Any) -> SampledRun:
+    """The sampled-data run of ``setup`` as ``profile`` flies it: its inner loop, setpoints,
+    delay compensation and the wind's push."""
+    delay_compensated = compensated(mission)
+    return simulate_sampled(setup, mission.T, rate_hz, latency_s, reference=ref,
+                            separation=mission.n_agents > 1,  # one vehicle: no pair
+                            separation_every=max(1, int(round(rate_hz / 25.0))),
+                            response=profile.response if identified(profile)
+                            else None,
+                            follower_velocity_ff=follower_velocity_ff(profile),
+                            leader_position_gain=leader_position_gain(profile),
+                            lookahead=lookahead_models(
+                                profile, mission.n_clusters, mission.n_followers, rate_hz)
+                            if delay_compensated else None,
+                            follower_compensated=profile_drag_feedforward(profile)
+                            if delay_compensated and profile.setpoints != "tracking" else None,
+                            disturbance=push, reject=reject)
 
 
 def _sampled_checks(ctx: _Context, prof: VehicleProfile, mission: Any, run: SampledRun,

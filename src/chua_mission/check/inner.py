@@ -22,12 +22,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from chua_mission.check import stability
+from chua_mission.check.stability import GAIN_MARGIN, Loop, follower_loop, leader_loop
 from chua_mission.model.graphs import follower_matrices
 from chua_mission.model.lookahead import AxisModel, profile_axis_model
 from chua_mission.model.response import ResponseModel
@@ -118,28 +119,28 @@ def mismatch_corners() -> list[tuple[float, float]]:
 
 def loops(M_L: np.ndarray, K_F: np.ndarray | None, C_F: np.ndarray | None,
           profile: VehicleProfile, rate_hz: float, predicted: bool = False,
-          mismatch: tuple[float, float] | None = None) -> list[stability.Loop]:
+          mismatch: tuple[float, float] | None = None) -> list[Loop]:
     """The leader loop and (with followers) the follower loop the profile flies;
     ``predicted``: the laws fed the states predicted over the delay; ``mismatch``: the plant
     with its dead time and gains scaled by these factors, the predictor keeping the
     identified model (:func:`mismatched`; identified profiles only)."""
     pr = True if predicted else None
     if not identified(profile):
-        out = [stability.leader_loop(M_L, predictor=pr)]
+        out = [leader_loop(M_L, predictor=pr)]
         if K_F is not None and K_F.size:
-            out.append(stability.follower_loop(K_F, C_F, predictor=pr))
+            out.append(follower_loop(K_F, C_F, predictor=pr))
         return out
     r, extra = profile.response, 0.0
     if predicted and mismatch is not None:
         pr, r = r, mismatched(r, *mismatch)
         extra = r.dead_time_s - pr.dead_time_s
     k = None if profile.velocity_tracking == "kinematic" else r.velocity_loop_gain
-    out = [stability.leader_loop(M_L, k, r.drag_per_s, r.velocity_loop_integral_gain,
+    out = [leader_loop(M_L, k, r.drag_per_s, r.velocity_loop_integral_gain,
                                  leader_position_gain(profile), predictor=pr,
                                  extra_delay_s=extra)]
     if K_F is not None and K_F.size:
         h = 1.0 / rate_hz if follower_velocity_ff(profile) else None
-        out.append(stability.follower_loop(K_F, C_F, r, h, predictor=pr,
+        out.append(follower_loop(K_F, C_F, r, h, predictor=pr,
                                            extra_delay_s=extra,
                                            compensated=profile.setpoints != "tracking"))
     return out
@@ -219,7 +220,7 @@ def _slow_or_unstable(loop_name: str, scaled: Any, fastest: tuple[float, float],
 
 
 def scaled_loop(mission: Any, profile: VehicleProfile, loop_name: str, s: float,
-                rate_hz: float) -> stability.Loop:
+                rate_hz: float) -> Loop:
     """``loop_name`` ("leader" or "follower") of ``mission`` as ``profile`` flies it, with that
     loop's gains scaled by ``s`` (M_L; or K_F and C_F)."""
     M, K, C = ((s * mission.M_L, None, None) if loop_name == "leader"
@@ -231,16 +232,16 @@ def scaled_loop(mission: Any, profile: VehicleProfile, loop_name: str, s: float,
 def margin_text(mission: Any, profile: VehicleProfile, loop_name: str, rate_hz: float,
                 tau: float) -> str:
     """For a stable loop without the gain margin: the largest scale of its gains that stays
-    stable with them multiplied by ``stability.GAIN_MARGIN`` (what a flight in gusts needs:
+    stable with them multiplied by ``GAIN_MARGIN`` (what a flight in gusts needs:
     a loop at its bound rings up when the autopilot's jerk and acceleration limits add lag)."""
     g = mission.gains
 
     def radius(s: float) -> float:
         return scaled_loop(mission, profile, loop_name, s, rate_hz).radius(
-            rate_hz, tau, stability.GAIN_MARGIN)
+            rate_hz, tau, GAIN_MARGIN)
 
     found = _largest_stable_scale(radius, lo=0.01, target=1.0 - 1e-9, iters=12)
-    m = f"{stability.GAIN_MARGIN:g}"
+    m = f"{GAIN_MARGIN:g}"
     if found is None:
         return f"no scale of the gains down to 1/100 keeps a gain margin of {m}"
     s = found[0]
@@ -250,6 +251,45 @@ def margin_text(mission: Any, profile: VehicleProfile, loop_name: str, rate_hz: 
     return (f"for a gain margin of {m}: scale K_F and C_F by {s:.3g} or less (k_s "
             f"{g.k_s * s:.3g}, c_s {g.c_s * s:.3g}, k_p {g.k_p * s:.3g}, c_p {g.c_p * s:.3g}), "
             "or soften the springs more than the dampers")
+
+
+def _best_rate(radius_at: Callable[[float], float]) -> tuple[float | None, float]:
+    """(rate, radius): of 40 setpoint rates log-spaced over RATE_RANGE_HZ, the one whose loop
+    has the smallest spectral radius ``radius_at(rate)``."""
+    best_rate, best_r = None, math.inf
+    for f in np.geomspace(RATE_RANGE_HZ[0], RATE_RANGE_HZ[1], 40):
+        rr = radius_at(float(f))
+        if rr < best_r:
+            best_rate, best_r = float(f), rr
+    return best_rate, best_r
+
+
+def _alternatives(mission: Any, anch: tuple[float, float] | None,
+                  ds: tuple[float, float] | None, best_rate: float | None, best_r: float,
+                  tau: float) -> list[str]:
+    """The suggestion's other ways to stability: anchoring every follower, the dampers alone,
+    another setpoint rate (or why none helps)."""
+    g = mission.gains
+    parts = []
+    if anch is not None:
+        s, r = anch
+        held = sum(x > 0 for x in mission.gamma)
+        parts.append(f"or anchor every follower (gamma = 1; now {held} "
+                     f"of {len(mission.gamma)}) and scale K_F and C_F by {s:.3g} or less (k_s "
+                     f"{g.k_s * s:.3g}, c_s {g.c_s * s:.3g}, k_p {g.k_p * s:.3g}, c_p "
+                     f"{g.c_p * s:.3g}): spectral radius {r:.4f}, lambda_min(K_F) "
+                     f"{g.k_p * s:.3g} 1/s^2")
+    if ds is not None:
+        parts.append(f"or the dampers alone by {ds[0]:.3g} (c_s {g.c_s * ds[0]:.3g}, c_p "
+                     f"{g.c_p * ds[0]:.3g} 1/s): radius {ds[1]:.4f}")
+    if best_r <= TARGET_RADIUS:
+        parts.append(f"or at these gains a setpoint rate of {best_rate:.1f} Hz: radius "
+                     f"{best_r:.4f}")
+    else:
+        parts.append(f"no setpoint rate in {RATE_RANGE_HZ[0]:g}-{RATE_RANGE_HZ[1]:g} Hz "
+                     f"stabilises it at these gains (best {best_r:.4f} at {best_rate:.1f} Hz): "
+                     f"the {tau * 1e3:.0f} ms delay dominates")
+    return parts
 
 
 def suggest(mission: Any, profile: VehicleProfile, loop_name: str, rate_hz: float,
@@ -285,12 +325,9 @@ def suggest(mission: Any, profile: VehicleProfile, loop_name: str, rate_hz: floa
     grid = np.geomspace(1.0, 1e-2, 41)
     radii = [scaled(float(s)) for s in grid]
     fastest = (float(grid[int(np.argmin(radii))]), float(min(radii)))  # smallest radius
-    best_rate, best_r = None, math.inf
-    for f in np.geomspace(RATE_RANGE_HZ[0], RATE_RANGE_HZ[1], 40):
-        rr = radius_with(M_L, K_F, C_F, float(f)) if loop_name == "follower" else \
-            radius_with(M_L, None, None, float(f))
-        if rr < best_r:
-            best_rate, best_r = float(f), rr
+    best_rate, best_r = _best_rate(
+        lambda f: radius_with(M_L, K_F, C_F, f) if loop_name == "follower"
+        else radius_with(M_L, None, None, f))
     parts = []
     stable_scale = None if gs is None else gs[0]
     if gs is not None:
@@ -306,24 +343,7 @@ def suggest(mission: Any, profile: VehicleProfile, loop_name: str, rate_hz: floa
     else:
         slow, stable_scale = _slow_or_unstable(loop_name, scaled, fastest, rate_hz, K_F)
         parts.append(slow)
-    if anch is not None:
-        s, r = anch
-        held = sum(x > 0 for x in mission.gamma)
-        parts.append(f"or anchor every follower (gamma = 1; now {held} "
-                     f"of {len(mission.gamma)}) and scale K_F and C_F by {s:.3g} or less (k_s "
-                     f"{g.k_s * s:.3g}, c_s {g.c_s * s:.3g}, k_p {g.k_p * s:.3g}, c_p "
-                     f"{g.c_p * s:.3g}): spectral radius {r:.4f}, lambda_min(K_F) "
-                     f"{g.k_p * s:.3g} 1/s^2")
-    if ds is not None:
-        parts.append(f"or the dampers alone by {ds[0]:.3g} (c_s {g.c_s * ds[0]:.3g}, c_p "
-                     f"{g.c_p * ds[0]:.3g} 1/s): radius {ds[1]:.4f}")
-    if best_r <= TARGET_RADIUS:
-        parts.append(f"or at these gains a setpoint rate of {best_rate:.1f} Hz: radius "
-                     f"{best_r:.4f}")
-    else:
-        parts.append(f"no setpoint rate in {RATE_RANGE_HZ[0]:g}-{RATE_RANGE_HZ[1]:g} Hz "
-                     f"stabilises it at these gains (best {best_r:.4f} at {best_rate:.1f} Hz): "
-                     f"the {tau * 1e3:.0f} ms delay dominates")
+    parts += _alternatives(mission, anch, ds, best_rate, best_r, tau)
     return Suggestion(loop_name, gs[0] if gs else None, gs[1] if gs else math.nan, *fastest,
                       ds[0] if ds else None, ds[1] if ds else math.nan,
                       anch[0] if anch else None, anch[1] if anch else math.nan,

@@ -34,23 +34,11 @@ from typing import TYPE_CHECKING
 
 from threadpoolctl import threadpool_limits
 
-from chua_mission.check import inner
-from chua_mission.check.ensemble import (  # noqa: F401 (re-exported)
-    DIVERGED_FACTOR,
-    DIVERGED_FLOOR_M,
-    Progress,
-    _ensemble,
-    _reference_on_grid,
-    _sampled_setup,
-    _simulated_checks,
-)
+from chua_mission.check.ensemble import Progress, _ensemble, _simulated_checks
+from chua_mission.check.inner import delay, follower_velocity_ff, identified
 from chua_mission.check.limits import WireSize, default_wire_size
-from chua_mission.check.measured import SETTLE_S, WARN_FRACTION, _windows_check  # noqa: F401
 from chua_mission.check.report import CheckReport, CheckResult
-from chua_mission.check.static import (  # noqa: F401 (re-exported)
-    FOLLOWER_SETPOINTS,
-    LINK_WARN_FRACTION,
-    PX4_MIN_OFFBOARD_HZ,
+from chua_mission.check.static import (
     _geometry_check,
     _link_checks,
     _setpoint_types_check,
@@ -84,32 +72,14 @@ def run_check(mission: Mission, profile: VehicleProfile, *, trials: int | None =
     :class:`CheckReport`; ``report.ok`` is False when any check FAILs.
     """
     t0 = time.perf_counter()
-    rate_hz = float(profile.setpoint_rate_hz if rate_hz is None else rate_hz)
-    latency_s = float(profile.latency_s if latency_s is None else latency_s)
-    if not (math.isfinite(rate_hz) and rate_hz > 0):
-        raise ConfigError("rate_hz", rate_hz, "must be a number > 0 (Hz)")
-    if not (math.isfinite(latency_s) and latency_s >= 0):
-        raise ConfigError("latency_s", latency_s, "must be a number >= 0 (s)")
-    if trials is not None and (isinstance(trials, bool) or int(trials) != trials or trials < 1):
-        raise ConfigError("trials", trials, "must be an integer >= 1")
+    rate_hz, latency_s = _rate_and_latency(profile, rate_hz, latency_s, trials)
     wire_size = wire_size or default_wire_size
     say = progress or (lambda _msg, _done: None)
     notes = []
 
-    dl = inner.delay(profile, rate_hz, latency_s)
-    if inner.identified(profile):
-        r = profile.response
-        notes.append(
-            f"{profile.name}: identified inner loop (dead time {r.dead_time_s:g} s, velocity "
-            f"loop {r.velocity_loop_gain:.3g} 1/s"
-            + (f" with integral {r.velocity_loop_integral_gain:.3g} 1/s^2"
-               if r.velocity_loop_integral_gain else "")
-            + f", drag {r.drag_per_s:.3g} 1/s, feedforward "
-            f"gain {r.acceleration_ff_gain:.3g}, acceleration gain {r.acceleration_gain:.3g}) "
-            f"in the stability analysis and the sampled-data run; followers flown as "
-            + ("velocity one period ahead with acceleration feedforward"
-               if inner.follower_velocity_ff(profile) else "acceleration setpoints")
-            + f"; delay from a sample to its effect: {dl.text()}")
+    dl = delay(profile, rate_hz, latency_s)
+    if identified(profile):
+        notes.append(_identified_note(profile, dl.text()))
     # the stability analysis (LAPACK, which releases the GIL) runs in a thread beside the
     # ensemble (Python-bound), and with one BLAS thread: on a shared 2-core machine OpenBLAS's
     # threads spin against the other processes (the 30-agent stability checks on px4-sih took
@@ -133,12 +103,43 @@ def run_check(mission: Mission, profile: VehicleProfile, *, trials: int | None =
     if profile.flavour == "px4" and mission.n_followers:
         notes.append("PX4 does not limit offboard acceleration setpoints by MPC_ACC_HOR_MAX: "
                      "the follower acceleration check is the only limit")
-    if profile.acceleration_as_velocity_feedforward and not inner.identified(profile):
+    if profile.acceleration_as_velocity_feedforward and not identified(profile):
         notes.append(f"{profile.name}: followers are flown as velocity setpoints with the "
                      "acceleration as feedforward; the checks model the paper's ideal inner "
                      "loops (kinematic leaders, double-integrator followers)")
     return CheckReport(mission.name, profile.name, rate_hz, latency_s, R, tuple(results),
                        time.perf_counter() - t0, tuple(notes))
+
+
+def _rate_and_latency(profile: VehicleProfile, rate_hz: float | None, latency_s: float | None,
+                      trials: int | None) -> tuple[float, float]:
+    """The setpoint rate and latency to check (default the profile's), after checking them
+    and ``trials``."""
+    rate_hz = float(profile.setpoint_rate_hz if rate_hz is None else rate_hz)
+    latency_s = float(profile.latency_s if latency_s is None else latency_s)
+    if not (math.isfinite(rate_hz) and rate_hz > 0):
+        raise ConfigError("rate_hz", rate_hz, "must be a number > 0 (Hz)")
+    if not (math.isfinite(latency_s) and latency_s >= 0):
+        raise ConfigError("latency_s", latency_s, "must be a number >= 0 (s)")
+    if trials is not None and (isinstance(trials, bool) or int(trials) != trials or trials < 1):
+        raise ConfigError("trials", trials, "must be an integer >= 1")
+    return rate_hz, latency_s
+
+
+def _identified_note(profile: VehicleProfile, delay_text: str) -> str:
+    """The report's note on the identified inner loop the checks use."""
+    r = profile.response
+    return (
+        f"{profile.name}: identified inner loop (dead time {r.dead_time_s:g} s, velocity "
+        f"loop {r.velocity_loop_gain:.3g} 1/s"
+        + (f" with integral {r.velocity_loop_integral_gain:.3g} 1/s^2"
+           if r.velocity_loop_integral_gain else "")
+        + f", drag {r.drag_per_s:.3g} 1/s, feedforward "
+        f"gain {r.acceleration_ff_gain:.3g}, acceleration gain {r.acceleration_gain:.3g}) "
+        f"in the stability analysis and the sampled-data run; followers flown as "
+        + ("velocity one period ahead with acceleration feedforward"
+           if follower_velocity_ff(profile) else "acceleration setpoints")
+        + f"; delay from a sample to its effect: {delay_text}")
 
 
 def _ensemble_checks(mission: Mission, profile: VehicleProfile, init: InitialState,

@@ -9,7 +9,15 @@ from typing import Any
 
 import numpy as np
 
-from chua_mission.check import inner, stability
+from chua_mission.check.inner import (
+    MISMATCH,
+    compensated,
+    identified,
+    loops,
+    margin_text,
+    mismatch_corners,
+    suggest,
+)
 from chua_mission.check.limits import (
     Stream,
     WireSize,
@@ -18,6 +26,7 @@ from chua_mission.check.limits import (
 )
 from chua_mission.check.radio import Radio
 from chua_mission.check.report import CheckResult, Status, Where
+from chua_mission.check.stability import GAIN_MARGIN, analyse
 from chua_mission.model.layout import SwarmLayout, keepers
 from chua_mission.model.wind import airframe_drag, load_wind
 from chua_mission.profiles import VehicleProfile, lean_authority, tilt_limit_deg
@@ -31,11 +40,10 @@ def _stability_checks(mission: Any, profile: VehicleProfile, rate_hz: float,
     """Spectral radius of each loop as the profile flies it (:mod:`chua_mission.check.inner`),
     ``latency_s`` the whole delay; an unstable loop says what would make it stable."""
     out = []
-    pred = inner.compensated(mission)
+    pred = compensated(mission)
     K_F = mission.K_F if mission.n_followers else None
-    loops = inner.loops(mission.M_L, K_F, mission.C_F, profile, rate_hz, pred)
-    for loop in loops:
-        a = stability.analyse(loop, rate_hz, latency_s)
+    for loop in loops(mission.M_L, K_F, mission.C_F, profile, rate_hz, pred):
+        a = analyse(loop, rate_hz, latency_s)
         if not a.stable:
             status = Status.FAIL
         elif not a.has_margin:
@@ -54,7 +62,7 @@ def _stability_checks(mission: Any, profile: VehicleProfile, rate_hz: float,
         eig = (np.linalg.eigvalsh(mission.M_L).max() if loop.name == "leader"
                else np.linalg.eigvalsh(mission.C_F).max())
         detail = (f"{lowest}; lowest rate with gain margin "
-                  f"{stability.GAIN_MARGIN:g} ({gains} doubled): {fm}; radius with doubled "
+                  f"{GAIN_MARGIN:g} ({gains} doubled): {fm}; radius with doubled "
                   f"gains {a.radius_margin:.3f}; {slowest} (ideal "
                   f"{-a.continuous_abscissa:.3f} 1/s); largest eigenvalue of "
                   f"{'M_L' if loop.name == 'leader' else 'C_F'} {eig:.1f} 1/s")
@@ -62,14 +70,14 @@ def _stability_checks(mission: Any, profile: VehicleProfile, rate_hz: float,
             detail += ("; the laws fed the states predicted over the delay (flight."
                        "delay_compensation)")
         if not a.stable:
-            detail += "; " + inner.suggest(mission, profile, loop.name, rate_hz, latency_s).text
+            detail += "; " + suggest(mission, profile, loop.name, rate_hz, latency_s).text
         elif not a.has_margin:
-            detail += "; " + inner.margin_text(mission, profile, loop.name, rate_hz, latency_s)
+            detail += "; " + margin_text(mission, profile, loop.name, rate_hz, latency_s)
         out.append(CheckResult(f"stability_{loop.name}",
                                f"sampled-data stability, {loop.name} loop (spectral radius)",
                                "static", a.radius, 1.0, "", status,
                                Where(None, None, None, None), detail))
-    if pred and inner.identified(profile):
+    if pred and identified(profile):
         out += _mismatch_checks(mission, profile, rate_hz, latency_s, K_F)
     return out
 
@@ -82,14 +90,14 @@ def _mismatch_checks(mission: Any, profile: VehicleProfile, rate_hz: float, late
     ArduCopter SITL the paper's ring at the paper's gains, stable with the identified model
     (radius 0.980) but not 20 % off it (1.050), diverged (docs/flying-sitl.md)."""
     worst: dict[str, tuple[float, tuple[float, float]]] = {}
-    for corner in inner.mismatch_corners():
-        for loop in inner.loops(mission.M_L, K_F, mission.C_F, profile, rate_hz, True,
+    for corner in mismatch_corners():
+        for loop in loops(mission.M_L, K_F, mission.C_F, profile, rate_hz, True,
                                 corner):
             rad = loop.radius(rate_hz, latency_s)  # the plant's delay: Predicted.extra_delay_s
             if loop.name not in worst or rad > worst[loop.name][0]:
                 worst[loop.name] = (rad, corner)
     out = []
-    pct = f"{inner.MISMATCH * 100:.0f} %"
+    pct = f"{MISMATCH * 100:.0f} %"
     for name, (rad, (dead, gains)) in worst.items():
         out.append(CheckResult(
             f"stability_{name}_mismatch",
