@@ -12,7 +12,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import warnings
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
@@ -27,8 +27,11 @@ from chua_mission.model.rk4 import (
 )
 from chua_mission.model.schedule import BRAKE_SHAPES, START_SHAPES
 
-if TYPE_CHECKING:
-    from chua_mission.mission_types import InitialConditions, Mission, TrialRecipe
+# The rules read a mission_types.Mission and its parts by attribute. They are not imported here:
+# mission_types imports this module to validate a Mission when it is built.
+Mission = Any
+TrialRecipe = Any
+InitialConditions = Any
 
 RNG_KINDS = ("mt19937",)
 
@@ -37,8 +40,22 @@ def _err(field_: str, value: Any, rule: str, source: str | None) -> ConfigError:
     return ConfigError(field_, value, rule, source)
 
 
-def _validate(m: Mission) -> None:
+def validate_mission(m: Mission) -> None:
+    """Raise ConfigError for the first rule ``m`` breaks; warn if eq:geom fails."""
     src = m.source
+    _validate_graphs(m, src)
+    _validate_anchors_offsets(m, src)
+    _validate_gains_oscillator(m, src)
+    _validate_schedule_route(m, src)
+    _validate_integration(m, src)
+    _validate_rk4_step(m)
+    _validate_trials(m.trials, src)
+    if m.initial is not None:
+        _validate_initial(m, m.initial, src)
+    _warn_geom(m, src)
+
+
+def _validate_graphs(m: Mission, src: str | None) -> None:
     if m.n_clusters < 1:
         raise _err("swarm.clusters", m.n_clusters, "must be >= 1", src)
     if m.cluster_size < 1:
@@ -61,6 +78,9 @@ def _validate(m: Mission) -> None:
         comps = [[v + 1 for v in c] for c in m.leader_graph.components()]
         raise _err("leaders.edges", comps, "the leader graph must be connected "
                    "(Assumption 1; M_L is then positive definite by Lemma 1)", src)
+
+
+def _validate_anchors_offsets(m: Mission, src: str | None) -> None:
     if len(m.gamma) != m.n_followers:
         raise _err("followers.anchors", list(m.gamma), f"must give {m.n_followers} weights",
                    src)
@@ -78,6 +98,9 @@ def _validate(m: Mission) -> None:
     if m.n_followers and np.shape(m.rho) != (m.n_followers, 2):
         raise _err("followers.offsets", m.rho, f"must give {m.n_followers} planar offsets",
                    src)
+
+
+def _validate_gains_oscillator(m: Mission, src: str | None) -> None:
     for k, v in dataclasses.asdict(m.gains).items():
         if not (math.isfinite(v) and v > 0):
             raise _err(f"gains.{k}", v, "must be > 0 (Theorem 1)", src)
@@ -87,6 +110,9 @@ def _validate(m: Mission) -> None:
             raise _err(f"oscillator.{k}", getattr(o, k), "must be a finite number", src)
     if not o.T_s > 0:
         raise _err("oscillator.T_s", o.T_s, "must be > 0", src)
+
+
+def _validate_schedule_route(m: Mission, src: str | None) -> None:
     if not (m.v0 > 0 and math.isfinite(m.v0)):
         raise _err("schedule.v0", m.v0, "must be > 0 (eq:schedule)", src)
     if not (0 <= m.kappa < 1):
@@ -112,6 +138,9 @@ def _validate(m: Mission) -> None:
         raise _err("route.D", m.D, f"must be > R_A = {m.R_A:g} (D > R_A > 0, eq:area)", src)
     if np.shape(m.goal) != (2,):
         raise _err("route.goal", m.goal, "must be [x, y] in metres", src)
+
+
+def _validate_integration(m: Mission, src: str | None) -> None:
     if not (m.dt > 0 and math.isfinite(m.dt)):
         raise _err("integration.dt", m.dt, "must be > 0", src)
     if not (m.T > 0 and math.isfinite(m.T)):
@@ -121,16 +150,15 @@ def _validate(m: Mission) -> None:
     if abs(m.T / m.dt - round(m.T / m.dt)) > 1e-9 * (m.T / m.dt):
         raise _err("integration.T", m.T, f"must be a whole number of steps dt = {m.dt:g}",
                    src)
-    _validate_rk4_step(m)
-    _validate_trials(m.trials, src)
-    if m.initial is not None:
-        _validate_initial(m, m.initial, src)
+
+
+def _warn_geom(m: Mission, src: str | None) -> None:
     rg = m.R_geom
     if not rg < m.R_A:
         warnings.warn(f"{src + ': ' if src else ''}R_geom = {rg:.3f} m is not < R_A = "
                       f"{m.R_A:.3f} m (eq:geom): the final formation does not fit inside the "
                       "destination area, so containment is not guaranteed", UserWarning,
-                      stacklevel=3)
+                      stacklevel=4)
 
 
 def _validate_rk4_step(m: Mission) -> None:

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from chua_mission.mission_rules import _validate
+from chua_mission.mission_rules import validate_mission
 from chua_mission.model.formation import r_geom
 from chua_mission.model.graphs import Graph, follower_matrices, lambda_min, leader_matrix
 from chua_mission.model.laws import Gains
@@ -112,7 +112,7 @@ class Mission:
     source: str | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
-        _validate(self)
+        validate_mission(self)
 
     # -- derived quantities ---------------------------------------------------------------
     @property
