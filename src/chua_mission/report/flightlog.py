@@ -11,6 +11,9 @@ is read. What a crash cannot produce (a directory with none of the log's files, 
 with another header, a bad number or JSON line before the last, a summary that is not JSON,
 a tlog with bytes that are not MAVLink) raises :class:`LogError` naming the file and the line.
 
+The record types are :mod:`chua_mission.report.logrecord`'s, the tlog reader
+:mod:`chua_mission.report.tlog`'s; every name stays importable from here.
+
 Speed: a 30-vehicle, 200 s, 50 Hz log (300 000 trajectory rows, 30 vehicle tlogs) is read in
 about a second (benchmarks/bench_review.py): the CSV is split by the csv module and converted
 column by column with numpy, the tlogs are cut into packets by a loop over their headers only
@@ -21,9 +24,7 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import re
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -31,103 +32,24 @@ import numpy as np
 
 from chua_mission.errors import ChuaMissionError
 from chua_mission.flight.log import IDEAL_KEYS, TRAJECTORY_COLUMNS
+from chua_mission.report.logrecord import (  # noqa: F401 (re-exported)
+    FlightRecord,
+    LinkTrace,
+    LogError,
+    Track,
+    agent_key,
+    finite,
+)
+from chua_mission.report.tlog import (  # noqa: F401 (re-exported)
+    CHUA_RATE_ID,
+    SETPOINT_IDS,
+    TELEMETRY_IDS,
+    rate_messages,
+    scan_tlog,
+)
 
-CHUA_RATE_ID = 77000  # the dialect's CHUA_RATE (mavlink/dialect/chua.xml)
-TELEMETRY_IDS = (32, 33)  # LOCAL_POSITION_NED, GLOBAL_POSITION_INT
-SETPOINT_IDS = (84, 86)  # SET_POSITION_TARGET_LOCAL_NED, _GLOBAL_INT
 LOG_FILES = ("summary.json", "events.jsonl", "trajectory.csv")
 _FLOATS = ("t", "x", "y", "z", "vx", "vy", "sp_x", "sp_y", "ex", "ey", "rate")
-
-
-class LogError(ChuaMissionError):
-    """A log file that is not what the flight writers write: names the file (and line)."""
-
-    def __init__(self, path: str | Path, rule: str, line: int | None = None):
-        self.path = str(path)
-        where = f"{path}" + (f", line {line}" if line is not None else "")
-        super().__init__(f"{where}: {rule}")
-
-
-@dataclass
-class Track:
-    """One agent's trajectory rows (one per control period), mission-plane units."""
-
-    agent: str
-    system_id: int
-    t: np.ndarray  # (K,) s, mission time
-    x: np.ndarray  # (K,) m
-    y: np.ndarray
-    z: np.ndarray
-    vx: np.ndarray  # (K,) m/s
-    vy: np.ndarray
-    sp_type: np.ndarray  # (K,) str: velocity | acceleration | velocity+acceleration | hold
-    sp_x: np.ndarray  # (K,) m/s or m/s^2 (by sp_type)
-    sp_y: np.ndarray
-    ex: np.ndarray  # (K,) m, formation error
-    ey: np.ndarray
-    rate: np.ndarray  # (K,) m/s, sdot applied (leaders), nan for followers
-    flags: np.ndarray  # (K,) str, '|'-separated
-
-    @property
-    def is_leader(self) -> bool:
-        return self.agent.startswith("L")
-
-    @property
-    def error(self) -> np.ndarray:
-        return np.hypot(self.ex, self.ey)
-
-    def flagged(self, flag: str) -> np.ndarray:
-        """(K,) bool: the rows whose flags name ``flag``."""
-        return np.char.find(self.flags.astype(str), flag) >= 0
-
-
-@dataclass
-class LinkTrace:
-    """Every packet of one vehicle link's tlog: when, which message, from whom."""
-
-    name: str  # the tlog's stem, e.g. L2-sys2
-    system_id: int | None  # the vehicle's (from the name), None for swarm tlogs
-    t: np.ndarray  # (P,) s, the tlog's timestamps (wall clock)
-    msgid: np.ndarray  # (P,) int
-    sysid: np.ndarray  # (P,) int, the sender's system id
-
-    @property
-    def inbound(self) -> np.ndarray:
-        """(P,) bool: sent by the vehicle (telemetry), else by us (commands, setpoints)."""
-        return self.sysid == (self.system_id if self.system_id is not None else -1)
-
-
-@dataclass
-class FlightRecord:
-    """Everything a log directory holds, read back (None / empty where a file is absent)."""
-
-    dir: Path
-    summary: dict[str, Any] | None
-    events: list[dict[str, Any]]
-    tracks: dict[str, Track]  # leaders L1.. first, then followers F1.1 ..
-    mission: Any = None  # chua_mission.mission_types.Mission from mission.toml
-    profiles: dict[str, Any] = field(default_factory=dict)  # agent -> VehicleProfile
-    links: dict[str, LinkTrace] = field(default_factory=dict)
-    rate_sent: dict[str, np.ndarray] | None = None  # CHUA_RATE of leader 1: t, sdot, seq
-    ideal: dict[str, Any] | None = None  # ideal.npz of `demo`
-    agents: dict[str, dict[str, Any]] = field(default_factory=dict)  # agent -> its summary
-    notes: list[str] = field(default_factory=list)  # what is missing or cut short
-
-    def event_list(self, *kinds: str) -> list[dict[str, Any]]:
-        return [e for e in self.events if e.get("event") in kinds]
-
-    @property
-    def leaders(self) -> list[str]:
-        return [a for a in self.tracks if a.startswith("L")]
-
-    @property
-    def followers(self) -> list[str]:
-        return [a for a in self.tracks if not a.startswith("L")]
-
-
-def _agent_key(aid: str) -> tuple:
-    nums = tuple(int(x) for x in re.findall(r"\d+", aid))
-    return (0 if aid.startswith("L") else 1, nums, aid)
 
 
 # ---------------------------------------------------------------------------- the files
@@ -197,7 +119,7 @@ def read_tracks(path: Path, notes: list[str]) -> dict[str, Track]:
     order = np.argsort(inv, kind="stable")
     bounds = np.searchsorted(inv[order], np.arange(names.size + 1))
     out: dict[str, Track] = {}
-    for k in sorted(range(names.size), key=lambda k: _agent_key(str(names[k]))):
+    for k in sorted(range(names.size), key=lambda k: agent_key(str(names[k]))):
         idx = order[bounds[k]:bounds[k + 1]]
         out[str(names[k])] = Track(
             str(names[k]), int(sid[idx[0]]), *(num[c][idx] for c in _FLOATS[:6]),
@@ -266,86 +188,6 @@ def _bad_row(col, kind) -> int:
         except ValueError:
             return k + 2  # 1-based, after the header
     return 0
-
-
-def _packets(data: bytes, path: Path) -> tuple[list[int], list[int], int]:
-    """(record starts, frame sizes, bytes read) of a .tlog: 8-byte big-endian microseconds
-    then one MAVLink v1/v2 frame, walking the frame headers only."""
-    n = len(data)
-    starts: list[int] = []
-    sizes: list[int] = []
-    i = 0
-    while i + 10 <= n:
-        m = data[i + 8]
-        if m == 0xFD:
-            size = 12 + data[i + 9] + (13 if data[i + 10] & 1 else 0)
-        elif m == 0xFE:
-            size = 8 + data[i + 9]
-        else:
-            raise LogError(path, f"byte {i + 8} = {m:#x}: not a MAVLink start byte "
-                           "(not a .tlog, or a corrupt one)")
-        if i + 8 + size > n:
-            break
-        starts.append(i)
-        sizes.append(size)
-        i += 8 + size
-    return starts, sizes, i
-
-
-def _headers(data: bytes, starts: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(t s, msgid, sysid) of the records at ``starts``, gathered with numpy."""
-    if not starts:
-        z = np.zeros(0)
-        return z, z.astype(int), z.astype(int)
-    buf = np.frombuffer(data, dtype=np.uint8)
-    at = np.array(starts, dtype=np.int64)
-    t = buf[at[:, None] + np.arange(8)].copy().view(">u8").ravel() / 1e6
-    j = at + 8  # the frame
-    v2 = buf[j] == 0xFD
-    j1 = np.where(v2, j, 0)  # v2 header fields, read only where the frame is v2
-    sysid = np.where(v2, buf[j1 + 5], buf[j + 3]).astype(int)
-    msgid = np.where(v2, buf[j1 + 7].astype(int) | buf[j1 + 8].astype(int) << 8
-                     | buf[j1 + 9].astype(int) << 16, buf[j + 5].astype(int))
-    return t, msgid, sysid
-
-
-def scan_tlog(path: Path, notes: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(t s, msgid, sysid) of every packet of a .tlog; a last packet cut short is noted and
-    dropped."""
-    data = path.read_bytes()
-    starts, _, end = _packets(data, path)
-    if end < len(data):
-        notes.append(f"links/{path.name}: ends inside a packet ({len(data) - end} bytes "
-                     "dropped)")
-    return _headers(data, starts)
-
-
-def rate_messages(path: Path, sender: int | None = None) -> dict[str, np.ndarray] | None:
-    """Every CHUA_RATE of a tlog (from ``sender`` only, when given): mission time
-    (time_usec) s, sdot m/s, seq, and the tlog's own timestamp ``wall``."""
-    from chua_mission.mavlink.dialect import new_codec
-
-    data = path.read_bytes()
-    starts, sizes, _ = _packets(data, path)
-    wall, msgid, sysid = _headers(data, starts)
-    keep = msgid == CHUA_RATE_ID
-    if sender is not None:
-        keep &= sysid == sender
-    codec = new_codec(255, 0)
-    out: dict[str, list] = {"t": [], "sdot": [], "seq": [], "wall": []}
-    for k in np.flatnonzero(keep):
-        frame = data[starts[k] + 8:starts[k] + 8 + sizes[k]]
-        try:
-            msg = codec.decode(bytearray(frame))
-        except Exception:  # noqa: BLE001 - pymavlink raises bare Exceptions on bad frames
-            continue
-        out["t"].append(msg.time_usec * 1e-6)
-        out["sdot"].append(msg.sdot)
-        out["seq"].append(msg.seq)
-        out["wall"].append(wall[k])
-    if not out["t"]:
-        return None
-    return {k: np.asarray(v, dtype=float) for k, v in out.items()}
 
 
 # ---------------------------------------------------------------------------- the directory
@@ -439,7 +281,7 @@ def _agents(rec: FlightRecord) -> None:
     root = rec.dir / "agents"
     if not root.is_dir():
         return
-    for sub in sorted(root.iterdir(), key=lambda p: _agent_key(p.name)):
+    for sub in sorted(root.iterdir(), key=lambda p: agent_key(p.name)):
         if not sub.is_dir():
             continue
         notes: list[str] = []
@@ -467,7 +309,7 @@ def _agents(rec: FlightRecord) -> None:
             mine[fill] = getattr(theirs, name)[pos[fill]]
         nan_sp = hit & np.isnan(ours.sp_x)
         ours.sp_type = np.where(hit & ~nan_sp, theirs.sp_type[pos], ours.sp_type)
-    rec.tracks = dict(sorted(rec.tracks.items(), key=lambda kv: _agent_key(kv[0])))
+    rec.tracks = dict(sorted(rec.tracks.items(), key=lambda kv: agent_key(kv[0])))
 
 
 def _links(rec: FlightRecord) -> None:
@@ -475,7 +317,7 @@ def _links(rec: FlightRecord) -> None:
     if not root.is_dir():
         rec.notes.append("links/: missing (no link health drawn)")
         return
-    for p in sorted(root.glob("*.tlog"), key=lambda p: _agent_key(p.stem)):
+    for p in sorted(root.glob("*.tlog"), key=lambda p: agent_key(p.stem)):
         m = re.fullmatch(r"(.+)-sys(\d+)", p.stem)
         t, msgid, sysid = scan_tlog(p, rec.notes)
         rec.links[p.stem] = LinkTrace(p.stem, int(m.group(2)) if m else None, t, msgid, sysid)
@@ -504,5 +346,3 @@ def read_ideal(path: Path) -> dict[str, Any]:
     return out
 
 
-def finite(x: Any) -> bool:
-    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)

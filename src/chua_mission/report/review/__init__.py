@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from chua_mission.report.flightlog import SETPOINT_IDS, TELEMETRY_IDS, FlightRecord  # noqa: F401
+from chua_mission.report.logrecord import FlightRecord
 from chua_mission.report.review.commands import (  # noqa: F401 (re-exported)
     SHORT,
     command_series,
@@ -53,6 +53,7 @@ from chua_mission.report.review.timeline import (  # noqa: F401 (re-exported)
     timeline_figure,
     transit_wall,
 )
+from chua_mission.report.tlog import SETPOINT_IDS, TELEMETRY_IDS  # noqa: F401 (re-exported)
 
 FIGURES = (  # file stem, builder, section title
     ("tracks", tracks_figure, "Tracks"),

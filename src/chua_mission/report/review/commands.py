@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 
-from chua_mission.report.flightlog import FlightRecord, Track
+from chua_mission.report.logrecord import FlightRecord, Track
 from chua_mission.report.review.common import (
     WIDTH_IN,
     agent_color,

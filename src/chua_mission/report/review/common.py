@@ -9,7 +9,7 @@ from contextlib import contextmanager
 import matplotlib as mpl
 import numpy as np
 
-from chua_mission.report.flightlog import FlightRecord, finite
+from chua_mission.report.logrecord import FlightRecord, finite
 from chua_mission.report.style import FOLLOWER_COLOR, _leader_color, _stride
 
 WIDTH_IN = 7.5  # page figures: 7.5 in at REVIEW_DPI, about 830 px

@@ -7,7 +7,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle
 
-from chua_mission.report.flightlog import FlightRecord, finite
+from chua_mission.report.logrecord import FlightRecord, finite
 from chua_mission.report.review.common import (
     WIDTH_IN,
     agent_color,

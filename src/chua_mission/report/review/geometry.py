@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from chua_mission.report.flightlog import FlightRecord, finite
+from chua_mission.report.logrecord import FlightRecord, finite
 
 
 def endpoints(rec: FlightRecord) -> tuple[np.ndarray, np.ndarray] | None:

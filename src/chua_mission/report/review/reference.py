@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.figure import Figure
 
-from chua_mission.report.flightlog import FlightRecord, finite
+from chua_mission.report.logrecord import FlightRecord, finite
 from chua_mission.report.review.common import (
     WIDTH_IN,
     agent_color,

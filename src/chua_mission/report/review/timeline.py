@@ -8,11 +8,12 @@ import math
 import numpy as np
 from matplotlib.figure import Figure
 
-from chua_mission.report.flightlog import SETPOINT_IDS, TELEMETRY_IDS, FlightRecord, finite
+from chua_mission.report.logrecord import FlightRecord, finite
 from chua_mission.report.review.common import (
     WIDTH_IN,
     review_style,
 )
+from chua_mission.report.tlog import SETPOINT_IDS, TELEMETRY_IDS
 
 PHASE_ENDS = {  # event logged when a phase is done -> that phase
     "connected": "connect", "endpoints": "upload", "check": "check", "takeoff": "takeoff",
