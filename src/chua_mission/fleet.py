@@ -46,19 +46,26 @@ router instead of sending to each other), ``multicast = "GROUP:PORT"`` with ``in
 "ADDRESS"`` (one datagram per message to an IPv4 multicast group) or ``broadcast =
 "ADDRESS:PORT"`` (one datagram per message to a UDP broadcast address). See docs/agents.md.
 
+The ``[swarm]`` table is read by :mod:`chua_mission.fleet_swarm`.
+
 Every failure is a :class:`~chua_mission.errors.ConfigError` naming the field, the value and
 the rule (``fleet.toml: agent[3].system_id = 1: duplicates agent[0]``).
 """
 
 from __future__ import annotations
 
-import ipaddress
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from chua_mission.errors import ConfigError
+from chua_mission.fleet_swarm import (  # noqa: F401 (parse_address re-exported)
+    SwarmPlan,
+    load_swarm,
+    parse_address,
+    read_address,
+)
 from chua_mission.profiles import VehicleProfile, resolve_profile
 from chua_mission.tomlfields import Table, load_toml
 
@@ -174,43 +181,6 @@ class Fleet:
                               f"{followers_per_cluster} followers)", self.source)
 
 
-def parse_address(text: Any) -> tuple[str, int]:
-    """``"HOST:PORT"`` -> (host, port). Raises ValueError with the rule."""
-    if not isinstance(text, str):
-        raise ValueError("must be a string HOST:PORT")
-    host, sep, port = text.rpartition(":")
-    if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
-        raise ValueError("must be HOST:PORT with a port in 0..65535")
-    return host.strip("[]"), int(port)
-
-
-@dataclass(frozen=True)
-class SwarmPlan:
-    """The ``[swarm]`` table: who sends the swarm network's messages where.
-
-    Mesh (default): every participant binds its own address and sends each message to the
-    participants that keep it. ``router``: everyone sends to the router only (and binds an
-    OS-chosen port); the router forwards to all. A router whose UDP server endpoints answer
-    only their last sender (mavlink-router) needs one endpoint per participant: each agent's
-    ``router`` and the table's ``gcs_router`` name its own, overriding ``router``.
-    ``multicast``: everyone binds the group's port and sends each message once to the group.
-    ``broadcast``: everyone binds the broadcast address's port (shared) and sends each message
-    once to that address (a subnet's broadcast address across hosts, 127.255.255.255 on one).
-    """
-
-    gcs: tuple[str, int] | None = None
-    router: tuple[str, int] | None = None
-    multicast: tuple[str, int] | None = None
-    interface: str = "0.0.0.0"
-    gcs_router: tuple[str, int] | None = None  # the ground station's own router port
-    broadcast: tuple[str, int] | None = None
-
-    @property
-    def group(self) -> tuple[str, int] | None:
-        """The one address every message goes to (multicast or broadcast), else None."""
-        return self.multicast or self.broadcast
-
-
 def _local_port(t: Table, key: str, link: str, what: str, port_offset: int,
                 offset_field: str, src: str) -> int | None:
     """``companion_port`` / ``connection_port``: the local UDP port a ``udpout`` link sends
@@ -224,55 +194,6 @@ def _local_port(t: Table, key: str, link: str, what: str, port_offset: int,
         raise ConfigError(offset_field, port_offset, f"{t.field(key)}: {port} + offset is "
                           "outside 1..65535", src)
     return port + port_offset
-
-
-def _load_swarm(t: Table, offset: int, offset_field: str, src: str) -> SwarmPlan | None:
-    if not t.data:
-        return None
-    t.reject_unknown({"gcs", "router", "multicast", "broadcast", "interface", "gcs_router"})
-    vals: dict[str, Any] = {}
-    for k in ("gcs", "router", "multicast", "broadcast", "gcs_router"):
-        if t.has(k):
-            vals[k] = _address(t, k, offset, offset_field, src)
-    given = [k for k in ("router", "multicast", "broadcast") if k in vals]
-    if len(given) > 1:
-        raise t.error(given[1], t.raw(given[1]), f"give one of router, multicast and "
-                      f"broadcast, not {given[0]} and {given[1]}")
-    def ipv4(key: str) -> ipaddress.IPv4Address | None:
-        try:
-            ip = ipaddress.ip_address(vals[key][0])
-        except ValueError:
-            return None
-        return ip if ip.version == 4 else None
-
-    if "multicast" in vals:
-        ip = ipv4("multicast")
-        if ip is None or not ip.is_multicast:
-            raise t.error("multicast", t.raw("multicast"), "must be an IPv4 multicast group "
-                          "(224.0.0.0/4) and a port, e.g. 239.77.0.1:14600")
-    if "broadcast" in vals:
-        ip = ipv4("broadcast")
-        if ip is None or ip.is_multicast or ip.is_unspecified or vals["broadcast"][1] == 0:
-            raise t.error("broadcast", t.raw("broadcast"), "must be an IPv4 broadcast address "
-                          "and a fixed port: the subnet's (e.g. 10.0.0.255:14600), "
-                          "255.255.255.255, or 127.255.255.255 on one computer")
-    return SwarmPlan(vals.get("gcs"), vals.get("router"), vals.get("multicast"),
-                     t.str("interface", "0.0.0.0"), vals.get("gcs_router"),
-                     vals.get("broadcast"))
-
-
-def _address(t: Table, key: str, offset: int, offset_field: str, src: str
-             ) -> tuple[str, int]:
-    try:
-        host, port = parse_address(t.raw(key))
-    except ValueError as exc:
-        raise t.error(key, t.raw(key), str(exc)) from None
-    if port and offset:
-        if not 1 <= port + offset <= 65535:
-            raise ConfigError(offset_field, offset, f"{t.field(key)}: port {port} + offset "
-                              f"{offset} is outside 1..65535", src)
-        port += offset
-    return host, port
 
 
 def load_fleet(path: str | Path, port_offset: int | None = None) -> Fleet:
@@ -296,46 +217,36 @@ def load_fleet(path: str | Path, port_offset: int | None = None) -> Fleet:
         offset_field = "--port-offset"
     emulator = dict(root.table("emulator", required=False).data)
     base = Path(path).resolve().parent
-    default_profile = head.str("profile", None)
+    entries = root.tables("agent")
+    if not entries:
+        raise root.error("agent", [], "must list at least one agent")
+    agents = _load_agents(entries, head.str("profile", None), base, port_offset,
+                          offset_field, src)
+    if not any(a.role == "generating-leader" for a in agents):
+        raise root.error("agent", "role", "exactly one agent must be the generating-leader")
+    swarm_plan = load_swarm(root.table("swarm", required=False), port_offset, offset_field,
+                            src)
+    impair, radio = _fleet_links(head, src)
+    return Fleet(name, tuple(agents), src, emulator, port_offset, swarm_plan, speed, clock,
+                 impair, radio)
+
+
+def _load_agents(entries: list[Table], default_profile: str | None, base: Path,
+                 port_offset: int, offset_field: str, src: str) -> list[FleetAgent]:
+    """Every ``[[agent]]``, in order; system ids, agents and connections (but udpin ports)
+    unique."""
     cache: dict[str, VehicleProfile] = {}
     agents: list[FleetAgent] = []
     seen_sid: dict[int, int] = {}
     seen_id: dict[str, int] = {}
     seen_conn: dict[str, int] = {}
-    entries = root.tables("agent")
-    if not entries:
-        raise root.error("agent", [], "must list at least one agent")
     for k, t in enumerate(entries):
         t.reject_unknown({"role", "cluster", "follower", "system_id", "connection", "profile",
                           "emulator", "companion", "swarm", "router", "companion_port",
                           "connection_port"})
-        role = t.str("role", choices=ROLES)
-        cluster = t.int("cluster", ge=1)
-        if role == "follower":
-            follower = t.int("follower", ge=1)
-            aid = f"F{cluster}.{follower}"
-        else:
-            if t.has("follower"):
-                raise t.error("follower", t.raw("follower"), "only followers have a follower "
-                              "number")
-            follower = None
-            aid = f"L{cluster}"
-        if role == "generating-leader" and cluster != 1:
-            raise t.error("cluster", cluster, "the generating leader is leader 1 (cluster = 1)")
-        if role == "leader" and cluster == 1:
-            raise t.error("role", role, "leader 1 is the generating leader "
-                          "(role = \"generating-leader\")")
+        role, cluster, follower, aid = _agent_identity(t)
         sid = t.int("system_id", ge=1, le=255)
-        conn = t.str("connection")
-        try:
-            validate_connection(conn)
-        except ValueError as exc:
-            raise t.error("connection", conn, str(exc)) from None
-        try:
-            conn = shift_port(conn, port_offset)
-        except ValueError as exc:
-            raise ConfigError(offset_field, port_offset, f"{t.field('connection')}: {exc}",
-                              src) from None
+        conn = _agent_connection(t, port_offset, offset_field, src)
         prof_name = t.str("profile", default_profile)
         if prof_name is None:
             raise t.error("profile", None, "is required (here or as fleet.profile)")
@@ -350,29 +261,73 @@ def load_fleet(path: str | Path, port_offset: int | None = None) -> Fleet:
                           "udpin port may be shared by several vehicles)")
         seen_sid[sid], seen_id[aid], seen_conn[conn] = k, k, k
         emu = dict(t.table("emulator", required=False).data)
-        companion = None
-        if t.has("companion"):
-            companion = t.str("companion")
-            try:
-                companion = shift_port(validate_connection(companion), port_offset)
-            except ValueError as exc:
-                raise t.error("companion", companion, str(exc)) from None
-        swarm = _address(t, "swarm", port_offset, offset_field, src) if t.has("swarm") \
-            else None
-        router = _address(t, "router", port_offset, offset_field, src) if t.has("router") \
-            else None
-        companion_port = _local_port(t, "companion_port", companion or conn, "companion link "
-                                     "(the local port the agent sends from)", port_offset,
-                                     offset_field, src)
-        connection_port = _local_port(t, "connection_port", conn, "connection (the local port "
-                                      "fly sends from)", port_offset, offset_field, src)
         agents.append(FleetAgent(aid, role, cluster, follower, sid, conn, cache[prof_name],
-                                 emu, companion, swarm, router, companion_port,
-                                 connection_port))
-    if not any(a.role == "generating-leader" for a in agents):
-        raise root.error("agent", "role", "exactly one agent must be the generating-leader")
-    swarm_plan = _load_swarm(root.table("swarm", required=False), port_offset, offset_field,
-                             src)
+                                 emu, *_agent_links(t, conn, port_offset, offset_field, src)))
+    return agents
+
+
+def _agent_identity(t: Table) -> tuple[str, int, int | None, str]:
+    """(role, cluster, follower, agent id) of one ``[[agent]]``."""
+    role = t.str("role", choices=ROLES)
+    cluster = t.int("cluster", ge=1)
+    if role == "follower":
+        follower = t.int("follower", ge=1)
+        aid = f"F{cluster}.{follower}"
+    else:
+        if t.has("follower"):
+            raise t.error("follower", t.raw("follower"), "only followers have a follower "
+                          "number")
+        follower = None
+        aid = f"L{cluster}"
+    if role == "generating-leader" and cluster != 1:
+        raise t.error("cluster", cluster, "the generating leader is leader 1 (cluster = 1)")
+    if role == "leader" and cluster == 1:
+        raise t.error("role", role, "leader 1 is the generating leader "
+                      "(role = \"generating-leader\")")
+    return role, cluster, follower, aid
+
+
+def _agent_connection(t: Table, port_offset: int, offset_field: str, src: str) -> str:
+    """The agent's ``connection``, checked and moved by the port offset."""
+    conn = t.str("connection")
+    try:
+        validate_connection(conn)
+    except ValueError as exc:
+        raise t.error("connection", conn, str(exc)) from None
+    try:
+        return shift_port(conn, port_offset)
+    except ValueError as exc:
+        raise ConfigError(offset_field, port_offset, f"{t.field('connection')}: {exc}",
+                          src) from None
+
+
+def _agent_links(t: Table, conn: str, port_offset: int, offset_field: str, src: str
+                 ) -> tuple[str | None, tuple[str, int] | None, tuple[str, int] | None,
+                            int | None, int | None]:
+    """(companion, swarm, router, companion_port, connection_port) of a distributed
+    flight's agent, moved by the port offset (None where not given)."""
+    companion = None
+    if t.has("companion"):
+        companion = t.str("companion")
+        try:
+            companion = shift_port(validate_connection(companion), port_offset)
+        except ValueError as exc:
+            raise t.error("companion", companion, str(exc)) from None
+    swarm = read_address(t, "swarm", port_offset, offset_field, src) if t.has("swarm") \
+        else None
+    router = read_address(t, "router", port_offset, offset_field, src) if t.has("router") \
+        else None
+    companion_port = _local_port(t, "companion_port", companion or conn, "companion link "
+                                 "(the local port the agent sends from)", port_offset,
+                                 offset_field, src)
+    connection_port = _local_port(t, "connection_port", conn, "connection (the local port "
+                                  "fly sends from)", port_offset, offset_field, src)
+    return companion, swarm, router, companion_port, connection_port
+
+
+def _fleet_links(head: Table, src: str) -> tuple[Any, Any]:
+    """``[fleet] impair`` and ``radio``: the impairment of fly's and agent's links and the
+    radio of the pre-flight link budget (None where not given)."""
     impair = None
     if head.has("impair"):
         from chua_mission.mavlink.impair import parse_impair
@@ -383,8 +338,7 @@ def load_fleet(path: str | Path, port_offset: int | None = None) -> Fleet:
         from chua_mission.check.radio import parse_radio
 
         radio = parse_radio(head.str("radio"), head.field("radio"), src)
-    return Fleet(name, tuple(agents), src, emulator, port_offset, swarm_plan, speed, clock,
-                 impair, radio)
+    return impair, radio
 
 
 def _fleet_clock(head: Table) -> tuple[float, str]:
