@@ -191,24 +191,9 @@ def mission_from_dict(data: Mapping[str, Any], source: str | None = None) -> Mis
     lead.reject_unknown({"edges", "offsets"})
     leader_graph = Graph(n_l, _edges(lead, "edges") if lead.has("edges") else ())
     sigma = _offsets(lead, n_l)
-
-    foll = root.table("followers", required=nf > 0)
-    if nf > 0:
-        foll.reject_unknown({"edges", "anchors", "offsets"})
-        follower_graph = Graph(nf, _edges(foll, "edges") if foll.has("edges") else ())
-        gamma = _anchors(foll, nf)
-        rho = _offsets(foll, nf)
-    else:
-        follower_graph, gamma, rho = Graph(0, ()), (), ()
-
-    g = root.table("gains")
-    g.reject_unknown({"k_c", "k_g", "k_s", "c_s", "k_p", "c_p"})
-    gains = Gains(*(g.float(k) for k in ("k_c", "k_g", "k_s", "c_s", "k_p", "c_p")))
-
-    o = root.table("oscillator")
-    o.reject_unknown({"alpha", "beta", "m0", "m1", "T_s"})
-    osc = ChuaParams(o.float("alpha"), o.float("beta"), o.float("m0"), o.float("m1"),
-                     o.float("T_s"))
+    follower_graph, gamma, rho = _followers(root, nf)
+    gains = _gains(root)
+    osc = _oscillator(root)
 
     s = root.table("schedule")
     s.reject_unknown({"v0", "kappa", "B1", "start_time", "start_acceleration", "start_shape",
@@ -217,7 +202,54 @@ def mission_from_dict(data: Mapping[str, Any], source: str | None = None) -> Mis
     r.reject_unknown({"D", "R_A", "goal"})
     integ = root.table("integration")
     integ.reject_unknown({"T", "dt"})
+    trials = _trials(root)
+    initial = _initial(root, n_l, nf) if root.has("initial") else None
 
+    if root.has("wind"):
+        wind_from_table(root.table("wind"))  # validated now; model/wind.load_wind reads it
+    goal = r.floats("goal", [0.0, 0.0], length=2)
+    extensions = MappingProxyType({k: data[k] for k in EXTENSION_TABLES if k in data})
+    return Mission(
+        name=meta.str("name", Path(source).stem if source else "mission"),
+        description=meta.str("description", ""),
+        n_clusters=n_l, cluster_size=n,
+        leader_graph=leader_graph, follower_graph=follower_graph, gamma=gamma,
+        sigma=sigma, rho=rho, gains=gains, oscillator=osc,
+        v0=s.float("v0"), kappa=s.float("kappa"), B1=s.float("B1"),
+        D=r.float("D"), R_A=r.float("R_A"), goal=(goal[0], goal[1]),
+        T=integ.float("T"), dt=integ.float("dt"), **_flyable_schedule(s),
+        trials=trials, initial=initial, extensions=extensions, source=source)
+
+
+def _followers(root: Table, nf: int) -> tuple[Graph, tuple[float, ...],
+                                              tuple[tuple[float, float], ...]]:
+    """``[followers]``: (G_F, anchors gamma, offsets rho) of the ``nf`` followers per
+    cluster (required when nf > 0)."""
+    foll = root.table("followers", required=nf > 0)
+    if nf == 0:
+        return Graph(0, ()), (), ()
+    foll.reject_unknown({"edges", "anchors", "offsets"})
+    follower_graph = Graph(nf, _edges(foll, "edges") if foll.has("edges") else ())
+    gamma = _anchors(foll, nf)
+    rho = _offsets(foll, nf)
+    return follower_graph, gamma, rho
+
+
+def _gains(root: Table) -> Gains:
+    g = root.table("gains")
+    g.reject_unknown({"k_c", "k_g", "k_s", "c_s", "k_p", "c_p"})
+    return Gains(*(g.float(k) for k in ("k_c", "k_g", "k_s", "c_s", "k_p", "c_p")))
+
+
+def _oscillator(root: Table) -> ChuaParams:
+    o = root.table("oscillator")
+    o.reject_unknown({"alpha", "beta", "m0", "m1", "T_s"})
+    return ChuaParams(o.float("alpha"), o.float("beta"), o.float("m0"), o.float("m1"),
+                      o.float("T_s"))
+
+
+def _trials(root: Table) -> TrialRecipe:
+    """``[trials]`` and its ``[trials.bank]`` (defaults: the paper's recipe)."""
     tr = root.table("trials", required=False)
     tr.reject_unknown({"count", "rng", "master_seed", "trial_seed_offset", "bearing_range_deg",
                        "leader_sd", "follower_sd", "followers_at_rest", "bank"})
@@ -249,31 +281,18 @@ def mission_from_dict(data: Mapping[str, Any], source: str | None = None) -> Mis
     if not bank.replace:
         raise bk.error("replace", False, "only drawing with replacement is supported "
                        "(the paper's recipe)")
+    return trials
 
-    initial = None
-    if root.has("initial"):
-        ic = root.table("initial")
-        ic.reject_unknown({"bearing_deg", "xi0", "leader_positions", "follower_positions",
-                           "follower_velocities"})
-        initial = InitialConditions(
-            bearing=math.radians(ic.float("bearing_deg")),
-            xi0=ic.floats("xi0", length=3),  # type: ignore[arg-type]
-            leader_positions=_points(ic, "leader_positions", n_l)
-            if ic.has("leader_positions") else None,
-            follower_positions=_nested_points(ic, "follower_positions", n_l, nf),
-            follower_velocities=_nested_points(ic, "follower_velocities", n_l, nf))
 
-    if root.has("wind"):
-        wind_from_table(root.table("wind"))  # validated now; model/wind.load_wind reads it
-    goal = r.floats("goal", [0.0, 0.0], length=2)
-    extensions = MappingProxyType({k: data[k] for k in EXTENSION_TABLES if k in data})
-    return Mission(
-        name=meta.str("name", Path(source).stem if source else "mission"),
-        description=meta.str("description", ""),
-        n_clusters=n_l, cluster_size=n,
-        leader_graph=leader_graph, follower_graph=follower_graph, gamma=gamma,
-        sigma=sigma, rho=rho, gains=gains, oscillator=osc,
-        v0=s.float("v0"), kappa=s.float("kappa"), B1=s.float("B1"),
-        D=r.float("D"), R_A=r.float("R_A"), goal=(goal[0], goal[1]),
-        T=integ.float("T"), dt=integ.float("dt"), **_flyable_schedule(s),
-        trials=trials, initial=initial, extensions=extensions, source=source)
+def _initial(root: Table, n_l: int, nf: int) -> InitialConditions:
+    """``[initial]``: the explicit initial conditions of one run."""
+    ic = root.table("initial")
+    ic.reject_unknown({"bearing_deg", "xi0", "leader_positions", "follower_positions",
+                       "follower_velocities"})
+    return InitialConditions(
+        bearing=math.radians(ic.float("bearing_deg")),
+        xi0=ic.floats("xi0", length=3),  # type: ignore[arg-type]
+        leader_positions=_points(ic, "leader_positions", n_l)
+        if ic.has("leader_positions") else None,
+        follower_positions=_nested_points(ic, "follower_positions", n_l, nf),
+        follower_velocities=_nested_points(ic, "follower_velocities", n_l, nf))
