@@ -147,73 +147,134 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
     network (the summary's ``impairment`` says what it did);
     runner_kw: passed to :class:`Runner` (airborne, land, ...).
     """
-    from chua_mission.flight.world import load_flight_settings, load_world
+    return await _DemoFlight(
+        mission, trial, lockstep, log_dir, profile, settings, world, horizon, mission_path,
+        status, print_fn, T, configure, during, ideal, reconnect, distributed, network, wind,
+        companions, clock_skew, speed, impair, impair_vehicle_links, runner_kw).fly()
 
-    settings = settings or load_flight_settings(mission)
-    world = world or load_world(mission)
-    if T is not None:
-        settings = replace(settings, max_time_s=T)
-    prof = (profile if isinstance(profile, VehicleProfile)
-            else resolve_profile(profile, field="--profile"))
-    init = trial_state(mission, trial)
-    b = float(init.bearing[0])
-    p_goal = mission.goal_array
-    p_s = p_goal + mission.D * np.array([np.cos(b), np.sin(b)])
-    configs, roles = emulated_fleet(mission, init, world, prof, settings.period, wind)
-    wind = configs[0].wind
-    if not wind.calm and print_fn is not None:
-        drag = prof.air_drag_per_s or prof.air_drag_per_m
-        print_fn(f"wind: {wind.describe()}" + ("" if drag else f" (profile {prof.name} has no "
-                 "[emulator] air drag: the wind does not push its vehicles)"))
-    if configure is not None:
-        configs = configure(configs)
-    log = FlightLog(log_dir, mission_path)
-    runner_kw.setdefault("airborne", True)
-    # the demo flies the paper's idealized vehicles: the check runs (one trial) and is
-    # reported, but does not stop the demo
-    runner_kw.setdefault("force", True)
-    runner_kw.setdefault("check_trials", 1)
-    if impair is not None:
-        if distributed is not None and not lockstep:
-            raise ConfigError("--impair", str(impair), "is not available on the real-time "
-                              "distributed demo (its agents would impair the vehicle links "
-                              "a second time): use `fly --distributed --impair` and `agent "
-                              "--impair` in real time, or the lockstep demo")
-        runner_kw["impair"] = impair
-    async with EmulatedFleet(configs, clock="lockstep" if lockstep else "realtime",
-                             speed=speed,
-                             impair=impair if impair_vehicle_links else None,
-                             agents={c.system_id: r[0] for c, r in zip(configs, roles,
-                                                                          strict=True)}) as emu:
-        if impair is not None and impair_vehicle_links:
-            runner_kw["impair_report"] = emu.impair_counts
+
+@dataclass
+class _DemoFlight:
+    """One demo flight: :func:`run_demo`'s arguments and its steps."""
+
+    mission: Any
+    trial: int
+    lockstep: bool
+    log_dir: str | Path
+    profile: str | VehicleProfile
+    settings: FlightSettings | None
+    world: World | None
+    horizon: bool
+    mission_path: str | Path | None
+    status: Any
+    print_fn: Any
+    T: float | None
+    configure: Any
+    during: Any
+    ideal: bool
+    reconnect: Any
+    distributed: str | None
+    network: str
+    wind: Wind | None
+    companions: Any
+    clock_skew: dict[str, float] | None
+    speed: float
+    impair: Any
+    impair_vehicle_links: bool
+    runner_kw: dict[str, Any]
+
+    async def fly(self) -> DemoResult:
+        from chua_mission.flight.world import load_flight_settings, load_world
+
+        mission = self.mission
+        settings = self.settings or load_flight_settings(mission)
+        world = self.world or load_world(mission)
+        if self.T is not None:
+            settings = replace(settings, max_time_s=self.T)
+        prof = (self.profile if isinstance(self.profile, VehicleProfile)
+                else resolve_profile(self.profile, field="--profile"))
+        init = trial_state(mission, self.trial)
+        configs, roles = self._vehicles(init, world, prof, settings.period)
+        log = FlightLog(self.log_dir, self.mission_path)
+        self._runner_defaults()
+        impair = self.impair
+        async with EmulatedFleet(configs, clock="lockstep" if self.lockstep else "realtime",
+                                 speed=self.speed,
+                                 impair=impair if self.impair_vehicle_links else None,
+                                 agents={c.system_id: r[0] for c, r in zip(configs, roles,
+                                                                              strict=True)}) as emu:
+            if impair is not None and self.impair_vehicle_links:
+                self.runner_kw["impair_report"] = emu.impair_counts
+            fleet, conns = await self._embedded_fleet(emu, configs, roles, prof)
+            result, swarm = await self._fly(emu, fleet, conns, world, settings, log, init)
+        T_ideal = settings.max_time_s or mission.T
+        ideal_m = (await asyncio.to_thread(ideal_metrics, mission, init, T_ideal,
+                                           Path(result.log_dir) / "ideal.npz")
+                   if self.ideal else {})
+        return DemoResult(result.summary, ideal_m, result.log_dir, init, self.trial,
+                          swarm.results if swarm is not None else {})
+
+    def _vehicles(self, init: InitialState, world: World, prof: VehicleProfile,
+                  period: float) -> tuple[list[VehicleConfig], list[tuple]]:
+        """The emulated vehicles of the trial (after ``configure``); says the wind."""
+        configs, roles = emulated_fleet(self.mission, init, world, prof, period, self.wind)
+        wind = configs[0].wind
+        if not wind.calm and self.print_fn is not None:
+            drag = prof.air_drag_per_s or prof.air_drag_per_m
+            self.print_fn(f"wind: {wind.describe()}" + ("" if drag else f" (profile "
+                          f"{prof.name} has no [emulator] air drag: the wind does not push "
+                          "its vehicles)"))
+        if self.configure is not None:
+            configs = self.configure(configs)
+        return configs, roles
+
+    def _runner_defaults(self) -> None:
+        kw = self.runner_kw
+        kw.setdefault("airborne", True)
+        # the demo flies the paper's idealized vehicles: the check runs (one trial) and is
+        # reported, but does not stop the demo
+        kw.setdefault("force", True)
+        kw.setdefault("check_trials", 1)
+        if self.impair is not None:
+            if self.distributed is not None and not self.lockstep:
+                raise ConfigError("--impair", str(self.impair), "is not available on the "
+                                  "real-time distributed demo (its agents would impair the "
+                                  "vehicle links a second time): use `fly --distributed "
+                                  "--impair` and `agent --impair` in real time, or the "
+                                  "lockstep demo")
+            kw["impair"] = self.impair
+
+    async def _embedded_fleet(self, emu, configs: list[VehicleConfig], roles: list[tuple],
+                              prof: VehicleProfile) -> tuple[Fleet, list[str]]:
+        """The fleet of the emulated vehicles (and their connection strings)."""
         conns = [emu.vehicle(c.system_id).connection_string for c in configs]
-        if reconnect is not None:
-            conns = await reconnect(conns)
+        if self.reconnect is not None:
+            conns = await self.reconnect(conns)
         agents = tuple(FleetAgent(aid, role, cluster, follower, c.system_id, conn, prof)
                        for (aid, role, cluster, follower), c, conn
                        in zip(roles, configs, conns, strict=True))
-        fleet = Fleet(f"embedded-{'lockstep' if lockstep else 'realtime'}", agents,
-                      speed=speed, clock="vehicle" if speed != 1.0 else "wall")
+        fleet = Fleet(f"embedded-{'lockstep' if self.lockstep else 'realtime'}", agents,
+                      speed=self.speed, clock="vehicle" if self.speed != 1.0 else "wall")
+        return fleet, conns
+
+    async def _fly(self, emu, fleet: Fleet, conns: list[str], world: World,
+                   settings: FlightSettings, log: FlightLog, init: InitialState):
+        """Fly the runner (and, distributed, the agents) with ``during`` beside it."""
+        b = float(init.bearing[0])
+        p_goal = self.mission.goal_array
+        p_s = p_goal + self.mission.D * np.array([np.cos(b), np.sin(b)])
         key = new_key()
         swarm = None
-        if distributed is not None:
-            from chua_mission.swarmdemo import SwarmDemo
-
-            if companions is not None:
-                comp = await companions(conns)
-                fleet = replace(fleet, agents=tuple(replace(a, companion=comp.get(
-                    a.agent_id)) for a in fleet.agents))
-            swarm = await SwarmDemo.start(distributed, mission, mission_path, fleet, world,
-                                          settings, key, trial, init.xi0[0], lockstep,
-                                          log.dir / "agents", network, clock_skew, impair)
-            fleet = swarm.fleet
-            runner_kw["distributed"] = True
+        if self.distributed is not None:
+            fleet, swarm = await self._start_swarm(fleet, conns, world, settings, key, init,
+                                                   log)
+            self.runner_kw["distributed"] = True
         (log.dir / "fleet.toml").write_text(fleet_toml(fleet, "the demo's embedded emulated "
                                                        "fleet, as flown (OS-chosen ports)"))
-        runner = Runner(mission, fleet, world, settings, log, p_s=p_s, p_goal=p_goal,
-                        key=key, lockstep=lockstep, horizon=horizon,
-                        status=status, print_fn=print_fn, **runner_kw)
+        runner = Runner(self.mission, fleet, world, settings, log, p_s=p_s, p_goal=p_goal,
+                        key=key, lockstep=self.lockstep, horizon=self.horizon,
+                        status=self.status, print_fn=self.print_fn, **self.runner_kw)
+        during = self.during
         side = None if during is None else asyncio.ensure_future(
             during(emu, runner) if swarm is None else during(emu, runner, swarm))
         try:
@@ -226,11 +287,22 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
                     side.cancel()
             if swarm is not None:
                 await swarm.finish()
-    T_ideal = settings.max_time_s or mission.T
-    ideal_m = (await asyncio.to_thread(ideal_metrics, mission, init, T_ideal,
-                                       Path(result.log_dir) / "ideal.npz") if ideal else {})
-    return DemoResult(result.summary, ideal_m, result.log_dir, init, trial,
-                      swarm.results if swarm is not None else {})
+        return result, swarm
+
+    async def _start_swarm(self, fleet: Fleet, conns: list[str], world: World,
+                           settings: FlightSettings, key, init: InitialState, log: FlightLog):
+        """Start the agents of a distributed demo (:mod:`chua_mission.swarmdemo`)."""
+        from chua_mission.swarmdemo import SwarmDemo
+
+        if self.companions is not None:
+            comp = await self.companions(conns)
+            fleet = replace(fleet, agents=tuple(replace(a, companion=comp.get(
+                a.agent_id)) for a in fleet.agents))
+        swarm = await SwarmDemo.start(self.distributed, self.mission, self.mission_path, fleet,
+                                      world, settings, key, self.trial, init.xi0[0],
+                                      self.lockstep, log.dir / "agents", self.network,
+                                      self.clock_skew, self.impair)
+        return swarm.fleet, swarm
 
 
 def compare(flight: dict[str, Any], ideal: dict[str, Any], period: float

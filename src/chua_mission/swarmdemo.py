@@ -114,45 +114,7 @@ class SwarmDemo:
                              "'broadcast', 'multicast' or 'mavlink-router'")
         skew = dict(clock_skew or {})
         d = cls()
-        if network == "hub":
-            d.hub = await SwarmHub.start()
-            d.fleet = replace(fleet, swarm=SwarmPlan(router=d.hub.address,
-                                                     interface="127.0.0.1"))
-        elif network == "broadcast":  # loopback's broadcast address, one shared port
-            (_, port), = free_ports(1)
-            d.fleet = replace(fleet, swarm=SwarmPlan(broadcast=("127.255.255.255", port)))
-        elif network == "multicast":  # an administratively scoped group on the loopback
-            (_, port), = free_ports(1)  # interface (it needs lo's MULTICAST flag)
-            d.fleet = replace(fleet, swarm=SwarmPlan(multicast=(MULTICAST_GROUP, port),
-                                                     interface="127.0.0.1"))
-        elif network == "mavlink-router":  # a real mavlink-routerd between everyone
-            exe = os.environ.get(ROUTER_VAR)
-            if not exe:
-                raise ValueError(f"network = 'mavlink-router' needs {ROUTER_VAR} naming a "
-                                 "mavlink-routerd executable")
-            ports = free_ports(len(fleet.agents) + 1)
-            names = ["gcs"] + [a.agent_id for a in fleet.agents]
-            log_root.mkdir(parents=True, exist_ok=True)
-            conf = log_root / "mavlink-router.conf"
-            conf.write_text(mavlink_router_conf(list(zip(names, ports, strict=True))))
-            out = (log_root / "mavlink-router.txt").open("wb")
-            d.router = await asyncio.create_subprocess_exec(
-                exe, "-c", str(conf), stdout=out, stderr=asyncio.subprocess.STDOUT)
-            out.close()
-            d.fleet = replace(fleet, swarm=SwarmPlan(gcs_router=ports[0],
-                                                     interface="127.0.0.1"),
-                              agents=tuple(replace(a, router=p) for a, p in
-                                           zip(fleet.agents, ports[1:], strict=True)))
-        elif network == "hosts":  # a mesh, one loopback address per participant, one port
-            hosts = [host_address(i) for i in range(len(fleet.agents) + 1)]
-            port = shared_port(hosts)
-            d.fleet = replace(fleet, swarm=SwarmPlan(gcs=(hosts[0], port)), agents=tuple(
-                replace(a, swarm=(h, port)) for a, h in zip(fleet.agents, hosts[1:],
-                                                             strict=True)))
-        else:  # a mesh on free loopback ports (chosen by the OS, then released)
-            ports = free_ports(len(fleet.agents) + 1)
-            d.fleet = replace(fleet, swarm=SwarmPlan(gcs=ports[0]), agents=tuple(
-                replace(a, swarm=p) for a, p in zip(fleet.agents, ports[1:], strict=True)))
+        await d._network(network, fleet, log_root)
         try:
             log_root.mkdir(parents=True, exist_ok=True)
             for a in d.fleet.agents:
@@ -169,33 +131,89 @@ class SwarmDemo:
                 return d
             if mission_path is None:
                 raise ValueError("distributed = 'processes' needs the mission file's path")
-            fleet_path = log_root / "fleet.toml"
-            fleet_path.write_text(fleet_toml(replace(d.fleet, impair=impair),
-                                             "the distributed demo's fleet: agents "
-                                             f"exchange on 127.0.0.1 ({network})"))
-            d._keydir = tempfile.TemporaryDirectory(prefix="chua-key-")
-            key_path = Path(d._keydir.name) / "mission.key"
-            fd = os.open(key_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-            with os.fdopen(fd, "w") as fh:
-                fh.write(key.hex())
-            for a in d.fleet.agents:
-                argv = [sys.executable, "-m", "chua_mission", "agent", str(mission_path),
-                        "--fleet", str(fleet_path), "--agent", a.agent_id, "--key-file",
-                        str(key_path), "--rate", repr(settings.rate_hz), "--seed", str(trial),
-                        "--start-timeout", "60", "--log-dir", str(d.logs[a.agent_id])]
-                if lockstep:
-                    argv.append("--lockstep")
-                if skew.get(a.agent_id):
-                    argv += ["--clock-skew", repr(skew[a.agent_id])]
-                d.logs[a.agent_id].mkdir(parents=True, exist_ok=True)
-                out = (d.logs[a.agent_id] / "console.txt").open("wb")  # never a pipe nobody reads
-                d.procs[a.agent_id] = await asyncio.create_subprocess_exec(
-                    *argv, stdout=out, stderr=asyncio.subprocess.STDOUT)
-                out.close()
+            await d._start_processes(mission_path, settings, key, trial, lockstep, log_root,
+                                     network, skew, impair)
             return d
         except BaseException:
             await d._stop_router()  # nothing else would end it
             raise
+
+    async def _network(self, network: str, fleet: Fleet, log_root: Path) -> None:
+        """The swarm network of ``network`` on 127.0.0.1: ``self.fleet`` with its
+        ``[swarm]`` plan and agents' addresses (and the hub or router it needs)."""
+        if network == "hub":
+            self.hub = await SwarmHub.start()
+            self.fleet = replace(fleet, swarm=SwarmPlan(router=self.hub.address,
+                                                        interface="127.0.0.1"))
+        elif network == "broadcast":  # loopback's broadcast address, one shared port
+            (_, port), = free_ports(1)
+            self.fleet = replace(fleet, swarm=SwarmPlan(broadcast=("127.255.255.255", port)))
+        elif network == "multicast":  # an administratively scoped group on the loopback
+            (_, port), = free_ports(1)  # interface (it needs lo's MULTICAST flag)
+            self.fleet = replace(fleet, swarm=SwarmPlan(multicast=(MULTICAST_GROUP, port),
+                                                        interface="127.0.0.1"))
+        elif network == "mavlink-router":  # a real mavlink-routerd between everyone
+            await self._start_router(fleet, log_root)
+        elif network == "hosts":  # a mesh, one loopback address per participant, one port
+            hosts = [host_address(i) for i in range(len(fleet.agents) + 1)]
+            port = shared_port(hosts)
+            self.fleet = replace(fleet, swarm=SwarmPlan(gcs=(hosts[0], port)), agents=tuple(
+                replace(a, swarm=(h, port)) for a, h in zip(fleet.agents, hosts[1:],
+                                                             strict=True)))
+        else:  # a mesh on free loopback ports (chosen by the OS, then released)
+            ports = free_ports(len(fleet.agents) + 1)
+            self.fleet = replace(fleet, swarm=SwarmPlan(gcs=ports[0]), agents=tuple(
+                replace(a, swarm=p) for a, p in zip(fleet.agents, ports[1:], strict=True)))
+
+    async def _start_router(self, fleet: Fleet, log_root: Path) -> None:
+        """A real mavlink-routerd (named by CHUA_MAVLINK_ROUTER) with one UDP server endpoint
+        per participant."""
+        exe = os.environ.get(ROUTER_VAR)
+        if not exe:
+            raise ValueError(f"network = 'mavlink-router' needs {ROUTER_VAR} naming a "
+                             "mavlink-routerd executable")
+        ports = free_ports(len(fleet.agents) + 1)
+        names = ["gcs"] + [a.agent_id for a in fleet.agents]
+        log_root.mkdir(parents=True, exist_ok=True)
+        conf = log_root / "mavlink-router.conf"
+        conf.write_text(mavlink_router_conf(list(zip(names, ports, strict=True))))
+        out = (log_root / "mavlink-router.txt").open("wb")
+        self.router = await asyncio.create_subprocess_exec(
+            exe, "-c", str(conf), stdout=out, stderr=asyncio.subprocess.STDOUT)
+        out.close()
+        self.fleet = replace(fleet, swarm=SwarmPlan(gcs_router=ports[0],
+                                                    interface="127.0.0.1"),
+                             agents=tuple(replace(a, router=p) for a, p in
+                                          zip(fleet.agents, ports[1:], strict=True)))
+
+    async def _start_processes(self, mission_path: Any, settings: Any, key: bytes, trial: int,
+                               lockstep: bool, log_root: Path, network: str,
+                               skew: dict[str, float], impair: Any) -> None:
+        """One ``chua-mission agent`` process per vehicle, reading the fleet file and the key
+        (a file only this user can read) written for them."""
+        fleet_path = log_root / "fleet.toml"
+        fleet_path.write_text(fleet_toml(replace(self.fleet, impair=impair),
+                                         "the distributed demo's fleet: agents "
+                                         f"exchange on 127.0.0.1 ({network})"))
+        self._keydir = tempfile.TemporaryDirectory(prefix="chua-key-")
+        key_path = Path(self._keydir.name) / "mission.key"
+        fd = os.open(key_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        with os.fdopen(fd, "w") as fh:
+            fh.write(key.hex())
+        for a in self.fleet.agents:
+            argv = [sys.executable, "-m", "chua_mission", "agent", str(mission_path),
+                    "--fleet", str(fleet_path), "--agent", a.agent_id, "--key-file",
+                    str(key_path), "--rate", repr(settings.rate_hz), "--seed", str(trial),
+                    "--start-timeout", "60", "--log-dir", str(self.logs[a.agent_id])]
+            if lockstep:
+                argv.append("--lockstep")
+            if skew.get(a.agent_id):
+                argv += ["--clock-skew", repr(skew[a.agent_id])]
+            self.logs[a.agent_id].mkdir(parents=True, exist_ok=True)
+            out = (self.logs[a.agent_id] / "console.txt").open("wb")  # never a pipe nobody reads
+            self.procs[a.agent_id] = await asyncio.create_subprocess_exec(
+                *argv, stdout=out, stderr=asyncio.subprocess.STDOUT)
+            out.close()
 
     async def _stop_router(self) -> None:
         if self.router is not None and self.router.returncode is None:
