@@ -106,20 +106,12 @@ def load_profile(path: str | Path) -> VehicleProfile:
     params = root.table("parameters", required=False)
     tune = root.table("tuning", required=False)
 
-    types = off.raw("setpoint_types")
-    if not isinstance(types, list) or not types:
-        raise off.error("setpoint_types", types, "must be a non-empty array of setpoint types")
-    for t in types:
-        if t not in SETPOINT_TYPES:
-            raise off.error("setpoint_types", t, f"must be one of {', '.join(SETPOINT_TYPES)}")
+    types = _setpoint_types(off)
     jerk = lim.float("jerk_max", None, gt=0, allow_inf=True)
     k_v = emu.float("velocity_loop_gain", 4.0, gt=0)
     response, data, free, fit_dead_time = _load_response(root, k_v)
     parameters = {key: params.float(key, allow_inf=False) for key in params.data}
-    tuning = {key: tune.float(key, allow_inf=False) for key in tune.data}
-    for key in tuning:
-        if len(key) > 16:  # PARAM_SET's param_id is 16 bytes
-            raise tune.error(key, tuning[key], "a parameter name has at most 16 characters")
+    tuning = _tuning(tune)
     return VehicleProfile(
         name=prof.str("name"),
         flavour=prof.str("flavour", choices=FLAVOURS),
@@ -156,6 +148,26 @@ def load_profile(path: str | Path) -> VehicleProfile:
         response_fit_dead_time=fit_dead_time,
         tilt_max_deg=lim.float("tilt_max_deg", None, gt=0, lt=90),
     )
+
+
+def _setpoint_types(off: Table) -> list[str]:
+    """``[offboard] setpoint_types``: a non-empty array of known setpoint types."""
+    types = off.raw("setpoint_types")
+    if not isinstance(types, list) or not types:
+        raise off.error("setpoint_types", types, "must be a non-empty array of setpoint types")
+    for t in types:
+        if t not in SETPOINT_TYPES:
+            raise off.error("setpoint_types", t, f"must be one of {', '.join(SETPOINT_TYPES)}")
+    return types
+
+
+def _tuning(tune: Table) -> dict[str, float]:
+    """``[tuning]``: autopilot parameters (REAL32) set at start, names of at most 16 bytes."""
+    tuning = {key: tune.float(key, allow_inf=False) for key in tune.data}
+    for key in tuning:
+        if len(key) > 16:  # PARAM_SET's param_id is 16 bytes
+            raise tune.error(key, tuning[key], "a parameter name has at most 16 characters")
+    return tuning
 
 
 RESPONSE_FIELDS = {  # TOML key -> (ResponseModel field, rule kwargs, unit)

@@ -62,24 +62,14 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dataclasses import replace
-
-    from chua_mission.fleet import load_fleet, validate_connection
+    from chua_mission.fleet import load_fleet
     from chua_mission.flight.log import FlightLog
     from chua_mission.flight.onboard import OnboardAgent
     from chua_mission.flight.state import FlightRefused
     from chua_mission.flight.world import load_flight_settings, load_world
     from chua_mission.mission import load_mission
 
-    if args.rate is not None and not args.rate > 0:
-        raise ConfigError("--rate", args.rate, "must be > 0 Hz")
-    if not args.start_timeout > 0:
-        raise ConfigError("--start-timeout", args.start_timeout, "must be > 0 s")
-    if not (math.isfinite(args.clock_skew) and abs(args.clock_skew) <= 10.0):
-        raise ConfigError("--clock-skew", args.clock_skew, "must be a number of seconds "
-                          "within +-10")
-    if args.seed < 1:
-        raise ConfigError("--seed", args.seed, "must be a trial number >= 1")
+    _check_numbers(args)
     key = parse_key(args, required=True)
     impair = impair_spec(args)
     check_input(args.mission, "mission")
@@ -89,25 +79,7 @@ def run(args: argparse.Namespace) -> int:
     fleet = load_fleet(args.fleet, args.port_offset)
     fleet.check_matches(mission.n_clusters, mission.n_followers)
     impair = impair or fleet.impair  # --impair replaces the fleet file's
-    if args.agent not in fleet.by_id():
-        raise ConfigError("--agent", args.agent, "not an agent of the fleet (" + ", ".join(
-            a.agent_id for a in fleet.agents) + ")")
-    if args.connection is not None:
-        try:
-            validate_connection(args.connection)
-        except ValueError as exc:
-            raise ConfigError("--connection", args.connection, str(exc)) from None
-        fleet = replace(fleet, agents=tuple(replace(a, companion=args.connection)
-                                            if a.agent_id == args.agent else a
-                                            for a in fleet.agents))
-    conn = fleet.by_id()[args.agent].agent_connection
-    if conn.startswith("serial:"):
-        from chua_mission.mavlink.link import parse_endpoint
-
-        field = "--connection" if args.connection else f"agent {args.agent}: companion"
-        ep = parse_endpoint(conn, field)  # DEVICE:BAUD, a known baud rate
-        if not Path(str(ep.device)).exists():
-            raise ConfigError(field, conn, f"serial device {ep.device} does not exist")
+    fleet = _agent_link(args, fleet)
     world = load_world(mission)
     settings = load_flight_settings(mission, rate_hz=args.rate)
     # xi(0) is leader 1's alone (the oscillator's initial state); the others never draw it
@@ -132,3 +104,44 @@ def run(args: argparse.Namespace) -> int:
     for why in summ["degraded"]:
         print(f"  degraded: {why}")
     return 0 if summ["complete"] else 1
+
+
+def _check_numbers(args: argparse.Namespace) -> None:
+    if args.rate is not None and not args.rate > 0:
+        raise ConfigError("--rate", args.rate, "must be > 0 Hz")
+    if not args.start_timeout > 0:
+        raise ConfigError("--start-timeout", args.start_timeout, "must be > 0 s")
+    if not (math.isfinite(args.clock_skew) and abs(args.clock_skew) <= 10.0):
+        raise ConfigError("--clock-skew", args.clock_skew, "must be a number of seconds "
+                          "within +-10")
+    if args.seed < 1:
+        raise ConfigError("--seed", args.seed, "must be a trial number >= 1")
+
+
+def _agent_link(args: argparse.Namespace, fleet):
+    """The fleet with ``--agent``'s own link to its autopilot (``--connection`` replaces the
+    fleet file's companion); a serial link's device must exist."""
+    from dataclasses import replace
+
+    from chua_mission.fleet import validate_connection
+
+    if args.agent not in fleet.by_id():
+        raise ConfigError("--agent", args.agent, "not an agent of the fleet (" + ", ".join(
+            a.agent_id for a in fleet.agents) + ")")
+    if args.connection is not None:
+        try:
+            validate_connection(args.connection)
+        except ValueError as exc:
+            raise ConfigError("--connection", args.connection, str(exc)) from None
+        fleet = replace(fleet, agents=tuple(replace(a, companion=args.connection)
+                                            if a.agent_id == args.agent else a
+                                            for a in fleet.agents))
+    conn = fleet.by_id()[args.agent].agent_connection
+    if conn.startswith("serial:"):
+        from chua_mission.mavlink.link import parse_endpoint
+
+        field = "--connection" if args.connection else f"agent {args.agent}: companion"
+        ep = parse_endpoint(conn, field)  # DEVICE:BAUD, a known baud rate
+        if not Path(str(ep.device)).exists():
+            raise ConfigError(field, conn, f"serial device {ep.device} does not exist")
+    return fleet

@@ -67,7 +67,7 @@ def _mission_path(arg: str | None) -> Path:
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
-    from chua_mission.demo import compare, run_demo
+    from chua_mission.demo import run_demo
     from chua_mission.flight.runner import FlightRefused
     from chua_mission.flight.world import load_flight_settings
     from chua_mission.mission import load_mission
@@ -90,24 +90,7 @@ def run(args: argparse.Namespace) -> int:
     settings = load_flight_settings(mission, rate_hz=args.rate)
     log_dir = args.log_dir or f"flight-logs/demo-{mission.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     console = Console()
-    live = None
-    status = None
-    if args.realtime:
-        from rich.live import Live
-
-        live = Live(console=console, refresh_per_second=4, transient=False)
-        live.start()
-        last = [0.0]
-
-        def status(runner) -> None:  # noqa: F811
-            now = time.monotonic()
-            if now - last[0] >= 0.25:
-                last[0] = now
-                live.update(status_table(runner))
-
-    else:
-        # Lockstep runs take tens of seconds: show mission time against the horizon.
-        live, status = transit_bar(console, args.duration or mission.T, "flying (lockstep)")
+    live, status = _progress(console, args, mission)
 
     def say(text: str) -> None:
         console.print(f"[dim]{text}[/dim]" if live is None else text)
@@ -128,7 +111,37 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if live is not None:
             live.stop()
-    wall = time.monotonic() - t0
+    ok = _report(console, args, mission, settings, result, time.monotonic() - t0)
+    after_flight(result.log_dir, args.review)
+    return 0 if ok else 1
+
+
+def _progress(console, args: argparse.Namespace, mission):
+    """(live display, status callback): a status table in real time, else a bar of mission
+    time against the horizon."""
+    if not args.realtime:
+        # Lockstep runs take tens of seconds: show mission time against the horizon.
+        return transit_bar(console, args.duration or mission.T, "flying (lockstep)")
+    from rich.live import Live
+
+    live = Live(console=console, refresh_per_second=4, transient=False)
+    live.start()
+    last = [0.0]
+
+    def status(runner) -> None:
+        now = time.monotonic()
+        if now - last[0] >= 0.25:
+            last[0] = now
+            live.update(status_table(runner))
+
+    return live, status
+
+
+def _report(console, args: argparse.Namespace, mission, settings, result, wall: float) -> bool:
+    """Print the flight against the ideal run (and the agents' outcomes); True when they
+    agree and the flight completed."""
+    from chua_mission.demo import compare
+
     rows = compare(result.flight, result.ideal, settings.period)
     console.print(comparison_table(rows, mission, result, settings))
     f = result.flight
@@ -146,8 +159,7 @@ def run(args: argparse.Namespace) -> int:
                          else "; ".join(f"{a}: {why}" for a, why in sorted(bad.items())))
                       + f"; their logs: {result.log_dir}/agents/")
         ok = ok and not bad
-    after_flight(result.log_dir, args.review)
-    return 0 if ok else 1
+    return ok
 
 
 def impairment_line(imp: dict) -> str:

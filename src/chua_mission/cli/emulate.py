@@ -95,6 +95,43 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def build_configs(args: argparse.Namespace) -> list[VehicleConfig]:
     """The vehicle configurations the arguments describe (ConfigError on bad input)."""
+    base_port = _check_ports_and_clock(args)
+    common = _common_settings(args)
+    rates = _stream_rates(args.stream)
+    per_vehicle: dict[int | None, list[str]] = {}
+    for text in args.fault:
+        ids, spec = _fault_target(text)
+        for sid in ids:
+            per_vehicle.setdefault(sid, []).append(spec)
+    configs, bound = _base_configs(args)
+    out = []
+    for i, cfg in enumerate(configs):
+        kw = dict(common)
+        mine = per_vehicle.get(None, []) + per_vehicle.get(cfg.system_id, [])
+        if mine:  # added to what a fleet file gives the vehicle
+            faults = cfg.faults
+            for text in mine:
+                faults = parse_fault(text, faults)
+            kw["faults"] = faults
+        if not bound:
+            port = base_port + i if base_port else 0
+            if port > 65535:
+                raise ConfigError("--base-port", base_port,
+                                  f"vehicle {i + 1} would need port {port} > 65535")
+            kw["port"] = cfg.port or port
+            kw["host"] = args.host
+        if rates:
+            kw["stream_rates_hz"] = {**cfg.stream_rates_hz, **rates}
+        if args.client_port is not None:
+            cp = args.client_port if args.shared_client_port else args.client_port + i
+            kw["push_to"] = (("127.0.0.1", cp),)
+        out.append(replace(cfg, **kw))
+    return out
+
+
+def _check_ports_and_clock(args: argparse.Namespace) -> int:
+    """Check the count, ports, period and speed; set ``args.clock_speed``; return the base
+    port."""
     if args.count is not None and not 1 <= args.count <= 250:
         raise ConfigError("--count", args.count, "must be in 1..250")
     base_port = DEFAULT_BASE_PORT if args.base_port is None else args.base_port
@@ -120,6 +157,11 @@ def build_configs(args: argparse.Namespace) -> list[VehicleConfig]:
                               "period per setpoint, at no wall-clock speed: give --speed or "
                               "--lockstep")
         args.clock_speed = args.speed
+    return base_port
+
+
+def _common_settings(args: argparse.Namespace) -> dict:
+    """What every vehicle gets: profile, flavour, period, signing key, wind."""
     common: dict = {}
     if args.profile:
         check_profile(args.profile, "--profile")
@@ -132,8 +174,13 @@ def build_configs(args: argparse.Namespace) -> list[VehicleConfig]:
         common["signing_key"] = parse_signing_key(args.signing_key)
     if args.wind is not None:
         common["wind"] = parse_wind(args.wind)
+    return common
+
+
+def _stream_rates(streams: list[str]) -> dict[str, float]:
+    """``--stream MESSAGE=HZ`` -> {MESSAGE: HZ}."""
     rates = {}
-    for text in args.stream:
+    for text in streams:
         name, sep, hz = text.partition("=")
         if not sep or name not in DEFAULT_STREAM_RATES_HZ:
             raise ConfigError("--stream", text, "must be MESSAGE=HZ with MESSAGE one of "
@@ -144,55 +191,32 @@ def build_configs(args: argparse.Namespace) -> list[VehicleConfig]:
             raise ConfigError("--stream", text, "HZ must be a number") from None
         if not 0 <= rates[name] < 1e4:
             raise ConfigError("--stream", text, "HZ must be in [0, 10000)")
-    per_vehicle: dict[int | None, list[str]] = {}
-    for text in args.fault:
-        ids, spec = _fault_target(text)
-        for sid in ids:
-            per_vehicle.setdefault(sid, []).append(spec)
-    bound = False
+    return rates
+
+
+def _base_configs(args: argparse.Namespace) -> tuple[list[VehicleConfig], bool]:
+    """(the fleet file's vehicles, or ``--count`` default ones; whether their connections set
+    the ports); sets ``args.labels`` (and ``args.clock_speed`` from the fleet file)."""
     args.labels = ()
-    if args.fleet:
-        ff = read_fleet_file(check_input(args.fleet, "--fleet"), args.port_offset, args.host)
-        if ff.warning:
-            print(f"chua-mission emulate: warning: {args.fleet}: {ff.warning}",
-                  file=sys.stderr)
-        configs, bound, args.labels = list(ff.configs), ff.bound, ff.labels
-        if args.speed is None and not args.lockstep:
-            args.clock_speed = ff.speed
-        if args.count is not None and args.count != len(configs):
-            raise ConfigError("--count", args.count,
-                              f"the fleet file {args.fleet} has {len(configs)} vehicles")
-        if bound and args.base_port is not None:
-            raise ConfigError("--base-port", args.base_port, "the fleet file's connections "
-                              "set the ports: move them with --port-offset")
-        if bound and args.client_port is not None:
-            raise ConfigError("--client-port", args.client_port, "the fleet file's udpin "
-                              "connections set where each vehicle sends")
-    else:
-        configs = [VehicleConfig(system_id=i + 1, seed=i) for i in range(args.count or 1)]
-    out = []
-    for i, cfg in enumerate(configs):
-        kw = dict(common)
-        mine = per_vehicle.get(None, []) + per_vehicle.get(cfg.system_id, [])
-        if mine:  # added to what a fleet file gives the vehicle
-            faults = cfg.faults
-            for text in mine:
-                faults = parse_fault(text, faults)
-            kw["faults"] = faults
-        if not bound:
-            port = base_port + i if base_port else 0
-            if port > 65535:
-                raise ConfigError("--base-port", base_port,
-                                  f"vehicle {i + 1} would need port {port} > 65535")
-            kw["port"] = cfg.port or port
-            kw["host"] = args.host
-        if rates:
-            kw["stream_rates_hz"] = {**cfg.stream_rates_hz, **rates}
-        if args.client_port is not None:
-            cp = args.client_port if args.shared_client_port else args.client_port + i
-            kw["push_to"] = (("127.0.0.1", cp),)
-        out.append(replace(cfg, **kw))
-    return out
+    if not args.fleet:
+        return [VehicleConfig(system_id=i + 1, seed=i) for i in range(args.count or 1)], False
+    ff = read_fleet_file(check_input(args.fleet, "--fleet"), args.port_offset, args.host)
+    if ff.warning:
+        print(f"chua-mission emulate: warning: {args.fleet}: {ff.warning}",
+              file=sys.stderr)
+    configs, bound, args.labels = list(ff.configs), ff.bound, ff.labels
+    if args.speed is None and not args.lockstep:
+        args.clock_speed = ff.speed
+    if args.count is not None and args.count != len(configs):
+        raise ConfigError("--count", args.count,
+                          f"the fleet file {args.fleet} has {len(configs)} vehicles")
+    if bound and args.base_port is not None:
+        raise ConfigError("--base-port", args.base_port, "the fleet file's connections "
+                          "set the ports: move them with --port-offset")
+    if bound and args.client_port is not None:
+        raise ConfigError("--client-port", args.client_port, "the fleet file's udpin "
+                          "connections set where each vehicle sends")
+    return configs, bound
 
 
 def _fault_target(text: str) -> tuple[list[int | None], str]:

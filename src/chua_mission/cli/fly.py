@@ -225,11 +225,16 @@ def run(args: argparse.Namespace) -> int:
         return 1
     finally:
         bar.stop()
+    _print_outcome(result, log_dir)
+    after_flight(log_dir, args.review)
+    return 0 if result.ok else 1
+
+
+def _print_outcome(result, log_dir: str) -> None:
+    """The summary line, the clock, what degraded, and whether the flight completed."""
     print(summary_line(result.summary) + f"; log: {log_dir}")
     print(clock_line(result.summary))
     for why in result.summary.get("degraded", []):
         print(f"  degraded: {why}")
     if not result.ok:
         print("chua-mission fly: the flight did not complete as planned (exit 1)")
-    after_flight(log_dir, args.review)
-    return 0 if result.ok else 1

@@ -167,15 +167,8 @@ def fit_airframe_drag(rec, st, say) -> tuple[float, float, str]:
 
 def run(args: argparse.Namespace) -> int:
     from chua_mission.flight.identify import StepTestSettings, run_step_test
-    from chua_mission.model.identify import fit_response, format_steps, parse_steps
     from chua_mission.model.wind import parse_wind
-    from chua_mission.profiles import (
-        TILT_PARAMS,
-        format_response,
-        load_profile,
-        resolve_profile,
-        tilt_from_parameters,
-    )
+    from chua_mission.profiles import load_profile
 
     _validate(args)
     out = Path(args.profile_out)
@@ -194,6 +187,25 @@ def run(args: argparse.Namespace) -> int:
     except ChuaMissionError as exc:
         print(f"chua-mission identify: {exc}", file=sys.stderr)
         return 1
+    fit = _fit(args, rec, st, csv_path, say)
+    text = _identified_profile(args, out, rec, fit.model, csv_path, say)
+    if st.wind is not None:
+        try:
+            c, k, drag_comment = fit_airframe_drag(rec, st, say)
+        except (ValueError, ChuaMissionError) as exc:
+            print(f"chua-mission identify: the drag fit: {exc}", file=sys.stderr)
+            return 1
+        text = set_emulator_drag(text, c, k, drag_comment)
+    out.write_text(text)
+    load_profile(out)  # what we wrote must load
+    say(f"wrote {out}")
+    return 0 if fit.within_tolerance else 1
+
+
+def _fit(args: argparse.Namespace, rec, st, csv_path: Path, say):
+    """Write the step test's samples to ``csv_path`` and fit the response model to them."""
+    from chua_mission.model.identify import fit_response, format_steps, parse_steps
+
     rows = rec.rows(st)
     text = format_steps(rows, [f"step test of {args.connection} (system {args.system_id}, "
                                f"{rec.flavour}) by chua-mission identify",
@@ -211,6 +223,20 @@ def run(args: argparse.Namespace) -> int:
         f"{m.acc_max:.3g} m/s^2, jerk_max {m.jerk_max:.3g} m/s^3; rms error {fit.rms:.3f} "
         f"m/s, worst {fit.worst_error:.3f} m/s"
         + ("" if fit.within_tolerance else " (OUTSIDE the tolerance max(10 %, 0.2 m/s))"))
+    return fit
+
+
+def _identified_profile(args: argparse.Namespace, out: Path, rec, m, csv_path: Path,
+                        say) -> str:
+    """The base profile with the fitted response model ``m`` and the vehicle's lean-angle
+    limit (where it answered)."""
+    from chua_mission.profiles import (
+        TILT_PARAMS,
+        format_response,
+        resolve_profile,
+        tilt_from_parameters,
+    )
+
     base = resolve_profile(args.base or BASE[rec.flavour], field="--base")
     if base.flavour != rec.flavour:
         raise ConfigError("--base", args.base, f"is a {base.flavour} profile, the vehicle is "
@@ -232,14 +258,4 @@ def run(args: argparse.Namespace) -> int:
     else:
         say("the vehicle did not answer its lean-angle parameters "
             f"({', '.join(TILT_PARAMS[rec.flavour])}): the profile keeps its own")
-    if st.wind is not None:
-        try:
-            c, k, drag_comment = fit_airframe_drag(rec, st, say)
-        except (ValueError, ChuaMissionError) as exc:
-            print(f"chua-mission identify: the drag fit: {exc}", file=sys.stderr)
-            return 1
-        text = set_emulator_drag(text, c, k, drag_comment)
-    out.write_text(text)
-    load_profile(out)  # what we wrote must load
-    say(f"wrote {out}")
-    return 0 if fit.within_tolerance else 1
+    return text

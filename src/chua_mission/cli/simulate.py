@@ -129,8 +129,18 @@ def _f(x: Any, fmt: str = ".2f", scale: float = 1.0) -> str:
 
 
 def _print_tables(con, data: dict[str, Any], exp) -> None:
-    from rich.table import Table
+    _print_windows(con, data)
+    con.print(_trials_table(data))
+    con.print(_ensemble_table(data))
+    con.print(_predictor_table(data))
+    if "demo" in data:
+        d = data["demo"]
+        con.print(f"Large-displacement demo (Section V-B): releases {d['releases']} m, "
+                  f"k_c = k_g = {d['k_c']:g}, lambda_L = {d['lambda_L']:.4f} 1/s; leader errors "
+                  f"below 1 m from {', '.join(_f(x, '.1f') for x in d['leader_below_1m'])} s")
 
+
+def _print_windows(con, data: dict[str, Any]) -> None:
     w = data["windows"]
     con.print(f"[bold]{data['mission']}[/bold]  ({data['source']})")
     con.print(f"lambda_L = {data['lambda_L']:.4f} 1/s   band [{data['band'][0]:g}, "
@@ -140,6 +150,11 @@ def _print_tables(con, data: dict[str, Any], exp) -> None:
               f"{data['R_A']:g} m" if data["R_geom"] < data["R_A"] else
               f"lambda_L = {data['lambda_L']:.4f} 1/s (R_geom >= R_A: containment not "
               "guaranteed)")
+
+
+def _trials_table(data: dict[str, Any]):
+    from rich.table import Table
+
     t = Table(title="Per trial (first sample past each threshold)", title_justify="left")
     for col in ("rate", "trial", "seed", "bank", "bearing deg", "T_A s", "T_g s",
                 "rate range m/s", "leader err entry m", "leader err after arr. cm",
@@ -157,7 +172,12 @@ def _print_tables(con, data: dict[str, Any], exp) -> None:
                       _f(row["all_inside"], ".1f"),
                       "yes" if row["left_after_inside"] else "no")
         t.add_section()
-    con.print(t)
+    return t
+
+
+def _ensemble_table(data: dict[str, Any]):
+    from rich.table import Table
+
     s = Table(title="Ensemble", title_justify="left")
     for col in ("", "chaotic", "constant"):
         s.add_column(col, justify="right")
@@ -185,7 +205,12 @@ def _print_tables(con, data: dict[str, Any], exp) -> None:
     s.add_row("first all inside, s", rng("chaotic", "all_inside"), rng("constant", "all_inside"))
     s.add_row("any agent leaves afterwards", str(data["chaotic"]["any_left_after_inside"]),
               str(data["constant"]["any_left_after_inside"]))
-    con.print(s)
+    return s
+
+
+def _predictor_table(data: dict[str, Any]):
+    from rich.table import Table
+
     p = Table(title="Constant-velocity predictor RMSE (mean over trials), m",
               title_justify="left")
     for col in ("horizon s", "chaotic", "constant", "ratio", "chaotic max"):
@@ -194,12 +219,7 @@ def _print_tables(con, data: dict[str, Any], exp) -> None:
         b = data["constant"]["predictor_rmse"][h]
         p.add_row(h, _f(a), _f(b, ".3f"), _f(data["predictor_ratio"][h], ".1f"),
                   _f(data["chaotic"]["predictor_rmse_max"][h]))
-    con.print(p)
-    if "demo" in data:
-        d = data["demo"]
-        con.print(f"Large-displacement demo (Section V-B): releases {d['releases']} m, "
-                  f"k_c = k_g = {d['k_c']:g}, lambda_L = {d['lambda_L']:.4f} 1/s; leader errors "
-                  f"below 1 m from {', '.join(_f(x, '.1f') for x in d['leader_below_1m'])} s")
+    return p
 
 
 def _print_timing(con, data: dict[str, Any]) -> None:
@@ -243,13 +263,6 @@ def _figures(results: Any, outdir: str, con) -> list[Path] | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from chua_mission.model.experiment import (
-        run_experiment,
-        run_timing,
-        summary,
-        timing_summary,
-    )
-
     mission = load_mission(check_input(args.mission, "mission"))
     _validate(args, mission)
     if args.kappa is not None:  # band and windows follow the chaotic runs' kappa
@@ -263,32 +276,47 @@ def run(args: argparse.Namespace) -> int:
     con = _console(to_stderr=args.json == "-")  # keep stdout clean for JSON
     t0 = time.perf_counter()
     if timing_only:
-        if not args.quiet and not args.timing_only:
-            con.print(f"{trials} trials > {AUTO_TIMING_TRIALS}: timing only (reference and "
-                      "oscillator, no swarm)")
-        with _progress_bar(show, f"timing {trials} references") as cb:
-            tr = run_timing(mission, trials, master, args.kappa, progress=cb)
-        data = {"mission": mission.name, "source": mission.source,
-                "lambda_L": mission.lambda_L, "timing": timing_summary(tr)}
-        ok = (data["timing"]["arrived"] == trials and data["timing"]["T_A"]["inside_window"]
-              and data["timing"]["T_g"]["inside_window"])
-        if not args.quiet:
-            _print_timing(con, data["timing"])
-        if args.json:
-            _write_json(args.json, data)
-        if args.save:
-            np.savez_compressed(args.save, T_A=tr.T_A, T_g=tr.T_g, rate_min=tr.rate_min,
-                                rate_max=tr.rate_max, xi0=tr.xi0, kappa=np.array(tr.kappa))
-        if args.figures:
-            from types import SimpleNamespace
+        return _run_timing(args, mission, trials, master, show, con, t0)
+    return _run_experiment(args, mission, explicit, trials, master, offset, show, con, t0)
 
-            written = _figures(SimpleNamespace(mission=mission, timing=tr), args.figures, con)
-            if written is not None and not args.quiet:
-                con.print(f"figures: {', '.join(str(p) for p in written)}")
-        verdict = "all arrivals inside their windows" if ok else "an arrival left its window"
-        print(f"simulate: {trials} timing trials in {time.perf_counter() - t0:.1f} s: {verdict}",
-              file=sys.stderr if args.json == "-" else sys.stdout)
-        return 0 if ok else 1
+
+def _run_timing(args: argparse.Namespace, mission, trials: int, master, show: bool, con,
+                t0: float) -> int:
+    """Timing only: the references and the oscillator of ``trials`` trials, no swarm."""
+    from chua_mission.model.experiment import run_timing, timing_summary
+
+    if not args.quiet and not args.timing_only:
+        con.print(f"{trials} trials > {AUTO_TIMING_TRIALS}: timing only (reference and "
+                  "oscillator, no swarm)")
+    with _progress_bar(show, f"timing {trials} references") as cb:
+        tr = run_timing(mission, trials, master, args.kappa, progress=cb)
+    data = {"mission": mission.name, "source": mission.source,
+            "lambda_L": mission.lambda_L, "timing": timing_summary(tr)}
+    ok = (data["timing"]["arrived"] == trials and data["timing"]["T_A"]["inside_window"]
+          and data["timing"]["T_g"]["inside_window"])
+    if not args.quiet:
+        _print_timing(con, data["timing"])
+    if args.json:
+        _write_json(args.json, data)
+    if args.save:
+        np.savez_compressed(args.save, T_A=tr.T_A, T_g=tr.T_g, rate_min=tr.rate_min,
+                            rate_max=tr.rate_max, xi0=tr.xi0, kappa=np.array(tr.kappa))
+    if args.figures:
+        from types import SimpleNamespace
+
+        written = _figures(SimpleNamespace(mission=mission, timing=tr), args.figures, con)
+        if written is not None and not args.quiet:
+            con.print(f"figures: {', '.join(str(p) for p in written)}")
+    verdict = "all arrivals inside their windows" if ok else "an arrival left its window"
+    print(f"simulate: {trials} timing trials in {time.perf_counter() - t0:.1f} s: {verdict}",
+          file=sys.stderr if args.json == "-" else sys.stdout)
+    return 0 if ok else 1
+
+
+def _run_experiment(args: argparse.Namespace, mission, explicit: bool, trials: int, master,
+                    offset, show: bool, con, t0: float) -> int:
+    """The chaotic and constant-rate runs of the swarm, and Theorem 1's checks on them."""
+    from chua_mission.model.experiment import run_experiment, summary
 
     with _progress_bar(show, f"simulating {2 * (1 if explicit else trials)} runs") as cb:
         exp = run_experiment(mission, None if explicit else trials, master, offset, args.kappa,

@@ -85,13 +85,66 @@ def run(args: argparse.Namespace) -> int:
             print(f"{kind} instance {i} pid {pid} system {sid}: "
                   f"{'running' if pid in alive else 'dead'}")
         return 0
+    return _start(args)
+
+
+def _start(args: argparse.Namespace) -> int:
+    """``sitl start``: start the instances, write the fleet file, wait until they are ready
+    (and measure their speed); 1 when they do not become ready."""
+    from chua_mission import sitl
     from chua_mission.mission import load_mission
-    from chua_mission.model.wind import load_wind, parse_wind
-    from chua_mission.profiles import resolve_profile
 
     mission = load_mission(args.mission)
     agents = sitl.mission_agents(mission)
+    out, profiles, tuning, kinds, wind, speed = _start_plan(args, mission, len(agents))
+    insts = sitl.start(kinds, args.run_dir, px4=args.px4, px4_rootfs=args.px4_rootfs,
+                       arducopter=args.arducopter, ardupilot_defaults=args.ardupilot_defaults,
+                       fresh=args.fresh, wind=wind, speed=speed)
+    if not wind.calm:
+        print(f"ArduCopter flies in the wind: {wind.describe()} (SIM_WIND_* in "
+              f"{Path(args.run_dir) / 'wind.parm'})")
+    _print_instances(insts)
+
+    def write_fleet(insts, speed: float) -> None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(sitl.fleet_toml(f"sitl-{mission.name}", agents, insts, profiles,
+                                       distributed=args.distributed, speed=speed))
+
+    write_fleet(insts, speed)
+    print(f"fleet file: {out}")
+    if not args.no_wait:
+        print("waiting for every instance to report its position "
+              "(ArduCopter boots on its first connection, ~41 s) ...")
+        try:
+            asyncio.run(sitl.prepare(insts, say=print, tuning=tuning, speed=speed))
+            if args.speed is None:
+                chosen = _choose_speed(insts, len(agents), args.distributed, speed)
+                if chosen != speed:
+                    insts = _set_speed(insts, chosen, kinds, args, wind, tuning)
+                    write_fleet(insts, chosen)
+                    print(f"fleet file: {out} (speed = {chosen:g})")
+        except sitl.NotReady as exc:  # the fleet failed, not the input: exit 1
+            sitl.stop(args.run_dir)
+            print(f"chua-mission sitl start: the instances did not become ready, stopped "
+                  f"them: {exc}", file=sys.stderr)
+            return 1
+        except BaseException:
+            sitl.stop(args.run_dir)
+            raise
+    elif args.speed is None:
+        print("--no-wait: the speed is not measured; the instances run in real time")
+    print(f"ready: chua-mission fly {args.mission} --fleet {out}"
+          f"{' --distributed (and one agent per vehicle)' if args.distributed else ''}   "
+          f"(stop with: chua-mission sitl stop --run-dir {args.run_dir})")
+    return 0
+
+
+def _start_plan(args: argparse.Namespace, mission, n_agents: int):
+    """(fleet file path, profile per kind, tuning per kind, kind per agent, wind, speed to
+    start at), checked before anything starts."""
     from chua_mission.cli.paths import check_input, check_output_file
+    from chua_mission.model.wind import load_wind, parse_wind
+    from chua_mission.profiles import resolve_profile
 
     check_input(args.mission, "mission")
     check_output_file(args.fleet_out, "--fleet-out")
@@ -99,8 +152,8 @@ def run(args: argparse.Namespace) -> int:
     profiles = {"px4": args.px4_profile, "ardupilot": args.ardupilot_profile}
     # a bad profile name fails now, before anything starts; each kind's tuning is set at start
     tuning = {kind: resolve_profile(name).tuning for kind, name in profiles.items()}
-    kinds = ([args.autopilot] * len(agents) if args.autopilot != "mixed"
-             else ["px4" if k % 2 == 0 else "ardupilot" for k in range(len(agents))])
+    kinds = ([args.autopilot] * n_agents if args.autopilot != "mixed"
+             else ["px4" if k % 2 == 0 else "ardupilot" for k in range(n_agents)])
     wind = parse_wind(args.wind) if args.wind is not None else load_wind(mission)
     if args.speed not in (None, 1.0) and args.distributed:
         from chua_mission.errors import ConfigError
@@ -116,47 +169,7 @@ def run(args: argparse.Namespace) -> int:
         if speed != 1.0:
             print(f"{len(kinds)} instances do not wait on the ground in real time on "
                   f"{sitl_speed.cores()} cores: measuring them at speed {speed:g}")
-    insts = sitl.start(kinds, args.run_dir, px4=args.px4, px4_rootfs=args.px4_rootfs,
-                       arducopter=args.arducopter, ardupilot_defaults=args.ardupilot_defaults,
-                       fresh=args.fresh, wind=wind, speed=speed)
-    if not wind.calm:
-        print(f"ArduCopter flies in the wind: {wind.describe()} (SIM_WIND_* in "
-              f"{Path(args.run_dir) / 'wind.parm'})")
-    _print_instances(insts)
-
-    def write_fleet() -> None:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(sitl.fleet_toml(f"sitl-{mission.name}", agents, insts, profiles,
-                                       distributed=args.distributed, speed=speed))
-
-    write_fleet()
-    print(f"fleet file: {out}")
-    if not args.no_wait:
-        print("waiting for every instance to report its position "
-              "(ArduCopter boots on its first connection, ~41 s) ...")
-        try:
-            asyncio.run(sitl.prepare(insts, say=print, tuning=tuning, speed=speed))
-            if args.speed is None:
-                chosen = _choose_speed(insts, len(agents), args.distributed, speed)
-                if chosen != speed:
-                    insts = _set_speed(insts, chosen, kinds, args, wind, tuning)
-                    speed = chosen
-                    write_fleet()
-                    print(f"fleet file: {out} (speed = {speed:g})")
-        except sitl.NotReady as exc:  # the fleet failed, not the input: exit 1
-            sitl.stop(args.run_dir)
-            print(f"chua-mission sitl start: the instances did not become ready, stopped "
-                  f"them: {exc}", file=sys.stderr)
-            return 1
-        except BaseException:
-            sitl.stop(args.run_dir)
-            raise
-    elif args.speed is None:
-        print("--no-wait: the speed is not measured; the instances run in real time")
-    print(f"ready: chua-mission fly {args.mission} --fleet {out}"
-          f"{' --distributed (and one agent per vehicle)' if args.distributed else ''}   "
-          f"(stop with: chua-mission sitl stop --run-dir {args.run_dir})")
-    return 0
+    return out, profiles, tuning, kinds, wind, speed
 
 
 def _print_instances(insts) -> None:
