@@ -24,6 +24,7 @@ from chua_mission.mission import load_mission
 from chua_mission.report import review as R
 from chua_mission.report.flightlog import LogError, read_log
 from chua_mission.report.page import write_review
+from chua_mission.report.review import geometry
 
 SMALL = Path(__file__).resolve().parents[1] / "flight" / "small.toml"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -134,7 +135,7 @@ def test_the_figures_draw_the_logged_numbers(demo_log):
     assert len(sent.get_xdata()) == rec.tracks["L1"].t.size
     np.testing.assert_allclose(sent.get_ydata(), rec.tracks["L1"].rate, atol=1e-6)
     # s(t) from leader 1's position and error reaches D at the logged arrival
-    t, s, how = R.reference_progress(rec)
+    t, s, how = geometry.reference_progress(rec)
     assert "formation error" in how
     assert np.interp(t_g, t, s) == pytest.approx(m.D, abs=0.1)
     np.testing.assert_allclose(s, np.interp(t, rec.ideal["t"], rec.ideal["s"]), atol=0.05)
@@ -146,9 +147,9 @@ def test_the_figures_draw_the_logged_numbers(demo_log):
     np.testing.assert_allclose(err.get_ydata(), rec.tracks["F1.1"].error)
     # the shape error is zero for a swarm exactly on its stations, and the max over pairs
     # of the flight is what the distances say
-    tt, mx, _ = R.shape_error(rec)
+    tt, mx, _ = geometry.shape_error(rec)
     P = {a: np.array([tr.x[-1], tr.y[-1]]) for a, tr in rec.tracks.items()}
-    C = R.station_offsets(rec)
+    C = geometry.station_offsets(rec)
     ids = list(P)
     want = max(abs(np.linalg.norm(P[a] - P[b]) - np.linalg.norm(C[a] - C[b]))
                for i, a in enumerate(ids) for b in ids[i + 1:])

@@ -57,22 +57,28 @@ def chua_figure(
         ax1.set_title("attractor projection" + (f" ({n_orb} runs)" if n_orb > 1 else "")
                       + r", dashed: $\pm B_1$", pad=2)
 
-        k = _stride(len(t))
-        ax2.plot(t[::k], xi[::k, 0], color="tab:blue", lw=0.7)
-        for sign, gid in ((1, "clip-hi"), (-1, "clip-lo")):
-            ax2.axhline(sign * B1, color="k", ls="--", lw=0.7, gid=gid)
-            ax2.annotate(rf"${'+' if sign > 0 else '-'}B_1 = {sign * B1:g}$", xy=(1.0, sign * B1),
-                         xycoords=("axes fraction", "data"), xytext=(-2, 2 if sign > 0 else -2),
-                         textcoords="offset points", ha="right",
-                         va="bottom" if sign > 0 else "top", fontsize=6)
-        ax2.set_xlabel("time $t$ (s)")
-        ax2.set_ylabel(r"$\xi_1$ (dimensionless)")
-        ax2.set_xlim(t[0], t[-1])
-        peak = float(np.max(np.abs(xi[:, 0])))
-        peak_all = float(np.max(np.abs(orbits[..., 0])))
-        ax2.set_ylim(-1.3 * max(B1, peak), 1.3 * max(B1, peak))
-        title = rf"driving coordinate $\xi_1(t)$: max $|\xi_1|$ = {peak:.2f}"
-        if n_orb > 1:
-            title += f" (all runs {peak_all:.2f})"
-        ax2.set_title(title, pad=2)
+        _driving_panel(ax2, t, xi, B1, orbits)
     return fig
+
+
+def _driving_panel(ax2, t: np.ndarray, xi: np.ndarray, B1: float, orbits: np.ndarray) -> None:
+    """The driving coordinate xi_1(t) against +-B1, with its peak (and all orbits' peak)."""
+    n_orb = orbits.shape[0]
+    k = _stride(len(t))
+    ax2.plot(t[::k], xi[::k, 0], color="tab:blue", lw=0.7)
+    for sign, gid in ((1, "clip-hi"), (-1, "clip-lo")):
+        ax2.axhline(sign * B1, color="k", ls="--", lw=0.7, gid=gid)
+        ax2.annotate(rf"${'+' if sign > 0 else '-'}B_1 = {sign * B1:g}$", xy=(1.0, sign * B1),
+                     xycoords=("axes fraction", "data"), xytext=(-2, 2 if sign > 0 else -2),
+                     textcoords="offset points", ha="right",
+                     va="bottom" if sign > 0 else "top", fontsize=6)
+    ax2.set_xlabel("time $t$ (s)")
+    ax2.set_ylabel(r"$\xi_1$ (dimensionless)")
+    ax2.set_xlim(t[0], t[-1])
+    peak = float(np.max(np.abs(xi[:, 0])))
+    peak_all = float(np.max(np.abs(orbits[..., 0])))
+    ax2.set_ylim(-1.3 * max(B1, peak), 1.3 * max(B1, peak))
+    title = rf"driving coordinate $\xi_1(t)$: max $|\xi_1|$ = {peak:.2f}"
+    if n_orb > 1:
+        title += f" (all runs {peak_all:.2f})"
+    ax2.set_title(title, pad=2)

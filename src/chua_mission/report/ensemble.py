@@ -52,28 +52,8 @@ def ensemble_figure(
     with _style():
         fig = Figure(figsize=(COLUMN_WIDTH_IN, 2.7), layout="constrained")
         ax = fig.subplots()
-        tc = np.array([0.0, t_end])
-        for v, gid, name in ((v_max, "diag-vmax", r"$v_{\max}$"), (v_min, "diag-vmin",
-                                                                    r"$v_{\min}$")):
-            tt = np.linspace(0.0, t_end, 300)
-            ax.plot(tt, np.maximum(D - v * tt, 0.0), color="0.3", ls=":", lw=0.9, gid=gid)
-            ax.annotate(name, xy=(D / v, 0.0), xytext=(2, 3), textcoords="offset points",
-                        fontsize=6, color="0.3")
-        ax.plot(tc, [R_A, R_A], color="tab:green", ls="-.", lw=0.6, gid="R_A")
-        ax.annotate(rf"$R_A$ = {R_A:g} m", xy=(t_end, R_A), xytext=(-2, 3),
-                    textcoords="offset points", ha="right", fontsize=6, color="tab:green")
-        entries = []
-        for j, s in enumerate(sc):
-            c = cmap(j / max(1, len(sc) - 1) * 0.9)
-            ax.plot(t[::k], D - s[::k], color=c, lw=0.8)
-            ta = first_crossing(t, D - s, R_A)
-            entries.append(ta)
-            ax.plot(ta, R_A, "o", color=c, mec="k", mew=0.4, ms=3.6, gid=f"entry-chaotic-{j}")
-        for j, s in enumerate(s0):
-            ax.plot(t[::k], D - s[::k], color="k", ls="--", lw=1.0)
-            ta = first_crossing(t, D - s, R_A)
-            ax.plot(ta, R_A, "o", mfc="white", mec="k", mew=0.9, ms=4.2,
-                    gid=f"entry-constant-{j}")
+        _window_guides(ax, D, R_A, v_min, v_max, t_end)
+        _trial_curves(ax, t, sc, s0, D, R_A, k, cmap)
         handles = [
             Line2D([], [], color=cmap(0.4), lw=0.8, marker="o", ms=3.6, mec="k", mew=0.4,
                    label=f"chaotic ({len(sc)} trials), entry filled"),
@@ -89,6 +69,38 @@ def ensemble_figure(
         ax.set_ylabel(r"reference distance to goal $D-s$ (m)")
         ax.grid(True, lw=0.3, alpha=0.5)
     return fig
+
+
+def _window_guides(ax, D: float, R_A: float, v_min: float, v_max: float, t_end: float) -> None:
+    """The diagonals D - v t for v_max and v_min and the line R_A, named."""
+    tc = np.array([0.0, t_end])
+    for v, gid, name in ((v_max, "diag-vmax", r"$v_{\max}$"), (v_min, "diag-vmin",
+                                                                r"$v_{\min}$")):
+        tt = np.linspace(0.0, t_end, 300)
+        ax.plot(tt, np.maximum(D - v * tt, 0.0), color="0.3", ls=":", lw=0.9, gid=gid)
+        ax.annotate(name, xy=(D / v, 0.0), xytext=(2, 3), textcoords="offset points",
+                    fontsize=6, color="0.3")
+    ax.plot(tc, [R_A, R_A], color="tab:green", ls="-.", lw=0.6, gid="R_A")
+    ax.annotate(rf"$R_A$ = {R_A:g} m", xy=(t_end, R_A), xytext=(-2, 3),
+                textcoords="offset points", ha="right", fontsize=6, color="tab:green")
+
+
+def _trial_curves(ax, t: np.ndarray, sc: np.ndarray, s0: np.ndarray, D: float, R_A: float,
+                  k: int, cmap) -> None:
+    """D - s of every chaotic (coloured) and constant-rate (dashed) trial, each with a marker
+    at its entry into the area."""
+    entries = []
+    for j, s in enumerate(sc):
+        c = cmap(j / max(1, len(sc) - 1) * 0.9)
+        ax.plot(t[::k], D - s[::k], color=c, lw=0.8)
+        ta = first_crossing(t, D - s, R_A)
+        entries.append(ta)
+        ax.plot(ta, R_A, "o", color=c, mec="k", mew=0.4, ms=3.6, gid=f"entry-chaotic-{j}")
+    for j, s in enumerate(s0):
+        ax.plot(t[::k], D - s[::k], color="k", ls="--", lw=1.0)
+        ta = first_crossing(t, D - s, R_A)
+        ax.plot(ta, R_A, "o", mfc="white", mec="k", mew=0.9, ms=4.2,
+                gid=f"entry-constant-{j}")
 
 
 def arrival_quantiles(

@@ -160,26 +160,32 @@ def poscons_figure(
         fig.legend(*ax.get_legend_handles_labels(), loc="outside lower center", ncols=3,
                    fontsize=5.5, columnspacing=1.0)
 
-        # Inset: x-deviation from the reference over the first inset_until seconds.
-        fig.canvas.draw()  # fixes the data limits so the emptiest corner can be chosen
-        pts = np.concatenate([lc[::k].reshape(-1, 2), fol.reshape(-1, 2), ref[::k]])
-        cells = _occupied_cells(ax, pts)
-        # The inset's frame plus room for its tick labels (left, bottom) must be empty.
-        lab_l, lab_b = 0.11, 0.10
-        bx, by, _, _ = _emptiest_box(cells, INSET_SIZE[0] + lab_l, INSET_SIZE[1] + lab_b)
-        inset_box = (bx + lab_l, by + lab_b, *INSET_SIZE)
-        ins = ax.inset_axes(inset_box, gid="inset")
-        w = t <= t[0] + inset_until
-        kw = _stride(int(w.sum()), 1500)
-        tw = t[w][::kw]
-        dfx = (fc[w][::kw, :, :, 0] - ref[w][::kw, None, None, 0]).reshape(len(tw), -1)
-        ins.plot(tw, dfx, color=FOLLOWER_COLOR, lw=0.3)
-        for i in range(N_L):
-            ins.plot(tw, lc[w][::kw, i, 0] - ref[w][::kw, 0], color=_leader_color(i), lw=0.7)
-        ins.axhline(0.0, color="k", ls="--", lw=0.6)
-        ins.set_xlim(tw[0], tw[-1])
-        ins.tick_params(labelsize=5, length=2, pad=1)
-        ins.set_xlabel("$t$ (s)", fontsize=5, labelpad=0)
-        ins.set_ylabel(r"$x-r_x$ (m)", fontsize=5, labelpad=0)
-        ins.patch.set_alpha(0.9)
+        _deviation_inset(fig, ax, t, lc, fc, fol, ref, k, inset_until)
     return fig
+
+
+def _deviation_inset(fig, ax, t: np.ndarray, lc: np.ndarray, fc: np.ndarray, fol: np.ndarray,
+                     ref: np.ndarray, k: int, inset_until: float) -> None:
+    """The inset: x-deviation of the compensated positions from the reference over the first
+    ``inset_until`` seconds, in the emptiest corner of ``ax``."""
+    fig.canvas.draw()  # fixes the data limits so the emptiest corner can be chosen
+    pts = np.concatenate([lc[::k].reshape(-1, 2), fol.reshape(-1, 2), ref[::k]])
+    cells = _occupied_cells(ax, pts)
+    # The inset's frame plus room for its tick labels (left, bottom) must be empty.
+    lab_l, lab_b = 0.11, 0.10
+    bx, by, _, _ = _emptiest_box(cells, INSET_SIZE[0] + lab_l, INSET_SIZE[1] + lab_b)
+    inset_box = (bx + lab_l, by + lab_b, *INSET_SIZE)
+    ins = ax.inset_axes(inset_box, gid="inset")
+    w = t <= t[0] + inset_until
+    kw = _stride(int(w.sum()), 1500)
+    tw = t[w][::kw]
+    dfx = (fc[w][::kw, :, :, 0] - ref[w][::kw, None, None, 0]).reshape(len(tw), -1)
+    ins.plot(tw, dfx, color=FOLLOWER_COLOR, lw=0.3)
+    for i in range(lc.shape[1]):  # N_L
+        ins.plot(tw, lc[w][::kw, i, 0] - ref[w][::kw, 0], color=_leader_color(i), lw=0.7)
+    ins.axhline(0.0, color="k", ls="--", lw=0.6)
+    ins.set_xlim(tw[0], tw[-1])
+    ins.tick_params(labelsize=5, length=2, pad=1)
+    ins.set_xlabel("$t$ (s)", fontsize=5, labelpad=0)
+    ins.set_ylabel(r"$x-r_x$ (m)", fontsize=5, labelpad=0)
+    ins.patch.set_alpha(0.9)

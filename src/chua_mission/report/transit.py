@@ -133,68 +133,80 @@ def transit_figure(
         axes = fig.subplots(4, 1, sharex=True, height_ratios=(1.2, 1.1, 0.9, 0.9))
         a_rate, a_dist, a_lead, a_fol = axes
 
-        # Panel 1: rate and speeds.
-        for tr, ls, tag in ((co, "--", "constant"), (ch, "-", "chaotic")):
-            k = _stride(len(tr.t))
-            tt = tr.t[::k]
-            if tr.follower_speed.shape[1]:
-                a_rate.plot(tt, tr.follower_speed[::k], color=FOLLOWER_COLOR, lw=0.35, ls=ls,
-                            alpha=0.7 if tag == "chaotic" else 0.45)
-            for i in range(tr.leader_speed.shape[1]):
-                a_rate.plot(tt, tr.leader_speed[::k, i], color=_leader_color(i), lw=0.8, ls=ls)
-            a_rate.plot(tt, tr.sdot[::k], color="k", lw=0.9, ls=ls, gid=f"sdot-{tag}")
-        for v, gid in ((v_min, "band-lo"), (v_max, "band-hi")):
-            a_rate.axhline(v, color="k", ls=":", lw=0.7, gid=gid)
-        top = max(1.6 * v_max, 1.05 * float(np.max(ch.sdot)))
-        a_rate.set_ylim(0.0, top)
-        a_rate.set_ylabel("rate, speed (m/s)")
-        handles = [
-            Line2D([], [], color="k", lw=0.9, label=r"$\dot s$ chaotic"),
-            Line2D([], [], color="k", lw=0.9, ls="--", label=r"$\dot s$ constant"),
-            Line2D([], [], color=_leader_color(0), lw=0.8, label="leaders"),
-            Line2D([], [], color=FOLLOWER_COLOR, lw=0.8, label="followers"),
-            Line2D([], [], color="k", ls=":", lw=0.7,
-                   label=rf"band [{v_min:g}, {v_max:g}] m/s"),
-        ]
-        a_rate.legend(handles=handles, loc="upper right", ncols=3, fontsize=5.5,
-                      columnspacing=0.8)
-
-        # Panel 2: reference distance to the goal, cone and entry window.
-        tc = np.linspace(0.0, t_end, 400)
-        a_dist.axvspan(*entry, color="tab:green", alpha=0.13, lw=0, gid="entry-window",
-                       label=f"entry window [{entry[0]:.1f}, {entry[1]:.1f}] s")
-        for v, gid in ((v_max, "cone-vmax"), (v_min, "cone-vmin")):
-            a_dist.plot(tc, np.maximum(D - v * tc, 0.0), color="0.35", ls=":", lw=0.7, gid=gid)
-        a_dist.axhline(R_A, color="tab:green", ls="-.", lw=0.6, gid="R_A")
-        for tr, ls, tag in ((ch, "-", "chaotic"), (co, "--", "constant")):
-            k = _stride(len(tr.t))
-            a_dist.plot(tr.t[::k], D - tr.s[::k], color="k", ls=ls, lw=0.9,
-                        label=f"{tag}, $T_A$ = {first_crossing(tr.t, D - tr.s, R_A):.1f} s")
-        a_dist.plot([], [], color="0.35", ls=":", lw=0.7,
-                    label=rf"cone $D-v t$, $v$ = {v_min:g}, {v_max:g} m/s")
-        a_dist.plot([], [], color="tab:green", ls="-.", lw=0.6, label=rf"$R_A$ = {R_A:g} m")
-        a_dist.set_ylim(-0.03 * D, 1.05 * D)
-        a_dist.set_ylabel(r"ref. distance to goal $D-s$ (m)")
-        a_dist.legend(loc="upper right", fontsize=5.5)
-
-        # Panels 3-4: errors on log axes with display floors.
-        for tr, ls, tag in ((ch, "-", "chaotic"), (co, "--", "constant")):
-            k = _stride(len(tr.t))
-            a_lead.semilogy(tr.t[::k], np.maximum(tr.leader_err[::k], LEADER_FLOOR_M),
-                            color="tab:blue", ls=ls, lw=0.8, label=tag, gid=f"lead-{tag}")
-            a_fol.semilogy(tr.t[::k], 100.0 * np.maximum(tr.follower_err[::k], FOLLOWER_FLOOR_M),
-                           color="tab:red", ls=ls, lw=0.8, label=tag, gid=f"fol-{tag}")
-        # Axes reach down to the display floor only if the data do (the floors are applied to
-        # the data above), so no decades are wasted on empty axis.
-        lead_min = min(float(np.max([tr.leader_err.min(), LEADER_FLOOR_M])) for tr in (ch, co))
-        a_lead.set_ylim(bottom=max(0.5 * LEADER_FLOOR_M, 0.2 * lead_min))
-        a_fol.set_ylim(bottom=0.5 * 100.0 * FOLLOWER_FLOOR_M)
-        a_lead.set_ylabel(r"$\max_i\|\tilde p_i\|$ (m)")
-        a_fol.set_ylabel(r"$\max\|e_{i\ell}\|$ (cm)")
-        a_lead.legend(loc="upper right", ncols=2)
-        a_fol.legend(loc="upper right", ncols=2)
-        a_fol.set_xlabel("time $t$ (s)")
-        a_fol.set_xlim(0.0, t_end)
+        _rate_panel(a_rate, ch, co, v_min, v_max)
+        _distance_panel(a_dist, ch, co, D, R_A, v_min, v_max, entry, t_end)
+        _error_panels(a_lead, a_fol, ch, co, t_end)
         for ax in axes:
             ax.grid(True, lw=0.3, alpha=0.5)
     return fig
+
+
+def _rate_panel(a_rate, ch: TransitTrace, co: TransitTrace, v_min: float, v_max: float) -> None:
+    """Panel 1: the rate and the speeds against the band."""
+    for tr, ls, tag in ((co, "--", "constant"), (ch, "-", "chaotic")):
+        k = _stride(len(tr.t))
+        tt = tr.t[::k]
+        if tr.follower_speed.shape[1]:
+            a_rate.plot(tt, tr.follower_speed[::k], color=FOLLOWER_COLOR, lw=0.35, ls=ls,
+                        alpha=0.7 if tag == "chaotic" else 0.45)
+        for i in range(tr.leader_speed.shape[1]):
+            a_rate.plot(tt, tr.leader_speed[::k, i], color=_leader_color(i), lw=0.8, ls=ls)
+        a_rate.plot(tt, tr.sdot[::k], color="k", lw=0.9, ls=ls, gid=f"sdot-{tag}")
+    for v, gid in ((v_min, "band-lo"), (v_max, "band-hi")):
+        a_rate.axhline(v, color="k", ls=":", lw=0.7, gid=gid)
+    top = max(1.6 * v_max, 1.05 * float(np.max(ch.sdot)))
+    a_rate.set_ylim(0.0, top)
+    a_rate.set_ylabel("rate, speed (m/s)")
+    handles = [
+        Line2D([], [], color="k", lw=0.9, label=r"$\dot s$ chaotic"),
+        Line2D([], [], color="k", lw=0.9, ls="--", label=r"$\dot s$ constant"),
+        Line2D([], [], color=_leader_color(0), lw=0.8, label="leaders"),
+        Line2D([], [], color=FOLLOWER_COLOR, lw=0.8, label="followers"),
+        Line2D([], [], color="k", ls=":", lw=0.7,
+               label=rf"band [{v_min:g}, {v_max:g}] m/s"),
+    ]
+    a_rate.legend(handles=handles, loc="upper right", ncols=3, fontsize=5.5,
+                  columnspacing=0.8)
+
+
+def _distance_panel(a_dist, ch: TransitTrace, co: TransitTrace, D: float, R_A: float,
+                    v_min: float, v_max: float, entry: tuple[float, float],
+                    t_end: float) -> None:
+    """Panel 2: reference distance to the goal, cone and entry window."""
+    tc = np.linspace(0.0, t_end, 400)
+    a_dist.axvspan(*entry, color="tab:green", alpha=0.13, lw=0, gid="entry-window",
+                   label=f"entry window [{entry[0]:.1f}, {entry[1]:.1f}] s")
+    for v, gid in ((v_max, "cone-vmax"), (v_min, "cone-vmin")):
+        a_dist.plot(tc, np.maximum(D - v * tc, 0.0), color="0.35", ls=":", lw=0.7, gid=gid)
+    a_dist.axhline(R_A, color="tab:green", ls="-.", lw=0.6, gid="R_A")
+    for tr, ls, tag in ((ch, "-", "chaotic"), (co, "--", "constant")):
+        k = _stride(len(tr.t))
+        a_dist.plot(tr.t[::k], D - tr.s[::k], color="k", ls=ls, lw=0.9,
+                    label=f"{tag}, $T_A$ = {first_crossing(tr.t, D - tr.s, R_A):.1f} s")
+    a_dist.plot([], [], color="0.35", ls=":", lw=0.7,
+                label=rf"cone $D-v t$, $v$ = {v_min:g}, {v_max:g} m/s")
+    a_dist.plot([], [], color="tab:green", ls="-.", lw=0.6, label=rf"$R_A$ = {R_A:g} m")
+    a_dist.set_ylim(-0.03 * D, 1.05 * D)
+    a_dist.set_ylabel(r"ref. distance to goal $D-s$ (m)")
+    a_dist.legend(loc="upper right", fontsize=5.5)
+
+
+def _error_panels(a_lead, a_fol, ch: TransitTrace, co: TransitTrace, t_end: float) -> None:
+    """Panels 3-4: leader and follower errors on log axes with display floors."""
+    for tr, ls, tag in ((ch, "-", "chaotic"), (co, "--", "constant")):
+        k = _stride(len(tr.t))
+        a_lead.semilogy(tr.t[::k], np.maximum(tr.leader_err[::k], LEADER_FLOOR_M),
+                        color="tab:blue", ls=ls, lw=0.8, label=tag, gid=f"lead-{tag}")
+        a_fol.semilogy(tr.t[::k], 100.0 * np.maximum(tr.follower_err[::k], FOLLOWER_FLOOR_M),
+                       color="tab:red", ls=ls, lw=0.8, label=tag, gid=f"fol-{tag}")
+    # Axes reach down to the display floor only if the data do (the floors are applied to
+    # the data above), so no decades are wasted on empty axis.
+    lead_min = min(float(np.max([tr.leader_err.min(), LEADER_FLOOR_M])) for tr in (ch, co))
+    a_lead.set_ylim(bottom=max(0.5 * LEADER_FLOOR_M, 0.2 * lead_min))
+    a_fol.set_ylim(bottom=0.5 * 100.0 * FOLLOWER_FLOOR_M)
+    a_lead.set_ylabel(r"$\max_i\|\tilde p_i\|$ (m)")
+    a_fol.set_ylabel(r"$\max\|e_{i\ell}\|$ (cm)")
+    a_lead.legend(loc="upper right", ncols=2)
+    a_fol.legend(loc="upper right", ncols=2)
+    a_fol.set_xlabel("time $t$ (s)")
+    a_fol.set_xlim(0.0, t_end)

@@ -12,7 +12,7 @@ The figures live by family: :mod:`.formation` (tracks, formation error, the idea
 :mod:`.reference` (progress and rate), :mod:`.commands` (commanded against measured) and
 :mod:`.timeline` (phases, events, link health), on what :mod:`.geometry` reads off the log and
 the style of :mod:`.common`. This module lists them in page order (:data:`FIGURES`) and
-describes each agent for the page's table; every name stays importable from here.
+describes each agent for the page's table.
 """
 
 from __future__ import annotations
@@ -22,38 +22,21 @@ from typing import Any
 import numpy as np
 
 from chua_mission.report.logrecord import FlightRecord
-from chua_mission.report.review.commands import (  # noqa: F401 (re-exported)
-    SHORT,
-    command_series,
-    saturation,
-    velocity_figure,
-)
-from chua_mission.report.review.common import MARKED_EVENTS, REVIEW_DPI, WIDTH_IN  # noqa: F401
+from chua_mission.report.review.commands import command_series, saturation, velocity_figure
+from chua_mission.report.review.common import REVIEW_DPI  # noqa: F401 (re-exported)
 from chua_mission.report.review.formation import (
     formation_figure,
     ideal_figure,
     tracks_figure,
 )
-from chua_mission.report.review.geometry import (  # noqa: F401 (re-exported)
-    common_time,
-    divergence_bound,
-    endpoints,
-    reference_progress,
-    shape_error,
-    station_offsets,
-)
 from chua_mission.report.review.reference import reference_figure
 from chua_mission.report.review.timeline import (  # noqa: F401 (re-exported)
-    PHASE_COLORS,
-    PHASE_ENDS,
-    PHASE_STARTS,
     link_gaps,
     link_rates,
     phases,
     timeline_figure,
-    transit_wall,
 )
-from chua_mission.report.tlog import SETPOINT_IDS, TELEMETRY_IDS  # noqa: F401 (re-exported)
+from chua_mission.report.tlog import TELEMETRY_IDS  # noqa: F401 (re-exported)
 
 FIGURES = (  # file stem, builder, section title
     ("tracks", tracks_figure, "Tracks"),
