@@ -203,10 +203,10 @@ def status_table(runner):
         tel = runner.links[aid].telemetry if aid in runner.links else None
         mode = "-"
         if tel is not None and tel.heartbeat is not None:
-            from chua_mission.flight import commands as cmd
+            from chua_mission.mavlink.flavour import PX4
 
-            fl = runner.flavour.get(aid, "px4")
-            mode = cmd.mode_name(fl, tel.custom_mode) + ("" if tel.armed else " disarmed")
+            fl = runner.flavour.get(aid, PX4)
+            mode = fl.mode_name(tel.custom_mode) + ("" if tel.armed else " disarmed")
         t.add_row(aid, str(st.system_id), mode, f"{st.error:.3f}", f"{st.speed:.2f}",
                   ",".join(sorted(st.flags)))
     return t

@@ -2,16 +2,9 @@
 
 A thin layer over the MAVLink layer: commands are :class:`chua_mission.mavlink.command.
 CommandClient` machines (COMMAND_LONG, the spec's retries with ``confirmation``, IN_PROGRESS);
-modes and SET_POSITION_TARGET_LOCAL_NED type masks come from :mod:`chua_mission.mavlink.offboard`.
-This module only maps the runner's three modes onto each autopilot family:
-
-================  =========================================  ===========================
-runner mode       PX4 (custom_mode = main << 16 | sub << 24)  ArduPilot Copter
-================  =========================================  ===========================
-``offboard``      OFFBOARD (6)                               GUIDED (4)
-``hold``          AUTO.LOITER (4, 3)                         BRAKE (17)
-``land``          AUTO.LAND (4, 6)                           LAND (9)
-================  =========================================  ===========================
+SET_POSITION_TARGET_LOCAL_NED type masks come from :mod:`chua_mission.mavlink.offboard`;
+each autopilot family's modes (the runner's offboard, hold and land) and takeoff parameters
+are its :class:`chua_mission.mavlink.flavour.Flavour`.
 
 Every mask sets all three axes of each component it uses (ArduCopter's GUIDED rejects per-axis
 mixes) and ignores yaw and yaw rate.
@@ -33,12 +26,6 @@ MASK_VELOCITY_ACCELERATION = offboard.MASK_VEL_ACC  # 3079
 MASK_POSITION = offboard.MASK_POSITION  # 3576
 FRAME_LOCAL_NED = mavlink.MAV_FRAME_LOCAL_NED
 
-_PX4 = {"offboard": offboard.PX4_OFFBOARD, "hold": offboard.PX4_HOLD, "land": offboard.PX4_LAND}
-# ArduCopter holds in BRAKE, not LOITER: LOITER follows the pilot's throttle, and with no RC
-# (SITL's RC3 = 1000) it descends and lands (measured on ArduCopter SITL)
-_AP = {"offboard": offboard.AP_GUIDED, "hold": offboard.AP_BRAKE, "land": offboard.AP_LAND}
-
-
 def command(target_system: int, cmd: int, params: tuple[float, ...] = (),
             retries: int = COMMAND_RETRIES) -> CommandClient:
     """A COMMAND_LONG client machine for ``cmd`` to ``target_system`` (component 1)."""
@@ -49,35 +36,6 @@ def command_long(target_system: int, cmd: int, params: tuple[float, ...] = ()) -
     """The bare COMMAND_LONG message (fire and forget), unused params 0."""
     p = list(params) + [0.0] * (7 - len(params))
     return mavlink.MAVLink_command_long_message(target_system, 1, cmd, 0, *p[:7])
-
-
-def set_mode_params(flavour: str, mode: str) -> tuple[float, float, float]:
-    """DO_SET_MODE parameters for ``mode`` (offboard | hold | land) on ``flavour``."""
-    if flavour == "ardupilot":
-        return offboard.ardupilot_set_mode_params(_AP[mode])
-    return offboard.px4_set_mode_params(_PX4[mode])
-
-
-def takeoff_params(flavour: str, altitude: float) -> tuple[float, ...]:
-    """MAV_CMD_NAV_TAKEOFF parameters. PX4: param7 AMSL altitude, yaw/lat/lon NaN ("use the
-    current", as its spec allows; 0 would mean latitude 0). ArduCopter: param7 altitude above
-    home, every other param 0 (it reads only param7, and SITL traps NaN it compares)."""
-    if flavour == "ardupilot":
-        return (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, altitude)
-    nan = float("nan")
-    return (0.0, 0.0, 0.0, nan, nan, nan, altitude)
-
-
-def offboard_mode(flavour: str) -> int:
-    """custom_mode value of a vehicle that follows our setpoints."""
-    return _AP["offboard"] if flavour == "ardupilot" else _PX4["offboard"]
-
-
-def mode_name(flavour: str, custom_mode: int) -> str:
-    """Human name of a HEARTBEAT custom_mode (for the live table and the log)."""
-    if flavour == "ardupilot":
-        return offboard.ardupilot_mode_name(custom_mode)
-    return offboard.px4_mode_name(custom_mode)
 
 
 def setpoint(time_boot_ms: int, target: int, mask: int, pos=(0.0, 0.0, 0.0),

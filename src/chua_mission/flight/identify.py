@@ -50,12 +50,10 @@ import numpy as np
 
 from chua_mission.errors import ChuaMissionError, ProtocolError
 from chua_mission.flight import commands as cmd
-from chua_mission.flight.vehicle import (
-    MAV_AUTOPILOT_ARDUPILOTMEGA,
-    MAV_AUTOPILOT_PX4,
-    VehicleLink,
-)
+from chua_mission.flight.vehicle import VehicleLink
+from chua_mission.mavlink import flavour
 from chua_mission.mavlink.dialect import mavlink
+from chua_mission.mavlink.flavour import Flavour
 from chua_mission.mavlink.frames import tilt_acceleration_ned
 from chua_mission.model.identify import STEPTEST
 from chua_mission.model.wind import Wind
@@ -210,17 +208,17 @@ async def _fly(link: VehicleLink, st: StepTestSettings, say: Say) -> StepRecord:
     say(f"connecting to {link.connection} (system {link.system_id}) ...")
     await link.wait_for(lambda t: t.heartbeat is not None, st.connect_timeout_s, "HEARTBEAT")
     ap = tel.autopilot
-    got = {MAV_AUTOPILOT_PX4: "px4", MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot"}.get(ap)
+    got = flavour.of_heartbeat(ap)
     if got is None:
         raise ProtocolError(f"system {link.system_id}: autopilot {ap} is neither PX4 nor "
                             "ArduPilot")
-    if st.flavour is not None and st.flavour != got:
-        raise ProtocolError(f"system {link.system_id}: the HEARTBEAT says {got}, --flavour "
+    if st.flavour is not None and flavour.by_name(st.flavour) is not got:
+        raise ProtocolError(f"system {link.system_id}: the HEARTBEAT says {got.name}, --flavour "
                             f"says {st.flavour}")
     fl = got
-    rec = StepRecord(fl, ap)
-    rec.tilt_params = await link.read_params(TILT_PARAMS[fl])
-    say(f"{fl} autopilot; requesting LOCAL_POSITION_NED at {st.rate_hz:g} Hz")
+    rec = StepRecord(fl.name, ap)
+    rec.tilt_params = await link.read_params(TILT_PARAMS[fl.name])
+    say(f"{fl.name} autopilot; requesting LOCAL_POSITION_NED at {st.rate_hz:g} Hz")
     await _command(link, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
                    _zeros(MSG_LOCAL, 1e6 / st.rate_hz))
     await _command(link, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, _zeros(MSG_GLOBAL, 2e5))
@@ -252,26 +250,26 @@ async def _fly(link: VehicleLink, st: StepTestSettings, say: Say) -> StepRecord:
     loc = tel.local
     hold = (loc.x, loc.y, loc.z)
     streamer = _Streamer(link, period)
-    if fl == "px4":
+    if fl.offboard_needs_stream:
         say("streaming hold setpoints, then OFFBOARD ...")
         await streamer.run(1.2, lambda t: (cmd.MASK_POSITION, hold, (0, 0, 0), (0, 0, 0)))
         task = asyncio.ensure_future(_command(link, mavlink.MAV_CMD_DO_SET_MODE,
-                                              cmd.set_mode_params(fl, "offboard"), 3.0))
+                                              fl.set_mode_params("offboard"), 3.0))
         await streamer.run(8.0, lambda t: (cmd.MASK_POSITION, hold, (0, 0, 0), (0, 0, 0)),
-                           until=lambda: task.done() and tel.custom_mode == cmd.offboard_mode(fl))
+                           until=lambda: task.done() and fl.in_our_control(tel.custom_mode))
         await task
-    elif tel.custom_mode != cmd.offboard_mode(fl):  # ArduPilot flying in another mode (a
+    elif not fl.in_our_control(tel.custom_mode):  # ArduPilot flying in another mode (a
         # flight that ended holding in BRAKE): GUIDED holds where it is, as PX4 enters OFFBOARD
-        say(f"GUIDED (from {cmd.mode_name(fl, tel.custom_mode)}) ...")
-        await _command(link, mavlink.MAV_CMD_DO_SET_MODE, cmd.set_mode_params(fl, "offboard"),
+        say(f"GUIDED (from {fl.mode_name(tel.custom_mode)}) ...")
+        await _command(link, mavlink.MAV_CMD_DO_SET_MODE, fl.set_mode_params("offboard"),
                        3.0)
         with contextlib.suppress(ProtocolError):
-            await link.wait_for(lambda t: t.custom_mode == cmd.offboard_mode(fl), 3.0,
+            await link.wait_for(lambda t: fl.in_our_control(t.custom_mode), 3.0,
                                 "HEARTBEAT in GUIDED")
-    if tel.custom_mode != cmd.offboard_mode(fl):
+    if not fl.in_our_control(tel.custom_mode):
         raise ProtocolError(f"system {link.system_id}: not in "
-                            f"{'OFFBOARD' if fl == 'px4' else 'GUIDED'} (mode "
-                            f"{cmd.mode_name(fl, tel.custom_mode)})")
+                            f"{fl.offboard_name} (mode "
+                            f"{fl.mode_name(tel.custom_mode)})")
     say("holding 2 s before the test")
     await streamer.run(2.0, lambda t: (cmd.MASK_POSITION, hold, (0, 0, 0), (0, 0, 0)))
     loc = tel.local
@@ -291,9 +289,9 @@ async def _fly(link: VehicleLink, st: StepTestSettings, say: Say) -> StepRecord:
         if dist > st.max_distance_m:
             raise StepTestAborted(f"{dist:.1f} m from the test start, above the limit "
                                   f"{st.max_distance_m:g} m")
-        if tel.custom_mode != cmd.offboard_mode(fl):
-            raise StepTestAborted(f"the vehicle left {'OFFBOARD' if fl == 'px4' else 'GUIDED'}"
-                                  f" (mode {cmd.mode_name(fl, tel.custom_mode)})")
+        if not fl.in_our_control(tel.custom_mode):
+            raise StepTestAborted(f"the vehicle left {fl.offboard_name}"
+                                  f" (mode {fl.mode_name(tel.custom_mode)})")
 
     try:
         for name, dur, kind in st.phases():
@@ -342,17 +340,17 @@ async def _drag_test(link: VehicleLink, st: StepTestSettings, rec: StepRecord,
         rec.drag_phases.append((name, t0, dur))
 
 
-async def _takeoff(link: VehicleLink, fl: str, st: StepTestSettings, alt: Callable[[], float],
+async def _takeoff(link: VehicleLink, fl: Flavour, st: StepTestSettings, alt: Callable[[], float],
                    say: Say) -> None:
     tel = link.telemetry
-    if fl == "ardupilot":
+    if fl.takeoff_in_offboard:
         say("GUIDED, arming, NAV_TAKEOFF (no setpoints until the climb is done) ...")
-        await _command(link, mavlink.MAV_CMD_DO_SET_MODE, cmd.set_mode_params(fl, "offboard"),
+        await _command(link, mavlink.MAV_CMD_DO_SET_MODE, fl.set_mode_params("offboard"),
                        5.0)
         await _command(link, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, _zeros(1.0),
                        st.arm_timeout_s)
         await _command(link, mavlink.MAV_CMD_NAV_TAKEOFF,
-                       cmd.takeoff_params(fl, st.altitude_m))
+                       fl.takeoff_params(st.altitude_m))
     else:
         g = tel.global_pos
         home_amsl = (g.alt - g.relative_alt) * 1e-3
@@ -361,7 +359,7 @@ async def _takeoff(link: VehicleLink, fl: str, st: StepTestSettings, alt: Callab
         await _command(link, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, _zeros(1.0),
                        st.arm_timeout_s)
         await _command(link, mavlink.MAV_CMD_NAV_TAKEOFF,  # NaN yaw/lat/lon: here
-                       cmd.takeoff_params(fl, home_amsl + st.altitude_m))
+                       fl.takeoff_params(home_amsl + st.altitude_m))
     t_end = time.monotonic() + st.takeoff_timeout_s
     last = -1.0
     while alt() < st.altitude_m - 0.3:
@@ -379,14 +377,14 @@ async def _takeoff(link: VehicleLink, fl: str, st: StepTestSettings, alt: Callab
     say(f"at {alt():.1f} m")
 
 
-async def _hold(link: VehicleLink, fl: str, streamer: _Streamer) -> None:
+async def _hold(link: VehicleLink, fl: Flavour, streamer: _Streamer) -> None:
     loc = link.telemetry.local
     here = (loc.x, loc.y, loc.z)
     with contextlib.suppress(StepTestAborted):
         await streamer.run(1.0, lambda t: (cmd.MASK_POSITION, here, (0, 0, 0), (0, 0, 0)))
-    if fl == "px4":
+    if fl.hold_after_stream:
         with contextlib.suppress(ChuaMissionError):
-            await _command(link, mavlink.MAV_CMD_DO_SET_MODE, cmd.set_mode_params(fl, "hold"))
+            await _command(link, mavlink.MAV_CMD_DO_SET_MODE, fl.set_mode_params("hold"))
 
 
 class _Streamer:

@@ -278,11 +278,11 @@ class OnboardAgent:
         await self._until_ready()
         if not (f.lockstep or f.keep_streams):
             await connect.quiet_streams(f, aid)
-        f.event("connected", agent=aid, system_id=self.sid, flavour=f.flavour[aid],
+        f.event("connected", agent=aid, system_id=self.sid, flavour=f.flavour[aid].name,
                 connection=link.connection, frame_offset=f.frames[aid].offset)
         if not self.is_leader:
             self._build()
-        f.say(f"{aid}: connected ({f.flavour[aid]}); neighbours "
+        f.say(f"{aid}: connected ({f.flavour[aid].name}); neighbours "
               f"{', '.join(self.nbrs) or 'none'}")
 
     async def _until_ready(self) -> None:
@@ -521,7 +521,7 @@ class OnboardAgent:
         if aid in f.flavour:
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(f.command(aid, mavlink.MAV_CMD_DO_SET_MODE,
-                                                 cmd.set_mode_params(f.flavour[aid], "hold")),
+                                                 f.flavour[aid].set_mode_params("hold")),
                                        5.0)
 
     def summary(self, error: str | None) -> dict[str, Any]:

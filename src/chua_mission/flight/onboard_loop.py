@@ -9,7 +9,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from chua_mission.flight import commands as cmd
 from chua_mission.flight.agents import Leader
 from chua_mission.flight.outputs import Outputs, mission_states
 from chua_mission.flight.swarmwire import (
@@ -179,7 +178,6 @@ def _left_our_control(a: OnboardAgent) -> str | None:
     tel = f.links[a.aid].telemetry
     if not tel.armed:
         return "own vehicle disarmed in flight"
-    want = cmd.offboard_mode(f.flavour[a.aid])
-    if tel.custom_mode != want:
+    if not f.flavour[a.aid].in_our_control(tel.custom_mode):
         return f"own vehicle left offboard (custom_mode {tel.custom_mode:#x})"
     return None

@@ -23,7 +23,6 @@ import contextlib
 import time
 
 from chua_mission.errors import ChuaMissionError
-from chua_mission.flight import commands as cmd
 from chua_mission.flight.plausibility import ProfileLimits, TelemetrySample, plausible
 from chua_mission.flight.state import Flight
 from chua_mission.flight.world import STATION_WATCHDOG_S
@@ -46,7 +45,7 @@ def watch(f: Flight) -> None:
         if reason is None and not tel.armed:
             reason = "disarmed in flight"
         if (reason is None and f.phase != "offboard"
-                and tel.custom_mode != cmd.offboard_mode(f.flavour[aid])):
+                and not f.flavour[aid].in_our_control(tel.custom_mode)):
             reason = f"left offboard (custom_mode {tel.custom_mode:#x})"
         if reason is not None:
             fail(f, aid, reason)
@@ -167,4 +166,4 @@ async def failsafe(f: Flight, aid: str) -> None:
     mode = "land" if f.settings.failsafe == "land" else "hold"
     with contextlib.suppress(ChuaMissionError, OSError):
         await f.command(aid, mavlink.MAV_CMD_DO_SET_MODE,
-                        cmd.set_mode_params(f.flavour[aid], mode))
+                        f.flavour[aid].set_mode_params(mode))

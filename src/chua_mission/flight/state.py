@@ -44,6 +44,7 @@ from chua_mission.flight.world import (
 from chua_mission.mavlink import frames
 from chua_mission.mavlink.command import retries_for
 from chua_mission.mavlink.dialect import mavlink
+from chua_mission.mavlink.flavour import Flavour
 
 K_ALT_V = 1.0  # 1/s, altitude hold gain of velocity setpoints
 K_ALT_P, K_ALT_D = 4.0, 4.0  # 1/s^2, 1/s: altitude hold of acceleration setpoints
@@ -175,7 +176,7 @@ class Flight:
         self.spec = fleet.by_id()
         self.links: dict[str, VehicleLink] = {}
         self.frames: dict[str, VehicleFrame] = {}
-        self.flavour: dict[str, str] = {}
+        self.flavour: dict[str, Flavour] = {}
         self.timesync: dict[str, dict[str, float] | None] = {}
         self.status: dict[str, AgentStatus] = {
             a: AgentStatus(a, self.spec[a].system_id) for a in self.layout.agents}

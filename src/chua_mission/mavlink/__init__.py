@@ -13,6 +13,8 @@ Modules (each documents its public API at its top):
 - command      COMMAND_LONG/INT client with retries, vehicle-side deduplication
 - params       parameter server and fetch/read/write clients
 - offboard     PX4/ArduPilot modes, type_mask rules, offboard entry/loss monitor
+- flavour      PX4 and ArduPilot as objects: the runner's modes, takeoff, offboard entry, mission
+               semantics (one per family, looked up once from a name or a HEARTBEAT)
 - signing      MAVLink 2 signing keys and a counting receive filter
 - link         connection strings, Framer, asyncio UDP/TCP links, run_client
 - fastcodec    precomputed MAVLink 2 encoder/decoder for the hot paths (emulator and runner)

@@ -18,12 +18,9 @@ from typing import Any
 from chua_mission.errors import ProtocolError
 from chua_mission.flight import commands as cmd
 from chua_mission.flight.state import Flight, FlightRefused, NotReady
-from chua_mission.flight.vehicle import (
-    MAV_AUTOPILOT_ARDUPILOTMEGA,
-    MAV_AUTOPILOT_PX4,
-    VehicleLink,
-)
+from chua_mission.flight.vehicle import VehicleLink
 from chua_mission.flight.world import VehicleFrame
+from chua_mission.mavlink import flavour
 from chua_mission.mavlink.command import COMMAND_RETRIES
 from chua_mission.mavlink.dialect import mavlink
 
@@ -32,10 +29,6 @@ MSG_GLOBAL = mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
 MSG_HOME = mavlink.MAVLINK_MSG_ID_HOME_POSITION
 MSG_SYS_STATUS = mavlink.MAVLINK_MSG_ID_SYS_STATUS
 CLOCK_CHECK_S = 0.5  # s of wall time over which a real-time vehicle's clock must advance
-
-
-def profile_flavour(flavour: str) -> str:
-    return "ardupilot" if flavour == "ardupilot" else "px4"
 
 
 async def open_links(f: Flight) -> None:
@@ -65,7 +58,7 @@ async def connect(f: Flight) -> None:
             t for t, _ in clocks.values()))) if clocks else 0.0)
         _check_clocks(f, clocks)
     for aid, link in f.links.items():
-        f.event("connected", agent=aid, system_id=link.system_id, flavour=f.flavour[aid],
+        f.event("connected", agent=aid, system_id=link.system_id, flavour=f.flavour[aid].name,
                 connection=link.connection, frame_offset=f.frames[aid].offset,
                 timesync=f.timesync[aid])
     f.say("all vehicles connected and healthy")
@@ -121,13 +114,13 @@ async def _one(f: Flight, aid: str, clocks: dict[str, tuple[float, int]]) -> Non
     await link.wait_for(lambda t: t.heartbeat is not None, f.settings.connect_timeout_s,
                         "HEARTBEAT")
     ap = link.telemetry.autopilot
-    want = profile_flavour(f.spec[aid].profile.flavour)
-    got = {MAV_AUTOPILOT_PX4: "px4", MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot"}.get(ap)
+    want = flavour.of_profile(f.spec[aid].profile.flavour)
+    got = flavour.of_heartbeat(ap)
     if got is None:
         raise FlightRefused(f"{f.who(aid)}: autopilot {ap} is neither PX4 nor ArduPilot")
-    if got != want and f.spec[aid].profile.flavour != "emulated":
-        raise FlightRefused(f"{f.who(aid)}: heartbeat says {got}, its profile "
-                            f"{f.spec[aid].profile.name} is {want}")
+    if got is not want and f.spec[aid].profile.flavour != "emulated":
+        raise FlightRefused(f"{f.who(aid)}: heartbeat says {got.name}, its profile "
+                            f"{f.spec[aid].profile.name} is {want.name}")
     f.flavour[aid] = got
     interval_us = 1e6 / f.settings.rate_hz
     for command, msg_id, arg in ((mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, MSG_LOCAL, interval_us),

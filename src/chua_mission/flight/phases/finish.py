@@ -18,6 +18,7 @@ import numpy as np
 from chua_mission.flight import commands as cmd
 from chua_mission.flight.state import Flight
 from chua_mission.mavlink.dialect import mavlink
+from chua_mission.mavlink.flavour import PX4
 
 
 async def finish(f: Flight) -> None:
@@ -31,10 +32,9 @@ async def finish(f: Flight) -> None:
     for a in f.failed:
         link = f.links[a]
         link.send(cmd.command_long(link.system_id, mavlink.MAV_CMD_DO_SET_MODE,
-                                   cmd.set_mode_params(f.flavour.get(a, "px4"), mode)))
+                                   f.flavour.get(a, PX4).set_mode_params(mode)))
     res = await asyncio.gather(*[
-        f.command(a, mavlink.MAV_CMD_DO_SET_MODE, cmd.set_mode_params(f.flavour.get(a, "px4"),
-                                                                        mode))
+        f.command(a, mavlink.MAV_CMD_DO_SET_MODE, f.flavour.get(a, PX4).set_mode_params(mode))
         for a in f.links if a in f.flavour and a not in f.failed], return_exceptions=True)
     errs = [str(r) for r in res if isinstance(r, BaseException)]
     f.event(mode, errors=errs)

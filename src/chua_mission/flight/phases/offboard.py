@@ -13,7 +13,6 @@ import math
 from collections.abc import Callable
 from typing import Any
 
-from chua_mission.flight import commands as cmd
 from chua_mission.flight.state import Flight
 from chua_mission.mavlink.dialect import mavlink
 
@@ -33,7 +32,7 @@ async def enter_offboard(f: Flight, build: Callable[[], dict[str, Any]]) -> None
     async def request() -> None:  # the commands made when it runs: a task cancelled before
         # it starts (the failure policy aborting in the first period) leaves none un-awaited
         await f.on_all({a: f.command(a, mavlink.MAV_CMD_DO_SET_MODE,
-                                     cmd.set_mode_params(f.flavour[a], "offboard"))
+                                     f.flavour[a].set_mode_params("offboard"))
                         for a in f.active()})
 
     task = asyncio.ensure_future(request())
@@ -42,7 +41,7 @@ async def enter_offboard(f: Flight, build: Callable[[], dict[str, Any]]) -> None
         if task.done() and task.exception() is not None:
             raise task.exception()
         return task.done() and all(
-            f.links[a].telemetry.custom_mode == cmd.offboard_mode(f.flavour[a])
+            f.flavour[a].in_our_control(f.links[a].telemetry.custom_mode)
             for a in f.active())
 
     await f.ticks_until(in_offboard, 10.0, "enter offboard/GUIDED on every vehicle", build)

@@ -60,12 +60,12 @@ async def takeoff(f: Flight) -> None:
 
     async def one(aid: str) -> None:
         fl = f.flavour[aid]
-        if fl == "ardupilot":
-            await f.command(aid, mavlink.MAV_CMD_DO_SET_MODE, cmd.set_mode_params(fl, "offboard"))
+        if fl.takeoff_in_offboard:
+            await f.command(aid, mavlink.MAV_CMD_DO_SET_MODE, fl.set_mode_params("offboard"))
         await f.command(aid, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
-        alt = (f.world.altitude - f.frames[aid].up if fl == "ardupilot"
+        alt = (f.world.altitude - f.frames[aid].up if fl.takeoff_above_home
                else f.world.origin.alt_m + f.world.altitude)
-        await f.command(aid, mavlink.MAV_CMD_NAV_TAKEOFF, cmd.takeoff_params(fl, alt))
+        await f.command(aid, mavlink.MAV_CMD_NAV_TAKEOFF, fl.takeoff_params(alt))
         armed.add(aid)
 
     armed: set[str] = set()  # NAV_TAKEOFF accepted

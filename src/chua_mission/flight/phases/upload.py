@@ -17,12 +17,11 @@ and longitude are identical and the altitude agrees to 1 cm (float32 on the wire
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 
 from chua_mission.flight.state import Flight, FlightRefused
 from chua_mission.mavlink.dialect import mavlink
+from chua_mission.mavlink.flavour import PX4
 from chua_mission.mavlink.mission import MissionDownloader, MissionItem, MissionUploader
 
 _FRAME_ALIAS = {  # MAV_FRAME_*_INT -> the frame it is an alias of in MISSION_ITEM_INT
@@ -39,27 +38,12 @@ def same_endpoint(sent: MissionItem, back: MissionItem) -> bool:
             and (sent.x, sent.y) == (back.x, back.y) and abs(sent.z - back.z) < 0.01)
 
 
-def first_endpoint(flavour: str) -> int:
-    """Index of p_s in the mission downloaded from a ``flavour`` autopilot (ArduPilot keeps
-    HOME at seq 0)."""
-    return 1 if flavour == "ardupilot" else 0
-
-
-def mission_items(flavour: str, endpoints: list[MissionItem]) -> tuple[list[MissionItem], int]:
-    """(items to upload, index of the first endpoint in the download) for ``flavour``."""
-    if flavour == "ardupilot":
-        home = replace(endpoints[0], seq=0, z=0.0)  # replaced by HOME on the vehicle
-        return [home, *(replace(it, seq=it.seq + 1) for it in endpoints)], first_endpoint(
-            flavour)
-    return list(endpoints), first_endpoint(flavour)
-
-
 async def download_endpoints(f: Flight, aid: str) -> tuple[list[MissionItem], list[MissionItem]]:
     """(the whole mission, its endpoint items: two unless the mission is too short) as
     ``aid``'s autopilot reports them."""
     link = f.links[aid]
     back = await link.run_machine(MissionDownloader(target_system=link.system_id))
-    first = first_endpoint(f.flavour.get(aid, "px4"))
+    first = f.flavour.get(aid, PX4).first_endpoint
     return back, list(back[first:first + 2])
 
 
@@ -73,8 +57,8 @@ async def upload_endpoints(f: Flight) -> None:
     link = f.links[gl]
     ends = [MissionItem.waypoint(i, *f.world.plane_to_latlon(p), f.world.altitude)
             for i, p in enumerate((f.p_s, f.p_goal))]
-    flavour = f.flavour.get(gl, "px4")
-    items, first = mission_items(flavour, ends)
+    flavour = f.flavour.get(gl, PX4)
+    items, first = flavour.mission_items(ends)
     uploader = MissionUploader(items, target_system=link.system_id)
     await link.run_machine(uploader)
     back, got = await download_endpoints(f, gl)
@@ -83,11 +67,11 @@ async def upload_endpoints(f: Flight) -> None:
         raise FlightRefused(
             f"{f.who(gl)}: the mission read back ({len(back)} items: "
             + ", ".join(f"seq {b.seq} frame {b.frame} ({b.x}, {b.y}, {b.z:.2f})" for b in back)
-            + f") differs from the {len(items)} uploaded ({flavour} semantics: endpoints at "
+            + f") differs from the {len(items)} uploaded ({flavour.name} semantics: endpoints at "
             f"seq {first}, {first + 1})")
     pts = plane_points(f, got)
     f.read_back = (pts[0], pts[1])
-    f.event("endpoints", uploaded=[f.p_s, f.p_goal], read_back=pts, flavour=flavour,
+    f.event("endpoints", uploaded=[f.p_s, f.p_goal], read_back=pts, flavour=flavour.name,
             items=[(it.seq, it.frame, it.x, it.y, it.z) for it in back],
             restarts=uploader.restarted, invalid_sequence=uploader.invalid_sequence)
     f.say(f"endpoints uploaded to {gl} and read back: D = "
