@@ -238,7 +238,7 @@ class FlightLog:
         summary.json: ``complete: false`` and an ``error`` naming how far the flight got
         (``phase``, else the last event written)."""
         if not self.summary_written:
-            where = phase or self.last_event
+            where = str(phase) if phase else self.last_event
             err = (f"interrupted before the flight finished (phase {where!r})" if where
                    else "interrupted before any event was logged")
             with contextlib.suppress(OSError):

@@ -56,6 +56,7 @@ from chua_mission.flight.agents import Leader, build_agent, drop_neighbour
 from chua_mission.flight.inputs import ReceivedRate
 from chua_mission.flight.log import FlightLog
 from chua_mission.flight.neighbours import Neighbourhood
+from chua_mission.flight.phase import Phase
 from chua_mission.flight.phases import connect
 from chua_mission.flight.phases.finish import impairment
 from chua_mission.flight.phases.upload import download_endpoints, plane_points
@@ -265,7 +266,7 @@ class OnboardAgent:
 
     async def _connect(self) -> None:
         f, aid = self.f, self.aid
-        f.phase = "connect"
+        f.phase = f.phase.to(Phase.CONNECT)
         tl = f.log.tlog(f"{aid}-sys{self.sid}")
         link = VehicleLink(aid, self.spec.agent_connection, self.sid, own_system_id=self.sid,
                            own_component_id=AGENT_COMPONENT_ID, tlog=tl.write,
@@ -343,7 +344,7 @@ class OnboardAgent:
 
     async def _wait_start(self) -> None:
         f = self.f
-        f.phase = "wait-start"
+        f.phase = f.phase.to(Phase.WAIT_START)
         f.say(f"{self.aid}: waiting for the ground station's START "
               f"(up to {self.start_timeout_s:g} s)")
         deadline = time.monotonic() + self.start_timeout_s

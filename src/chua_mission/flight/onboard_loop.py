@@ -11,6 +11,7 @@ import numpy as np
 
 from chua_mission.flight.agents import Leader
 from chua_mission.flight.outputs import Outputs, mission_states
+from chua_mission.flight.phase import Phase
 from chua_mission.flight.swarmwire import (
     HOLD,
     START,
@@ -25,7 +26,7 @@ if TYPE_CHECKING:
 
 async def transit(a: OnboardAgent) -> None:
     f, aid, c, hood = a.f, a.aid, a.control, a.hood
-    f.phase = "transit"
+    f.phase = f.phase.to(Phase.TRANSIT)
     link = f.links[aid]
     fr = f.frames[aid]
     offs = np.array([[*fr.offset, fr.up]])

@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from chua_mission.errors import ProtocolError
+from chua_mission.flight.phase import Phase
 from chua_mission.flight.phases import (
     acquire,
     connect,
@@ -94,7 +95,7 @@ class Runner(Flight):
             # vehicle's protocol gave up: an upload, a command): a failed flight, not bad input
             err = str(exc)
             self.event("refused" if isinstance(exc, FlightRefused) else "failed", reason=err)
-            if self.phase not in ("connect", "upload"):
+            if self.phase not in (Phase.CONNECT, Phase.UPLOAD):
                 await finish.emergency_stop(self)
             raise
         except BaseException as exc:

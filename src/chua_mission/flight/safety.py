@@ -23,13 +23,14 @@ import contextlib
 import time
 
 from chua_mission.errors import ChuaMissionError
+from chua_mission.flight.phase import Phase
 from chua_mission.flight.plausibility import ProfileLimits, TelemetrySample, plausible
 from chua_mission.flight.state import Flight
 from chua_mission.flight.world import STATION_WATCHDOG_S
 from chua_mission.mavlink import frames
 from chua_mission.mavlink.dialect import mavlink
 
-FLYING = ("offboard", "acquire", "transit", "settle")  # the phases the watch covers
+FLYING = (Phase.OFFBOARD, Phase.ACQUIRE, Phase.TRANSIT, Phase.SETTLE)  # the phases the watch covers
 
 
 def watch(f: Flight) -> None:
@@ -44,7 +45,7 @@ def watch(f: Flight) -> None:
             reason = _implausible(f, aid)
         if reason is None and not tel.armed:
             reason = "disarmed in flight"
-        if (reason is None and f.phase != "offboard"
+        if (reason is None and f.phase is not Phase.OFFBOARD
                 and not f.flavour[aid].in_our_control(tel.custom_mode)):
             reason = f"left offboard (custom_mode {tel.custom_mode:#x})"
         if reason is not None:

@@ -33,6 +33,7 @@ from chua_mission.flight import commands as cmd
 from chua_mission.flight.clock import WATCHDOG_S, WallClock, make_flight_clock
 from chua_mission.flight.log import FlightLog
 from chua_mission.flight.measure import MeasurementProvider, SwarmLayout
+from chua_mission.flight.phase import Phase
 from chua_mission.flight.vehicle import VehicleLink
 from chua_mission.flight.world import (
     LOCKSTEP_LATE_S,
@@ -196,14 +197,14 @@ class Flight:
                              "(lockstep flights run on the vehicles' periods; the agents of "
                              "a distributed flight run on the wall clock)")
         self.t0_clock: float | None = None  # the flight clock at the transit's start
-        self.phase = "connect"
+        self.phase = Phase.CONNECT
         self.progress = 0.0
         self.rate_now = 0.0
         self.counters = {"ticks": 0, "late_ticks": 0, "lockstep_watchdog": 0, "setpoints": 0,
                          "rate_missing": 0,
                          "rate_stale_periods": 0, "reference_catch_up": 0}
         self.aborted: str | None = None  # why the flight was aborted (divergence guard, ...)
-        self.aborted_in = "transit"  # the phase it was aborted in
+        self.aborted_in = Phase.TRANSIT  # the phase it was aborted in
         self.stopping = False  # an interrupt landed: the flight is holding its vehicles
         self.latency: list[float] = []  # s, newest telemetry used arrived -> setpoints sent
         self.wake: list[float] = []  # s, newest telemetry used arrived -> period starts
@@ -221,7 +222,7 @@ class Flight:
 
     # ------------------------------------------------------------------ log and commands
     def event(self, kind: str, **kw: Any) -> None:
-        self.log.event(self.t if self.phase == "transit" else None, kind, **kw)
+        self.log.event(self.t if self.phase is Phase.TRANSIT else None, kind, **kw)
 
     def mission_clock(self) -> float:
         """Mission time for receive stamps: the period's (vehicle) time in lockstep, the

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from chua_mission.flight import commands as cmd
+from chua_mission.flight.phase import Phase
 from chua_mission.flight.phases.offboard import enter_offboard
 from chua_mission.flight.state import Flight, FlightRefused
 from chua_mission.profiles import VehicleProfile
@@ -64,7 +65,7 @@ def stations(f: Flight) -> dict[str, np.ndarray]:
 
 
 async def acquire(f: Flight) -> None:
-    f.phase = "acquire"
+    f.phase = f.phase.to(Phase.ACQUIRE)
     station = stations(f)
 
     def build() -> dict[str, Any]:
@@ -97,7 +98,7 @@ async def acquire(f: Flight) -> None:
     await enter_offboard(f, build)
     if f.aborted is not None:
         return
-    f.phase = "acquire"
+    f.phase = f.phase.to(Phase.ACQUIRE)
     wider = {f.spec[a].profile.name: t for a, t in tol.items() if t > mission_tol}
     f.event("acquire", tolerance_m=mission_tol, profile_tolerance_m=wider)
     f.say("acquiring the formation at the stations (within "

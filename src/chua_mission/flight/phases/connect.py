@@ -17,6 +17,7 @@ from typing import Any
 
 from chua_mission.errors import ProtocolError
 from chua_mission.flight import commands as cmd
+from chua_mission.flight.phase import Phase
 from chua_mission.flight.state import Flight, FlightRefused, NotReady
 from chua_mission.flight.vehicle import VehicleLink
 from chua_mission.flight.world import VehicleFrame
@@ -47,7 +48,7 @@ async def open_links(f: Flight) -> None:
 
 async def connect(f: Flight) -> None:
     """Wait for every vehicle, check it, request its streams and place it in the plane."""
-    f.phase = "connect"
+    f.phase = f.phase.to(Phase.CONNECT)
     f.say(f"connecting to {len(f.links)} vehicles ...")
     clocks: dict[str, tuple[float, int]] = {}
     await f.on_all({aid: _one(f, aid, clocks) for aid in f.links})

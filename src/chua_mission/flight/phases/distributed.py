@@ -34,6 +34,7 @@ from chua_mission.flight.book import Book
 from chua_mission.flight.inputs import ReceivedRate
 from chua_mission.flight.neighbours import MAX_PREDICT_S
 from chua_mission.flight.outputs import setpoint_kinds
+from chua_mission.flight.phase import Phase
 from chua_mission.flight.ratelink import new_flight_id
 from chua_mission.flight.reference import ReferenceGenerator
 from chua_mission.flight.safety import abort, fail, policy, watch
@@ -171,7 +172,7 @@ class Monitor:
 
 
 async def transit(f: Flight) -> None:
-    f.phase = "transit"
+    f.phase = f.phase.to(Phase.TRANSIT)
     f.event("transit", agents=sorted(f.active()))
     mon: Monitor = f.net
     if f.failed:  # failed before the transit, the failure policy let the others fly on
@@ -312,7 +313,7 @@ async def transit(f: Flight) -> None:
         if why is not None:
             _abort(f, mon, why)
             break
-    f.phase = "settle"
+    f.phase = f.phase.to(Phase.SETTLE)
 
 
 def _behind(mon: Monitor, ids, period: float) -> str:

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from chua_mission.flight import commands as cmd
+from chua_mission.flight.phase import Phase
 from chua_mission.flight.state import Flight
 from chua_mission.mavlink.dialect import mavlink
 from chua_mission.mavlink.flavour import PX4
@@ -24,7 +25,7 @@ from chua_mission.mavlink.flavour import PX4
 async def finish(f: Flight) -> None:
     """Hold every vehicle, then land if asked."""
     mode = "land" if f.land else "hold"
-    f.phase = mode
+    f.phase = f.phase.to(Phase(mode))
     if not f.flavour:  # no vehicle ever answered: there is nothing to send anywhere
         f.event(mode, errors=[], vehicles=[])
         f.say(f"no vehicle was connected: none sent to {mode}")

@@ -13,13 +13,14 @@ import math
 from collections.abc import Callable
 from typing import Any
 
+from chua_mission.flight.phase import Phase
 from chua_mission.flight.state import Flight
 from chua_mission.mavlink.dialect import mavlink
 
 
 async def enter_offboard(f: Flight, build: Callable[[], dict[str, Any]]) -> None:
     """Stream ``build``'s setpoints > 1 s at the control rate, then request offboard/GUIDED."""
-    f.phase = "offboard"
+    f.phase = f.phase.to(Phase.OFFBOARD)
     n_pre = int(math.ceil(1.2 / f.period))
     for _ in range(n_pre):
         await f.tick(build)

@@ -27,6 +27,7 @@ import asyncio
 from typing import Any
 
 from chua_mission.flight import commands as cmd
+from chua_mission.flight.phase import Phase
 from chua_mission.flight.safety import stale
 from chua_mission.flight.state import Flight, FlightRefused
 from chua_mission.mavlink import offboard
@@ -51,7 +52,7 @@ def at_altitude(f: Flight, aid: str) -> bool:
 
 
 async def takeoff(f: Flight) -> None:
-    f.phase = "takeoff"
+    f.phase = f.phase.to(Phase.TAKEOFF)
     f.say(f"arming and taking off to {f.world.altitude:g} m ...")
     flying = {a for a in f.active() if f.links[a].telemetry.armed and at_altitude(f, a)}
     if flying:

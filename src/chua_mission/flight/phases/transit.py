@@ -20,6 +20,7 @@ import numpy as np
 from chua_mission.flight.agents import FollowerGroups, GeneratingLeader, build_agents
 from chua_mission.flight.book import Book
 from chua_mission.flight.outputs import Outputs, mission_states
+from chua_mission.flight.phase import Phase
 from chua_mission.flight.reference import ReferenceGenerator
 from chua_mission.flight.safety import abort, drop_failed, fail, policy, watch
 from chua_mission.flight.state import Flight, quiet_collector
@@ -45,13 +46,13 @@ def clock_words(f: Flight) -> str:
 
 
 async def transit(f: Flight) -> None:
-    f.phase = "transit"
+    f.phase = f.phase.to(Phase.TRANSIT)
     f.event("transit", agents=sorted(f.active()),
             clock="lockstep" if f.lockstep else f.clock.name)
     build(f)
     with quiet_collector():
         await _loop(f)
-    f.phase = "settle"
+    f.phase = f.phase.to(Phase.SETTLE)
 
 
 async def _loop(f: Flight) -> None:

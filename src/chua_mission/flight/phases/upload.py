@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from chua_mission.flight.phase import Phase
 from chua_mission.flight.state import Flight, FlightRefused
 from chua_mission.mavlink.dialect import mavlink
 from chua_mission.mavlink.flavour import PX4
@@ -52,7 +53,7 @@ def plane_points(f: Flight, items: list[MissionItem]) -> list[np.ndarray]:
 
 
 async def upload_endpoints(f: Flight) -> None:
-    f.phase = "upload"
+    f.phase = f.phase.to(Phase.UPLOAD)
     gl = f.layout.generating_leader
     link = f.links[gl]
     ends = [MissionItem.waypoint(i, *f.world.plane_to_latlon(p), f.world.altitude)
