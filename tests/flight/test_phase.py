@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from chua_mission.demo import run_demo
+from chua_mission.flight.log import FlightLog
 from chua_mission.flight.phase import ALLOWED, FINISH, Phase
 from chua_mission.flight.world import load_flight_settings
 from chua_mission.mission import load_mission
@@ -41,6 +42,17 @@ def test_a_phase_reads_as_its_name_in_logs_and_text() -> None:
     assert json.dumps({"phase": Phase.WAIT_START}) == '{"phase": "wait-start"}'
     assert f"{Phase.TAKEOFF}" == str(Phase.TAKEOFF) == "takeoff" == Phase.TAKEOFF
     assert Phase("hold") is Phase.HOLD
+
+
+def test_an_interrupted_flight_names_its_phase_as_the_string_did(tmp_path) -> None:
+    for phase in (Phase.TAKEOFF, "takeoff"):
+        d = tmp_path / str(type(phase).__name__)
+        log = FlightLog(d)
+        log.event(None, "connected")
+        log.close(phase=phase)
+        summ = json.loads((d / "summary.json").read_text())
+        assert summ["error"] == "interrupted before the flight finished (phase 'takeoff')"
+        assert summ["phase"] == "takeoff"
 
 
 @pytest.mark.slow
