@@ -56,6 +56,7 @@ from chua_mission.flight.agents import Leader, build_agent, drop_neighbour
 from chua_mission.flight.inputs import ReceivedRate
 from chua_mission.flight.log import FlightLog
 from chua_mission.flight.neighbours import Neighbourhood
+from chua_mission.flight.phase import Phase
 from chua_mission.flight.phases import connect
 from chua_mission.flight.phases.finish import impairment
 from chua_mission.flight.phases.upload import download_endpoints, plane_points
@@ -265,7 +266,7 @@ class OnboardAgent:
 
     async def _connect(self) -> None:
         f, aid = self.f, self.aid
-        f.phase = "connect"
+        f.phase = f.phase.to(Phase.CONNECT)
         tl = f.log.tlog(f"{aid}-sys{self.sid}")
         link = VehicleLink(aid, self.spec.agent_connection, self.sid, own_system_id=self.sid,
                            own_component_id=AGENT_COMPONENT_ID, tlog=tl.write,
@@ -278,11 +279,11 @@ class OnboardAgent:
         await self._until_ready()
         if not (f.lockstep or f.keep_streams):
             await connect.quiet_streams(f, aid)
-        f.event("connected", agent=aid, system_id=self.sid, flavour=f.flavour[aid],
+        f.event("connected", agent=aid, system_id=self.sid, flavour=f.flavour[aid].name,
                 connection=link.connection, frame_offset=f.frames[aid].offset)
         if not self.is_leader:
             self._build()
-        f.say(f"{aid}: connected ({f.flavour[aid]}); neighbours "
+        f.say(f"{aid}: connected ({f.flavour[aid].name}); neighbours "
               f"{', '.join(self.nbrs) or 'none'}")
 
     async def _until_ready(self) -> None:
@@ -343,7 +344,7 @@ class OnboardAgent:
 
     async def _wait_start(self) -> None:
         f = self.f
-        f.phase = "wait-start"
+        f.phase = f.phase.to(Phase.WAIT_START)
         f.say(f"{self.aid}: waiting for the ground station's START "
               f"(up to {self.start_timeout_s:g} s)")
         deadline = time.monotonic() + self.start_timeout_s
@@ -521,7 +522,7 @@ class OnboardAgent:
         if aid in f.flavour:
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(f.command(aid, mavlink.MAV_CMD_DO_SET_MODE,
-                                                 cmd.set_mode_params(f.flavour[aid], "hold")),
+                                                 f.flavour[aid].set_mode_params("hold")),
                                        5.0)
 
     def summary(self, error: str | None) -> dict[str, Any]:
