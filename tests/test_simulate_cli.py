@@ -25,6 +25,7 @@ def variant(tmp_path, name="m.toml", replace=(), append=""):
     return str(p)
 
 
+@pytest.mark.slow
 def test_json_matches_the_model(tmp_path, capsys):
     out = tmp_path / "o.json"
     assert main(["simulate", PAPER, "--trials", "2", "--json", str(out), "--quiet"]) == 0
@@ -64,6 +65,7 @@ def test_table_is_printed(capsys):
     assert "predictor RMSE" in out and "constant" in out
 
 
+@pytest.mark.slow
 def test_npz_holds_histories_and_initial_conditions(tmp_path):
     path = tmp_path / "runs.npz"
     assert main(["simulate", PAPER, "--trials", "1", "--save", str(path), "--save-every", "100",
@@ -182,6 +184,7 @@ def test_kappa_override_moves_band_and_windows(tmp_path):
     assert data["constant"]["trials"][0]["kappa"] == 0.0
 
 
+@pytest.mark.slow
 def test_seed_changes_the_draws(tmp_path):
     a, b = tmp_path / "a.json", tmp_path / "b.json"
     assert main(["simulate", PAPER, "--timing-only", "--trials", "3", "--json", str(a)]) == 0

@@ -191,6 +191,7 @@ def test_the_paper_size_sitl_cluster_flies_on_both_identified_models():
         assert rep.ok, (name, [(r.name, r.value) for r in rep.failures])
 
 
+@pytest.mark.slow
 def test_stable_but_slow_gains_are_called_stable_with_their_decay_and_lag():
     """The paper's ring with anchors 1 and 5 at half the paper's gains on arducopter-sitl:
     smaller gains are stable but never decay at the suggestion's target radius. The text says

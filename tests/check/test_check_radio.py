@@ -111,6 +111,7 @@ def test_a_frame_larger_than_the_radios_fails(px4):
     assert ok.status is Status.PASS
 
 
+@pytest.mark.slow
 def test_the_cli_takes_radio_and_rejects_a_bad_one(capsys):
     assert main(["check", "missions/first-flight-3.toml", "--vehicle", "px4-sih", "--radio",
                  "sik,rate=fast", "--trials", "2"]) == 2
@@ -123,6 +124,7 @@ def test_the_cli_takes_radio_and_rejects_a_bad_one(capsys):
                  "wifi", "--trials", "2", "--quiet"]) == 0
 
 
+@pytest.mark.slow
 def test_a_fleet_files_radio_reaches_the_preflight_check(tmp_path):
     from types import SimpleNamespace
 

@@ -133,6 +133,7 @@ def _short(tmp_path, name: str, T: float) -> str:
     return str(path)
 
 
+@pytest.mark.slow
 def test_cli_exit_codes_and_json(tmp_path, capsys):
     out = tmp_path / "r.json"
     rc = main(["check", _short(tmp_path, "paper-30", 100.0), "--vehicle",
@@ -180,6 +181,7 @@ def test_windows_check_fails_outside_the_windows():
     assert _windows_check(mission, res).status is Status.PASS
 
 
+@pytest.mark.slow
 def test_trials_in_chunks_give_the_same_report(px4, flyable, monkeypatch):
     import chua_mission.check.run as check_run
 

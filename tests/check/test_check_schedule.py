@@ -87,6 +87,7 @@ def test_shapes():
 
 @pytest.mark.parametrize("start_shape,brake_shape", [("smooth", "smooth"),
                                                      ("linear", "constant")])
+@pytest.mark.slow
 def test_runs_fall_inside_flyable_windows_and_stop_at_D(bank, start_shape, brake_shape):
     D, R_A, b = 130.0, 55.0, 1.0
     rp = RateParams(2.0, 0.5, 2.5, D, start_time=12.0, start_shape=start_shape,

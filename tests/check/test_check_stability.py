@@ -80,6 +80,7 @@ def _setup(mission, trials=2):
 
 
 @pytest.mark.parametrize("latency", [0.0, 0.02])
+@pytest.mark.slow
 def test_follower_stability_agrees_with_sampled_simulation(paper, latency):
     loop = follower_loop(paper.K_F, paper.C_F)
     f_crit = lowest_stable_rate(loop, latency)

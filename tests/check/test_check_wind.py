@@ -99,6 +99,7 @@ def test_a_bad_tilt_limit_is_refused_naming_it(tmp_path) -> None:
     assert load_profile(good).tilt_max_deg == 40.0
 
 
+@pytest.mark.slow
 def test_a_mission_that_cannot_hold_is_not_flyable() -> None:
     from chua_mission.check.run import run_check
 
