@@ -37,9 +37,9 @@ from chua_mission.check import run_check
 from chua_mission.check.limits import swarm_radio
 from chua_mission.demo import emulated_fleet, run_demo, trial_state
 from chua_mission.fleet import Fleet, FleetAgent
+from chua_mission.flight.ground.runner import Runner, new_key
 from chua_mission.flight.log import FlightLog
-from chua_mission.flight.runner import Runner, new_key
-from chua_mission.flight.world import load_flight_settings, load_world
+from chua_mission.flight.settings import load_flight_settings, load_world
 from chua_mission.mission import load_mission
 from chua_mission.model.layout import SwarmLayout
 from chua_mission.profiles import builtin_profile_path, load_profile

@@ -29,9 +29,9 @@ import numpy as np
 
 from chua_mission.demo import emulated_fleet, run_demo, trial_state
 from chua_mission.fleet import Fleet, FleetAgent
+from chua_mission.flight.ground.runner import Runner, new_key
 from chua_mission.flight.log import FlightLog
-from chua_mission.flight.runner import Runner, new_key
-from chua_mission.flight.world import load_flight_settings, load_world
+from chua_mission.flight.settings import load_flight_settings, load_world
 from chua_mission.mission import load_mission
 from chua_mission.profiles import builtin_profile_path, load_profile
 from chua_mission.swarmdemo import free_ports

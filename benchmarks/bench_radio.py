@@ -15,7 +15,7 @@ at load average 20.
 
 ``--links-only`` flies nothing: for each seed it runs the impairment of every neighbour link
 of the mission's graphs (the links a distributed lockstep flight impairs, with their names,
-so their random streams are the flight's: ``flight/neighbours.py``) at the control rate for
+so their random streams are the flight's: ``flight/swarm/neighbours.py``) at the control rate for
 the duration, and reports the longest age of a neighbour's newest state that any agent sees,
 and how many seeds would exceed each stale timeout (a false hold): thousands of seeds in
 seconds.
@@ -65,9 +65,9 @@ async def one(mission, profile: str, T: float, spec: str | None, distributed: bo
 def link_ages(mission, spec: str, T: float) -> float:
     """The longest age (s) of a neighbour's newest state over every neighbour link of the
     mission's distributed flight, for ``T`` s at its control rate (see the module)."""
-    from chua_mission.flight.measure import SwarmLayout
-    from chua_mission.flight.swarmsock import neighbours
-    from chua_mission.flight.world import load_flight_settings
+    from chua_mission.flight.control.measure import SwarmLayout
+    from chua_mission.flight.settings import load_flight_settings
+    from chua_mission.flight.swarm.sockets import neighbours
     from chua_mission.mavlink.impair import Impairment, parse_impair
 
     lay = SwarmLayout.from_matrices(mission.leader_graph.adjacency(),

@@ -119,7 +119,7 @@ PATHLIKE = re.compile(r"[\w.-]+(?:/[\w.-]+)+/?")  # a/b, a/b.py, a/b/ (no spaces
 
 def repo_file(word: str) -> Path | None:
     """The file a page's ``word`` names: repository-relative, or relative to src/ or to the
-    package (``flight/agents.py``); ``module/file.Name`` names ``Name`` in module/file.py."""
+    package (``flight/settings.py``); ``module/file.Name`` names ``Name`` in module/file.py."""
     for base in (ROOT, ROOT / "src", ROOT / "src" / "chua_mission"):
         if (base / word).exists():
             return base / word
@@ -272,7 +272,7 @@ def test_the_option_scan_catches_a_wrong_or_abbreviated_option():
     assert named_options("--port-offset N".split()) == ("", ["--port-offset"])
     assert named_options("mavproxy.py --master=udp:x".split()) is None
     assert "--lock" not in options(cmds["fly"])
-    assert repo_file("flight/agents.py") and repo_file("emulator/dynamics.InnerLoop")
+    assert repo_file("flight/control/agents.py") and repo_file("emulator/dynamics.InnerLoop")
     assert repo_file("emulator/dynamics.NoSuchThing") is None
 
 
@@ -313,7 +313,7 @@ def test_cheap_documented_commands_run(page, argv, tmp_path, capsys):
 
 
 # ------------------------------------------------------------------ formats.md coverage
-LOADERS = ["mission.py", "fleet.py", "profiles.py", "flight/world.py", "emulator/config.py"]
+LOADERS = ["mission.py", "fleet.py", "profiles.py", "flight/settings.py", "emulator/config.py"]
 READERS = {"float", "int", "str", "floats", "bool", "table", "tables", "raw", "has"}
 
 
@@ -331,7 +331,7 @@ def accepted_keys() -> set[str]:
             if isinstance(node, ast.Set):
                 keys |= {e.value for e in node.elts if isinstance(e, ast.Constant)
                          and isinstance(e.value, str)}
-    from chua_mission.flight.world import FlightSettings
+    from chua_mission.flight.settings import FlightSettings
 
     keys |= set(FlightSettings.__dataclass_fields__)
     return keys

@@ -179,8 +179,8 @@ def test_the_distributed_example_fleet_is_a_mesh_of_companions():
     """missions/fleets/distributed-example.toml (docs/agents.md): three leaders, each with
     its companion's link to the autopilot and its swarm address; a mesh with the ground
     station at 10.0.0.10; --port-offset moves the swarm ports with the links."""
-    from chua_mission.flight.measure import SwarmLayout
-    from chua_mission.flight.swarmsock import keepers, neighbours
+    from chua_mission.flight.control.measure import SwarmLayout
+    from chua_mission.flight.swarm.sockets import keepers, neighbours
     from chua_mission.mission import load_mission
 
     path = ROOT / "missions" / "fleets" / "distributed-example.toml"
@@ -203,7 +203,7 @@ def test_the_distributed_example_fleet_is_a_mesh_of_companions():
     assert moved.by_id()["L2"].companion == "udpout:127.0.0.1:14640"
     # the sockets' plan from the file (not opened): a mesh binds each participant's own
     # address and sends a state to the swarm addresses of the agents whose row keeps it
-    from chua_mission.flight.swarmsock import GCS, SwarmSocket
+    from chua_mission.flight.swarm.sockets import GCS, SwarmSocket
 
     lay = SwarmLayout.from_matrices(mission.leader_graph.adjacency(),
                                     mission.follower_graph.adjacency(), mission.gamma_array)

@@ -132,9 +132,9 @@ def test_the_checks_see_what_they_forbid(tmp_path: Path) -> None:
     assert ISSUE.search("PX4 issue 18033") and not ISSUE.search(COLOURS.sub("", "color: #222;"))
     assert URL.search("Spec: https://example.org/page.html").group(0) not in ALLOWED_URLS
     assert not module_exists("chua_mission.model.reference.Reference")
-    assert not module_exists("chua_mission.flight.agents.NoSuchAgent")
+    assert not module_exists("chua_mission.flight.control.agents.NoSuchAgent")
     assert module_exists("chua_mission.mavlink.dialect.pack_message")
-    assert module_exists("chua_mission.flight.reference.ReferenceGenerator")
+    assert module_exists("chua_mission.flight.control.reference.ReferenceGenerator")
     assert not path_exists("notes/check-readme.md", tmp_path / "x.py")
     assert path_exists("flight/log.py", tmp_path / "x.py")
     assert path_exists("docs/fly.md", tmp_path / "x.py")

@@ -7,7 +7,7 @@ Spawns one emulated vehicle per agent (emulator :class:`~chua_mission.emulator.f
 lockstep clock by default) at the initial conditions of trial ``seed`` of the mission's recipe
 (the same draw `simulate` makes: bearing, oscillator state, perturbed leaders, followers at
 rest), all with their home at the mission origin and airborne at the mission altitude in hold;
-flies them with :class:`~chua_mission.flight.runner.Runner` over real UDP on 127.0.0.1; runs
+flies them with :class:`~chua_mission.flight.ground.runner.Runner` over real UDP on 127.0.0.1; runs
 the ideal simulation (:func:`chua_mission.model.simulation.simulate`) of the same initial
 conditions; and returns both summaries and their differences.
 """
@@ -25,9 +25,9 @@ from chua_mission.emulator.config import VehicleConfig
 from chua_mission.emulator.fleet import Fleet as EmulatedFleet
 from chua_mission.errors import ConfigError
 from chua_mission.fleet import Fleet, FleetAgent, fleet_toml
+from chua_mission.flight.ground.runner import Runner, new_key
 from chua_mission.flight.log import IDEAL_KEYS, FlightLog, write_ideal
-from chua_mission.flight.runner import Runner, new_key
-from chua_mission.flight.world import FlightSettings, World
+from chua_mission.flight.settings import FlightSettings, World
 from chua_mission.mavlink import frames
 from chua_mission.model.simulation import simulate
 from chua_mission.model.trials import InitialState, draw_ensemble
@@ -128,7 +128,7 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
     configure: optional ``f(list[VehicleConfig]) -> list[VehicleConfig]`` (fault injection);
     during: optional ``async f(emulated_fleet, runner)`` run beside the flight (tests);
     reconnect: optional ``async f(connection strings) -> connection strings`` (bridges);
-    distributed: ``"tasks"`` (one :class:`~chua_mission.flight.onboard.OnboardAgent` per
+    distributed: ``"tasks"`` (one :class:`~chua_mission.flight.onboard.agent.OnboardAgent` per
     vehicle in this process) or ``"processes"`` (one ``chua-mission agent`` process per
     vehicle; needs ``mission_path``): the agents fly the transit over a swarm hub on
     127.0.0.1 (:mod:`chua_mission.swarmdemo`) and the runner starts and watches; network:
@@ -147,7 +147,7 @@ async def run_demo(mission: Any, *, trial: int = 1, lockstep: bool = True,
     network (the summary's ``impairment`` says what it did);
     runner_kw: passed to :class:`Runner` (airborne, land, ...).
     """
-    from chua_mission.flight.world import load_flight_settings, load_world
+    from chua_mission.flight.settings import load_flight_settings, load_world
 
     settings = settings or load_flight_settings(mission)
     world = world or load_world(mission)

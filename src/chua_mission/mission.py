@@ -59,7 +59,7 @@ MODEL_TABLES: tuple[str, ...] = ("mission", "swarm", "leaders", "followers", "ga
 # Top-level tables other layers read (e.g. the flight runner's "flight"/"world": goal
 # latitude/longitude, altitude). They are accepted and kept raw in Mission.extensions; add a
 # name here to allow a new table.
-# read by chua_mission.flight.world (world, flight) and chua_mission.model.wind (wind)
+# read by chua_mission.flight.settings (world, flight) and chua_mission.model.wind (wind)
 EXTENSION_TABLES: tuple[str, ...] = ("world", "flight", "wind")
 
 

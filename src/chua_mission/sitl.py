@@ -312,18 +312,18 @@ async def prepare(instances: list[Instance], timeout_s: float = 90.0,
     take ArduCopter's one-client TCP port. ``timeout_s`` and the healthy hold are in the
     instances' time: instances started at ``speed`` S take 1/S of them in wall time (30
     ArduCopter at 0.4 boot in ~103 s of wall time)."""
-    from chua_mission.flight import commands as cmd
-    from chua_mission.flight.vehicle import VehicleLink
+    from chua_mission.flight.vehicle import commands as cmd
+    from chua_mission.flight.vehicle.link import VehicleLink
     from chua_mission.mavlink.dialect import mavlink
     from chua_mission.mavlink.params import INT32, REAL32, ParamWriter
 
     async def quiet(link: VehicleLink, inst: Instance) -> None:
         """Turn off, on this link, the streams `fly` does not read (its own rule,
-        flight.phases.connect.unused_streams): PX4 SIH sends 373 messages/s on it, and this
+        flight.ground.phases.connect.unused_streams): PX4 SIH sends 373 messages/s on it, and this
         process reads every instance's at once (a fleet of 12 lost its PARAM_VALUE echoes).
         The streams stay off on that link for the instance's lifetime; a refusal is not
         fatal (fly quiets them again)."""
-        from chua_mission.flight.phases.connect import QUIET_WINDOW_S, unused_streams
+        from chua_mission.flight.ground.phases.connect import QUIET_WINDOW_S, unused_streams
 
         counts: dict[int, int] = {}
 

@@ -128,8 +128,8 @@ async def measure(instances, window_s: float = MEASURE_S) -> Load:
     """Connect to every instance and measure their CPU and clock factor over ``window_s`` of
     wall time; the links are closed after."""
     from chua_mission.errors import ConfigError
-    from chua_mission.flight import commands as cmd
-    from chua_mission.flight.vehicle import VehicleLink
+    from chua_mission.flight.vehicle import commands as cmd
+    from chua_mission.flight.vehicle.link import VehicleLink
     from chua_mission.mavlink.dialect import mavlink
 
     links = [VehicleLink(f"{i.kind}-{i.index}", i.connection, i.system_id,

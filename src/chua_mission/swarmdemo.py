@@ -1,6 +1,6 @@
 """The agents of a distributed demo flight on this machine: one per emulated vehicle, as
 asyncio tasks in this process or as ``chua-mission agent`` processes, over a
-:class:`~chua_mission.flight.swarmhub.SwarmHub` on 127.0.0.1 (the fleet's ``[swarm] router``),
+:class:`~chua_mission.flight.swarm.hub.SwarmHub` on 127.0.0.1 (the fleet's ``[swarm] router``),
 a mesh of loopback ports, a mesh of "hosts" (each participant on its own loopback address,
 127.0.0.10 the ground station and 127.0.0.11.. the agents, all on one port number, as on
 separate computers), loopback's broadcast address 127.255.255.255, a multicast group on
@@ -25,8 +25,8 @@ from typing import Any
 
 from chua_mission.fleet import Fleet, SwarmPlan, fleet_toml
 from chua_mission.flight.log import FlightLog
-from chua_mission.flight.onboard import OnboardAgent
-from chua_mission.flight.swarmhub import SwarmHub
+from chua_mission.flight.onboard.agent import OnboardAgent
+from chua_mission.flight.swarm.hub import SwarmHub
 
 AGENT_EXIT_S = 30.0  # s for the agents to end after the ground station's flight
 

@@ -9,7 +9,7 @@ from chua_mission.check import Status
 from chua_mission.check.limits import SwarmRadio, default_wire_size, swarm_radio
 from chua_mission.check.static import _link_checks
 from chua_mission.cli import main
-from chua_mission.flight import swarmsock
+from chua_mission.flight.swarm import sockets as swarmsock
 from chua_mission.mission import load_mission
 from chua_mission.model import layout as graph_layout
 from chua_mission.model.layout import SwarmLayout, keepers, neighbours

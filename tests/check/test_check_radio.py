@@ -127,8 +127,8 @@ def test_a_fleet_files_radio_reaches_the_preflight_check(tmp_path):
     from types import SimpleNamespace
 
     from chua_mission.fleet import fleet_toml, load_fleet
-    from chua_mission.flight.phases.precheck import check
-    from chua_mission.flight.state import FlightRefused
+    from chua_mission.flight.ground.phases.precheck import check
+    from chua_mission.flight.ground.state import FlightRefused
 
     src = load_fleet("missions/fleets/first-flight-3.toml")
     assert src.radio is None

@@ -1,5 +1,5 @@
 """The acquisition tolerance is the mission's, widened per vehicle to the radius its position
-estimate keeps at rest (flight/phases/acquire.py station_tolerance)."""
+estimate keeps at rest (flight/ground/phases/acquire.py station_tolerance)."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from chua_mission.demo import run_demo
-from chua_mission.flight.phases.acquire import HOLD_SIGMAS, station_tolerance
-from chua_mission.flight.runner import FlightRefused
-from chua_mission.flight.world import load_flight_settings
+from chua_mission.flight.ground.phases.acquire import HOLD_SIGMAS, station_tolerance
+from chua_mission.flight.ground.runner import FlightRefused
+from chua_mission.flight.settings import load_flight_settings
 from chua_mission.mission import load_mission
 from chua_mission.profiles import resolve_profile
 

@@ -22,10 +22,10 @@ from chua_mission.emulator.config import NO_FAULTS
 from chua_mission.emulator.fleet import Fleet as EmulatedFleet
 from chua_mission.emulator.telemetry import PX4_COMPANION_STREAMS_HZ, STREAM_IDS
 from chua_mission.fleet import Fleet, FleetAgent, SwarmPlan
+from chua_mission.flight.ground.state import FlightRefused
 from chua_mission.flight.log import FlightLog
-from chua_mission.flight.onboard import OnboardAgent
-from chua_mission.flight.state import FlightRefused
-from chua_mission.flight.world import load_flight_settings, load_world
+from chua_mission.flight.onboard.agent import OnboardAgent
+from chua_mission.flight.settings import load_flight_settings, load_world
 from chua_mission.mission import load_mission
 from chua_mission.profiles import builtin_profile_path, load_profile
 from chua_mission.swarmdemo import free_ports
@@ -104,7 +104,7 @@ async def test_keep_streams_leaves_them(tmp_path):
 
 
 def test_unused_streams_are_those_at_2_hz_or_more_it_does_not_read():
-    from chua_mission.flight.phases.connect import unused_streams
+    from chua_mission.flight.ground.phases.connect import unused_streams
 
     counts = {30: 50, 31: 50, 32: 50, 24: 5, 74: 1, 0: 1}  # ATTITUDE, ATT_Q, LOCAL, GPS, VFR
     assert unused_streams(counts, 1.0) == [24, 30, 31]

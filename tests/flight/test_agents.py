@@ -7,15 +7,15 @@ import inspect
 import numpy as np
 import pytest
 
-from chua_mission.flight.agents import (
+from chua_mission.flight.control.agents import (
     Follower,
     GeneratingLeader,
     Leader,
     build_agents,
 )
-from chua_mission.flight.inputs import FollowerRelations, LeaderRelations, ReceivedRate
-from chua_mission.flight.measure import MeasurementProvider, SwarmLayout
-from chua_mission.flight.reference import ReferenceGenerator
+from chua_mission.flight.control.measure import MeasurementProvider, SwarmLayout
+from chua_mission.flight.control.records import FollowerRelations, LeaderRelations, ReceivedRate
+from chua_mission.flight.control.reference import ReferenceGenerator
 from chua_mission.model import graphs, laws
 from chua_mission.model.formation import ring_offsets
 from chua_mission.model.oscillator import ChuaParams
@@ -263,7 +263,7 @@ def test_nothing_forbidden_is_reachable_from_a_leader_or_a_follower():
 def test_follower_groups_give_every_follower_its_own_step_bit_for_bit(seed):
     """The centralised runner's grouped evaluation is each Follower.step, to the last bit
     (the lockstep metrics do not move), each row of a group with its own stored data."""
-    from chua_mission.flight.agents import FollowerGroups
+    from chua_mission.flight.control.agents import FollowerGroups
 
     layout, agents, _ = swarm()
     rng = np.random.default_rng(seed)

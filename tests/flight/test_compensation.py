@@ -1,4 +1,4 @@
-"""Delay-compensated laws in flights (flight/compensation.py): the runner's and an agent's
+"""Delay-compensated laws in flights (flight/control/compensation.py): the runner's and an agent's
 predictor feed the paper's laws the states predicted over the delay."""
 
 from __future__ import annotations
@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 from chua_mission.demo import run_demo
-from chua_mission.flight.compensation import AgentLookahead, horizon_s, lookahead
+from chua_mission.flight.control.compensation import AgentLookahead, horizon_s, lookahead
 from chua_mission.flight.log import read_trajectory
-from chua_mission.flight.neighbours import Neighbourhood
-from chua_mission.flight.swarmwire import ReceivedState
-from chua_mission.flight.world import load_flight_settings
+from chua_mission.flight.settings import load_flight_settings
+from chua_mission.flight.swarm.neighbours import Neighbourhood
+from chua_mission.flight.swarm.wire import ReceivedState
 from chua_mission.mission import load_mission
 from chua_mission.model.layout import SwarmLayout
 from chua_mission.profiles import resolve_profile
@@ -146,7 +146,7 @@ def test_a_compensated_followers_setpoint_carries_its_predicted_velocity_and_dra
     """PX4 SIH's followers fly the velocity one period ahead with the acceleration as
     feedforward: compensated, from the predicted velocity v^ (v^ + h a) with the identified
     drag at v^ in the acceleration (a + c / g_ff v^); off, the paper's (v_s + h a, a)."""
-    from chua_mission.flight.outputs import Outputs
+    from chua_mission.flight.control.setpoints import Outputs
     from chua_mission.mavlink import frames
 
     spec = {"L1": _Agent("px4-sih"), "F1.1": _Agent("px4-sih")}

@@ -15,9 +15,9 @@ from pathlib import Path
 import pytest
 
 from chua_mission.demo import run_demo
-from chua_mission.flight import runner as runner_mod
-from chua_mission.flight.swarmwire import SignedSender
-from chua_mission.flight.world import load_flight_settings
+from chua_mission.flight.ground import runner as runner_mod
+from chua_mission.flight.settings import load_flight_settings
+from chua_mission.flight.swarm.wire import SignedSender
 from chua_mission.mission import load_mission
 from chua_mission.swarmdemo import ROUTER_VAR
 
@@ -247,7 +247,7 @@ class StationGone(BaseException):
 
 async def test_the_swarm_flies_on_to_the_horizon_when_the_ground_station_goes_away(
         tmp_path, monkeypatch):
-    from chua_mission.flight.phases import distributed
+    from chua_mission.flight.ground.phases import distributed
 
     async def vanish(f):  # a dead station sends nothing
         return None
@@ -300,7 +300,7 @@ def test_demo_distributed_on_the_command_line(tmp_path):
 async def test_continue_policy_drops_a_lost_follower_and_the_swarm_reaches_the_goal(tmp_path):
     from dataclasses import replace
 
-    from chua_mission.flight.world import load_flight_settings
+    from chua_mission.flight.settings import load_flight_settings
 
     m = load_mission(SMALL)
     settings = replace(load_flight_settings(m), on_failure="continue")
@@ -369,7 +369,7 @@ async def test_real_time_across_hosts_with_skewed_clocks_flies_as_if_they_agreed
 
 async def test_agents_refuse_a_real_time_start_that_their_clocks_cannot_time(
         tmp_path, monkeypatch):
-    from chua_mission.flight.phases import distributed
+    from chua_mission.flight.ground.phases import distributed
 
     monkeypatch.setattr(distributed, "answer", lambda rec, now: None)  # a mute station
     main = {}
@@ -378,7 +378,7 @@ async def test_agents_refuse_a_real_time_start_that_their_clocks_cannot_time(
         main["swarm"] = swarm
         await asyncio.Event().wait()
 
-    from chua_mission.flight.state import FlightRefused
+    from chua_mission.flight.ground.state import FlightRefused
 
     with pytest.raises(FlightRefused, match="agents did not start within 5 s: L1, L2"):
         await fly(tmp_path, "mute", distributed="tasks", lockstep=False, during=keep)

@@ -116,9 +116,9 @@ async def test_distributed_lockstep_agents_fly_impaired_links_within_1_5x(tmp_pa
 def test_late_and_doubled_states_keep_the_newest_last_and_are_kept_once():
     import numpy as np
 
-    from chua_mission.flight.measure import SwarmLayout
-    from chua_mission.flight.neighbours import Neighbourhood
-    from chua_mission.flight.swarmwire import ReceivedState
+    from chua_mission.flight.control.measure import SwarmLayout
+    from chua_mission.flight.swarm.neighbours import Neighbourhood
+    from chua_mission.flight.swarm.wire import ReceivedState
 
     m = load_mission(THREE)
     lay = SwarmLayout.from_matrices(m.leader_graph.adjacency(), m.follower_graph.adjacency(),
@@ -215,7 +215,7 @@ def _l3_far_and_cut(outage: tuple[float, float] | None):
 def _acquire(**kw):
     from dataclasses import replace
 
-    from chua_mission.flight.world import load_flight_settings
+    from chua_mission.flight.settings import load_flight_settings
 
     return replace(load_flight_settings(load_mission(THREE)), start="acquire", **kw)
 
@@ -333,7 +333,7 @@ def test_command_retries_grow_with_the_links_loss():
 
 
 def test_the_downlinks_loss_is_measured_from_the_frame_sequence():
-    from chua_mission.flight.vehicle import VehicleLink
+    from chua_mission.flight.vehicle.link import VehicleLink
 
     link = VehicleLink("L1", "udpout:127.0.0.1:14550", 1)
     for seq in range(0, 200):

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from chua_mission.flight.plausibility import ProfileLimits, TelemetrySample, plausible
+from chua_mission.flight.vehicle.plausibility import ProfileLimits, TelemetrySample, plausible
 from chua_mission.profiles import builtin_profile_path, load_profile
 
 LIM = ProfileLimits(xy_vel_max=12.0, z_vel_max=3.0, xy_acc_max=5.0, z_acc_max=4.0)

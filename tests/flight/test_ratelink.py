@@ -9,7 +9,7 @@ import textwrap
 
 import pytest
 
-from chua_mission.flight.ratelink import RateFilter, RateReceiverProtocol, RateSender
+from chua_mission.flight.swarm.ratelink import RateFilter, RateReceiverProtocol, RateSender
 from chua_mission.mavlink.dialect import new_codec
 
 KEY = bytes(range(32))
@@ -82,7 +82,7 @@ async def test_second_process_injecting_rates_over_udp_cannot_change_the_rate():
         sniffed = tx.pack(0.0, 1, 2.0)
         script = textwrap.dedent(f"""
             import os, socket
-            from chua_mission.flight.ratelink import RateSender
+            from chua_mission.flight.swarm.ratelink import RateSender
             from chua_mission.mavlink.dialect import new_codec
             s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             c = new_codec(1, 1)

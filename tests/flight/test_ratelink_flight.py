@@ -10,7 +10,7 @@ import socket
 
 import pytest
 
-from chua_mission.flight.ratelink import (
+from chua_mission.flight.swarm.ratelink import (
     RateFilter,
     RateReceiverProtocol,
     RateSender,

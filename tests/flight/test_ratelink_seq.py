@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from chua_mission.flight.ratelink import RateFilter, RateSender
+from chua_mission.flight.swarm.ratelink import RateFilter, RateSender
 from chua_mission.mavlink.dialect import new_codec
 
 KEY = bytes(range(32))

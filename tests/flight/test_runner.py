@@ -17,9 +17,9 @@ from chua_mission.demo import compare, emulated_fleet, run_demo, trial_state
 from chua_mission.emulator.config import FaultConfig
 from chua_mission.emulator.fleet import Fleet as EmulatedFleet
 from chua_mission.fleet import Fleet, FleetAgent
+from chua_mission.flight.ground.runner import FlightRefused, Runner, new_key
 from chua_mission.flight.log import FlightLog, read_trajectory
-from chua_mission.flight.runner import FlightRefused, Runner, new_key
-from chua_mission.flight.world import load_flight_settings, load_world
+from chua_mission.flight.settings import load_flight_settings, load_world
 from chua_mission.mavlink.dialect import mavlink, new_codec
 from chua_mission.mission import load_mission
 from chua_mission.profiles import builtin_profile_path, load_profile
@@ -233,7 +233,7 @@ async def test_unsigned_forged_and_replayed_rates_from_another_process_change_no
         addrs = [addr for _, _, addr in runner._receivers.values()]
         script = textwrap.dedent(f"""
             import os, socket, time
-            from chua_mission.flight.ratelink import RateSender
+            from chua_mission.flight.swarm.ratelink import RateSender
             from chua_mission.mavlink.dialect import new_codec
             s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             plain = new_codec(1, 1)
@@ -614,7 +614,7 @@ async def test_a_pre_flight_check_that_holds_the_loop_does_not_refuse_the_takeof
 def test_at_rest_is_the_mean_speed_over_the_window_not_the_latest_sample():
     from collections import deque
 
-    from chua_mission.flight.phases.acquire import REST_SPEED, REST_WINDOW_S, at_rest
+    from chua_mission.flight.ground.phases.acquire import REST_SPEED, REST_WINDOW_S, at_rest
 
     period = 0.02
     n = round(REST_WINDOW_S / period)

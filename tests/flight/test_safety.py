@@ -6,8 +6,8 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from chua_mission.flight import safety
-from chua_mission.flight.world import VehicleFrame
+from chua_mission.flight.ground import safety
+from chua_mission.flight.settings import VehicleFrame
 from chua_mission.profiles import resolve_profile
 
 

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from chua_mission.demo import run_demo
+from chua_mission.flight.control.tracking import Tracking
 from chua_mission.flight.log import read_trajectory
-from chua_mission.flight.setpoints import Tracking
 from chua_mission.mission import load_mission
 from chua_mission.profiles import resolve_profile
 
@@ -49,7 +49,7 @@ def test_tracking_integrates_over_the_time_since_the_last_step_when_given():
 def test_outputs_advance_the_targets_by_the_flight_time_between_sends():
     from types import SimpleNamespace
 
-    from chua_mission.flight.outputs import Outputs
+    from chua_mission.flight.control.setpoints import Outputs
 
     prof = resolve_profile("px4-sih")
     assert prof.setpoints in ("tracking", "tracking-leaders")  # leaders tracked

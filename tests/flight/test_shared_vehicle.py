@@ -11,8 +11,8 @@ import socket
 import pytest
 
 from chua_mission.errors import ProtocolError
-from chua_mission.flight import commands as cmd
-from chua_mission.flight.vehicle import VehicleLink
+from chua_mission.flight.vehicle import commands as cmd
+from chua_mission.flight.vehicle.link import VehicleLink
 from chua_mission.mavlink.dialect import mavlink, new_codec, pack_message
 
 

@@ -11,10 +11,10 @@ import socket
 import pytest
 
 from chua_mission.fleet import Fleet, FleetAgent, SwarmPlan
-from chua_mission.flight.measure import SwarmLayout
-from chua_mission.flight.ratelink import new_flight_id
-from chua_mission.flight.swarmsock import SwarmSocket, keepers, neighbours
-from chua_mission.flight.swarmwire import (
+from chua_mission.flight.control.measure import SwarmLayout
+from chua_mission.flight.swarm.ratelink import new_flight_id
+from chua_mission.flight.swarm.sockets import SwarmSocket, keepers, neighbours
+from chua_mission.flight.swarm.wire import (
     HEARTBEAT_ID,
     HOLD,
     START,
@@ -180,7 +180,7 @@ async def test_states_cross_a_mesh_over_udp_to_exactly_the_named_receivers():
 
 
 async def test_through_a_router_every_participant_gets_every_frame():
-    from chua_mission.flight.swarmhub import SwarmHub
+    from chua_mission.flight.swarm.hub import SwarmHub
 
     hub = await SwarmHub.start()
     fleet = _fleet(SwarmPlan(router=hub.address, interface="127.0.0.1"),

@@ -9,14 +9,14 @@ import socket
 
 import pytest
 
-from chua_mission.flight.swarmwire import SignedSender, SwarmFilter
-from chua_mission.flight.timesync import (
+from chua_mission.flight.swarm.timesync import (
     TIMESYNC_ID,
     ClockSync,
     ReceivedTimesync,
     answer,
     refusal,
 )
+from chua_mission.flight.swarm.wire import SignedSender, SwarmFilter
 
 KEY = bytes(range(32))
 OTHER_KEY = bytes(range(1, 33))

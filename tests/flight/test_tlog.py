@@ -20,8 +20,8 @@ import pytest
 from pymavlink import mavutil
 
 from chua_mission.flight.log import FlightLog, TlogWriter, read_tlog
-from chua_mission.flight.ratelink import RateSender
-from chua_mission.flight.vehicle import VehicleLink
+from chua_mission.flight.swarm.ratelink import RateSender
+from chua_mission.flight.vehicle.link import VehicleLink
 from chua_mission.mavlink.dialect import install_into_pymavlink, mavlink, new_codec, pack_message
 
 GARBAGE = b"\xfd\x09\x00\x00garbage\xfe\x03\x00" + bytes(range(40))

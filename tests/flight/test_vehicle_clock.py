@@ -15,10 +15,10 @@ import pytest
 from chua_mission.demo import run_demo
 from chua_mission.errors import ConfigError
 from chua_mission.fleet import load_fleet
-from chua_mission.flight import clock as fclock
-from chua_mission.flight.clock import VehicleClock, WallClock, make_flight_clock
-from chua_mission.flight.state import FlightRefused
-from chua_mission.flight.world import load_flight_settings
+from chua_mission.flight.ground.state import FlightRefused
+from chua_mission.flight.settings import load_flight_settings
+from chua_mission.flight.vehicle import clock as fclock
+from chua_mission.flight.vehicle.clock import VehicleClock, WallClock, make_flight_clock
 from chua_mission.mission import load_mission
 
 from .test_cli_flight import CLI, SMALL, fleet_file, start_emulator
@@ -113,7 +113,7 @@ def test_the_wall_clock_refuses_vehicles_at_another_speed_and_is_unchanged_other
 
 
 def _connect_check(clock, links: dict[str, FakeLink], clocks: dict) -> None:
-    from chua_mission.flight.phases.connect import _check_clocks
+    from chua_mission.flight.ground.phases.connect import _check_clocks
 
     f = SimpleNamespace(clock=clock, links=links, who=str, event=lambda *a, **k: None)
     _check_clocks(f, clocks)

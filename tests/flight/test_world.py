@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from chua_mission.errors import ConfigError
-from chua_mission.flight.world import (
+from chua_mission.flight.settings import (
     VehicleFrame,
     load_flight_settings,
     load_world,

@@ -241,7 +241,7 @@ def test_a_bad_impair_option_exits_2_naming_it(argv, capsys):
 
 async def test_an_impaired_swarm_socket_cuts_each_destination_over_udp():
     from chua_mission.fleet import Fleet, FleetAgent, SwarmPlan
-    from chua_mission.flight.swarmsock import SwarmSocket
+    from chua_mission.flight.swarm.sockets import SwarmSocket
     from chua_mission.profiles import resolve_profile
 
     ports = []

@@ -76,7 +76,7 @@ def _emulated(profile_name: str, velocity_ff: bool, steps: int = 1500,
               compensated: bool = False):
     """One follower axis behind the emulator's identified inner loop (50 Hz), driven by a
     law-like acceleration command; the predictor's error over the dead time. ``compensated``:
-    the setpoint carries the predicted velocity and the drag at it (flight/outputs.py)."""
+    the setpoint carries the predicted velocity and the drag at it (flight/control/setpoints.py)."""
     prof = resolve_profile(profile_name)
     r = prof.response
     h = 0.02

@@ -132,7 +132,7 @@ def test_sitl_prepare_sets_a_profiles_tuning_on_px4_and_reads_back(px4_fleet):
     import asyncio
 
     from chua_mission import sitl as launcher
-    from chua_mission.flight.vehicle import VehicleLink
+    from chua_mission.flight.vehicle.link import VehicleLink
     from chua_mission.mavlink.params import ParamReader
     from chua_mission.profiles import resolve_profile
 

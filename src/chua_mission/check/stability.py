@@ -105,7 +105,7 @@ class Predicted:
     ``extra_delay_s``: how much longer the plant's delay is than the predictor's horizon
     (model mismatch; may be negative). ``carried_of(rate_hz)`` (None: none): the setpoints
     also carry the prediction itself, ``w = S x + S^ y^ + R l`` (a follower's velocity one
-    period ahead from its predicted velocity, the drag at it; flight/outputs.py); the
+    period ahead from its predicted velocity, the drag at it; flight/control/setpoints.py); the
     predictor then runs on the laws' outputs ``l``, ``y' = A_m y + B_m l``, as the flight's
     does (:func:`chua_mission.model.lookahead.axis_model`, ``compensated``).
     """
@@ -427,7 +427,7 @@ def follower_loop(K_F: Array, C_F: Array, response: Any = None,
     the laws fed the states predicted over the latency (:mod:`chua_mission.model.lookahead`),
     the plant's delay ``extra_delay_s`` longer than the predictor's horizon. ``compensated``
     (with a predictor and an identified plant): the setpoints carry the predicted velocity
-    ``v^`` as a flight with delay compensation sends them (flight/outputs.py): ``v_sp = v^ +
+    ``v^`` as a flight with delay compensation sends them (control/setpoints.py): ``v_sp = v^ +
     h a``, the acceleration ``a + d v^`` with the predictor model's drag
     (:func:`~chua_mission.model.lookahead.drag_feedforward` d; the leader's share of it
     cancels the leader's drag, an input the error coordinates drop), and the predictor is the

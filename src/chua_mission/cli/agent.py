@@ -65,10 +65,10 @@ def run(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from chua_mission.fleet import load_fleet, validate_connection
+    from chua_mission.flight.ground.state import FlightRefused
     from chua_mission.flight.log import FlightLog
-    from chua_mission.flight.onboard import OnboardAgent
-    from chua_mission.flight.state import FlightRefused
-    from chua_mission.flight.world import load_flight_settings, load_world
+    from chua_mission.flight.onboard.agent import OnboardAgent
+    from chua_mission.flight.settings import load_flight_settings, load_world
     from chua_mission.mission import load_mission
 
     if args.rate is not None and not args.rate > 0:

@@ -68,8 +68,8 @@ def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
     from chua_mission.demo import compare, run_demo
-    from chua_mission.flight.runner import FlightRefused
-    from chua_mission.flight.world import load_flight_settings
+    from chua_mission.flight.ground.runner import FlightRefused
+    from chua_mission.flight.settings import load_flight_settings
     from chua_mission.mission import load_mission
 
     if args.seed < 1:
@@ -203,7 +203,7 @@ def status_table(runner):
         tel = runner.links[aid].telemetry if aid in runner.links else None
         mode = "-"
         if tel is not None and tel.heartbeat is not None:
-            from chua_mission.flight import commands as cmd
+            from chua_mission.flight.vehicle import commands as cmd
 
             fl = runner.flavour.get(aid, "px4")
             mode = cmd.mode_name(fl, tel.custom_mode) + ("" if tel.armed else " disarmed")

@@ -175,9 +175,9 @@ def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
     from chua_mission.fleet import load_fleet
+    from chua_mission.flight.ground.runner import FlightRefused, Runner, new_key
     from chua_mission.flight.log import FlightLog
-    from chua_mission.flight.runner import FlightRefused, Runner, new_key
-    from chua_mission.flight.world import load_flight_settings, load_world
+    from chua_mission.flight.settings import load_flight_settings, load_world
     from chua_mission.mission import load_mission
 
     if args.rate is not None and not args.rate > 0:

@@ -1,6 +1,6 @@
 """``chua-mission identify CONNECTION --profile-out FILE``: identify a vehicle's inner loop.
 
-Flies the bounded step test of :mod:`chua_mission.flight.identify` on a live vehicle, writes the
+Flies the bounded step test of ``flight/ground/identify.py`` on a live vehicle, writes the
 samples to ``FILE`` with ``-steps.csv`` for ``.toml`` beside the profile, fits the response
 model (:mod:`chua_mission.model.identify`) and writes the profile: the base profile's limits,
 offboard and link tables (``--base``, default the shipped one of the flavour) with the
@@ -114,7 +114,7 @@ def _validate(args: argparse.Namespace) -> None:
     from chua_mission.cli.paths import check_output_file
 
     check_output_file(args.profile_out, "--profile-out")  # a file, its folder made if needed
-    from chua_mission.flight.vehicle import parse_connection
+    from chua_mission.flight.vehicle.link import parse_connection
 
     parse_connection(args.connection)
 
@@ -166,7 +166,7 @@ def fit_airframe_drag(rec, st, say) -> tuple[float, float, str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from chua_mission.flight.identify import StepTestSettings, run_step_test
+    from chua_mission.flight.ground.identify import StepTestSettings, run_step_test
     from chua_mission.model.identify import fit_response, format_steps, parse_steps
     from chua_mission.model.wind import parse_wind
     from chua_mission.profiles import (

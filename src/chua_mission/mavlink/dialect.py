@@ -23,7 +23,7 @@ Public API::
     CHUA_RATE_ID                 # 77000, the CHUA_RATE message id
     CHUA_RATE_FLAGS_ARRIVED, CHUA_RATE_FLAGS_HOLD, CHUA_RATE_FLAGS_BRAKING   # flag bits
     CHUA_STATE_ID, CHUA_CONTROL_ID   # 77001, 77002: an agent's state, the GCS's orders
-                                 # (distributed flights, flight.swarmwire)
+                                 # (distributed flights, flight.swarm.wire)
     load(cache_dir=None) -> module   # (re)build if needed and import; `mavlink` is load()
     generated_path(cache_dir=None) -> Path   # where the generated module lives
     enum_name(enum, code) -> str     # e.g. enum_name("MAV_RESULT", 4) -> "MAV_RESULT_FAILED";

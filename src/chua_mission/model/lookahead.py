@@ -28,7 +28,7 @@ per agent (:func:`axis_model`):
 
 With ``compensated`` (delay compensation: a follower's setpoint carries the velocity ``v^``
 predicted to when it acts instead of ``v_s``, ``v_sp = v^ + h u``, and its acceleration the
-identified drag at ``v^``, ``u + d v^`` with :func:`drag_feedforward` d; flight/outputs.py)
+identified drag at ``v^``, ``u + d v^`` with :func:`drag_feedforward` d; control/setpoints.py)
 the loop's output is ``k (v^ - v) + c (v^ - v) + g u``: where the prediction holds
 (``v^ = v``) the follower is a double integrator of gain g, ``lam = k_v = 0``, the model of
 every agent's predictor, centralised or distributed alike (a neighbour's ``v^`` is not on

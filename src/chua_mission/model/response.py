@@ -36,7 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-# tracking setpoints (flight/setpoints.py): how far a virtual position target may run ahead of
+# tracking setpoints (control/tracking.py): how far a virtual position target may run ahead of
 # the measured position, m, and a follower's virtual velocity of the measured one, m/s
 MAX_LEAD_M = 2.0
 MAX_LEAD_M_S = 1.5

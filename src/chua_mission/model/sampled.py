@@ -214,7 +214,7 @@ class _Deviation:
 
 def _clamp_lead(target: np.ndarray, measured: np.ndarray, r: float) -> np.ndarray:
     """Pull each position target to within ``r`` of the measured position (as
-    :class:`~chua_mission.flight.setpoints.Tracking` does)."""
+    :class:`~chua_mission.flight.control.tracking.Tracking` does)."""
     d = target - measured
     n = _norms(d)[..., None]
     return np.where(n > r, measured + d * (r / np.maximum(n, 1e-300)), target)
@@ -256,7 +256,7 @@ def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: f
     otherwise the oscillator and s are integrated here. ``response``: the identified inner
     loop (module docstring; None: kinematic leaders, double-integrator followers) and
     ``follower_velocity_ff`` how followers are flown. ``leader_position_gain``: leaders flown
-    with tracking setpoints (``flight/setpoints.py``: the command integrated one period ahead
+    with tracking setpoints (``flight/control/tracking.py``: the command integrated one period ahead
     into a position target, kept within MAX_LEAD_M of the measured position, sent with the
     command as velocity feedforward), closed by the autopilot's position gain (1/s); None:
     velocity setpoints. ``lookahead``: the laws fed the states predicted over ``latency_s``
@@ -265,7 +265,7 @@ def simulate_sampled(setup: SampledSetup, T: float, rate_hz: float, latency_s: f
     ``follower_compensated`` (1/s; with ``lookahead``): the followers' setpoints carry their
     predicted velocity (the velocity one period ahead from it) and this much acceleration per
     m/s of it (the identified drag, :func:`chua_mission.model.lookahead.drag_feedforward`), as
-    flight/outputs.py sends them with delay compensation; the records are what is sent.
+    flight/control/setpoints.py sends them with delay compensation; the records are what is sent.
     None: the sampled velocity, no drag.
     ``disturbance``: the wind on the followers (module docstring; an object with ``push(w)``
     and ``step(dt)``, :class:`chua_mission.model.wind.EnsembleWind`); ``reject``: (k, k_i,

@@ -1,0 +1,329 @@
+"""Phase 7 of a distributed flight (``fly --distributed``): the ground station starts the
+transit and watches; the agents (``chua-mission agent``, one per vehicle) fly it.
+
+:class:`Monitor` is the ground station's side of the swarm network. Before the takeoff it
+waits for every agent's signed HEARTBEAT on the swarm network (an agent that is not running
+refuses the flight while the vehicles are still on the ground), and from then on answers every
+agent's signed TIMESYNC request at once with its own clock, which times the real-time flight
+(:mod:`chua_mission.flight.swarm.timesync`). At the transit it stops its
+own setpoints and sends the signed CHUA_CONTROL START (the flight id, the start time), then
+per control period reads every agent's CHUA_STATE and leader 1's CHUA_RATE and does what the
+centralised runner does with its telemetry, minus the laws: the formation errors (against its
+own copy of the reference, advanced with the rate's sequence number), the divergence guard,
+the log rows and the stop rule (:class:`~..bookkeeping.Book`), and the safety watch
+of its own vehicle links. It ends the transit with STOP (the swarm settled; the finish phase
+holds the vehicles) or HOLD (abort, a failed or silent agent under ``hold-all``, an agent
+that holds).
+
+In lockstep the period's states are those of the same sequence number (every agent counts
+periods from the START), so the ground station's rows and metrics are the centralised
+runner's, to the last digit. In real time it samples the newest states every period,
+predicted to its own time with their velocities.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+from typing import Any
+
+import numpy as np
+
+from chua_mission.flight.control.records import ReceivedRate
+from chua_mission.flight.control.reference import ReferenceGenerator
+from chua_mission.flight.control.setpoints import setpoint_kinds
+from chua_mission.flight.ground.bookkeeping import Book
+from chua_mission.flight.ground.safety import abort, fail, policy, watch
+from chua_mission.flight.ground.state import Flight, FlightRefused
+from chua_mission.flight.settings import LOCKSTEP_LATE_S, STATION_WATCHDOG_S
+from chua_mission.flight.swarm.neighbours import MAX_PREDICT_S
+from chua_mission.flight.swarm.ratelink import new_flight_id
+from chua_mission.flight.swarm.sockets import GCS, SwarmSocket, keepers
+from chua_mission.flight.swarm.timesync import TIMESYNC_ID, ReceivedTimesync, answer
+from chua_mission.flight.swarm.wire import (
+    GCS_COMPONENT_ID,
+    GCS_SYSTEM_ID,
+    HEARTBEAT_ID,
+    HOLD,
+    START,
+    STOP,
+    ReceivedHeartbeat,
+    ReceivedState,
+    SignedSender,
+    SwarmFilter,
+)
+from chua_mission.mavlink import dialect
+
+AGENTS_READY_S = 30.0  # s to wait for every agent's heartbeat on the swarm network
+START_S = 5.0  # s for every agent to answer START (at the start time) with its first state
+START_LEAD_S = 1.0  # s from the START order to the transit's start, real time
+
+
+class Monitor:
+    """The ground station on the swarm network of a distributed flight (see the module)."""
+
+    def __init__(self, f: Flight) -> None:
+        self.f = f
+        self.flight_id = new_flight_id()
+        # agent -> {seq: state} of the periods not yet booked (agents run up to the graph's
+        # diameter apart in lockstep); the newest of each agent
+        self.hist: dict[str, dict[int, ReceivedState]] = {a: {} for a in f.layout.agents}
+        self.last: dict[str, ReceivedState] = {}
+        self.alive: dict[str, float] = {}  # agent -> monotonic time of its last heartbeat
+        self.rate: ReceivedRate | None = None
+        self.seen: dict[str, int] = {}  # leader -> newest rate seq it reported applying
+        self.changed = asyncio.Event()
+        self.sock: SwarmSocket | None = None
+        self.sender = SignedSender(f.key, GCS_SYSTEM_ID, GCS_COMPONENT_ID,
+                                   flight_id=self.flight_id)
+        lay = f.layout
+        sids = {f.spec[a].system_id: a for a in lay.agents}
+        self.filter = SwarmFilter(
+            f.key, {dialect.CHUA_STATE_ID: sids, HEARTBEAT_ID: sids, TIMESYNC_ID: sids,
+                    dialect.CHUA_RATE_ID: {f.spec[lay.generating_leader].system_id: "rate"}},
+            f.mission_clock, flight_id=self.flight_id, max_rate_hz=f.settings.rate_hz,
+            known=set(sids) | {GCS_SYSTEM_ID})  # multicast loops our own frames back
+        self.control_seq = 0
+
+    def _datagram(self, data: bytes) -> None:
+        for rec in self.filter.feed(data):
+            if isinstance(rec, ReceivedState):
+                self.hist[rec.agent][rec.seq] = rec
+                if rec.agent not in self.last or rec.seq > self.last[rec.agent].seq:
+                    self.last[rec.agent] = rec
+            elif isinstance(rec, ReceivedHeartbeat):
+                self.alive[rec.agent] = time.monotonic()
+            elif isinstance(rec, ReceivedTimesync):  # the agents time the flight by our clock
+                reply = answer(rec, time.time_ns())
+                if reply is not None:
+                    self.sock.send(self.sender.pack_timesync(*reply), [rec.agent])
+            elif self.rate is None or rec.seq > self.rate.seq:
+                self.rate = rec
+        self.changed.set()
+
+    async def open(self) -> None:
+        """Open the socket and wait until every agent is on the swarm network."""
+        f = self.f
+        # impaired links: real time here (wall clock); in lockstep the agents impair what
+        # they receive from each other (flight.neighbours), the station's links stay whole
+        self.sock = SwarmSocket(f.fleet, GCS, self._datagram, tlog=f.log.tlog("swarm").write,
+                                impair=None if f.lockstep else f.impair)
+        await self.sock.open()
+        f.tasks.append(asyncio.create_task(self._heartbeats()))
+        f.event("swarm-network", mode="distributed", flight_id=f"{self.flight_id:016x}",
+                address=list(self.sock.local_address))
+        want = set(f.layout.agents)
+        f.say(f"waiting for {len(want)} agents on the swarm network ...")
+        if not await self._until(lambda: want <= set(self.alive), AGENTS_READY_S):
+            missing = sorted(want - set(self.alive))
+            raise FlightRefused(f"agents not on the swarm network after {AGENTS_READY_S:g} s: "
+                                f"{', '.join(missing)} (start `chua-mission agent MISSION "
+                                f"--fleet FLEET --agent {missing[0]}` beside its autopilot)")
+        f.say("every agent is on the swarm network")
+
+    async def _until(self, cond, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while not cond():
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return False
+            self.changed.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self.changed.wait(), left)
+        return True
+
+    def control(self, command: int, start_usec: int = 0, t0_ms: int = 0,
+                times: int = 1, u=(0.0, 0.0)) -> None:
+        for _ in range(times):
+            self.control_seq += 1
+            self.sock.send(self.sender.pack_control(command, self.control_seq, start_usec,
+                                                    t0_ms, u), self.f.layout.agents)
+
+    async def _heartbeats(self) -> None:
+        """A signed HEARTBEAT every second (a router learns this endpoint from it)."""
+        while True:
+            self.sock.send(self.sender.pack_heartbeat(), self.f.layout.agents)
+            await asyncio.sleep(1.0)
+
+    def newest(self, aid: str, seq: int | None = None) -> ReceivedState | None:
+        """The state of period ``seq`` of ``aid`` (its newest with None)."""
+        return self.last.get(aid) if seq is None else self.hist[aid].get(seq)
+
+    def booked(self, k: int) -> None:
+        """Period ``k`` is in the book: forget the states up to it."""
+        for h in self.hist.values():
+            for q in [q for q in h if q <= k]:
+                del h[q]
+
+    def filter_counters(self) -> dict[str, dict[str, int]]:
+        return {GCS: self.filter.counters.as_dict()}
+
+    def impair_counts(self) -> dict[str, Any] | None:
+        return None if self.sock is None else self.sock.impair_counts()
+
+    def send(self, sample: Any) -> None:  # the centralised network's API: nothing to send
+        pass
+
+    def close(self) -> None:
+        if self.sock is not None:
+            self.sock.close()
+
+
+async def transit(f: Flight) -> None:
+    f.phase = "transit"
+    f.event("transit", agents=sorted(f.active()))
+    mon: Monitor = f.net
+    if f.failed:  # failed before the transit, the failure policy let the others fly on
+        _abort(f, mon, f"{', '.join(sorted(f.failed))} failed before the transit: the agents "
+               "start with every vehicle")
+        return
+    m = f.mission
+    lay = f.layout
+    ids, nl, n = lay.agents, len(lay.leaders), len(lay.agents)
+    p_s, p_goal = f.read_back
+    ref = ReferenceGenerator(p_s, p_goal, m.oscillator, f.xi0, m.rate_params, m.dt, f.period)
+    ref_seq = 0
+    book = Book(f, setpoint_kinds(ids, nl, f.spec))
+    f.t0_ms = f.vehicle_time_ms()
+    # real time: the transit starts START_LEAD_S after the order (leader 1 downloads its
+    # endpoints meanwhile); this station streams the hold setpoints until then
+    start_usec = 0 if f.lockstep else time.time_ns() // 1000 + int(START_LEAD_S * 1e6)
+    f.event("start", flight_id=f"{mon.flight_id:016x}", t0_ms=f.t0_ms, start_usec=start_usec)
+    mon.control(START, start_usec, f.t0_ms, u=ref.u)
+    t_resend = time.monotonic()
+    if not f.lockstep:
+        while time.time_ns() // 1000 < start_usec - int(f.period * 1e6):
+            await f.tick(f.hold_setpoints)
+            if time.monotonic() - t_resend > 0.1:  # a START may be lost: the first counts
+                mon.control(START, start_usec, f.t0_ms, u=ref.u)
+                t_resend = time.monotonic()
+            await asyncio.sleep(max(0.0, f.period - 0.002))
+    f.t0_clock = f.clock.now() + max(0.0, start_usec / 1e6 - time.time())
+    f.t = 0.0
+    f.say(f"transit started: {n} agents fly it, {f.settings.rate_hz:g} Hz, "
+          f"{'lockstep' if f.lockstep else 'real time'}; the ground station watches")
+    wait0 = time.monotonic()
+    while not all(mon.newest(a) is not None for a in ids):
+        if time.monotonic() - wait0 > START_S:
+            silent = [a for a in ids if mon.newest(a) is None]
+            mon.control(HOLD, times=3)
+            raise FlightRefused(f"agents did not start within {START_S:g} s: "
+                                f"{', '.join(silent)}")
+        if time.monotonic() - t_resend > 0.1:  # a START may be lost: the first one counts
+            mon.control(START, start_usec, f.t0_ms, u=ref.u)
+            t_resend = time.monotonic()
+        await mon._until(lambda: False, 0.02)
+    active = f.active()
+    k = 0
+    period_start = time.perf_counter()
+    lim = f.settings.neighbour_timeout_s  # an agent silent longer on the swarm network
+    late = False  # lockstep: the last wait for the agents' states gave up
+    kept_by = {a: list(keepers(f.layout, a)) for a in ids}
+    while True:
+        f.period_starts.append(time.perf_counter())
+        if f.lockstep:
+            def dropped(a: str, k: int, active=active) -> bool:
+                # the agents that measure ``a`` went on without it: in lockstep agents stay
+                # within the graph's diameter (< n periods) of each other, so their states n
+                # periods beyond a's newest mean they dropped it (their failure policy), not
+                # that it is paused; they judge a silence first, the station follows
+                ks = [j for j in kept_by[a] if j in active] or [j for j in active if j != a]
+                newest = mon.last[a].seq if a in mon.last else -1
+                return bool(ks) and all(
+                    j in mon.last and mon.last[j].seq >= newest + n for j in ks)
+
+            def missing(k: int, active=active) -> list[str]:
+                return [a for a in active if mon.newest(a, k) is None]
+
+            def ready(k=k) -> bool:
+                r = mon.rate
+                return (r is not None and r.seq >= k) and all(
+                    dropped(a, k) for a in missing(k))
+            # simulated time stands still while an agent is paused: wait for it (a watchdog
+            # in wall time for one that never answers, then short waits while still late)
+            if not await mon._until(ready, LOCKSTEP_LATE_S if late else STATION_WATCHDOG_S):
+                f.counters["late_ticks"] += 1
+                f.counters["lockstep_watchdog"] += not late
+                late = True
+            else:
+                late = bool(missing(k))
+                f.counters["late_ticks"] += late
+            sts = {a: mon.newest(a, k) or mon.newest(a) for a in ids}
+            f.t = max(s.t for s in sts.values())  # the vehicles' time of period k
+        else:
+            f.update_time()
+            sts = {a: mon.newest(a) for a in ids}
+        # the reference copy follows leader 1's rate
+        target = k if f.lockstep else (mon.rate.seq if mon.rate is not None else ref_seq)
+        while ref_seq < target:
+            ref.advance(f.period)
+            ref_seq += 1
+        t_clock = f.t
+        if not f.lockstep and mon.rate is not None:
+            # real time: the period's time is the reference's (the newest rate's), and every
+            # state is predicted to it, so the errors compare positions and r of one instant
+            f.t = ref.t
+        P = np.empty((n, 3))
+        V = np.zeros((n, 3))
+        CMD = np.empty((n, 2))
+        sdot_applied, stale = [], []
+        for j, a in enumerate(ids):
+            st = sts[a]
+            dt = 0.0 if f.lockstep else min(max(f.t - st.t, -MAX_PREDICT_S), lim)
+            P[j, :2] = st.pos + st.vel * dt if dt else st.pos
+            P[j, 2] = st.z
+            V[j, :2] = st.vel
+            CMD[j] = st.cmd
+            if j < nl:
+                sdot_applied.append(st.sdot)
+                stale.append(bool(st.flags & dialect.mavlink.CHUA_STATE_FLAGS_RATE_STALE))
+            if a in active and (t_clock - st.t > lim):
+                fail(f, a, f"silent on the swarm network (no CHUA_STATE for "
+                     f"{t_clock - st.t:.2f} s)")
+        holding = [a for a in ids if a in active and mon.newest(a).hold]
+        E, en, lerr, ferr, inside = book.errors(P, ref.r)
+        why = book.guard(en, active, len(active) == n)
+        if why is None and holding:
+            why = f"{', '.join(holding)} hold" + _behind(mon, ids, f.period)
+        if why is not None:
+            _abort(f, mon, why)
+            break
+        book.record(P, V, CMD, E, en, lerr, ferr, inside, ref.s, ref.point_rate(),
+                    sdot_applied, stale)
+        book.progress(ref.s / ref.D, mon.rate.sdot if mon.rate is not None else 0.0,
+                      ref.T_g)
+        f.counters["ticks"] += 1
+        mon.booked(k)
+        k += 1
+        # the stop rule on the shared clock: the reference's time stops with leader 1's last
+        # rate, at the horizon, where the agents wait for this STOP without sending states
+        f.t = max(f.t, t_clock)
+        if book.stop(inside):
+            mon.control(STOP, times=3)
+            f.event("stop")
+            break
+        if not f.lockstep:
+            period_start += f.period
+            await asyncio.sleep(max(0.0, period_start - time.perf_counter()))
+        watch(f)
+        why = policy(f)
+        active = f.active()
+        if why is not None:
+            _abort(f, mon, why)
+            break
+    f.phase = "settle"
+
+
+def _behind(mon: Monitor, ids, period: float) -> str:
+    """Agents whose newest state lags the others' by more than 5 periods (silent: what the
+    holding agents are most likely holding for)."""
+    t_max = max(mon.last[a].t for a in ids)
+    late = [f"{a} ({t_max - mon.last[a].t:.2f} s)" for a in ids
+            if t_max - mon.last[a].t > 5 * period]
+    return f"; silent the longest: {', '.join(late)}" if late else ""
+
+
+def _abort(f: Flight, mon: Monitor, why: str) -> None:
+    abort(f, why, "every agent and vehicle holds")
+    mon.control(HOLD, times=3)

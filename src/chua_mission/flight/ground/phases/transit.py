@@ -1,0 +1,175 @@
+"""Phase 7, transit: the paper's laws, one control period at a time, until the goal.
+
+Each period: the newest LOCAL_POSITION_NED of every vehicle is brought into the mission plane;
+leader 1 steps its oscillator and schedule (it applies the rate it broadcast for this period);
+every other leader applies eq:leader with the rate it received over the swarm network;
+followers apply eq:follower_law; setpoints go out at once (leaders velocity, followers
+acceleration or velocity + acceleration feedforward), the altitude held; then the period is
+logged and leader 1 integrates the next period and broadcasts its rate. The rate goes to zero
+at T_g; once every agent has stayed inside the area for ``settle_s`` (or at the horizon) the
+transit ends.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import numpy as np
+
+from chua_mission.flight.control.agents import FollowerGroups, GeneratingLeader, build_agents
+from chua_mission.flight.control.reference import ReferenceGenerator
+from chua_mission.flight.control.setpoints import Outputs, mission_states
+from chua_mission.flight.ground.bookkeeping import Book
+from chua_mission.flight.ground.safety import abort, drop_failed, fail, policy, watch
+from chua_mission.flight.ground.state import Flight, quiet_collector
+
+
+def build(f: Flight) -> None:
+    """The agents, leader 1's on the endpoints read back from its autopilot."""
+    m = f.mission
+    p_s, p_goal = f.read_back
+    ref = ReferenceGenerator(p_s, p_goal, m.oscillator, f.xi0, m.rate_params, m.dt, f.period)
+    f.agents = build_agents(f.layout, m.sigma_array, m.rho_array, m.gains, ref,
+                            f.settings.rate_timeout_s)
+    drop_failed(f, sorted(f.failed))  # failed before the transit, the policy let it fly on
+
+
+def clock_words(f: Flight) -> str:
+    """``real time`` or ``real time on the vehicles' clock (0.30 vehicle s per wall s)``."""
+    if f.clock.name == "wall":
+        return "real time"
+    c = f.clock.calibrated
+    return ("real time on the vehicles' clock"
+            + (f" ({c:.2f} vehicle s per wall s at connect)" if c is not None else ""))
+
+
+async def transit(f: Flight) -> None:
+    f.phase = "transit"
+    f.event("transit", agents=sorted(f.active()),
+            clock="lockstep" if f.lockstep else f.clock.name)
+    build(f)
+    with quiet_collector():
+        await _loop(f)
+    f.phase = "settle"
+
+
+async def _loop(f: Flight) -> None:
+    lay, net = f.layout, f.net
+    ids = lay.agents  # leaders first, then followers
+    nl, n = len(lay.leaders), len(lay.agents)
+    gl_id = lay.generating_leader
+    gl: GeneratingLeader = f.agents[gl_id]  # type: ignore[assignment]
+    others = [(lid, f.agents[lid]) for lid in lay.leaders[1:]]
+    followers = [(fid, f.agents[fid]) for fid in lay.followers]
+    groups = FollowerGroups(lay, [a for _, a in followers], list(ids))
+    links = [f.links[a] for a in ids]
+    offs = np.array([[*f.frames[a].offset, f.frames[a].up] for a in ids])  # (n, 3)
+    out = Outputs(ids, nl, f.spec, offs, f.world.altitude, f.period,
+                  f.settings.delay_compensation)
+    book = Book(f, out.kinds)
+    f.t0_ms = f.vehicle_time_ms()
+    f.clock.start()
+    f.t0_clock = f.clock.now()
+    f.t = 0.0
+    sample = gl.start_rate()
+    net.send(sample)
+    f.say(f"transit started: {len(f.active())} agents, {f.settings.rate_hz:g} Hz, "
+          f"{'lockstep' if f.lockstep else clock_words(f)}")
+    active = f.active()
+    sends_all = len(active) == n
+    last_tel = np.zeros((n, 6))  # the last finite telemetry of each vehicle (NED)
+    look = None
+    if f.settings.delay_compensation:  # the laws get the states predicted over the delay
+        from chua_mission.flight.control.compensation import lookahead
+
+        look = lookahead(ids, set(lay.leaders), f.spec, f.settings.rate_hz)
+    while True:
+        if not f.lockstep:
+            # real time: the reference and the rate advance with elapsed time, not one nominal
+            # period per tick (a late tick would otherwise slow the mission clock down)
+            while sample.time < f.t - 0.5 * f.period:
+                sample = gl.advance(f.period)
+                f.counters["reference_catch_up"] += 1
+        f.period_starts.append(f.clock.now())
+        t_start_mono = time.monotonic()
+        f.gate.snapshot(ids)
+        # the newest telemetry this period uses arrived at (monotonic clock of the links)
+        last_arrival = max(lk.telemetry.local_at for lk in links)
+        tel = np.array([(lo.x, lo.y, lo.z, lo.vx, lo.vy, lo.vz)
+                        for lo in (lk.telemetry.local for lk in links)])  # (n, 6) NED
+        finite = np.isfinite(tel)
+        if not finite.all():  # never let a NaN into the laws: fail the vehicle, reuse its last
+            for j in np.flatnonzero(~finite.all(axis=1)):
+                if ids[j] in active and ids[j] not in f.failed:
+                    fail(f, ids[j], "implausible telemetry: non-finite LOCAL_POSITION_NED")
+            tel = np.where(finite, tel, last_tel)
+        last_tel = tel
+        P, V = mission_states(tel, offs)  # (n, 3) mission frame, up above origin
+        P2, V2 = P[:, :2], V[:, :2]
+        if look is not None:  # the laws get the states predicted over the delay
+            P2, V2 = look.predict(P2, V2, None if f.lockstep else f.t)
+        pos = dict(zip(ids, P2, strict=True))  # what the leaders' laws get
+        r = gl.reference_position.copy()
+        s = gl.s
+        sdot_point = gl.point_rate()
+        # leader 1 applies the rate it broadcast for this period
+        c1 = gl.step(f.provider.own_position(gl_id, pos),
+                     f.provider.leader_relations(gl_id, pos), sample.sdot)
+        await net.wait_delivered()
+        lc = [c1] + [a.step(f.t, f.provider.leader_relations(lid, pos)) for lid, a in others]
+        CMD = np.empty((n, 2))  # the laws' commands, leaders then followers
+        CMD[:nl] = [c.velocity for c in lc]
+        if f.provider.dropped:  # a failed vehicle left some neighbourhoods: one by one
+            vel2 = dict(zip(ids, V2, strict=True))
+            CMD[nl:] = [a.step(f.provider.follower_relations(fid, pos, vel2)).acceleration
+                        for fid, a in followers] or np.empty((0, 2))
+        else:  # every follower's own law, grouped (bit for bit each Follower.step)
+            groups.step(P2, V2, CMD[nl:])
+        if look is not None:
+            # as CHUA_STATE carries them (float32: a distributed flight's agents predict the
+            # same); in real time a late tick's commands act from when they are sent
+            look.sent(CMD.astype(np.float32), None if f.lockstep else f.t)
+        # formation errors (for the log and the metrics; no agent sees them)
+        E, en, lerr, ferr, inside = book.errors(P, r)
+        why = book.guard(en, active, sends_all)
+        if why is not None:
+            f.aborted = why
+            f.say(f"ABORT: {why}: every vehicle holds")
+            break
+        # setpoints: horizontal from the laws, vertical holding the altitude (ENU -> NED)
+        fut = f.gate.arm(active)
+        out.send(links, P, V, CMD, f.ms(),
+                 None if sends_all else [a not in active for a in ids],
+                 None if look is None else V2, None if f.lockstep else f.t)
+        f.counters["setpoints"] += len(active)
+        t_sent = time.monotonic()
+        f.latency.append(t_sent - last_arrival)
+        f.wake.append(t_start_mono - last_arrival)
+        # log (after the setpoints are out)
+        book.record(P, V, CMD, E, en, lerr, ferr, inside, s, sdot_point,
+                    [c.sdot_applied for c in lc], [c.rate_stale for c in lc])
+        book.progress(s / gl._reference.D, sample.sdot, gl.T_g)
+        # leader 1 integrates the coming period and broadcasts its rate
+        sample = gl.advance(f.period)
+        f.counters["ticks"] += 1
+        if book.stop(inside):
+            break
+        net.send(sample)
+        await f.wait_fresh(fut)
+        if not f.lockstep:
+            # real time: the period starts when every vehicle has reported since the last
+            # one (telemetry streams at the control rate), or 1.5 periods after the last
+            # setpoints; telemetry faster than twice the rate does not speed it up (all
+            # on the flight clock)
+            early = f.period_starts[-1] + 0.5 * f.period - f.clock.now()
+            if early > 0:
+                await asyncio.sleep(f.clock.wall(early))
+        f.update_time()
+        watch(f)
+        why = policy(f)
+        active = f.active()
+        sends_all = len(active) == n
+        if why is not None:
+            abort(f, why)
+            break

@@ -1,0 +1,425 @@
+"""The state one flight shares between its phases, and the per-period plumbing they all use.
+
+A :class:`Flight` is what :class:`~.runner.Runner` passes explicitly to each
+phase of :mod:`.phases` (connect, upload, check, takeoff, offboard, acquire,
+transit, finish). It holds the inputs (mission, fleet, world, settings, log), what the phases
+learn (links, frames, flavours, endpoints read back, agents), the live status and the counters
+of the summary. Its methods are the few operations every phase needs: a command with the
+runner's retry rule, one control period outside the transit, waiting for the period's
+telemetry, the altitude-holding setpoints and the vehicles' clock.
+
+Clocks: protocol retries always run on the wall clock (the peer retries on its wall clock); the
+control loop's time is the vehicles' simulated time in lockstep (time_boot_ms of the telemetry)
+and otherwise the flight's clock (:mod:`chua_mission.flight.vehicle.clock`): the monotonic clock, or
+the vehicles' own clock for simulators that do not run at real-time speed.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import gc
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from chua_mission.errors import ChuaMissionError, ProtocolError
+from chua_mission.fleet import Fleet
+from chua_mission.flight.control.measure import MeasurementProvider, SwarmLayout
+from chua_mission.flight.log import FlightLog
+from chua_mission.flight.settings import (
+    LOCKSTEP_LATE_S,
+    LOCKSTEP_WATCHDOG_S,
+    FlightSettings,
+    VehicleFrame,
+    World,
+)
+from chua_mission.flight.vehicle import commands as cmd
+from chua_mission.flight.vehicle.clock import WATCHDOG_S, WallClock, make_flight_clock
+from chua_mission.flight.vehicle.link import VehicleLink
+from chua_mission.mavlink import frames
+from chua_mission.mavlink.command import retries_for
+from chua_mission.mavlink.dialect import mavlink
+
+K_ALT_V = 1.0  # 1/s, altitude hold gain of velocity setpoints
+K_ALT_P, K_ALT_D = 4.0, 4.0  # 1/s^2, 1/s: altitude hold of acceleration setpoints
+
+
+@contextlib.contextmanager
+def quiet_collector():
+    """A transit loop allocates many short-lived objects and no reference cycles: move what
+    exists out of the collector's way and collect rarely, so no collection pause lands between
+    telemetry and setpoints (restored afterwards). No full collection here: on a starved
+    machine one takes longer than an autopilot waits for its next offboard setpoint (PX4's
+    loss timeout is 1 s); :func:`collect_before_control` runs it before the vehicles depend on
+    our setpoints."""
+    threshold = gc.get_threshold()
+    gc.freeze()
+    gc.set_threshold(100_000, 50, 100)
+    try:
+        yield
+    finally:
+        gc.set_threshold(*threshold)
+        gc.unfreeze()
+
+
+def collect_before_control() -> None:
+    """A full garbage collection now, before any vehicle depends on our setpoint stream (the
+    transit's :func:`quiet_collector` then only freezes what exists)."""
+    gc.collect()
+
+
+class FlightRefused(ChuaMissionError):
+    """The runner will not start: a vehicle is missing, unhealthy or the mission infeasible."""
+
+
+class NotReady(FlightRefused):
+    """A vehicle is not ready yet (unhealthy sensors, a critical state, a stream request
+    denied): ``fly`` refuses; an agent beside its autopilot waits and tries again."""
+
+
+@dataclass
+class AgentStatus:
+    """Live state of one agent (for the status table and the summary)."""
+
+    agent: str
+    system_id: int
+    mode: str = "?"
+    error: float = math.nan  # m, |formation error|
+    speed: float = math.nan  # m/s
+    flags: set[str] = field(default_factory=set)
+
+
+class Gate:
+    """Completes when every vehicle of the period has reported a LOCAL_POSITION_NED newer than
+    the one the previous period used (counted per link, so telemetry that arrives while the
+    previous period is still being computed counts)."""
+
+    def __init__(self, links: dict[str, VehicleLink]) -> None:
+        self.links = links
+        self.used: dict[str, int] = {}
+        self.pending: set[str] = set()
+        self.future: asyncio.Future | None = None
+
+    def snapshot(self, ids) -> None:
+        """Remember which sample of each vehicle this period uses."""
+        for a in ids:
+            self.used[a] = self.links[a].local_count
+
+    def arm(self, ids: set[str]) -> asyncio.Future:
+        self.pending = {a for a in ids if self.links[a].local_count <= self.used.get(a, -1)}
+        self.future = asyncio.get_running_loop().create_future()
+        if not self.pending:
+            self.future.set_result(None)
+        return self.future
+
+    def mark(self, aid: str) -> None:
+        if aid in self.pending:
+            self.pending.discard(aid)
+            if not self.pending and self.future is not None and not self.future.done():
+                self.future.set_result(None)
+
+
+class Flight:
+    """Everything one flight's phases share. See the module docstring.
+
+    p_s, p_goal: (2,) mission-plane endpoints to upload (m). key: 32-byte mission signing key
+    for CHUA_RATE (never logged). lockstep: the vehicles advance one period per setpoint.
+    horizon: keep flying until the mission horizon T instead of stopping once settled.
+    clock: what a real-time flight's time is (:mod:`chua_mission.flight.vehicle.clock`): ``"wall"``,
+    ``"vehicle"`` or a clock object; default the fleet's (``fleet.clock``).
+    """
+
+    def __init__(self, mission: Any, fleet: Fleet, world: World, settings: FlightSettings,
+                 log: FlightLog, *, p_s: np.ndarray, p_goal: np.ndarray, key: bytes,
+                 lockstep: bool = False, airborne: bool = False, land: bool = False,
+                 force: bool = False, horizon: bool = False,
+                 status: Callable[[Flight], None] | None = None,
+                 print_fn: Callable[[str], None] | None = None,
+                 rate_loss: Callable[[str, float], bool] | None = None,
+                 check: bool = True, check_trials: int | None = None,
+                 distributed: bool = False, keep_streams: bool = False,
+                 clock: str | WallClock | None = None,
+                 impair: Any = None, impair_links: bool = False,
+                 impair_report: Callable[[], Any] | None = None):
+        self.mission, self.fleet, self.world, self.settings = mission, fleet, world, settings
+        self.keep_streams = keep_streams  # leave streams the flight does not read on
+        self.log = log
+        self.p_s = np.asarray(p_s, dtype=float)
+        self.p_goal = np.asarray(p_goal, dtype=float)
+        self.key = key
+        self.lockstep, self.airborne, self.land, self.force = lockstep, airborne, land, force
+        self.horizon = horizon
+        # the agents fly the transit (`chua-mission agent`); this process starts and watches
+        self.distributed = distributed
+        self.status_cb = status
+        # swarm-network loss model (tests, what-if runs): (leader id, mission time) -> dropped
+        self.rate_loss = rate_loss
+        # impaired links (mavlink.impair.ImpairSpec): this process's swarm network, and with
+        # impair_links its vehicle links (wall clock); impair_report: what the impairment
+        # of the vehicle links did when another part of the process impairs them (the demo's
+        # emulator)
+        self.impair, self.impair_links = impair, impair_links
+        self.impair_report = impair_report
+        self.run_check, self.check_trials = check, check_trials
+        self.say = print_fn or (lambda s: None)
+        fleet.check_matches(mission.n_clusters, mission.n_followers)
+        self.layout = SwarmLayout.from_matrices(mission.leader_graph.adjacency(),
+                                                mission.follower_graph.adjacency(),
+                                                mission.gamma_array)
+        self.provider = MeasurementProvider(self.layout)
+        self.spec = fleet.by_id()
+        self.links: dict[str, VehicleLink] = {}
+        self.frames: dict[str, VehicleFrame] = {}
+        self.flavour: dict[str, str] = {}
+        self.timesync: dict[str, dict[str, float] | None] = {}
+        self.status: dict[str, AgentStatus] = {
+            a: AgentStatus(a, self.spec[a].system_id) for a in self.layout.agents}
+        self.failed: dict[str, str] = {}  # agent -> reason (failsafe applied)
+        self.policed: set[str] = set()  # failed agents the failure policy was applied to
+        self.plausibility: dict[str, tuple[int, Any]] = {}  # agent -> (time_boot_ms, sample)
+        self.limits: dict[str, Any] = {}  # agent -> plausibility.ProfileLimits
+        self.gate = Gate(self.links)
+        self.missing: set[str] = set()  # vehicles whose telemetry missed the last period
+        self.period = settings.period
+        self.t = 0.0  # mission time of the current period, s
+        self.t0_ms: int | None = None
+        self.clock = make_flight_clock(clock or fleet.clock, fleet.speed)
+        self.clock.bind(self.links, self.active)
+        if self.clock.name == "vehicle" and (lockstep or distributed):
+            raise ValueError("the vehicle clock flies centralised real-time flights only "
+                             "(lockstep flights run on the vehicles' periods; the agents of "
+                             "a distributed flight run on the wall clock)")
+        self.t0_clock: float | None = None  # the flight clock at the transit's start
+        self.phase = "connect"
+        self.progress = 0.0
+        self.rate_now = 0.0
+        self.counters = {"ticks": 0, "late_ticks": 0, "lockstep_watchdog": 0, "setpoints": 0,
+                         "rate_missing": 0,
+                         "rate_stale_periods": 0, "reference_catch_up": 0}
+        self.aborted: str | None = None  # why the flight was aborted (divergence guard, ...)
+        self.aborted_in = "transit"  # the phase it was aborted in
+        self.stopping = False  # an interrupt landed: the flight is holding its vehicles
+        self.latency: list[float] = []  # s, newest telemetry used arrived -> setpoints sent
+        self.wake: list[float] = []  # s, newest telemetry used arrived -> period starts
+        self.period_starts: list[float] = []  # s, perf_counter at each transit tick
+        self.xi0: np.ndarray | None = None
+        self.net: Any = None  # the swarm network (rate_network.SwarmNetwork) once open
+        self.agents: dict[str, Any] = {}
+        self.read_back: tuple[np.ndarray, np.ndarray] | None = None
+        self.rows: dict[str, list] = {k: [] for k in ("t", "s", "sdot", "leader_err",
+                                                      "follower_err", "all_inside")}
+        self.T_g: float | None = None
+        self.forced = False
+        self.tasks: list[asyncio.Task] = []  # background tasks closed with the flight
+        self.closers: list[Callable[[], None]] = []  # sockets and transports to close
+
+    # ------------------------------------------------------------------ log and commands
+    def event(self, kind: str, **kw: Any) -> None:
+        self.log.event(self.t if self.phase == "transit" else None, kind, **kw)
+
+    def mission_clock(self) -> float:
+        """Mission time for receive stamps: the period's (vehicle) time in lockstep, the
+        flight clock in real time."""
+        if self.lockstep or self.t0_clock is None:
+            return self.t
+        return self.clock.now() - self.t0_clock
+
+    async def command(self, aid: str, command: int, params: tuple[float, ...] = ()) -> Any:
+        """One command with the spec's retries (as many more as the link's loss needs:
+        :func:`~chua_mission.mavlink.command.retries_for` the declared impairment's loss or
+        the loss measured on the vehicle's telemetry, whichever is higher); a
+        TEMPORARILY_REJECTED answer ("retrying later should work") is retried up to 3 more
+        times, 0.5 s apart."""
+        link = self.links[aid]
+        retries = self.retries(aid)
+        for attempt in range(4):
+            machine = cmd.command(link.system_id, command, params, retries)
+            try:
+                return await link.run_machine(machine)
+            except ProtocolError:
+                code = machine.failure.code if machine.failure is not None else None
+                if attempt == 3 or code != mavlink.MAV_RESULT_TEMPORARILY_REJECTED:
+                    raise
+                await asyncio.sleep(0.5)
+
+    def retries(self, aid: str) -> int:
+        """A command's resends to ``aid`` now: :func:`~chua_mission.mavlink.command.
+        retries_for` the declared impairment's loss or the loss measured on the vehicle's
+        telemetry, whichever is higher."""
+        declared = self.impair.loss if self.impair is not None else 0.0
+        return retries_for(max(declared, self.links[aid].measured_loss()))
+
+    async def on_all(self, coros: dict[str, Any]) -> dict[str, Any]:
+        """Run one coroutine per vehicle; refuse the flight naming every vehicle that failed."""
+        keys = list(coros)
+        res = await asyncio.gather(*coros.values(), return_exceptions=True)
+        out = dict(zip(keys, res, strict=True))
+        errs = [f"{k}: {v}" for k, v in out.items() if isinstance(v, BaseException)]
+        if errs:
+            raise FlightRefused("; ".join(errs[:5]) + (" ..." if len(errs) > 5 else ""))
+        return out
+
+    def who(self, aid: str) -> str:
+        return f"{aid} (system {self.spec[aid].system_id})"
+
+    # ------------------------------------------------------------------ state
+    def state(self, aid: str) -> tuple[np.ndarray, float, np.ndarray]:
+        """(plane xy, height above the origin, plane velocity) of a vehicle, from telemetry."""
+        m = self.links[aid].telemetry.local
+        pos = self.frames[aid].position((m.x, m.y, m.z))
+        vel = VehicleFrame.velocity_enu((m.vx, m.vy, m.vz))
+        return pos[:2], float(pos[2]), vel
+
+    def active(self) -> set[str]:
+        return {a for a in self.layout.agents if a not in self.failed}
+
+    def vehicle_time_ms(self) -> int:
+        ms = [self.links[a].telemetry.local.time_boot_ms for a in self.active()
+              if self.links[a].telemetry.local is not None]
+        return max(ms) if ms else 0
+
+    def update_time(self) -> None:
+        if self.lockstep:
+            ms = self.vehicle_time_ms()
+            if self.t0_ms is not None:
+                self.t = (ms - self.t0_ms) / 1000.0
+        else:
+            self.t = self.clock.now() - self.t0_clock if self.t0_clock is not None else 0.0
+            self.clock.sample()
+
+    # ------------------------------------------------------------------ one period
+    async def wait_fresh(self, fut: asyncio.Future) -> None:
+        """Wait for the period's telemetry. Real time: up to 1.5 periods of the flight clock.
+        Lockstep: up to LOCKSTEP_WATCHDOG_S of wall time (a lockstep vehicle always answers a
+        setpoint, so a shorter wait would only mix samples of two periods when the machine
+        stalls), but only LOCKSTEP_LATE_S while a vehicle that already missed the previous
+        period is still missing (a lost link)."""
+        if self.lockstep:
+            late = bool(self.missing & self.gate.pending)
+            timeout = LOCKSTEP_LATE_S if late else LOCKSTEP_WATCHDOG_S
+        else:
+            timeout = self.clock.wall(1.5 * self.period)
+        try:
+            await asyncio.wait_for(asyncio.shield(fut), timeout)
+            self.missing = set()
+        except TimeoutError:
+            self.counters["late_ticks"] += 1
+            if self.lockstep and not late:
+                self.counters["lockstep_watchdog"] += 1
+            self.missing = set(self.gate.pending)
+
+    def ms(self) -> int:
+        return int(round(self.t * 1000.0))
+
+    def send(self, msgs: dict[str, Any]) -> None:
+        for aid, m in msgs.items():
+            self.links[aid].send(m)
+        self.counters["setpoints"] += len(msgs)
+
+    async def tick(self, build: Callable[[], dict[str, Any]]) -> None:
+        """One period outside the transit: send what ``build`` makes, wait for telemetry."""
+        from chua_mission.flight.ground.safety import watch
+
+        self.gate.snapshot(self.active())
+        fut = self.gate.arm(self.active())
+        self.send(build())
+        await self.wait_fresh(fut)
+        self.update_time()
+        watch(self)
+
+    async def ticks_until(self, cond: Callable[[], bool], limit_s: float, what: str,
+                          build: Callable[[], dict[str, Any]]) -> None:
+        """Periods of ``build``'s setpoints until ``cond()``; refuse after ``limit_s`` (of
+        the flight clock in real time; a vehicle clock that stands still gives up after its
+        wall-clock watchdog). A vehicle that fails meanwhile goes to the failure policy
+        (:func:`~chua_mission.flight.ground.safety.policy`); if that aborts the flight, the periods
+        end there with ``aborted`` set."""
+        from chua_mission.flight.ground.safety import abort, policy
+
+        start_wall = time.monotonic()
+        start = self.clock.now()
+        start_ticks = self.counters["ticks"]
+        while True:
+            why = policy(self)
+            if why is not None:
+                abort(self, why)
+                return
+            if cond():
+                return
+            await self.tick(build)
+            self.counters["ticks"] += 1
+            done_ticks = self.counters["ticks"] - start_ticks
+            if self.lockstep:
+                # give up only when both vehicle time and wall time (protocol retries run on
+                # the wall clock) have passed the limit
+                over = (time.monotonic() - start_wall > limit_s
+                        and done_ticks * self.period > limit_s)
+            else:
+                over = self.clock.now() - start > limit_s
+                if self.clock.stalled() > WATCHDOG_S:
+                    raise FlightRefused(f"could not {what}: the vehicles' clock stood still "
+                                        f"for {WATCHDOG_S:g} s of wall time")
+            if over:
+                raise FlightRefused(f"could not {what} within {limit_s:g} s")
+            if not self.lockstep:
+                await self.pace()
+
+    async def pace(self) -> None:
+        """Real time, outside the transit: wait out one control period of the flight
+        clock."""
+        await asyncio.sleep(max(0.0, self.clock.wall(self.period) - 0.002))
+
+    # ------------------------------------------------------------------ setpoints
+    def vertical(self, up: float, v_up: float) -> tuple[float, float]:
+        """(velocity, acceleration) up, holding the transit altitude (m/s, m/s^2, ENU)."""
+        e = self.world.altitude - up
+        return K_ALT_V * e, K_ALT_P * e - K_ALT_D * v_up
+
+    def setpoint_velocity(self, aid: str, v_xy: np.ndarray, up: float) -> Any:
+        vu, _ = self.vertical(up, 0.0)
+        v_ned = frames.enu_to_ned(np.array([v_xy[0], v_xy[1], vu])).tolist()
+        return cmd.setpoint(self.ms(), self.links[aid].system_id, cmd.MASK_VELOCITY,
+                            vel=v_ned)
+
+    def setpoint_acceleration(self, aid: str, a_xy: np.ndarray, vel: np.ndarray,
+                              up: float) -> tuple[Any, str]:
+        vu, au = self.vertical(up, float(vel[2]))
+        a_ned = frames.enu_to_ned(np.array([a_xy[0], a_xy[1], au])).tolist()
+        sid = self.links[aid].system_id
+        if self.spec[aid].profile.acceleration_as_velocity_feedforward:
+            # velocity target one period ahead plus the acceleration as feedforward
+            vt = vel[:2] + a_xy * self.period
+            v_ned = frames.enu_to_ned(np.array([vt[0], vt[1], vu])).tolist()
+            return cmd.setpoint(self.ms(), sid, cmd.MASK_VELOCITY_ACCELERATION,
+                                vel=v_ned, acc=a_ned), "velocity+acceleration"
+        return cmd.setpoint(self.ms(), sid, cmd.MASK_ACCELERATION, acc=a_ned), "acceleration"
+
+    def hold_setpoints(self) -> dict[str, Any]:
+        """Zero horizontal velocity (leaders) / acceleration (followers), altitude held."""
+        out = {}
+        for aid in self.active():
+            if self.links[aid].telemetry.local is None:
+                continue
+            _, up, vel = self.state(aid)
+            if aid in self.layout.leaders:
+                out[aid] = self.setpoint_velocity(aid, np.zeros(2), up)
+            else:
+                out[aid] = self.setpoint_acceleration(aid, np.zeros(2), vel, up)[0]
+        return out
+
+    def close(self) -> None:
+        for task in self.tasks:
+            task.cancel()
+        for link in self.links.values():
+            link.close()
+        for closer in self.closers:
+            closer()
+
+
+__all__ = ["Flight", "FlightRefused", "AgentStatus", "Gate", "collect_before_control",
+           "quiet_collector"]

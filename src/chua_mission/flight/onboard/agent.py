@@ -1,0 +1,555 @@
+"""``chua-mission agent``: one agent of a distributed flight, beside its own autopilot.
+
+The process holds exactly its Table-info row (docs/architecture.md,
+'Information allocation is structural'): its own vehicle link (UDP, TCP
+or serial to the autopilot: the fleet's ``companion`` connection), the agent object of
+:mod:`chua_mission.flight.control.agents` built by :func:`~..control.agents.build_agent`
+(the generating leader on the endpoints it downloads from its own autopilot, and the
+oscillator; a leader on the route direction u; a follower on its offsets), and the swarm
+network, on which it keeps only its neighbours' CHUA_STATE (and, if a leader, leader 1's
+CHUA_RATE).
+
+The flight: connect to the autopilot (the connect phase's checks, streams and frame on this
+link), wait for the ground station's signed CHUA_CONTROL START (which binds the agent to the
+flight id), then per control period:
+
+1. the vehicle's newest LOCAL_POSITION_NED, in the mission plane;
+2. broadcast the agent's own CHUA_STATE (time of validity, position, velocity, the previous
+   command) to the agents that measure it and the ground station;
+3. the neighbours' states of the same period: in lockstep, wait for exactly that period (so a
+   distributed lockstep flight is the centralised one, bit for bit); in real time take the
+   newest and predict it to this agent's time of validity with its velocity;
+4. the law (:mod:`chua_mission.model.laws` through the agent object), the setpoint on the
+   own link (:class:`~chua_mission.flight.control.setpoints.Outputs`), and for leader 1 the next
+   period's signed CHUA_RATE.
+
+A neighbour's newest state is dead-reckoned to the period's time (position + velocity x age,
+by its time of validity) for up to ``[flight] neighbour_timeout_s``; older, it is stale: with
+``on_failure = "hold-all"`` the agent holds (its autopilot's hold mode) and says so in its
+state's HOLD flag, which makes its neighbours hold in turn; with ``"continue"`` it drops the
+neighbour from its law when :func:`~chua_mission.model.graphs.reduce_graphs` shows the rest
+stays connected and anchored. The transit ends on CHUA_CONTROL STOP (the ground station then
+holds the vehicles), on HOLD (the agent holds its vehicle), or at the mission horizon without
+a ground station (the agent holds its vehicle).
+
+Time base: lockstep, the vehicles' simulated time (time_boot_ms since the START's ``t0_ms``);
+real time, the ground station's clock since the START's ``start_usec``: the agent measures its
+offset to that clock with signed TIMESYNC round trips on the swarm network
+(:mod:`chua_mission.flight.swarm.timesync`) from the moment the network opens, and refuses a START
+while the offset is unknown or uncertain by more than half a control period.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import os
+import time
+from typing import Any
+
+import numpy as np
+
+from chua_mission.errors import ProtocolError
+from chua_mission.flight.control.agents import Leader, build_agent, drop_neighbour
+from chua_mission.flight.control.records import ReceivedRate
+from chua_mission.flight.control.reference import ReferenceGenerator
+from chua_mission.flight.ground.phases import connect
+from chua_mission.flight.ground.phases.finish import impairment
+from chua_mission.flight.ground.phases.upload import download_endpoints, plane_points
+from chua_mission.flight.ground.state import (
+    Flight,
+    FlightRefused,
+    NotReady,
+    collect_before_control,
+    quiet_collector,
+)
+from chua_mission.flight.log import FlightLog
+from chua_mission.flight.onboard import transit as onboard_loop
+from chua_mission.flight.settings import LOCKSTEP_WATCHDOG_S
+from chua_mission.flight.swarm import timesync
+from chua_mission.flight.swarm.neighbours import Neighbourhood
+from chua_mission.flight.swarm.sockets import GCS, SwarmSocket
+from chua_mission.flight.swarm.timesync import TIMESYNC_ID, ClockSync, ReceivedTimesync
+from chua_mission.flight.swarm.wire import (
+    AGENT_COMPONENT_ID,
+    GCS_SYSTEM_ID,
+    HEARTBEAT_ID,
+    HOLD,
+    START,
+    STATE_HOLD,
+    STOP,
+    ReceivedControl,
+    ReceivedState,
+    SignedSender,
+    SwarmFilter,
+)
+from chua_mission.flight.vehicle import commands as cmd
+from chua_mission.flight.vehicle.link import VehicleLink
+from chua_mission.mavlink import dialect
+from chua_mission.mavlink.dialect import mavlink
+
+
+def companion_heartbeat() -> Any:
+    """The HEARTBEAT of a companion computer (MAV_TYPE_ONBOARD_CONTROLLER, no autopilot)."""
+    return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                                             mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                             mavlink.MAV_STATE_ACTIVE, 3)
+
+
+class OnboardAgent:
+    """One agent process (see the module). ``xi0``: the oscillator's initial state (used by
+    the generating leader only)."""
+
+    def __init__(self, mission: Any, fleet: Any, world: Any, settings: Any, log: FlightLog,
+                 aid: str, *, key: bytes, xi0: np.ndarray | None, lockstep: bool = False,
+                 start_timeout_s: float = 300.0, print_fn=None,
+                 clock_skew_s: float = 0.0, keep_streams: bool = False,
+                 impair: Any = None) -> None:
+        z = np.zeros(2)
+        if getattr(fleet, "clock", "wall") != "wall":
+            raise FlightRefused(f"the fleet runs at speed {fleet.speed:g} on the vehicles' "
+                                "clock: the agents fly on the wall clock only (fly it "
+                                "centralised: fly without --distributed)")
+        self.f = Flight(mission, fleet, world, settings, log, p_s=z, p_goal=z, key=key,
+                        lockstep=lockstep, print_fn=print_fn, check=False,
+                        keep_streams=keep_streams, impair=impair,
+                        impair_links=impair is not None and not lockstep)
+        f = self.f
+        if aid not in f.spec:
+            raise FlightRefused(f"--agent {aid}: not an agent of the fleet "
+                                f"({', '.join(f.layout.agents)})")
+        self.aid, self.spec = aid, f.spec[aid]
+        self.sid = self.spec.system_id
+        if aid == f.layout.generating_leader and xi0 is None:
+            raise FlightRefused(f"{aid}: the generating leader needs xi(0)")
+        self.xi0 = None if xi0 is None else np.asarray(xi0, dtype=float)
+        self.start_timeout_s = start_timeout_s
+        # this computer's clock, ns (``clock_skew_s``: a companion whose clock is that far
+        # off, to try the time sync on one computer); the offset to the ground station's
+        self._skew_ns = int(round(clock_skew_s * 1e9))
+        self.sync = ClockSync()
+        self._offset_ns = 0
+        lay = f.layout
+        self.is_leader = aid in lay.leaders
+        self.is_gl = aid == lay.generating_leader
+        # impaired links: in lockstep on the receiving side, in mission time (Neighbourhood);
+        # in real time on the sending side and the vehicle link, on the wall clock
+        self.hood = Neighbourhood(lay, aid, lockstep, impair if lockstep else None,
+                                  horizon=settings.neighbour_timeout_s)
+        self.nbrs, self.to = self.hood.nbrs, self.hood.to
+        self.lost = self.hood.lost  # neighbour -> why it was dropped
+        self.control: ReceivedControl | None = None
+        self.changed = asyncio.Event()
+        self.sock: SwarmSocket | None = None
+        self.filter: SwarmFilter | None = None
+        self.sender: SignedSender | None = None
+        self.rate_sender: Any = None
+        self.agent: Any = None
+        self.hold_reason: str | None = None
+        self.outcome = "not started"
+        self.stopping = False  # an interrupt landed: the agent is holding its vehicle
+        self.counters = {"periods": 0, "late_periods": 0, "states_sent": 0,
+                         "neighbour_waits": 0, "rates_sent": 0, "predicted": 0,
+                         "rate_stale_periods": 0, "unheard_periods": 0,
+                         "lockstep_watchdog": 0}
+        # the process's CPU over the transit (read twice, not per period: on some virtual
+        # machines a process-clock read costs tens of microseconds)
+        self.cpu_s = 0.0
+        self.transit_wall_s = 0.0
+        self.t = 0.0
+        self.k = 0  # the period (and CHUA_STATE seq)
+        self.last: tuple[np.ndarray, np.ndarray] | None = None  # own (P, V) of the period
+
+    # ------------------------------------------------------------------ swarm network
+    def wall_ns(self) -> int:
+        """This computer's clock (Unix ns)."""
+        return time.time_ns() + self._skew_ns
+
+    def clock(self) -> float:
+        """Mission time for receive stamps (lockstep: the period's time; real time: the
+        ground station's clock, through the measured offset, since the START's time)."""
+        c = self.control
+        if self.f.lockstep or c is None or c.command != START:
+            return self.t
+        return (self.wall_ns() + self._offset_ns - c.start_usec * 1000) / 1e9
+
+    def _datagram(self, data: bytes) -> None:
+        for rec in self.filter.feed(data):
+            if isinstance(rec, ReceivedState):
+                self.hood.arrive(rec)
+            elif isinstance(rec, ReceivedControl):
+                if self.control is None:  # the first START binds the agent to its flight
+                    if rec.command == START:
+                        self.filter.bind(rec.flight_id)
+                        self.control = rec
+                        self._on_start(rec)
+                elif rec.command != START:  # HOLD or STOP of the bound flight
+                    self.control = rec
+            elif isinstance(rec, ReceivedTimesync):
+                if self.sync.reply(rec.tc1, rec.ts1, self.wall_ns()):
+                    self._offset_ns = self.sync.offset_ns
+            elif isinstance(rec, ReceivedRate):
+                if self.f.lockstep:  # applied in its own period (Neighbourhood.due_rates)
+                    self.hood.arrive_rate(rec)
+                elif isinstance(self.agent, Leader):
+                    self.agent.receive(rec)
+        self.changed.set()
+
+    async def _open_swarm(self) -> None:
+        f, lay = self.f, self.f.layout
+        accept: dict[int, dict[int, str]] = {
+            dialect.CHUA_STATE_ID: {f.spec[j].system_id: j for j in self.hood.senders},
+            dialect.CHUA_CONTROL_ID: {GCS_SYSTEM_ID: GCS},
+            HEARTBEAT_ID: {GCS_SYSTEM_ID: GCS}, TIMESYNC_ID: {GCS_SYSTEM_ID: GCS}}
+        if self.is_leader and not self.is_gl:
+            accept[dialect.CHUA_RATE_ID] = {f.spec[lay.generating_leader].system_id: "rate"}
+        self.filter = SwarmFilter(f.key, accept, self.clock, flight_id=None,
+                                  max_rate_hz=f.settings.rate_hz,
+                                  known={a.system_id for a in f.fleet.agents}
+                                  | {GCS_SYSTEM_ID})
+        self.sock = SwarmSocket(f.fleet, self.aid, self._datagram,
+                                tlog=f.log.tlog("swarm").write,
+                                impair=None if f.lockstep else f.impair)
+        await self.sock.open()
+        f.closers.append(self.sock.close)
+        self.sender = SignedSender(f.key, self.sid, AGENT_COMPONENT_ID)
+        f.tasks.append(asyncio.create_task(self._heartbeats()))
+        if not f.lockstep:
+            f.tasks.append(asyncio.create_task(self._timesync()))
+
+    async def _timesync(self) -> None:
+        """TIMESYNC requests to the ground station: 5 Hz until 10 replies, then 1 Hz."""
+        while True:
+            ts1 = self.sync.request(self.wall_ns())
+            self.sock.send(self.sender.pack_timesync(0, ts1), [GCS])
+            await asyncio.sleep(0.2 if self.sync.replies < 10 else 1.0)
+
+    async def _heartbeats(self) -> None:
+        """A signed HEARTBEAT to the ground station every second: this agent is up."""
+        while True:
+            self.sock.send(self.sender.pack_heartbeat(), [GCS])
+            await asyncio.sleep(1.0)
+
+    # ------------------------------------------------------------------ the flight
+    async def run(self) -> dict[str, Any]:
+        f = self.f
+        err = None
+        try:
+            await self._connect()
+            await self._open_swarm()
+            collect_before_control()  # not later: no collection pause under offboard
+            await self._wait_start()
+            await self._prepare()
+            await self._transit()
+        except (asyncio.CancelledError, KeyboardInterrupt):
+            err = "interrupted"
+            self.stopping = True  # cli.interrupt: the interrupt landed, let the hold go out
+            await self._hold("interrupted")
+            raise
+        except FlightRefused as exc:
+            err = str(exc)
+            f.event("refused", reason=err)
+            raise
+        except BaseException as exc:
+            err = f"{type(exc).__name__}: {exc}"
+            f.event("crash", error=err)
+            await self._hold(err)
+            raise
+        finally:
+            summ = self.summary(err)
+            try:
+                f.log.write_summary(summ)
+            finally:
+                f.log.close(phase=f.phase)
+                f.close()
+        return summ
+
+    async def _connect(self) -> None:
+        f, aid = self.f, self.aid
+        f.phase = "connect"
+        tl = f.log.tlog(f"{aid}-sys{self.sid}")
+        link = VehicleLink(aid, self.spec.agent_connection, self.sid, own_system_id=self.sid,
+                           own_component_id=AGENT_COMPONENT_ID, tlog=tl.write,
+                           local_port=self.spec.companion_port,
+                           impair=f.impair if f.impair_links else None)
+        await link.open()
+        f.links[aid] = link
+        f.tasks.append(asyncio.create_task(cmd.heartbeats([link], msg=companion_heartbeat())))
+        f.say(f"{aid}: connecting to system {self.sid} on {link.connection} ...")
+        await self._until_ready()
+        if not (f.lockstep or f.keep_streams):
+            await connect.quiet_streams(f, aid)
+        f.event("connected", agent=aid, system_id=self.sid, flavour=f.flavour[aid],
+                connection=link.connection, frame_offset=f.frames[aid].offset)
+        if not self.is_leader:
+            self._build()
+        f.say(f"{aid}: connected ({f.flavour[aid]}); neighbours "
+              f"{', '.join(self.nbrs) or 'none'}")
+
+    async def _until_ready(self) -> None:
+        """``fly``'s connect checks on the own autopilot, retried every second while it is
+        not ready (not up yet, sensors unhealthy, a stream request denied: a companion often
+        boots before its autopilot, and PX4 reports its position control unhealthy for a
+        while after boot), for at most ``start_timeout_s``; other refusals at once."""
+        f, aid = self.f, self.aid
+        deadline = time.monotonic() + self.start_timeout_s
+        said = None
+        while True:
+            try:
+                await connect._one(f, aid, {})
+                return
+            except (NotReady, ProtocolError) as exc:
+                why = str(exc)
+                if time.monotonic() + 1.0 >= deadline:
+                    raise FlightRefused(f"{aid}: its autopilot was not ready within "
+                                        f"{self.start_timeout_s:g} s (--start-timeout): "
+                                        f"{why}") from None
+                if why != said:
+                    f.say(f"{aid}: autopilot not ready ({why}); trying again every second")
+                    f.event("not-ready", reason=why)
+                    said = why
+            await asyncio.sleep(1.0)
+
+    async def _prepare(self) -> None:
+        """After START (the ground station has uploaded the endpoints by then): leader 1
+        downloads them from its own autopilot and builds its reference on them; in real
+        time every agent then waits for the start time."""
+        f, aid = self.f, self.aid
+        if self.is_gl:  # leader 1 flies the endpoints its own autopilot stores
+            back, got = await download_endpoints(f, aid)
+            if len(got) != 2:
+                raise FlightRefused(f"{f.who(aid)}: its mission has {len(back)} items, not "
+                                    "the two endpoints (they are uploaded by `fly`)")
+            p_s, p_goal = plane_points(f, got)
+            f.read_back = (p_s, p_goal)
+            m = f.mission
+            ref = ReferenceGenerator(p_s, p_goal, m.oscillator, self.xi0, m.rate_params, m.dt,
+                                     f.period)
+            f.event("endpoints", read_back=[p_s, p_goal])
+            self._build(reference=ref)
+        if not f.lockstep and self.clock() < 0:
+            await asyncio.sleep(-self.clock())
+
+    def _on_start(self, c: ReceivedControl) -> None:
+        """A leader stores u: the route read back from leader 1's autopilot, sent with START
+        (built at once, so the rate that follows the START finds its receiver)."""
+        if self.agent is None and not self.is_gl and abs(float(np.hypot(c.u[0], c.u[1]))
+                                                          - 1.0) < 1e-6:
+            self._build(u=c.u)
+
+    def _build(self, **kw) -> None:
+        m = self.f.mission
+        self.agent = build_agent(self.f.layout, self.aid, m.sigma_array, m.rho_array, m.gains,
+                                 rate_timeout=self.f.settings.rate_timeout_s, **kw)
+
+    async def _wait_start(self) -> None:
+        f = self.f
+        f.phase = "wait-start"
+        f.say(f"{self.aid}: waiting for the ground station's START "
+              f"(up to {self.start_timeout_s:g} s)")
+        deadline = time.monotonic() + self.start_timeout_s
+        while self.control is None:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise FlightRefused(f"{self.aid}: no START from the ground station within "
+                                    f"{self.start_timeout_s:g} s")
+            self.changed.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self.changed.wait(), min(left, 1.0))
+        c = self.control
+        if c.command != START:
+            raise FlightRefused(f"{self.aid}: the ground station sent {c.name} before START")
+        if not f.lockstep:
+            self._check_sync(c)
+        f.event("start", flight_id=f"{c.flight_id:016x}", t0_ms=c.t0_ms,
+                start_usec=c.start_usec, u=c.u.tolist(),
+                clock_sync=None if f.lockstep else self.sync.as_dict())
+        if self.agent is None and not self.is_gl:
+            raise FlightRefused(f"{self.aid}: START carries u = {c.u.tolist()}: not a unit "
+                                "vector")
+        self.sender.flight_id = c.flight_id
+        if self.is_gl:  # its own signing stream (link id 1): timestamps never interleave
+            from chua_mission.flight.swarm.ratelink import RateSender
+
+            self.rate_sender = RateSender(f.key, self.sid, AGENT_COMPONENT_ID, link_id=1,
+                                          flight_id=c.flight_id)
+
+    def _check_sync(self, c: ReceivedControl) -> None:
+        """Real time: the START's time is on the ground station's clock; refuse it while
+        this agent's offset to that clock is unknown or too uncertain."""
+        s = self.sync
+        why = timesync.refusal(s, 0.5 * self.f.period)
+        if why is not None:
+            raise FlightRefused(f"{self.aid}: {why}")
+        if abs(self.clock()) > 10.0:
+            raise FlightRefused(f"{self.aid}: START for {c.start_usec / 1e6:.3f} s (Unix) is "
+                                f"{self.clock():+.1f} s from the ground station's clock as "
+                                "measured: refused")
+        self.f.say(f"{self.aid}: clock {-s.offset_ns / 1e6:+.3f} ms from the ground "
+                   f"station's (+-{s.error_ns / 1e6:.3f} ms, {s.replies} TIMESYNC replies)")
+
+    def _send_rate(self, sample) -> None:
+        lay = self.f.layout
+        self.sock.send(self.rate_sender.pack(sample.time, sample.seq, sample.sdot,
+                                             sample.arrived, hold=False),
+                       list(lay.leaders[1:]) + [GCS])
+        self.counters["rates_sent"] += 1
+
+    async def _own_sample(self, used: tuple[int, int], earliest: float = 0.0) -> bool:
+        """Wait for a LOCAL_POSITION_NED newer than ``used`` (count, time_boot_ms; lockstep:
+        a later vehicle time), and not before ``earliest`` (perf_counter; real time: no
+        faster than twice the rate whatever the telemetry does); False if none came in
+        time. One future and at most two timer handles a period (asyncio.wait_for would wrap
+        the wait in a task every period: a measurable share of an agent's CPU at 50 Hz)."""
+        f, link = self.f, self.f.links[self.aid]
+        timeout = LOCKSTEP_WATCHDOG_S if f.lockstep else 1.5 * f.period
+
+        def new() -> bool:
+            if f.lockstep:
+                return link.telemetry.local.time_boot_ms > used[1]
+            return link.local_count > used[0]
+
+        loop = asyncio.get_running_loop()
+        wait_s = earliest - time.perf_counter()
+        if new() and wait_s <= 0:
+            return True
+        fut = loop.create_future()
+
+        def ready(value: bool) -> None:
+            if not fut.done():
+                fut.set_result(value)
+
+        def arrived(lk) -> None:
+            if new():
+                early = earliest - time.perf_counter()
+                if early > 0:
+                    loop.call_later(early, ready, True)
+                else:
+                    ready(True)
+
+        link.on_local = arrived
+        timer = loop.call_later(max(timeout, wait_s), ready, False)
+        if new():
+            arrived(link)
+        try:
+            return await fut or new()
+        finally:
+            timer.cancel()
+            link.on_local = None
+
+    def _policy(self, stale: list[str], t: float) -> str | None:
+        """The failure policy for stale (or holding) neighbours: the reason to hold, or None
+        once they are dropped (``continue`` on graphs that stay connected and anchored)."""
+        f = self.f
+        held = [j for j in stale if (s := self.hood.newest(j)) is not None and s.hold]
+        names = ", ".join(stale)
+        if held:
+            return f"neighbour {', '.join(held)} holds"
+        if f.settings.on_failure == "hold-all":
+            return f"neighbour {names} stale (> {f.settings.neighbour_timeout_s:g} s): " \
+                   "failure policy hold-all"
+        from chua_mission.model.graphs import reduce_graphs
+
+        lay, m = f.layout, f.mission
+        gone = set(self.lost) | set(stale)
+        fl = [lay.index_of[a] - 1 for a in gone if a in lay.leaders]
+        ff = [(lay.cluster_of[a] - 1, lay.index_of[a] - 1) for a in gone if a in lay.followers]
+        red = reduce_graphs(m.leader_graph, m.follower_graph, m.gamma_array, fl, ff)
+        if not red.ok:
+            return f"neighbour {names} stale and the rest cannot continue: " \
+                   f"{'; '.join(red.reasons)}"
+        for j in stale:
+            self.lost[j] = "stale"
+            drop_neighbour(self.agent, j)
+            f.provider.drop(j)
+        f.event("continue-without", agents=stale, at=t)
+        f.say(f"{self.aid}: neighbour {names} stale: continuing without it")
+        return None
+
+    async def _transit(self) -> None:
+        cpu0, wall0 = os.times(), time.monotonic()
+        try:
+            with quiet_collector():
+                await onboard_loop.transit(self)
+        finally:
+            cpu1 = os.times()
+            self.cpu_s = cpu1.user + cpu1.system - cpu0.user - cpu0.system
+            self.transit_wall_s = time.monotonic() - wall0
+
+    async def _horizon(self) -> None:
+        """The mission's horizon: the ground station's STOP is due now; without it (the
+        station is gone) the agent holds its vehicle itself, as planned (not a failure)."""
+        f = self.f
+        await self._until_control(2.0)
+        if self.control.command == STOP:
+            self.outcome = "stopped by the ground station"
+            f.event("stop")
+            return
+        if self.control.command == HOLD:
+            await self._hold("HOLD from the ground station")
+            return
+        self.outcome = "horizon reached without the ground station's STOP: held"
+        f.event("horizon", note="no STOP from the ground station: the agent holds its vehicle")
+        f.say(f"{self.aid}: mission horizon, no STOP from the ground station: holding")
+        await self._hold_mode()
+
+    async def _until_control(self, timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        while self.control.command == START and time.monotonic() < deadline:
+            self.changed.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self.changed.wait(), deadline - time.monotonic())
+
+    async def _hold(self, why: str) -> None:
+        """Stop the law: the autopilot's hold mode, and HOLD in this agent's state."""
+        f, aid = self.f, self.aid
+        self.hold_reason = why
+        self.outcome = f"held: {why}"
+        f.event("hold", reason=why, at=self.t)
+        f.say(f"{aid}: {why}: holding")
+        if self.sender is not None and self.sock is not None and self.last is not None:
+            P, V = self.last
+            with contextlib.suppress(Exception):
+                for _ in range(3):  # a datagram may be lost: the neighbours must learn it
+                    self.k += 1
+                    self.sock.send(self.sender.pack_state(self.t, self.k, P[:2], P[2], V[:2],
+                                                          flags=STATE_HOLD), self.to)
+        await self._hold_mode()
+
+    async def _hold_mode(self) -> None:
+        """The own vehicle to its autopilot's hold mode (best effort, 5 s)."""
+        f, aid = self.f, self.aid
+        if aid in f.flavour:
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(f.command(aid, mavlink.MAV_CMD_DO_SET_MODE,
+                                                 cmd.set_mode_params(f.flavour[aid], "hold")),
+                                       5.0)
+
+    def summary(self, error: str | None) -> dict[str, Any]:
+        f = self.f
+        degraded = []
+        if self.hold_reason:
+            degraded.append(f"held: {self.hold_reason}")
+        if self.lost:
+            degraded.append("flew without " + ", ".join(sorted(self.lost)))
+        periods = max(1, self.counters["periods"])
+        self.counters["neighbour_waits"] = self.hood.waits
+        self.counters["lockstep_watchdog"] = self.hood.watchdog
+        self.counters["predicted"] = self.hood.predicted
+        return {
+            "agent": self.aid, "system_id": self.sid,
+            "complete": error is None and not degraded
+            and self.outcome.startswith(("stopped", "horizon")),
+            "outcome": self.outcome, "degraded": degraded, "error": error,
+            "clock": "lockstep" if f.lockstep else "realtime",
+            "rate_hz": f.settings.rate_hz, "neighbours": self.nbrs,
+            "counters": self.counters,
+            "swarm_filter": self.filter.counters.as_dict() if self.filter else {},
+            "clock_sync": None if f.lockstep else self.sync.as_dict(),
+            "impairment": impairment(f, self.hood if f.lockstep else self.sock),
+            "swarm_bytes": {"out": self.sock.bytes_out if self.sock else 0,
+                            "in": self.sock.bytes_in if self.sock else 0},
+            "cpu_s_per_period": self.cpu_s / periods,  # the process's, over the transit
+            "cpu_share": self.cpu_s / self.transit_wall_s if self.transit_wall_s else None,
+            "duration_s": self.t,
+        }
