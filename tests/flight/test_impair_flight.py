@@ -90,7 +90,7 @@ async def test_30_percent_burst_loss_stays_safe_and_says_how_it_ended(tmp_path):
 async def test_distributed_lockstep_agents_fly_impaired_links_within_1_5x(tmp_path):
     # the agents impair what they receive from each other in mission time (flight/
     # neighbours.py), the emulator the vehicle uplinks; clean, the distributed lockstep
-    # flight is the centralised one to the last digit (tests/flight/test_distributed.py)
+    # flight is the centralised one to the last digit (tests/flight/ground/test_distributed.py)
     clean, rows_c = await fly(tmp_path, "clean", None)
     runs = [await run_demo(load_mission(THREE), log_dir=tmp_path / f"dist{i}", T=T,
                            ideal=False, mission_path=THREE, distributed="tasks",

@@ -128,7 +128,7 @@ def test_sitl_prepare_sets_a_profiles_tuning_on_px4_and_reads_back(px4_fleet):
     MPC_XY_VEL_P_ACC = 2.5, as the session's fleet has them) and PX4 keeps them; another
     value set the same way reads back too, and the profile's is restored for the session's
     other flights. (`fly`'s
-    warning about a vehicle that differs: tests/flight/test_runner.py, same ParamReader.)"""
+    warning about a vehicle that differs: tests/flight/ground/test_runner.py, same ParamReader.)"""
     import asyncio
 
     from chua_mission import sitl as launcher

@@ -24,7 +24,7 @@ from chua_mission.mavlink.dialect import mavlink, new_codec
 from chua_mission.mission import load_mission
 from chua_mission.profiles import builtin_profile_path, load_profile
 
-HERE = Path(__file__).resolve().parent
+HERE = Path(__file__).resolve().parents[1]  # tests/flight: small.toml and the shared helpers
 ROOT = HERE.parents[1]
 SMALL = HERE / "small.toml"  # trial 2 reaches the goal at T_g = 7.5 s
 

@@ -21,7 +21,7 @@ from chua_mission.flight.vehicle import clock as fclock
 from chua_mission.flight.vehicle.clock import VehicleClock, WallClock, make_flight_clock
 from chua_mission.mission import load_mission
 
-from .test_cli_flight import CLI, SMALL, fleet_file, start_emulator
+from ..test_cli_flight import CLI, SMALL, fleet_file, start_emulator
 
 # ---------------------------------------------------------------------------------------------
 # the clock

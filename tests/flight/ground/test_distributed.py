@@ -21,9 +21,9 @@ from chua_mission.flight.swarm.wire import SignedSender
 from chua_mission.mission import load_mission
 from chua_mission.swarmdemo import ROUTER_VAR
 
-from .netcaps import multicast_here
+from ..netcaps import multicast_here
 
-HERE = Path(__file__).resolve().parent
+HERE = Path(__file__).resolve().parents[1]  # tests/flight: small.toml and the shared helpers
 SMALL = HERE / "small.toml"  # 2 clusters of 3, 20 m; trial 2 reaches the goal at 7.5 s
 # every test here flies a whole distributed mission (agent tasks or processes): slow
 pytestmark = pytest.mark.slow

@@ -17,9 +17,9 @@ from chua_mission.flight.settings import load_flight_settings
 from chua_mission.mission import load_mission
 from chua_mission.profiles import resolve_profile
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 SWARM = ROOT / "missions" / "sitl" / "3x10-60m.toml"
-SMALL = Path(__file__).parent / "small.toml"
+SMALL = Path(__file__).resolve().parents[1] / "small.toml"
 
 
 def events(log_dir) -> list[dict]:

@@ -14,7 +14,7 @@ from chua_mission.flight.log import read_trajectory
 from chua_mission.mission import load_mission
 from chua_mission.profiles import resolve_profile
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 
 
 def test_tracking_integrates_leader_velocity_and_follower_acceleration_exactly():

@@ -28,7 +28,7 @@ from chua_mission.flight.swarm.wire import (
 from chua_mission.mavlink.dialect import CHUA_CONTROL_ID, CHUA_STATE_ID, new_codec, pack_message
 from chua_mission.profiles import resolve_profile
 
-from .netcaps import multicast_here
+from ..netcaps import multicast_here
 
 KEY = bytes(range(32))
 OTHER_KEY = bytes(range(1, 33))

@@ -30,7 +30,7 @@ from chua_mission.mission import load_mission
 from chua_mission.profiles import builtin_profile_path, load_profile
 from chua_mission.swarmdemo import free_ports
 
-SMALL = Path(__file__).resolve().parent / "small.toml"
+SMALL = Path(__file__).resolve().parents[1] / "small.toml"
 XY_CONTROL = 0x4000
 ME = "F1.2"
 

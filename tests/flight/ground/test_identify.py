@@ -21,7 +21,7 @@ from chua_mission.model.identify import parse_steps
 from chua_mission.model.wind import CALM, Wind
 from chua_mission.profiles import load_profile, resolve_profile
 
-SRC = Path(__file__).resolve().parents[2] / "src"
+SRC = Path(__file__).resolve().parents[3] / "src"
 TIMEOUT = 150.0
 
 

@@ -20,7 +20,7 @@ from chua_mission.mission import load_mission
 from chua_mission.model.layout import SwarmLayout
 from chua_mission.profiles import resolve_profile
 
-HERE = Path(__file__).resolve().parent
+HERE = Path(__file__).resolve().parents[1]  # tests/flight: small.toml and the shared helpers
 
 
 class _Agent:
