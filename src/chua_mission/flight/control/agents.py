@@ -19,9 +19,10 @@ Follower            rho_l (anchored only), rho_l-rho_m      rel. pos./vel. to fo
 Inputs reach an agent through small frozen records (:class:`LeaderRelations`,
 :class:`FollowerRelations`, :class:`ReceivedRate`) built by a
 :class:`~chua_mission.flight.control.measure.MeasurementProvider` that hands each agent its allowed
-relations only, so a later deployment with one agent process per vehicle can feed the same
-objects from the swarm network instead of from the runner. Every class uses ``__slots__``:
-no attribute can be attached to an agent after construction.
+relations only, so the onboard agent (``flight/onboard/agent.py``, one process per vehicle)
+feeds the same objects from the swarm network (``flight/swarm/neighbours.py``) as the runner
+does. Every class uses ``__slots__``: no attribute can be attached to an agent after
+construction.
 
 The commands are the model's per-agent laws (docs/architecture.md, 'One law, two uses'):
 :func:`chua_mission.model.laws.leader_velocity` (eq:leader) and

@@ -18,8 +18,8 @@ at ``v^`` (:func:`~chua_mission.model.lookahead.drag_feedforward`). The autopilo
 then ``g a`` (its velocity loop no longer pulls the vehicle back to the velocity of a sample
 one delay old, and the law need not hold an error against the drag).
 
-The vertical axis holds the transit altitude: leaders by velocity ``K_ALT_V e``, followers by
-acceleration ``K_ALT_P e - K_ALT_D v_up``. Mission plane ENU in, NED on the wire.
+The vertical axis holds the transit altitude (:mod:`.altitude`): leaders by velocity, followers
+by acceleration. Mission plane ENU in, NED on the wire.
 """
 
 from __future__ import annotations
@@ -29,8 +29,8 @@ from typing import Any
 
 import numpy as np
 
+from chua_mission.flight.control.altitude import climb_acceleration, climb_velocity
 from chua_mission.flight.control.tracking import Tracking
-from chua_mission.flight.ground.state import K_ALT_D, K_ALT_P, K_ALT_V
 from chua_mission.flight.vehicle import commands as cmd
 from chua_mission.mavlink import frames
 from chua_mission.mavlink.offboard import MASK_POS_VEL, MASK_POS_VEL_ACC
@@ -100,14 +100,14 @@ class Outputs:
         SP[:, :2] = CMD
         if self.drag.any():  # the acceleration the autopilot needs against its drag
             SP[nl:, :2] += self.drag[:, None] * Vc[nl:]
-        SP[:nl, 2] = K_ALT_V * ez[:nl]  # leaders: velocity up
-        SP[nl:, 2] = K_ALT_P * ez[nl:] - K_ALT_D * V[nl:, 2]  # followers: acceleration up
+        SP[:nl, 2] = climb_velocity(ez[:nl])  # leaders: velocity up
+        SP[nl:, 2] = climb_acceleration(ez[nl:], V[nl:, 2])  # followers: acceleration up
         SPN = frames.enu_to_ned(SP).tolist()
         VTN = None
         if ff.any():
             VT = np.empty((n - nl, 3))
             VT[:, :2] = Vc[nl:] + CMD[nl:] * self.period
-            VT[:, 2] = K_ALT_V * ez[nl:]
+            VT[:, 2] = climb_velocity(ez[nl:])
             VTN = frames.enu_to_ned(VT).tolist()
         if self.tracker is not None:
             dt = None
@@ -142,6 +142,24 @@ class Outputs:
                                        acc=SPN[j])
             else:
                 links[j].send_setpoint(ms, cmd.MASK_ACCELERATION, acc=SPN[j])
+
+
+def hold_setpoint(ms: int, sid: int, leader: bool, up: float, vel: np.ndarray, alt: float,
+                  feedforward: bool) -> Any:
+    """The setpoint that holds a vehicle where it is (``up``, ``vel``: its height and (3,)
+    velocity, mission plane ENU), the altitude ``alt`` held: a leader zero horizontal
+    velocity, a follower zero horizontal acceleration (``feedforward``: its profile's
+    ``acceleration_as_velocity_feedforward``, the velocity one period ahead with it)."""
+    e = alt - up
+    if leader:
+        v_ned = frames.enu_to_ned(np.array([0.0, 0.0, climb_velocity(e)])).tolist()
+        return cmd.setpoint(ms, sid, cmd.MASK_VELOCITY, vel=v_ned)
+    a_ned = frames.enu_to_ned(np.array([0.0, 0.0, climb_acceleration(e, float(vel[2]))])).tolist()
+    if feedforward:
+        vt = vel[:2] + 0.0  # the velocity one period ahead under zero acceleration
+        v_ned = frames.enu_to_ned(np.array([vt[0], vt[1], climb_velocity(e)])).tolist()
+        return cmd.setpoint(ms, sid, cmd.MASK_VELOCITY_ACCELERATION, vel=v_ned, acc=a_ned)
+    return cmd.setpoint(ms, sid, cmd.MASK_ACCELERATION, acc=a_ned)
 
 
 def mission_states(tel: np.ndarray, offs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

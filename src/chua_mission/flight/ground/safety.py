@@ -23,9 +23,11 @@ import contextlib
 import time
 
 from chua_mission.errors import ChuaMissionError
+from chua_mission.flight.control.failure import cannot_continue
 from chua_mission.flight.ground.state import Flight
 from chua_mission.flight.settings import STATION_WATCHDOG_S
 from chua_mission.flight.vehicle import commands as cmd
+from chua_mission.flight.vehicle.health import left_our_control
 from chua_mission.flight.vehicle.plausibility import ProfileLimits, TelemetrySample, plausible
 from chua_mission.mavlink import frames
 from chua_mission.mavlink.dialect import mavlink
@@ -43,11 +45,8 @@ def watch(f: Flight) -> None:
         reason = stale(f, aid, now_ms)
         if reason is None:
             reason = _implausible(f, aid)
-        if reason is None and not tel.armed:
-            reason = "disarmed in flight"
-        if (reason is None and f.phase != "offboard"
-                and tel.custom_mode != cmd.offboard_mode(f.flavour[aid])):
-            reason = f"left offboard (custom_mode {tel.custom_mode:#x})"
+        if reason is None:
+            reason = left_our_control(tel, f.flavour[aid], offboard=f.phase != "offboard")
         if reason is not None:
             fail(f, aid, reason)
 
@@ -102,20 +101,15 @@ def _implausible(f: Flight, aid: str) -> str | None:
 def apply_failure_policy(f: Flight, new: list[str]) -> str | None:
     """Vehicles ``new`` just failed. ``hold-all``: the reason to abort the flight.
     ``continue``: drop them from their neighbours' laws if the remaining leader graph stays
-    connected and every follower component anchored (model.graphs.reduce_graphs), else the
+    connected and every follower component anchored (control/failure.py), else the
     reason to abort. Before the transit the laws are not built yet: the transit drops every
     vehicle failed by then (:func:`drop_failed`)."""
     names = ", ".join(f"{a} ({f.failed[a]})" for a in new)
     if f.settings.on_failure == "hold-all":
         return f"{names} failed: failure policy hold-all"
-    from chua_mission.model.graphs import reduce_graphs
-
-    lay, m = f.layout, f.mission
-    fl = [lay.index_of[a] - 1 for a in f.failed if a in lay.leaders]
-    ff = [(lay.cluster_of[a] - 1, lay.index_of[a] - 1) for a in f.failed if a in lay.followers]
-    red = reduce_graphs(m.leader_graph, m.follower_graph, m.gamma_array, fl, ff)
-    if not red.ok:
-        return f"{names} failed and the rest cannot continue: {'; '.join(red.reasons)}"
+    why = cannot_continue(f.layout, f.mission, f.failed)
+    if why is not None:
+        return f"{names} failed and the rest cannot continue: {why}"
     for a in new:
         f.provider.drop(a)
     drop_failed(f, new)

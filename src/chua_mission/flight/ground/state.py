@@ -20,7 +20,6 @@ import asyncio
 import contextlib
 import gc
 import math
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -30,6 +29,7 @@ import numpy as np
 from chua_mission.errors import ChuaMissionError, ProtocolError
 from chua_mission.fleet import Fleet
 from chua_mission.flight.control.measure import MeasurementProvider, SwarmLayout
+from chua_mission.flight.control.setpoints import hold_setpoint
 from chua_mission.flight.log import FlightLog
 from chua_mission.flight.settings import (
     LOCKSTEP_LATE_S,
@@ -39,14 +39,10 @@ from chua_mission.flight.settings import (
     World,
 )
 from chua_mission.flight.vehicle import commands as cmd
-from chua_mission.flight.vehicle.clock import WATCHDOG_S, WallClock, make_flight_clock
+from chua_mission.flight.vehicle.clock import WallClock, make_flight_clock
 from chua_mission.flight.vehicle.link import VehicleLink
-from chua_mission.mavlink import frames
 from chua_mission.mavlink.command import retries_for
 from chua_mission.mavlink.dialect import mavlink
-
-K_ALT_V = 1.0  # 1/s, altitude hold gain of velocity setpoints
-K_ALT_P, K_ALT_D = 4.0, 4.0  # 1/s^2, 1/s: altitude hold of acceleration setpoints
 
 
 @contextlib.contextmanager
@@ -321,84 +317,12 @@ class Flight:
             self.links[aid].send(m)
         self.counters["setpoints"] += len(msgs)
 
-    async def tick(self, build: Callable[[], dict[str, Any]]) -> None:
-        """One period outside the transit: send what ``build`` makes, wait for telemetry."""
-        from chua_mission.flight.ground.safety import watch
-
-        self.gate.snapshot(self.active())
-        fut = self.gate.arm(self.active())
-        self.send(build())
-        await self.wait_fresh(fut)
-        self.update_time()
-        watch(self)
-
-    async def ticks_until(self, cond: Callable[[], bool], limit_s: float, what: str,
-                          build: Callable[[], dict[str, Any]]) -> None:
-        """Periods of ``build``'s setpoints until ``cond()``; refuse after ``limit_s`` (of
-        the flight clock in real time; a vehicle clock that stands still gives up after its
-        wall-clock watchdog). A vehicle that fails meanwhile goes to the failure policy
-        (:func:`~chua_mission.flight.ground.safety.policy`); if that aborts the flight, the periods
-        end there with ``aborted`` set."""
-        from chua_mission.flight.ground.safety import abort, policy
-
-        start_wall = time.monotonic()
-        start = self.clock.now()
-        start_ticks = self.counters["ticks"]
-        while True:
-            why = policy(self)
-            if why is not None:
-                abort(self, why)
-                return
-            if cond():
-                return
-            await self.tick(build)
-            self.counters["ticks"] += 1
-            done_ticks = self.counters["ticks"] - start_ticks
-            if self.lockstep:
-                # give up only when both vehicle time and wall time (protocol retries run on
-                # the wall clock) have passed the limit
-                over = (time.monotonic() - start_wall > limit_s
-                        and done_ticks * self.period > limit_s)
-            else:
-                over = self.clock.now() - start > limit_s
-                if self.clock.stalled() > WATCHDOG_S:
-                    raise FlightRefused(f"could not {what}: the vehicles' clock stood still "
-                                        f"for {WATCHDOG_S:g} s of wall time")
-            if over:
-                raise FlightRefused(f"could not {what} within {limit_s:g} s")
-            if not self.lockstep:
-                await self.pace()
-
     async def pace(self) -> None:
         """Real time, outside the transit: wait out one control period of the flight
         clock."""
         await asyncio.sleep(max(0.0, self.clock.wall(self.period) - 0.002))
 
     # ------------------------------------------------------------------ setpoints
-    def vertical(self, up: float, v_up: float) -> tuple[float, float]:
-        """(velocity, acceleration) up, holding the transit altitude (m/s, m/s^2, ENU)."""
-        e = self.world.altitude - up
-        return K_ALT_V * e, K_ALT_P * e - K_ALT_D * v_up
-
-    def setpoint_velocity(self, aid: str, v_xy: np.ndarray, up: float) -> Any:
-        vu, _ = self.vertical(up, 0.0)
-        v_ned = frames.enu_to_ned(np.array([v_xy[0], v_xy[1], vu])).tolist()
-        return cmd.setpoint(self.ms(), self.links[aid].system_id, cmd.MASK_VELOCITY,
-                            vel=v_ned)
-
-    def setpoint_acceleration(self, aid: str, a_xy: np.ndarray, vel: np.ndarray,
-                              up: float) -> tuple[Any, str]:
-        vu, au = self.vertical(up, float(vel[2]))
-        a_ned = frames.enu_to_ned(np.array([a_xy[0], a_xy[1], au])).tolist()
-        sid = self.links[aid].system_id
-        if self.spec[aid].profile.acceleration_as_velocity_feedforward:
-            # velocity target one period ahead plus the acceleration as feedforward
-            vt = vel[:2] + a_xy * self.period
-            v_ned = frames.enu_to_ned(np.array([vt[0], vt[1], vu])).tolist()
-            return cmd.setpoint(self.ms(), sid, cmd.MASK_VELOCITY_ACCELERATION,
-                                vel=v_ned, acc=a_ned), "velocity+acceleration"
-        return cmd.setpoint(self.ms(), sid, cmd.MASK_ACCELERATION, acc=a_ned), "acceleration"
-
     def hold_setpoints(self) -> dict[str, Any]:
         """Zero horizontal velocity (leaders) / acceleration (followers), altitude held."""
         out = {}
@@ -406,10 +330,9 @@ class Flight:
             if self.links[aid].telemetry.local is None:
                 continue
             _, up, vel = self.state(aid)
-            if aid in self.layout.leaders:
-                out[aid] = self.setpoint_velocity(aid, np.zeros(2), up)
-            else:
-                out[aid] = self.setpoint_acceleration(aid, np.zeros(2), vel, up)[0]
+            out[aid] = hold_setpoint(self.ms(), self.links[aid].system_id,
+                                     aid in self.layout.leaders, up, vel, self.world.altitude,
+                                     self.spec[aid].profile.acceleration_as_velocity_feedforward)
         return out
 
     def close(self) -> None:

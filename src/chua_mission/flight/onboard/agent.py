@@ -50,8 +50,8 @@ from typing import Any
 import numpy as np
 
 from chua_mission.errors import ProtocolError
-from chua_mission.flight.control.agents import Leader, build_agent, drop_neighbour
-from chua_mission.flight.control.records import ReceivedRate
+from chua_mission.flight.control.agents import build_agent, drop_neighbour
+from chua_mission.flight.control.failure import cannot_continue
 from chua_mission.flight.control.reference import ReferenceGenerator
 from chua_mission.flight.ground.phases import connect
 from chua_mission.flight.ground.phases.finish import impairment
@@ -64,28 +64,24 @@ from chua_mission.flight.ground.state import (
     quiet_collector,
 )
 from chua_mission.flight.log import FlightLog
-from chua_mission.flight.onboard import transit as onboard_loop
-from chua_mission.flight.settings import LOCKSTEP_WATCHDOG_S
+from chua_mission.flight.onboard.network import SwarmSide
+from chua_mission.flight.onboard.transit import own_transit
 from chua_mission.flight.swarm import timesync
 from chua_mission.flight.swarm.neighbours import Neighbourhood
 from chua_mission.flight.swarm.sockets import GCS, SwarmSocket
-from chua_mission.flight.swarm.timesync import TIMESYNC_ID, ClockSync, ReceivedTimesync
+from chua_mission.flight.swarm.timesync import ClockSync
 from chua_mission.flight.swarm.wire import (
     AGENT_COMPONENT_ID,
-    GCS_SYSTEM_ID,
-    HEARTBEAT_ID,
     HOLD,
     START,
     STATE_HOLD,
     STOP,
     ReceivedControl,
-    ReceivedState,
     SignedSender,
     SwarmFilter,
 )
 from chua_mission.flight.vehicle import commands as cmd
 from chua_mission.flight.vehicle.link import VehicleLink
-from chua_mission.mavlink import dialect
 from chua_mission.mavlink.dialect import mavlink
 
 
@@ -96,7 +92,7 @@ def companion_heartbeat() -> Any:
                                              mavlink.MAV_STATE_ACTIVE, 3)
 
 
-class OnboardAgent:
+class OnboardAgent(SwarmSide):
     """One agent process (see the module). ``xi0``: the oscillator's initial state (used by
     the generating leader only)."""
 
@@ -136,7 +132,7 @@ class OnboardAgent:
         # in real time on the sending side and the vehicle link, on the wall clock
         self.hood = Neighbourhood(lay, aid, lockstep, impair if lockstep else None,
                                   horizon=settings.neighbour_timeout_s)
-        self.nbrs, self.to = self.hood.nbrs, self.hood.to
+        self.nbrs, self.recipients = self.hood.nbrs, self.hood.to
         self.lost = self.hood.lost  # neighbour -> why it was dropped
         self.control: ReceivedControl | None = None
         self.changed = asyncio.Event()
@@ -157,78 +153,8 @@ class OnboardAgent:
         self.cpu_s = 0.0
         self.transit_wall_s = 0.0
         self.t = 0.0
-        self.k = 0  # the period (and CHUA_STATE seq)
+        self.seq = 0  # the period (and CHUA_STATE seq)
         self.last: tuple[np.ndarray, np.ndarray] | None = None  # own (P, V) of the period
-
-    # ------------------------------------------------------------------ swarm network
-    def wall_ns(self) -> int:
-        """This computer's clock (Unix ns)."""
-        return time.time_ns() + self._skew_ns
-
-    def clock(self) -> float:
-        """Mission time for receive stamps (lockstep: the period's time; real time: the
-        ground station's clock, through the measured offset, since the START's time)."""
-        c = self.control
-        if self.f.lockstep or c is None or c.command != START:
-            return self.t
-        return (self.wall_ns() + self._offset_ns - c.start_usec * 1000) / 1e9
-
-    def _datagram(self, data: bytes) -> None:
-        for rec in self.filter.feed(data):
-            if isinstance(rec, ReceivedState):
-                self.hood.arrive(rec)
-            elif isinstance(rec, ReceivedControl):
-                if self.control is None:  # the first START binds the agent to its flight
-                    if rec.command == START:
-                        self.filter.bind(rec.flight_id)
-                        self.control = rec
-                        self._on_start(rec)
-                elif rec.command != START:  # HOLD or STOP of the bound flight
-                    self.control = rec
-            elif isinstance(rec, ReceivedTimesync):
-                if self.sync.reply(rec.tc1, rec.ts1, self.wall_ns()):
-                    self._offset_ns = self.sync.offset_ns
-            elif isinstance(rec, ReceivedRate):
-                if self.f.lockstep:  # applied in its own period (Neighbourhood.due_rates)
-                    self.hood.arrive_rate(rec)
-                elif isinstance(self.agent, Leader):
-                    self.agent.receive(rec)
-        self.changed.set()
-
-    async def _open_swarm(self) -> None:
-        f, lay = self.f, self.f.layout
-        accept: dict[int, dict[int, str]] = {
-            dialect.CHUA_STATE_ID: {f.spec[j].system_id: j for j in self.hood.senders},
-            dialect.CHUA_CONTROL_ID: {GCS_SYSTEM_ID: GCS},
-            HEARTBEAT_ID: {GCS_SYSTEM_ID: GCS}, TIMESYNC_ID: {GCS_SYSTEM_ID: GCS}}
-        if self.is_leader and not self.is_gl:
-            accept[dialect.CHUA_RATE_ID] = {f.spec[lay.generating_leader].system_id: "rate"}
-        self.filter = SwarmFilter(f.key, accept, self.clock, flight_id=None,
-                                  max_rate_hz=f.settings.rate_hz,
-                                  known={a.system_id for a in f.fleet.agents}
-                                  | {GCS_SYSTEM_ID})
-        self.sock = SwarmSocket(f.fleet, self.aid, self._datagram,
-                                tlog=f.log.tlog("swarm").write,
-                                impair=None if f.lockstep else f.impair)
-        await self.sock.open()
-        f.closers.append(self.sock.close)
-        self.sender = SignedSender(f.key, self.sid, AGENT_COMPONENT_ID)
-        f.tasks.append(asyncio.create_task(self._heartbeats()))
-        if not f.lockstep:
-            f.tasks.append(asyncio.create_task(self._timesync()))
-
-    async def _timesync(self) -> None:
-        """TIMESYNC requests to the ground station: 5 Hz until 10 replies, then 1 Hz."""
-        while True:
-            ts1 = self.sync.request(self.wall_ns())
-            self.sock.send(self.sender.pack_timesync(0, ts1), [GCS])
-            await asyncio.sleep(0.2 if self.sync.replies < 10 else 1.0)
-
-    async def _heartbeats(self) -> None:
-        """A signed HEARTBEAT to the ground station every second: this agent is up."""
-        while True:
-            self.sock.send(self.sender.pack_heartbeat(), [GCS])
-            await asyncio.sleep(1.0)
 
     # ------------------------------------------------------------------ the flight
     async def run(self) -> dict[str, Any]:
@@ -244,7 +170,7 @@ class OnboardAgent:
         except (asyncio.CancelledError, KeyboardInterrupt):
             err = "interrupted"
             self.stopping = True  # cli.interrupt: the interrupt landed, let the hold go out
-            await self._hold("interrupted")
+            await self.hold("interrupted")
             raise
         except FlightRefused as exc:
             err = str(exc)
@@ -253,7 +179,7 @@ class OnboardAgent:
         except BaseException as exc:
             err = f"{type(exc).__name__}: {exc}"
             f.event("crash", error=err)
-            await self._hold(err)
+            await self.hold(err)
             raise
         finally:
             summ = self.summary(err)
@@ -388,56 +314,14 @@ class OnboardAgent:
         self.f.say(f"{self.aid}: clock {-s.offset_ns / 1e6:+.3f} ms from the ground "
                    f"station's (+-{s.error_ns / 1e6:.3f} ms, {s.replies} TIMESYNC replies)")
 
-    def _send_rate(self, sample) -> None:
+    def send_rate(self, sample) -> None:
         lay = self.f.layout
         self.sock.send(self.rate_sender.pack(sample.time, sample.seq, sample.sdot,
                                              sample.arrived, hold=False),
                        list(lay.leaders[1:]) + [GCS])
         self.counters["rates_sent"] += 1
 
-    async def _own_sample(self, used: tuple[int, int], earliest: float = 0.0) -> bool:
-        """Wait for a LOCAL_POSITION_NED newer than ``used`` (count, time_boot_ms; lockstep:
-        a later vehicle time), and not before ``earliest`` (perf_counter; real time: no
-        faster than twice the rate whatever the telemetry does); False if none came in
-        time. One future and at most two timer handles a period (asyncio.wait_for would wrap
-        the wait in a task every period: a measurable share of an agent's CPU at 50 Hz)."""
-        f, link = self.f, self.f.links[self.aid]
-        timeout = LOCKSTEP_WATCHDOG_S if f.lockstep else 1.5 * f.period
-
-        def new() -> bool:
-            if f.lockstep:
-                return link.telemetry.local.time_boot_ms > used[1]
-            return link.local_count > used[0]
-
-        loop = asyncio.get_running_loop()
-        wait_s = earliest - time.perf_counter()
-        if new() and wait_s <= 0:
-            return True
-        fut = loop.create_future()
-
-        def ready(value: bool) -> None:
-            if not fut.done():
-                fut.set_result(value)
-
-        def arrived(lk) -> None:
-            if new():
-                early = earliest - time.perf_counter()
-                if early > 0:
-                    loop.call_later(early, ready, True)
-                else:
-                    ready(True)
-
-        link.on_local = arrived
-        timer = loop.call_later(max(timeout, wait_s), ready, False)
-        if new():
-            arrived(link)
-        try:
-            return await fut or new()
-        finally:
-            timer.cancel()
-            link.on_local = None
-
-    def _policy(self, stale: list[str], t: float) -> str | None:
+    def policy(self, stale: list[str], t: float) -> str | None:
         """The failure policy for stale (or holding) neighbours: the reason to hold, or None
         once they are dropped (``continue`` on graphs that stay connected and anchored)."""
         f = self.f
@@ -448,16 +332,9 @@ class OnboardAgent:
         if f.settings.on_failure == "hold-all":
             return f"neighbour {names} stale (> {f.settings.neighbour_timeout_s:g} s): " \
                    "failure policy hold-all"
-        from chua_mission.model.graphs import reduce_graphs
-
-        lay, m = f.layout, f.mission
-        gone = set(self.lost) | set(stale)
-        fl = [lay.index_of[a] - 1 for a in gone if a in lay.leaders]
-        ff = [(lay.cluster_of[a] - 1, lay.index_of[a] - 1) for a in gone if a in lay.followers]
-        red = reduce_graphs(m.leader_graph, m.follower_graph, m.gamma_array, fl, ff)
-        if not red.ok:
-            return f"neighbour {names} stale and the rest cannot continue: " \
-                   f"{'; '.join(red.reasons)}"
+        why = cannot_continue(f.layout, f.mission, set(self.lost) | set(stale))
+        if why is not None:
+            return f"neighbour {names} stale and the rest cannot continue: {why}"
         for j in stale:
             self.lost[j] = "stale"
             drop_neighbour(self.agent, j)
@@ -470,37 +347,37 @@ class OnboardAgent:
         cpu0, wall0 = os.times(), time.monotonic()
         try:
             with quiet_collector():
-                await onboard_loop.transit(self)
+                await own_transit(self)
         finally:
             cpu1 = os.times()
             self.cpu_s = cpu1.user + cpu1.system - cpu0.user - cpu0.system
             self.transit_wall_s = time.monotonic() - wall0
 
-    async def _horizon(self) -> None:
+    async def horizon(self) -> None:
         """The mission's horizon: the ground station's STOP is due now; without it (the
         station is gone) the agent holds its vehicle itself, as planned (not a failure)."""
         f = self.f
-        await self._until_control(2.0)
+        await self.until_control(2.0)
         if self.control.command == STOP:
             self.outcome = "stopped by the ground station"
             f.event("stop")
             return
         if self.control.command == HOLD:
-            await self._hold("HOLD from the ground station")
+            await self.hold("HOLD from the ground station")
             return
         self.outcome = "horizon reached without the ground station's STOP: held"
         f.event("horizon", note="no STOP from the ground station: the agent holds its vehicle")
         f.say(f"{self.aid}: mission horizon, no STOP from the ground station: holding")
         await self._hold_mode()
 
-    async def _until_control(self, timeout: float) -> None:
+    async def until_control(self, timeout: float) -> None:
         deadline = time.monotonic() + timeout
         while self.control.command == START and time.monotonic() < deadline:
             self.changed.clear()
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self.changed.wait(), deadline - time.monotonic())
 
-    async def _hold(self, why: str) -> None:
+    async def hold(self, why: str) -> None:
         """Stop the law: the autopilot's hold mode, and HOLD in this agent's state."""
         f, aid = self.f, self.aid
         self.hold_reason = why
@@ -511,9 +388,9 @@ class OnboardAgent:
             P, V = self.last
             with contextlib.suppress(Exception):
                 for _ in range(3):  # a datagram may be lost: the neighbours must learn it
-                    self.k += 1
-                    self.sock.send(self.sender.pack_state(self.t, self.k, P[:2], P[2], V[:2],
-                                                          flags=STATE_HOLD), self.to)
+                    self.seq += 1
+                    self.sock.send(self.sender.pack_state(self.t, self.seq, P[:2], P[2], V[:2],
+                                                          flags=STATE_HOLD), self.recipients)
         await self._hold_mode()
 
     async def _hold_mode(self) -> None:

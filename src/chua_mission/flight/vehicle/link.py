@@ -1,20 +1,18 @@
 """One autopilot as the runner sees it: a MAVLink link, its latest telemetry, and a machine driver.
 
-The asyncio layer only moves bytes (docs/architecture.md, 'Sans-IO protocols'):
-:class:`VehicleLink` owns a
-:class:`chua_mission.mavlink.link.Link` (UDP or TCP: transport, :class:`~chua_mission.mavlink.
-link.Framer`, malformed input counted in ``link.stats``) and a codec, turns messages into
-:class:`Telemetry`, writes every frame to the link's .tlog (one per record), drives sans-IO machines
-(mission upload/download, command/ack) with :meth:`run_machine`. The control loop's hot path
-rides on the Link's ``on_datagram`` hook: a datagram that is exactly one unsigned
-LOCAL_POSITION_NED of our vehicle is decoded by :class:`~chua_mission.mavlink.fastcodec.
-FastDecoder` into a slotted :class:`LocalPosition` without a pymavlink object; a lone frame
-of a message nothing reads (ATTITUDE and the like, :data:`READ` says what is read) while no
-machine or listener is attached is CRC-checked (:class:`~chua_mission.mavlink.
-fastcodec.FrameCheck`), tlogged and counted as the framer's path would, and not decoded;
-everything else goes through the Link's framer. Setpoints are packed by the fast encoder's
-``packer(SET_POSITION_TARGET_LOCAL_NED)`` with our codec (seq advances per frame) and sent as
-raw bytes on the Link.
+The asyncio layer only moves bytes (docs/architecture.md, 'Sans-IO protocols'): :class:`VehicleLink`
+owns a :class:`chua_mission.mavlink.link.Link` (UDP or TCP: transport, its Framer, malformed
+input counted in ``link.stats``) and a codec, turns messages into :class:`Telemetry`, writes
+every frame to the link's .tlog (one per record), drives sans-IO machines (mission
+upload/download, command/ack) with :meth:`run_machine`. The control loop's hot path rides on
+the Link's ``on_datagram`` hook: a datagram that is exactly one unsigned LOCAL_POSITION_NED of
+our vehicle is decoded by :class:`~chua_mission.mavlink.fastcodec.FastDecoder` into a slotted
+:class:`LocalPosition` without a pymavlink object; a lone frame of a message nothing reads
+(ATTITUDE and the like, :data:`READ` says what is read) while no machine or listener is
+attached is CRC-checked (:class:`~chua_mission.mavlink.fastcodec.FrameCheck`), tlogged and
+counted as the framer's path would, and not decoded; everything else goes through the Link's
+framer. Setpoints are packed by the fast encoder's ``packer(SET_POSITION_TARGET_LOCAL_NED)``
+with our codec (seq advances per frame) and sent as raw bytes on the Link.
 
 Connection strings: ``udpout:HOST:PORT`` (we send to the vehicle's port, as to PX4's 14580+i or
 the emulator), ``udpin:HOST:PORT`` (we listen; the vehicle pushes to us, as PX4 SITL does to

@@ -116,6 +116,17 @@ def plausible(prev_sample: TelemetrySample | None, new_sample: TelemetrySample, 
                     f"{m:g} (+ {lim.vel_slack:g} m/s)")
     if prev_sample is None or not (dt > 0 and fin(dt)):
         return None
+    return _jumped(p, v, prev_sample, dt, lim, xy_v, z_v)
+
+
+def _jumped(p: tuple[float, ...], v: tuple[float, ...], prev_sample: TelemetrySample, dt: float,
+            lim: ProfileLimits, xy_v: float | None, z_v: float | None) -> str | None:
+    """The two-sample checks of :func:`plausible`: position and velocity jumps since
+    ``prev_sample``, ``dt`` s earlier (``xy_v``, ``z_v``: the profile's speed limits)."""
+    fin = math.isfinite
+    px, py, pz = p
+    vx, vy, vz = v
+    m = lim.margin
     qx, qy, qz = map(float, prev_sample.pos)
     wx, wy, wz = map(float, prev_sample.vel)
     if not (fin(qx) and fin(qy) and fin(qz) and fin(wx) and fin(wy) and fin(wz)):

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from chua_mission.flight.ground.periods import ticks_until
 from chua_mission.flight.ground.phases.offboard import enter_offboard
 from chua_mission.flight.ground.state import Flight, FlightRefused
 from chua_mission.flight.vehicle import commands as cmd
@@ -105,7 +106,7 @@ async def acquire(f: Flight) -> None:
               f"{name}'s {t:.2f} m: its position estimate wanders" for name, t
               in sorted(wider.items())]) + ") ...")
     try:
-        await f.ticks_until(there, f.settings.acquire_timeout_s, "reach the stations", build)
+        await ticks_until(f, there, f.settings.acquire_timeout_s, "reach the stations", build)
     except FlightRefused as exc:
         worst = sorted(off.items())
         raise FlightRefused(f"{exc}: {len(worst)} not there at the end ("

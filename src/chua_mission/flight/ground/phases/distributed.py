@@ -34,6 +34,7 @@ from chua_mission.flight.control.records import ReceivedRate
 from chua_mission.flight.control.reference import ReferenceGenerator
 from chua_mission.flight.control.setpoints import setpoint_kinds
 from chua_mission.flight.ground.bookkeeping import Book
+from chua_mission.flight.ground.periods import tick
 from chua_mission.flight.ground.safety import abort, fail, policy, watch
 from chua_mission.flight.ground.state import Flight, FlightRefused
 from chua_mission.flight.settings import LOCKSTEP_LATE_S, STATION_WATCHDOG_S
@@ -194,7 +195,7 @@ async def transit(f: Flight) -> None:
     t_resend = time.monotonic()
     if not f.lockstep:
         while time.time_ns() // 1000 < start_usec - int(f.period * 1e6):
-            await f.tick(f.hold_setpoints)
+            await tick(f, f.hold_setpoints)
             if time.monotonic() - t_resend > 0.1:  # a START may be lost: the first counts
                 mon.control(START, start_usec, f.t0_ms, u=ref.u)
                 t_resend = time.monotonic()

@@ -13,6 +13,7 @@ import math
 from collections.abc import Callable
 from typing import Any
 
+from chua_mission.flight.ground.periods import tick, ticks_until
 from chua_mission.flight.ground.state import Flight
 from chua_mission.flight.vehicle import commands as cmd
 from chua_mission.mavlink.dialect import mavlink
@@ -23,7 +24,7 @@ async def enter_offboard(f: Flight, build: Callable[[], dict[str, Any]]) -> None
     f.phase = "offboard"
     n_pre = int(math.ceil(1.2 / f.period))
     for _ in range(n_pre):
-        await f.tick(build)
+        await tick(f, build)
         f.counters["ticks"] += 1
         if not f.lockstep:
             await f.pace()
@@ -45,7 +46,7 @@ async def enter_offboard(f: Flight, build: Callable[[], dict[str, Any]]) -> None
             f.links[a].telemetry.custom_mode == cmd.offboard_mode(f.flavour[a])
             for a in f.active())
 
-    await f.ticks_until(in_offboard, 10.0, "enter offboard/GUIDED on every vehicle", build)
+    await ticks_until(f, in_offboard, 10.0, "enter offboard/GUIDED on every vehicle", build)
     if f.aborted is not None:  # a vehicle failed meanwhile: the failure policy holds
         task.cancel()
         return

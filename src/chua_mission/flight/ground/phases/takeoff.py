@@ -26,6 +26,7 @@ from __future__ import annotations
 import asyncio
 from typing import Any
 
+from chua_mission.flight.ground.periods import ticks_until
 from chua_mission.flight.ground.safety import stale
 from chua_mission.flight.ground.state import Flight, FlightRefused
 from chua_mission.flight.vehicle import commands as cmd
@@ -112,7 +113,7 @@ async def takeoff(f: Flight) -> None:
                                 frame=mavlink.MAV_FRAME_GLOBAL_INT) for a in f.active()}
 
     try:
-        await f.ticks_until(done, TAKEOFF_LIMIT_S, "reach the mission altitude", no_setpoints)
+        await ticks_until(f, done, TAKEOFF_LIMIT_S, "reach the mission altitude", no_setpoints)
     except FlightRefused as exc:
         low = [f"{f.who(a)} at {_up(f, a)[0]:.2f} m (it said: {said(a)})" for a in f.active()
                if f.links[a].telemetry.local is not None and not at_altitude(f, a)]

@@ -23,6 +23,7 @@ from chua_mission.flight.control.setpoints import Outputs, mission_states
 from chua_mission.flight.ground.bookkeeping import Book
 from chua_mission.flight.ground.safety import abort, drop_failed, fail, policy, watch
 from chua_mission.flight.ground.state import Flight, quiet_collector
+from chua_mission.flight.vehicle.health import NON_FINITE, non_finite_rows
 
 
 def build(f: Flight) -> None:
@@ -98,12 +99,12 @@ async def _loop(f: Flight) -> None:
         last_arrival = max(lk.telemetry.local_at for lk in links)
         tel = np.array([(lo.x, lo.y, lo.z, lo.vx, lo.vy, lo.vz)
                         for lo in (lk.telemetry.local for lk in links)])  # (n, 6) NED
-        finite = np.isfinite(tel)
-        if not finite.all():  # never let a NaN into the laws: fail the vehicle, reuse its last
-            for j in np.flatnonzero(~finite.all(axis=1)):
+        bad = non_finite_rows(tel)
+        if bad.size:  # never let a NaN into the laws: fail the vehicle, reuse its last
+            for j in bad:
                 if ids[j] in active and ids[j] not in f.failed:
-                    fail(f, ids[j], "implausible telemetry: non-finite LOCAL_POSITION_NED")
-            tel = np.where(finite, tel, last_tel)
+                    fail(f, ids[j], NON_FINITE)
+            tel = np.where(np.isfinite(tel), tel, last_tel)
         last_tel = tel
         P, V = mission_states(tel, offs)  # (n, 3) mission frame, up above origin
         P2, V2 = P[:, :2], V[:, :2]

@@ -1,0 +1,29 @@
+"""Is a vehicle still flying our setpoints, and is its telemetry a number? One rule each for
+the ground station's safety watch and transit (:mod:`chua_mission.flight.ground.safety`) and
+the onboard agent's transit (:mod:`chua_mission.flight.onboard.transit`)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from chua_mission.flight.vehicle import commands as cmd
+
+NON_FINITE = "implausible telemetry: non-finite LOCAL_POSITION_NED"
+
+
+def non_finite_rows(tel: np.ndarray) -> np.ndarray:
+    """The rows (vehicles) of ``tel`` (n, 6: LOCAL_POSITION_NED x, y, z, vx, vy, vz) with a
+    value that is not a finite number: never let one into the laws."""
+    return np.flatnonzero(~np.isfinite(tel).all(axis=1))
+
+
+def left_our_control(telemetry: Any, flavour: str, offboard: bool = True) -> str | None:
+    """Why a vehicle no longer follows our setpoints (disarmed; with ``offboard``, out of
+    PX4 OFFBOARD / ArduPilot GUIDED), else None."""
+    if not telemetry.armed:
+        return "disarmed in flight"
+    if offboard and telemetry.custom_mode != cmd.offboard_mode(flavour):
+        return f"left offboard (custom_mode {telemetry.custom_mode:#x})"
+    return None
