@@ -44,7 +44,7 @@ ROOMS = ("vehicle", "control", "swarm", "ground", "onboard")
 FLIGHT_FORBIDDEN = {
     "settings": set(ROOMS),
     "log": set(ROOMS),
-    "vehicle": {"control", "swarm", "ground", "onboard"},
+    "vehicle": {"log", "control", "swarm", "ground", "onboard"},
     "control": {"swarm", "ground", "onboard"},
     "swarm": {"ground", "onboard"},
     "ground": {"onboard"},

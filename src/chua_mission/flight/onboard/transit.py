@@ -133,7 +133,8 @@ async def own_transit(onboard: Onboard) -> None:
         P, V = mission_states(tel, offs)
         onboard.last = (P[0].copy(), V[0].copy())
         onboard.sock.send(onboard.sender.pack_state(t_valid, seq, P[0, :2], P[0, 2], V[0, :2],
-                                              last_cmd, last_sdot, flags), onboard.recipients)
+                                                    last_cmd, last_sdot, flags),
+                          onboard.recipients)
         onboard.counters["states_sent"] += 1
         if f.lockstep:
             leader = isinstance(onboard.agent, Leader)
@@ -170,7 +171,7 @@ async def own_transit(onboard: Onboard) -> None:
         elif generating is not None:
             pos, vel = measured(P, V, t_valid, seq)
             law = generating.step(f.provider.own_position(aid, pos),
-                         f.provider.leader_relations(aid, pos), sample.sdot)
+                                  f.provider.leader_relations(aid, pos), sample.sdot)
             command, last_sdot = law.velocity, law.sdot_applied
         elif isinstance(agent, Leader):
             pos, vel = measured(P, V, t_valid, seq)
