@@ -59,14 +59,71 @@ class Onboard(Protocol):
 
 
 async def own_transit(onboard: Onboard) -> None:
-    f, aid, start, hood = onboard.f, onboard.aid, onboard.control, onboard.hood
+    f, aid, start = onboard.f, onboard.aid, onboard.control
     f.phase = "transit"
     link = f.links[aid]
-    frame = f.frames[aid]
-    offs = np.array([[*frame.offset, frame.up]])
+    offs = np.array([[*f.frames[aid].offset, f.frames[aid].up]])
     out = Outputs([aid], 1 if onboard.is_leader else 0, f.spec, offs, f.world.altitude,
                   f.period, f.settings.delay_compensation)
     horizon = f.settings.max_time_s or f.mission.T
+    generating, sample = await _begin(onboard, link, start)
+    look = _lookahead(onboard)
+    last_cmd, last_sdot, flags = (math.nan, math.nan), math.nan, 0
+    used = (-1, -1)
+    seq = 0
+    period_start = time.perf_counter()
+    while True:
+        # real time: no faster than twice the rate whatever the telemetry does
+        earliest = 0.0 if f.lockstep else period_start + 0.5 * f.period
+        if seq > 0 and await _late_sample(onboard, link, used, earliest):
+            return
+        period_start = time.perf_counter()
+        local = link.telemetry.local
+        used = (link.local_count, local.time_boot_ms)
+        onboard.seq = seq
+        t_valid, sample = _period_time(onboard, local, start, generating, sample)
+        f.t = onboard.t
+        tel = np.array([[local.x, local.y, local.z, local.vx, local.vy, local.vz]], dtype=float)
+        if await _own_vehicle_lost(onboard, tel):
+            return
+        P, V = mission_states(tel, offs)
+        onboard.last = (P[0].copy(), V[0].copy())
+        onboard.sock.send(onboard.sender.pack_state(t_valid, seq, P[0, :2], P[0, 2], V[0, :2],
+                                                    last_cmd, last_sdot, flags),
+                          onboard.recipients)
+        onboard.counters["states_sent"] += 1
+        if f.lockstep:
+            await _lockstep_neighbours(onboard, seq, t_valid)
+        if await _ground_stops(onboard):
+            return
+        lost = await _stale_neighbours(onboard, t_valid)
+        if lost is None:
+            return
+        flags |= lost
+        command, last_sdot, carried, flags = _law(onboard, generating, look, P, V, t_valid, seq,
+                                                  sample, last_sdot, flags)
+        CMD = np.asarray(command, dtype=float).reshape(1, 2)
+        if look is not None:
+            look.sent(CMD[0])
+        out.send([link], P, V, CMD, f.ms(), carried=carried,
+                 now=None if f.lockstep else onboard.t)
+        last_cmd = (float(CMD[0, 0]), float(CMD[0, 1]))
+        _log_period(onboard, P, V, out.kinds[0], CMD, last_sdot)
+        if generating is not None:
+            sample = generating.advance(f.period)
+        onboard.counters["periods"] += 1
+        seq += 1
+        if onboard.t + f.period > horizon + 1e-9:
+            await onboard.horizon()
+            return
+        if generating is not None:
+            onboard.send_rate(sample)
+
+
+async def _begin(onboard: Onboard, link: Any, start: Any) -> tuple[Any, Any]:
+    """The transit's start: in lockstep the sample of the START's time; leader 1 sends its
+    first rate. (Leader 1's agent or None, its rate sample or None.)"""
+    f = onboard.f
     if f.lockstep:  # the first period uses the sample of the START's time
         f.t0_ms = start.t0_ms
         await link.wait_for(lambda t: t.local is not None
@@ -77,135 +134,154 @@ async def own_transit(onboard: Onboard) -> None:
     if generating is not None:
         sample = generating.start_rate()
         onboard.send_rate(sample)
-    f.say(f"{aid}: transit started ({'lockstep' if f.lockstep else 'real time'}, "
+    f.say(f"{onboard.aid}: transit started ({'lockstep' if f.lockstep else 'real time'}, "
           f"{f.settings.rate_hz:g} Hz)")
-    look = None
-    if f.settings.delay_compensation:  # the laws get the states predicted over the delay
-        from chua_mission.flight.control.compensation import AgentLookahead
+    return generating, sample
 
-        look = AgentLookahead(aid, hood.nbrs, set(f.layout.leaders), f.spec,
-                              f.settings.rate_hz)
 
-    def measured(P: np.ndarray, V: np.ndarray, t_valid: float, seq: int):
-        pos, vel = hood.measured(P[0, :2], V[0, :2], t_valid, seq)
-        return (pos, vel) if look is None else look.predict(pos, vel, hood, hood.used)
-    last_cmd, last_sdot, flags = (math.nan, math.nan), math.nan, 0
-    used = (-1, -1)
-    seq = 0
-    period_start = time.perf_counter()
-    while True:
-        # real time: no faster than twice the rate whatever the telemetry does
-        earliest = 0.0 if f.lockstep else period_start + 0.5 * f.period
-        if seq > 0 and not await own_sample(f, link, used, earliest):
-            onboard.counters["late_periods"] += 1
-            if time.monotonic() - link.telemetry.local_at > f.settings.telemetry_timeout_s:
-                await onboard.hold("own autopilot's telemetry stale")
-                return
-        period_start = time.perf_counter()
-        local = link.telemetry.local
-        used = (link.local_count, local.time_boot_ms)
-        onboard.seq = seq
-        if f.lockstep:
-            onboard.t = (local.time_boot_ms - start.t0_ms) / 1000.0
-            t_valid = onboard.t
-        else:
-            onboard.t = onboard.clock()
-            t_valid = onboard.t - (time.monotonic() - link.telemetry.local_at)
-            if generating is not None:  # the reference advances with elapsed time
-                while sample.time < onboard.t - 0.5 * f.period:
-                    sample = generating.advance(f.period)
-                    onboard.send_rate(sample)
-        f.t = onboard.t
-        tel = np.array([[local.x, local.y, local.z, local.vx, local.vy, local.vz]], dtype=float)
-        if non_finite_rows(tel).size:
-            await onboard.hold(NON_FINITE)
-            return
-        why = left_our_control(link.telemetry, f.flavour[aid])
-        why = None if why is None else f"own vehicle {why}"
-        if why is not None:  # a failsafe, a pilot, or the station's hold after its STOP
-            await onboard.until_control(0.3)
-            if onboard.control.command == STOP:
-                onboard.outcome = "stopped by the ground station"
-                f.event("stop")
-                return
-            await onboard.hold(why)
-            return
-        P, V = mission_states(tel, offs)
-        onboard.last = (P[0].copy(), V[0].copy())
-        onboard.sock.send(onboard.sender.pack_state(t_valid, seq, P[0, :2], P[0, 2], V[0, :2],
-                                                    last_cmd, last_sdot, flags),
-                          onboard.recipients)
-        onboard.counters["states_sent"] += 1
-        if f.lockstep:
-            leader = isinstance(onboard.agent, Leader)
+def _lookahead(onboard: Onboard) -> Any:
+    """With delay compensation, the predictor of the states the laws get over the delay."""
+    f = onboard.f
+    if not f.settings.delay_compensation:
+        return None
+    from chua_mission.flight.control.compensation import AgentLookahead
 
-            def ready(seq=seq, leader=leader) -> bool:
-                return hood.ready(seq, onboard.agent.last_rate if leader else None, leader)
-            await hood.wait(ready, onboard.changed, lambda: onboard.control.command != START)
-            if hood.imp:
-                hood.release(t_valid)
-            for r in hood.due_rates(seq):
-                if leader:
-                    onboard.agent.receive(r)
-        ctl = onboard.control
-        if ctl.command == STOP:
-            onboard.outcome = "stopped by the ground station"
-            f.event("stop")
-            f.say(f"{aid}: STOP from the ground station at t = {onboard.t:.2f} s")
-            return
-        if ctl.command == HOLD:
-            await onboard.hold("HOLD from the ground station")
-            return
-        stale = hood.stale(t_valid, f.settings.neighbour_timeout_s)
-        if stale:
-            why = onboard.policy(stale, t_valid)
-            if why is not None:
-                await onboard.hold(why)
-                return
-            flags |= STATE_NEIGHBOUR_LOST
-        agent = onboard.agent
-        carried = None  # a follower's setpoint: the measured velocity (Outputs.send)
-        if hood.unheard():  # real time, the first periods: a neighbour's first state is
-            command = np.zeros(2)  # still on its way; hold still until every one is heard
-            onboard.counters["unheard_periods"] += 1
-        elif generating is not None:
-            pos, vel = measured(P, V, t_valid, seq)
-            law = generating.step(f.provider.own_position(aid, pos),
-                                  f.provider.leader_relations(aid, pos), sample.sdot)
-            command, last_sdot = law.velocity, law.sdot_applied
-        elif isinstance(agent, Leader):
-            pos, vel = measured(P, V, t_valid, seq)
-            law = agent.step(onboard.t, f.provider.leader_relations(aid, pos))
-            command, last_sdot = law.velocity, law.sdot_applied
-            if law.rate_stale:
-                onboard.counters["rate_stale_periods"] += 1
-                flags |= STATE_RATE_STALE
-            else:
-                flags &= ~STATE_RATE_STALE
-        else:
-            pos, vel = measured(P, V, t_valid, seq)
-            command = agent.step(f.provider.follower_relations(aid, pos, vel)).acceleration
-            if look is not None:  # the setpoint carries the predicted velocity
-                carried = np.asarray(vel[aid], dtype=float).reshape(1, 2)
-        CMD = np.asarray(command, dtype=float).reshape(1, 2)
-        if look is not None:
-            look.sent(CMD[0])
-        out.send([link], P, V, CMD, f.ms(), carried=carried,
-                 now=None if f.lockstep else onboard.t)
-        last_cmd = (float(CMD[0, 0]), float(CMD[0, 1]))
-        f.log.trajectory_rows([(onboard.t, aid, onboard.sid, P[0, 0], P[0, 1], P[0, 2], V[0, 0],
-                                V[0, 1], out.kinds[0], CMD[0, 0], CMD[0, 1], math.nan,
-                                math.nan, "" if math.isnan(last_sdot) else
-                                "%.6f" % last_sdot, "")])  # noqa: UP031
-        if generating is not None:
+    return AgentLookahead(onboard.aid, onboard.hood.nbrs, set(f.layout.leaders), f.spec,
+                          f.settings.rate_hz)
+
+
+async def _late_sample(onboard: Onboard, link: Any, used: tuple[int, int],
+                       earliest: float) -> bool:
+    """No newer own sample in time: the period is late (it reuses the last one); True, after
+    holding, once the own autopilot's telemetry is stale."""
+    f = onboard.f
+    if await own_sample(f, link, used, earliest):
+        return False
+    onboard.counters["late_periods"] += 1
+    if time.monotonic() - link.telemetry.local_at > f.settings.telemetry_timeout_s:
+        await onboard.hold("own autopilot's telemetry stale")
+        return True
+    return False
+
+
+def _period_time(onboard: Onboard, local: Any, start: Any, generating: Any,
+                 sample: Any) -> tuple[float, Any]:
+    """The period's mission time (set as ``onboard.t``) and the own sample's time of
+    validity, with leader 1's rate sample (real time: its reference advances with elapsed
+    time, every rate sent)."""
+    f, link = onboard.f, onboard.f.links[onboard.aid]
+    if f.lockstep:
+        onboard.t = (local.time_boot_ms - start.t0_ms) / 1000.0
+        return onboard.t, sample
+    onboard.t = onboard.clock()
+    t_valid = onboard.t - (time.monotonic() - link.telemetry.local_at)
+    if generating is not None:  # the reference advances with elapsed time
+        while sample.time < onboard.t - 0.5 * f.period:
             sample = generating.advance(f.period)
-        onboard.counters["periods"] += 1
-        seq += 1
-        if onboard.t + f.period > horizon + 1e-9:
-            await onboard.horizon()
-            return
-        if generating is not None:
             onboard.send_rate(sample)
+    return t_valid, sample
+
+
+async def _own_vehicle_lost(onboard: Onboard, tel: np.ndarray) -> bool:
+    """True (the transit ends) if the own telemetry is not a number (the agent holds) or the
+    vehicle left our control (a failsafe, a pilot, or the station's hold after its STOP)."""
+    f, aid = onboard.f, onboard.aid
+    if non_finite_rows(tel).size:
+        await onboard.hold(NON_FINITE)
+        return True
+    why = left_our_control(f.links[aid].telemetry, f.flavour[aid])
+    if why is None:
+        return False
+    await onboard.until_control(0.3)
+    if onboard.control.command == STOP:
+        onboard.outcome = "stopped by the ground station"
+        f.event("stop")
+        return True
+    await onboard.hold(f"own vehicle {why}")
+    return True
+
+
+async def _lockstep_neighbours(onboard: Onboard, seq: int, t_valid: float) -> None:
+    """Lockstep: wait for the neighbours' states (and a leader's rate) of period ``seq``,
+    then apply the rates due in it."""
+    hood = onboard.hood
+    leader = isinstance(onboard.agent, Leader)
+
+    def ready(seq=seq, leader=leader) -> bool:
+        return hood.ready(seq, onboard.agent.last_rate if leader else None, leader)
+    await hood.wait(ready, onboard.changed, lambda: onboard.control.command != START)
+    if hood.imp:
+        hood.release(t_valid)
+    for r in hood.due_rates(seq):
+        if leader:
+            onboard.agent.receive(r)
+
+
+async def _ground_stops(onboard: Onboard) -> bool:
+    """True if the ground station sent STOP (the transit ends) or HOLD (the agent holds)."""
+    f, ctl = onboard.f, onboard.control
+    if ctl.command == STOP:
+        onboard.outcome = "stopped by the ground station"
+        f.event("stop")
+        f.say(f"{onboard.aid}: STOP from the ground station at t = {onboard.t:.2f} s")
+        return True
+    if ctl.command == HOLD:
+        await onboard.hold("HOLD from the ground station")
+        return True
+    return False
+
+
+async def _stale_neighbours(onboard: Onboard, t_valid: float) -> int | None:
+    """The failure policy on neighbours gone stale: None once the agent holds, else the
+    CHUA_STATE flag to set (STATE_NEIGHBOUR_LOST while it flies on without them, or 0)."""
+    stale = onboard.hood.stale(t_valid, onboard.f.settings.neighbour_timeout_s)
+    if not stale:
+        return 0
+    why = onboard.policy(stale, t_valid)
+    if why is not None:
+        await onboard.hold(why)
+        return None
+    return STATE_NEIGHBOUR_LOST
+
+
+def _law(onboard: Onboard, generating: Any, look: Any, P: np.ndarray, V: np.ndarray,
+         t_valid: float, seq: int, sample: Any, last_sdot: float,
+         flags: int) -> tuple[Any, float, np.ndarray | None, int]:
+    """The period's command of the agent's law (leaders a velocity, followers an
+    acceleration), the rate a leader applied, the velocity a follower's setpoint carries
+    (None: the measured one, Outputs.send) and the CHUA_STATE flags."""
+    f, aid, hood, agent = onboard.f, onboard.aid, onboard.hood, onboard.agent
+    if hood.unheard():  # real time, the first periods: a neighbour's first state is
+        onboard.counters["unheard_periods"] += 1  # still on its way; hold still until
+        return np.zeros(2), last_sdot, None, flags  # every one is heard
+    pos, vel = hood.measured(P[0, :2], V[0, :2], t_valid, seq)
+    if look is not None:  # the laws get the states predicted over the delay
+        pos, vel = look.predict(pos, vel, hood, hood.used)
+    if generating is not None:
+        law = generating.step(f.provider.own_position(aid, pos),
+                              f.provider.leader_relations(aid, pos), sample.sdot)
+        return law.velocity, law.sdot_applied, None, flags
+    if isinstance(agent, Leader):
+        law = agent.step(onboard.t, f.provider.leader_relations(aid, pos))
+        if law.rate_stale:
+            onboard.counters["rate_stale_periods"] += 1
+            flags |= STATE_RATE_STALE
+        else:
+            flags &= ~STATE_RATE_STALE
+        return law.velocity, law.sdot_applied, None, flags
+    command = agent.step(f.provider.follower_relations(aid, pos, vel)).acceleration
+    # with delay compensation the setpoint carries the predicted velocity
+    carried = None if look is None else np.asarray(vel[aid], dtype=float).reshape(1, 2)
+    return command, last_sdot, carried, flags
+
+
+def _log_period(onboard: Onboard, P: np.ndarray, V: np.ndarray, kind: str, CMD: np.ndarray,
+                last_sdot: float) -> None:
+    """The period's trajectory row."""
+    onboard.f.log.trajectory_rows([
+        (onboard.t, onboard.aid, onboard.sid, P[0, 0], P[0, 1], P[0, 2], V[0, 0], V[0, 1], kind,
+         CMD[0, 0], CMD[0, 1], math.nan, math.nan,
+         "" if math.isnan(last_sdot) else "%.6f" % last_sdot, "")])  # noqa: UP031
 
 
 async def own_sample(f: Any, link: Any, used: tuple[int, int], earliest: float = 0.0) -> bool:
