@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import asyncio
 import time
+from typing import Any
 
 import numpy as np
 
@@ -58,79 +59,30 @@ async def transit(f: Flight) -> None:
 async def _loop(f: Flight) -> None:
     lay, net = f.layout, f.net
     ids = lay.agents  # leaders first, then followers
-    nl, n = len(lay.leaders), len(lay.agents)
-    gl_id = lay.generating_leader
-    gl: GeneratingLeader = f.agents[gl_id]  # type: ignore[assignment]
-    others = [(lid, f.agents[lid]) for lid in lay.leaders[1:]]
-    followers = [(fid, f.agents[fid]) for fid in lay.followers]
-    groups = FollowerGroups(lay, [a for _, a in followers], list(ids))
+    n = len(lay.agents)
+    laws = _Laws(f)
+    gl = laws.gl
     links = [f.links[a] for a in ids]
     offs = np.array([[*f.frames[a].offset, f.frames[a].up] for a in ids])  # (n, 3)
-    out = Outputs(ids, nl, f.spec, offs, f.world.altitude, f.period,
+    out = Outputs(ids, len(lay.leaders), f.spec, offs, f.world.altitude, f.period,
                   f.settings.delay_compensation)
     book = Book(f, out.kinds)
-    f.t0_ms = f.vehicle_time_ms()
-    f.clock.start()
-    f.t0_clock = f.clock.now()
-    f.t = 0.0
-    sample = gl.start_rate()
-    net.send(sample)
-    f.say(f"transit started: {len(f.active())} agents, {f.settings.rate_hz:g} Hz, "
-          f"{'lockstep' if f.lockstep else clock_words(f)}")
+    sample = _start(f, gl)
     active = f.active()
     sends_all = len(active) == n
     last_tel = np.zeros((n, 6))  # the last finite telemetry of each vehicle (NED)
-    look = None
-    if f.settings.delay_compensation:  # the laws get the states predicted over the delay
-        from chua_mission.flight.control.compensation import lookahead
-
-        look = lookahead(ids, set(lay.leaders), f.spec, f.settings.rate_hz)
     while True:
         if not f.lockstep:
-            # real time: the reference and the rate advance with elapsed time, not one nominal
-            # period per tick (a late tick would otherwise slow the mission clock down)
-            while sample.time < f.t - 0.5 * f.period:
-                sample = gl.advance(f.period)
-                f.counters["reference_catch_up"] += 1
+            sample = _catch_up(f, gl, sample)
         f.period_starts.append(f.clock.now())
         t_start_mono = time.monotonic()
         f.gate.snapshot(ids)
         # the newest telemetry this period uses arrived at (monotonic clock of the links)
         last_arrival = max(lk.telemetry.local_at for lk in links)
-        tel = np.array([(lo.x, lo.y, lo.z, lo.vx, lo.vy, lo.vz)
-                        for lo in (lk.telemetry.local for lk in links)])  # (n, 6) NED
-        bad = non_finite_rows(tel)
-        if bad.size:  # never let a NaN into the laws: fail the vehicle, reuse its last
-            for j in bad:
-                if ids[j] in active and ids[j] not in f.failed:
-                    fail(f, ids[j], NON_FINITE)
-            tel = np.where(np.isfinite(tel), tel, last_tel)
-        last_tel = tel
-        P, V = mission_states(tel, offs)  # (n, 3) mission frame, up above origin
-        P2, V2 = P[:, :2], V[:, :2]
-        if look is not None:  # the laws get the states predicted over the delay
-            P2, V2 = look.predict(P2, V2, None if f.lockstep else f.t)
-        pos = dict(zip(ids, P2, strict=True))  # what the leaders' laws get
-        r = gl.reference_position.copy()
-        s = gl.s
-        sdot_point = gl.point_rate()
-        # leader 1 applies the rate it broadcast for this period
-        c1 = gl.step(f.provider.own_position(gl_id, pos),
-                     f.provider.leader_relations(gl_id, pos), sample.sdot)
-        await net.wait_delivered()
-        lc = [c1] + [a.step(f.t, f.provider.leader_relations(lid, pos)) for lid, a in others]
-        CMD = np.empty((n, 2))  # the laws' commands, leaders then followers
-        CMD[:nl] = [c.velocity for c in lc]
-        if f.provider.dropped:  # a failed vehicle left some neighbourhoods: one by one
-            vel2 = dict(zip(ids, V2, strict=True))
-            CMD[nl:] = [a.step(f.provider.follower_relations(fid, pos, vel2)).acceleration
-                        for fid, a in followers] or np.empty((0, 2))
-        else:  # every follower's own law, grouped (bit for bit each Follower.step)
-            groups.step(P2, V2, CMD[nl:])
-        if look is not None:
-            # as CHUA_STATE carries them (float32: a distributed flight's agents predict the
-            # same); in real time a late tick's commands act from when they are sent
-            look.sent(CMD.astype(np.float32), None if f.lockstep else f.t)
+        last_tel = _telemetry(f, links, active, last_tel)
+        P, V = mission_states(last_tel, offs)  # (n, 3) mission frame, up above origin
+        r, s, sdot_point = gl.reference_position.copy(), gl.s, gl.point_rate()
+        CMD, lc, V2 = await laws.step(P, V, sample)
         # formation errors (for the log and the metrics; no agent sees them)
         E, en, lerr, ferr, inside = book.errors(P, r)
         why = book.guard(en, active, sends_all)
@@ -142,10 +94,9 @@ async def _loop(f: Flight) -> None:
         fut = f.gate.arm(active)
         out.send(links, P, V, CMD, f.ms(),
                  None if sends_all else [a not in active for a in ids],
-                 None if look is None else V2, None if f.lockstep else f.t)
+                 None if laws.look is None else V2, None if f.lockstep else f.t)
         f.counters["setpoints"] += len(active)
-        t_sent = time.monotonic()
-        f.latency.append(t_sent - last_arrival)
+        f.latency.append(time.monotonic() - last_arrival)
         f.wake.append(t_start_mono - last_arrival)
         # log (after the setpoints are out)
         book.record(P, V, CMD, E, en, lerr, ferr, inside, s, sdot_point,
@@ -157,20 +108,110 @@ async def _loop(f: Flight) -> None:
         if book.stop(inside):
             break
         net.send(sample)
-        await f.wait_fresh(fut)
-        if not f.lockstep:
-            # real time: the period starts when every vehicle has reported since the last
-            # one (telemetry streams at the control rate), or 1.5 periods after the last
-            # setpoints; telemetry faster than twice the rate does not speed it up (all
-            # on the flight clock)
-            early = f.period_starts[-1] + 0.5 * f.period - f.clock.now()
-            if early > 0:
-                await asyncio.sleep(f.clock.wall(early))
-        f.update_time()
-        watch(f)
+        await _next_period(f, fut)
         why = policy(f)
         active = f.active()
         sends_all = len(active) == n
         if why is not None:
             abort(f, why)
             break
+
+
+def _start(f: Flight, gl: GeneratingLeader) -> Any:
+    """The transit's time zero (vehicle time and flight clock); leader 1's first rate sent.
+    Returns that rate sample."""
+    f.t0_ms = f.vehicle_time_ms()
+    f.clock.start()
+    f.t0_clock = f.clock.now()
+    f.t = 0.0
+    sample = gl.start_rate()
+    f.net.send(sample)
+    f.say(f"transit started: {len(f.active())} agents, {f.settings.rate_hz:g} Hz, "
+          f"{'lockstep' if f.lockstep else clock_words(f)}")
+    return sample
+
+
+def _catch_up(f: Flight, gl: GeneratingLeader, sample: Any) -> Any:
+    """Real time: the reference and the rate advance with elapsed time, not one nominal
+    period per tick (a late tick would otherwise slow the mission clock down)."""
+    while sample.time < f.t - 0.5 * f.period:
+        sample = gl.advance(f.period)
+        f.counters["reference_catch_up"] += 1
+    return sample
+
+
+def _telemetry(f: Flight, links: list[Any], active: set[str], last_tel: np.ndarray) -> np.ndarray:
+    """(n, 6) the newest LOCAL_POSITION_NED of every vehicle (NED). Never a NaN into the laws:
+    a non-finite sample fails its vehicle and its last finite one stands in."""
+    ids = f.layout.agents
+    tel = np.array([(lo.x, lo.y, lo.z, lo.vx, lo.vy, lo.vz)
+                    for lo in (lk.telemetry.local for lk in links)])  # (n, 6) NED
+    bad = non_finite_rows(tel)
+    if bad.size:
+        for j in bad:
+            if ids[j] in active and ids[j] not in f.failed:
+                fail(f, ids[j], NON_FINITE)
+        tel = np.where(np.isfinite(tel), tel, last_tel)
+    return tel
+
+
+async def _next_period(f: Flight, fut: Any) -> None:
+    """Wait for the period's telemetry and, in real time, for its start; then the watch."""
+    await f.wait_fresh(fut)
+    if not f.lockstep:
+        # real time: the period starts when every vehicle has reported since the last
+        # one (telemetry streams at the control rate), or 1.5 periods after the last
+        # setpoints; telemetry faster than twice the rate does not speed it up (all
+        # on the flight clock)
+        early = f.period_starts[-1] + 0.5 * f.period - f.clock.now()
+        if early > 0:
+            await asyncio.sleep(f.clock.wall(early))
+    f.update_time()
+    watch(f)
+
+
+class _Laws:
+    """Every agent's law, one period at a time: the centralised runner evaluates them all."""
+
+    def __init__(self, f: Flight) -> None:
+        lay = f.layout
+        self.f, self.ids, self.nl = f, lay.agents, len(lay.leaders)
+        self.gl_id = lay.generating_leader
+        self.gl: GeneratingLeader = f.agents[self.gl_id]  # type: ignore[assignment]
+        self.others = [(lid, f.agents[lid]) for lid in lay.leaders[1:]]
+        self.followers = [(fid, f.agents[fid]) for fid in lay.followers]
+        self.groups = FollowerGroups(lay, [a for _, a in self.followers], list(self.ids))
+        self.look = None
+        if f.settings.delay_compensation:  # the laws get the states predicted over the delay
+            from chua_mission.flight.control.compensation import lookahead
+
+            self.look = lookahead(self.ids, set(lay.leaders), f.spec, f.settings.rate_hz)
+
+    async def step(self, P: np.ndarray, V: np.ndarray, sample: Any) -> tuple[Any, list, Any]:
+        """The laws' commands (n, 2), leaders then followers, on the mission-frame states P, V
+        (n, 3): leader 1 applies the rate it broadcast for this period (``sample``), every
+        other leader the rate delivered to it. Also the leaders' commands and the horizontal
+        velocities the laws got (predicted over the delay with compensation)."""
+        f, ids, nl, gl, look = self.f, self.ids, self.nl, self.gl, self.look
+        P2, V2 = P[:, :2], V[:, :2]
+        if look is not None:  # the laws get the states predicted over the delay
+            P2, V2 = look.predict(P2, V2, None if f.lockstep else f.t)
+        pos = dict(zip(ids, P2, strict=True))  # what the leaders' laws get
+        c1 = gl.step(f.provider.own_position(self.gl_id, pos),
+                     f.provider.leader_relations(self.gl_id, pos), sample.sdot)
+        await f.net.wait_delivered()
+        lc = [c1] + [a.step(f.t, f.provider.leader_relations(lid, pos))
+                     for lid, a in self.others]
+        CMD = np.empty((len(ids), 2))  # the laws' commands, leaders then followers
+        CMD[:nl] = [c.velocity for c in lc]
+        if f.provider.dropped:  # a failed vehicle left some neighbourhoods: one by one
+            vel2 = dict(zip(ids, V2, strict=True))
+            CMD[nl:] = [a.step(f.provider.follower_relations(fid, pos, vel2)).acceleration
+                        for fid, a in self.followers] or np.empty((0, 2))
+        else:  # every follower's own law, grouped (bit for bit each Follower.step)
+            self.groups.step(P2, V2, CMD[nl:])
+        if look is not None:
+            # as CHUA_STATE carries them (float32: a distributed flight's agents predict the
+            # same); in real time a late tick's commands act from when they are sent
+            look.sent(CMD.astype(np.float32), None if f.lockstep else f.t)
+        return CMD, lc, V2
