@@ -181,11 +181,87 @@ async def transit(f: Flight) -> None:
         return
     m = f.mission
     lay = f.layout
-    ids, nl, n = lay.agents, len(lay.leaders), len(lay.agents)
+    ids, nl = lay.agents, len(lay.leaders)
     p_s, p_goal = f.read_back
     ref = ReferenceGenerator(p_s, p_goal, m.oscillator, f.xi0, m.rate_params, m.dt, f.period)
     ref_seq = 0
     book = Book(f, setpoint_kinds(ids, nl, f.spec))
+    await _start_agents(f, mon, ref)
+    active = f.active()
+    k = 0
+    period_start = time.perf_counter()
+    late = False  # lockstep: the last wait for the agents' states gave up
+    kept_by = {a: list(keepers(f.layout, a)) for a in ids}
+    while True:
+        f.period_starts.append(time.perf_counter())
+        if f.lockstep:
+            sts, late = await _lockstep_states(f, mon, active, k, late, kept_by)
+        else:
+            f.update_time()
+            sts = {a: mon.newest(a) for a in ids}
+        ref_seq, t_clock = _follow_rate(f, mon, ref, ref_seq, k)
+        P, V, CMD, sdot_applied, stale = _period_states(f, sts, active, t_clock)
+        E, en, lerr, ferr, inside = book.errors(P, ref.r)
+        why = _why_abort(f, mon, book, en, active)
+        if why is not None:
+            _abort(f, mon, why)
+            break
+        book.record(P, V, CMD, E, en, lerr, ferr, inside, ref.s, ref.point_rate(),
+                    sdot_applied, stale)
+        book.progress(ref.s / ref.D, mon.rate.sdot if mon.rate is not None else 0.0,
+                      ref.T_g)
+        f.counters["ticks"] += 1
+        mon.booked(k)
+        k += 1
+        # the stop rule on the shared clock: the reference's time stops with leader 1's last
+        # rate, at the horizon, where the agents wait for this STOP without sending states
+        f.t = max(f.t, t_clock)
+        if book.stop(inside):
+            mon.control(STOP, times=3)
+            f.event("stop")
+            break
+        if not f.lockstep:
+            period_start += f.period
+            await asyncio.sleep(max(0.0, period_start - time.perf_counter()))
+        watch(f)
+        why = policy(f)
+        active = f.active()
+        if why is not None:
+            _abort(f, mon, why)
+            break
+    f.phase = "settle"
+
+
+def _follow_rate(f: Flight, mon: Monitor, ref: ReferenceGenerator, ref_seq: int,
+                 k: int) -> tuple[int, float]:
+    """The reference copy follows leader 1's rate (lockstep: to period ``k``; real time: to
+    the newest rate): its period count, and the period's time on the flight clock. Real
+    time: the period's time (``f.t``) becomes the reference's (the newest rate's), and every
+    state is predicted to it, so the errors compare positions and r of one instant."""
+    target = k if f.lockstep else (mon.rate.seq if mon.rate is not None else ref_seq)
+    while ref_seq < target:
+        ref.advance(f.period)
+        ref_seq += 1
+    t_clock = f.t
+    if not f.lockstep and mon.rate is not None:
+        f.t = ref.t
+    return ref_seq, t_clock
+
+
+def _why_abort(f: Flight, mon: Monitor, book: Book, en: Any, active: set[str]) -> str | None:
+    """Why the transit aborts this period: the divergence guard, or agents that hold."""
+    ids = f.layout.agents
+    holding = [a for a in ids if a in active and mon.newest(a).hold]
+    why = book.guard(en, active, len(active) == len(ids))
+    if why is None and holding:
+        why = f"{', '.join(holding)} hold" + _behind(mon, ids, f.period)
+    return why
+
+
+async def _start_agents(f: Flight, mon: Monitor, ref: ReferenceGenerator) -> None:
+    """START to the agents (resent every 0.1 s until each has sent a state: a START may be
+    lost, the first one counts); real time: the hold setpoints until the start time."""
+    n, ids = len(f.layout.agents), f.layout.agents
     f.t0_ms = f.vehicle_time_ms()
     # real time: the transit starts START_LEAD_S after the order (leader 1 downloads its
     # endpoints meanwhile); this station streams the hold setpoints until then
@@ -215,105 +291,70 @@ async def transit(f: Flight) -> None:
             mon.control(START, start_usec, f.t0_ms, u=ref.u)
             t_resend = time.monotonic()
         await mon._until(lambda: False, 0.02)
-    active = f.active()
-    k = 0
-    period_start = time.perf_counter()
+
+
+async def _lockstep_states(f: Flight, mon: Monitor, active: set[str], k: int, late: bool,
+                           kept_by: dict[str, list[str]]) -> tuple[dict[str, Any], bool]:
+    """Lockstep: every agent's state of period ``k`` (its newest for one that is paused or
+    dropped), and whether the wait for them gave up (``late``: the previous one did)."""
+    ids, n = f.layout.agents, len(f.layout.agents)
+
+    def dropped(a: str, k: int, active=active) -> bool:
+        # the agents that measure ``a`` went on without it: in lockstep agents stay
+        # within the graph's diameter (< n periods) of each other, so their states n
+        # periods beyond a's newest mean they dropped it (their failure policy), not
+        # that it is paused; they judge a silence first, the station follows
+        ks = [j for j in kept_by[a] if j in active] or [j for j in active if j != a]
+        newest = mon.last[a].seq if a in mon.last else -1
+        return bool(ks) and all(
+            j in mon.last and mon.last[j].seq >= newest + n for j in ks)
+
+    def missing(k: int, active=active) -> list[str]:
+        return [a for a in active if mon.newest(a, k) is None]
+
+    def ready(k=k) -> bool:
+        r = mon.rate
+        return (r is not None and r.seq >= k) and all(
+            dropped(a, k) for a in missing(k))
+    # simulated time stands still while an agent is paused: wait for it (a watchdog
+    # in wall time for one that never answers, then short waits while still late)
+    if not await mon._until(ready, LOCKSTEP_LATE_S if late else STATION_WATCHDOG_S):
+        f.counters["late_ticks"] += 1
+        f.counters["lockstep_watchdog"] += not late
+        late = True
+    else:
+        late = bool(missing(k))
+        f.counters["late_ticks"] += late
+    sts = {a: mon.newest(a, k) or mon.newest(a) for a in ids}
+    f.t = max(s.t for s in sts.values())  # the vehicles' time of period k
+    return sts, late
+
+
+def _period_states(f: Flight, sts: dict[str, Any], active: set[str],
+                   t_clock: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, list, list]:
+    """(P, V, CMD, the leaders' applied rates, their rate-stale flags) of the agents'
+    states ``sts``, each predicted to the period's time in real time; an active agent silent
+    longer than ``neighbour_timeout_s`` (by ``t_clock``) fails."""
+    ids, nl, n = f.layout.agents, len(f.layout.leaders), len(f.layout.agents)
     lim = f.settings.neighbour_timeout_s  # an agent silent longer on the swarm network
-    late = False  # lockstep: the last wait for the agents' states gave up
-    kept_by = {a: list(keepers(f.layout, a)) for a in ids}
-    while True:
-        f.period_starts.append(time.perf_counter())
-        if f.lockstep:
-            def dropped(a: str, k: int, active=active) -> bool:
-                # the agents that measure ``a`` went on without it: in lockstep agents stay
-                # within the graph's diameter (< n periods) of each other, so their states n
-                # periods beyond a's newest mean they dropped it (their failure policy), not
-                # that it is paused; they judge a silence first, the station follows
-                ks = [j for j in kept_by[a] if j in active] or [j for j in active if j != a]
-                newest = mon.last[a].seq if a in mon.last else -1
-                return bool(ks) and all(
-                    j in mon.last and mon.last[j].seq >= newest + n for j in ks)
-
-            def missing(k: int, active=active) -> list[str]:
-                return [a for a in active if mon.newest(a, k) is None]
-
-            def ready(k=k) -> bool:
-                r = mon.rate
-                return (r is not None and r.seq >= k) and all(
-                    dropped(a, k) for a in missing(k))
-            # simulated time stands still while an agent is paused: wait for it (a watchdog
-            # in wall time for one that never answers, then short waits while still late)
-            if not await mon._until(ready, LOCKSTEP_LATE_S if late else STATION_WATCHDOG_S):
-                f.counters["late_ticks"] += 1
-                f.counters["lockstep_watchdog"] += not late
-                late = True
-            else:
-                late = bool(missing(k))
-                f.counters["late_ticks"] += late
-            sts = {a: mon.newest(a, k) or mon.newest(a) for a in ids}
-            f.t = max(s.t for s in sts.values())  # the vehicles' time of period k
-        else:
-            f.update_time()
-            sts = {a: mon.newest(a) for a in ids}
-        # the reference copy follows leader 1's rate
-        target = k if f.lockstep else (mon.rate.seq if mon.rate is not None else ref_seq)
-        while ref_seq < target:
-            ref.advance(f.period)
-            ref_seq += 1
-        t_clock = f.t
-        if not f.lockstep and mon.rate is not None:
-            # real time: the period's time is the reference's (the newest rate's), and every
-            # state is predicted to it, so the errors compare positions and r of one instant
-            f.t = ref.t
-        P = np.empty((n, 3))
-        V = np.zeros((n, 3))
-        CMD = np.empty((n, 2))
-        sdot_applied, stale = [], []
-        for j, a in enumerate(ids):
-            st = sts[a]
-            dt = 0.0 if f.lockstep else min(max(f.t - st.t, -MAX_PREDICT_S), lim)
-            P[j, :2] = st.pos + st.vel * dt if dt else st.pos
-            P[j, 2] = st.z
-            V[j, :2] = st.vel
-            CMD[j] = st.cmd
-            if j < nl:
-                sdot_applied.append(st.sdot)
-                stale.append(bool(st.flags & dialect.mavlink.CHUA_STATE_FLAGS_RATE_STALE))
-            if a in active and (t_clock - st.t > lim):
-                fail(f, a, f"silent on the swarm network (no CHUA_STATE for "
-                     f"{t_clock - st.t:.2f} s)")
-        holding = [a for a in ids if a in active and mon.newest(a).hold]
-        E, en, lerr, ferr, inside = book.errors(P, ref.r)
-        why = book.guard(en, active, len(active) == n)
-        if why is None and holding:
-            why = f"{', '.join(holding)} hold" + _behind(mon, ids, f.period)
-        if why is not None:
-            _abort(f, mon, why)
-            break
-        book.record(P, V, CMD, E, en, lerr, ferr, inside, ref.s, ref.point_rate(),
-                    sdot_applied, stale)
-        book.progress(ref.s / ref.D, mon.rate.sdot if mon.rate is not None else 0.0,
-                      ref.T_g)
-        f.counters["ticks"] += 1
-        mon.booked(k)
-        k += 1
-        # the stop rule on the shared clock: the reference's time stops with leader 1's last
-        # rate, at the horizon, where the agents wait for this STOP without sending states
-        f.t = max(f.t, t_clock)
-        if book.stop(inside):
-            mon.control(STOP, times=3)
-            f.event("stop")
-            break
-        if not f.lockstep:
-            period_start += f.period
-            await asyncio.sleep(max(0.0, period_start - time.perf_counter()))
-        watch(f)
-        why = policy(f)
-        active = f.active()
-        if why is not None:
-            _abort(f, mon, why)
-            break
-    f.phase = "settle"
+    P = np.empty((n, 3))
+    V = np.zeros((n, 3))
+    CMD = np.empty((n, 2))
+    sdot_applied, stale = [], []
+    for j, a in enumerate(ids):
+        st = sts[a]
+        dt = 0.0 if f.lockstep else min(max(f.t - st.t, -MAX_PREDICT_S), lim)
+        P[j, :2] = st.pos + st.vel * dt if dt else st.pos
+        P[j, 2] = st.z
+        V[j, :2] = st.vel
+        CMD[j] = st.cmd
+        if j < nl:
+            sdot_applied.append(st.sdot)
+            stale.append(bool(st.flags & dialect.mavlink.CHUA_STATE_FLAGS_RATE_STALE))
+        if a in active and (t_clock - st.t > lim):
+            fail(f, a, f"silent on the swarm network (no CHUA_STATE for "
+                 f"{t_clock - st.t:.2f} s)")
+    return P, V, CMD, sdot_applied, stale
 
 
 def _behind(mon: Monitor, ids, period: float) -> str:
