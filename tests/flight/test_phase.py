@@ -12,7 +12,7 @@ import pytest
 from chua_mission.demo import run_demo
 from chua_mission.flight.log import FlightLog
 from chua_mission.flight.phase import ALLOWED, FINISH, Phase
-from chua_mission.flight.world import load_flight_settings
+from chua_mission.flight.settings import load_flight_settings
 from chua_mission.mission import load_mission
 
 SMALL = Path(__file__).resolve().parent / "small.toml"

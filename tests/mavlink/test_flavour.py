@@ -1,5 +1,5 @@
 """The autopilot families as objects: every flavour answers every question, with the numbers
-each family is sent (the runner flies both over real UDP in tests/flight/test_runner.py)."""
+each family is sent (the runner flies both over real UDP in tests/flight/ground/test_runner.py)."""
 
 from __future__ import annotations
 

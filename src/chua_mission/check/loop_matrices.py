@@ -94,7 +94,7 @@ class Predicted:
     ``extra_delay_s``: how much longer the plant's delay is than the predictor's horizon
     (model mismatch; may be negative). ``carried_of(rate_hz)`` (None: none): the setpoints
     also carry the prediction itself, ``w = S x + S^ y^ + R l`` (a follower's velocity one
-    period ahead from its predicted velocity, the drag at it; flight/outputs.py); the
+    period ahead from its predicted velocity, the drag at it; flight/control/setpoints.py); the
     predictor then runs on the laws' outputs ``l``, ``y' = A_m y + B_m l``, as the flight's
     does (:func:`chua_mission.model.lookahead.axis_model`, ``compensated``).
     """

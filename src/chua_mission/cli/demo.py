@@ -68,8 +68,8 @@ def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
     from chua_mission.demo import run_demo
-    from chua_mission.flight.runner import FlightRefused
-    from chua_mission.flight.world import load_flight_settings
+    from chua_mission.flight.ground.runner import FlightRefused
+    from chua_mission.flight.settings import load_flight_settings
     from chua_mission.mission import load_mission
 
     if args.seed < 1:

@@ -37,8 +37,8 @@ async def _prepare_one(inst: Instance, wall_s: float, hold_s: float,
                        tuning: dict[str, dict[str, float]] | None, say) -> None:
     """One instance, within ``wall_s`` s of wall time: connect, wait for its HEARTBEAT and
     LOCAL_POSITION_NED, set its parameters, wait until its sensors stay healthy."""
-    from chua_mission.flight import commands as cmd
-    from chua_mission.flight.vehicle import VehicleLink
+    from chua_mission.flight.vehicle import commands as cmd
+    from chua_mission.flight.vehicle.link import VehicleLink
     from chua_mission.mavlink.dialect import mavlink
 
     link = VehicleLink(f"{inst.kind}-{inst.index}", inst.connection, inst.system_id,
@@ -88,8 +88,8 @@ async def _quiet(link, inst: Instance) -> None:
     process reads every instance's at once (a fleet of 12 lost its PARAM_VALUE echoes).
     The streams stay off on that link for the instance's lifetime; a refusal is not
     fatal (fly quiets them again)."""
-    from chua_mission.flight import commands as cmd
-    from chua_mission.flight.phases.connect import QUIET_WINDOW_S, unused_streams
+    from chua_mission.flight.ground.phases.connect import QUIET_WINDOW_S, unused_streams
+    from chua_mission.flight.vehicle import commands as cmd
     from chua_mission.mavlink.dialect import mavlink
 
     counts: dict[int, int] = {}
@@ -133,7 +133,7 @@ async def _wait_healthy(link, inst: Instance, wall_s: float, hold_s: float,
     Ready means `fly` takes it: its connect check refuses unhealthy sensors (PX4 SIH
     reports xy position control, 0x4000, unhealthy for a few seconds after boot, and may
     report it healthy for a moment first: healthy means healthy for HEALTHY_HOLD_S on end)."""
-    from chua_mission.flight import commands as cmd
+    from chua_mission.flight.vehicle import commands as cmd
     from chua_mission.mavlink.dialect import mavlink
 
     link.send(cmd.command_long(inst.system_id, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
