@@ -15,7 +15,6 @@ from typing import Any
 from chua_mission.emulator.config import DEFAULT_STREAM_RATES_HZ
 from chua_mission.emulator.flavour import (
     AP_BRAKE,
-    AP_COMPARED_PARAMS,
     AP_GUIDED,
     AP_LAND,
     AP_LOITER,
@@ -46,9 +45,10 @@ class Commands:
         self.counters.commands += 1
         cmd = msg.command
         faults = self.config.faults
-        if faults.fpe_trap and self.flavour == "ardupilot":
+        if faults.fpe_trap and self.flavour.compared_params:
             params = command_params(msg)
-            if any(params[i - 1] != params[i - 1] for i in AP_COMPARED_PARAMS.get(cmd, ())):
+            compared = self.flavour.compared_params.get(cmd, ())
+            if any(params[i - 1] != params[i - 1] for i in compared):
                 # ArduCopter SITL with SIM_FLOAT_EXCEPT 1: "Floating point exception -
                 # aborting", no COMMAND_ACK, the process is gone (measured)
                 self.crash(f"floating point exception: NaN in a compared param of command "
@@ -118,13 +118,13 @@ class Commands:
         if cmd == mav.MAV_CMD_DO_SET_MODE:
             return self._set_mode(p(msg, 1), p(msg, 2), p(msg, 3)), []
         if cmd == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
-            if self.flavour == "ardupilot" and not p(msg, 3) == 0.0:
+            if self.flavour.interval_param3_zero and not p(msg, 3) == 0.0:
                 # ArduPilot GCS_Common handle_command_set_message_interval: param3 (response
                 # target) must be 0, `if (!is_zero(packet.param3)) return DENIED`; NaN is not
                 # zero; param4..7 are ignored (measured on ArduCopter SITL, no-fpe.parm)
                 return mav.MAV_RESULT_DENIED, []
             mid = int(p(msg, 1))
-            if mid == mav.MAVLINK_MSG_ID_HEARTBEAT and self.flavour == "px4":
+            if mid == mav.MAVLINK_MSG_ID_HEARTBEAT and self.flavour.heartbeat_rate_fixed:
                 # PX4 (measured on SIH): HEARTBEAT stays at 1 Hz on the client link, FAILED
                 return mav.MAV_RESULT_FAILED, []
             if mid not in STREAM_NAMES:
@@ -186,15 +186,16 @@ class Commands:
     def _takeoff(self, alt_param: float) -> int:
         if not self.armed:
             return mav.MAV_RESULT_TEMPORARILY_REJECTED
-        if self.flavour == "px4":
-            if math.isnan(alt_param):  # PX4: NaN = MIS_TAKEOFF_ALT (MAV_CMD_NAV_TAKEOFF spec)
-                rel = float(self.params.values.get("MIS_TAKEOFF_ALT", DEFAULT_TAKEOFF_ALT))
-            else:
-                rel = alt_param - self.home.alt_m  # PX4: param7 is AMSL
-        else:
-            if self.mode != "offboard":
-                return mav.MAV_RESULT_TEMPORARILY_REJECTED  # ArduCopter: GUIDED only
+        family = self.flavour.family
+        if family.takeoff_in_offboard and self.mode != "offboard":
+            return mav.MAV_RESULT_TEMPORARILY_REJECTED  # ArduCopter: GUIDED only
+        if family.takeoff_above_home:
             rel = alt_param  # ArduCopter: param7 is the altitude above home, required
+        elif math.isnan(alt_param):  # PX4: NaN = MIS_TAKEOFF_ALT (MAV_CMD_NAV_TAKEOFF spec)
+            rel = float(self.params.values.get(self.flavour.takeoff_alt_param,
+                                               DEFAULT_TAKEOFF_ALT))
+        else:
+            rel = alt_param - self.home.alt_m  # PX4: param7 is AMSL
         # finite, above the vehicle, and at most MAX_TAKEOFF_ALT_M above home (the emulator's
         # own plausibility bound: +inf or 1e30 m would climb forever)
         if not (math.isfinite(rel) and 0 < rel <= MAX_TAKEOFF_ALT_M):
@@ -210,7 +211,7 @@ class Commands:
         if not int(base) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return mav.MAV_RESULT_DENIED
         main = int(custom)
-        if self.flavour == "px4":
+        if self.flavour.main_sub_modes:
             if self.failsafe:  # the failsafe's LAND holds the vehicle (measured on PX4 SIH)
                 self._announce(mav.MAV_SEVERITY_CRITICAL,
                                "Switching to Hold is currently not available")
@@ -256,7 +257,7 @@ class Commands:
             self.target = [p[0], p[1], p[2]]
         elif mode == "land":
             self.target = [p[0], p[1], 0.0]
-        elif mode == "offboard" and self.flavour == "ardupilot" and self.mode not in (
+        elif mode == "offboard" and self.flavour.offboard_entry_stops and self.mode not in (
                 "offboard", "takeoff"):
             # entering GUIDED (ModeGuided::init): hold where it is until a setpoint arrives
             self.setpoint = Setpoint("stop", tuple(p), (0.0, 0.0, 0.0), (None, None, None))

@@ -13,6 +13,8 @@ import math
 from dataclasses import dataclass, field, replace
 
 from chua_mission.errors import ConfigError
+from chua_mission.mavlink.flavour import FLAVOURS as AUTOPILOTS
+from chua_mission.mavlink.flavour import of_profile
 from chua_mission.model.wind import CALM, Wind
 from chua_mission.profiles import (
     VehicleProfile,
@@ -24,7 +26,7 @@ MISSION_FAULTS = ("no-response", "first-response-dropped", "wrong-sequence", "er
                   "missing-final-ack", "duplicate-request", "stall-once")
 COMMAND_FAULTS = ("no-ack", "fail-once", "in-progress", "denied-once")
 START_MODES = ("landed", "hold", "offboard")
-FLAVOURS = ("px4", "ardupilot")
+FLAVOURS = tuple(AUTOPILOTS)  # the family names of mavlink/flavour.py
 
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)  # deg, deg, m AMSL (PX4 SITL's default home)
 DEFAULT_BASE_PORT = 14580
@@ -207,7 +209,7 @@ class VehicleConfig:
     def resolved_flavour(self) -> str:
         if self.flavour is not None:
             return self.flavour
-        return "ardupilot" if self.resolved_profile.flavour == "ardupilot" else "px4"
+        return of_profile(self.resolved_profile.flavour).name
 
 
 _DEFAULT_PROFILE: list[VehicleProfile] = []

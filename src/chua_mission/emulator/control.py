@@ -19,7 +19,6 @@ from chua_mission.emulator.flavour import AP_AIRBORNE_M, AP_DISARM_DELAY_S, AP_L
 from chua_mission.emulator.setpoints import Setpoint
 from chua_mission.mavlink.dialect import mavlink as mav
 from chua_mission.model.wind import drag_disturbance
-from chua_mission.profiles import POSITION_GAIN_PARAM  # the horizontal one: live by PARAM_SET
 
 K_P = 1.0  # 1/s, position loop gain of hold, takeoff, land and position setpoints (vertical;
 # horizontal too unless the vehicle has the position gain parameter, profiles.position_gain)
@@ -36,7 +35,7 @@ class Control:
             return
         if not self.monitor.lost(self.t):
             return
-        if self.flavour == "px4":
+        if self.flavour.holds_on_offboard_loss:
             self.counters.offboard_losses += 1
             self.statustexts.append("Offboard lost: holding")
             self.outbox.append(mav.MAVLink_statustext_message(
@@ -57,8 +56,7 @@ class Control:
             body.stop()
             return
         mode = self.mode
-        ardupilot = self.flavour == "ardupilot"
-        if ardupilot and self.land_complete and mode != "takeoff":
+        if self.flavour.land_detector and self.land_complete and mode != "takeoff":
             # ArduCopter on the ground (land complete): GUIDED, LOITER, BRAKE do not lift it
             # (ModeGuided::run -> make_safe_ground_handling); only a takeoff does
             body.stop()
@@ -79,7 +77,7 @@ class Control:
                 return
             mode = "hold"
         tgt = self.target
-        if mode == "hold" and ardupilot:
+        if mode == "hold" and self.flavour.hold_descends:
             # ArduCopter LOITER without RC: SITL's throttle (RC3 = 1000) is at minimum, the
             # pilot's climb rate is the maximum descent: it descends, lands and auto-disarms
             # (measured on SITL: within about a minute from 10 m)
@@ -99,7 +97,7 @@ class Control:
              dn_max: float) -> None:
         """Per-axis control law of the module docstring, then one dynamics step."""
         self._flew = True
-        k_xy = self.params.values.get(POSITION_GAIN_PARAM.get(self.flavour, ""), K_P)
+        k_xy = self.params.values.get(self.flavour.position_gain_param, K_P)
         limits = (xy_max, up_max, dn_max)
         push = self._wind_push()
         still = self.still
@@ -163,7 +161,7 @@ class Control:
         """A copy of the vehicle and its loop that flies the same setpoints in still air:
         the path ArduCopter's own target follows (InnerLoop.reject); None without wind, for
         PX4 (no such loop) and for kinematic vehicles."""
-        if self.gusts is None or self.flavour != "ardupilot" or self.kinematic:
+        if self.gusts is None or not self.flavour.rejects_wind_in_hold or self.kinematic:
             return None
         b = self.body
         body = PointMass(tuple(b.p), tuple(b.v))
@@ -183,7 +181,7 @@ class Control:
     def _landing_check(self) -> None:
         if self.mode == "takeoff":
             if abs(self.body.p[2] - self.target[2]) < 0.05:
-                if self.flavour == "px4":
+                if not self.flavour.takeoff_ends_in_offboard:
                     self._enter("hold")
                 else:
                     p = self.body.p
@@ -194,7 +192,7 @@ class Control:
         elif self.mode == "land" and self.body.p[2] >= 0.0:
             self.body.stop()
             self._disarm()  # PX4 and ArduCopter disarm on their own after landing
-        if self.flavour == "ardupilot" and self.armed:
+        if self.flavour.land_detector and self.armed:
             self._ardupilot_land_detector()
 
     def _ardupilot_land_detector(self) -> None:

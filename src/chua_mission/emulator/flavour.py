@@ -4,6 +4,11 @@ PX4 custom_mode is main_mode << 16 | sub_mode << 24; ArduCopter's is the mode nu
 definitions are the shared ones of ``mavlink/offboard.py``; this module maps the emulator's
 internal modes onto them and holds the per-flavour constants (versions, defaults, live parameters).
 
+:class:`VehicleFlavour` (:data:`PX4_VEHICLE`, :data:`ARDUPILOT_VEHICLE`) is the vehicle side
+of a family as one object, built on the ground station's ``mavlink/flavour.py`` (its mode
+numbers, takeoff and mission semantics): looked up once from the config's flavour name
+(:func:`vehicle_flavour`), stored on the vehicle and asked instead of comparing names.
+
 Internal modes: ``idle`` (on the ground, not flying itself), ``hold``, ``takeoff``, ``land``,
 ``offboard`` (PX4 OFFBOARD / ArduCopter GUIDED), ``posctl`` (PX4 POSCTL/ALTCTL, a position
 hold), ``brake`` (ArduCopter BRAKE).
@@ -11,7 +16,13 @@ hold), ``brake`` (ArduCopter BRAKE).
 
 from __future__ import annotations
 
-from chua_mission.mavlink import offboard
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+
+from chua_mission.emulator import setpoints
+from chua_mission.mavlink import flavour, offboard
+from chua_mission.mavlink.flavour import Flavour
+from chua_mission.profiles import POSITION_GAIN_PARAM
 
 # PX4 custom_mode encoding main_mode << 16 | sub_mode << 24 and ArduCopter mode numbers: the
 # shared definitions of mavlink/offboard.py
@@ -52,15 +63,6 @@ AP_LIVE_PARAMS = {
     "WPNAV_SPEED_DN": ("z_vel_max_dn", 0.01), "WPNAV_ACCEL": ("xy_acc_max", 0.01),
     "WPNAV_ACCEL_Z": ("z_acc_max", 0.01),
 }
-
-
-def custom_mode(flavour: str, mode: str) -> int:
-    """HEARTBEAT custom_mode of internal ``mode`` on a ``flavour`` ("px4" | "ardupilot")."""
-    if flavour == "px4":
-        return {"idle": PX4_HOLD, "hold": PX4_HOLD, "takeoff": PX4_TAKEOFF,
-                "land": PX4_LAND, "offboard": PX4_OFFBOARD, "posctl": PX4_POSCTL}[mode]
-    return {"idle": AP_STABILIZE, "hold": AP_LOITER, "takeoff": AP_GUIDED,
-            "land": AP_LAND, "offboard": AP_GUIDED, "brake": AP_BRAKE}[mode]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -143,3 +145,93 @@ def _cm(alt_m: float) -> float:
     if not alt_m == alt_m or abs(alt_m) > 8e5:  # NaN or out of Location's range
         return 0.0
     return int(alt_m * 100.0) / 100.0
+
+
+# ---------------------------------------------------------------------------------------------
+# The vehicle side of each family, as one object
+
+
+@dataclass(frozen=True)
+class VehicleFlavour:
+    """How one autopilot family answers, as the emulated vehicle plays it. ``family`` is the
+    ground station's :class:`~chua_mission.mavlink.flavour.Flavour` (offboard and land mode
+    numbers, takeoff and mission semantics are defined there once); the rest is what only the
+    vehicle side needs. Looked up once from the config's flavour name (:func:`vehicle_flavour`)
+    and kept on the vehicle as ``vehicle.flavour``."""
+
+    family: Flavour
+    custom_modes: Mapping[str, int]  # internal mode -> HEARTBEAT custom_mode
+    version: int  # AUTOPILOT_VERSION flight_sw_version
+    classify: Callable  # SET_POSITION_TARGET_LOCAL_NED -> Setpoint | None (setpoints.py)
+    offboard_monitor: Callable[[float], offboard.OffboardMonitor]  # loss timeout -> monitor
+    offboard_timeout_param: str  # COM_OF_LOSS_T | GUID_TIMEOUT
+    takeoff_alt_param: str | None  # the default NAV_TAKEOFF altitude (PX4 MIS_TAKEOFF_ALT)
+    disarm_delay_param: str | None  # auto-disarm on the ground (ArduCopter DISARM_DELAY)
+    live_params: Mapping[str, tuple[str, float]]  # name -> (limit attribute, scale to SI)
+    position_gain_param: str  # the horizontal position gain's parameter
+    out_of_sequence: str  # what its mission server does with an unexpected item
+    compared_params: Mapping[int, tuple[int, ...]]  # command -> params SITL traps a NaN in
+    main_sub_modes: bool  # DO_SET_MODE as PX4's main/sub mode (else ArduCopter's number)
+    setpoints_only_in_offboard: bool  # setpoints outside GUIDED are dropped (ArduCopter)
+    offboard_entry_stops: bool  # entering GUIDED holds until a setpoint (ModeGuided::init)
+    setpoint_ends_takeoff: bool  # a setpoint during the takeoff replaces it (GUIDED)
+    takeoff_ends_in_offboard: bool  # the takeoff ends in GUIDED at the target (else hold)
+    holds_on_offboard_loss: bool  # OFFBOARD lost -> Hold (PX4) (else GUIDED stops)
+    land_detector: bool  # ArduCopter's land complete / auto-disarm
+    hold_descends: bool  # LOITER without RC descends at the pilot's rate (ArduCopter SITL)
+    rejects_wind_in_hold: bool  # its own still-air target (InnerLoop.reject)
+    interval_param3_zero: bool  # SET_MESSAGE_INTERVAL param3 must be 0 (else DENIED)
+    heartbeat_rate_fixed: bool  # SET_MESSAGE_INTERVAL of HEARTBEAT -> FAILED (PX4)
+
+    @property
+    def name(self) -> str:
+        return self.family.name
+
+    @property
+    def autopilot(self) -> int:
+        return self.family.autopilot
+
+    def custom_mode(self, mode: str) -> int:
+        """HEARTBEAT custom_mode of internal ``mode``."""
+        return self.custom_modes[mode]
+
+    def __str__(self) -> str:
+        return self.name
+
+
+PX4_VEHICLE = VehicleFlavour(
+    family=flavour.PX4,
+    custom_modes={"idle": PX4_HOLD, "hold": flavour.PX4.modes["hold"], "takeoff": PX4_TAKEOFF,
+                  "land": flavour.PX4.modes["land"], "offboard": flavour.PX4.offboard_mode,
+                  "posctl": PX4_POSCTL},
+    version=PX4_VERSION, classify=setpoints.classify_px4, offboard_monitor=px4_offboard_monitor,
+    offboard_timeout_param="COM_OF_LOSS_T", takeoff_alt_param="MIS_TAKEOFF_ALT",
+    disarm_delay_param=None, live_params=PX4_LIVE_PARAMS,
+    position_gain_param=POSITION_GAIN_PARAM[flavour.PX4.name], out_of_sequence="ignore",
+    compared_params={}, main_sub_modes=True, setpoints_only_in_offboard=False,
+    offboard_entry_stops=False, setpoint_ends_takeoff=False, takeoff_ends_in_offboard=False,
+    holds_on_offboard_loss=True, land_detector=False, hold_descends=False,
+    rejects_wind_in_hold=False, interval_param3_zero=False, heartbeat_rate_fixed=True)
+
+ARDUPILOT_VEHICLE = VehicleFlavour(
+    family=flavour.ARDUPILOT,
+    custom_modes={"idle": AP_STABILIZE, "hold": AP_LOITER, "takeoff": AP_GUIDED,
+                  "land": flavour.ARDUPILOT.modes["land"],
+                  "offboard": flavour.ARDUPILOT.offboard_mode,
+                  "brake": flavour.ARDUPILOT.modes["hold"]},
+    version=AP_VERSION, classify=setpoints.classify_ardupilot,
+    offboard_monitor=offboard.ardupilot_guided_monitor, offboard_timeout_param="GUID_TIMEOUT",
+    takeoff_alt_param=None, disarm_delay_param="DISARM_DELAY", live_params=AP_LIVE_PARAMS,
+    position_gain_param=POSITION_GAIN_PARAM[flavour.ARDUPILOT.name],
+    out_of_sequence="invalid_sequence",
+    compared_params=AP_COMPARED_PARAMS, main_sub_modes=False, setpoints_only_in_offboard=True,
+    offboard_entry_stops=True, setpoint_ends_takeoff=True, takeoff_ends_in_offboard=True,
+    holds_on_offboard_loss=False, land_detector=True, hold_descends=True,
+    rejects_wind_in_hold=True, interval_param3_zero=True, heartbeat_rate_fixed=False)
+
+VEHICLE_FLAVOURS = {f.name: f for f in (PX4_VEHICLE, ARDUPILOT_VEHICLE)}
+
+
+def vehicle_flavour(name: str) -> VehicleFlavour:
+    """The vehicle side of the family called ``name`` (:func:`mavlink.flavour.by_name`)."""
+    return VEHICLE_FLAVOURS[flavour.by_name(name).name]

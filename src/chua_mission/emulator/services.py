@@ -15,25 +15,20 @@ import math
 from chua_mission.emulator.dynamics import Limits
 from chua_mission.emulator.flavour import (
     AP_DISARM_DELAY_S,
-    AP_LIVE_PARAMS,
     DEFAULT_TAKEOFF_ALT,
-    PX4_LIVE_PARAMS,
     TIMER_EPS,
     ardupilot_stored_mission,
 )
 from chua_mission.mavlink import frames
 from chua_mission.mavlink.dialect import mavlink as mav
 from chua_mission.mavlink.mission_server import MissionCleared, MissionStored
-from chua_mission.profiles import POSITION_GAIN_PARAM, position_gain
+from chua_mission.profiles import position_gain
 
 # fault names of config.FaultConfig.mission -> the shared MissionServer's
 MISSION_FAULT_NAMES = {"no-response": "no_response", "first-response-dropped": "drop_first",
                        "wrong-sequence": "wrong_seq", "error-ack": "error_ack",
                        "missing-final-ack": "no_final_ack",
                        "duplicate-request": "duplicate_request", "stall-once": "stall_once"}
-# what each family does with an upload's item it does not expect (PX4's mission protocol
-# code ignores it; ArduPilot's answers INVALID_SEQUENCE and keeps the transfer open)
-OUT_OF_SEQUENCE = {"px4": "ignore", "ardupilot": "invalid_sequence"}
 
 
 class Services:
@@ -42,15 +37,15 @@ class Services:
     def _initial_params(self) -> dict[str, float]:
         values = dict(self.profile.parameters)
         values.update(self.profile.tuning)  # an emulated vehicle is tuned as its profile says
-        gain = position_gain(self.profile, self.flavour)  # a real autopilot's always exists
+        fl = self.flavour
+        gain = position_gain(self.profile, fl.name)  # a real autopilot's always exists
         if gain is not None:
-            values[POSITION_GAIN_PARAM[self.flavour]] = gain
-        if self.flavour == "px4":
-            values.setdefault("COM_OF_LOSS_T", self.profile.offboard_loss_timeout_s)
-            values.setdefault("MIS_TAKEOFF_ALT", DEFAULT_TAKEOFF_ALT)
-        else:
-            values.setdefault("GUID_TIMEOUT", self.profile.offboard_loss_timeout_s)
-            values.setdefault("DISARM_DELAY", AP_DISARM_DELAY_S)  # ArduCopter auto-disarm, s
+            values[fl.position_gain_param] = gain
+        values.setdefault(fl.offboard_timeout_param, self.profile.offboard_loss_timeout_s)
+        if fl.takeoff_alt_param:  # PX4 MIS_TAKEOFF_ALT
+            values.setdefault(fl.takeoff_alt_param, DEFAULT_TAKEOFF_ALT)
+        if fl.disarm_delay_param:  # ArduCopter auto-disarm, s
+            values.setdefault(fl.disarm_delay_param, AP_DISARM_DELAY_S)
         return values
 
     def _param_valid(self, name: str, value: float) -> bool:
@@ -59,9 +54,9 @@ class Services:
         limit <= 0 would remove the limit); DISARM_DELAY >= 0 (0: no auto-disarm);
         MIS_TAKEOFF_ALT in (0, 10 km]."""
         ok = math.isfinite(value)
-        live = PX4_LIVE_PARAMS if self.flavour == "px4" else AP_LIVE_PARAMS
+        live = self.flavour.live_params
         if name in live or name in ("COM_OF_LOSS_T", "GUID_TIMEOUT") or \
-                name == POSITION_GAIN_PARAM.get(self.flavour):
+                name == self.flavour.position_gain_param:
             ok = ok and value > 0
         elif name == "DISARM_DELAY":
             ok = ok and value >= 0
@@ -75,7 +70,7 @@ class Services:
         if name in ("COM_OF_LOSS_T", "GUID_TIMEOUT") and value > 0:
             self.monitor.loss_timeout_s = value + TIMER_EPS
             self.monitor.max_gap = value + TIMER_EPS
-        live = PX4_LIVE_PARAMS if self.flavour == "px4" else AP_LIVE_PARAMS
+        live = self.flavour.live_params
         if name in live:
             attr, scale = live[name]
             fields = dict(self.limits.__dict__)
@@ -94,7 +89,7 @@ class Services:
                     break
         self.outbox.extend(out.send)
         for ev in out.events:
-            if (isinstance(ev, MissionStored) and self.flavour == "ardupilot"
+            if (isinstance(ev, MissionStored) and self.flavour.family.home_at_seq_0
                     and ev.mission_type == mav.MAV_MISSION_TYPE_MISSION):
                 # ArduPilot keeps HOME as item 0 and converts frames/altitudes on storage
                 h = self.home

@@ -12,7 +12,6 @@ import math
 from typing import Any
 
 from chua_mission.emulator.envelope import int32
-from chua_mission.emulator.flavour import AP_VERSION, PX4_VERSION
 from chua_mission.mavlink import frames
 from chua_mission.mavlink.dialect import mavlink as mav
 from chua_mission.mavlink.frames import G0
@@ -106,15 +105,14 @@ class Telemetry:
         if self.mode in ("offboard", "hold", "takeoff", "land", "brake"):
             base |= (mav.MAV_MODE_FLAG_AUTO_ENABLED | mav.MAV_MODE_FLAG_GUIDED_ENABLED
                      | mav.MAV_MODE_FLAG_STABILIZE_ENABLED)
-        autopilot = (mav.MAV_AUTOPILOT_PX4 if self.flavour == "px4"
-                     else mav.MAV_AUTOPILOT_ARDUPILOTMEGA)
+        autopilot = self.flavour.autopilot
         status = mav.MAV_STATE_CRITICAL if self.failsafe else \
             mav.MAV_STATE_ACTIVE if self.armed else mav.MAV_STATE_STANDBY
         return mav.MAVLink_heartbeat_message(mav.MAV_TYPE_QUADROTOR, autopilot, base,
                                              self.custom_mode, status, 3)
 
     def _autopilot_version(self) -> Msg:
-        version = PX4_VERSION if self.flavour == "px4" else AP_VERSION
+        version = self.flavour.version
         return mav.MAVLink_autopilot_version_message(
             CAPABILITIES, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
             0x43480000 + self.system_id, [0] * 18)

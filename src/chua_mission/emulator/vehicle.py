@@ -72,15 +72,14 @@ from chua_mission.emulator.flavour import (  # noqa: F401 (re-exported for tests
     PX4_POSCTL,
     PX4_TAKEOFF,
     TIMER_EPS,
-    custom_mode,
     px4_custom_mode,
-    px4_offboard_monitor,
+    vehicle_flavour,
 )
 from chua_mission.emulator.ftp import ftp_reply
-from chua_mission.emulator.services import MISSION_FAULT_NAMES, OUT_OF_SEQUENCE, Services
-from chua_mission.emulator.setpoints import STOP, Setpoint, classify_ardupilot, classify_px4
+from chua_mission.emulator.services import MISSION_FAULT_NAMES, Services
+from chua_mission.emulator.setpoints import STOP, Setpoint
 from chua_mission.emulator.telemetry import STREAM_IDS, Telemetry
-from chua_mission.mavlink import frames, offboard
+from chua_mission.mavlink import frames
 from chua_mission.mavlink.command import CommandDeduplicator
 from chua_mission.mavlink.dialect import mavlink as mav
 from chua_mission.mavlink.mission_server import MissionServer
@@ -112,7 +111,7 @@ class Vehicle(Commands, Control, Services, Telemetry):
     def __init__(self, config: VehicleConfig):
         self.config = config
         self.system_id = config.system_id
-        self.flavour = config.resolved_flavour  # "px4" | "ardupilot"
+        self.flavour = vehicle_flavour(config.resolved_flavour)  # flavour.VehicleFlavour
         self.profile = config.resolved_profile
         self.dt = config.period_s
         self.tick = 0
@@ -132,7 +131,7 @@ class Vehicle(Commands, Control, Services, Telemetry):
         self.counters = Counters()
         self.outbox: list[Msg] = []
         self.statustexts: deque[str] = deque(maxlen=100)  # what it announced, newest last
-        self._classify = classify_px4 if self.flavour == "px4" else classify_ardupilot
+        self._classify = self.flavour.classify
         self._init_mode_state(config)
         self._init_services(config)
         self._init_streams(config)
@@ -159,13 +158,12 @@ class Vehicle(Commands, Control, Services, Telemetry):
         # offboard stream tracking in vehicle time (s): PX4 entry rule and COM_OF_LOSS_T, or
         # ArduPilot's GUID_TIMEOUT (shared rules of mavlink/offboard.py)
         timeout = self.offboard_loss_timeout_s + TIMER_EPS
-        self.monitor = (px4_offboard_monitor(timeout) if self.flavour == "px4"
-                        else offboard.ardupilot_guided_monitor(timeout))
+        self.monitor = self.flavour.offboard_monitor(timeout)
         if self.mode == "offboard":
             self.monitor.setpoint(0.0)  # the loss timer runs from t = 0
         self.mission = MissionServer(self.system_id, 1,
                                      fault=MISSION_FAULT_NAMES.get(config.faults.mission),
-                                     out_of_sequence=OUT_OF_SEQUENCE[self.flavour])
+                                     out_of_sequence=self.flavour.out_of_sequence)
         self._wrong_request_pending = False
         self.mission_events: deque = deque(maxlen=100)  # mission server events, newest last
         self.dedupe = CommandDeduplicator(window=3.0)
@@ -212,7 +210,7 @@ class Vehicle(Commands, Control, Services, Telemetry):
 
     @property
     def custom_mode(self) -> int:
-        return custom_mode(self.flavour, self.mode)
+        return self.flavour.custom_mode(self.mode)
 
     @property
     def landed(self) -> bool:
@@ -220,9 +218,9 @@ class Vehicle(Commands, Control, Services, Telemetry):
 
     @property
     def offboard_loss_timeout_s(self) -> float:
-        name = "COM_OF_LOSS_T" if self.flavour == "px4" else "GUID_TIMEOUT"
         values = self.params.values
-        return float(values.get(name, self.profile.offboard_loss_timeout_s))
+        return float(values.get(self.flavour.offboard_timeout_param,
+                                self.profile.offboard_loss_timeout_s))
 
     MODES = ("idle", "hold", "takeoff", "land", "offboard", "brake")
 
@@ -231,7 +229,7 @@ class Vehicle(Commands, Control, Services, Telemetry):
         reaction: a vehicle leaving offboard mid-flight). ``mode``: one of :attr:`MODES`
         (offboard = PX4 OFFBOARD / ArduPilot GUIDED, hold = AUTO.LOITER / LOITER, brake =
         ArduCopter BRAKE only)."""
-        if mode not in self.MODES or (mode == "brake" and self.flavour != "ardupilot"):
+        if mode not in self.MODES or mode not in self.flavour.custom_modes:
             raise ValueError(f"mode = {mode!r}: must be one of {', '.join(self.MODES)} "
                              "(brake: ArduPilot only)")
         self._enter(mode)
@@ -314,7 +312,7 @@ class Vehicle(Commands, Control, Services, Telemetry):
     # ------------------------------------------------------------------ setpoints
     def _on_setpoint(self, msg: Msg) -> None:
         self.counters.setpoints += 1
-        if self.flavour == "ardupilot" and self.mode not in ("offboard", "takeoff"):
+        if self.flavour.setpoints_only_in_offboard and self.mode not in ("offboard", "takeoff"):
             # ArduCopter handle_message_set_position_target_local_ned: "exit if vehicle is
             # not in Guided mode or Auto-Guided mode" - dropped before anything else
             self.counters.setpoints_rejected += 1
@@ -342,7 +340,7 @@ class Vehicle(Commands, Control, Services, Telemetry):
                 self.setpoint = sp
             if sp.yaw is not None:
                 self.yaw = sp.yaw
-            if self.mode == "takeoff" and self.flavour == "ardupilot":
+            if self.mode == "takeoff" and self.flavour.setpoint_ends_takeoff:
                 # ArduCopter GUIDED: a setpoint (or an unusable mask, which re-inits GUIDED)
                 # replaces the takeoff: the climb is abandoned where it is; on the ground it
                 # stays there (measured on ArduCopter SITL: altitude 0.01 m, disarmed 10 s
