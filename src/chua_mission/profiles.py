@@ -12,10 +12,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from chua_mission.errors import ConfigError
+from chua_mission.mavlink.flavour import ARDUPILOT, PX4, of_profile
+from chua_mission.mavlink.flavour import FLAVOURS as AUTOPILOTS
 from chua_mission.model.response import ResponseModel
 from chua_mission.tomlfields import Table, load_toml
 
-FLAVOURS = ("px4", "ardupilot", "emulated")
+FLAVOURS = (*AUTOPILOTS, "emulated")  # the autopilot families, or the ideal vehicle
 SETPOINT_TYPES = (
     "position",
     "velocity",
@@ -209,8 +211,8 @@ def _load_response(root: Table, k_v: float
 
 # the autopilot's horizontal position loop gain (1/s): PX4 MPC_XY_P, ArduCopter PSC_POSXY_P,
 # with their defaults; what closes a tracking setpoint's position target
-POSITION_GAIN_PARAM = {"px4": "MPC_XY_P", "ardupilot": "PSC_POSXY_P"}
-POSITION_GAIN_DEFAULT = {"px4": 0.95, "ardupilot": 1.0}
+POSITION_GAIN_PARAM = {PX4.name: "MPC_XY_P", ARDUPILOT.name: "PSC_POSXY_P"}
+POSITION_GAIN_DEFAULT = {PX4.name: 0.95, ARDUPILOT.name: 1.0}
 
 
 def position_gain(profile: VehicleProfile, flavour: str | None = None) -> float | None:
@@ -219,7 +221,7 @@ def position_gain(profile: VehicleProfile, flavour: str | None = None) -> float 
     profile's); None for the emulated-ideal flavour (no autopilot)."""
     if profile.flavour == "emulated":
         return None
-    flavour = flavour or ("ardupilot" if profile.flavour == "ardupilot" else "px4")
+    flavour = flavour or of_profile(profile.flavour).name
     name = POSITION_GAIN_PARAM[flavour]
     return float(profile.tuning.get(name, profile.parameters.get(
         name, POSITION_GAIN_DEFAULT[flavour])))
@@ -228,18 +230,23 @@ def position_gain(profile: VehicleProfile, flavour: str | None = None) -> float 
 # the autopilot's lean-angle limit on what its position controller commands (the velocity
 # PID's output included): ArduCopter PSC_ANGLE_MAX (deg; 0: ANGLE_MAX, centidegrees, default
 # 3000 in ArduCopter's source and on the SITL build), PX4 MPC_TILTMAX_AIR (deg, default 45)
-TILT_DEFAULT_DEG = {"px4": 45.0, "ardupilot": 30.0}
-TILT_PARAMS = {"ardupilot": ("PSC_ANGLE_MAX", "ANGLE_MAX"), "px4": ("MPC_TILTMAX_AIR",)}
+TILT_DEFAULT_DEG = {PX4.name: 45.0, ARDUPILOT.name: 30.0}
+TILT_PARAMS = {ARDUPILOT.name: ("PSC_ANGLE_MAX", "ANGLE_MAX"), PX4.name: ("MPC_TILTMAX_AIR",)}
+TILT_PARAM_UNIT = {"ANGLE_MAX": 100.0}  # per degree (ANGLE_MAX is in centidegrees; others 1)
 
 
 def tilt_from_parameters(flavour: str, params: dict[str, float]) -> float | None:
     """The lean-angle limit (deg) that an autopilot of ``flavour`` with these parameter
-    values flies with (TILT_PARAMS); None when they do not say."""
-    if flavour == "ardupilot":
-        if params.get("PSC_ANGLE_MAX", 0.0) > 0:
-            return float(params["PSC_ANGLE_MAX"])
-        return float(params["ANGLE_MAX"]) / 100.0 if "ANGLE_MAX" in params else None
-    return float(params["MPC_TILTMAX_AIR"]) if "MPC_TILTMAX_AIR" in params else None
+    values flies with (TILT_PARAMS, the first that says: one before the last says only when
+    > 0, as ArduCopter's PSC_ANGLE_MAX 0 means ANGLE_MAX); None when they do not say."""
+    *first, last = TILT_PARAMS[of_profile(flavour).name]
+    for name in first:
+        if params.get(name, 0.0) > 0:
+            return float(params[name])
+    if last not in params:
+        return None
+    return float(params[last]) / TILT_PARAM_UNIT[last] if last in TILT_PARAM_UNIT \
+        else float(params[last])
 
 
 def tilt_limit_deg(profile: VehicleProfile) -> float | None:
@@ -251,7 +258,7 @@ def tilt_limit_deg(profile: VehicleProfile) -> float | None:
         return profile.tilt_max_deg
     if profile.flavour == "emulated":
         return None
-    flavour = "ardupilot" if profile.flavour == "ardupilot" else "px4"
+    flavour = of_profile(profile.flavour).name
     tilt = tilt_from_parameters(flavour, {**profile.parameters, **profile.tuning})
     return TILT_DEFAULT_DEG[flavour] if tilt is None else tilt
 

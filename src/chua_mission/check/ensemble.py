@@ -42,6 +42,7 @@ from chua_mission.check.measured import (
     nan_as_inf,
 )
 from chua_mission.check.report import CheckResult, Status
+from chua_mission.mavlink.flavour import autopilot_of
 from chua_mission.model.laws import followers_acceleration_stacked, leaders_velocity_stacked
 from chua_mission.model.lookahead import profile_drag_feedforward
 from chua_mission.model.sampled import SampledRun, SampledSetup, simulate_sampled
@@ -192,7 +193,8 @@ def _wind_disturbance(mission: Any, profile: VehicleProfile, trials: int, trial_
         mission.n_followers
     push = EnsembleWind(wind, c, k, shape, max(altitude, GUST_ALTITUDE_M), seeds)
     reject = None
-    if profile.flavour == "ardupilot" and identified(profile) and \
+    family = autopilot_of(profile.flavour)
+    if family is not None and family.still_air_target and identified(profile) and \
             not follower_velocity_ff(profile) and profile.velocity_tracking != "kinematic":
         reject = (profile.response.velocity_loop_gain, profile.disturbance_integral_gain,
                   position_gain(profile) or 1.0)

@@ -46,6 +46,7 @@ from chua_mission.check.static import (
     _wind_check,
 )
 from chua_mission.errors import ConfigError
+from chua_mission.mavlink.flavour import autopilot_of
 from chua_mission.profiles import VehicleProfile
 
 if TYPE_CHECKING:
@@ -100,7 +101,8 @@ def run_check(mission: Mission, profile: VehicleProfile, *, trials: int | None =
     if radio is not None:
         notes.append(f"link budget on the radio {radio}: MAVLink frames only, the radio's own "
                      "framing and sync take more of the air")
-    if profile.flavour == "px4" and mission.n_followers:
+    family = autopilot_of(profile.flavour)
+    if family is not None and family.offboard_acceleration_unlimited and mission.n_followers:
         notes.append("PX4 does not limit offboard acceleration setpoints by MPC_ACC_HOR_MAX: "
                      "the follower acceleration check is the only limit")
     if profile.acceleration_as_velocity_feedforward and not identified(profile):

@@ -27,6 +27,7 @@ from chua_mission.check.limits import (
 from chua_mission.check.radio import Radio
 from chua_mission.check.report import CheckResult, Status, Where
 from chua_mission.check.stability import GAIN_MARGIN, analyse
+from chua_mission.mavlink.flavour import autopilot_of
 from chua_mission.model.layout import SwarmLayout, keepers
 from chua_mission.model.wind import airframe_drag, load_wind
 from chua_mission.profiles import VehicleProfile, lean_authority, tilt_limit_deg
@@ -182,13 +183,14 @@ def _link_checks(mission: Any, prof: VehicleProfile, rate_hz: float, wire_size: 
                                     f"{per_follower:.0f} B/s", total, radio)
     if radio:
         out.append(_frame_check(leader, wire_size, radio))
-    min_rate = max(1.0 / prof.offboard_loss_timeout_s,
-                   PX4_MIN_OFFBOARD_HZ if prof.flavour == "px4" else 0.0)
+    family = autopilot_of(prof.flavour)
+    stream = family is not None and family.offboard_needs_stream  # PX4's OFFBOARD entry
+    min_rate = max(1.0 / prof.offboard_loss_timeout_s, PX4_MIN_OFFBOARD_HZ if stream else 0.0)
     out.append(CheckResult(
         "setpoint_rate", "setpoint rate keeps offboard/guided control", "static", rate_hz,
         min_rate, "Hz", Status.PASS if rate_hz > min_rate else Status.FAIL, Where(),
         f"offboard-loss timeout {prof.offboard_loss_timeout_s:g} s"
-        + ("; PX4 needs more than 2 Hz" if prof.flavour == "px4" else ""), upper=False))
+        + (f"; {family.label} needs more than 2 Hz" if stream else ""), upper=False))
     return out
 
 

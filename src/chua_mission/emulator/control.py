@@ -161,7 +161,7 @@ class Control:
         """A copy of the vehicle and its loop that flies the same setpoints in still air:
         the path ArduCopter's own target follows (InnerLoop.reject); None without wind, for
         PX4 (no such loop) and for kinematic vehicles."""
-        if self.gusts is None or not self.flavour.rejects_wind_in_hold or self.kinematic:
+        if self.gusts is None or not self.flavour.family.still_air_target or self.kinematic:
             return None
         b = self.body
         body = PointMass(tuple(b.p), tuple(b.v))

@@ -179,7 +179,6 @@ class VehicleFlavour:
     holds_on_offboard_loss: bool  # OFFBOARD lost -> Hold (PX4) (else GUIDED stops)
     land_detector: bool  # ArduCopter's land complete / auto-disarm
     hold_descends: bool  # LOITER without RC descends at the pilot's rate (ArduCopter SITL)
-    rejects_wind_in_hold: bool  # its own still-air target (InnerLoop.reject)
     interval_param3_zero: bool  # SET_MESSAGE_INTERVAL param3 must be 0 (else DENIED)
     heartbeat_rate_fixed: bool  # SET_MESSAGE_INTERVAL of HEARTBEAT -> FAILED (PX4)
 
@@ -211,7 +210,7 @@ PX4_VEHICLE = VehicleFlavour(
     compared_params={}, main_sub_modes=True, setpoints_only_in_offboard=False,
     offboard_entry_stops=False, setpoint_ends_takeoff=False, takeoff_ends_in_offboard=False,
     holds_on_offboard_loss=True, land_detector=False, hold_descends=False,
-    rejects_wind_in_hold=False, interval_param3_zero=False, heartbeat_rate_fixed=True)
+    interval_param3_zero=False, heartbeat_rate_fixed=True)
 
 ARDUPILOT_VEHICLE = VehicleFlavour(
     family=flavour.ARDUPILOT,
@@ -227,7 +226,7 @@ ARDUPILOT_VEHICLE = VehicleFlavour(
     compared_params=AP_COMPARED_PARAMS, main_sub_modes=False, setpoints_only_in_offboard=True,
     offboard_entry_stops=True, setpoint_ends_takeoff=True, takeoff_ends_in_offboard=True,
     holds_on_offboard_loss=False, land_detector=True, hold_descends=True,
-    rejects_wind_in_hold=True, interval_param3_zero=True, heartbeat_rate_fixed=False)
+    interval_param3_zero=True, heartbeat_rate_fixed=False)
 
 VEHICLE_FLAVOURS = {f.name: f for f in (PX4_VEHICLE, ARDUPILOT_VEHICLE)}
 

@@ -38,7 +38,7 @@ Public API::
 
     Flavour  # frozen: name, label, autopilot, modes, offboard_name, takeoff_in_offboard,
              # takeoff_above_home, takeoff_unused, offboard_needs_stream, hold_after_stream,
-             # home_at_seq_0
+             # home_at_seq_0, still_air_target, offboard_acceleration_unlimited
         .set_mode_params(mode) -> (param1, param2, param3)  # MAV_CMD_DO_SET_MODE
         .offboard_mode -> int; .in_our_control(custom_mode) -> bool
         .mode_name(custom_mode) -> str
@@ -46,6 +46,7 @@ Public API::
         .first_endpoint -> int; .mission_items(endpoints) -> (items, first_endpoint)
     PX4, ARDUPILOT, FLAVOURS = {"px4": PX4, "ardupilot": ARDUPILOT}
     by_name(name) -> Flavour; of_profile(profile_flavour) -> Flavour
+    autopilot_of(profile_flavour) -> Flavour | None          # None: "emulated"
     of_heartbeat(autopilot) -> Flavour | None
 """
 
@@ -78,6 +79,12 @@ class Flavour:
     offboard_needs_stream: bool  # the offboard mode is accepted only while setpoints stream
     hold_after_stream: bool  # when our stream ends, ask for hold (the mode would fail over)
     home_at_seq_0: bool  # the autopilot keeps HOME as mission item 0
+    # its position controller follows a still-air copy of the path and rejects the wind
+    # against it (ArduCopter; model: the emulator's InnerLoop.reject)
+    still_air_target: bool
+    # offboard acceleration setpoints are not limited by its acceleration limit (PX4:
+    # MPC_ACC_HOR_MAX)
+    offboard_acceleration_unlimited: bool
 
     def set_mode_params(self, mode: str) -> tuple[float, float, float]:
         """MAV_CMD_DO_SET_MODE parameters for runner ``mode`` (offboard | hold | land)."""
@@ -129,7 +136,7 @@ PX4 = Flavour(
     offboard_name="OFFBOARD", set_mode_encoding=offboard.px4_set_mode_params,
     mode_names=offboard.px4_mode_name, takeoff_in_offboard=False, takeoff_above_home=False,
     takeoff_unused=float("nan"), offboard_needs_stream=True, hold_after_stream=True,
-    home_at_seq_0=False)
+    home_at_seq_0=False, still_air_target=False, offboard_acceleration_unlimited=True)
 
 ARDUPILOT = Flavour(
     name="ardupilot", label="ArduPilot", autopilot=mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
@@ -137,7 +144,7 @@ ARDUPILOT = Flavour(
     offboard_name="GUIDED", set_mode_encoding=offboard.ardupilot_set_mode_params,
     mode_names=offboard.ardupilot_mode_name, takeoff_in_offboard=True, takeoff_above_home=True,
     takeoff_unused=0.0, offboard_needs_stream=False, hold_after_stream=False,
-    home_at_seq_0=True)
+    home_at_seq_0=True, still_air_target=True, offboard_acceleration_unlimited=False)
 
 FLAVOURS: dict[str, Flavour] = {f.name: f for f in (PX4, ARDUPILOT)}
 _BY_AUTOPILOT = {f.autopilot: f for f in FLAVOURS.values()}
@@ -155,6 +162,12 @@ def of_profile(profile_flavour: str) -> Flavour:
     """The family a vehicle profile's ``flavour`` flies as: ArduPilot for "ardupilot", PX4
     for "px4" and "emulated" (the ideal emulated vehicle speaks PX4 unless told otherwise)."""
     return ARDUPILOT if profile_flavour == ARDUPILOT.name else PX4
+
+
+def autopilot_of(profile_flavour: str) -> Flavour | None:
+    """The real autopilot a vehicle profile's ``flavour`` names, None for "emulated" (the
+    ideal emulated vehicle: no autopilot's limits or quirks)."""
+    return FLAVOURS.get(profile_flavour)
 
 
 def of_heartbeat(autopilot: int) -> Flavour | None:
