@@ -24,6 +24,7 @@ from chua_mission.emulator.config import (
 from chua_mission.emulator.fleet import Fleet
 from chua_mission.emulator.fleet_file import read_fleet_file
 from chua_mission.errors import ConfigError
+from chua_mission.mavlink.flavour import FLAVOURS
 from chua_mission.model.wind import parse_wind
 from chua_mission.profiles import resolve_profile
 
@@ -75,7 +76,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "faster than real time (default the fleet file's [fleet] speed, else 1); "
                    "fly it with --clock vehicle")
     p.add_argument("--profile", help="vehicle profile TOML (default vehicles/px4-multicopter)")
-    p.add_argument("--flavour", choices=("px4", "ardupilot"), default=None,
+    p.add_argument("--flavour", choices=tuple(FLAVOURS), default=None,
                    help="autopilot flavour (default: the profile's)")
     p.add_argument("--period", type=float, default=None, help="control period, s (0.02)")
     p.add_argument("--fault", action="append", default=[], metavar="KIND=VALUE",

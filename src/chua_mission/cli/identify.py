@@ -22,8 +22,9 @@ import sys
 from pathlib import Path
 
 from chua_mission.errors import ChuaMissionError, ConfigError
+from chua_mission.mavlink.flavour import ARDUPILOT, FLAVOURS, PX4
 
-BASE = {"px4": "px4-multicopter", "ardupilot": "ardupilot-copter"}
+BASE = {PX4.name: "px4-multicopter", ARDUPILOT.name: "ardupilot-copter"}
 # what the fit leaves free per flavour: PX4 SIH shows drag; ArduCopter's shaping shows
 # acceleration and jerk limits and no drag
 # (a separate acceleration_drag_per_s fits PX4 SIH's acceleration-only phase better, rms 0.085
@@ -31,10 +32,10 @@ BASE = {"px4": "px4-multicopter", "ardupilot": "ardupilot-copter"}
 # PX4's velocity loop is a PID: its integral (MPC_XY_VEL_I_ACC) is fitted too, and its
 # acceleration and jerk limits: with MPC_XY_VEL_P_ACC 2.5 PX4 SIH saturates on the 2 m/s step
 # and no dead time fits within the tolerance without them (vehicles/px4-sih.toml)
-FREE = {"px4": ("velocity_loop_gain", "drag_per_s", "acceleration_ff_gain",
+FREE = {PX4.name: ("velocity_loop_gain", "drag_per_s", "acceleration_ff_gain",
                 "acceleration_gain", "velocity_loop_integral_gain", "acc_max", "jerk_max"),
-        "ardupilot": ("velocity_loop_gain", "acceleration_ff_gain", "acceleration_gain",
-                      "acc_max", "jerk_max")}
+        ARDUPILOT.name: ("velocity_loop_gain", "acceleration_ff_gain", "acceleration_gain",
+                         "acc_max", "jerk_max")}
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -52,7 +53,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "(PX4 SITL: udpin:127.0.0.1:14540; ArduCopter SITL: tcp:127.0.0.1:5760)")
     p.add_argument("--profile-out", required=True, metavar="FILE",
                    help="profile TOML to write (the samples go to FILE-steps.csv)")
-    p.add_argument("--flavour", choices=("px4", "ardupilot"), default=None,
+    p.add_argument("--flavour", choices=tuple(FLAVOURS), default=None,
                    help="expected autopilot (default: what the HEARTBEAT says)")
     p.add_argument("--system-id", type=int, default=1, help="vehicle system id (default 1)")
     p.add_argument("--altitude", type=float, default=10.0, metavar="M",
