@@ -178,16 +178,8 @@ def test_no_import_cycle_in_flight() -> None:
     assert not found, "\n".join(" <-> ".join(c) for c in found)
 
 
-# import cycles outside flight/ that are still to be broken; a new one fails the test below
-KNOWN_CYCLES = [
-    ["chua_mission.check", "chua_mission.check.ensemble", "chua_mission.check.inner",
-     "chua_mission.check.run", "chua_mission.check.static"],
-    ["chua_mission.mission_rules", "chua_mission.mission_types"],
-]
-
-
-def test_no_new_import_cycle_in_the_package() -> None:
-    found = [c for c in cycles(package_graph()) if c not in KNOWN_CYCLES]
+def test_no_import_cycle_in_the_package() -> None:
+    found = cycles(package_graph())
     assert not found, "\n".join(" <-> ".join(c) for c in found)
 
 
