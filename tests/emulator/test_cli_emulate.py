@@ -8,6 +8,7 @@ import re
 import signal
 import sys
 
+import pytest
 from conftest import heartbeat, open_client
 
 from chua_mission.mavlink.dialect import mavlink as mav
@@ -22,6 +23,7 @@ async def start(*args: str):
         stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE, env=env)
 
 
+@pytest.mark.slow
 async def test_emulate_prints_vehicles_answers_udp_and_stops_on_sigint():
     proc = await start("--count", "2", "--base-port", "0", "--lockstep",
                        "--fault", "2:command=fail-once@400")

@@ -44,6 +44,7 @@ async def _read_until(proc, wanted: tuple[str, ...], timeout: float) -> list[str
     return seen
 
 
+@pytest.mark.slow
 async def test_mavproxy_detects_reads_parameters_lists_mission_and_arms(tmp_path):
     async with Fleet([VehicleConfig(system_id=1)]) as fleet:
         ev = fleet[0]

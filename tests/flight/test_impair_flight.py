@@ -6,6 +6,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
+
 from chua_mission.demo import run_demo
 from chua_mission.flight.log import formation_rms, read_trajectory
 from chua_mission.mavlink.impair import parse_impair
@@ -23,6 +25,7 @@ async def fly(tmp_path: Path, name: str, spec: str | None, T: float = T):
     return res, rows
 
 
+@pytest.mark.slow
 async def test_burst_loss_and_jitter_keep_the_formation_within_1_5x_of_clean(tmp_path):
     clean, rows_c = await fly(tmp_path, "clean", None)
     bad, rows_b = await fly(tmp_path, "impaired", ISSUE)
@@ -46,6 +49,7 @@ async def test_burst_loss_and_jitter_keep_the_formation_within_1_5x_of_clean(tmp
     assert 0 < bad.flight["counters"]["rate_stale_periods"] * 0.02 <= 0.5
 
 
+@pytest.mark.slow
 async def test_an_impaired_lockstep_flight_repeats_to_the_last_digit(tmp_path):
     spec = "loss=20%,burst=3,delay=30ms,jitter=20ms,dup=5%,seed=2"
     a, rows_a = await fly(tmp_path, "a", spec, T=4.0)
@@ -61,6 +65,7 @@ async def test_an_impaired_lockstep_flight_repeats_to_the_last_digit(tmp_path):
     assert va["sys2"]["setpoints"]["duplicated"] > 0 and va["sys2"]["setpoints"]["lost"] > 0
 
 
+@pytest.mark.slow
 async def test_a_cut_of_the_swarm_network_makes_the_leaders_drop_the_rate(tmp_path):
     res, rows = await fly(tmp_path, "cut", "cut=3s-4s", T=6.0)
     f = res.flight
@@ -74,6 +79,7 @@ async def test_a_cut_of_the_swarm_network_makes_the_leaders_drop_the_rate(tmp_pa
     assert net["cut"] == 2 * 50  # L2 and L3, 50 periods each
 
 
+@pytest.mark.slow
 async def test_30_percent_burst_loss_stays_safe_and_says_how_it_ended(tmp_path):
     res, rows = await fly(tmp_path, "loss30", "loss=30%,burst=4,delay=40ms,jitter=20ms,seed=1")
     f = res.flight
@@ -87,6 +93,7 @@ async def test_30_percent_burst_loss_stays_safe_and_says_how_it_ended(tmp_path):
           f"RMS {formation_rms(rows):.4f} m")
 
 
+@pytest.mark.slow
 async def test_distributed_lockstep_agents_fly_impaired_links_within_1_5x(tmp_path):
     # the agents impair what they receive from each other in mission time (flight/
     # neighbours.py), the emulator the vehicle uplinks; clean, the distributed lockstep
@@ -143,6 +150,7 @@ def test_late_and_doubled_states_keep_the_newest_last_and_are_kept_once():
     assert hood.newest("L2").seq == 4
 
 
+@pytest.mark.slow
 async def test_a_cut_of_the_distributed_swarm_network_makes_the_agents_hold_in_time(tmp_path):
     res = await run_demo(load_mission(THREE), log_dir=tmp_path / "cut", T=6.0, ideal=False,
                          mission_path=THREE, distributed="tasks",
@@ -159,6 +167,7 @@ async def test_a_cut_of_the_distributed_swarm_network_makes_the_agents_hold_in_t
         assert 2.0 + limit - 0.02 <= t <= 2.0 + limit + 0.1, (aid, t)
 
 
+@pytest.mark.slow
 async def test_one_agent_cut_off_makes_its_neighbours_hold_within_the_stale_timeout(tmp_path):
     # L3 cut off the distributed swarm network from 2 s to 4 s (what it sends and receives):
     # its neighbour L2 finds it stale after neighbour_timeout_s and applies the mission's
@@ -225,6 +234,7 @@ def _events(res) -> list[dict]:
             (Path(res.log_dir) / "events.jsonl").read_text().splitlines()]
 
 
+@pytest.mark.slow
 async def test_stale_telemetry_during_the_acquisition_holds_the_flight(tmp_path):
     # lockstep: L3's link goes silent from 5.0 s to 7.0 s of its vehicle time, while it flies
     # to its station; the watch finds its telemetry stale and hold-all holds every vehicle
@@ -243,6 +253,7 @@ async def test_stale_telemetry_during_the_acquisition_holds_the_flight(tmp_path)
     assert f["duration_s"] == 0.0 and not f["metrics"]
 
 
+@pytest.mark.slow
 async def test_a_vehicle_lost_in_the_acquisition_is_left_out_under_continue(tmp_path):
     # the same silence under on_failure = "continue": the chain L1 - L2 stays connected
     # without L3, so L1 and L2 fly the transit to the goal without it; degraded, not complete
@@ -272,6 +283,7 @@ async def test_a_cut_of_one_vehicle_in_the_acquisition_holds_the_flight(tmp_path
     assert "transit" not in [e["event"] for e in _events(res)]
 
 
+@pytest.mark.slow
 async def test_a_vehicle_lost_while_the_offboard_setpoints_stream_leaves_no_command_unsent(
         tmp_path):
     # L3 silent from 0.3 s of its vehicle time, in the 1.2 s of setpoints before the mode
@@ -295,6 +307,7 @@ async def test_a_vehicle_lost_while_the_offboard_setpoints_stream_leaves_no_comm
     assert not never, never
 
 
+@pytest.mark.slow
 async def test_a_real_time_cut_in_the_acquisition_holds_the_flight_over_udp(tmp_path):
     # real time over UDP on 127.0.0.1: once the acquisition runs, L3's link is cut both ways
     # for 2 s of its vehicle time; its telemetry goes stale on the wall clock and the flight
@@ -343,6 +356,7 @@ def test_the_downlinks_loss_is_measured_from_the_frame_sequence():
     assert abs(link.measured_loss() - 0.25) < 0.01
 
 
+@pytest.mark.slow
 async def test_30_percent_loss_on_every_command_gets_through_connect(tmp_path):
     # the emulator loses 30 % of every datagram both ways (commands and their ACKs too) while
     # the flight connects and uploads; the flight declares loss=30%, so every command gets

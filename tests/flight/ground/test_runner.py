@@ -101,6 +101,7 @@ async def test_demo_on_a_short_route_agrees_with_the_ideal_simulation(tmp_path):
 # safety and faults
 
 
+@pytest.mark.slow
 async def test_stale_rate_drops_the_leader_feedforward_and_is_reported(tmp_path):
     res = await run_demo(small(), log_dir=tmp_path / "log", T=8.0, ideal=False,
                          rate_loss=lambda lid, t: lid == "L2" and 3.0 <= t < 5.0)
@@ -313,6 +314,7 @@ async def test_refuses_a_vehicle_whose_autopilot_is_not_its_profiles(tmp_path):
 
 
 @pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+@pytest.mark.slow
 async def test_takeoff_offboard_entry_and_transit_on_both_autopilot_flavours(tmp_path, flavour):
     def configure(cfgs):
         # on the ground below their starting points, disarmed
@@ -331,6 +333,7 @@ async def test_takeoff_offboard_entry_and_transit_on_both_autopilot_flavours(tmp
     assert min(ups) > 4.5 and max(ups) < 5.5  # altitude held at the mission's 5 m
 
 
+@pytest.mark.slow
 async def test_formation_acquisition_reaches_the_stations_before_the_transit(tmp_path):
     m = small()
     settings = replace(load_flight_settings(m), start="acquire", station_tolerance_m=0.3)
@@ -352,6 +355,7 @@ async def test_formation_acquisition_reaches_the_stations_before_the_transit(tmp
     assert all(np.hypot(float(r["ex"]), float(r["ey"])) < 0.5 for r in first)
 
 
+@pytest.mark.slow
 async def test_a_vehicle_on_a_tcp_link_flies_with_the_others(tmp_path):
     """Leader 1 reached over TCP (as ArduPilot SITL's tcp:5760), through a TCP<->UDP bridge."""
     loop = asyncio.get_running_loop()
@@ -488,6 +492,7 @@ async def test_continue_is_refused_when_the_rest_would_lose_its_anchor(tmp_path)
     assert ab and "cannot continue" in ab[0]["reason"], ab
 
 
+@pytest.mark.slow
 async def test_a_vehicle_without_the_profiles_tuning_is_named_with_both_values(tmp_path):
     """A profile tuned for MPC_XY_P = 1.8 (its emulated vehicles start with it); L2's
     autopilot keeps PX4's default 0.95: `fly` warns naming the vehicle, the parameter and
@@ -553,6 +558,7 @@ def _landed(outage_of_system_2=None):
     return configure
 
 
+@pytest.mark.slow
 async def test_a_vehicle_gone_silent_during_the_takeoff_refuses_the_flight(tmp_path):
     """Lockstep: L2's link carries nothing from 1 s to 3 s of its vehicle time, while every
     vehicle climbs on its own. The takeoff no longer waits it out: it refuses once L2's
@@ -568,6 +574,7 @@ async def test_a_vehicle_gone_silent_during_the_takeoff_refuses_the_flight(tmp_p
     assert "hold" in kinds and "offboard" not in kinds and "transit" not in kinds
 
 
+@pytest.mark.slow
 async def test_a_real_time_cut_during_the_takeoff_refuses_the_flight_over_udp(tmp_path):
     """Real time over UDP on 127.0.0.1: once every vehicle climbs, L2's link is cut both
     ways for 2 s of its vehicle time; the flight is refused (no timing asserted)."""
@@ -586,6 +593,7 @@ async def test_a_real_time_cut_during_the_takeoff_refuses_the_flight_over_udp(tm
     assert "hold" in kinds and "transit" not in kinds
 
 
+@pytest.mark.slow
 async def test_a_pre_flight_check_that_holds_the_loop_does_not_refuse_the_takeoff(
         tmp_path, monkeypatch):
     """Real time over UDP: the check reads no telemetry while it runs (5.3 s on 10 ArduCopter

@@ -63,6 +63,7 @@ def test_older_sequence_number_is_rejected_even_if_freshly_signed():
     assert rx.counters.replayed == 1
 
 
+@pytest.mark.slow
 async def test_second_process_injecting_rates_over_udp_cannot_change_the_rate():
     loop = asyncio.get_running_loop()
     got = []

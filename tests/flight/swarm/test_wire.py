@@ -215,6 +215,7 @@ async def test_through_a_router_every_participant_gets_every_frame():
         hub.close()
 
 
+@pytest.mark.slow
 async def test_multicast_on_the_loopback_interface(request):
     if not await multicast_here(request):
         return  # ran in a network namespace of its own

@@ -246,6 +246,7 @@ async def test_an_emulator_at_a_third_of_real_time_flies_the_lockstep_metrics(tm
     assert clock[0]["realtime_factor"] == pytest.approx(0.3, rel=0.2)
 
 
+@pytest.mark.slow
 async def test_an_emulator_at_twice_real_time_flies_the_lockstep_metrics(tmp_path):
     # 25 Hz of vehicle time is 50 Hz of wall time: the wall-clock load of every real-time
     # test, so the test measures the clock and not the machine's spare CPU
