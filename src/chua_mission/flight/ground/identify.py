@@ -204,10 +204,41 @@ def _zeros(*p: float) -> tuple[float, ...]:
 
 
 async def _fly(link: VehicleLink, st: StepTestSettings, say: Say) -> StepRecord:
+    """Steps 1 to 6 of the module docstring, in order."""
     tel = link.telemetry
+    fl, rec = await _connect(link, st, say)
+    await _request_streams(link, st, rec, say)
+
+    def alt() -> float:
+        return tel.global_pos.relative_alt * 1e-3
+
+    if tel.armed and alt() > st.altitude_m - 1.0:
+        say(f"already flying at {alt():.1f} m: no takeoff")
+    else:
+        await _takeoff(link, fl, st, alt, say)
+    streamer = _Streamer(link, 1.0 / st.rate_hz)
+    await _take_control(link, fl, streamer, say)
+    loc = tel.local
+    rec.origin = (loc.x, loc.y, loc.z)
+    guard = _test_guard(link, fl, st, rec)
+    try:
+        await _run_steps(st, rec, guard, streamer, say)
+        if st.wind is not None:
+            await _drag_test(link, st, rec, guard, streamer, say)
+    except StepTestAborted as exc:
+        say(f"ABORT: {exc}; holding")
+        await _hold(link, fl, streamer)
+        raise
+    await _hold(link, fl, streamer)
+    say(f"step test done: {len(rec.samples)} LOCAL_POSITION_NED samples; vehicle holding")
+    return rec
+
+
+async def _connect(link: VehicleLink, st: StepTestSettings, say: Say) -> tuple[Flavour, StepRecord]:
+    """Wait for HEARTBEAT, check the autopilot family, read the lean-angle parameters."""
     say(f"connecting to {link.connection} (system {link.system_id}) ...")
     await link.wait_for(lambda t: t.heartbeat is not None, st.connect_timeout_s, "HEARTBEAT")
-    ap = tel.autopilot
+    ap = link.telemetry.autopilot
     got = flavour.of_heartbeat(ap)
     if got is None:
         raise ProtocolError(f"system {link.system_id}: autopilot {ap} is neither PX4 nor "
@@ -215,10 +246,15 @@ async def _fly(link: VehicleLink, st: StepTestSettings, say: Say) -> StepRecord:
     if st.flavour is not None and flavour.by_name(st.flavour) is not got:
         raise ProtocolError(f"system {link.system_id}: the HEARTBEAT says {got.name}, --flavour "
                             f"says {st.flavour}")
-    fl = got
-    rec = StepRecord(fl.name, ap)
-    rec.tilt_params = await link.read_params(TILT_PARAMS[fl.name])
-    say(f"{fl.name} autopilot; requesting LOCAL_POSITION_NED at {st.rate_hz:g} Hz")
+    rec = StepRecord(got.name, ap)
+    rec.tilt_params = await link.read_params(TILT_PARAMS[got.name])
+    return got, rec
+
+
+async def _request_streams(link: VehicleLink, st: StepTestSettings, rec: StepRecord,
+                           say: Say) -> None:
+    """Request the position (and, with a wind, attitude) streams and record them into rec."""
+    say(f"{rec.flavour} autopilot; requesting LOCAL_POSITION_NED at {st.rate_hz:g} Hz")
     await _command(link, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
                    _zeros(MSG_LOCAL, 1e6 / st.rate_hz))
     await _command(link, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, _zeros(MSG_GLOBAL, 2e5))
@@ -239,17 +275,12 @@ async def _fly(link: VehicleLink, st: StepTestSettings, say: Say) -> StepRecord:
          lk.telemetry.local.z, lk.telemetry.local.vx, lk.telemetry.local.vy,
          lk.telemetry.local.vz))
 
-    def alt() -> float:
-        return tel.global_pos.relative_alt * 1e-3
 
-    if tel.armed and alt() > st.altitude_m - 1.0:
-        say(f"already flying at {alt():.1f} m: no takeoff")
-    else:
-        await _takeoff(link, fl, st, alt, say)
-    period = 1.0 / st.rate_hz
+async def _take_control(link: VehicleLink, fl: Flavour, streamer: _Streamer, say: Say) -> None:
+    """Enter OFFBOARD/GUIDED at the current point (step 3) and hold there 2 s."""
+    tel = link.telemetry
     loc = tel.local
     hold = (loc.x, loc.y, loc.z)
-    streamer = _Streamer(link, period)
     if fl.offboard_needs_stream:
         say("streaming hold setpoints, then OFFBOARD ...")
         await streamer.run(1.2, lambda t: (cmd.MASK_POSITION, hold, (0, 0, 0), (0, 0, 0)))
@@ -272,10 +303,13 @@ async def _fly(link: VehicleLink, st: StepTestSettings, say: Say) -> StepRecord:
                             f"{fl.mode_name(tel.custom_mode)})")
     say("holding 2 s before the test")
     await streamer.run(2.0, lambda t: (cmd.MASK_POSITION, hold, (0, 0, 0), (0, 0, 0)))
-    loc = tel.local
-    rec.origin = (loc.x, loc.y, loc.z)
+
+
+def _test_guard(link: VehicleLink, fl: Flavour, st: StepTestSettings,
+                rec: StepRecord) -> Callable[[], None]:
+    """The bounds of the test (step 4): a check raising StepTestAborted when one is crossed."""
+    tel = link.telemetry
     limit = st.speed_limit()
-    V, A = st.step_mps, st.accel_mps2
 
     def guard() -> None:
         lp = tel.local
@@ -293,30 +327,27 @@ async def _fly(link: VehicleLink, st: StepTestSettings, say: Say) -> StepRecord:
             raise StepTestAborted(f"the vehicle left {fl.offboard_name}"
                                   f" (mode {fl.mode_name(tel.custom_mode)})")
 
-    try:
-        for name, dur, kind in st.phases():
-            say(f"step test: {name} ({dur:.1f} s)")
+    return guard
 
-            def sp(t: float, kind: str = kind) -> tuple:
-                if kind == "v":
-                    return cmd.MASK_VELOCITY, (0, 0, 0), (V, 0, 0), (0, 0, 0)
-                if kind == "a":
-                    return cmd.MASK_ACCELERATION, (0, 0, 0), (0, 0, 0), (A, 0, 0)
-                if kind == "r":
-                    return cmd.MASK_VELOCITY_ACCELERATION, (0, 0, 0), (A * t, 0, 0), (A, 0, 0)
-                return cmd.MASK_VELOCITY, (0, 0, 0), (0, 0, 0), (0, 0, 0)
 
-            t0 = await streamer.run(dur, sp, guard=guard)
-            rec.phase_starts.append((name, t0, dur, kind))
-        if st.wind is not None:
-            await _drag_test(link, st, rec, guard, streamer, say)
-    except StepTestAborted as exc:
-        say(f"ABORT: {exc}; holding")
-        await _hold(link, fl, streamer)
-        raise
-    await _hold(link, fl, streamer)
-    say(f"step test done: {len(rec.samples)} LOCAL_POSITION_NED samples; vehicle holding")
-    return rec
+async def _run_steps(st: StepTestSettings, rec: StepRecord, guard: Callable[[], None],
+                     streamer: _Streamer, say: Say) -> None:
+    """The velocity step, acceleration step and ramp of step 4, each phase start recorded."""
+    V, A = st.step_mps, st.accel_mps2
+    for name, dur, kind in st.phases():
+        say(f"step test: {name} ({dur:.1f} s)")
+
+        def sp(t: float, kind: str = kind) -> tuple:
+            if kind == "v":
+                return cmd.MASK_VELOCITY, (0, 0, 0), (V, 0, 0), (0, 0, 0)
+            if kind == "a":
+                return cmd.MASK_ACCELERATION, (0, 0, 0), (0, 0, 0), (A, 0, 0)
+            if kind == "r":
+                return cmd.MASK_VELOCITY_ACCELERATION, (0, 0, 0), (A * t, 0, 0), (A, 0, 0)
+            return cmd.MASK_VELOCITY, (0, 0, 0), (0, 0, 0), (0, 0, 0)
+
+        t0 = await streamer.run(dur, sp, guard=guard)
+        rec.phase_starts.append((name, t0, dur, kind))
 
 
 async def _drag_test(link: VehicleLink, st: StepTestSettings, rec: StepRecord,
