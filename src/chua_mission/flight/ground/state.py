@@ -165,6 +165,13 @@ class Flight:
         self.impair_report = impair_report
         self.run_check, self.check_trials = check, check_trials
         self.say = print_fn or (lambda s: None)
+        self._init_vehicles(mission, fleet)
+        self._init_clock(fleet, clock)
+        self._init_progress()
+        self._init_transit()
+
+    def _init_vehicles(self, mission: Any, fleet: Fleet) -> None:
+        """The swarm layout and the per-vehicle tables (links, frames, status, failures)."""
         fleet.check_matches(mission.n_clusters, mission.n_followers)
         self.layout = SwarmLayout.from_matrices(mission.leader_graph.adjacency(),
                                                 mission.follower_graph.adjacency(),
@@ -183,16 +190,22 @@ class Flight:
         self.limits: dict[str, Any] = {}  # agent -> plausibility.ProfileLimits
         self.gate = Gate(self.links)
         self.missing: set[str] = set()  # vehicles whose telemetry missed the last period
-        self.period = settings.period
+
+    def _init_clock(self, fleet: Fleet, clock: str | WallClock | None) -> None:
+        """The period, the mission time and the flight clock."""
+        self.period = self.settings.period
         self.t = 0.0  # mission time of the current period, s
         self.t0_ms: int | None = None
         self.clock = make_flight_clock(clock or fleet.clock, fleet.speed)
         self.clock.bind(self.links, self.active)
-        if self.clock.name == "vehicle" and (lockstep or distributed):
+        if self.clock.name == "vehicle" and (self.lockstep or self.distributed):
             raise ValueError("the vehicle clock flies centralised real-time flights only "
                              "(lockstep flights run on the vehicles' periods; the agents of "
                              "a distributed flight run on the wall clock)")
         self.t0_clock: float | None = None  # the flight clock at the transit's start
+
+    def _init_progress(self) -> None:
+        """The phase, counters, abort state and timing figures the flight reports."""
         self.phase = Phase.CONNECT
         self.progress = 0.0
         self.rate_now = 0.0
@@ -205,6 +218,9 @@ class Flight:
         self.latency: list[float] = []  # s, newest telemetry used arrived -> setpoints sent
         self.wake: list[float] = []  # s, newest telemetry used arrived -> period starts
         self.period_starts: list[float] = []  # s, perf_counter at each transit tick
+
+    def _init_transit(self) -> None:
+        """What the transit builds once it starts, its rows, and what closes with it."""
         self.xi0: np.ndarray | None = None
         self.net: Any = None  # the swarm network (rate_network.SwarmNetwork) once open
         self.agents: dict[str, Any] = {}
