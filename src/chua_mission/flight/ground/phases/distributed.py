@@ -152,11 +152,11 @@ class Monitor:
         """The state of period ``seq`` of ``aid`` (its newest with None)."""
         return self.last.get(aid) if seq is None else self.hist[aid].get(seq)
 
-    def booked(self, k: int) -> None:
-        """Period ``k`` is in the book: forget the states up to it."""
-        for h in self.hist.values():
-            for q in [q for q in h if q <= k]:
-                del h[q]
+    def booked(self, seq: int) -> None:
+        """Period ``seq`` is in the book: forget the states up to it."""
+        for states in self.hist.values():
+            for old in [old for old in states if old <= seq]:
+                del states[old]
 
     def filter_counters(self) -> dict[str, dict[str, int]]:
         return {GCS: self.filter.counters.as_dict()}
@@ -180,28 +180,29 @@ async def transit(f: Flight) -> None:
         _abort(f, mon, f"{', '.join(sorted(f.failed))} failed before the transit: the agents "
                "start with every vehicle")
         return
-    m = f.mission
+    mission = f.mission
     lay = f.layout
     ids, nl = lay.agents, len(lay.leaders)
     p_s, p_goal = f.read_back
-    ref = ReferenceGenerator(p_s, p_goal, m.oscillator, f.xi0, m.rate_params, m.dt, f.period)
+    ref = ReferenceGenerator(p_s, p_goal, mission.oscillator, f.xi0, mission.rate_params,
+                             mission.dt, f.period)
     ref_seq = 0
     book = Book(f, setpoint_kinds(ids, nl, f.spec))
     await _start_agents(f, mon, ref)
     active = f.active()
-    k = 0
+    seq = 0
     period_start = time.perf_counter()
     late = False  # lockstep: the last wait for the agents' states gave up
     kept_by = {a: list(keepers(f.layout, a)) for a in ids}
     while True:
         f.period_starts.append(time.perf_counter())
         if f.lockstep:
-            sts, late = await _lockstep_states(f, mon, active, k, late, kept_by)
+            states, late = await _lockstep_states(f, mon, active, seq, late, kept_by)
         else:
             f.update_time()
-            sts = {a: mon.newest(a) for a in ids}
-        ref_seq, t_clock = _follow_rate(f, mon, ref, ref_seq, k)
-        P, V, CMD, sdot_applied, stale = _period_states(f, sts, active, t_clock)
+            states = {a: mon.newest(a) for a in ids}
+        ref_seq, t_clock = _follow_rate(f, mon, ref, ref_seq, seq)
+        P, V, CMD, sdot_applied, stale = _period_states(f, states, active, t_clock)
         E, en, lerr, ferr, inside = book.errors(P, ref.r)
         why = _why_abort(f, mon, book, en, active)
         if why is not None:
@@ -212,8 +213,8 @@ async def transit(f: Flight) -> None:
         book.progress(ref.s / ref.D, mon.rate.sdot if mon.rate is not None else 0.0,
                       ref.T_g)
         f.counters["ticks"] += 1
-        mon.booked(k)
-        k += 1
+        mon.booked(seq)
+        seq += 1
         # the stop rule on the shared clock: the reference's time stops with leader 1's last
         # rate, at the horizon, where the agents wait for this STOP without sending states
         f.t = max(f.t, t_clock)
@@ -234,12 +235,12 @@ async def transit(f: Flight) -> None:
 
 
 def _follow_rate(f: Flight, mon: Monitor, ref: ReferenceGenerator, ref_seq: int,
-                 k: int) -> tuple[int, float]:
-    """The reference copy follows leader 1's rate (lockstep: to period ``k``; real time: to
+                 seq: int) -> tuple[int, float]:
+    """The reference copy follows leader 1's rate (lockstep: to period ``seq``; real time: to
     the newest rate): its period count, and the period's time on the flight clock. Real
     time: the period's time (``f.t``) becomes the reference's (the newest rate's), and every
     state is predicted to it, so the errors compare positions and r of one instant."""
-    target = k if f.lockstep else (mon.rate.seq if mon.rate is not None else ref_seq)
+    target = seq if f.lockstep else (mon.rate.seq if mon.rate is not None else ref_seq)
     while ref_seq < target:
         ref.advance(f.period)
         ref_seq += 1
@@ -294,29 +295,30 @@ async def _start_agents(f: Flight, mon: Monitor, ref: ReferenceGenerator) -> Non
         await mon._until(lambda: False, 0.02)
 
 
-async def _lockstep_states(f: Flight, mon: Monitor, active: set[str], k: int, late: bool,
+async def _lockstep_states(f: Flight, mon: Monitor, active: set[str], seq: int, late: bool,
                            kept_by: dict[str, list[str]]) -> tuple[dict[str, Any], bool]:
-    """Lockstep: every agent's state of period ``k`` (its newest for one that is paused or
+    """Lockstep: every agent's state of period ``seq`` (its newest for one that is paused or
     dropped), and whether the wait for them gave up (``late``: the previous one did)."""
     ids, n = f.layout.agents, len(f.layout.agents)
 
-    def dropped(a: str, k: int, active=active) -> bool:
+    def dropped(a: str, seq: int, active=active) -> bool:
         # the agents that measure ``a`` went on without it: in lockstep agents stay
         # within the graph's diameter (< n periods) of each other, so their states n
         # periods beyond a's newest mean they dropped it (their failure policy), not
         # that it is paused; they judge a silence first, the station follows
-        ks = [j for j in kept_by[a] if j in active] or [j for j in active if j != a]
+        alive_keepers = ([j for j in kept_by[a] if j in active]
+                         or [j for j in active if j != a])
         newest = mon.last[a].seq if a in mon.last else -1
-        return bool(ks) and all(
-            j in mon.last and mon.last[j].seq >= newest + n for j in ks)
+        return bool(alive_keepers) and all(
+            j in mon.last and mon.last[j].seq >= newest + n for j in alive_keepers)
 
-    def missing(k: int, active=active) -> list[str]:
-        return [a for a in active if mon.newest(a, k) is None]
+    def missing(seq: int, active=active) -> list[str]:
+        return [a for a in active if mon.newest(a, seq) is None]
 
-    def ready(k=k) -> bool:
-        r = mon.rate
-        return (r is not None and r.seq >= k) and all(
-            dropped(a, k) for a in missing(k))
+    def ready(seq=seq) -> bool:
+        rate = mon.rate
+        return (rate is not None and rate.seq >= seq) and all(
+            dropped(a, seq) for a in missing(seq))
     # simulated time stands still while an agent is paused: wait for it (a watchdog
     # in wall time for one that never answers, then short waits while still late)
     if not await mon._until(ready, LOCKSTEP_LATE_S if late else STATION_WATCHDOG_S):
@@ -324,37 +326,37 @@ async def _lockstep_states(f: Flight, mon: Monitor, active: set[str], k: int, la
         f.counters["lockstep_watchdog"] += not late
         late = True
     else:
-        late = bool(missing(k))
+        late = bool(missing(seq))
         f.counters["late_ticks"] += late
-    sts = {a: mon.newest(a, k) or mon.newest(a) for a in ids}
-    f.t = max(s.t for s in sts.values())  # the vehicles' time of period k
-    return sts, late
+    states = {a: mon.newest(a, seq) or mon.newest(a) for a in ids}
+    f.t = max(s.t for s in states.values())  # the vehicles' time of period ``seq``
+    return states, late
 
 
-def _period_states(f: Flight, sts: dict[str, Any], active: set[str],
+def _period_states(f: Flight, states: dict[str, Any], active: set[str],
                    t_clock: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, list, list]:
     """(P, V, CMD, the leaders' applied rates, their rate-stale flags) of the agents'
-    states ``sts``, each predicted to the period's time in real time; an active agent silent
+    ``states``, each predicted to the period's time in real time; an active agent silent
     longer than ``neighbour_timeout_s`` (by ``t_clock``) fails."""
     ids, nl, n = f.layout.agents, len(f.layout.leaders), len(f.layout.agents)
-    lim = f.settings.neighbour_timeout_s  # an agent silent longer on the swarm network
+    timeout_s = f.settings.neighbour_timeout_s  # an agent silent longer on the swarm network
     P = np.empty((n, 3))
     V = np.zeros((n, 3))
     CMD = np.empty((n, 2))
     sdot_applied, stale = [], []
     for j, a in enumerate(ids):
-        st = sts[a]
-        dt = 0.0 if f.lockstep else min(max(f.t - st.t, -MAX_PREDICT_S), lim)
-        P[j, :2] = st.pos + st.vel * dt if dt else st.pos
-        P[j, 2] = st.z
-        V[j, :2] = st.vel
-        CMD[j] = st.cmd
+        state = states[a]
+        dt = 0.0 if f.lockstep else min(max(f.t - state.t, -MAX_PREDICT_S), timeout_s)
+        P[j, :2] = state.pos + state.vel * dt if dt else state.pos
+        P[j, 2] = state.z
+        V[j, :2] = state.vel
+        CMD[j] = state.cmd
         if j < nl:
-            sdot_applied.append(st.sdot)
-            stale.append(bool(st.flags & dialect.mavlink.CHUA_STATE_FLAGS_RATE_STALE))
-        if a in active and (t_clock - st.t > lim):
+            sdot_applied.append(state.sdot)
+            stale.append(bool(state.flags & dialect.mavlink.CHUA_STATE_FLAGS_RATE_STALE))
+        if a in active and (t_clock - state.t > timeout_s):
             fail(f, a, f"silent on the swarm network (no CHUA_STATE for "
-                 f"{t_clock - st.t:.2f} s)")
+                 f"{t_clock - state.t:.2f} s)")
     return P, V, CMD, sdot_applied, stale
 
 

@@ -30,11 +30,12 @@ from chua_mission.flight.vehicle.health import NON_FINITE, non_finite_rows
 
 def build(f: Flight) -> None:
     """The agents, leader 1's on the endpoints read back from its autopilot."""
-    m = f.mission
+    mission = f.mission
     p_s, p_goal = f.read_back
-    ref = ReferenceGenerator(p_s, p_goal, m.oscillator, f.xi0, m.rate_params, m.dt, f.period)
-    f.agents = build_agents(f.layout, m.sigma_array, m.rho_array, m.gains, ref,
-                            f.settings.rate_timeout_s)
+    ref = ReferenceGenerator(p_s, p_goal, mission.oscillator, f.xi0, mission.rate_params,
+                             mission.dt, f.period)
+    f.agents = build_agents(f.layout, mission.sigma_array, mission.rho_array, mission.gains,
+                            ref, f.settings.rate_timeout_s)
     drop_failed(f, sorted(f.failed))  # failed before the transit, the policy let it fly on
 
 
@@ -42,9 +43,10 @@ def clock_words(f: Flight) -> str:
     """``real time`` or ``real time on the vehicles' clock (0.30 vehicle s per wall s)``."""
     if f.clock.name == "wall":
         return "real time"
-    c = f.clock.calibrated
+    calibrated = f.clock.calibrated
     return ("real time on the vehicles' clock"
-            + (f" ({c:.2f} vehicle s per wall s at connect)" if c is not None else ""))
+            + (f" ({calibrated:.2f} vehicle s per wall s at connect)"
+               if calibrated is not None else ""))
 
 
 async def transit(f: Flight) -> None:
@@ -62,28 +64,28 @@ async def _loop(f: Flight) -> None:
     ids = lay.agents  # leaders first, then followers
     n = len(lay.agents)
     laws = _Laws(f)
-    gl = laws.gl
+    leader1 = laws.leader1
     links = [f.links[a] for a in ids]
-    offs = np.array([[*f.frames[a].offset, f.frames[a].up] for a in ids])  # (n, 3)
-    out = Outputs(ids, len(lay.leaders), f.spec, offs, f.world.altitude, f.period,
+    offsets = np.array([[*f.frames[a].offset, f.frames[a].up] for a in ids])  # (n, 3)
+    out = Outputs(ids, len(lay.leaders), f.spec, offsets, f.world.altitude, f.period,
                   f.settings.delay_compensation)
     book = Book(f, out.kinds)
-    sample = _start(f, gl)
+    sample = _start(f, leader1)
     active = f.active()
     sends_all = len(active) == n
     last_tel = np.zeros((n, 6))  # the last finite telemetry of each vehicle (NED)
     while True:
         if not f.lockstep:
-            sample = _catch_up(f, gl, sample)
+            sample = _catch_up(f, leader1, sample)
         f.period_starts.append(f.clock.now())
         t_start_mono = time.monotonic()
         f.gate.snapshot(ids)
         # the newest telemetry this period uses arrived at (monotonic clock of the links)
         last_arrival = max(lk.telemetry.local_at for lk in links)
         last_tel = _telemetry(f, links, active, last_tel)
-        P, V = mission_states(last_tel, offs)  # (n, 3) mission frame, up above origin
-        r, s, sdot_point = gl.reference_position.copy(), gl.s, gl.point_rate()
-        CMD, lc, V2 = await laws.step(P, V, sample)
+        P, V = mission_states(last_tel, offsets)  # (n, 3) mission frame, up above origin
+        r, s, sdot_point = leader1.reference_position.copy(), leader1.s, leader1.point_rate()
+        CMD, leader_cmds, V2 = await laws.step(P, V, sample)
         # formation errors (for the log and the metrics; no agent sees them)
         E, en, lerr, ferr, inside = book.errors(P, r)
         why = book.guard(en, active, sends_all)
@@ -92,7 +94,7 @@ async def _loop(f: Flight) -> None:
             f.say(f"ABORT: {why}: every vehicle holds")
             break
         # setpoints: horizontal from the laws, vertical holding the altitude (ENU -> NED)
-        fut = f.gate.arm(active)
+        fresh = f.gate.arm(active)
         out.send(links, P, V, CMD, f.ms(),
                  None if sends_all else [a not in active for a in ids],
                  None if laws.look is None else V2, None if f.lockstep else f.t)
@@ -101,15 +103,16 @@ async def _loop(f: Flight) -> None:
         f.wake.append(t_start_mono - last_arrival)
         # log (after the setpoints are out)
         book.record(P, V, CMD, E, en, lerr, ferr, inside, s, sdot_point,
-                    [c.sdot_applied for c in lc], [c.rate_stale for c in lc])
-        book.progress(s / gl._reference.D, sample.sdot, gl.T_g)
+                    [c.sdot_applied for c in leader_cmds],
+                    [c.rate_stale for c in leader_cmds])
+        book.progress(s / leader1._reference.D, sample.sdot, leader1.T_g)
         # leader 1 integrates the coming period and broadcasts its rate
-        sample = gl.advance(f.period)
+        sample = leader1.advance(f.period)
         f.counters["ticks"] += 1
         if book.stop(inside):
             break
         net.send(sample)
-        await _next_period(f, fut)
+        await _next_period(f, fresh)
         why = policy(f)
         active = f.active()
         sends_all = len(active) == n
@@ -118,25 +121,25 @@ async def _loop(f: Flight) -> None:
             break
 
 
-def _start(f: Flight, gl: GeneratingLeader) -> Any:
+def _start(f: Flight, leader1: GeneratingLeader) -> Any:
     """The transit's time zero (vehicle time and flight clock); leader 1's first rate sent.
     Returns that rate sample."""
     f.t0_ms = f.vehicle_time_ms()
     f.clock.start()
     f.t0_clock = f.clock.now()
     f.t = 0.0
-    sample = gl.start_rate()
+    sample = leader1.start_rate()
     f.net.send(sample)
     f.say(f"transit started: {len(f.active())} agents, {f.settings.rate_hz:g} Hz, "
           f"{'lockstep' if f.lockstep else clock_words(f)}")
     return sample
 
 
-def _catch_up(f: Flight, gl: GeneratingLeader, sample: Any) -> Any:
+def _catch_up(f: Flight, leader1: GeneratingLeader, sample: Any) -> Any:
     """Real time: the reference and the rate advance with elapsed time, not one nominal
     period per tick (a late tick would otherwise slow the mission clock down)."""
     while sample.time < f.t - 0.5 * f.period:
-        sample = gl.advance(f.period)
+        sample = leader1.advance(f.period)
         f.counters["reference_catch_up"] += 1
     return sample
 
@@ -156,9 +159,9 @@ def _telemetry(f: Flight, links: list[Any], active: set[str], last_tel: np.ndarr
     return tel
 
 
-async def _next_period(f: Flight, fut: Any) -> None:
+async def _next_period(f: Flight, fresh: Any) -> None:
     """Wait for the period's telemetry and, in real time, for its start; then the watch."""
-    await f.wait_fresh(fut)
+    await f.wait_fresh(fresh)
     if not f.lockstep:
         # real time: the period starts when every vehicle has reported since the last
         # one (telemetry streams at the control rate), or 1.5 periods after the last
@@ -177,8 +180,8 @@ class _Laws:
     def __init__(self, f: Flight) -> None:
         lay = f.layout
         self.f, self.ids, self.nl = f, lay.agents, len(lay.leaders)
-        self.gl_id = lay.generating_leader
-        self.gl: GeneratingLeader = f.agents[self.gl_id]  # type: ignore[assignment]
+        self.leader1_id = lay.generating_leader
+        self.leader1: GeneratingLeader = f.agents[self.leader1_id]  # type: ignore[assignment]
         self.others = [(lid, f.agents[lid]) for lid in lay.leaders[1:]]
         self.followers = [(fid, f.agents[fid]) for fid in lay.followers]
         self.groups = FollowerGroups(lay, [a for _, a in self.followers], list(self.ids))
@@ -193,18 +196,19 @@ class _Laws:
         (n, 3): leader 1 applies the rate it broadcast for this period (``sample``), every
         other leader the rate delivered to it. Also the leaders' commands and the horizontal
         velocities the laws got (predicted over the delay with compensation)."""
-        f, ids, nl, gl, look = self.f, self.ids, self.nl, self.gl, self.look
+        f, ids, nl, leader1, look = self.f, self.ids, self.nl, self.leader1, self.look
         P2, V2 = P[:, :2], V[:, :2]
         if look is not None:  # the laws get the states predicted over the delay
             P2, V2 = look.predict(P2, V2, None if f.lockstep else f.t)
         pos = dict(zip(ids, P2, strict=True))  # what the leaders' laws get
-        c1 = gl.step(f.provider.own_position(self.gl_id, pos),
-                     f.provider.leader_relations(self.gl_id, pos), sample.sdot)
+        leader1_cmd = leader1.step(f.provider.own_position(self.leader1_id, pos),
+                                   f.provider.leader_relations(self.leader1_id, pos),
+                                   sample.sdot)
         await f.net.wait_delivered()
-        lc = [c1] + [a.step(f.t, f.provider.leader_relations(lid, pos))
-                     for lid, a in self.others]
+        leader_cmds = [leader1_cmd] + [a.step(f.t, f.provider.leader_relations(lid, pos))
+                                       for lid, a in self.others]
         CMD = np.empty((len(ids), 2))  # the laws' commands, leaders then followers
-        CMD[:nl] = [c.velocity for c in lc]
+        CMD[:nl] = [c.velocity for c in leader_cmds]
         if f.provider.dropped:  # a failed vehicle left some neighbourhoods: one by one
             vel2 = dict(zip(ids, V2, strict=True))
             CMD[nl:] = [a.step(f.provider.follower_relations(fid, pos, vel2)).acceleration
@@ -215,4 +219,4 @@ class _Laws:
             # as CHUA_STATE carries them (float32: a distributed flight's agents predict the
             # same); in real time a late tick's commands act from when they are sent
             look.sent(CMD.astype(np.float32), None if f.lockstep else f.t)
-        return CMD, lc, V2
+        return CMD, leader_cmds, V2
