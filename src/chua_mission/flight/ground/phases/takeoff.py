@@ -52,6 +52,46 @@ def at_altitude(f: Flight, aid: str) -> bool:
     return abs(up - f.world.altitude) < f.settings.takeoff_tolerance_m and abs(vz) < CLIMB_DONE_M_S
 
 
+async def _take_off(f: Flight, aid: str, armed: set[str]) -> None:
+    """Arm one vehicle and send it NAV_TAKEOFF (ArduPilot: in GUIDED first); ``armed`` then
+    holds it."""
+    fl = f.flavour[aid]
+    if fl.takeoff_in_offboard:
+        await f.command(aid, mavlink.MAV_CMD_DO_SET_MODE, fl.set_mode_params("offboard"))
+    await f.command(aid, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
+    alt = (f.world.altitude - f.frames[aid].up if fl.takeoff_above_home
+           else f.world.origin.alt_m + f.world.altitude)
+    await f.command(aid, mavlink.MAV_CMD_NAV_TAKEOFF, fl.takeoff_params(alt))
+    armed.add(aid)
+
+
+def _said(f: Flight, aid: str) -> str:
+    return "; ".join(f.links[aid].telemetry.statustext[-3:]) or "no STATUSTEXT"
+
+
+def _refuse_a_lost_climb(f: Flight, aid: str, seen_armed: set[str]) -> None:
+    """Refuse the flight if a vehicle that took off disarmed (after a HEARTBEAT showed it
+    armed, recorded in ``seen_armed``) or reports a failsafe."""
+    tel = f.links[aid].telemetry
+    if tel.armed:
+        seen_armed.add(aid)
+    elif aid in seen_armed:  # armed in a HEARTBEAT after the ACK, now disarmed
+        raise FlightRefused(f"{f.who(aid)}: disarmed during the takeoff (it said: "
+                            f"{_said(f, aid)})")
+    if tel.failsafe_state is not None:
+        raise FlightRefused(f"{f.who(aid)}: failsafe during the takeoff (HEARTBEAT "
+                            f"system_status {tel.failsafe_state}; it said: "
+                            f"{_said(f, aid)})")
+
+
+def _no_setpoints(f: Flight) -> dict[str, Any]:
+    """Lockstep only: a tick for every vehicle that carries no target."""
+    if not f.lockstep:
+        return {}
+    return {a: cmd.setpoint(f.ms(), f.links[a].system_id, MASK_NO_TARGET,
+                            frame=mavlink.MAV_FRAME_GLOBAL_INT) for a in f.active()}
+
+
 async def takeoff(f: Flight) -> None:
     f.phase = f.phase.to(Phase.TAKEOFF)
     f.say(f"arming and taking off to {f.world.altitude:g} m ...")
@@ -59,44 +99,21 @@ async def takeoff(f: Flight) -> None:
     if flying:
         f.event("takeoff-skipped", agents=sorted(flying), reason="armed at the altitude")
     climbing = f.active() - flying
-
-    async def one(aid: str) -> None:
-        fl = f.flavour[aid]
-        if fl.takeoff_in_offboard:
-            await f.command(aid, mavlink.MAV_CMD_DO_SET_MODE, fl.set_mode_params("offboard"))
-        await f.command(aid, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
-        alt = (f.world.altitude - f.frames[aid].up if fl.takeoff_above_home
-               else f.world.origin.alt_m + f.world.altitude)
-        await f.command(aid, mavlink.MAV_CMD_NAV_TAKEOFF, fl.takeoff_params(alt))
-        armed.add(aid)
-
     armed: set[str] = set()  # NAV_TAKEOFF accepted
     first_tick = f.counters["ticks"]
     seen_armed: set[str] = set()  # and a HEARTBEAT showed it armed since
 
-    async def all_of_them() -> None:  # one() made when it runs (a task cancelled before it
-        # starts leaves no coroutine un-awaited)
-        await f.on_all({a: one(a) for a in climbing})
+    async def all_of_them() -> None:  # each coroutine made when this runs (a task cancelled
+        # before it starts leaves no coroutine un-awaited)
+        await f.on_all({a: _take_off(f, a, armed) for a in climbing})
 
     task = asyncio.ensure_future(all_of_them())
-
-    def said(a: str) -> str:
-        return "; ".join(f.links[a].telemetry.statustext[-3:]) or "no STATUSTEXT"
 
     def done() -> bool:
         if task.done() and task.exception() is not None:
             raise task.exception()
         for a in armed:
-            tel = f.links[a].telemetry
-            if tel.armed:
-                seen_armed.add(a)
-            elif a in seen_armed:  # armed in a HEARTBEAT after the ACK, now disarmed
-                raise FlightRefused(f"{f.who(a)}: disarmed during the takeoff (it said: "
-                                    f"{said(a)})")
-            if tel.failsafe_state is not None:
-                raise FlightRefused(f"{f.who(a)}: failsafe during the takeoff (HEARTBEAT "
-                                    f"system_status {tel.failsafe_state}; it said: "
-                                    f"{said(a)})")
+            _refuse_a_lost_climb(f, a, seen_armed)
         # the vehicles climb on their own, but we must still hear them: judged from the
         # phase's first period on, once what arrived meanwhile is read (the pre-flight check
         # before it reads nothing for seconds: 5.3 s on 10 ArduCopter SITL)
@@ -107,16 +124,12 @@ async def takeoff(f: Flight) -> None:
                     raise FlightRefused(f"{f.who(a)}: {why} during the takeoff")
         return task.done() and all(at_altitude(f, a) for a in f.active())
 
-    def no_setpoints() -> dict[str, Any]:
-        if not f.lockstep:
-            return {}
-        return {a: cmd.setpoint(f.ms(), f.links[a].system_id, MASK_NO_TARGET,
-                                frame=mavlink.MAV_FRAME_GLOBAL_INT) for a in f.active()}
-
     try:
-        await ticks_until(f, done, TAKEOFF_LIMIT_S, "reach the mission altitude", no_setpoints)
+        await ticks_until(f, done, TAKEOFF_LIMIT_S, "reach the mission altitude",
+                          lambda: _no_setpoints(f))
     except FlightRefused as exc:
-        low = [f"{f.who(a)} at {_up(f, a)[0]:.2f} m (it said: {said(a)})" for a in f.active()
+        low = [f"{f.who(a)} at {_up(f, a)[0]:.2f} m (it said: {_said(f, a)})"
+               for a in f.active()
                if f.links[a].telemetry.local is not None and not at_altitude(f, a)]
         if low and "within" in str(exc):
             raise FlightRefused(f"{exc} (tolerance {f.settings.takeoff_tolerance_m:g} m): "
