@@ -199,3 +199,38 @@ def test_the_checker_sees_a_forbidden_import(tmp_path: Path) -> None:
     f = tmp_path / "x.py"
     f.write_text("from chua_mission.emulator.fleet import Fleet\nimport chua_mission.cli\n")
     assert _imports(f) == {"emulator", "cli"}
+
+
+# the house's sizes (docs/architecture.md, 'Layout'): a file a reader can hold, a function that
+# fits a screen; the model's two integrators are one loop each over the paper's equations
+MAX_FILE_LINES = 450
+MAX_FUNCTION_LINES = 60
+LONG_FUNCTIONS_ALLOWED = {("model/simulation.py", "simulate"),
+                          ("model/sampled.py", "simulate_sampled")}
+
+
+def _too_long(root: Path) -> tuple[list[str], list[str]]:
+    files, functions = [], []
+    for path in sorted(root.rglob("*.py")):
+        rel = path.relative_to(root).as_posix()
+        text = path.read_text()
+        if text.count("\n") > MAX_FILE_LINES:
+            files.append(f"{rel}: {text.count(chr(10))} lines")
+        for node in ast.walk(ast.parse(text, filename=str(path))):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                n = node.end_lineno - node.lineno + 1
+                if n > MAX_FUNCTION_LINES and (rel, node.name) not in LONG_FUNCTIONS_ALLOWED:
+                    functions.append(f"{rel}:{node.lineno} {node.name}: {n} lines")
+    return files, functions
+
+
+def test_no_file_or_function_is_longer_than_the_house_allows() -> None:
+    files, functions = _too_long(PKG)
+    assert not files, "\n".join(files)
+    assert not functions, "\n".join(functions)
+
+
+def test_the_size_check_sees_a_long_function(tmp_path: Path) -> None:
+    body = "".join(f"    x{i} = {i}\n" for i in range(MAX_FUNCTION_LINES))
+    (tmp_path / "m.py").write_text("def f():\n" + body)
+    assert _too_long(tmp_path) == ([], [f"m.py:1 f: {MAX_FUNCTION_LINES + 1} lines"])
