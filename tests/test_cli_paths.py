@@ -145,6 +145,10 @@ def test_agent_and_distributed_fly_refuse_a_bad_or_missing_key_naming_the_option
         rc, err = run(capsys, "agent", mission, "--fleet", fleet, "--agent", "L2", "--key",
                       "00" * 32, f"--clock-skew={skew}")
         assert rc == 2 and f"--clock-skew = {float(skew)!r}" in err and "+-10" in err, err
+    for tol in ("0", "-5", "nan", "2000"):  # a clock tolerance outside (0, 1000] ms
+        rc, err = run(capsys, "agent", mission, "--fleet", fleet, "--agent", "L2", "--key",
+                      "00" * 32, f"--clock-tolerance={tol}")
+        assert rc == 2 and f"--clock-tolerance = {float(tol)!r}" in err and "(0, 1000]" in err
 
 
 def test_a_key_file_others_can_read_is_warned_about(capsys, tmp_path):

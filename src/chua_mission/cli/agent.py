@@ -55,6 +55,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--clock-skew", type=float, default=0.0, metavar="S",
                    help="read this computer's clock S seconds off (|S| <= 10), to try the "
                    "time sync with the ground station on one computer (default 0)")
+    p.add_argument("--clock-tolerance", type=float, default=None, metavar="MS",
+                   help="real time: accept the ground station's START when this computer's "
+                   "clock offset to it is known to within MS ms (default: half a control "
+                   "period, 10 ms at 50 Hz; over a radio whose delay each way is longer, "
+                   "TIMESYNC's round trip never gets that short)")
     add_impair_argument(p, "; real time: its vehicle link (UDP) and what it sends on the "
                         "swarm network, on the wall clock; --lockstep: what it receives from "
                         "the other agents, in mission time")
@@ -92,6 +97,8 @@ def run(args: argparse.Namespace) -> int:
                          lockstep=args.lockstep,
                          start_timeout_s=args.start_timeout, clock_skew_s=args.clock_skew,
                          keep_streams=args.keep_streams, impair=impair,
+                         clock_tolerance_s=None if args.clock_tolerance is None
+                         else args.clock_tolerance / 1e3,
                          print_fn=lambda s: print(s, flush=True))
     try:
         summ = asyncio.run(interruptible(agent.run(), lambda: agent.stopping))
@@ -114,6 +121,9 @@ def _check_numbers(args: argparse.Namespace) -> None:
     if not (math.isfinite(args.clock_skew) and abs(args.clock_skew) <= 10.0):
         raise ConfigError("--clock-skew", args.clock_skew, "must be a number of seconds "
                           "within +-10")
+    if args.clock_tolerance is not None and not 0 < args.clock_tolerance <= 1000.0:
+        raise ConfigError("--clock-tolerance", args.clock_tolerance, "must be a number of "
+                          "milliseconds in (0, 1000]")
     if args.seed < 1:
         raise ConfigError("--seed", args.seed, "must be a trial number >= 1")
 

@@ -87,6 +87,9 @@ def test_the_start_refusal_rule_names_what_is_missing():
     exchange(s, 10**18, 0, up_ns=15 * MS, down_ns=15 * MS)  # +-15 ms > 10 ms
     why = refusal(s, 0.01)
     assert "+-15.0 ms" in why and "10 ms" in why and "half a control period" in why
+    assert refusal(s, 0.02, "--clock-tolerance") is None  # a looser bound the user chose
+    why = refusal(s, 0.012, "--clock-tolerance")
+    assert "+-15.0 ms" in why and "at most --clock-tolerance, 12 ms" in why
     exchange(s, 10**18 + 10**9, 0, up_ns=MS, down_ns=MS)
     assert refusal(s, 0.01) is None
 

@@ -101,7 +101,7 @@ class OnboardAgent(SwarmSide):
                  aid: str, *, key: bytes, xi0: np.ndarray | None, lockstep: bool = False,
                  start_timeout_s: float = 300.0, print_fn=None,
                  clock_skew_s: float = 0.0, keep_streams: bool = False,
-                 impair: Any = None) -> None:
+                 impair: Any = None, clock_tolerance_s: float | None = None) -> None:
         z = np.zeros(2)
         if getattr(fleet, "clock", "wall") != "wall":
             raise FlightRefused(f"the fleet runs at speed {fleet.speed:g} on the vehicles' "
@@ -116,6 +116,7 @@ class OnboardAgent(SwarmSide):
             raise FlightRefused(f"--agent {aid}: not an agent of the fleet "
                                 f"({', '.join(f.layout.agents)})")
         self.aid, self.spec = aid, f.spec[aid]
+        self.clock_tolerance_s = clock_tolerance_s  # None: half a control period
         self.sid = self.spec.system_id
         if aid == f.layout.generating_leader and xi0 is None:
             raise FlightRefused(f"{aid}: the generating leader needs xi(0)")
@@ -305,9 +306,14 @@ class OnboardAgent(SwarmSide):
         """Real time: the START's time is on the ground station's clock; refuse it while
         this agent's offset to that clock is unknown or too uncertain."""
         s = self.sync
-        why = timesync.refusal(s, 0.5 * self.f.period)
+        if self.clock_tolerance_s is None:
+            why = timesync.refusal(s, 0.5 * self.f.period)
+            hint = " (agent --clock-tolerance MS accepts a looser bound)"
+        else:
+            why = timesync.refusal(s, self.clock_tolerance_s, "--clock-tolerance")
+            hint = ""
         if why is not None:
-            raise FlightRefused(f"{self.aid}: {why}")
+            raise FlightRefused(f"{self.aid}: {why}{hint}")
         if abs(self.clock()) > 10.0:
             raise FlightRefused(f"{self.aid}: START for {c.start_usec / 1e6:.3f} s (Unix) is "
                                 f"{self.clock():+.1f} s from the ground station's clock as "

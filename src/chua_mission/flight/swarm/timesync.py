@@ -105,16 +105,18 @@ class ClockSync:
                 "unmatched": self.unmatched}
 
 
-def refusal(sync: ClockSync, bound_s: float) -> str | None:
+def refusal(sync: ClockSync, bound_s: float,
+            rule: str = "half a control period") -> str | None:
     """Why a real-time START cannot be timed yet (None when it can): no reply at all, or an
-    offset known only to more than ``bound_s`` (an agent uses half a control period)."""
+    offset known only to more than ``bound_s`` (an agent uses half a control period, or its
+    ``--clock-tolerance``; ``rule`` says which)."""
     if sync.offset_ns is None:
         return (f"no TIMESYNC answer from the ground station on the swarm network "
                 f"({sync.requests} requests): its clock, which times the flight, is unknown")
     if sync.error_ns > bound_s * 1e9:
         return (f"clock offset to the ground station known only to +-{sync.error_ns / 1e6:.1f} "
                 f"ms (best TIMESYNC round trip {2 * sync.error_ns / 1e6:.1f} ms of "
-                f"{len(sync.samples)}); the rule is at most half a control period, "
+                f"{len(sync.samples)}); the rule is at most {rule}, "
                 f"{bound_s * 1e3:g} ms: the swarm network is too slow")
     return None
 
