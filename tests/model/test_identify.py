@@ -92,6 +92,49 @@ def test_the_fit_recovers_a_velocity_integral_from_its_own_response():
     assert fit.rms < 1e-3 < fit_response(made, free).rms
 
 
+def _with_follow(series, accel: float = 1.0, lead_s: float = 0.26):
+    """``series`` with a 3 s ``follow`` phase and a 4 s stop after it, 10 Hz, as the step
+    test records them (the sent velocity per row); their velocities still to be made."""
+    t0 = float(series.t[-1]) + 0.1
+    pt = np.arange(70) / 10.0
+    fol = pt < 3.0
+    vsp = np.where(fol, 0.6 * accel * pt + lead_s * accel, 0.0)  # what a vehicle at 0.6 A gets
+    return replace(
+        series, t=np.concatenate([series.t, t0 + pt]),
+        phase=series.phase + tuple("follow" if f else "stop4" for f in fol),
+        phase_t=np.concatenate([series.phase_t, np.where(fol, pt, pt - 3.0)]),
+        vsp=np.concatenate([series.vsp, vsp]),
+        asp=np.concatenate([series.asp, np.where(fol, accel, np.nan)]),
+        v=np.concatenate([series.v, np.zeros(70)]), durations={}, rows=())
+
+
+def test_the_feedforward_gain_is_fitted_in_the_followers_form():
+    """A vehicle whose feedforward meets the followers' setpoint form (velocity one delay and
+    one period ahead, the acceleration as feedforward) at 0.5 and a ramp at 0.85: the fit
+    takes the followers' 0.5 from the follow phase and the rest from the other phases (fitted
+    together, the ramp and the follow phase would share one gain)."""
+    _, shipped = _series("px4-sih")
+    series = _with_follow(shipped)
+    ramp = ResponseModel(0.2, 3.7, 1.3, 0.85, 1.0, velocity_loop_integral_gain=0.5)
+    follow = replace(ramp, acceleration_ff_gain=0.5)
+    late = np.array([p in ("follow", "stop4") for p in series.phase])
+    made = replace(series, v=np.where(late, predict(follow, series), predict(ramp, series)))
+    sp = made.setpoints()
+    k = int(round((made.t[late][0] + 1.0) / sp.dt))
+    assert sp.vsp[k] == pytest.approx(0.6 + 0.26, abs=0.01)  # the recorded velocity, not a ramp
+    # after the last sample (2.9 s) the setpoint rises on to the phase's end (held: 2.0 m/s)
+    k_end = int(round((made.t[late][0] + 2.98) / sp.dt))
+    assert sp.vsp[k_end] == pytest.approx(0.6 * 2.98 + 0.26, abs=0.01)
+    free = ("velocity_loop_gain", "drag_per_s", "acceleration_ff_gain", "acceleration_gain",
+            "velocity_loop_integral_gain")
+    fit = fit_response(made, free, dead_times=np.array([0.2]))
+    assert fit.model.acceleration_ff_gain == pytest.approx(0.5, rel=0.02)
+    for name in ("velocity_loop_gain", "drag_per_s", "acceleration_gain"):
+        assert getattr(fit.model, name) == pytest.approx(getattr(ramp, name), rel=0.02), name
+    err = np.abs(fit.predicted - made.v)
+    assert err[late].max() < 0.01 and fit.within_tolerance  # the ramp at 0.5: 0.1 m/s off
+
+
 def test_old_profiles_get_the_delay_free_first_order_loop():
     prof = resolve_profile("px4-multicopter")
     assert prof.response == ResponseModel(velocity_loop_gain=prof.velocity_loop_gain)

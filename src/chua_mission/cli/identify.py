@@ -44,8 +44,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                          "identified profile",
         description="Take off (unless already flying), follow our setpoints (PX4 OFFBOARD, "
                     "ArduPilot GUIDED), fly a velocity step, a stop, an acceleration-only "
-                    "setpoint, a stop and a velocity ramp with acceleration feedforward on the "
-                    "north axis (about 23 s, 25 m), hold, record the response to a CSV beside "
+                    "setpoint, a stop, a velocity ramp with acceleration feedforward, a stop and "
+                    "the followers' setpoint form on the north axis (about 30 s, 35 m), hold, "
+                    "record the response to a CSV beside "
                     "the profile, fit dead time, velocity loop, drag, feedforward and "
                     "acceleration gains and limits, and write the profile TOML. Aborts and "
                     "holds when the speed or distance exceed the limits.")
@@ -81,6 +82,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "downwind and upwind, and fit the airframe drag from the lean")
     p.add_argument("--drag-speed", type=float, default=2.0, metavar="MPS",
                    help="speed of the drag test's downwind and upwind legs (default 2)")
+    p.add_argument("--follow-delay", type=float, default=0.24, metavar="S",
+                   help="the delay the follow phase predicts the velocity over, as the "
+                        "delay-compensated laws do (default 0.24, px4-sih's)")
     p.set_defaults(func=run)
 
 
@@ -88,6 +92,7 @@ def _validate(args: argparse.Namespace) -> None:
     checks = (("--altitude", args.altitude, 2.0, 120.0), ("--step", args.step, 0.2, 8.0),
               ("--accel", args.accel, 0.1, 4.0), ("--rate", args.rate, 5.0, 200.0),
               ("--duration-scale", args.duration_scale, 0.2, 3.0),
+              ("--follow-delay", args.follow_delay, 0.0, 1.0),
               ("--max-distance", args.max_distance, 5.0, 1000.0))
     for name, v, lo, hi in checks:
         if not (math.isfinite(v) and lo <= v <= hi):
@@ -178,6 +183,7 @@ def run(args: argparse.Namespace) -> int:
                           rate_hz=args.rate, duration_scale=args.duration_scale,
                           max_speed_mps=args.max_speed, max_distance_m=args.max_distance,
                           flavour=args.flavour, drag_speed_mps=args.drag_speed,
+                          follow_delay_s=args.follow_delay,
                           wind=None if args.wind is None else parse_wind(args.wind))
 
     def say(msg: str) -> None:

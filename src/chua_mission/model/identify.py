@@ -6,8 +6,17 @@ north axis, back to back,
     vel_step 5 s velocity V (2 m/s)   stop1 4 s velocity 0
     acc_only 3 s acceleration A (1 m/s^2) only   stop2 4 s velocity 0
     vel_ramp 3 s velocity A t with acceleration A feedforward   stop3 4 s velocity 0
+    follow   3 s the followers' form: velocity v + (tau + h) A, acceleration A feedforward
+                                                                 stop4 4 s velocity 0
 
-and the measured north velocity sampled every 0.1 s. The data travel as CSV text
+and the measured north velocity sampled every 0.1 s. ``follow`` flies the setpoint a follower
+gets from the delay-compensated laws (flight/control/setpoints.py): its velocity is the
+measured one ``v`` predicted over the delay ``tau`` at the commanded acceleration and one
+period ``h`` ahead, its acceleration the command as feedforward; the rows record the velocity
+sent. An autopilot whose velocity loop acts on that velocity before its dead time (PX4's
+mc_pos_control: ``K_p (v_sp - v) + I - K_d v' + a_sp``, then attitude and thrust) answers it
+otherwise than a ramp through the same model: the feedforward gain is fitted on it
+(:func:`fit_response`). The data travel as CSV text
 (``vehicles/data/*-steps.csv``): one row per sample with the phase, its time, the commanded
 setpoint and the measured state (:func:`parse_steps`, :func:`format_steps`).
 
@@ -36,15 +45,23 @@ from chua_mission.errors import ConfigError
 from chua_mission.model.response import PARAMS, ResponseModel, Setpoints, from_vector, simulate
 
 # (name, duration s, kind) with kind: "v" velocity V, "0" velocity 0, "a" acceleration only,
-# "r" velocity ramp A t with acceleration A feedforward
+# "r" velocity ramp A t with acceleration A feedforward, "f" the followers' form
 STEPTEST = (("vel_step", 5.0, "v"), ("stop1", 4.0, "0"), ("acc_only", 3.0, "a"),
-            ("stop2", 4.0, "0"), ("vel_ramp", 3.0, "r"), ("stop3", 4.0, "0"))
+            ("stop2", 4.0, "0"), ("vel_ramp", 3.0, "r"), ("stop3", 4.0, "0"),
+            ("follow", 3.0, "f"), ("stop4", 4.0, "0"))
+FOLLOW = "follow"  # phases named so fly the followers' form (kind "f"): vsp as recorded
 COLUMNS = ("phase", "duration_s", "t_s", "phase_t_s", "vsp_mps", "asp_mps2", "x_m", "y_m",
            "z_m", "vx_mps", "vy_mps", "vz_mps")
 
 REL_TOL = 0.10  # each sample within 10 % of the measured speed ...
 ABS_TOL = 0.2  # ... or 0.2 m/s (10 % of the 2 m/s step) where the speed is below 2 m/s
 FIT_DT = 0.02  # s, the emulator's 50 Hz period
+
+
+def follow_velocity(v: float, accel: float, lead_s: float) -> float:
+    """The velocity a ``follow`` phase sends: the measured ``v`` (m/s) ``lead_s`` (s: the
+    delay plus one period) ahead at the commanded ``accel`` (m/s^2)."""
+    return v + lead_s * accel
 
 
 def tolerance(v_meas: np.ndarray) -> np.ndarray:
@@ -74,7 +91,8 @@ class StepSeries:
 
     def setpoints(self, dt: float = FIT_DT) -> Setpoints:
         """Setpoints on the grid k dt, k = 0..round(t[-1]/dt): each phase's setpoint from its
-        start (the velocity ramp follows vsp = phase time)."""
+        start (the velocity ramp follows vsp = phase time; a ``follow`` phase the recorded
+        velocities, linear between samples)."""
         K = int(round(self.t[-1] / dt)) + 1
         grid = np.arange(K) * dt
         starts, order = {}, []
@@ -94,12 +112,26 @@ class StepSeries:
             has_v[m] = not math.isnan(v_row)
             asp[m] = 0.0 if math.isnan(a_row) else a_row
             if has_v[m].any():
-                if _is_ramp(self, name):
+                if name.startswith(FOLLOW):
+                    sel = [i for i, p in enumerate(self.phase) if p == name]
+                    vsp[m] = _follow_setpoints(grid[m], self.t[sel], self.vsp[sel])
+                elif _is_ramp(self, name):
                     slope = 0.0 if math.isnan(a_row) else a_row
                     vsp[m] = slope * (grid[m] - starts[name])
                 else:
                     vsp[m] = v_row
         return Setpoints(dt, vsp, asp, has_v)
+
+
+def _follow_setpoints(grid: np.ndarray, t: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """A ``follow`` phase's velocities on ``grid``: linear between the samples ``t``, ``v``
+    and on at the last two's slope to the phase's end (the setpoint rose after its last
+    sample)."""
+    out = np.interp(grid, t, v)
+    if t.size > 1:
+        late = grid > t[-1]
+        out[late] = v[-1] + (grid[late] - t[-1]) * (v[-1] - v[-2]) / (t[-1] - t[-2])
+    return out
 
 
 def _is_ramp(series: StepSeries, name: str) -> bool:
@@ -276,7 +308,30 @@ def fit_response(series: StepSeries, free: Sequence[str] = FREE_DEFAULT,
     fixed: values of the parameters that are not free (default: the :class:`ResponseModel`
     defaults; the dead time is always fitted on the grid ``dead_times``, default every dt
     from 0 to 0.4 s). Returns the best :class:`FitResult`.
+
+    A series with ``follow`` phases (the followers' form) and the feedforward gain free is
+    fitted in two steps: every parameter on the other phases (a ``follow`` phase and the one
+    after it left out), then the feedforward gain alone on the ``follow`` samples, the rest
+    held: the gain the followers' setpoints meet.
     """
+    follow = np.array([p.startswith(FOLLOW) for p in series.phase])
+    if not follow.any() or "acceleration_ff_gain" not in free:
+        return _fit(series, free, fixed, dt, dead_times, None)
+    after = np.zeros_like(follow)  # the phase right after each follow phase
+    names = list(dict.fromkeys(series.phase))
+    for i, n in enumerate(names[:-1]):
+        if n.startswith(FOLLOW):
+            after |= np.array([p == names[i + 1] for p in series.phase])
+    rest = _fit(series, free, fixed, dt, dead_times, ~(follow | after)).model
+    held = {k: float(v) for k, v in zip(PARAMS, rest.as_vector(), strict=True)
+            if k != "acceleration_ff_gain"}
+    return _fit(series, ("acceleration_ff_gain",), held, dt,
+                np.array([rest.dead_time_s]), follow)
+
+
+def _fit(series: StepSeries, free: Sequence[str], fixed: dict[str, float] | None, dt: float,
+         dead_times: np.ndarray | None, mask: np.ndarray | None) -> FitResult:
+    """:func:`fit_response`'s least squares over the samples ``mask`` (None: all)."""
     base = _base_vector(free, fixed)
     cols = [PARAMS.index(n) for n in free]
     # c_acc follows c unless it is free or fixed on its own
@@ -290,6 +345,7 @@ def fit_response(series: StepSeries, free: Sequence[str] = FREE_DEFAULT,
     sp = series.setpoints(dt)
     idx = np.clip(np.round(series.t / dt).astype(int), 0, sp.vsp.size - 1)
     v0 = float(series.v[0])
+    sel = np.ones(series.t.size, dtype=bool) if mask is None else mask
     if dead_times is None:  # every 2 dt, then the two neighbours of the best
         coarse = np.arange(0.0, 0.4 + 1e-9, 2 * dt)
     else:
@@ -303,7 +359,7 @@ def fit_response(series: StepSeries, free: Sequence[str] = FREE_DEFAULT,
             P[:, cols] = X
             if tie_cacc:
                 P[:, i_ca] = P[:, i_c]
-            return simulate(P, sp, v0)[idx].T - series.v[None]
+            return simulate(P, sp, v0)[idx[sel]].T - series.v[sel][None]
 
         x, cost = _lm(fun, x0, lo, hi)
         vec = base.copy()

@@ -4,23 +4,22 @@ What it does, top to bottom (the sequence that measured the shipped profiles'
 data on PX4 SIH and ArduCopter SITL; docs/vehicle-models.md):
 
 1. connect (:class:`~chua_mission.flight.vehicle.link.VehicleLink`), wait for HEARTBEAT, request
-   LOCAL_POSITION_NED at the setpoint rate and GLOBAL_POSITION_INT (SET_MESSAGE_INTERVAL with
-   zeros in the unused parameters: ArduCopter denies NaN in param3), and read the lean-angle
-   parameters (``profiles.TILT_PARAMS``: PSC_ANGLE_MAX and ANGLE_MAX, or MPC_TILTMAX_AIR; one
-   PARAM_REQUEST_READ each, an unanswered one left out);
+   LOCAL_POSITION_NED at the setpoint rate and GLOBAL_POSITION_INT (SET_MESSAGE_INTERVAL, zeros
+   in the unused parameters: ArduCopter denies NaN in param3), read the lean-angle parameters
+   (``profiles.TILT_PARAMS``, one PARAM_REQUEST_READ each, an unanswered one left out);
 2. take off unless already flying at the altitude. PX4: arm, NAV_TAKEOFF to home AMSL +
    altitude (lat/lon/yaw NaN: "here"). ArduPilot: GUIDED, arm, NAV_TAKEOFF with zeros and the
    relative altitude in param7, and NO setpoints until the climb is done (setpoints streamed
    during the climb cancel an ArduCopter takeoff, docs/fly.md, 'PX4 and ArduPilot differences');
 3. follow our setpoints: PX4 streams hold-position setpoints for 1.2 s, then DO_SET_MODE
-   OFFBOARD (PX4 rejects OFFBOARD without a recent setpoint); ArduPilot is already GUIDED;
-   hold 2 s;
+   OFFBOARD (it rejects OFFBOARD without a recent setpoint); ArduPilot is GUIDED; hold 2 s;
 4. the test, on the north axis at the setpoint rate (:data:`chua_mission.model.identify.
-   STEPTEST`, durations times ``duration_scale``): velocity step V, back to 0, acceleration A
-   only, back to 0, velocity ramp A t with A as feedforward, back to 0. Bounded: it aborts
-   (and holds) when the horizontal speed exceeds ``max_speed_mps``, the vehicle is farther than
-   ``max_distance_m`` from where the test started, telemetry stops for 1 s, or the vehicle
-   leaves OFFBOARD/GUIDED;
+   STEPTEST`, durations times ``duration_scale``): velocity step V, acceleration A only,
+   velocity ramp A t with A as feedforward, the followers' form (the measured velocity
+   ``follow_delay_s`` plus one period ahead at A, A as feedforward), each followed by
+   velocity 0. It aborts (and holds) when the horizontal speed exceeds ``max_speed_mps``, the
+   vehicle is ``max_distance_m`` from the start, telemetry stops for 1 s, or it leaves
+   OFFBOARD/GUIDED;
 5. with a wind given (``wind``: the wind the vehicle flies in, e.g. ``sitl start --wind``),
    the drag test (:data:`DRAGTEST`, durations times ``duration_scale``): hold position, fly
    ``drag_speed_mps`` downwind, then upwind (velocity setpoints along the direction the wind
@@ -31,10 +30,9 @@ data on PX4 SIH and ArduCopter SITL; docs/vehicle-models.md):
 6. hold: position setpoints at the current point for 1 s, then PX4 AUTO.LOITER (ArduPilot
    stays in GUIDED on that position target). The vehicle is left hovering.
 
-Each LOCAL_POSITION_NED is stamped on arrival (monotonic clock); the record resamples them at
-10 Hz from each phase start into the rows of :data:`chua_mission.model.identify.COLUMNS`.
-Commands are the sans-IO :class:`~chua_mission.mavlink.command.CommandClient` machines with
-the spec's retries, driven by ``VehicleLink.run_machine``.
+Each LOCAL_POSITION_NED is stamped on arrival (monotonic clock), resampled at 10 Hz from each
+phase start into the rows of :data:`chua_mission.model.identify.COLUMNS`. Commands: the sans-IO
+:class:`~chua_mission.mavlink.command.CommandClient` machines, via ``VehicleLink.run_machine``.
 """
 
 from __future__ import annotations
@@ -55,7 +53,7 @@ from chua_mission.mavlink import flavour
 from chua_mission.mavlink.dialect import mavlink
 from chua_mission.mavlink.flavour import Flavour
 from chua_mission.mavlink.frames import tilt_acceleration_ned
-from chua_mission.model.identify import STEPTEST
+from chua_mission.model.identify import STEPTEST, follow_velocity
 from chua_mission.model.wind import Wind
 from chua_mission.profiles import TILT_PARAMS
 
@@ -89,6 +87,7 @@ class StepTestSettings:
     position_timeout_s: float = 60.0  # until LOCAL_POSITION_NED flows (EKF origin set)
     wind: Wind | None = None  # the wind the vehicle flies in: fly the drag test in it
     drag_speed_mps: float = 2.0  # V of the drag test's downwind and upwind legs
+    follow_delay_s: float = 0.24  # the delay the follow phase predicts over (px4-sih's)
 
     def phases(self) -> list[tuple[str, float, str]]:
         return [(n, d * self.duration_scale, k) for n, d, k in STEPTEST]
@@ -96,9 +95,8 @@ class StepTestSettings:
     def speed_limit(self) -> float:
         if self.max_speed_mps is not None:
             return self.max_speed_mps
-        ramp = self.accel_mps2 * STEPTEST[4][1] * self.duration_scale
-        acc = self.accel_mps2 * STEPTEST[2][1] * self.duration_scale
-        return 2.0 * max(self.step_mps, ramp, acc) + 1.0
+        acc = self.accel_mps2 * max(STEPTEST[i][1] for i in (2, 4, 6)) * self.duration_scale
+        return 2.0 * max(self.step_mps, acc) + 1.0
 
 
 @dataclass
@@ -109,6 +107,7 @@ class StepRecord:
         default_factory=list)  # (t_monotonic, x, y, z, vx, vy, vz)
     phase_starts: list[tuple[str, float, float, str]] = field(default_factory=list)
     # (name, start monotonic, duration s, kind)
+    follow_sent: list[tuple[float, float]] = field(default_factory=list)  # (t, vsp) sent
     origin: tuple[float, float, float] = (0.0, 0.0, 0.0)  # NED at the test start
     attitude: list[tuple[float, float, float, float]] = field(default_factory=list)
     # (t_monotonic, roll, pitch, yaw) during the drag test
@@ -150,6 +149,7 @@ class StepRecord:
         out = []
         t_seq0 = self.phase_starts[0][1]
         V, A = settings.step_mps, settings.accel_mps2
+        F = np.array(self.follow_sent) if self.follow_sent else np.zeros((1, 2))
         for name, start, dur, kind in self.phase_starts:
             n = int(math.floor(dur * SAMPLE_HZ + 1e-9))
             for j in range(n):
@@ -158,8 +158,9 @@ class StepRecord:
                 if t > ts[-1]:
                     break
                 x, y, z, vx, vy, vz = (float(np.interp(t, ts, S[:, c])) for c in range(1, 7))
-                vsp = {"v": V, "0": 0.0, "a": math.nan, "r": A * pt}[kind]
-                asp = A if kind in ("a", "r") else math.nan
+                vsp = {"v": V, "0": 0.0, "a": math.nan, "r": A * pt,
+                       "f": float(np.interp(t, F[:, 0], F[:, 1]))}[kind]
+                asp = A if kind in ("a", "r", "f") else math.nan
                 o = self.origin
                 out.append((name, round(dur, 3), round(t - t_seq0, 3), round(pt, 3), vsp, asp,
                             x - o[0], y - o[1], z - o[2], vx, vy, vz))
@@ -334,6 +335,7 @@ async def _run_steps(st: StepTestSettings, rec: StepRecord, guard: Callable[[], 
                      streamer: _Streamer, say: Say) -> None:
     """The velocity step, acceleration step and ramp of step 4, each phase start recorded."""
     V, A = st.step_mps, st.accel_mps2
+    tel, lead = streamer.link.telemetry, st.follow_delay_s + 1.0 / st.rate_hz
     for name, dur, kind in st.phases():
         say(f"step test: {name} ({dur:.1f} s)")
 
@@ -344,6 +346,10 @@ async def _run_steps(st: StepTestSettings, rec: StepRecord, guard: Callable[[], 
                 return cmd.MASK_ACCELERATION, (0, 0, 0), (0, 0, 0), (A, 0, 0)
             if kind == "r":
                 return cmd.MASK_VELOCITY_ACCELERATION, (0, 0, 0), (A * t, 0, 0), (A, 0, 0)
+            if kind == "f":
+                vf = follow_velocity(tel.local.vx, A, lead)
+                rec.follow_sent.append((time.monotonic(), vf))
+                return cmd.MASK_VELOCITY_ACCELERATION, (0, 0, 0), (vf, 0, 0), (A, 0, 0)
             return cmd.MASK_VELOCITY, (0, 0, 0), (0, 0, 0), (0, 0, 0)
 
         t0 = await streamer.run(dur, sp, guard=guard)
