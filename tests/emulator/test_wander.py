@@ -44,3 +44,12 @@ def test_px4_sih_estimate_wanders_with_its_sigma_and_time_constant():
 def test_no_wander_unless_the_profile_says_so():
     still = dataclasses.replace(PX4_SIH, estimate_wander_m=0.0)
     assert np.abs(_estimate_error(still, seconds=20.0)).max() < 1e-9
+
+
+def test_arducopter_sitl_reports_the_position_it_holds():
+    """ArduCopter SITL's reported positions do not wander about the position its controller
+    holds (its EKF3 on noise-free simulated GPS; two followers flown on the same route kept
+    their mutual distance within 0.004 m RMS, docs/vehicle-models.md): no wander."""
+    ardu = load_profile(builtin_profile_path("arducopter-sitl"))
+    assert ardu.estimate_wander_m == 0.0
+    assert np.abs(_estimate_error(ardu, seconds=20.0)).max() < 1e-9

@@ -19,6 +19,7 @@ from chua_mission.tomlfields import load_toml
 
 ROOT = Path(__file__).resolve().parents[2]
 TUNED = ROOT / "missions" / "sitl" / "1L2F-40m-tuned.toml"
+MARGIN = ROOT / "missions" / "sitl" / "1L2F-40m-margin.toml"
 IDS = ["L1", "F1.1", "F1.2"]
 
 
@@ -43,3 +44,17 @@ async def test_arducopter_followers_hold_the_formation_in_6_m_s_and_gusts(tmp_pa
     assert kinds == {"acceleration"}  # the paper's follower command, as ArduCopter gets it
     assert calm < 0.1, calm
     assert windy < 1.5 * calm, (calm, windy)
+
+
+@pytest.mark.slow
+async def test_arducopter_followers_keep_their_mutual_distance_as_sitl_does(tmp_path):
+    """1L2F-40m-margin in still air: ArduCopter SITL's two followers kept their mutual
+    distance within 0.004 m RMS (flown by `fly`, docs/vehicle-models.md); an emulator whose
+    reported positions wander about the held ones (3 cm each) gave 0.029 m."""
+    m = mission_from_dict(load_toml(MARGIN), str(MARGIN))
+    res = await run_demo(m, log_dir=tmp_path / "calm", T=30.0, ideal=False,
+                         profile="arducopter-sitl", check=False)
+    e = shape_error(trajectory_positions(Path(res.log_dir) / "trajectory.csv", IDS),
+                    slots(m.sigma_array, m.rho_array))
+    pair = float(np.sqrt(np.mean(e[:, 2] ** 2)))  # F1.1 - F1.2
+    assert pair < 0.005, pair

@@ -31,7 +31,7 @@ def test_each_profile_gets_the_mission_tolerance_or_the_radius_its_estimate_keep
     ideal = resolve_profile("emulated-ideal")
     # PX4 SIH's EKF2 wanders 0.12 m per axis: 0.15 m is inside its hold noise, 0.36 m is not
     assert station_tolerance(0.15, px4) == pytest.approx(HOLD_SIGMAS * 0.12) == 0.36
-    # ArduCopter (0.03 m) and an ideal vehicle hold the mission's tolerance
+    # ArduCopter (no wander) and an ideal vehicle hold the mission's tolerance
     assert station_tolerance(0.15, ardu) == 0.15
     assert station_tolerance(0.15, ideal) == 0.15
     # a mission asking for more than the hold noise keeps it
