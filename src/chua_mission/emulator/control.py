@@ -1,8 +1,10 @@
 """Flight control of the emulated vehicle: failsafes, the per-axis control law, landing.
 
 :class:`Control` is a mixin of :class:`~chua_mission.emulator.vehicle.Vehicle`. Per axis, an
-axis given a position or velocity is velocity-tracked (v_cmd = v_sp + K_P (p_sp - p)), either
-kinematically or by a first-order loop a = a_ff + k (v_cmd - v) (horizontally the profile's
+axis given a position or velocity is velocity-tracked (v_cmd = v_sp + K_P (p_sp - p); an
+ArduPilot-flavoured vehicle's horizontal position error beyond a / K_P^2 through ArduCopter's
+square-root law instead, :func:`sqrt_gain`), either kinematically or by a first-order loop
+a = a_ff + k (v_cmd - v) (horizontally the profile's
 identified response, ``dynamics.InnerLoop``: dead time, drag, gains, limits); an axis given
 acceleration only integrates it (``dynamics.PointMass``). Hold, takeoff and land use the same
 loops with the autopilot's own targets. Wind (the vehicle config's ``wind``) pushes every
@@ -25,6 +27,19 @@ K_P = 1.0  # 1/s, position loop gain of hold, takeoff, land and position setpoin
 TAKEOFF_SPEED = 1.5  # m/s, MPC_TKO_SPEED (PX4) / ArduCopter's default climb
 LAND_SPEED = 0.7  # m/s, MPC_LAND_SPEED
 AUTO_XY_SPEED = 5.0  # m/s, horizontal speed limit of hold
+
+
+def sqrt_gain(error: float, k: float, a_max: float) -> float:
+    """The gain (1/s) that turns a position error (m) into ArduCopter's velocity correction:
+    k within a_max / k^2 of the target, beyond it sqrt(2 a_max (error - a_max / (2 k^2)))
+    / error, the speed from which a_max brakes in time (AC_P_2D's square-root controller;
+    continuous at the switch, k with no acceleration limit)."""
+    if a_max == math.inf or k <= 0.0:
+        return k
+    linear = a_max / (k * k)
+    if error <= linear:
+        return k
+    return math.sqrt(2.0 * a_max * (error - 0.5 * linear)) / error
 
 
 class Control:
@@ -134,6 +149,11 @@ class Control:
                 vcmd[i] = c
             if ai is not None:
                 a[i] = ai
+        if self.flavour.position_sqrt_controller and pos[0] is not None and pos[1] is not None:
+            en, ee = pos[0] - p[0], pos[1] - p[1]
+            s = sqrt_gain(math.hypot(en, ee), k_xy, self.limits.xy_acc_max) - k_xy
+            vcmd[0] += s * en
+            vcmd[1] += s * ee
         # autopilot mode speed limits on the commanded velocity
         if xy_max != math.inf and vcmd[0] is not None and vcmd[1] is not None:
             n = math.hypot(vcmd[0], vcmd[1])

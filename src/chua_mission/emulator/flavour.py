@@ -181,6 +181,9 @@ class VehicleFlavour:
     hold_descends: bool  # LOITER without RC descends at the pilot's rate (ArduCopter SITL)
     interval_param3_zero: bool  # SET_MESSAGE_INTERVAL param3 must be 0 (else DENIED)
     heartbeat_rate_fixed: bool  # SET_MESSAGE_INTERVAL of HEARTBEAT -> FAILED (PX4)
+    # the horizontal position error becomes a velocity through a square-root law beyond
+    # a / K^2 (ArduCopter's AC_P_2D: it brakes in time for a far target), else linearly
+    position_sqrt_controller: bool = False
 
     @property
     def name(self) -> str:
@@ -226,7 +229,7 @@ ARDUPILOT_VEHICLE = VehicleFlavour(
     compared_params=AP_COMPARED_PARAMS, main_sub_modes=False, setpoints_only_in_offboard=True,
     offboard_entry_stops=True, setpoint_ends_takeoff=True, takeoff_ends_in_offboard=True,
     holds_on_offboard_loss=False, land_detector=True, hold_descends=True,
-    interval_param3_zero=True, heartbeat_rate_fixed=False)
+    interval_param3_zero=True, heartbeat_rate_fixed=False, position_sqrt_controller=True)
 
 VEHICLE_FLAVOURS = {f.name: f for f in (PX4_VEHICLE, ARDUPILOT_VEHICLE)}
 
