@@ -7,7 +7,10 @@ run) and by the feasibility check's link budget (:func:`wire_size`).
 Encode = ``msg.pack(codec)`` of a ready message object (struct pack, CRC, and SHA-256
 signature when signed) plus building the message object (``build_pack_us``). Decode =
 ``codec.decode`` of one frame (header, CRC, struct unpack), as the link's Framer calls it; for
-signed frames, plus the SignatureFilter check (``decode_us`` includes it).
+signed frames, plus the SignatureFilter check (``decode_us`` includes it). Timed in this
+process's CPU time (``time.process_time``), not on the wall clock: on a loaded machine the wall
+time of a loop grows with what else runs, its CPU time does not, and the figures it is
+compared with (a process's CPU per simulated second) are CPU times too.
 
 Public API::
 
@@ -95,7 +98,7 @@ def wire_size(msg_name: str, signed: bool = False) -> int:
 
 @dataclass(frozen=True)
 class CodecCost:
-    """Per-message cost, microseconds (best of ``repeat`` runs of ``n``)."""
+    """Per-message cost, microseconds of CPU (best of ``repeat`` runs of ``n``)."""
 
     name: str
     signed: bool
@@ -108,9 +111,9 @@ class CodecCost:
 def _best(fn: Callable[[], None], n: int, repeat: int) -> float:
     best = float("inf")
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         fn()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, time.process_time() - t0)
     return best / n * 1e6
 
 
