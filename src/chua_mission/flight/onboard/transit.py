@@ -183,6 +183,11 @@ def _period_time(onboard: Onboard, local: Any, start: Any, generating: Any,
     return t_valid, sample
 
 
+# s an agent whose vehicle left its control waits for the station's STOP (which the station
+# repeats for a second: flight/ground/phases/distributed.py, STOP_REPEAT_S)
+STOP_WAIT_S = 1.0
+
+
 async def _own_vehicle_lost(onboard: Onboard, tel: np.ndarray) -> bool:
     """True (the transit ends) if the own telemetry is not a number (the agent holds) or the
     vehicle left our control (a failsafe, a pilot, or the station's hold after its STOP)."""
@@ -193,7 +198,7 @@ async def _own_vehicle_lost(onboard: Onboard, tel: np.ndarray) -> bool:
     why = left_our_control(f.links[aid].telemetry, f.flavour[aid])
     if why is None:
         return False
-    await onboard.until_control(0.3)
+    await onboard.until_control(STOP_WAIT_S)
     if onboard.control.command == STOP:
         onboard.outcome = "stopped by the ground station"
         f.event("stop")

@@ -60,6 +60,10 @@ from chua_mission.mavlink import dialect
 AGENTS_READY_S = 30.0  # s to wait for every agent's heartbeat on the swarm network
 START_S = 5.0  # s for every agent to answer START (at the start time) with its first state
 START_LEAD_S = 1.0  # s from the START order to the transit's start, real time
+# real time: STOP again every period for this long while the finish holds the vehicles, so
+# an agent whose first copies a lossy radio dropped (a burst takes consecutive datagrams)
+# still learns that the hold it sees is the station's (it waits STOP_WAIT_S for it)
+STOP_REPEAT_S = 1.0
 
 
 class Monitor:
@@ -142,6 +146,19 @@ class Monitor:
             self.sock.send(self.sender.pack_control(command, self.control_seq, start_usec,
                                                     t0_ms, u), self.f.layout.agents)
 
+    def stop_agents(self) -> None:
+        """STOP to every agent: three copies now; in real time one more each period for
+        STOP_REPEAT_S (lockstep links are whole: nothing repeats there)."""
+        self.control(STOP, times=3)
+        if not self.f.lockstep:
+            self.f.tasks.append(asyncio.create_task(self._repeat_stop()))
+
+    async def _repeat_stop(self) -> None:
+        end = time.monotonic() + STOP_REPEAT_S
+        while time.monotonic() < end:
+            await asyncio.sleep(self.f.period)
+            self.control(STOP)
+
     async def _heartbeats(self) -> None:
         """A signed HEARTBEAT every second (a router learns this endpoint from it)."""
         while True:
@@ -219,7 +236,7 @@ async def transit(f: Flight) -> None:
         # rate, at the horizon, where the agents wait for this STOP without sending states
         f.t = max(f.t, t_clock)
         if book.stop(inside):
-            mon.control(STOP, times=3)
+            mon.stop_agents()
             f.event("stop")
             break
         if not f.lockstep:
