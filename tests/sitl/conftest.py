@@ -38,6 +38,20 @@ def _sitl_dir() -> Path:
     return d
 
 
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """The whole suite's scheduling under pytest-xdist (``-n``, pyproject's addopts): most of
+    it waits on wall-clock time (real-time flights over UDP, real autopilots), not on the
+    CPU, so it runs in worker processes side by side. The tests here share machine-wide
+    resources (PX4 instance numbers, ArduCopter's TCP ports 5760+) and run one after the
+    other in their files' name order: one xdist group, which one worker takes whole, in
+    order. They are the longest chain, so they go first; the rest fill the other workers."""
+    here = Path(__file__).resolve().parent
+    mine = [i for i in items if here in Path(str(i.path)).parents]
+    for item in mine:
+        item.add_marker(pytest.mark.xdist_group("sitl"))
+    items[:] = mine + [i for i in items if here not in Path(str(i.path)).parents]
+
+
 @pytest.fixture(scope="session")
 def sitl_dir() -> Path:
     return _sitl_dir()
