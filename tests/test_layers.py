@@ -44,6 +44,7 @@ ROOMS = ("vehicle", "control", "swarm", "ground", "onboard")
 FLIGHT_FORBIDDEN = {
     "settings": set(ROOMS),
     "log": set(ROOMS),
+    "collector": set(ROOMS),
     "vehicle": {"log", "control", "swarm", "ground", "onboard"},
     "control": {"swarm", "ground", "onboard"},
     "swarm": {"ground", "onboard"},
@@ -151,24 +152,11 @@ def _room(module: str) -> str | None:
     return parts[2] if len(parts) > 2 and parts[1] == "flight" else None
 
 
-# imports across the rooms still to be taken out: the agent reuses the ground station's flight
-# state, connect checks, endpoint download and impairment summary (until a per-vehicle
-# connection object in a lower room serves both); a new one fails the test below
-KNOWN_CROSSINGS = {
-    "chua_mission.flight.onboard.agent imports chua_mission.flight.ground.phases",
-    "chua_mission.flight.onboard.agent imports chua_mission.flight.ground.phases.connect",
-    "chua_mission.flight.onboard.agent imports chua_mission.flight.ground.phases.finish",
-    "chua_mission.flight.onboard.agent imports chua_mission.flight.ground.phases.upload",
-    "chua_mission.flight.onboard.agent imports chua_mission.flight.ground.state",
-}
-
-
 @pytest.mark.parametrize("room", sorted(FLIGHT_FORBIDDEN))
 def test_flight_rooms_import_downward(room: str) -> None:
     graph = package_graph()
     bad = [f"{m} imports {n}" for m in sorted(graph) if _room(m) == room
            for n in sorted(graph[m]) if _room(n) in FLIGHT_FORBIDDEN[room]]
-    bad = [b for b in bad if b not in KNOWN_CROSSINGS]
     assert not bad, "\n".join(bad)
 
 

@@ -63,10 +63,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from chua_mission.fleet import load_fleet
-    from chua_mission.flight.ground.state import FlightRefused
     from chua_mission.flight.log import FlightLog
     from chua_mission.flight.onboard.agent import OnboardAgent
     from chua_mission.flight.settings import load_flight_settings, load_world
+    from chua_mission.flight.vehicle.connection import FlightRefused
     from chua_mission.mission import load_mission
 
     _check_numbers(args)

@@ -7,6 +7,7 @@
 - :mod:`.onboard`: the onboard agent of a distributed flight.
 
 Beside them, shared by every room: :mod:`.settings` (the mission plane, flight settings, each
-vehicle's frame) and :mod:`.log` (the flight log directory). Rooms import downward only:
+vehicle's frame), :mod:`.log` (the flight log directory), :mod:`.phase` (the flight's phases)
+and :mod:`.collector` (the garbage collector around a control loop). Rooms import downward only:
 ``vehicle`` < ``control`` < ``swarm`` < ``ground`` | ``onboard``.
 """

@@ -84,12 +84,12 @@ async def _open(link, inst: Instance, wall_s: float) -> None:
 
 async def _quiet(link, inst: Instance) -> None:
     """Turn off, on this link, the streams `fly` does not read (its own rule,
-    flight.phases.connect.unused_streams): PX4 SIH sends 373 messages/s on it, and this
+    flight.vehicle.connection.unused_streams): PX4 SIH sends 373 messages/s on it, and this
     process reads every instance's at once (a fleet of 12 lost its PARAM_VALUE echoes).
     The streams stay off on that link for the instance's lifetime; a refusal is not
     fatal (fly quiets them again)."""
-    from chua_mission.flight.ground.phases.connect import QUIET_WINDOW_S, unused_streams
     from chua_mission.flight.vehicle import commands as cmd
+    from chua_mission.flight.vehicle.connection import QUIET_WINDOW_S, unused_streams
     from chua_mission.mavlink.dialect import mavlink
 
     counts: dict[int, int] = {}

@@ -22,10 +22,10 @@ from chua_mission.emulator.config import NO_FAULTS
 from chua_mission.emulator.fleet import Fleet as EmulatedFleet
 from chua_mission.emulator.telemetry import PX4_COMPANION_STREAMS_HZ, STREAM_IDS
 from chua_mission.fleet import Fleet, FleetAgent, SwarmPlan
-from chua_mission.flight.ground.state import FlightRefused
 from chua_mission.flight.log import FlightLog
 from chua_mission.flight.onboard.agent import OnboardAgent
 from chua_mission.flight.settings import load_flight_settings, load_world
+from chua_mission.flight.vehicle.connection import FlightRefused
 from chua_mission.mission import load_mission
 from chua_mission.profiles import builtin_profile_path, load_profile
 from chua_mission.swarmdemo import free_ports
@@ -101,14 +101,6 @@ async def test_keep_streams_leaves_them(tmp_path):
                                              keep_streams=True)
     assert "streams-off" not in [e["event"] for e in events]
     assert all(agent.emulated[STREAM_IDS[n]] > 0 for n in PX4_COMPANION_STREAMS_HZ)
-
-
-def test_unused_streams_are_those_at_2_hz_or_more_it_does_not_read():
-    from chua_mission.flight.ground.phases.connect import unused_streams
-
-    counts = {30: 50, 31: 50, 32: 50, 24: 5, 74: 1, 0: 1}  # ATTITUDE, ATT_Q, LOCAL, GPS, VFR
-    assert unused_streams(counts, 1.0) == [24, 30, 31]
-    assert unused_streams(counts, 10.0) == [30, 31]  # 5 in 10 s is 0.5 Hz
 
 
 @pytest.mark.slow

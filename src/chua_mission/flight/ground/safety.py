@@ -30,7 +30,6 @@ from chua_mission.flight.settings import STATION_WATCHDOG_S
 from chua_mission.flight.vehicle.health import left_our_control
 from chua_mission.flight.vehicle.plausibility import ProfileLimits, TelemetrySample, plausible
 from chua_mission.mavlink import frames
-from chua_mission.mavlink.dialect import mavlink
 
 FLYING = (Phase.OFFBOARD, Phase.ACQUIRE, Phase.TRANSIT, Phase.SETTLE)  # the phases the watch covers
 
@@ -160,5 +159,4 @@ def fail(f: Flight, aid: str, reason: str) -> None:
 async def failsafe(f: Flight, aid: str) -> None:
     mode = "land" if f.settings.failsafe == "land" else "hold"
     with contextlib.suppress(ChuaMissionError, OSError):
-        await f.command(aid, mavlink.MAV_CMD_DO_SET_MODE,
-                        f.flavour[aid].set_mode_params(mode))
+        await f.vehicles[aid].set_mode(mode)

@@ -17,8 +17,6 @@ the vehicles' own clock for simulators that do not run at real-time speed.
 from __future__ import annotations
 
 import asyncio
-import contextlib
-import gc
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -26,8 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from chua_mission.errors import ChuaMissionError, ProtocolError
 from chua_mission.fleet import Fleet
+from chua_mission.flight.collector import collect_before_control, quiet_collector
 from chua_mission.flight.control.measure import MeasurementProvider, SwarmLayout
 from chua_mission.flight.control.setpoints import hold_setpoint
 from chua_mission.flight.log import FlightLog
@@ -39,45 +37,10 @@ from chua_mission.flight.settings import (
     VehicleFrame,
     World,
 )
-from chua_mission.flight.vehicle import commands as cmd
 from chua_mission.flight.vehicle.clock import WallClock, make_flight_clock
+from chua_mission.flight.vehicle.connection import Connection, FlightRefused, NotReady
 from chua_mission.flight.vehicle.link import VehicleLink
-from chua_mission.mavlink.command import retries_for
-from chua_mission.mavlink.dialect import mavlink
 from chua_mission.mavlink.flavour import Flavour
-
-
-@contextlib.contextmanager
-def quiet_collector():
-    """A transit loop allocates many short-lived objects and no reference cycles: move what
-    exists out of the collector's way and collect rarely, so no collection pause lands between
-    telemetry and setpoints (restored afterwards). No full collection here: on a starved
-    machine one takes longer than an autopilot waits for its next offboard setpoint (PX4's
-    loss timeout is 1 s); :func:`collect_before_control` runs it before the vehicles depend on
-    our setpoints."""
-    threshold = gc.get_threshold()
-    gc.freeze()
-    gc.set_threshold(100_000, 50, 100)
-    try:
-        yield
-    finally:
-        gc.set_threshold(*threshold)
-        gc.unfreeze()
-
-
-def collect_before_control() -> None:
-    """A full garbage collection now, before any vehicle depends on our setpoint stream (the
-    transit's :func:`quiet_collector` then only freezes what exists)."""
-    gc.collect()
-
-
-class FlightRefused(ChuaMissionError):
-    """The runner will not start: a vehicle is missing, unhealthy or the mission infeasible."""
-
-
-class NotReady(FlightRefused):
-    """A vehicle is not ready yet (unhealthy sensors, a critical state, a stream request
-    denied): ``fly`` refuses; an agent beside its autopilot waits and tries again."""
 
 
 @dataclass
@@ -179,6 +142,7 @@ class Flight:
         self.provider = MeasurementProvider(self.layout)
         self.spec = fleet.by_id()
         self.links: dict[str, VehicleLink] = {}
+        self.vehicles: dict[str, Connection] = {}  # each link's connection (connect phase)
         self.frames: dict[str, VehicleFrame] = {}
         self.flavour: dict[str, Flavour] = {}
         self.timesync: dict[str, dict[str, float] | None] = {}
@@ -244,29 +208,14 @@ class Flight:
         return self.clock.now() - self.t0_clock
 
     async def command(self, aid: str, command: int, params: tuple[float, ...] = ()) -> Any:
-        """One command with the spec's retries (as many more as the link's loss needs:
-        :func:`~chua_mission.mavlink.command.retries_for` the declared impairment's loss or
-        the loss measured on the vehicle's telemetry, whichever is higher); a
-        TEMPORARILY_REJECTED answer ("retrying later should work") is retried up to 3 more
-        times, 0.5 s apart."""
-        link = self.links[aid]
-        retries = self.retries(aid)
-        for attempt in range(4):
-            machine = cmd.command(link.system_id, command, params, retries)
-            try:
-                return await link.run_machine(machine)
-            except ProtocolError:
-                code = machine.failure.code if machine.failure is not None else None
-                if attempt == 3 or code != mavlink.MAV_RESULT_TEMPORARILY_REJECTED:
-                    raise
-                await asyncio.sleep(0.5)
+        """One command to ``aid`` with the runner's retry rule
+        (:meth:`~chua_mission.flight.vehicle.connection.Connection.command`)."""
+        return await self.vehicles[aid].command(command, params)
 
     def retries(self, aid: str) -> int:
-        """A command's resends to ``aid`` now: :func:`~chua_mission.mavlink.command.
-        retries_for` the declared impairment's loss or the loss measured on the vehicle's
-        telemetry, whichever is higher."""
-        declared = self.impair.loss if self.impair is not None else 0.0
-        return retries_for(max(declared, self.links[aid].measured_loss()))
+        """A command's resends to ``aid`` now (:meth:`~chua_mission.flight.vehicle.connection.
+        Connection.retries`)."""
+        return self.vehicles[aid].retries()
 
     async def on_all(self, coros: dict[str, Any]) -> dict[str, Any]:
         """Run one coroutine per vehicle; refuse the flight naming every vehicle that failed."""
@@ -362,5 +311,5 @@ class Flight:
             closer()
 
 
-__all__ = ["Flight", "FlightRefused", "AgentStatus", "Gate", "collect_before_control",
-           "quiet_collector"]
+__all__ = ["Flight", "FlightRefused", "NotReady", "AgentStatus", "Gate",
+           "collect_before_control", "quiet_collector"]

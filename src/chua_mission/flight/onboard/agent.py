@@ -50,21 +50,13 @@ from typing import Any
 import numpy as np
 
 from chua_mission.errors import ProtocolError
+from chua_mission.flight.collector import collect_before_control, quiet_collector
 from chua_mission.flight.control.agents import build_agent, drop_neighbour
 from chua_mission.flight.control.failure import cannot_continue
 from chua_mission.flight.control.reference import ReferenceGenerator
-from chua_mission.flight.ground.phases import connect
-from chua_mission.flight.ground.phases.finish import impairment
-from chua_mission.flight.ground.phases.upload import download_endpoints, plane_points
-from chua_mission.flight.ground.state import (
-    Flight,
-    FlightRefused,
-    NotReady,
-    collect_before_control,
-    quiet_collector,
-)
 from chua_mission.flight.log import FlightLog
 from chua_mission.flight.onboard.network import SwarmSide
+from chua_mission.flight.onboard.own import AgentFlight
 from chua_mission.flight.onboard.transit import own_transit
 from chua_mission.flight.phase import Phase
 from chua_mission.flight.swarm import timesync
@@ -82,6 +74,13 @@ from chua_mission.flight.swarm.wire import (
     SwarmFilter,
 )
 from chua_mission.flight.vehicle import commands as cmd
+from chua_mission.flight.vehicle.connection import (
+    Connection,
+    FlightRefused,
+    NotReady,
+    impairment,
+)
+from chua_mission.flight.vehicle.endpoints import download_endpoints, plane_points
 from chua_mission.flight.vehicle.link import VehicleLink
 from chua_mission.mavlink.dialect import mavlink
 
@@ -102,15 +101,12 @@ class OnboardAgent(SwarmSide):
                  start_timeout_s: float = 300.0, print_fn=None,
                  clock_skew_s: float = 0.0, keep_streams: bool = False,
                  impair: Any = None) -> None:
-        z = np.zeros(2)
         if getattr(fleet, "clock", "wall") != "wall":
             raise FlightRefused(f"the fleet runs at speed {fleet.speed:g} on the vehicles' "
                                 "clock: the agents fly on the wall clock only (fly it "
                                 "centralised: fly without --distributed)")
-        self.f = Flight(mission, fleet, world, settings, log, p_s=z, p_goal=z, key=key,
-                        lockstep=lockstep, print_fn=print_fn, check=False,
-                        keep_streams=keep_streams, impair=impair,
-                        impair_links=impair is not None and not lockstep)
+        self.f = AgentFlight(mission, fleet, world, settings, log, key=key, lockstep=lockstep,
+                             print_fn=print_fn, keep_streams=keep_streams, impair=impair)
         f = self.f
         if aid not in f.spec:
             raise FlightRefused(f"--agent {aid}: not an agent of the fleet "
@@ -200,17 +196,18 @@ class OnboardAgent(SwarmSide):
                            local_port=self.spec.companion_port,
                            impair=f.impair if f.impair_links else None)
         await link.open()
-        f.links[aid] = link
+        conn = f.conn = Connection(aid, self.spec, link, f.settings, f.world, impair=f.impair,
+                                   say=f.say, event=f.event)
         f.tasks.append(asyncio.create_task(cmd.heartbeats([link], msg=companion_heartbeat())))
         f.say(f"{aid}: connecting to system {self.sid} on {link.connection} ...")
         await self._until_ready()
         if not (f.lockstep or f.keep_streams):
-            await connect.quiet_streams(f, aid)
-        f.event("connected", agent=aid, system_id=self.sid, flavour=f.flavour[aid].name,
-                connection=link.connection, frame_offset=f.frames[aid].offset)
+            await conn.quiet_streams()
+        f.event("connected", agent=aid, system_id=self.sid, flavour=conn.flavour.name,
+                connection=link.connection, frame_offset=conn.frame.offset)
         if not self.is_leader:
             self._build()
-        f.say(f"{aid}: connected ({f.flavour[aid].name}); neighbours "
+        f.say(f"{aid}: connected ({conn.flavour.name}); neighbours "
               f"{', '.join(self.nbrs) or 'none'}")
 
     async def _until_ready(self) -> None:
@@ -223,7 +220,7 @@ class OnboardAgent(SwarmSide):
         said = None
         while True:
             try:
-                await connect._one(f, aid, {})
+                await f.conn.check({})
                 return
             except (NotReady, ProtocolError) as exc:
                 why = str(exc)
@@ -241,13 +238,13 @@ class OnboardAgent(SwarmSide):
         """After START (the ground station has uploaded the endpoints by then): leader 1
         downloads them from its own autopilot and builds its reference on them; in real
         time every agent then waits for the start time."""
-        f, aid = self.f, self.aid
+        f = self.f
         if self.is_gl:  # leader 1 flies the endpoints its own autopilot stores
-            back, got = await download_endpoints(f, aid)
+            back, got = await download_endpoints(f.conn)
             if len(got) != 2:
-                raise FlightRefused(f"{f.who(aid)}: its mission has {len(back)} items, not "
+                raise FlightRefused(f"{f.conn.who()}: its mission has {len(back)} items, not "
                                     "the two endpoints (they are uploaded by `fly`)")
-            p_s, p_goal = plane_points(f, got)
+            p_s, p_goal = plane_points(f.world, got)
             f.read_back = (p_s, p_goal)
             m = f.mission
             ref = ReferenceGenerator(p_s, p_goal, m.oscillator, self.xi0, m.rate_params, m.dt,
@@ -396,12 +393,17 @@ class OnboardAgent(SwarmSide):
 
     async def _hold_mode(self) -> None:
         """The own vehicle to its autopilot's hold mode (best effort, 5 s)."""
-        f, aid = self.f, self.aid
-        if aid in f.flavour:
+        conn = self.f.conn
+        if conn is not None and conn.flavour is not None:
             with contextlib.suppress(Exception):
-                await asyncio.wait_for(f.command(aid, mavlink.MAV_CMD_DO_SET_MODE,
-                                                 f.flavour[aid].set_mode_params("hold")),
-                                       5.0)
+                await asyncio.wait_for(conn.set_mode("hold"), 5.0)
+
+    def _impaired_links(self) -> dict[str, VehicleLink] | None:
+        """The vehicle link this process impairs (real time), for the summary."""
+        f = self.f
+        if not f.impair_links:
+            return None
+        return {} if f.conn is None else {self.aid: f.conn.link}
 
     def summary(self, error: str | None) -> dict[str, Any]:
         f = self.f
@@ -424,7 +426,8 @@ class OnboardAgent(SwarmSide):
             "counters": self.counters,
             "swarm_filter": self.filter.counters.as_dict() if self.filter else {},
             "clock_sync": None if f.lockstep else self.sync.as_dict(),
-            "impairment": impairment(f, self.hood if f.lockstep else self.sock),
+            "impairment": impairment(f.impair, self.hood if f.lockstep else self.sock,
+                                     self._impaired_links()),
             "swarm_bytes": {"out": self.sock.bytes_out if self.sock else 0,
                             "in": self.sock.bytes_in if self.sock else 0},
             "cpu_s_per_period": self.cpu_s / periods,  # the process's, over the transit

@@ -11,7 +11,9 @@ from typing import Any, Protocol
 import numpy as np
 
 from chua_mission.flight.control.agents import Leader
+from chua_mission.flight.control.records import FollowerCommand
 from chua_mission.flight.control.setpoints import Outputs, mission_states
+from chua_mission.flight.control.stepping import step_agent
 from chua_mission.flight.phase import Phase
 from chua_mission.flight.settings import LOCKSTEP_WATCHDOG_S
 from chua_mission.flight.swarm.wire import (
@@ -62,8 +64,8 @@ class Onboard(Protocol):
 async def own_transit(onboard: Onboard) -> None:
     f, aid, start = onboard.f, onboard.aid, onboard.control
     f.phase = f.phase.to(Phase.TRANSIT)
-    link = f.links[aid]
-    offs = np.array([[*f.frames[aid].offset, f.frames[aid].up]])
+    link, frame = f.conn.link, f.conn.frame
+    offs = np.array([[*frame.offset, frame.up]])
     out = Outputs([aid], 1 if onboard.is_leader else 0, f.spec, offs, f.world.altitude,
                   f.period, f.settings.delay_compensation)
     horizon = f.settings.max_time_s or f.mission.T
@@ -170,7 +172,7 @@ def _period_time(onboard: Onboard, local: Any, start: Any, generating: Any,
     """The period's mission time (set as ``onboard.t``) and the own sample's time of
     validity, with leader 1's rate sample (real time: its reference advances with elapsed
     time, every rate sent)."""
-    f, link = onboard.f, onboard.f.links[onboard.aid]
+    f, link = onboard.f, onboard.f.conn.link
     if f.lockstep:
         onboard.t = (local.time_boot_ms - start.t0_ms) / 1000.0
         return onboard.t, sample
@@ -186,11 +188,11 @@ def _period_time(onboard: Onboard, local: Any, start: Any, generating: Any,
 async def _own_vehicle_lost(onboard: Onboard, tel: np.ndarray) -> bool:
     """True (the transit ends) if the own telemetry is not a number (the agent holds) or the
     vehicle left our control (a failsafe, a pilot, or the station's hold after its STOP)."""
-    f, aid = onboard.f, onboard.aid
+    f = onboard.f
     if non_finite_rows(tel).size:
         await onboard.hold(NON_FINITE)
         return True
-    why = left_our_control(f.links[aid].telemetry, f.flavour[aid])
+    why = left_our_control(f.conn.link.telemetry, f.conn.flavour)
     if why is None:
         return False
     await onboard.until_control(0.3)
@@ -258,22 +260,19 @@ def _law(onboard: Onboard, generating: Any, look: Any, P: np.ndarray, V: np.ndar
     pos, vel = hood.measured(P[0, :2], V[0, :2], t_valid, seq)
     if look is not None:  # the laws get the states predicted over the delay
         pos, vel = look.predict(pos, vel, hood, hood.used)
-    if generating is not None:
-        law = generating.step(f.provider.own_position(aid, pos),
-                              f.provider.leader_relations(aid, pos), sample.sdot)
-        return law.velocity, law.sdot_applied, None, flags
-    if isinstance(agent, Leader):
-        law = agent.step(onboard.t, f.provider.leader_relations(aid, pos))
+    law = step_agent(f.provider, aid, agent, pos, vel, onboard.t,
+                     None if generating is None else sample.sdot)
+    if isinstance(law, FollowerCommand):
+        # with delay compensation the setpoint carries the predicted velocity
+        carried = None if look is None else np.asarray(vel[aid], dtype=float).reshape(1, 2)
+        return law.acceleration, last_sdot, carried, flags
+    if generating is None:  # a leader on the rate delivered to it
         if law.rate_stale:
             onboard.counters["rate_stale_periods"] += 1
             flags |= STATE_RATE_STALE
         else:
             flags &= ~STATE_RATE_STALE
-        return law.velocity, law.sdot_applied, None, flags
-    command = agent.step(f.provider.follower_relations(aid, pos, vel)).acceleration
-    # with delay compensation the setpoint carries the predicted velocity
-    carried = None if look is None else np.asarray(vel[aid], dtype=float).reshape(1, 2)
-    return command, last_sdot, carried, flags
+    return law.velocity, law.sdot_applied, None, flags
 
 
 def _log_period(onboard: Onboard, P: np.ndarray, V: np.ndarray, kind: str, CMD: np.ndarray,

@@ -17,9 +17,7 @@ import numpy as np
 
 from chua_mission.flight.ground.state import Flight
 from chua_mission.flight.phase import Phase
-from chua_mission.flight.vehicle import commands as cmd
-from chua_mission.mavlink.dialect import mavlink
-from chua_mission.mavlink.flavour import PX4
+from chua_mission.flight.vehicle.connection import impairment as link_impairment
 
 
 async def finish(f: Flight) -> None:
@@ -31,12 +29,10 @@ async def finish(f: Flight) -> None:
         f.say(f"no vehicle was connected: none sent to {mode}")
         return
     for a in f.failed:
-        link = f.links[a]
-        link.send(cmd.command_long(link.system_id, mavlink.MAV_CMD_DO_SET_MODE,
-                                   f.flavour.get(a, PX4).set_mode_params(mode)))
-    res = await asyncio.gather(*[
-        f.command(a, mavlink.MAV_CMD_DO_SET_MODE, f.flavour.get(a, PX4).set_mode_params(mode))
-        for a in f.links if a in f.flavour and a not in f.failed], return_exceptions=True)
+        f.vehicles[a].send_mode(mode)
+    res = await asyncio.gather(*[f.vehicles[a].set_mode(mode) for a in f.links
+                                 if a in f.flavour and a not in f.failed],
+                               return_exceptions=True)
     errs = [str(r) for r in res if isinstance(r, BaseException)]
     f.event(mode, errors=errs)
     f.say(f"every vehicle sent to {mode}" + (f" ({len(errs)} failed)" if errs else ""))
@@ -97,18 +93,10 @@ def summary(f: Flight, complete: bool, error: str | None = None) -> dict[str, An
     }
 
 
-def impairment(f: Flight, net: Any = None) -> dict[str, Any] | None:
-    """The links' impairment as asked for and what it did (None: clean links). ``net``: the
-    swarm network (default the flight's)."""
-    if f.impair is None:
-        return None
-    counts = getattr(net if net is not None else f.net, "impair_counts", None)
-    links = f.impair_report() if f.impair_report is not None else None
-    if f.impair_links:
-        links = {aid: lk.link.impair_counts() for aid, lk in f.links.items()
-                 if lk.link is not None}
-    return {"spec": f.impair.as_dict(), "swarm_network": counts() if counts else None,
-            "vehicle_links": links}
+def impairment(f: Flight) -> dict[str, Any] | None:
+    """The links' impairment as asked for and what it did (None: clean links)."""
+    return link_impairment(f.impair, f.net, f.links if f.impair_links else None,
+                           f.impair_report)
 
 
 RATE_STALE_DEGRADED_S = 0.5  # s of leader-time without the rate that makes a flight degraded

@@ -18,9 +18,10 @@ from typing import Any
 
 import numpy as np
 
-from chua_mission.flight.control.agents import FollowerGroups, GeneratingLeader, build_agents
+from chua_mission.flight.control.agents import GeneratingLeader, build_agents
 from chua_mission.flight.control.reference import ReferenceGenerator
 from chua_mission.flight.control.setpoints import Outputs, mission_states
+from chua_mission.flight.control.stepping import SwarmLaws
 from chua_mission.flight.ground.bookkeeping import Book
 from chua_mission.flight.ground.safety import abort, drop_failed, fail, policy, watch
 from chua_mission.flight.ground.state import Flight, quiet_collector
@@ -63,7 +64,7 @@ async def _loop(f: Flight) -> None:
     lay, net = f.layout, f.net
     ids = lay.agents  # leaders first, then followers
     n = len(lay.agents)
-    laws = _Laws(f)
+    laws = _laws(f)
     leader1 = laws.leader1
     links = [f.links[a] for a in ids]
     offsets = np.array([[*f.frames[a].offset, f.frames[a].up] for a in ids])  # (n, 3)
@@ -85,7 +86,7 @@ async def _loop(f: Flight) -> None:
         last_tel = _telemetry(f, links, active, last_tel)
         P, V = mission_states(last_tel, offsets)  # (n, 3) mission frame, up above origin
         r, s, sdot_point = leader1.reference_position.copy(), leader1.s, leader1.point_rate()
-        CMD, leader_cmds, V2 = await laws.step(P, V, sample)
+        CMD, leader_cmds, V2 = await laws.step(P, V, sample, f.t, None if f.lockstep else f.t)
         # formation errors (for the log and the metrics; no agent sees them)
         E, en, lerr, ferr, inside = book.errors(P, r)
         why = book.guard(en, active, sends_all)
@@ -174,49 +175,11 @@ async def _next_period(f: Flight, fresh: Any) -> None:
     watch(f)
 
 
-class _Laws:
-    """Every agent's law, one period at a time: the centralised runner evaluates them all."""
+def _laws(f: Flight) -> SwarmLaws:
+    """Every agent's law (with delay compensation, on the states predicted over the delay)."""
+    look = None
+    if f.settings.delay_compensation:  # the laws get the states predicted over the delay
+        from chua_mission.flight.control.compensation import lookahead
 
-    def __init__(self, f: Flight) -> None:
-        lay = f.layout
-        self.f, self.ids, self.nl = f, lay.agents, len(lay.leaders)
-        self.leader1_id = lay.generating_leader
-        self.leader1: GeneratingLeader = f.agents[self.leader1_id]  # type: ignore[assignment]
-        self.others = [(lid, f.agents[lid]) for lid in lay.leaders[1:]]
-        self.followers = [(fid, f.agents[fid]) for fid in lay.followers]
-        self.groups = FollowerGroups(lay, [a for _, a in self.followers], list(self.ids))
-        self.look = None
-        if f.settings.delay_compensation:  # the laws get the states predicted over the delay
-            from chua_mission.flight.control.compensation import lookahead
-
-            self.look = lookahead(self.ids, set(lay.leaders), f.spec, f.settings.rate_hz)
-
-    async def step(self, P: np.ndarray, V: np.ndarray, sample: Any) -> tuple[Any, list, Any]:
-        """The laws' commands (n, 2), leaders then followers, on the mission-frame states P, V
-        (n, 3): leader 1 applies the rate it broadcast for this period (``sample``), every
-        other leader the rate delivered to it. Also the leaders' commands and the horizontal
-        velocities the laws got (predicted over the delay with compensation)."""
-        f, ids, nl, leader1, look = self.f, self.ids, self.nl, self.leader1, self.look
-        P2, V2 = P[:, :2], V[:, :2]
-        if look is not None:  # the laws get the states predicted over the delay
-            P2, V2 = look.predict(P2, V2, None if f.lockstep else f.t)
-        pos = dict(zip(ids, P2, strict=True))  # what the leaders' laws get
-        leader1_cmd = leader1.step(f.provider.own_position(self.leader1_id, pos),
-                                   f.provider.leader_relations(self.leader1_id, pos),
-                                   sample.sdot)
-        await f.net.wait_delivered()
-        leader_cmds = [leader1_cmd] + [a.step(f.t, f.provider.leader_relations(lid, pos))
-                                       for lid, a in self.others]
-        CMD = np.empty((len(ids), 2))  # the laws' commands, leaders then followers
-        CMD[:nl] = [c.velocity for c in leader_cmds]
-        if f.provider.dropped:  # a failed vehicle left some neighbourhoods: one by one
-            vel2 = dict(zip(ids, V2, strict=True))
-            CMD[nl:] = [a.step(f.provider.follower_relations(fid, pos, vel2)).acceleration
-                        for fid, a in self.followers] or np.empty((0, 2))
-        else:  # every follower's own law, grouped (bit for bit each Follower.step)
-            self.groups.step(P2, V2, CMD[nl:])
-        if look is not None:
-            # as CHUA_STATE carries them (float32: a distributed flight's agents predict the
-            # same); in real time a late tick's commands act from when they are sent
-            look.sent(CMD.astype(np.float32), None if f.lockstep else f.t)
-        return CMD, leader_cmds, V2
+        look = lookahead(f.layout.agents, set(f.layout.leaders), f.spec, f.settings.rate_hz)
+    return SwarmLaws(f.layout, f.agents, f.provider, f.net.wait_delivered, look)

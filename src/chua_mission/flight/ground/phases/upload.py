@@ -1,80 +1,29 @@
 """Phase 2, upload: the two endpoints to the generating leader's autopilot, read back.
 
-p_s and p_goal travel as mission items (MISSION_ITEM_INT, mission protocol upload then
-download); leader 1's agent is built on what was read back, nothing else. The round trip
-follows each autopilot family's real semantics:
-
-- PX4 stores the items as sent: the mission is [p_s, p_goal] at seq 0, 1.
-- ArduPilot keeps HOME as mission item 0 (whatever is uploaded at seq 0 is replaced by the
-  home position), so the mission is [home placeholder, p_s, p_goal] and the endpoints are
-  items 1 and 2 of the download; it reports MAV_FRAME_GLOBAL_RELATIVE_ALT (3) for what was
-  sent as MAV_FRAME_GLOBAL_RELATIVE_ALT_INT (6), the same frame (the _INT names are
-  deprecated aliases in MISSION_ITEM_INT).
-
-An endpoint is the same when command, frame (up to those aliases) and the degE7 latitude
-and longitude are identical and the altitude agrees to 1 cm (float32 on the wire).
+The round trip, and each autopilot family's mission semantics, live in
+:mod:`chua_mission.flight.vehicle.endpoints`; leader 1's agent is built on what was read back,
+nothing else.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from chua_mission.flight.ground.state import Flight, FlightRefused
+from chua_mission.flight.ground.state import Flight
 from chua_mission.flight.phase import Phase
-from chua_mission.mavlink.dialect import mavlink
+from chua_mission.flight.vehicle.endpoints import upload_endpoints as upload
 from chua_mission.mavlink.flavour import PX4
-from chua_mission.mavlink.mission_client import MissionDownloader, MissionUploader
-from chua_mission.mavlink.mission_item import MissionItem
-
-_FRAME_ALIAS = {  # MAV_FRAME_*_INT -> the frame it is an alias of in MISSION_ITEM_INT
-    mavlink.MAV_FRAME_GLOBAL_INT: mavlink.MAV_FRAME_GLOBAL,
-    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT: mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT,
-}
-
-
-def same_endpoint(sent: MissionItem, back: MissionItem) -> bool:
-    return (sent.command == back.command
-            and _FRAME_ALIAS.get(sent.frame, sent.frame) == _FRAME_ALIAS.get(back.frame,
-                                                                             back.frame)
-            and (sent.x, sent.y) == (back.x, back.y) and abs(sent.z - back.z) < 0.01)
-
-
-async def download_endpoints(f: Flight, aid: str) -> tuple[list[MissionItem], list[MissionItem]]:
-    """(the whole mission, its endpoint items: two unless the mission is too short) as
-    ``aid``'s autopilot reports them."""
-    link = f.links[aid]
-    back = await link.run_machine(MissionDownloader(target_system=link.system_id))
-    first = f.flavour.get(aid, PX4).first_endpoint
-    return back, list(back[first:first + 2])
-
-
-def plane_points(f: Flight, items: list[MissionItem]) -> list[np.ndarray]:
-    return [f.world.latlon_to_plane(it.lat_deg, it.lon_deg) for it in items]
 
 
 async def upload_endpoints(f: Flight) -> None:
     f.phase = f.phase.to(Phase.UPLOAD)
     gl = f.layout.generating_leader
-    link = f.links[gl]
-    ends = [MissionItem.waypoint(i, *f.world.plane_to_latlon(p), f.world.altitude)
-            for i, p in enumerate((f.p_s, f.p_goal))]
-    flavour = f.flavour.get(gl, PX4)
-    items, first = flavour.mission_items(ends)
-    uploader = MissionUploader(items, target_system=link.system_id)
-    await link.run_machine(uploader)
-    back, got = await download_endpoints(f, gl)
-    if len(back) != len(items) or not all(same_endpoint(a, b) for a, b in zip(ends, got,
-                                                                              strict=False)):
-        raise FlightRefused(
-            f"{f.who(gl)}: the mission read back ({len(back)} items: "
-            + ", ".join(f"seq {b.seq} frame {b.frame} ({b.x}, {b.y}, {b.z:.2f})" for b in back)
-            + f") differs from the {len(items)} uploaded ({flavour.name} semantics: endpoints at "
-            f"seq {first}, {first + 1})")
-    pts = plane_points(f, got)
+    done = await upload(f.vehicles[gl], f.p_s, f.p_goal)
+    pts = done.points
     f.read_back = (pts[0], pts[1])
-    f.event("endpoints", uploaded=[f.p_s, f.p_goal], read_back=pts, flavour=flavour.name,
-            items=[(it.seq, it.frame, it.x, it.y, it.z) for it in back],
-            restarts=uploader.restarted, invalid_sequence=uploader.invalid_sequence)
+    f.event("endpoints", uploaded=[f.p_s, f.p_goal], read_back=pts,
+            flavour=f.flavour.get(gl, PX4).name,
+            items=[(it.seq, it.frame, it.x, it.y, it.z) for it in done.back],
+            restarts=done.uploader.restarted, invalid_sequence=done.uploader.invalid_sequence)
     f.say(f"endpoints uploaded to {gl} and read back: D = "
           f"{float(np.linalg.norm(pts[1] - pts[0])):.3f} m")
