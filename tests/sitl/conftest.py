@@ -44,12 +44,16 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     CPU, so it runs in worker processes side by side. The tests here share machine-wide
     resources (PX4 instance numbers, ArduCopter's TCP ports 5760+) and run one after the
     other in their files' name order: one xdist group, which one worker takes whole, in
-    order. They are the longest chain, so they go first; the rest fill the other workers."""
+    order. They are the longest chain, so they go first; the rest fill the other workers.
+    Tests marked ``serial`` (real-time flights of many processes that a core busy with SITL
+    starves) join the chain after them."""
     here = Path(__file__).resolve().parent
     mine = [i for i in items if here in Path(str(i.path)).parents]
-    for item in mine:
+    serial = [i for i in items if i not in mine and i.get_closest_marker("serial")]
+    for item in mine + serial:
         item.add_marker(pytest.mark.xdist_group("sitl"))
-    items[:] = mine + [i for i in items if here not in Path(str(i.path)).parents]
+    chain = set(map(id, mine + serial))
+    items[:] = mine + serial + [i for i in items if id(i) not in chain]
 
 
 @pytest.fixture(scope="session")

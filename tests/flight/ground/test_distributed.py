@@ -338,6 +338,7 @@ SKEW = {"L1": -1.8, "L2": 1.2, "F1.1": -0.9}
 SKEW_STALE_S = 1.5
 
 
+@pytest.mark.serial  # beside a worker's SITL fleet its states arrived 1.5 s late
 async def test_real_time_across_hosts_with_skewed_clocks_flies_as_if_they_agreed(
         tmp_path, centralised):
     # the agents read the mission file: the timeout goes there
