@@ -23,7 +23,17 @@ import numpy as np
 from chua_mission.flight.control.records import FollowerRelations, LeaderRelations
 from chua_mission.model.layout import SwarmLayout, follower_id, leader_id
 
-__all__ = ["MeasurementProvider", "SwarmLayout", "follower_id", "leader_id"]
+__all__ = ["MeasurementProvider", "SwarmLayout", "follower_id", "leader_id", "mission_layout"]
+
+
+def mission_layout(mission, fleet) -> tuple[SwarmLayout, MeasurementProvider, dict]:
+    """The swarm of a mission flown by a fleet (which must match it: ConfigError otherwise):
+    its layout, the measurement provider over it, and the fleet's agents by id."""
+    fleet.check_matches(mission.n_clusters, mission.n_followers)
+    layout = SwarmLayout.from_matrices(mission.leader_graph.adjacency(),
+                                       mission.follower_graph.adjacency(),
+                                       mission.gamma_array)
+    return layout, MeasurementProvider(layout), fleet.by_id()
 
 
 class MeasurementProvider:

@@ -26,7 +26,7 @@ import numpy as np
 
 from chua_mission.fleet import Fleet
 from chua_mission.flight.collector import collect_before_control, quiet_collector
-from chua_mission.flight.control.measure import MeasurementProvider, SwarmLayout
+from chua_mission.flight.control.measure import mission_layout
 from chua_mission.flight.control.setpoints import hold_setpoint
 from chua_mission.flight.log import FlightLog
 from chua_mission.flight.phase import Phase
@@ -135,12 +135,7 @@ class Flight:
 
     def _init_vehicles(self, mission: Any, fleet: Fleet) -> None:
         """The swarm layout and the per-vehicle tables (links, frames, status, failures)."""
-        fleet.check_matches(mission.n_clusters, mission.n_followers)
-        self.layout = SwarmLayout.from_matrices(mission.leader_graph.adjacency(),
-                                                mission.follower_graph.adjacency(),
-                                                mission.gamma_array)
-        self.provider = MeasurementProvider(self.layout)
-        self.spec = fleet.by_id()
+        self.layout, self.provider, self.spec = mission_layout(mission, fleet)
         self.links: dict[str, VehicleLink] = {}
         self.vehicles: dict[str, Connection] = {}  # each link's connection (connect phase)
         self.frames: dict[str, VehicleFrame] = {}

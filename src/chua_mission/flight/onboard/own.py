@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from chua_mission.flight.control.measure import MeasurementProvider, SwarmLayout
+from chua_mission.flight.control.measure import mission_layout
 from chua_mission.flight.log import FlightLog
 from chua_mission.flight.phase import Phase
 from chua_mission.flight.vehicle.connection import Connection
@@ -27,12 +27,7 @@ class AgentFlight:
         self.log, self.key, self.lockstep, self.keep_streams = log, key, lockstep, keep_streams
         self.impair, self.impair_links = impair, impair is not None and not lockstep
         self.say = print_fn or (lambda s: None)
-        fleet.check_matches(mission.n_clusters, mission.n_followers)
-        self.layout = SwarmLayout.from_matrices(mission.leader_graph.adjacency(),
-                                                mission.follower_graph.adjacency(),
-                                                mission.gamma_array)
-        self.provider = MeasurementProvider(self.layout)
-        self.spec = fleet.by_id()
+        self.layout, self.provider, self.spec = mission_layout(mission, fleet)
         self.period = settings.period
         self.conn: Connection | None = None  # the own vehicle, once its link is open
         self.phase = Phase.CONNECT
