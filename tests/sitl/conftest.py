@@ -87,7 +87,9 @@ def _start(kind: str, n: int, sitl: Path, run_dir: Path) -> Fleet:
 
 
 def _fleet_fixture(kind: str):
-    @pytest.fixture(scope="session")
+    # package scope: stopped after the last test here, not at the session's end (the chain
+    # runs first: a session fleet would idle on the CPU under every later test)
+    @pytest.fixture(scope="package")
     def fixture(sitl_dir, tmp_path_factory):
         from chua_mission import sitl as launcher
 

@@ -133,6 +133,50 @@ def test_the_connect_check_times_the_clock_between_sample_arrivals_not_up_to_now
         _connect_check(WallClock(), {"L1": link}, {"L1": (t0, 1000)})
 
 
+async def _measure(rate: float, late: bool) -> tuple[WallClock, list[str], float]:
+    """measure_clocks on one vehicle whose clock runs at ``rate``; ``late``: the station read
+    its socket late for the short window (its newest sample there is 0.35 s old on arrival)."""
+    import asyncio
+
+    from chua_mission.flight.ground.phases.connect import measure_clocks
+
+    t0 = time.monotonic()
+    link, said, wall = FakeLink(1000), [], WallClock()
+    link.telemetry.local_at = t0
+
+    async def vehicle() -> None:
+        while True:
+            await asyncio.sleep(0.02)
+            age = time.monotonic() - t0
+            if late and age < 0.55:
+                link.report(1000 + int(1000 * rate * max(0.0, age - 0.35)))
+            else:
+                link.report(1000 + int(1000 * rate * age))
+
+    task = asyncio.ensure_future(vehicle())
+    f = SimpleNamespace(clock=wall, links={"L1": link}, who=str, say=said.append,
+                        event=lambda *a, **k: None)
+    try:
+        await measure_clocks(f, {"L1": (t0, 1000)})
+    finally:
+        task.cancel()
+    return wall, said, time.monotonic() - t0
+
+
+async def test_a_clock_read_late_once_is_measured_again_and_a_slowed_simulator_still_refused():
+    # a station that read its socket late measures 0.3 over the short window: measured again
+    # over the long one, the clock is real time and the flight goes on
+    wall, said, took = await _measure(1.0, late=True)
+    assert said and "measuring it again over 2 s" in said[0]
+    assert wall.calibrated == pytest.approx(1.0, abs=0.05) and took >= 2.0
+    # in time: no second measurement, half a second
+    wall, said, took = await _measure(1.0, late=False)
+    assert not said and wall.calibrated == pytest.approx(1.0, abs=0.05) and took < 1.0
+    # a simulator at half speed is slow over both windows: refused after the second
+    with pytest.raises(FlightRefused, match=r"runs at 0\.5\d s per wall second"):
+        await _measure(0.5, late=False)
+
+
 def test_the_connect_check_takes_each_vehicles_clock_offset_while_every_sample_is_fresh():
     links = {"P": FakeLink(49_800), "A": FakeLink(49_300)}
     c = VehicleClock(0.3)
@@ -265,8 +309,9 @@ async def test_a_wall_clock_flight_of_a_slowed_emulator_is_refused_at_connect(tm
         await run_demo(small(), trial=2, log_dir=tmp_path / "log", lockstep=False,
                        speed=0.3, clock="wall", ideal=False)
     ev = [json.loads(x) for x in (tmp_path / "log" / "events.jsonl").read_text().splitlines()]
+    # measured twice (the short window, then the long one that confirms it), nothing flown
     assert [e["event"] for e in ev if e["event"] in ("vehicle-clock", "takeoff",
-                                                     "transit")] == ["vehicle-clock"]
+                                                     "transit")] == ["vehicle-clock"] * 2
 
 
 # ---------------------------------------------------------------------------------------------

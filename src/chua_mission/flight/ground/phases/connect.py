@@ -20,6 +20,10 @@ from chua_mission.flight.vehicle.connection import Connection
 from chua_mission.flight.vehicle.link import VehicleLink
 
 CLOCK_CHECK_S = 0.5  # s of wall time over which a real-time vehicle's clock must advance
+# s of wall time over which a clock measured at another speed than real time is measured again
+# before the flight is refused: a station that read its sockets late for part of the short
+# window (a loaded machine) measures a slow clock there, a slowed simulator measures it here too
+CLOCK_CONFIRM_S = 2.0
 
 
 async def open_links(f: Flight) -> None:
@@ -47,9 +51,7 @@ async def connect(f: Flight) -> None:
     if not (f.lockstep or f.keep_streams):
         await f.on_all({aid: f.vehicles[aid].quiet_streams() for aid in f.links})
     if not f.lockstep:
-        await asyncio.sleep(max(0.0, CLOCK_CHECK_S - (time.monotonic() - min(
-            t for t, _ in clocks.values()))) if clocks else 0.0)
-        _check_clocks(f, clocks)
+        await measure_clocks(f, clocks)
     for aid, link in f.links.items():
         f.event("connected", agent=aid, system_id=link.system_id, flavour=f.flavour[aid].name,
                 connection=link.connection, frame_offset=f.frames[aid].offset,
@@ -57,7 +59,26 @@ async def connect(f: Flight) -> None:
     f.say("all vehicles connected and healthy")
 
 
-def _check_clocks(f: Flight, clocks: dict[str, tuple[float, int]]) -> None:
+async def measure_clocks(f: Flight, clocks: dict[str, tuple[float, int]]) -> None:
+    """The real-time check of :func:`_check_clocks` after CLOCK_CHECK_S of wall time since
+    the first vehicle's first sample; a factor it would refuse is measured again over
+    CLOCK_CONFIRM_S from the same first samples, and only that measurement refuses."""
+    async def since_first(s: float) -> None:
+        if clocks:
+            first = min(t for t, _ in clocks.values())
+            await asyncio.sleep(max(0.0, s - (time.monotonic() - first)))
+
+    await since_first(CLOCK_CHECK_S)
+    why = _check_clocks(f, clocks, final=False)
+    if why is not None:
+        f.say(f"{why.split(':')[0]} over {CLOCK_CHECK_S:g} s; measuring it again over "
+              f"{CLOCK_CONFIRM_S:g} s ...")
+        await since_first(CLOCK_CONFIRM_S)
+        _check_clocks(f, clocks)
+
+
+def _check_clocks(f: Flight, clocks: dict[str, tuple[float, int]],
+                  final: bool = True) -> str | None:
     """Real time: every vehicle's time_boot_ms must advance. A lockstep emulator's does not
     (it advances one period per setpoint): flying it in real time would run the mission on a
     clock that is not the vehicles'. The median of the vehicles' real-time factors (vehicle s
@@ -68,7 +89,9 @@ def _check_clocks(f: Flight, clocks: dict[str, tuple[float, int]]) -> None:
     The factor is measured between the arrivals of two samples (time_boot_ms over the wall
     time between their receipts), not up to now: on a loaded machine the newest sample may
     have been read a good part of the window ago, which read as a slow clock. Whether the
-    clock advances at all is judged up to now (a lockstep emulator sends nothing new)."""
+    clock advances at all is judged up to now (a lockstep emulator sends nothing new).
+
+    Returns why the factor refuses the flight (raised instead when ``final``), or None."""
     now = time.monotonic()
     stuck, factors = [], []
     for aid, (t0, ms0) in clocks.items():
@@ -86,7 +109,7 @@ def _check_clocks(f: Flight, clocks: dict[str, tuple[float, int]]) -> None:
                             + ", ".join(stuck[:5]) + ": a lockstep emulator? fly it with "
                             "--lockstep")
     if not factors:
-        return
+        return None
     factor = float(sorted(factors)[len(factors) // 2])
     f.clock.calibrate(factor)
     # each vehicle's clock offset, taken now while every vehicle's newest sample is fresh: a
@@ -98,8 +121,9 @@ def _check_clocks(f: Flight, clocks: dict[str, tuple[float, int]]) -> None:
     f.event("vehicle-clock", clock=f.clock.name, speed=f.clock.speed,
             realtime_factor=round(factor, 4))
     why = f.clock.refusal(factor)
-    if why is not None:
+    if why is not None and final:
         raise FlightRefused(why)
+    return why
 
 
 async def _one(f: Flight, aid: str, clocks: dict[str, tuple[float, int]]) -> None:
