@@ -381,6 +381,12 @@ async def test_agents_refuse_a_real_time_start_that_their_clocks_cannot_time(
 
     from chua_mission.flight.ground.state import FlightRefused
 
+    # at load 10-12 this process's emulator ran at 0.54 s per wall second, which the station
+    # refuses at connect (tests/flight/vehicle/test_clock.py), before the agents' refusal
+    # under test: here the station lets any clock rate fly
+    from chua_mission.flight.vehicle.clock import WallClock
+
+    monkeypatch.setattr(WallClock, "refusal", lambda self, factor: None)
     with pytest.raises(FlightRefused, match="agents did not start within 5 s: L1, L2"):
         await fly(tmp_path, "mute", distributed="tasks", lockstep=False, during=keep)
     assert set(main["swarm"].results) == {"L1", "L2", "F1.1", "F1.2", "F2.1", "F2.2"}
