@@ -86,3 +86,45 @@ def test_bad_settings_are_named(kw):
     name = next(iter(kw))
     with pytest.raises(ValueError, match=name):
         ProfileLimits(1.0, 1.0, 1.0, 1.0, **kw)
+
+
+def _row(prev, cur, dt, lim):
+    from chua_mission.flight.vehicle.plausibility import row_bounds
+
+    new = (*cur.pos, *cur.vel)
+    if prev is not None and dt > 0 and math.isfinite(dt):
+        return new + (*prev.pos, *prev.vel) + (dt, 1.0) + row_bounds(lim)
+    return new + new + (1.0, 0.0) + row_bounds(lim)
+
+
+@pytest.mark.parametrize("lim", [LIM, ProfileLimits(0.0, math.inf, 5.0, -1.0, margin=3.0),
+                                 ProfileLimits(12.0, 3.0, 0.0, math.nan, pos_slack_m=0.0)])
+def test_the_numpy_batch_passes_only_samples_the_rule_accepts(lim):
+    """surely_plausible over thousands of samples scattered across every bound (and some
+    non-finite ones, some without a previous sample): whatever it passes, plausible()
+    accepts, and it passes nearly all of those plausible() accepts (only those within its
+    rounding margin of a bound go back to the rule)."""
+    import numpy as np
+
+    from chua_mission.flight.vehicle.plausibility import surely_plausible
+
+    rng = np.random.default_rng(7)
+    cases = []
+    for i in range(4000):
+        prev = s(tuple(rng.normal(0, 50, 3)), tuple(rng.normal(0, 8, 3)))
+        dt = float(rng.choice([DT, 0.1, 0.0, -0.02, math.inf]))
+        dv = rng.normal(0, 1.0, 3) * rng.choice([0.01, 0.1, 1.0])
+        vel = np.array(prev.vel) + dv
+        pos = np.array(prev.pos) + (vel * (dt if math.isfinite(dt) else 1.0)
+                                    + rng.normal(0, 1, 3) * rng.choice([0.01, 0.5, 2.0]))
+        if i % 97 == 0:
+            pos[i % 3] = math.nan
+        if i % 89 == 0:
+            vel[i % 3] = -math.inf
+        cur = s(tuple(map(float, pos)), tuple(map(float, vel)))
+        cases.append((None if i % 13 == 0 else prev, cur, dt))
+    sure = surely_plausible(np.array([_row(p, c, dt, lim) for p, c, dt in cases]))
+    rule = np.array([plausible(p, c, dt, lim) is None for p, c, dt in cases])
+    assert not (sure & ~rule).any()
+    assert 0 < rule.sum() and sure.sum() == rule.sum()  # none here within 1e-9 of a bound
+    assert (~rule).sum() > 100  # the scatter crosses the bounds

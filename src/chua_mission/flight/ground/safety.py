@@ -20,7 +20,10 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 import time
+
+import numpy as np
 
 from chua_mission.errors import ChuaMissionError
 from chua_mission.flight.control.failure import cannot_continue
@@ -28,8 +31,8 @@ from chua_mission.flight.ground.state import Flight
 from chua_mission.flight.phase import Phase
 from chua_mission.flight.settings import STATION_WATCHDOG_S
 from chua_mission.flight.vehicle.health import left_our_control
-from chua_mission.flight.vehicle.plausibility import ProfileLimits, TelemetrySample, plausible
-from chua_mission.mavlink import frames
+from chua_mission.flight.vehicle.plausibility import (ProfileLimits, TelemetrySample, plausible,
+                                                      surely_plausible)
 
 FLYING = (Phase.OFFBOARD, Phase.ACQUIRE, Phase.TRANSIT, Phase.SETTLE)  # the phases the watch covers
 
@@ -39,13 +42,14 @@ def watch(f: Flight) -> None:
     if f.phase not in FLYING:
         return
     now_ms = f.vehicle_time_ms() if f.lockstep else 0
-    for aid in list(f.active()):
-        tel = f.links[aid].telemetry
-        reason = stale(f, aid, now_ms)
+    active = list(f.active())
+    reasons = {aid: stale(f, aid, now_ms) for aid in active}
+    reasons.update(_implausible_all(f, [a for a in active if reasons[a] is None]))
+    for aid in active:
+        reason = reasons[aid]
         if reason is None:
-            reason = _implausible(f, aid)
-        if reason is None:
-            reason = left_our_control(tel, f.flavour[aid], offboard=f.phase is not Phase.OFFBOARD)
+            reason = left_our_control(f.links[aid].telemetry, f.flavour[aid],
+                                      offboard=f.phase is not Phase.OFFBOARD)
         if reason is not None:
             fail(f, aid, reason)
 
@@ -76,25 +80,57 @@ PLAUSIBILITY_MARGIN = 3.0
 def _implausible(f: Flight, aid: str) -> str | None:
     """Check the vehicle's newest LOCAL_POSITION_NED against the one before (by its own
     time_boot_ms); the reason if it is not physically possible, else None."""
-    loc = f.links[aid].telemetry.local
-    memo = f.plausibility.get(aid)
-    if memo is not None and memo[0] == loc.time_boot_ms:
-        return None  # no new sample since the last period
-    # f.state(aid) in plain floats (the same numbers: NED -> ENU, then the vehicle's offset),
-    # without four small arrays per vehicle and period
-    fr = f.frames[aid]
-    e, n, u = frames.ned_to_enu_floats(loc.x, loc.y, loc.z)
-    new = TelemetrySample((e + fr.offset[0], n + fr.offset[1], u + fr.up),
-                          frames.ned_to_enu_floats(loc.vx, loc.vy, loc.vz))
-    if aid not in f.limits:
-        f.limits[aid] = ProfileLimits.from_profile(f.spec[aid].profile,
-                                                   margin=PLAUSIBILITY_MARGIN)
-    prev, dt = (None, 0.0) if memo is None else (memo[1], (loc.time_boot_ms - memo[0]) / 1e3)
-    why = plausible(prev, new, dt, f.limits[aid])
-    if why is None:
-        f.plausibility[aid] = (loc.time_boot_ms, new)
-        return None
-    return f"implausible telemetry: {why}"
+    return _implausible_all(f, [aid]).get(aid)
+
+
+def _implausible_all(f: Flight, aids: list[str]) -> dict[str, str]:
+    """Check each vehicle's newest LOCAL_POSITION_NED against the one before (by its own
+    time_boot_ms), every new sample of the period in one numpy pass
+    (:func:`~chua_mission.flight.vehicle.plausibility.surely_plausible`), a sample it does
+    not pass by :func:`plausible`; the reasons of those that are not physically possible."""
+    todo, rows = [], []
+    links, memos, frames, limits = f.links, f.plausibility, f.frames, f.limits
+    for aid in aids:
+        loc = links[aid].telemetry.local
+        t_ms = loc.time_boot_ms
+        memo = memos.get(aid)
+        if memo is not None and memo[0] == t_ms:
+            continue  # no new sample since the last period
+        # f.state(aid) in plain floats (the same numbers: NED -> ENU, then the vehicle's
+        # offset), without four small arrays per vehicle and period
+        fr = frames[aid]
+        new = (loc.y + fr.offset[0], loc.x + fr.offset[1], fr.up - loc.z,
+               loc.vy, loc.vx, -loc.vz)
+        lim = limits.get(aid) or _limits(f, aid)
+        dt = 0.0 if memo is None else (t_ms - memo[0]) / 1e3
+        rows += new
+        if dt > 0 and math.isfinite(dt):
+            rows += memo[1]
+            rows += (dt, 1.0)
+        else:
+            rows += new
+            rows += (1.0, 0.0)
+        rows += lim.row
+        todo.append((aid, t_ms, new, memo, dt))
+    if not todo:
+        return {}
+    sure = surely_plausible(np.array(rows, dtype=float).reshape(len(todo), -1))
+    reasons = {}
+    for (aid, t_ms, new, memo, dt), ok in zip(todo, sure.tolist()):
+        why = None if ok else plausible(
+            None if memo is None else TelemetrySample(memo[1][:3], memo[1][3:]),
+            TelemetrySample(new[:3], new[3:]), dt, limits[aid])
+        if why is None:
+            memos[aid] = (t_ms, new)
+        else:
+            reasons[aid] = f"implausible telemetry: {why}"
+    return reasons
+
+
+def _limits(f: Flight, aid: str) -> ProfileLimits:
+    lim = f.limits[aid] = ProfileLimits.from_profile(f.spec[aid].profile,
+                                                     margin=PLAUSIBILITY_MARGIN)
+    return lim
 
 
 def apply_failure_policy(f: Flight, new: list[str]) -> str | None:

@@ -31,14 +31,24 @@ Public API::
     ProfileLimits.from_profile(profile, **overrides)   # from a VehicleProfile
     plausible(prev_sample, new_sample, dt, limits) -> str | None   # None: plausible;
                                            # else why not (names the quantity, value, bound)
+    row_bounds(limits) -> tuple            # a vehicle's bounds as :func:`surely_plausible` reads
+    surely_plausible(rows) -> (k,) bool    # many samples at once in numpy: True where
+                                           # plausible() certainly returns None
+
+:func:`surely_plausible` checks every vehicle's new sample of a period in one pass of numpy
+over an array (one row per vehicle: :data:`ROW`); a row it does not pass (beyond a bound, on
+one within a relative 1e-9, non-finite) goes to :func:`plausible`, whose verdict and reason
+are the rule's, so the batch never changes what is refused nor the message.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
+
+import numpy as np
 
 
 @dataclass(frozen=True, slots=True)
@@ -61,6 +71,7 @@ class ProfileLimits:
     pos_slack_m: float = 1.0  # m, position noise between two samples
     vel_slack: float = 0.5  # m/s, velocity-estimate noise
     max_distance_m: float = 100_000.0  # m from the mission origin
+    row: tuple[float, ...] = field(init=False, repr=False, compare=False)  # row_bounds(self)
 
     def __post_init__(self) -> None:
         for name in ("margin", "pos_slack_m", "vel_slack", "max_distance_m"):
@@ -68,6 +79,7 @@ class ProfileLimits:
             if not (math.isfinite(v) and v >= 0) or (name == "margin" and v < 1):
                 rule = "must be >= 1" if name == "margin" else "must be a finite number >= 0"
                 raise ValueError(f"plausibility {name} = {v!r}: {rule}")
+        object.__setattr__(self, "row", row_bounds(self))
 
     @classmethod
     def from_profile(cls, profile: Any, **overrides: float) -> ProfileLimits:
@@ -159,4 +171,43 @@ def _jumped(p: tuple[float, ...], v: tuple[float, ...], prev_sample: TelemetrySa
     return None
 
 
-__all__ = ["TelemetrySample", "ProfileLimits", "plausible"]
+# one row per sample: new position, new velocity, previous position, previous velocity (ENU),
+# dt (1.0 with no previous sample), whether to compare with the previous one (1.0 / 0.0), then
+# the vehicle's row_bounds()
+ROW = ("px", "py", "pz", "vx", "vy", "vz", "qx", "qy", "qz", "wx", "wy", "wz", "dt", "has_prev",
+       "max_distance_m", "margin", "vel_slack", "pos_slack_m", "xy_v", "z_v", "xy_a", "z_a")
+_TIGHT = 1.0 - 1e-9  # a sample this close to a bound is left to plausible() (rounding)
+
+
+def row_bounds(profile_limits: ProfileLimits) -> tuple[float, ...]:
+    """The last eight columns of a :data:`ROW` for a vehicle of ``profile_limits`` (a limit
+    that is not checked as +inf; ``profile_limits.row`` holds them)."""
+    lim, inf = profile_limits, math.inf
+    limits = (_limit(lim.xy_vel_max), _limit(lim.z_vel_max), _limit(lim.xy_acc_max),
+              _limit(lim.z_acc_max))
+    return (float(lim.max_distance_m), float(lim.margin), float(lim.vel_slack),
+            float(lim.pos_slack_m), *(inf if x is None else float(x) for x in limits))
+
+
+def surely_plausible(rows: np.ndarray) -> np.ndarray:
+    """(k,) bool for a (k, len(ROW)) array: True where :func:`plausible` of that row's sample
+    returns None with a margin for rounding; False: ask :func:`plausible` (it may still be)."""
+    (px, py, pz, vx, vy, vz, qx, qy, qz, wx, wy, wz, dt, has, maxd, m, vs, ps, xy_v, z_v,
+     xy_a, z_a) = rows.T
+    ok = np.isfinite(rows[:, :12]).all(axis=1)
+    ok &= np.sqrt(px * px + py * py + pz * pz) <= maxd * _TIGHT
+    ok &= np.hypot(vx, vy) <= (m * xy_v + vs) * _TIGHT
+    ok &= np.abs(vz) <= (m * z_v + vs) * _TIGHT
+    # the jumps (rows without a previous sample carry dt = 1 and has = 0: no NaN, not used)
+    dt2 = 0.5 * dt * dt
+    reach_xy = np.minimum(np.hypot(wx, wy) * dt + xy_a * dt2, xy_v * dt)
+    reach_z = np.minimum(np.abs(wz) * dt + z_a * dt2, z_v * dt)
+    jump = np.hypot(px - qx, py - qy) <= (m * reach_xy + ps) * _TIGHT
+    jump &= np.abs(pz - qz) <= (m * reach_z + ps) * _TIGHT
+    jump &= np.hypot(vx - wx, vy - wy) <= (m * xy_a * dt + vs) * _TIGHT
+    jump &= np.abs(vz - wz) <= (m * z_a * dt + vs) * _TIGHT
+    return ok & (jump | (has == 0.0))
+
+
+__all__ = ["TelemetrySample", "ProfileLimits", "plausible", "ROW", "row_bounds",
+           "surely_plausible"]
