@@ -31,8 +31,12 @@ from chua_mission.flight.ground.state import Flight
 from chua_mission.flight.phase import Phase
 from chua_mission.flight.settings import STATION_WATCHDOG_S
 from chua_mission.flight.vehicle.health import left_our_control
-from chua_mission.flight.vehicle.plausibility import (ProfileLimits, TelemetrySample, plausible,
-                                                      surely_plausible)
+from chua_mission.flight.vehicle.plausibility import (
+    ProfileLimits,
+    TelemetrySample,
+    plausible,
+    surely_plausible,
+)
 
 FLYING = (Phase.OFFBOARD, Phase.ACQUIRE, Phase.TRANSIT, Phase.SETTLE)  # the phases the watch covers
 
@@ -116,7 +120,7 @@ def _implausible_all(f: Flight, aids: list[str]) -> dict[str, str]:
         return {}
     sure = surely_plausible(np.array(rows, dtype=float).reshape(len(todo), -1))
     reasons = {}
-    for (aid, t_ms, new, memo, dt), ok in zip(todo, sure.tolist()):
+    for (aid, t_ms, new, memo, dt), ok in zip(todo, sure.tolist(), strict=True):
         why = None if ok else plausible(
             None if memo is None else TelemetrySample(memo[1][:3], memo[1][3:]),
             TelemetrySample(new[:3], new[3:]), dt, limits[aid])
