@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import socket
 
 import pytest
@@ -257,3 +258,52 @@ async def test_tcp_link_round_trip() -> None:
         assert link.stats.garbage_bytes == 8
     srv.close()
     await srv.wait_closed()
+
+
+class _Sock:
+    """A link's socket that would block on some sends and fail on others (the rest real)."""
+
+    def __init__(self, sock, block, fail):
+        self.sock, self.block, self.fail, self.calls = sock, block, fail, 0
+
+    def sendto(self, data, addr):
+        self.calls += 1
+        if self.calls in self.block:
+            raise BlockingIOError
+        if self.calls in self.fail:
+            raise ConnectionRefusedError
+        return self.sock.sendto(data, addr)
+
+
+async def test_udp_sends_bypass_the_transport_and_fall_back_to_it_in_order():
+    """A link's datagrams go out on the socket itself; one that would block goes through the
+    transport (which sends or queues it), in order; a send error goes to the protocol's
+    error_received, as asyncio's own sendto does, and the link carries on."""
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.setblocking(False)
+    link = await open_link(f"udpout:127.0.0.1:{rx.getsockname()[1]}", system_id=1)
+    try:
+        assert link._sock is not None  # the fast path is on for a selector-loop UDP link
+        link._sock = fake = _Sock(link._sock, block={5, 6, 30}, fail={12})
+        errors = []
+        link._transport.get_protocol().error_received = errors.append
+        loop = asyncio.get_running_loop()
+        got, t_end = [], loop.time() + 10.0
+        for i in range(40):
+            link.send_bytes(i.to_bytes(4, "big"))
+            while True:
+                try:
+                    got.append(int.from_bytes(rx.recv(64), "big"))
+                except BlockingIOError:
+                    break
+        while len(got) < 39 and loop.time() < t_end:
+            await asyncio.sleep(0.005)
+            with contextlib.suppress(BlockingIOError):
+                got.append(int.from_bytes(rx.recv(64), "big"))
+        assert got == [i for i in range(40) if i != 11]  # send 12 failed: datagram 11
+        assert fake.calls == 40 and len(errors) == 1
+        assert isinstance(errors[0], ConnectionRefusedError)
+    finally:
+        link.close()
+        rx.close()

@@ -81,6 +81,7 @@ class Link:
         self._queue: asyncio.Queue[Any] = asyncio.Queue()
         self.peers: list[tuple[str, int]] = []
         self._transport: Any = None
+        self._sock: socket.socket | None = None  # the UDP transport's socket (_udp_sendto)
         self._writer: asyncio.StreamWriter | None = None
         self._serial: Any = None  # serialport.SerialPort
         self._reader_task: asyncio.Task[None] | None = None
@@ -108,7 +109,25 @@ class Link:
 
     def _sendto(self, data: bytes, addr: tuple[str, int]) -> None:
         if not self.closed:
-            self._transport.sendto(data, addr)
+            self._udp_sendto(data, addr)
+
+    def _udp_sendto(self, data: bytes, addr: tuple[str, int]) -> None:
+        """What the datagram transport's ``sendto`` does for an unconnected socket, without
+        its Python checks on every datagram (one setpoint per vehicle and period): the
+        socket's ``sendto`` while nothing is queued; would it block, or anything queued, the
+        transport's ``sendto`` queues it in order; an OSError goes to the protocol's
+        ``error_received``, as the transport does."""
+        sock, t = self._sock, self._transport
+        if sock is not None and data and not t.get_write_buffer_size() and not t.is_closing():
+            try:
+                sock.sendto(data, addr)
+                return
+            except (BlockingIOError, InterruptedError):
+                pass
+            except OSError as exc:
+                t.get_protocol().error_received(exc)
+                return
+        t.sendto(data, addr)
 
     # -- receiving ------------------------------------------------------------------------
     def _deliver(self, data: bytes, addr: tuple[str, int], datagram: bool) -> None:
@@ -172,13 +191,13 @@ class Link:
             if out is not None:
                 out.send(data, addr, "out")
             else:
-                self._transport.sendto(data, addr)
+                self._udp_sendto(data, addr)
         else:
             for peer in self.peers:
                 if out is not None:
                     out.send(data, peer, "out")
                 else:
-                    self._transport.sendto(data, peer)
+                    self._udp_sendto(data, peer)
 
     @property
     def local_address(self) -> tuple[str, int]:
@@ -261,12 +280,21 @@ async def open_link(
     return link
 
 
+def _socket_of(transport: Any) -> socket.socket | None:
+    """The unconnected socket under an asyncio datagram transport (the selector loop's; None
+    for any other kind: then every datagram goes through the transport's ``sendto``)."""
+    sock = getattr(transport, "_sock", None)
+    if not isinstance(sock, socket.socket) or transport.get_extra_info("peername"):
+        return None
+    return sock
+
+
 async def _open_udpin(link: Link, ep: Endpoint) -> None:
     loop = asyncio.get_running_loop()
     transport, _ = await loop.create_datagram_endpoint(
         lambda: _UdpProtocol(link, learn_peers=True), local_addr=ep.address
     )
-    link._transport = transport
+    link._transport, link._sock = transport, _socket_of(transport)
 
 
 async def _open_udpout(link: Link, ep: Endpoint, local_port: int | None) -> None:
@@ -279,7 +307,7 @@ async def _open_udpout(link: Link, ep: Endpoint, local_port: int | None) -> None
     transport, _ = await loop.create_datagram_endpoint(
         lambda: _UdpProtocol(link, learn_peers=False), family=family, local_addr=local
     )
-    link._transport = transport
+    link._transport, link._sock = transport, _socket_of(transport)
     link.add_peer(ep.address)
 
 
