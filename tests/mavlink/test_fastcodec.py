@@ -184,3 +184,18 @@ def test_frame_check_names_what_pymavlinks_decode_accepts_and_nothing_else():
     for data in (bytes(bad), bytes(unknown), att + hb, att[:-1], b"",
                  pack_message(signed, signed.attitude_encode(1, 0, 0, 0, 0, 0, 0))):
         assert chk(data) is None
+
+
+def test_trailing_zero_bytes_are_truncated_as_pymavlink_does_down_to_one():
+    """MAVLink 2 drops a payload's trailing zero bytes and keeps at least one: an all-zero
+    payload, one ending in zeros, one ending in a non-zero byte, as pymavlink frames them."""
+    msgs = [mavlink.MAVLink_heartbeat_message(0, 0, 0, 0, 0, 0),
+            mavlink.MAVLink_local_position_ned_message(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+            mavlink.MAVLink_local_position_ned_message(7, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+            mavlink.MAVLink_local_position_ned_message(7, 1.0, 0.0, 0.0, 0.0, 0.0, -1.0)]
+    enc = FastEncoder(new_codec(3, 1))
+    for seq, m in enumerate(msgs):
+        ref = new_codec(3, 1)
+        ref.seq = seq
+        assert enc.pack(m) == m.pack(ref), m
+    assert [len(enc.pack(m)) for m in msgs[1:]] == [13, 20, 40]

@@ -108,11 +108,9 @@ class FastEncoder:
 
     def _frame(self, payload: bytes, crc_extra: bytes, id_lo16: int, id_hi: int) -> bytes:
         codec = self.codec
+        if payload[-1:] == b"\0":  # MAVLink 2 drops trailing zero bytes, keeps at least one
+            payload = payload.rstrip(b"\0") or payload[:1]
         n = len(payload)
-        while n > 1 and payload[n - 1] == 0:
-            n -= 1
-        if n != len(payload):
-            payload = payload[:n]
         seq = codec.seq
         codec.seq = (seq + 1) % 256
         sg = codec.signing
@@ -151,9 +149,10 @@ class FastEncoder:
             raise ValueError(f"{cls.__name__}: messages with arrays have no fast packer")
         unpacker, _, crc_extra, id_lo16, id_hi, wire = plan
         spack, frame = unpacker.pack, self._frame
+        order = operator.itemgetter(*wire) if len(wire) > 1 else lambda v: (v[wire[0]],)
 
         def pack_fields(*values: Any) -> bytes:
-            return frame(spack(*[values[i] for i in wire]), crc_extra, id_lo16, id_hi)
+            return frame(spack(*order(values)), crc_extra, id_lo16, id_hi)
 
         return pack_fields
 
