@@ -192,9 +192,14 @@ def row_bounds(profile_limits: ProfileLimits) -> tuple[float, ...]:
 def surely_plausible(rows: np.ndarray) -> np.ndarray:
     """(k,) bool for a (k, len(ROW)) array: True where :func:`plausible` of that row's sample
     returns None with a margin for rounding; False: ask :func:`plausible` (it may still be)."""
+    with np.errstate(invalid="ignore"):  # a non-finite sample is False, silently
+        return _within(rows) & np.isfinite(rows[:, :12]).all(axis=1)
+
+
+def _within(rows: np.ndarray) -> np.ndarray:
     (px, py, pz, vx, vy, vz, qx, qy, qz, wx, wy, wz, dt, has, maxd, m, vs, ps, xy_v, z_v,
      xy_a, z_a) = rows.T
-    ok = np.isfinite(rows[:, :12]).all(axis=1)
+    ok = np.ones(len(rows), dtype=bool)
     ok &= np.sqrt(px * px + py * py + pz * pz) <= maxd * _TIGHT
     ok &= np.hypot(vx, vy) <= (m * xy_v + vs) * _TIGHT
     ok &= np.abs(vz) <= (m * z_v + vs) * _TIGHT
