@@ -37,6 +37,7 @@ from chua_mission.flight.vehicle.plausibility import (
     plausible,
     surely_plausible,
 )
+from chua_mission.mavlink.frames import ned_to_enu_floats
 
 FLYING = (Phase.OFFBOARD, Phase.ACQUIRE, Phase.TRANSIT, Phase.SETTLE)  # the phases the watch covers
 
@@ -103,8 +104,9 @@ def _implausible_all(f: Flight, aids: list[str]) -> dict[str, str]:
         # f.state(aid) in plain floats (the same numbers: NED -> ENU, then the vehicle's
         # offset), without four small arrays per vehicle and period
         fr = frames[aid]
-        new = (loc.y + fr.offset[0], loc.x + fr.offset[1], fr.up - loc.z,
-               loc.vy, loc.vx, -loc.vz)
+        e, n, u = ned_to_enu_floats(loc.x, loc.y, loc.z)
+        new = (e + fr.offset[0], n + fr.offset[1], u + fr.up,
+               *ned_to_enu_floats(loc.vx, loc.vy, loc.vz))
         lim = limits.get(aid) or _limits(f, aid)
         dt = 0.0 if memo is None else (t_ms - memo[0]) / 1e3
         rows += new
