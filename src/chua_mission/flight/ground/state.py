@@ -145,7 +145,8 @@ class Flight:
             a: AgentStatus(a, self.spec[a].system_id) for a in self.layout.agents}
         self.failed: dict[str, str] = {}  # agent -> reason (failsafe applied)
         self.policed: set[str] = set()  # failed agents the failure policy was applied to
-        self.plausibility: dict[str, tuple[int, Any]] = {}  # agent -> (time_boot_ms, (x, y, z, vx, vy, vz) ENU)
+        # agent -> (time_boot_ms, (x, y, z, vx, vy, vz) ENU) of its last plausible sample
+        self.plausibility: dict[str, tuple[int, Any]] = {}
         self.limits: dict[str, Any] = {}  # agent -> plausibility.ProfileLimits
         self.gate = Gate(self.links)
         self.missing: set[str] = set()  # vehicles whose telemetry missed the last period
