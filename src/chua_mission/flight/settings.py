@@ -29,6 +29,12 @@ holds the runner's settings (both are extension tables of :mod:`chua_mission.mis
     delay_compensation = false    # true: the laws get each agent's state predicted over the
                                   # delay to its command (model/lookahead.py); false: the
                                   # sampled states, the paper's laws exactly
+    link_delay_s = 0.0            # s, the vehicle link's one-way delay (a radio's): tracking
+                                  # targets are sent this far ahead, and in real time each
+                                  # vehicle's telemetry is predicted over its age (this plus
+                                  # the time since it arrived); 0: the states as they arrive
+    extrapolate_rate = false      # true: a leader extrapolates a late sdot to its period's
+                                  # time (the slope of its two newest); false: as it came
 
 Frames (docs/architecture.md, 'Frames in one place'): every conversion calls
 :mod:`chua_mission.mavlink.frames`. A vehicle
@@ -99,6 +105,10 @@ class FlightSettings:
     max_time_s: float = 0.0  # s, 0 = the mission's T
     connect_timeout_s: float = 10.0  # s (wall), wait for each vehicle's first HEARTBEAT
     delay_compensation: bool = False  # the laws fed states predicted over the delay
+    # s: the vehicle link's one-way delay (flight/control/latency.py); 0: the paper's laws
+    # on the states as they arrive, to the last digit
+    link_delay_s: float = 0.0
+    extrapolate_rate: bool = False  # a leader extrapolates a late rate (control/agents.py)
 
     @property
     def period(self) -> float:
@@ -193,6 +203,8 @@ def load_flight_settings(mission: Any, **overrides: Any) -> FlightSettings:
         max_time_s=t.float("max_time_s", d.max_time_s, ge=0),
         connect_timeout_s=t.float("connect_timeout_s", d.connect_timeout_s, gt=0),
         delay_compensation=t.bool("delay_compensation", d.delay_compensation),
+        link_delay_s=t.float("link_delay_s", d.link_delay_s, ge=0, le=1),
+        extrapolate_rate=t.bool("extrapolate_rate", d.extrapolate_rate),
     )
     for k, v in overrides.items():
         if v is not None:

@@ -59,7 +59,9 @@ FORBIDDEN_LEADER = {"r", "p_s", "p_goal", "reference", "xi", "xi0", "oscillator"
 
 
 def test_leader_can_only_be_given_u_sigma_diffs_and_the_rate():
-    assert params(Leader) == {"agent_id", "u", "sigma_diff", "weights", "k_c", "rate_timeout"}
+    # (and ``extrapolate``: a switch, no data: how it treats the rate it receives)
+    assert params(Leader) == {"agent_id", "u", "sigma_diff", "weights", "k_c", "rate_timeout",
+                              "extrapolate"}
     assert set(inspect.signature(Leader.step).parameters) == {"self", "now", "relations"}
     assert set(inspect.signature(Leader.receive).parameters) == {"self", "rate"}
     assert set(LeaderRelations.__slots__) == {"rel_pos"}  # measurements: positions only

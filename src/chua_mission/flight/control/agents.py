@@ -186,14 +186,18 @@ class Leader:
     It has no route endpoints, no reference position and no oscillator; the only in-flight
     input besides its relative measurements is the :class:`ReceivedRate`. When the newest rate
     is older than ``rate_timeout`` (s) the feedforward drops to zero and the command says
-    ``rate_stale`` (the consensus term keeps holding the leader formation).
+    ``rate_stale`` (the consensus term keeps holding the leader formation). With
+    ``extrapolate`` a rate older than the period (a late or lost CHUA_RATE) is extrapolated
+    to the period's time along the slope of the two newest received (:func:`extrapolated`);
+    without, the newest as it came (the paper's).
     """
 
     __slots__ = ("agent_id", "u", "_nbrs", "_sigma_diff", "_weights", "k_c", "rate_timeout",
-                 "_last_rate", "_stale_reported")
+                 "_last_rate", "_stale_reported", "_prev_rate", "extrapolate")
 
     def __init__(self, agent_id: str, u: Vec, sigma_diff: Mapping[str, Vec],
-                 weights: Mapping[str, float], k_c: float, rate_timeout: float):
+                 weights: Mapping[str, float], k_c: float, rate_timeout: float,
+                 extrapolate: bool = False):
         self.agent_id = agent_id
         self.u = np.asarray(u, dtype=float).reshape(2)
         if not math.isclose(float(np.linalg.norm(self.u)), 1.0, rel_tol=1e-9):
@@ -206,7 +210,9 @@ class Leader:
             raise ValueError(f"rate_timeout = {rate_timeout}: must be > 0")
         self.rate_timeout = float(rate_timeout)
         self._last_rate: ReceivedRate | None = None
+        self._prev_rate: ReceivedRate | None = None  # the one before it (extrapolation)
         self._stale_reported = False
+        self.extrapolate = bool(extrapolate)
 
     @property
     def neighbours(self) -> tuple[str, ...]:
@@ -215,7 +221,7 @@ class Leader:
     def receive(self, rate: ReceivedRate) -> None:
         """Accept a verified rate sample; older sequence numbers than the newest are ignored."""
         if self._last_rate is None or rate.seq > self._last_rate.seq:
-            self._last_rate = rate
+            self._prev_rate, self._last_rate = self._last_rate, rate
 
     @property
     def last_rate(self) -> ReceivedRate | None:
@@ -231,8 +237,26 @@ class Leader:
         stale = self.rate_is_stale(now)
         r = self._last_rate
         sdot = 0.0 if (stale or r is None or r.hold) else r.sdot
+        if self.extrapolate and sdot and not r.arrived:
+            sdot = extrapolated(r, self._prev_rate, now, self.rate_timeout)
         v = laws.leader_velocity(self.u, sdot, rel, self._sigma_diff, self._weights, self.k_c)
         return LeaderCommand(np.asarray(v, dtype=float), float(sdot), stale)
+
+
+EXTRAPOLATE_AFTER_S = 1e-3  # s: a rate this much older than the period is extrapolated
+
+
+def extrapolated(r: ReceivedRate, prev: ReceivedRate | None, now: float,
+                 horizon: float) -> float:
+    """The rate ``r`` (leader 1's of its time ``r.sent_time``) extrapolated to ``now`` (s,
+    the receiver's period time on the flight's shared clock) along the slope from ``prev``,
+    the one received before it, at most ``horizon`` s ahead; never below zero. A rate of
+    the period itself (a clean link), or without an older one, is ``r.sdot`` as it came."""
+    age = now - r.sent_time
+    if prev is None or not age > EXTRAPOLATE_AFTER_S or not r.sent_time > prev.sent_time:
+        return r.sdot
+    slope = (r.sdot - prev.sdot) / (r.sent_time - prev.sent_time)
+    return max(0.0, r.sdot + slope * min(age, horizon))
 
 
 class Follower:
@@ -339,14 +363,16 @@ class FollowerGroups:
 
 def build_agent(layout, aid: str, sigma: np.ndarray, rho: np.ndarray, gains, *,
                 reference: ReferenceGenerator | None = None, u: Vec | None = None,
-                rate_timeout: float = 0.1) -> GeneratingLeader | Leader | Follower:
+                rate_timeout: float = 0.1, extrapolate: bool = False
+                ) -> GeneratingLeader | Leader | Follower:
     """The agent ``aid`` of ``layout`` (a :class:`~.measure.SwarmLayout`),
     handed only its row of Table info: the generating leader its ``reference`` (built on the
     endpoints read back from its own autopilot), a leader the route direction ``u``, a
     follower neither.
 
     sigma: (N_L, 2) leader station offsets, m; rho: (n-1, 2) follower offsets, m; gains: a
-    :class:`chua_mission.model.laws.Gains`; rate_timeout: s.
+    :class:`chua_mission.model.laws.Gains`; rate_timeout: s; extrapolate: a leader
+    extrapolates a late rate (:class:`Leader`).
     """
     sigma = np.asarray(sigma, dtype=float)
     rho = np.asarray(rho, dtype=float)
@@ -362,7 +388,7 @@ def build_agent(layout, aid: str, sigma: np.ndarray, rho: np.ndarray, gains, *,
         if u is None:
             raise ValueError(f"{aid}: a leader needs the route direction u")
         return Leader(aid, np.asarray(u, dtype=float).copy(), sdiff, nbrs, gains.k_c,
-                      rate_timeout)
+                      rate_timeout, extrapolate)
     ell = layout.index_of[aid] - 1
     nbrs = layout.follower_weights[aid]
     rdiff = {m: rho[ell] - rho[layout.index_of[m] - 1] for m in nbrs}
@@ -372,10 +398,12 @@ def build_agent(layout, aid: str, sigma: np.ndarray, rho: np.ndarray, gains, *,
 
 
 def build_agents(layout, sigma: np.ndarray, rho: np.ndarray, gains, reference: ReferenceGenerator,
-                 rate_timeout: float) -> dict[str, GeneratingLeader | Leader | Follower]:
+                 rate_timeout: float, extrapolate: bool = False
+                 ) -> dict[str, GeneratingLeader | Leader | Follower]:
     """One agent per id of ``layout``, each handed only its row of Table info
     (:func:`build_agent`); ``reference``: leader 1's generator, built on the endpoints read
     back from leader 1's autopilot."""
     return {aid: build_agent(layout, aid, sigma, rho, gains, reference=reference,
-                             u=reference.u, rate_timeout=rate_timeout)
+                             u=reference.u, rate_timeout=rate_timeout,
+                             extrapolate=extrapolate)
             for aid in layout.agents}

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from chua_mission.flight.control.altitude import climb_acceleration, climb_velocity
+from chua_mission.flight.control.latency import lead_targets
 from chua_mission.flight.control.tracking import Tracking
 from chua_mission.flight.vehicle import commands as cmd
 from chua_mission.mavlink import frames
@@ -70,13 +71,15 @@ class Outputs:
     """
 
     def __init__(self, ids: Sequence[str], nl: int, spec: dict[str, Any], offs: np.ndarray,
-                 alt: float, period: float, compensated: bool = False) -> None:
+                 alt: float, period: float, compensated: bool = False,
+                 lead_s: float = 0.0) -> None:
         self.ids, self.nl, self.n = list(ids), nl, len(ids)
         self.offs, self.alt, self.period = np.asarray(offs, dtype=float), alt, period
         self.ff = np.array([spec[x].profile.acceleration_as_velocity_feedforward
                             for x in self.ids[nl:]], dtype=bool)
         self.trk = tracked(self.ids, nl, spec)
         self.compensated = compensated
+        self.lead_s = lead_s  # s, tracking targets sent this far ahead (control/latency.py)
         self.drag = np.array([profile_drag_feedforward(spec[x].profile) if compensated
                               else 0.0 for x in self.ids[nl:]])  # (n - nl,) 1/s
         self.kinds = setpoint_kinds(self.ids, nl, spec)
@@ -115,6 +118,7 @@ class Outputs:
                 dt = None if self._last_now is None else now - self._last_now
                 self._last_now = now
             XT, WT = self.tracker.step(P[:, :2], V[:, :2], CMD, dt)  # (n, 2) virtual targets
+            XT, WT = lead_targets(XT, WT, CMD[nl:], nl, self.lead_s)  # where they are on arrival
             PT = np.empty((n, 3))
             PT[:, :2] = XT - self.offs[:, :2]
             PT[:, 2] = alt - self.offs[:, 2]

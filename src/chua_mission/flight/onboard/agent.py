@@ -265,7 +265,8 @@ class OnboardAgent(SwarmSide):
     def _build(self, **kw) -> None:
         m = self.f.mission
         self.agent = build_agent(self.f.layout, self.aid, m.sigma_array, m.rho_array, m.gains,
-                                 rate_timeout=self.f.settings.rate_timeout_s, **kw)
+                                 rate_timeout=self.f.settings.rate_timeout_s,
+                                 extrapolate=self.f.settings.extrapolate_rate, **kw)
 
     async def _wait_start(self) -> None:
         f = self.f

@@ -36,7 +36,7 @@ def build(f: Flight) -> None:
     ref = ReferenceGenerator(p_s, p_goal, mission.oscillator, f.xi0, mission.rate_params,
                              mission.dt, f.period)
     f.agents = build_agents(f.layout, mission.sigma_array, mission.rho_array, mission.gains,
-                            ref, f.settings.rate_timeout_s)
+                            ref, f.settings.rate_timeout_s, f.settings.extrapolate_rate)
     drop_failed(f, sorted(f.failed))  # failed before the transit, the policy let it fly on
 
 
@@ -69,7 +69,7 @@ async def _loop(f: Flight) -> None:
     links = [f.links[a] for a in ids]
     offsets = np.array([[*f.frames[a].offset, f.frames[a].up] for a in ids])  # (n, 3)
     out = Outputs(ids, len(lay.leaders), f.spec, offsets, f.world.altitude, f.period,
-                  f.settings.delay_compensation)
+                  f.settings.delay_compensation, f.settings.link_delay_s)
     book = Book(f, out.kinds)
     sample = _start(f, leader1)
     active = f.active()
@@ -84,7 +84,7 @@ async def _loop(f: Flight) -> None:
         # the newest telemetry this period uses arrived at (monotonic clock of the links)
         last_arrival = max(lk.telemetry.local_at for lk in links)
         last_tel = _telemetry(f, links, active, last_tel)
-        P, V = mission_states(last_tel, offsets)  # (n, 3) mission frame, up above origin
+        P0, P, V = _states(f, links, last_tel, offsets)  # (n, 3) mission frame, up above origin
         r, s, sdot_point = leader1.reference_position.copy(), leader1.s, leader1.point_rate()
         CMD, leader_cmds, V2 = await laws.step(P, V, sample, f.t, None if f.lockstep else f.t)
         # formation errors (for the log and the metrics; no agent sees them)
@@ -103,7 +103,7 @@ async def _loop(f: Flight) -> None:
         f.latency.append(time.monotonic() - last_arrival)
         f.wake.append(t_start_mono - last_arrival)
         # log (after the setpoints are out)
-        book.record(P, V, CMD, E, en, lerr, ferr, inside, s, sdot_point,
+        book.record(P0, V, CMD, E, en, lerr, ferr, inside, s, sdot_point,
                     [c.sdot_applied for c in leader_cmds],
                     [c.rate_stale for c in leader_cmds])
         book.progress(s / leader1._reference.D, sample.sdot, leader1.T_g)
@@ -158,6 +158,22 @@ def _telemetry(f: Flight, links: list[Any], active: set[str], last_tel: np.ndarr
                 fail(f, ids[j], NON_FINITE)
         tel = np.where(np.isfinite(tel), tel, last_tel)
     return tel
+
+
+def _states(f: Flight, links: list[Any], tel: np.ndarray, offsets: np.ndarray
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(P as sampled, P for the laws and the errors, V), each (n, 3) in the mission frame,
+    from the telemetry ``tel`` (NED): in real time with ``[flight] link_delay_s`` the
+    positions the laws get are predicted over each sample's age to now
+    (:mod:`~chua_mission.flight.control.latency`), else they are the sampled ones."""
+    P, V = mission_states(tel, offsets)
+    d = f.settings.link_delay_s
+    if f.lockstep or not d > 0.0:
+        return P, P, V
+    from chua_mission.flight.control.latency import predict_own, telemetry_ages
+
+    ages = telemetry_ages([lk.telemetry.local_at for lk in links], time.monotonic(), d)
+    return P, predict_own(P, V, ages), V
 
 
 async def _next_period(f: Flight, fresh: Any) -> None:
