@@ -177,9 +177,9 @@ def _period_time(onboard: Onboard, local: Any, start: Any, generating: Any,
         onboard.t = (local.time_boot_ms - start.t0_ms) / 1000.0
         return onboard.t, sample
     onboard.t = onboard.clock()
-    if f.settings.link_delay_s > 0.0:  # the own sample is predicted to now (_aged)
-        return onboard.t, sample
     t_valid = onboard.t - (time.monotonic() - link.telemetry.local_at)
+    if f.settings.link_delay_s > 0.0:  # the own sample is predicted to now (_aged)
+        t_valid = onboard.t
     if generating is not None:  # the reference advances with elapsed time
         while sample.time < onboard.t - 0.5 * f.period:
             sample = generating.advance(f.period)
