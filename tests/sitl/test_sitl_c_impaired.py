@@ -15,19 +15,30 @@ from .conftest import ROOT, fleet_file, fly, summary
 pytestmark = pytest.mark.slow
 THREE = ROOT / "missions" / "sitl" / "3L-40m.toml"
 RADIO = "loss=10%,burst=4,delay=40ms,jitter=20ms,seed=2"
+# the radio's 40 ms flown through (flight/control/latency.py): tracking targets sent ahead
+# over it, each sample predicted over its age, a late rate extrapolated to the period
+RADIO_FLIGHT = "link_delay_s = 0.04\nextrapolate_rate = true\n"
+CLEAN_MAX_RMS = (0.29, 0.42, 0.48)  # m, L1-L3 on clean links, the most measured on PX4 SIH
 
 
 def test_three_px4_leaders_fly_a_lossy_late_reordering_radio_complete(px4_fleet, tmp_path):
     # clean, these leaders fly 0.14-0.26 m formation RMS (README); over the radio the
     # periods stretch to ~32 ms (the loop waits for late telemetry) and reordered samples
-    # are dropped: 0.27-0.34 m in the runs measured for docs/emulator.md
-    ff = fleet_file(tmp_path / "px4.toml", THREE, px4_fleet.instances)
+    # are dropped: 0.27-0.34 m in the runs measured for docs/emulator.md without the
+    # settings below, 0.222 m with them (L1-L3 0.196 / 0.237 / 0.231 m, 2026-12-24)
+    mission = tmp_path / "3L-40m-radio.toml"
+    mission.write_text(THREE.read_text().replace("[flight]\n", "[flight]\n" + RADIO_FLIGHT))
+    ff = fleet_file(tmp_path / "px4.toml", mission, px4_fleet.instances)
     log = tmp_path / "log"
-    r = fly(THREE, ff, log, "--impair", RADIO)
+    r = fly(mission, ff, log, "--impair", RADIO)
     s = summary(log)
     assert r.returncode == 0 and s["complete"] and not s["degraded"], r.stdout + r.stderr
     links = s["impairment"]["vehicle_links"]
     assert all(v["in"]["lost"] > 0 and v["in"]["reordered"] > 0 for v in links.values())
     assert sum(s["older_telemetry"].values()) > 0  # reordered samples were never used
-    assert formation_rms(read_trajectory(log / "trajectory.csv")) < 0.5
+    # each leader within the clean centralised flights' measured maximum (the distributed
+    # tests' CENTRAL_RMS; before the settings above this test held the whole RMS under 0.5 m)
+    rows = read_trajectory(log / "trajectory.csv")
+    for a, bound in zip(("L1", "L2", "L3"), CLEAN_MAX_RMS, strict=True):
+        assert formation_rms([r for r in rows if r["agent"] == a]) < bound, a
 

@@ -132,46 +132,61 @@ def test_three_leaders_fly_distributed_on_px4_and_on_arducopter(px4_fleet, ardup
 RADIO = "loss=10%,burst=4,delay=40ms,jitter=20ms,seed=3"
 
 
-def test_three_px4_leaders_fly_distributed_over_a_lossy_late_radio(px4_fleet, tmp_path):
-    """Every agent's vehicle link (UDP to its PX4) and what it sends on the swarm network, and
-    the ground station's links, through 10 % loss in bursts of 4 and 40 +- 20 ms: the flight
-    completes, no agent holds, each leader's formation error within 1.5x of the clean
-    centralised flights' measured maximum (CENTRAL_RMS: a guard, not the figure; measured
-    2026-12-24: 0.27 / 0.35 / 0.39 m, against 0.13-0.23 m distributed on clean links), and
-    each agent's summary says what its impairment did. TIMESYNC's round trip over this
-    radio is never under 40 ms, so the agents accept a clock known to +-50 ms (`agent
-    --clock-tolerance 50`)."""
+# the mission's [flight] for this radio: its bursts (mean 4 datagrams, geometric) reach 0.5 s
+# of telemetry (about 22 in a row at PX4's 45 Hz) a few times an hour per link; 1 s (45 in a
+# row) is beyond them (the default 0.5 s once refused a takeoff here at load 21). And the
+# radio's 40 ms flown through (flight/control/latency.py): tracking targets sent ahead over it,
+# each sample predicted over its age, a late rate extrapolated to the period
+RADIO_FLIGHT = "telemetry_timeout_s = 1.0\nlink_delay_s = 0.04\nextrapolate_rate = true\n"
+
+
+def _radio_flight(px4_fleet, tmp_path: Path, radio: str | None, flight: str
+                  ) -> tuple[dict[str, float], dict, dict]:
+    """A distributed flight of the three PX4 leaders over ``radio`` (None: clean links) with
+    ``flight`` added to the mission's [flight]: (each leader's RMS, the ground station's
+    summary, each agent's)."""
     key = _key(tmp_path)
-    # a mission for this radio: its bursts (mean 4 datagrams, geometric) reach 0.5 s of
-    # telemetry (about 22 in a row at PX4's 45 Hz) a few times an hour per link; 1 s (45 in a
-    # row) is beyond them. The default 0.5 s once refused a takeoff here at load 21.
-    radio = tmp_path / "3L-40m-radio.toml"
-    radio.write_text(THREE.read_text().replace("[flight]\n", "[flight]\n"
-                                               "telemetry_timeout_s = 1.0\n"))
-    ff = fleet_file(tmp_path / "px4.toml", radio, px4_fleet.instances, distributed=True)
+    mission = tmp_path / "3L-40m-radio.toml"
+    mission.write_text(THREE.read_text().replace("[flight]\n", "[flight]\n" + flight))
+    ff = fleet_file(tmp_path / "px4.toml", mission, px4_fleet.instances, distributed=True)
+    impair = [] if radio is None else ["--impair", radio]
     agents = {a: _started(subprocess.Popen(
-        [sys.executable, "-m", "chua_mission", "agent", str(radio), "--fleet", str(ff),
-         "--agent", a, "--key-file", str(key), "--start-timeout", "200", "--impair", RADIO,
+        [sys.executable, "-m", "chua_mission", "agent", str(mission), "--fleet", str(ff),
+         "--agent", a, "--key-file", str(key), "--start-timeout", "200", *impair,
          "--clock-tolerance", "50",
          "--log-dir", str(tmp_path / f"px4-{a}")],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)) for a in ("L1", "L2", "L3")}
     log = tmp_path / "gcs"
-    gcs = _started(fly(radio, ff, log, "--distributed", "--key-file", str(key),
-                       "--impair", RADIO, background=True))
+    gcs = _started(fly(mission, ff, log, "--distributed", "--key-file", str(key), *impair,
+                       background=True))
     text, _ = gcs.communicate(timeout=400)
     ends = _finish(agents)
     s = summary(log)
     assert gcs.returncode == 0 and s["complete"], (text, ends)
     for a, (rc, out) in ends.items():
         assert rc == 0 and "stopped by the ground station" in out, (a, out)
-        agent = summary(tmp_path / f"px4-{a}")
+    return _rms(log), s, {a: summary(tmp_path / f"px4-{a}") for a in ends}
+
+
+def test_three_px4_leaders_fly_distributed_over_a_lossy_late_radio(px4_fleet, tmp_path):
+    """Every agent's vehicle link (UDP to its PX4) and what it sends on the swarm network, and
+    the ground station's links, through 10 % loss in bursts of 4 and 40 +- 20 ms, the radio's
+    delay flown through (RADIO_FLIGHT): the flight completes, no agent holds, each leader's
+    formation error within the clean centralised flights' measured maximum (CENTRAL_RMS; was
+    1.5x it without the settings; measured 2026-12-24 without them 0.27 / 0.35 / 0.39 m and
+    0.28 / 0.34 / 0.30 m, with them 0.21 / 0.25 / 0.28 m, clean the same hour 0.24 / 0.32 /
+    0.36 m, earlier 0.13-0.23 m distributed on clean links), and
+    each agent's summary says what its impairment did. TIMESYNC's round trip over this
+    radio is never under 40 ms, so the agents accept a clock known to +-50 ms (`agent
+    --clock-tolerance 50`)."""
+    rms, _, agents = _radio_flight(px4_fleet, tmp_path, RADIO, RADIO_FLIGHT)
+    for agent in agents.values():
         assert agent["complete"], agent
         imp = agent["impairment"]  # what the radio did to this agent's own links
         assert all(v["in"]["lost"] > 0 for v in imp["vehicle_links"].values()), imp
         assert imp["swarm_network"]["total"]["lost"] > 0, imp
-    rms = _rms(log)
     for a, bound in zip(("L1", "L2", "L3"), CENTRAL_RMS["px4"], strict=True):
-        assert rms[a] < 1.5 * bound, rms
+        assert rms[a] < bound, rms
 
 
 def test_a_killed_agent_on_px4_holds_the_swarm_and_a_dead_station_on_arducopter_does_not(
