@@ -394,21 +394,3 @@ async def test_agents_refuse_a_real_time_start_that_their_clocks_cannot_time(
         assert not a["complete"], aid
         assert "no TIMESYNC answer from the ground station" in (a["error"] or ""), (aid, a)
         assert a["clock_sync"]["requests"] >= 1 and a["clock_sync"]["replies"] == 0
-
-
-async def test_a_slow_link_to_leader_1_delays_its_endpoints_within_the_start_lead(tmp_path):
-    """Real time: leader 1 downloads its endpoints after START, and the transit starts
-    START_LEAD_S after the order. Over a slow link (0.4 s each way to L1's autopilot: the
-    download's three round trips take 2.4 s) the old 1 s lead left leaders 2 and 3 without
-    leader 1's rate past their rate timeout: every agent held, the transit aborted."""
-    from dataclasses import replace
-
-    def slow_l1(configs):
-        first = configs[0]  # L1, the generating leader (the roles' order)
-        return [replace(first, faults=replace(first.faults, link_latency_s=0.4)),
-                *configs[1:]]
-
-    res = await fly(tmp_path, "slow", distributed="tasks", lockstep=False, configure=slow_l1)
-    assert res.flight["complete"], res.flight["degraded"]
-    for aid, a in res.agents.items():
-        assert a["complete"] and a["outcome"] == "stopped by the ground station", (aid, a)

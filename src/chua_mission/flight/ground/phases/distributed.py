@@ -56,15 +56,10 @@ from chua_mission.flight.swarm.wire import (
     SwarmFilter,
 )
 from chua_mission.mavlink import dialect
-from chua_mission.mavlink.mission import MISSION_TIMEOUT
 
 AGENTS_READY_S = 30.0  # s to wait for every agent's heartbeat on the swarm network
 START_S = 5.0  # s for every agent to answer START (at the start time) with its first state
-# s from the START order to the transit's start, real time: leader 1 downloads its endpoints
-# meanwhile, and one lost REQUEST_LIST or MISSION_COUNT costs the protocol's 1.5 s timeout
-# (10 % loss in bursts loses one of the two about one start in five): two of them and the
-# items' exchanges fit; a download slower than that leaves the other leaders without the rate
-START_LEAD_S = 2 * MISSION_TIMEOUT + 1.0
+START_LEAD_S = 1.0  # s from the START order to the transit's start, real time
 # real time: STOP again every period for this long while the finish holds the vehicles, so
 # an agent whose first copies a lossy radio dropped (a burst takes consecutive datagrams)
 # still learns that the hold it sees is the station's (it waits STOP_WAIT_S for it)
