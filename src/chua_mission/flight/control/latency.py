@@ -25,6 +25,9 @@ paper's to the last digit.
 
 from __future__ import annotations
 
+import time
+from collections.abc import Iterable
+
 import numpy as np
 
 
@@ -57,4 +60,15 @@ def predict_own(P: np.ndarray, V: np.ndarray, ages: np.ndarray) -> np.ndarray:
     return out
 
 
-__all__ = ["lead_targets", "predict_own", "telemetry_ages"]
+def aged_positions(P: np.ndarray, V: np.ndarray, arrived: Iterable[float], d: float,
+                   lockstep: bool) -> np.ndarray:
+    """The positions the laws get: in real time with a link delay ``d`` > 0 each row of ``P``
+    predicted over its sample's age to now (:func:`telemetry_ages` of the arrival times
+    ``arrived``, on :func:`time.monotonic`'s clock, read only then), else ``P`` itself."""
+    if lockstep or not d > 0.0:
+        return P
+    ages = telemetry_ages(np.fromiter(arrived, dtype=float), time.monotonic(), d)
+    return predict_own(P, V, ages)
+
+
+__all__ = ["aged_positions", "lead_targets", "predict_own", "telemetry_ages"]

@@ -11,6 +11,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from chua_mission.flight.control.agents import Leader
+from chua_mission.flight.control.latency import aged_positions
 from chua_mission.flight.control.records import FollowerCommand
 from chua_mission.flight.control.setpoints import Outputs, mission_states
 from chua_mission.flight.control.stepping import step_agent
@@ -89,7 +90,9 @@ async def own_transit(onboard: Onboard) -> None:
         tel = np.array([[local.x, local.y, local.z, local.vx, local.vy, local.vz]], dtype=float)
         if await _own_vehicle_lost(onboard, tel):
             return
-        P, V = _aged(f, link, *mission_states(tel, offs))  # over a radio: predicted to now
+        P, V = mission_states(tel, offs)  # over a radio: P predicted to now
+        P = aged_positions(P, V, (link.telemetry.local_at,), f.settings.link_delay_s,
+                           f.lockstep)
         onboard.last = (P[0].copy(), V[0].copy())
         onboard.sock.send(onboard.sender.pack_state(t_valid, seq, P[0, :2], P[0, 2], V[0, :2],
                                                     last_cmd, last_sdot, flags),
@@ -178,25 +181,13 @@ def _period_time(onboard: Onboard, local: Any, start: Any, generating: Any,
         return onboard.t, sample
     onboard.t = onboard.clock()
     t_valid = onboard.t - (time.monotonic() - link.telemetry.local_at)
-    if f.settings.link_delay_s > 0.0:  # the own sample is predicted to now (_aged)
+    if f.settings.link_delay_s > 0.0:  # the own sample is predicted to now
         t_valid = onboard.t
     if generating is not None:  # the reference advances with elapsed time
         while sample.time < onboard.t - 0.5 * f.period:
             sample = generating.advance(f.period)
             onboard.send_rate(sample)
     return t_valid, sample
-
-
-def _aged(f: Any, link: Any, P: np.ndarray, V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(P, V); in real time with ``[flight] link_delay_s`` the own position predicted over
-    its sample's age to the period's time (:mod:`~chua_mission.flight.control.latency`)."""
-    d = f.settings.link_delay_s
-    if f.lockstep or not d > 0.0:
-        return P, V
-    from chua_mission.flight.control.latency import predict_own, telemetry_ages
-
-    ages = telemetry_ages([link.telemetry.local_at], time.monotonic(), d)
-    return predict_own(P, V, ages), V
 
 
 # s an agent whose vehicle left its control waits for the station's STOP (which the station

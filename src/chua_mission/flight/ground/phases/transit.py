@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from chua_mission.flight.control.agents import GeneratingLeader, build_agents
+from chua_mission.flight.control.latency import aged_positions
 from chua_mission.flight.control.reference import ReferenceGenerator
 from chua_mission.flight.control.setpoints import Outputs, mission_states
 from chua_mission.flight.control.stepping import SwarmLaws
@@ -167,13 +168,8 @@ def _states(f: Flight, links: list[Any], tel: np.ndarray, offsets: np.ndarray
     positions the laws get are predicted over each sample's age to now
     (:mod:`~chua_mission.flight.control.latency`), else they are the sampled ones."""
     P, V = mission_states(tel, offsets)
-    d = f.settings.link_delay_s
-    if f.lockstep or not d > 0.0:
-        return P, P, V
-    from chua_mission.flight.control.latency import predict_own, telemetry_ages
-
-    ages = telemetry_ages([lk.telemetry.local_at for lk in links], time.monotonic(), d)
-    return P, predict_own(P, V, ages), V
+    arrived = (lk.telemetry.local_at for lk in links)
+    return P, aged_positions(P, V, arrived, f.settings.link_delay_s, f.lockstep), V
 
 
 async def _next_period(f: Flight, fresh: Any) -> None:
