@@ -77,3 +77,20 @@ async def test_a_timed_out_acquisition_names_who_was_not_there(tmp_path):
         await run_demo(load_mission(SMALL), trial=1, log_dir=tmp_path / "log", T=0.5,
                        ideal=False, settings=settings, configure=configure,
                        profile="px4-multicopter")
+
+
+def test_a_vehicle_back_inside_after_an_overshoot_is_not_yet_acquired():
+    """Real ArduCopter SITL flown back from a goal overshot its station and was slow over the
+    rest window while it came back: the window's mean speed alone passed it 0.5 m off,
+    still moving. Inside the tolerance over the whole window is required as well."""
+    from chua_mission.flight.ground.phases.acquire import at_rest, inside
+
+    station, period = np.zeros(2), 0.02
+    # 1 s: out to 0.62 m past the station and back to 0.49 m (turned around at 0.3 s)
+    t = np.arange(0.0, 1.0 + 1e-9, period)
+    y = np.where(t < 0.3, 0.55 + 0.25 * t, 0.625 - 0.135 * (t - 0.3) / 0.7)
+    past = [np.array([0.0, v]) for v in y]
+    assert at_rest(past, period)  # the mean speed over the window is under 0.2 m/s
+    assert not inside(past, station, 0.5)  # but it was outside for part of it
+    settled = [np.array([0.0, 0.3 + 0.01 * np.sin(k)]) for k in range(len(t))]
+    assert at_rest(settled, period) and inside(settled, station, 0.5)

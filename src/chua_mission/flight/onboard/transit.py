@@ -69,7 +69,7 @@ async def own_transit(onboard: Onboard) -> None:
     offs = np.array([[*frame.offset, frame.up]])
     out = Outputs([aid], 1 if onboard.is_leader else 0, f.spec, offs, f.world.altitude,
                   f.period, f.settings.delay_compensation, f.settings.link_delay_s)
-    horizon = f.settings.max_time_s or f.mission.T
+    horizon, delay = f.settings.max_time_s or f.mission.T, f.settings.link_delay_s
     generating, sample = await _begin(onboard, link, start)
     look = _lookahead(onboard)
     last_cmd, last_sdot, flags = (math.nan, math.nan), math.nan, 0
@@ -91,8 +91,7 @@ async def own_transit(onboard: Onboard) -> None:
         if await _own_vehicle_lost(onboard, tel):
             return
         P, V = mission_states(tel, offs)  # over a radio: P predicted to now
-        P = aged_positions(P, V, (link.telemetry.local_at,), f.settings.link_delay_s,
-                           f.lockstep)
+        P = aged_positions(P, V, (link.telemetry.local_at,), delay, f.lockstep)
         onboard.last = (P[0].copy(), V[0].copy())
         onboard.sock.send(onboard.sender.pack_state(t_valid, seq, P[0, :2], P[0, 2], V[0, :2],
                                                     last_cmd, last_sdot, flags),

@@ -2,14 +2,14 @@
 
 Stations: leader i at p_s + sigma_i, follower (i, j) at p_s + sigma_i + rho_ij, at the mission
 altitude. The phase ends when every agent is within its station tolerance and at rest: its
-mean speed over the last REST_WINDOW_S below REST_SPEED (``acquire_timeout_s`` at most). An
-agent's tolerance is the mission's ``station_tolerance_m`` or, where its vehicle cannot hold
-that, the radius its reported position keeps at rest (:func:`station_tolerance`). The
-safety watch runs every period, as in the transit: a vehicle whose telemetry goes stale (or
-that leaves offboard, disarms, jumps) fails, and the mission's failure policy holds the flight
-(``hold-all``: ``aborted`` set, no transit) or flies on without it. Used when ``start =
-"acquire"`` (the default of ``fly``); the paper's perturbed start keeps the vehicles where
-they are instead.
+mean speed over the last REST_WINDOW_S below REST_SPEED, inside its tolerance over all of it
+(``acquire_timeout_s`` at most). An agent's tolerance is the mission's ``station_tolerance_m``
+or, where its vehicle cannot hold that, the radius its reported position keeps at rest
+(:func:`station_tolerance`). The safety watch runs every period, as in the transit: a vehicle
+whose telemetry goes stale (or that leaves offboard, disarms, jumps) fails, and the mission's
+failure policy holds the flight (``hold-all``: ``aborted`` set, no transit) or flies on
+without it. Used when ``start = "acquire"`` (the default of ``fly``); the paper's perturbed
+start keeps the vehicles where they are instead.
 """
 
 from __future__ import annotations
@@ -54,6 +54,14 @@ def at_rest(past, period: float) -> bool:
             and float(np.linalg.norm(past[-1] - past[0])) < REST_SPEED * n * period)
 
 
+def inside(past, station: np.ndarray, tol: float) -> bool:
+    """Whether every position of ``past`` is within ``tol`` of ``station``: a vehicle that
+    overshot its station and is coming back is slow over the window, but not settled (real
+    ArduCopter SITL, back from a flight's goal, entered the transit 0.5 m off, still moving
+    at 0.25 m/s, its first 5 s flown at 3x the error of a flight from the ground)."""
+    return all(float(np.linalg.norm(q - station)) < tol for q in past)
+
+
 def stations(f: Flight) -> dict[str, np.ndarray]:
     sig, rho = f.mission.sigma_array, f.mission.rho_array
     out = {}
@@ -92,7 +100,7 @@ async def acquire(f: Flight) -> None:
             d = float(np.linalg.norm(p - station[a]))
             if d >= tol[a]:
                 off[a] = f"{d:.2f} m off (tolerance {tol[a]:.2f} m)"
-            elif not at_rest(past, f.period):
+            elif not at_rest(past, f.period) or not inside(past, station[a], tol[a]):
                 off[a] = "still moving"
         return not off
 
