@@ -73,8 +73,7 @@ async def own_transit(onboard: Onboard) -> None:
     generating, sample = await _begin(onboard, link, start)
     look = _lookahead(onboard)
     last_cmd, last_sdot, flags = (math.nan, math.nan), math.nan, 0
-    used = (-1, -1)
-    seq = 0
+    used, seq = (-1, -1), 0
     period_start = time.perf_counter()
     while True:
         # real time: no faster than twice the rate whatever the telemetry does
