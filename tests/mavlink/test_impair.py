@@ -195,6 +195,37 @@ async def test_the_sender_delays_datagrams_on_the_wall_clock_over_udp():
         tx.close()
 
 
+async def test_drain_sends_what_is_held_and_close_alone_drops_it_over_udp():
+    loop = asyncio.get_running_loop()
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.setblocking(False)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    spec = parse_impair("delay=40ms,jitter=20ms")
+    try:
+        first = ImpairedSender(spec, "udp", lambda d, a: tx.sendto(d, a))
+        for i in range(5):
+            first.send(bytes([i]), rx.getsockname(), "rx")
+        assert first.pending == 5  # each held 20-60 ms
+        assert await first.drain() and first.pending == 0
+        first.close()
+        got = {await asyncio.wait_for(loop.sock_recv(rx, 100), 5.0) for _ in range(5)}
+        assert got == {bytes([i]) for i in range(5)}
+        assert first.counts()["rx"]["delivered"] == 5
+        # closed at once, a sender drops what it holds: nothing arrives, none delivered
+        second = ImpairedSender(spec, "udp", lambda d, a: tx.sendto(d, a))
+        second.send(b"late", rx.getsockname(), "rx")
+        second.close()
+        marker = ImpairedSender(parse_impair("delay=80ms"), "m", lambda d, a: tx.sendto(d, a))
+        marker.send(b"marker", rx.getsockname(), "rx")  # due after "late" would have been
+        assert await asyncio.wait_for(loop.sock_recv(rx, 100), 5.0) == b"marker"
+        assert second.pending == 1 and second.counts()["rx"]["delivered"] == 0
+        marker.close()
+    finally:
+        rx.close()
+        tx.close()
+
+
 async def test_an_impaired_link_delays_and_counts_both_ways_over_udp():
     from chua_mission.mavlink.dialect import mavlink
     from chua_mission.mavlink.link import open_link

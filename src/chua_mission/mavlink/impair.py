@@ -33,11 +33,13 @@ Public API::
     parse_impair(text, field="--impair") -> ImpairSpec        (ConfigError on bad input)
     ImpairSpec: loss, burst, delay_s, jitter_s, dup, cuts, seed; str() round trip; as_dict()
     Impairment(spec, name, ends=())   .offer(item, now, delay=True)   .due(now) -> [item, ...]
-        .next_due -> float | None    .counts (ImpairCounts)    .pending
+        .next_due, .last_due -> float | None    .counts (ImpairCounts)    .pending
     ImpairCounts: offered, delivered, lost, cut, duplicated, delayed, reordered; as_dict()
     ImpairedSender(spec, name, sendto, ends=(), lockstep=False)
         .send(data, addr, label, now=None)
-        .pump(now=None)   .counts() -> {label: counts, "total": counts}   .close()
+        .pump(now=None)   .counts() -> {label: counts, "total": counts}   .pending
+        await .drain(timeout=None) -> bool   (wall clock: what is held has gone out)
+        .close()   (drops what is still held for its delay)
 """
 
 from __future__ import annotations
@@ -270,6 +272,10 @@ class Impairment:
     def next_due(self) -> float | None:
         return self._heap[0][0] if self._heap else None
 
+    @property
+    def last_due(self) -> float | None:
+        return max(t for t, _, _ in self._heap) if self._heap else None
+
     def _lost(self) -> bool:
         s, rng = self.spec, self.rng
         if s.loss <= 0:
@@ -371,6 +377,27 @@ class ImpairedSender:
         if nxt is not None:
             self._timer = asyncio.get_running_loop().call_later(max(0.0, nxt - now),
                                                                 self.pump)
+
+    @property
+    def pending(self) -> int:
+        """Datagrams held for their delay, not yet sent."""
+        return sum(p.pending for p in self.paths.values())
+
+    async def drain(self, timeout: float | None = None) -> bool:
+        """Wall clock: wait until every datagram held for its delay has gone out, at most
+        ``timeout`` s (default the spec's delay + jitter + 0.1 s); True if none is left.
+        :meth:`close` drops what is still held (its timer is what sends it), so a sender
+        whose last datagrams matter (a ground station's STOP) drains before it closes."""
+        s = self.spec
+        limit = self._wall() + (s.delay_s + s.jitter_s + 0.1 if timeout is None else timeout)
+        while self.pending:
+            now = self._wall()
+            last = max(d for d in (p.last_due for p in self.paths.values()) if d is not None)
+            if now >= limit:
+                return False
+            await asyncio.sleep(min(max(0.0, last - now), limit - now))
+            self.pump()
+        return True
 
     def close(self) -> None:
         if self._timer is not None:

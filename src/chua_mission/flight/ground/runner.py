@@ -90,6 +90,8 @@ class Runner(Flight):
             if self.aborted is None:  # not held by the failure policy before the transit
                 await (distributed if self.distributed else transit).transit(self)
             await finish.finish(self)
+            if self.distributed:  # the agents' last orders out before the network closes
+                await self.net.drain()
         except (asyncio.CancelledError, KeyboardInterrupt):
             err = "interrupted"
             self.stopping = True  # cli.interrupt: the interrupt landed, let the hold go out

@@ -188,6 +188,12 @@ class SwarmSocket(asyncio.DatagramProtocol):
             self.sent += 1
             self.bytes_out += len(data)
 
+    async def drain(self) -> None:
+        """Wait until what the impairment holds for its delay has gone out (:meth:`close`
+        drops it)."""
+        if self.impaired is not None:
+            await self.impaired.drain()
+
     def close(self) -> None:
         if self.impaired is not None:
             self.impaired.close()

@@ -62,7 +62,8 @@ START_S = 5.0  # s for every agent to answer START (at the start time) with its 
 START_LEAD_S = 1.0  # s from the START order to the transit's start, real time
 # real time: STOP again every period for this long while the finish holds the vehicles, so
 # an agent whose first copies a lossy radio dropped (a burst takes consecutive datagrams)
-# still learns that the hold it sees is the station's (it waits STOP_WAIT_S for it)
+# still learns that the hold it sees is the station's (it waits STOP_WAIT_S for it); the
+# flight's end waits for the repeats (Monitor.drain)
 STOP_REPEAT_S = 1.0
 
 
@@ -91,6 +92,7 @@ class Monitor:
             f.mission_clock, flight_id=self.flight_id, max_rate_hz=f.settings.rate_hz,
             known=set(sids) | {GCS_SYSTEM_ID})  # multicast loops our own frames back
         self.control_seq = 0
+        self.repeating: asyncio.Task | None = None  # the STOP repeats (real time)
 
     def _datagram(self, data: bytes) -> None:
         for rec in self.filter.feed(data):
@@ -151,7 +153,8 @@ class Monitor:
         STOP_REPEAT_S (lockstep links are whole: nothing repeats there)."""
         self.control(STOP, times=3)
         if not self.f.lockstep:
-            self.f.tasks.append(asyncio.create_task(self._repeat_stop()))
+            self.repeating = asyncio.create_task(self._repeat_stop())
+            self.f.tasks.append(self.repeating)
 
     async def _repeat_stop(self) -> None:
         end = time.monotonic() + STOP_REPEAT_S
@@ -164,6 +167,17 @@ class Monitor:
         while True:
             self.sock.send(self.sender.pack_heartbeat(), self.f.layout.agents)
             await asyncio.sleep(1.0)
+
+    async def drain(self) -> None:
+        """The flight's end, before :meth:`close`: the STOP repeats run their STOP_REPEAT_S
+        and the orders the impaired radio still holds for their delay go out. (Closing
+        cancels both: the finish's hold takes about 0.1 s, so only a handful of STOP copies
+        left, consecutive on a link that carries little else and so inside one loss burst,
+        and the last ones, held for their delay, never did; an agent could miss them all.)"""
+        if self.repeating is not None:
+            await asyncio.wait([self.repeating])  # ends by itself; cancelled on interrupt
+        if self.sock is not None:
+            await self.sock.drain()
 
     def newest(self, aid: str, seq: int | None = None) -> ReceivedState | None:
         """The state of period ``seq`` of ``aid`` (its newest with None)."""
