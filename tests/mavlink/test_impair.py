@@ -170,60 +170,58 @@ def test_no_delay_for_an_item_offered_without_it():
     assert imp.due(1.0) == ["now"] and imp.counts.delayed == 0
 
 
-async def test_the_sender_delays_datagrams_on_the_wall_clock_over_udp():
-    loop = asyncio.get_running_loop()
+@pytest.fixture
+def udp_pair():
+    """(rx, tx): a non-blocking receiver on an OS-chosen port of 127.0.0.1 and a sender."""
     rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     rx.bind(("127.0.0.1", 0))
     rx.setblocking(False)
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    yield rx, tx
+    rx.close()
+    tx.close()
+
+
+async def test_the_sender_delays_datagrams_on_the_wall_clock_over_udp(udp_pair):
+    loop = asyncio.get_running_loop()
+    rx, tx = udp_pair
     got: list[tuple[float, bytes]] = []
-    try:
-        sender = ImpairedSender(parse_impair("delay=50ms,dup=100%"), "udp",
-                                lambda d, a: tx.sendto(d, a))
-        t0 = loop.time()
-        sender.send(b"x", rx.getsockname(), "rx")
-        assert sender.counts()["total"]["delayed"] == 2  # both copies held
-        for _ in range(2):
-            data = await asyncio.wait_for(loop.sock_recv(rx, 100), 5.0)
-            got.append((loop.time() - t0, data))
-        assert [d for _, d in got] == [b"x", b"x"]
-        assert got[0][0] >= 0.05 - 0.002  # not before its delay
-        assert sender.counts()["rx"]["delivered"] == 2
-        sender.close()
-    finally:
-        rx.close()
-        tx.close()
+    sender = ImpairedSender(parse_impair("delay=50ms,dup=100%"), "udp",
+                            lambda d, a: tx.sendto(d, a))
+    t0 = loop.time()
+    sender.send(b"x", rx.getsockname(), "rx")
+    assert sender.counts()["total"]["delayed"] == 2  # both copies held
+    for _ in range(2):
+        data = await asyncio.wait_for(loop.sock_recv(rx, 100), 5.0)
+        got.append((loop.time() - t0, data))
+    assert [d for _, d in got] == [b"x", b"x"]
+    assert got[0][0] >= 0.05 - 0.002  # not before its delay
+    assert sender.counts()["rx"]["delivered"] == 2
+    sender.close()
 
 
-async def test_drain_sends_what_is_held_and_close_alone_drops_it_over_udp():
+async def test_drain_sends_what_is_held_and_close_alone_drops_it_over_udp(udp_pair):
     loop = asyncio.get_running_loop()
-    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    rx.bind(("127.0.0.1", 0))
-    rx.setblocking(False)
-    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx, tx = udp_pair
     spec = parse_impair("delay=40ms,jitter=20ms")
-    try:
-        first = ImpairedSender(spec, "udp", lambda d, a: tx.sendto(d, a))
-        for i in range(5):
-            first.send(bytes([i]), rx.getsockname(), "rx")
-        assert first.pending == 5  # each held 20-60 ms
-        assert await first.drain() and first.pending == 0
-        first.close()
-        got = {await asyncio.wait_for(loop.sock_recv(rx, 100), 5.0) for _ in range(5)}
-        assert got == {bytes([i]) for i in range(5)}
-        assert first.counts()["rx"]["delivered"] == 5
-        # closed at once, a sender drops what it holds: nothing arrives, none delivered
-        second = ImpairedSender(spec, "udp", lambda d, a: tx.sendto(d, a))
-        second.send(b"late", rx.getsockname(), "rx")
-        second.close()
-        marker = ImpairedSender(parse_impair("delay=80ms"), "m", lambda d, a: tx.sendto(d, a))
-        marker.send(b"marker", rx.getsockname(), "rx")  # due after "late" would have been
-        assert await asyncio.wait_for(loop.sock_recv(rx, 100), 5.0) == b"marker"
-        assert second.pending == 1 and second.counts()["rx"]["delivered"] == 0
-        marker.close()
-    finally:
-        rx.close()
-        tx.close()
+    first = ImpairedSender(spec, "udp", lambda d, a: tx.sendto(d, a))
+    for i in range(5):
+        first.send(bytes([i]), rx.getsockname(), "rx")
+    assert first.pending == 5  # each held 20-60 ms
+    assert await first.drain() and first.pending == 0
+    first.close()
+    got = {await asyncio.wait_for(loop.sock_recv(rx, 100), 5.0) for _ in range(5)}
+    assert got == {bytes([i]) for i in range(5)}
+    assert first.counts()["rx"]["delivered"] == 5
+    # closed at once, a sender drops what it holds: nothing arrives, none delivered
+    second = ImpairedSender(spec, "udp", lambda d, a: tx.sendto(d, a))
+    second.send(b"late", rx.getsockname(), "rx")
+    second.close()
+    marker = ImpairedSender(parse_impair("delay=80ms"), "m", lambda d, a: tx.sendto(d, a))
+    marker.send(b"marker", rx.getsockname(), "rx")  # due after "late" would have been
+    assert await asyncio.wait_for(loop.sock_recv(rx, 100), 5.0) == b"marker"
+    assert second.pending == 1 and second.counts()["rx"]["delivered"] == 0
+    marker.close()
 
 
 async def test_an_impaired_link_delays_and_counts_both_ways_over_udp():

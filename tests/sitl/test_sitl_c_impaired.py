@@ -22,27 +22,32 @@ RADIO_FLIGHT = "link_delay_s = 0.04\nextrapolate_rate = true\n"
 CLEAN_MAX_RMS = (0.29, 0.42, 0.48)  # m, L1-L3 on clean links, the most measured on PX4 SIH
 
 
+def _radio_flight(fleet, flight_settings: str, tmp_path) -> tuple[dict, list]:
+    """`fly --impair RADIO` of the three leaders on ``fleet`` with ``flight_settings`` added
+    to the mission's [flight]: complete, not degraded. (Its summary, its trajectory rows.)"""
+    mission = tmp_path / "3L-40m-radio.toml"
+    mission.write_text(THREE.read_text().replace("[flight]\n", "[flight]\n" + flight_settings))
+    ff = fleet_file(tmp_path / f"{fleet.kind}.toml", mission, fleet.instances)
+    log = tmp_path / "log"
+    r = fly(mission, ff, log, "--impair", RADIO)
+    s = summary(log)
+    assert r.returncode == 0 and s["complete"] and not s["degraded"], r.stdout + r.stderr
+    return s, read_trajectory(log / "trajectory.csv")
+
+
 def test_three_px4_leaders_fly_a_lossy_late_reordering_radio_complete(px4_fleet, tmp_path):
     # clean, these leaders fly 0.14-0.26 m formation RMS (README); over the radio the
     # periods stretch to ~32 ms (the loop waits for late telemetry) and reordered samples
     # are dropped: 0.27-0.34 m in the runs measured for docs/emulator.md without the
     # settings below, 0.222 m with them (L1-L3 0.196 / 0.237 / 0.231 m, 2026-12-24)
-    mission = tmp_path / "3L-40m-radio.toml"
-    mission.write_text(THREE.read_text().replace("[flight]\n", "[flight]\n" + RADIO_FLIGHT))
-    ff = fleet_file(tmp_path / "px4.toml", mission, px4_fleet.instances)
-    log = tmp_path / "log"
-    r = fly(mission, ff, log, "--impair", RADIO)
-    s = summary(log)
-    assert r.returncode == 0 and s["complete"] and not s["degraded"], r.stdout + r.stderr
+    s, rows = _radio_flight(px4_fleet, RADIO_FLIGHT, tmp_path)
     links = s["impairment"]["vehicle_links"]
     assert all(v["in"]["lost"] > 0 and v["in"]["reordered"] > 0 for v in links.values())
     assert sum(s["older_telemetry"].values()) > 0  # reordered samples were never used
     # each leader within the clean centralised flights' measured maximum (the distributed
     # tests' CENTRAL_RMS; before the settings above this test held the whole RMS under 0.5 m)
-    rows = read_trajectory(log / "trajectory.csv")
     for a, bound in zip(("L1", "L2", "L3"), CLEAN_MAX_RMS, strict=True):
         assert formation_rms([r for r in rows if r["agent"] == a]) < bound, a
-
 
 
 # ArduCopter: the launcher's vehicle links are TCP (SERIAL0), which the impairment layer (UDP
@@ -56,15 +61,8 @@ def test_three_arducopter_leaders_fly_their_rate_over_a_lossy_late_radio(ardupil
                                                                           tmp_path):
     # measured 2026-12-24 on fresh fleets: clean 0.077 / 0.112 / 0.128 m, this radio
     # 0.077 / 0.111 / 0.127 m with the extrapolation, 0.079 / 0.122 / 0.142 m without
-    mission = tmp_path / "3L-40m-rate-radio.toml"
-    mission.write_text(THREE.read_text().replace("[flight]\n", "[flight]\n" + ARDU_RADIO_FLIGHT))
-    ff = fleet_file(tmp_path / "ardupilot.toml", mission, ardupilot_fleet.instances)
-    log = tmp_path / "log"
-    r = fly(mission, ff, log, "--impair", RADIO)
-    s = summary(log)
-    assert r.returncode == 0 and s["complete"] and not s["degraded"], r.stdout + r.stderr
+    s, rows = _radio_flight(ardupilot_fleet, ARDU_RADIO_FLIGHT, tmp_path)
     net = s["impairment"]["swarm_network"]
     assert net["total"]["lost"] > 0 and net["total"]["reordered"] > 0, net
-    rows = read_trajectory(log / "trajectory.csv")
     for a, bound in zip(("L1", "L2", "L3"), ARDU_CLEAN_MAX_RMS, strict=True):
         assert formation_rms([r for r in rows if r["agent"] == a]) < 1.5 * bound, a
