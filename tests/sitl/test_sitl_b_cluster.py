@@ -1,8 +1,8 @@
 """The paper's information allocation on a real autopilot: the ring of nine with anchors 1 and
 5 (missions/sitl/1L9F-40m-paper-stiff.toml: springs at 3/4 of the paper's, dampers at 3/8,
 delay-compensated laws) on 10 ArduCopter SITL instances. Its own fleet of 10, started and
-stopped in this module (named to run before the 3-instance session fleets of the other
-modules, which use the same ports)."""
+stopped in this module (named to run before every module that uses the 3-instance
+ArduCopter fleet, which takes the same ports: test_sitl_c_impaired.py is the first)."""
 
 from __future__ import annotations
 
