@@ -160,19 +160,26 @@ class ChuaStepper:
         computes both and picks one per run with np.where), the same operations on the same
         numbers (tested bit for bit)."""
         x1 = float(xT[0, 0])
+        # the stage test in plain floats (a NaN passes, as numpy's max / min propagate it)
         if abs(x1) <= 1.0:
             out = self._WiT @ xT
-            ok = not float(np.abs(out[3:]).max()) > 1.0  # as margin 1 - |m| < 0
+            m = out[3:, 0].tolist()
+            ok = not any(abs(v) > 1.0 for v in m) or _has_nan(m)  # as margin 1 - |m| < 0
         else:
             sgn = math.copysign(1.0, x1)
             out = self._WoT @ xT
             out += self._wo * sgn
-            ok = not float((out[3:] * sgn).min()) < 1.0  # as margin m - 1 < 0
+            m = out[3:, 0].tolist()
+            ok = not any(v * sgn < 1.0 for v in m) or _has_nan(m)  # as margin m - 1 < 0
         if not ok:  # a stage crossed |xi_1| = 1: the textbook RK4 of chua_rhs
             new, stb = _rk4_with_stages(xT.T, self.h, self.p)
             out[:3] = new.T
             out[3:] = stb.T
         return out[:3], out[3:]
+
+
+def _has_nan(values: list[float]) -> bool:
+    return any(v != v for v in values)
 
 
 def _rk4_with_stages(xi: np.ndarray, h: float, p: ChuaParams) -> tuple[np.ndarray, np.ndarray]:

@@ -94,8 +94,9 @@ def rate_scalar(t: float, s: float, xi1: float, params: RateParams) -> float:
         if params.brake_shape == "constant":
             moving = moving * math.sqrt(y)
         else:
-            c = float(np.cbrt(y * (2.0 - y)))  # numpy's cbrt: libm's differs in the last bit
-            moving = moving * (c * c)
+            b = y * (2.0 - y)  # 1 before the braking: cbrt(1) = 1 exactly, no numpy call
+            c = 1.0 if b == 1.0 else float(np.cbrt(b))  # numpy's cbrt: libm's differs in
+            moving = moving * (c * c)  # the last bit
     return moving
 
 

@@ -81,13 +81,15 @@ class ReferenceGenerator:
         xi, s, t = self.xi, self.s, self.t
         h, p = self.h, self.params
         t_g = self.T_g
-        tc = (_STAGES * h).tolist()
+        c0, c1, c2, c3 = (_STAGES * h).tolist()
         xT = xi.reshape(3, 1)  # the stepper's transposed layout (what its step() wraps)
+        step = self._stepper.step_T
         for j in range(self.n_sub):
-            xT, stages = self._stepper.step_T(xT)
+            xT, stages = step(xT)
             # sdot at the four RK4 stages, s held (sampled stop)
-            x1 = stages[:, 0].tolist()
-            r0, r1, r2, r3 = (rate_scalar(t + c, s, x, p) for c, x in zip(tc, x1, strict=True))
+            x0, x1, x2, x3 = stages[:, 0].tolist()
+            r0, r1 = rate_scalar(t + c0, s, x0, p), rate_scalar(t + c1, s, x1, p)
+            r2, r3 = rate_scalar(t + c2, s, x2, p), rate_scalar(t + c3, s, x3, p)
             s_new = s + (h / 6.0) * (r0 + 2.0 * (r1 + r2) + r3)
             t = (self._k * self.n_sub + j + 1) * h
             if s < p.D <= s_new:
