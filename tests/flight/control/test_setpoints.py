@@ -99,3 +99,41 @@ async def test_tracking_leaders_remove_px4_sih_s_velocity_deficit(tmp_path):
         worst[mode] = max(err)
     assert worst["paper"] > 1.0, worst
     assert worst["tracking-leaders"] < 0.5 * worst["paper"], worst
+
+
+def test_one_agent_setpoint_is_the_arrays_path_to_the_last_bit():
+    # an agent sends its own vehicle's setpoint in plain floats (Outputs._send_one); the
+    # same agent as row 0 of a two-agent Outputs goes through the arrays: the same numbers
+    from types import SimpleNamespace
+
+    from chua_mission.flight.control.setpoints import Outputs
+
+    rng = np.random.default_rng(5)
+    cases = 0
+    for name in ("emulated-ideal", "px4-multicopter", "px4-sih"):
+        prof = resolve_profile(name)
+        for leader in (True, False):
+            if leader and prof.setpoints in ("tracking", "tracking-leaders"):
+                continue  # tracked: the arrays' path for every agent count
+            if not leader and prof.setpoints == "tracking":
+                continue
+            for compensated in (False, True):
+                spec = {"A": SimpleNamespace(profile=prof), "B": SimpleNamespace(profile=prof)}
+                nl = 1 if leader else 0
+                offs = rng.normal(size=(2, 3))
+                one = Outputs(["A"], nl, spec, offs[:1], 5.0, 0.02, compensated)
+                two = Outputs(["A", "B"], 2 * nl, spec, offs, 5.0, 0.02, compensated)
+                assert one.kinds[0] == two.kinds[0]
+                for _ in range(50):
+                    P, V, CMD = rng.normal(size=(2, 3)), rng.normal(size=(2, 3)), \
+                        rng.normal(size=(2, 2))
+                    C = rng.normal(size=(2, 2))
+                    got, want = [], []
+                    one.send([SimpleNamespace(send_setpoint=lambda *a, **k: got.append((a, k)))],
+                             P[:1], V[:1], CMD[:1], 7, carried=C[:1])
+                    two.send([SimpleNamespace(send_setpoint=lambda *a, **k: want.append((a, k))),
+                              SimpleNamespace(send_setpoint=lambda *a, **k: None)],
+                             P, V, CMD, 7, carried=C)
+                    assert len(got) == 1 and repr(got) == repr(want)  # repr: -0.0 too
+                    cases += 1
+    assert cases == 50 * 2 * 5  # emulated-ideal 2 + 2, px4-multicopter 2 + 2, px4-sih 2

@@ -95,6 +95,11 @@ class Outputs:
         predicted ones, module docstring; None or not compensated: V's); now: the flight time
         of a real-time flight (the tracking targets advance by the time since the previous
         send), None in lockstep (one period per send)."""
+        if self.n == 1 and self.tracker is None:  # an agent's own vehicle
+            if skip is None or not skip[0]:
+                self._send_one(links[0], P[0].tolist(), V[0].tolist(), CMD[0].tolist(), ms,
+                               carried)
+            return
         n, nl, ff, alt = self.n, self.nl, self.ff, self.alt
         Vc = V[:, :2] if carried is None or not self.compensated else \
             np.asarray(carried, dtype=float)
@@ -146,6 +151,29 @@ class Outputs:
                                        acc=SPN[j])
             else:
                 links[j].send_setpoint(ms, cmd.MASK_ACCELERATION, acc=SPN[j])
+
+
+    def _send_one(self, link: Any, p: list[float], v: list[float], c: list[float], ms: int,
+                  carried: np.ndarray | None) -> None:
+        """:meth:`send` of one agent without tracking, in plain floats (the same operations
+        on the same numbers as the arrays' path; ENU -> NED: north, east, up * -1)."""
+        e = self.alt - p[2]
+        if self.nl:  # a leader: velocity
+            link.send_setpoint(ms, cmd.MASK_VELOCITY, vel=[c[1], c[0], climb_velocity(e) * -1.0])
+            return
+        vc = v[:2] if carried is None or not self.compensated else \
+            np.asarray(carried, dtype=float).reshape(2).tolist()
+        ax, ay = c
+        if self.drag.any():  # the acceleration the autopilot needs against its drag
+            d = float(self.drag[0])
+            ax, ay = ax + d * vc[0], ay + d * vc[1]
+        acc = [ay, ax, climb_acceleration(e, v[2]) * -1.0]
+        if self.ff[0]:
+            vt = [vc[1] + c[1] * self.period, vc[0] + c[0] * self.period,
+                  climb_velocity(e) * -1.0]
+            link.send_setpoint(ms, cmd.MASK_VELOCITY_ACCELERATION, vel=vt, acc=acc)
+        else:
+            link.send_setpoint(ms, cmd.MASK_ACCELERATION, acc=acc)
 
 
 def hold_setpoint(ms: int, sid: int, leader: bool, up: float, vel: np.ndarray, alt: float,
