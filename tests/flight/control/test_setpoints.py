@@ -101,6 +101,14 @@ async def test_tracking_leaders_remove_px4_sih_s_velocity_deficit(tmp_path):
     assert worst["tracking-leaders"] < 0.5 * worst["paper"], worst
 
 
+class _Recorder:
+    def __init__(self, calls: list) -> None:
+        self.calls = calls
+
+    def send_setpoint(self, *a, **k) -> None:
+        self.calls.append((a, k))
+
+
 def test_one_agent_setpoint_is_the_arrays_path_to_the_last_bit():
     # an agent sends its own vehicle's setpoint in plain floats (Outputs._send_one); the
     # same agent as row 0 of a two-agent Outputs goes through the arrays: the same numbers
@@ -129,11 +137,8 @@ def test_one_agent_setpoint_is_the_arrays_path_to_the_last_bit():
                         rng.normal(size=(2, 2))
                     C = rng.normal(size=(2, 2))
                     got, want = [], []
-                    one.send([SimpleNamespace(send_setpoint=lambda *a, **k: got.append((a, k)))],
-                             P[:1], V[:1], CMD[:1], 7, carried=C[:1])
-                    two.send([SimpleNamespace(send_setpoint=lambda *a, **k: want.append((a, k))),
-                              SimpleNamespace(send_setpoint=lambda *a, **k: None)],
-                             P, V, CMD, 7, carried=C)
+                    one.send([_Recorder(got)], P[:1], V[:1], CMD[:1], 7, carried=C[:1])
+                    two.send([_Recorder(want), _Recorder([])], P, V, CMD, 7, carried=C)
                     assert len(got) == 1 and repr(got) == repr(want)  # repr: -0.0 too
                     cases += 1
     assert cases == 50 * 2 * 5  # emulated-ideal 2 + 2, px4-multicopter 2 + 2, px4-sih 2
