@@ -188,8 +188,9 @@ class FlightLog:
             self._tlogs[name] = TlogWriter(self.dir / "links" / f"{safe}.tlog")
         return self._tlogs[name]
 
-    def trajectory_rows(self, rows: Iterable[tuple]) -> None:
-        """Append rows (in TRAJECTORY_COLUMNS order) and flush them to the file.
+    def trajectory_rows(self, rows: Iterable[tuple], flush: bool = True) -> None:
+        """Append rows (in TRAJECTORY_COLUMNS order) and flush them to the file (``flush``
+        False: they stay in the file's buffer until a later flush or the close).
 
         Fields are numbers and plain identifiers (no commas or quotes), so rows are joined
         directly (csv quoting is not needed and costs most of the time at 1500 rows/s).
@@ -204,7 +205,8 @@ class FlightLog:
         self.rows += len(lines)
         if lines:
             self._traj_fh.write("\n".join(lines) + "\n")
-        self._traj_fh.flush()
+        if flush:
+            self._traj_fh.flush()
 
     def event(self, t: float | None, kind: str, **fields: Any) -> None:
         rec = {"t": t, "wall": time.time(), "event": kind}

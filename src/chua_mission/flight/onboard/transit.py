@@ -294,13 +294,19 @@ def _law(onboard: Onboard, generating: Any, look: Any, P: np.ndarray, V: np.ndar
     return law.velocity, law.sdot_applied, None, flags
 
 
+# periods between flushes of the agent's trajectory.csv (half a second at 50 Hz: one write
+# system call instead of 25; the rows reach the file at the latest when the log closes)
+FLUSH_PERIODS = 25
+
+
 def _log_period(onboard: Onboard, P: np.ndarray, V: np.ndarray, kind: str, CMD: np.ndarray,
                 last_sdot: float) -> None:
     """The period's trajectory row."""
     onboard.f.log.trajectory_rows([
         (onboard.t, onboard.aid, onboard.sid, P[0, 0], P[0, 1], P[0, 2], V[0, 0], V[0, 1], kind,
          CMD[0, 0], CMD[0, 1], math.nan, math.nan,
-         "" if math.isnan(last_sdot) else "%.6f" % last_sdot, "")])  # noqa: UP031
+         "" if math.isnan(last_sdot) else "%.6f" % last_sdot, "")],  # noqa: UP031
+        flush=onboard.seq % FLUSH_PERIODS == 0)
 
 
 async def own_sample(f: Any, link: Any, used: tuple[int, int], earliest: float = 0.0) -> bool:
