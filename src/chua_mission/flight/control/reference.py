@@ -17,6 +17,7 @@ the coming period before it sends, this needs no look-ahead of anything it does 
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
 
@@ -26,6 +27,10 @@ from chua_mission.model.oscillator import ChuaParams, ChuaStepper
 from chua_mission.model.schedule import RateParams, rate, rate_scalar
 
 _STAGES = np.array([0.0, 0.5, 0.5, 1.0])  # RK4 stage times, fractions of the step
+# control periods integrated in one go: the reference depends on nothing measured, and one
+# batch every half second (at 50 Hz) costs the agent less CPU than one period at a time
+# in each wake-up, its code and data cold
+AHEAD = 25
 
 
 class ReferenceGenerator:
@@ -41,7 +46,7 @@ class ReferenceGenerator:
     """
 
     __slots__ = ("p_s", "p_goal", "D", "u", "params", "chua", "h", "n_sub", "period",
-                 "_stepper", "xi", "s", "t", "T_g", "_k", "_next")
+                 "_stepper", "xi", "s", "t", "T_g", "_k", "_next", "_ahead")
 
     def __init__(self, p_s: np.ndarray, p_goal: np.ndarray, chua: ChuaParams, xi0: np.ndarray,
                  schedule: RateParams, h: float, period: float):
@@ -65,7 +70,9 @@ class ReferenceGenerator:
         self.t = 0.0
         self.T_g: float | None = None
         self._k = 0
-        self._next = self._integrate()  # (xi, s, t_g) at the end of the coming period
+        self._ahead: collections.deque = collections.deque()  # the periods after _next
+        self._next = self._integrate(self.xi, self.s, self.T_g, 0)  # (xi, s, t_g) at the
+        # end of the coming period
 
     @property
     def r(self) -> np.ndarray:
@@ -76,11 +83,12 @@ class ReferenceGenerator:
     def arrived(self) -> bool:
         return self.T_g is not None
 
-    def _integrate(self) -> tuple[np.ndarray, float, float | None]:
-        """Integrate one control period from the current state (does not commit it)."""
-        xi, s, t = self.xi, self.s, self.t
+    def _integrate(self, xi: np.ndarray, s: float, t_g: float | None,
+                   k: int) -> tuple[np.ndarray, float, float | None]:
+        """Integrate control period ``k`` (from t = k T) on from the state (xi, s, T_g) at
+        its start (commits nothing)."""
+        t = k * self.period
         h, p = self.h, self.params
-        t_g = self.T_g
         c0, c1, c2, c3 = (_STAGES * h).tolist()
         xT = xi.reshape(3, 1)  # the stepper's transposed layout (what its step() wraps)
         step = self._stepper.step_T
@@ -91,7 +99,7 @@ class ReferenceGenerator:
             r0, r1 = rate_scalar(t + c0, s, x0, p), rate_scalar(t + c1, s, x1, p)
             r2, r3 = rate_scalar(t + c2, s, x2, p), rate_scalar(t + c3, s, x3, p)
             s_new = s + (h / 6.0) * (r0 + 2.0 * (r1 + r2) + r3)
-            t = (self._k * self.n_sub + j + 1) * h
+            t = (k * self.n_sub + j + 1) * h
             if s < p.D <= s_new:
                 s_new = p.D
                 if t_g is None:
@@ -116,4 +124,9 @@ class ReferenceGenerator:
         self.xi, self.s, self.T_g = self._next
         self._k += 1
         self.t = self._k * self.period
-        self._next = self._integrate()
+        if not self._ahead:  # the coming AHEAD periods in one go (the same numbers)
+            state, k = self._next, self._k
+            for j in range(AHEAD):
+                state = self._integrate(*state, k + j)
+                self._ahead.append(state)
+        self._next = self._ahead.popleft()
