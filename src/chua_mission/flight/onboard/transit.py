@@ -76,11 +76,12 @@ async def own_transit(onboard: Onboard) -> None:
     last_cmd, last_sdot, flags = (math.nan, math.nan), math.nan, 0
     used = (-1, -1)
     seq = 0
+    waiter = OwnSample(f, link)
     period_start = time.perf_counter()
     while True:
         # real time: no faster than twice the rate whatever the telemetry does
         earliest = 0.0 if f.lockstep else period_start + 0.5 * f.period
-        if seq > 0 and await _late_sample(onboard, link, used, earliest):
+        if seq > 0 and await _late_sample(onboard, link, waiter, used, earliest):
             return
         period_start = time.perf_counter()
         local = link.telemetry.local
@@ -156,12 +157,12 @@ def _lookahead(onboard: Onboard) -> Any:
                           f.settings.rate_hz)
 
 
-async def _late_sample(onboard: Onboard, link: Any, used: tuple[int, int],
-                       earliest: float) -> bool:
+async def _late_sample(onboard: Onboard, link: Any, waiter: OwnSample,
+                       used: tuple[int, int], earliest: float) -> bool:
     """No newer own sample in time: the period is late (it reuses the last one); True, after
     holding, once the own autopilot's telemetry is stale."""
     f = onboard.f
-    if await own_sample(f, link, used, earliest):
+    if await waiter.wait(used, earliest):
         return False
     onboard.counters["late_periods"] += 1
     if time.monotonic() - link.telemetry.local_at > f.settings.telemetry_timeout_s:
@@ -309,43 +310,56 @@ def _log_period(onboard: Onboard, P: np.ndarray, V: np.ndarray, kind: str, CMD: 
         flush=onboard.seq % FLUSH_PERIODS == 0)
 
 
-async def own_sample(f: Any, link: Any, used: tuple[int, int], earliest: float = 0.0) -> bool:
-    """Wait for a LOCAL_POSITION_NED newer than ``used`` (count, time_boot_ms; lockstep:
-    a later vehicle time), and not before ``earliest`` (perf_counter; real time: no
-    faster than twice the rate whatever the telemetry does); False if none came in
-    time. One future and at most two timer handles a period (asyncio.wait_for would wrap
-    the wait in a task every period: a measurable share of an agent's CPU at 50 Hz)."""
-    timeout = LOCKSTEP_WATCHDOG_S if f.lockstep else 1.5 * f.period
+class OwnSample:
+    """Waits for the own vehicle's next LOCAL_POSITION_NED (:meth:`wait`); made once per
+    transit, so a period makes one future and at most two timer handles, nothing else
+    (asyncio.wait_for would wrap the wait in a task every period: a measurable share of an
+    agent's CPU at 50 Hz)."""
 
-    def new() -> bool:
-        if f.lockstep:
-            return link.telemetry.local.time_boot_ms > used[1]
-        return link.local_count > used[0]
+    __slots__ = ("link", "lockstep", "timeout", "used", "earliest", "fut", "_arrived_cb")
 
-    loop = asyncio.get_running_loop()
-    wait_s = earliest - time.perf_counter()
-    if new() and wait_s <= 0:
-        return True
-    fut = loop.create_future()
+    def __init__(self, f: Any, link: Any) -> None:
+        self.link, self.lockstep = link, f.lockstep
+        self.timeout = LOCKSTEP_WATCHDOG_S if f.lockstep else 1.5 * f.period
+        self.used, self.earliest, self.fut = (-1, -1), 0.0, None
+        self._arrived_cb = self._arrived
 
-    def ready(value: bool) -> None:
+    def _new(self) -> bool:
+        if self.lockstep:
+            return self.link.telemetry.local.time_boot_ms > self.used[1]
+        return self.link.local_count > self.used[0]
+
+    @staticmethod
+    def _ready(fut: asyncio.Future, value: bool) -> None:
         if not fut.done():
             fut.set_result(value)
 
-    def arrived(lk) -> None:
-        if new():
-            early = earliest - time.perf_counter()
+    def _arrived(self, lk: Any) -> None:
+        if self._new():
+            early = self.earliest - time.perf_counter()
             if early > 0:
-                loop.call_later(early, ready, True)
+                asyncio.get_running_loop().call_later(early, self._ready, self.fut, True)
             else:
-                ready(True)
+                self._ready(self.fut, True)
 
-    link.on_local = arrived
-    timer = loop.call_later(max(timeout, wait_s), ready, False)
-    if new():
-        arrived(link)
-    try:
-        return await fut or new()
-    finally:
-        timer.cancel()
-        link.on_local = None
+    async def wait(self, used: tuple[int, int], earliest: float = 0.0) -> bool:
+        """A LOCAL_POSITION_NED newer than ``used`` (count, time_boot_ms; lockstep: a later
+        vehicle time), and not before ``earliest`` (perf_counter; real time: no faster than
+        twice the rate whatever the telemetry does); False if none came in time."""
+        self.used, self.earliest = used, earliest
+        wait_s = earliest - time.perf_counter()
+        if wait_s <= 0 and self._new():
+            return True
+        loop = asyncio.get_running_loop()
+        fut = self.fut = loop.create_future()
+        link = self.link
+        link.on_local = self._arrived_cb
+        timer = loop.call_later(max(self.timeout, wait_s), self._ready, fut, False)
+        if self._new():
+            self._arrived(link)
+        try:
+            return await fut or self._new()
+        finally:
+            timer.cancel()
+            link.on_local = None
+            self.fut = None
