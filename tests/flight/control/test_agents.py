@@ -291,3 +291,22 @@ def test_follower_groups_give_every_follower_its_own_step_bit_for_bit(seed):
     assert len(groups.groups) == n_groups
     groups.step(np.array([pos[a] for a in ids]), np.array([vel[a] for a in ids]), got)
     assert got.tobytes() == want.tobytes()
+
+
+def test_reference_generator_batches_give_the_one_period_numbers(monkeypatch):
+    # leader 1 integrates AHEAD periods in one go; one period at a time gives the same bits
+    from chua_mission.flight.control import reference
+
+    def run() -> list[bytes]:
+        ref = ReferenceGenerator(P_S, GOAL, CHUA, np.array([0.7, 0.1, -0.2]), RATE, 0.005, 0.02)
+        out = []
+        for _ in range(3 * reference.AHEAD + 7):
+            out.append(ref.xi.tobytes() + np.array([ref.s, ref.period_rate(), ref.t]).tobytes())
+            ref.advance()
+        return out
+
+    batched = run()
+    monkeypatch.setattr(reference, "AHEAD", 1)
+    assert run() == batched
+    monkeypatch.setattr(reference, "AHEAD", 3)
+    assert run() == batched
