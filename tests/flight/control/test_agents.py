@@ -300,7 +300,7 @@ def test_reference_generator_batches_give_the_one_period_numbers(monkeypatch):
     def run() -> list[bytes]:
         ref = ReferenceGenerator(P_S, GOAL, CHUA, np.array([0.7, 0.1, -0.2]), RATE, 0.005, 0.02)
         out = []
-        for _ in range(3 * reference.AHEAD + 7):
+        for _ in range(3 * 25 + 7):
             out.append(ref.xi.tobytes() + np.array([ref.s, ref.period_rate(), ref.t]).tobytes())
             ref.advance()
         return out
