@@ -99,7 +99,13 @@ class Outputs:
             if skip is None or not skip[0]:
                 self._send_one(links[0], P[0].tolist(), V[0].tolist(), CMD[0].tolist(), ms,
                                carried)
-            return
+        else:
+            self._send_arrays(links, P, V, CMD, ms, skip, carried, now)
+
+    def _send_arrays(self, links: Sequence[Any], P: np.ndarray, V: np.ndarray,
+                     CMD: np.ndarray, ms: int, skip: Sequence[bool] | None,
+                     carried: np.ndarray | None, now: float | None) -> None:
+        """:meth:`send` on the arrays (every agent count, tracking)."""
         n, nl, ff, alt = self.n, self.nl, self.ff, self.alt
         Vc = V[:, :2] if carried is None or not self.compensated else \
             np.asarray(carried, dtype=float)

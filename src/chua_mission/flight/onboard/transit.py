@@ -74,10 +74,7 @@ async def own_transit(onboard: Onboard) -> None:
     generating, sample = await _begin(onboard, link, start)
     look = _lookahead(onboard)
     last_cmd, last_sdot, flags = (math.nan, math.nan), math.nan, 0
-    used = (-1, -1)
-    seq = 0
-    waiter = OwnSample(f, link)
-    period_start = time.perf_counter()
+    used, seq, waiter, period_start = (-1, -1), 0, OwnSample(f, link), time.perf_counter()
     while True:
         # real time: no faster than twice the rate whatever the telemetry does
         earliest = 0.0 if f.lockstep else period_start + 0.5 * f.period
