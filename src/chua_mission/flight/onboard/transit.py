@@ -13,7 +13,7 @@ import numpy as np
 from chua_mission.flight.control.agents import Leader
 from chua_mission.flight.control.latency import aged_positions
 from chua_mission.flight.control.records import FollowerCommand
-from chua_mission.flight.control.setpoints import Outputs, mission_states
+from chua_mission.flight.control.setpoints import Outputs
 from chua_mission.flight.control.stepping import step_agent
 from chua_mission.flight.phase import Phase
 from chua_mission.flight.settings import LOCKSTEP_WATCHDOG_S
@@ -24,7 +24,7 @@ from chua_mission.flight.swarm.wire import (
     STATE_RATE_STALE,
     STOP,
 )
-from chua_mission.flight.vehicle.health import NON_FINITE, left_our_control, non_finite_rows
+from chua_mission.flight.vehicle.health import NON_FINITE, finite_sample, left_our_control
 
 
 class Onboard(Protocol):
@@ -67,18 +67,18 @@ async def own_transit(onboard: Onboard) -> None:
     f.phase = f.phase.to(Phase.TRANSIT)
     link, frame = f.conn.link, f.conn.frame
     offs = np.array([[*frame.offset, frame.up]])
+    origin = offs[0].tolist()
     out = Outputs([aid], 1 if onboard.is_leader else 0, f.spec, offs, f.world.altitude,
                   f.period, f.settings.delay_compensation, f.settings.link_delay_s)
     horizon, delay = f.settings.max_time_s or f.mission.T, f.settings.link_delay_s
     generating, sample = await _begin(onboard, link, start)
     look = _lookahead(onboard)
     last_cmd, last_sdot, flags = (math.nan, math.nan), math.nan, 0
-    used, seq = (-1, -1), 0
-    period_start = time.perf_counter()
+    used, seq, waiter, period_start = (-1, -1), 0, OwnSample(f, link), time.perf_counter()
     while True:
         # real time: no faster than twice the rate whatever the telemetry does
         earliest = 0.0 if f.lockstep else period_start + 0.5 * f.period
-        if seq > 0 and await _late_sample(onboard, link, used, earliest):
+        if seq > 0 and await _late_sample(onboard, link, waiter, used, earliest):
             return
         period_start = time.perf_counter()
         local = link.telemetry.local
@@ -86,10 +86,9 @@ async def own_transit(onboard: Onboard) -> None:
         onboard.seq = seq
         t_valid, sample = _period_time(onboard, local, start, generating, sample)
         f.t = onboard.t
-        tel = np.array([[local.x, local.y, local.z, local.vx, local.vy, local.vz]], dtype=float)
-        if await _own_vehicle_lost(onboard, tel):
+        if await _own_vehicle_lost(onboard, local):
             return
-        P, V = mission_states(tel, offs)  # over a radio: P predicted to now
+        P, V = own_states(local, origin)  # over a radio: P predicted to now
         P = aged_positions(P, V, (link.telemetry.local_at,), delay, f.lockstep)
         onboard.last = (P[0].copy(), V[0].copy())
         onboard.sock.send(onboard.sender.pack_state(t_valid, seq, P[0, :2], P[0, 2], V[0, :2],
@@ -154,12 +153,12 @@ def _lookahead(onboard: Onboard) -> Any:
                           f.settings.rate_hz)
 
 
-async def _late_sample(onboard: Onboard, link: Any, used: tuple[int, int],
-                       earliest: float) -> bool:
+async def _late_sample(onboard: Onboard, link: Any, waiter: OwnSample,
+                       used: tuple[int, int], earliest: float) -> bool:
     """No newer own sample in time: the period is late (it reuses the last one); True, after
     holding, once the own autopilot's telemetry is stale."""
     f = onboard.f
-    if await own_sample(f, link, used, earliest):
+    if await waiter.wait(used, earliest):
         return False
     onboard.counters["late_periods"] += 1
     if time.monotonic() - link.telemetry.local_at > f.settings.telemetry_timeout_s:
@@ -193,11 +192,20 @@ def _period_time(onboard: Onboard, local: Any, start: Any, generating: Any,
 STOP_WAIT_S = 1.0
 
 
-async def _own_vehicle_lost(onboard: Onboard, tel: np.ndarray) -> bool:
+def own_states(local: Any, o: list[float]) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`~chua_mission.flight.control.setpoints.mission_states` of the own
+    LOCAL_POSITION_NED with its local origin ``o`` (east, north, up), (1, 3) each, from its
+    floats (the same numbers: an axis swap, the sign of down flipped, the origin added; two
+    small arrays instead of six numpy passes)."""
+    return (np.array([[local.y + o[0], local.x + o[1], local.z * -1.0 + o[2]]]),
+            np.array([[local.vy, local.vx, local.vz * -1.0]]))
+
+
+async def _own_vehicle_lost(onboard: Onboard, local: Any) -> bool:
     """True (the transit ends) if the own telemetry is not a number (the agent holds) or the
     vehicle left our control (a failsafe, a pilot, or the station's hold after its STOP)."""
     f = onboard.f
-    if non_finite_rows(tel).size:
+    if not finite_sample(local):
         await onboard.hold(NON_FINITE)
         return True
     why = left_our_control(f.conn.link.telemetry, f.conn.flavour)
@@ -283,52 +291,71 @@ def _law(onboard: Onboard, generating: Any, look: Any, P: np.ndarray, V: np.ndar
     return law.velocity, law.sdot_applied, None, flags
 
 
+# periods between flushes of the agent's trajectory.csv (half a second at 50 Hz: one write
+# system call instead of 25; the rows reach the file at the latest when the log closes)
+FLUSH_PERIODS = 25
+
+
 def _log_period(onboard: Onboard, P: np.ndarray, V: np.ndarray, kind: str, CMD: np.ndarray,
                 last_sdot: float) -> None:
     """The period's trajectory row."""
     onboard.f.log.trajectory_rows([
         (onboard.t, onboard.aid, onboard.sid, P[0, 0], P[0, 1], P[0, 2], V[0, 0], V[0, 1], kind,
          CMD[0, 0], CMD[0, 1], math.nan, math.nan,
-         "" if math.isnan(last_sdot) else "%.6f" % last_sdot, "")])  # noqa: UP031
+         "" if math.isnan(last_sdot) else "%.6f" % last_sdot, "")],  # noqa: UP031
+        flush=onboard.seq % FLUSH_PERIODS == 0)
 
 
-async def own_sample(f: Any, link: Any, used: tuple[int, int], earliest: float = 0.0) -> bool:
-    """Wait for a LOCAL_POSITION_NED newer than ``used`` (count, time_boot_ms; lockstep:
-    a later vehicle time), and not before ``earliest`` (perf_counter; real time: no
-    faster than twice the rate whatever the telemetry does); False if none came in
-    time. One future and at most two timer handles a period (asyncio.wait_for would wrap
-    the wait in a task every period: a measurable share of an agent's CPU at 50 Hz)."""
-    timeout = LOCKSTEP_WATCHDOG_S if f.lockstep else 1.5 * f.period
+class OwnSample:
+    """Waits for the own vehicle's next LOCAL_POSITION_NED (:meth:`wait`); made once per
+    transit, so a period makes one future and at most two timer handles, nothing else
+    (asyncio.wait_for would wrap the wait in a task every period: a measurable share of an
+    agent's CPU at 50 Hz)."""
 
-    def new() -> bool:
-        if f.lockstep:
-            return link.telemetry.local.time_boot_ms > used[1]
-        return link.local_count > used[0]
+    __slots__ = ("link", "lockstep", "timeout", "used", "earliest", "fut", "_arrived_cb")
 
-    loop = asyncio.get_running_loop()
-    wait_s = earliest - time.perf_counter()
-    if new() and wait_s <= 0:
-        return True
-    fut = loop.create_future()
+    def __init__(self, f: Any, link: Any) -> None:
+        self.link, self.lockstep = link, f.lockstep
+        self.timeout = LOCKSTEP_WATCHDOG_S if f.lockstep else 1.5 * f.period
+        self.used, self.earliest, self.fut = (-1, -1), 0.0, None
+        self._arrived_cb = self._arrived
 
-    def ready(value: bool) -> None:
+    def _new(self) -> bool:
+        if self.lockstep:
+            return self.link.telemetry.local.time_boot_ms > self.used[1]
+        return self.link.local_count > self.used[0]
+
+    @staticmethod
+    def _ready(fut: asyncio.Future, value: bool) -> None:
         if not fut.done():
             fut.set_result(value)
 
-    def arrived(lk) -> None:
-        if new():
-            early = earliest - time.perf_counter()
+    def _arrived(self, lk: Any) -> None:
+        if self._new():
+            early = self.earliest - time.perf_counter()
             if early > 0:
-                loop.call_later(early, ready, True)
+                asyncio.get_running_loop().call_later(early, self._ready, self.fut, True)
             else:
-                ready(True)
+                self._ready(self.fut, True)
 
-    link.on_local = arrived
-    timer = loop.call_later(max(timeout, wait_s), ready, False)
-    if new():
-        arrived(link)
-    try:
-        return await fut or new()
-    finally:
-        timer.cancel()
-        link.on_local = None
+    async def wait(self, used: tuple[int, int], earliest: float = 0.0) -> bool:
+        """A LOCAL_POSITION_NED newer than ``used`` (count, time_boot_ms; lockstep: a later
+        vehicle time), and not before ``earliest`` (perf_counter; real time: no faster than
+        twice the rate whatever the telemetry does); False if none came in time."""
+        self.used, self.earliest = used, earliest
+        wait_s = earliest - time.perf_counter()
+        if wait_s <= 0 and self._new():
+            return True
+        loop = asyncio.get_running_loop()
+        fut = self.fut = loop.create_future()
+        link = self.link
+        link.on_local = self._arrived_cb
+        timer = loop.call_later(max(self.timeout, wait_s), self._ready, fut, False)
+        if self._new():
+            self._arrived(link)
+        try:
+            return await fut or self._new()
+        finally:
+            timer.cancel()
+            link.on_local = None
+            self.fut = None
