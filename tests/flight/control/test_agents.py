@@ -310,24 +310,3 @@ def test_reference_generator_batches_give_the_one_period_numbers(monkeypatch):
     assert run() == batched
     monkeypatch.setattr(reference, "AHEAD", 3)
     assert run() == batched
-
-
-def test_generating_leader_alone_steps_in_floats_as_the_law_in_arrays():
-    # no leader neighbour (one cluster): GeneratingLeader._step_alone, eq:leader in floats;
-    # the same bits as laws.leader_velocity on the arrays
-    from chua_mission.flight.control.agents import GeneratingLeader
-
-    rng = np.random.default_rng(11)
-    ref = ReferenceGenerator(P_S, GOAL, CHUA, np.array([0.7, 0.0, 0.0]), RATE, 0.005, 0.02)
-    sigma = np.array([1.5, -2.25])
-    g = GeneratingLeader("L1", P_S, GOAL, sigma, {}, {}, 0.5, 0.7, ref)
-    for k in range(200):
-        p = rng.normal(size=2) * 50.0
-        sdot = float(rng.uniform(0.0, 3.0)) if k % 7 else 0.0
-        got = g.step(p, LeaderRelations({}), sdot)
-        pin = p - (ref.p_s + ref.u * ref.s) - sigma
-        want = laws.leader_velocity(ref.u, sdot, np.zeros((0, 2)), np.zeros((0, 2)),
-                                    np.zeros(0), 0.5, 0.7, pin)
-        assert got.velocity.tobytes() == np.asarray(want).tobytes()
-        assert got.error.tobytes() == pin.tobytes() and got.sdot_applied == sdot
-        ref.advance()

@@ -151,23 +151,10 @@ class GeneratingLeader:
         broadcast for the period (from :meth:`start_rate` or the previous :meth:`advance`).
         """
         rel = _stack(self._nbrs, relations.rel_pos, "rel_pos")  # (k, 2)
-        if not self._nbrs:  # no leader neighbour (one cluster): the same numbers in floats
-            return self._step_alone(own_position, float(sdot))
         pin_error = np.asarray(own_position, dtype=float) - self._reference.r - self.sigma
         v = laws.leader_velocity(self.u, sdot, rel, self._sigma_diff, self._weights,
                                  self.k_c, self.k_g, pin_error)
         return LeaderCommand(np.asarray(v, dtype=float), float(sdot), False, pin_error)
-
-    def _step_alone(self, own_position: Vec, sdot: float) -> LeaderCommand:
-        """:meth:`step` without leader neighbours: eq:leader's operations in plain floats, in
-        the arrays' order (r = p_s + u s; p - r - sigma; u sdot - k_g pin)."""
-        ref = self._reference
-        (p0, p1), (a0, a1) = np.asarray(own_position, dtype=float).tolist(), ref.p_s.tolist()
-        (u0, u1), (g0, g1), s = ref.u.tolist(), self.sigma.tolist(), ref.s
-        e0, e1 = p0 - (a0 + u0 * s) - g0, p1 - (a1 + u1 * s) - g1
-        k_g = self.k_g
-        return LeaderCommand(np.array([u0 * sdot - k_g * e0, u1 * sdot - k_g * e1]), sdot,
-                             False, np.array([e0, e1]))
 
     def advance(self, dt: float) -> RateSample:
         """Integrate oscillator and schedule over one control period of ``dt`` s.
