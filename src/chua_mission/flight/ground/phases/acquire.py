@@ -59,7 +59,7 @@ def inside(past, station: np.ndarray, tol: float) -> bool:
     overshot its station and is coming back is slow over the window, but not settled (real
     ArduCopter SITL, back from a flight's goal, entered the transit 0.5 m off, still moving
     at 0.25 m/s, its first 5 s flown at 3x the error of a flight from the ground)."""
-    return all(float(np.linalg.norm(q - station)) < tol for q in past)
+    return bool((np.linalg.norm(np.asarray(past) - station, axis=1) < tol).all())
 
 
 def stations(f: Flight) -> dict[str, np.ndarray]:
