@@ -62,9 +62,11 @@ async def test_thirty_emulated_px4_sih_acquire_the_shipped_swarm_mission(tmp_pat
 
 async def test_a_timed_out_acquisition_names_who_was_not_there(tmp_path):
     settings = replace(load_flight_settings(load_mission(SMALL)), start="acquire",
-                       acquire_timeout_s=0.5)
+                       acquire_timeout_s=3.0)
 
-    # vehicle 2 hovers 600 m from the stations, the others on theirs. Not 60 m: lockstep gives
+    # vehicle 2 hovers 600 m from the stations, the others on theirs (3 s: a full rest
+    # window of vehicle time for them on a busy machine too; at 0.5 s the others were
+    # "still moving" there, their window not yet full). Not 60 m: lockstep gives
     # up only when the limit has passed in vehicle time and in wall time, and a quiet machine
     # flies 0.5 s of wall time as several seconds of vehicle time, enough to close 60 m
     def configure(cfgs):
@@ -72,7 +74,7 @@ async def test_a_timed_out_acquisition_names_who_was_not_there(tmp_path):
                                                  *c.initial_position_ned[1:]))
                 if c.system_id == 2 else c for c in cfgs]
 
-    with pytest.raises(FlightRefused, match=r"could not reach the stations within 0.5 s: "
+    with pytest.raises(FlightRefused, match=r"could not reach the stations within 3 s: "
                        r"1 not there at the end \(L2 \d+\.\d\d m off \(tolerance 0\.50 m\)\)"):
         await run_demo(load_mission(SMALL), trial=1, log_dir=tmp_path / "log", T=0.5,
                        ideal=False, settings=settings, configure=configure,
