@@ -6,7 +6,9 @@ here is skipped, with a message naming the variable.
 
 One PX4 SIH fleet and one ArduCopter SITL fleet of three each serve the whole session (PX4
 instance numbers are machine-wide; ArduCopter takes ~41 s to be ready); the flights run one
-after the other on them, each through the real command line.
+after the other on them, each through the real command line. The three ArduCopters' links are
+UDP (`sitl start --ardupilot-link udp`: what `--impair` impairs); the larger ArduCopter fleets
+of test_sitl_b_*.py keep the launcher's default, TCP.
 """
 
 from __future__ import annotations
@@ -66,14 +68,14 @@ class Fleet:
         self.kind, self.instances, self.run_dir = kind, instances, run_dir
 
 
-def _start(kind: str, n: int, sitl: Path, run_dir: Path) -> Fleet:
+def _start(kind: str, n: int, sitl: Path, run_dir: Path, link: str = "tcp") -> Fleet:
     from chua_mission import sitl as launcher
 
     ap = sitl / "ardupilot"
     insts = launcher.start([kind] * n, run_dir, px4=str(sitl / "px4" / "bin" / "px4"),
                            arducopter=str(ap / "arducopter"),
                            ardupilot_defaults=[str(ap / "copter.parm"), str(ap / "no-fpe.parm")],
-                           fresh=True)
+                           fresh=True, ardupilot_link=link)
     try:
         from chua_mission.profiles import resolve_profile
 
@@ -86,7 +88,7 @@ def _start(kind: str, n: int, sitl: Path, run_dir: Path) -> Fleet:
     return Fleet(kind, insts, run_dir)
 
 
-def _fleet_fixture(kind: str):
+def _fleet_fixture(kind: str, link: str = "tcp"):
     # package scope: stopped after the last test here, not at the session's end (the chain
     # runs first: a session fleet would idle on the CPU under every later test)
     @pytest.fixture(scope="package")
@@ -94,7 +96,7 @@ def _fleet_fixture(kind: str):
         from chua_mission import sitl as launcher
 
         run = tmp_path_factory.mktemp(f"sitl-{kind}")
-        fleet = _start(kind, 3, sitl_dir, run)
+        fleet = _start(kind, 3, sitl_dir, run, link)
         yield fleet
         launcher.stop(run)
 
@@ -102,7 +104,7 @@ def _fleet_fixture(kind: str):
 
 
 px4_fleet = _fleet_fixture("px4")
-ardupilot_fleet = _fleet_fixture("ardupilot")
+ardupilot_fleet = _fleet_fixture("ardupilot", "udp")
 
 
 PROFILES = {"px4": "px4-sih", "ardupilot": "arducopter-sitl"}  # identified on these builds

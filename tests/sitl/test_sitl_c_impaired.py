@@ -1,6 +1,6 @@
-"""Real PX4 SIH over impaired links, in real time (`fly --impair`, mavlink/impair.py on every
-UDP vehicle link both ways): burst loss with delay and jitter; real ArduCopter SITL with its
-leaders' rate over the same radio. (One vehicle cut off in the
+"""Real PX4 SIH and ArduCopter SITL over impaired links, in real time (`fly --impair`,
+mavlink/impair.py on every UDP vehicle link both ways and on the swarm network): burst loss
+with delay and jitter. (One vehicle cut off in the
 transit is failed within the stale timeout: docs/emulator.md; a cut timed from the link's
 opening lands in the transit only by the fleet's state, so it is not a test here.) Named to
 run before test_sitl_flights.py, whose last PX4 flight kills the session fleet's L3."""
@@ -50,18 +50,19 @@ def test_three_px4_leaders_fly_a_lossy_late_reordering_radio_complete(px4_fleet,
         assert formation_rms([r for r in rows if r["agent"] == a]) < bound, a
 
 
-# ArduCopter: the launcher's vehicle links are TCP (SERIAL0), which the impairment layer (UDP
-# only) does not touch; what rides the radio here is the swarm network, leader 1's signed
-# rate to the other leaders, late, lost and reordered (so the rate extrapolation only)
-ARDU_RADIO_FLIGHT = "extrapolate_rate = true\n"
+# ArduCopter: the session fleet's vehicle links are UDP (`sitl start --ardupilot-link udp`),
+# so the radio impairs them both ways, as PX4's, and leader 1's signed rate on the swarm network
 ARDU_CLEAN_MAX_RMS = (0.088, 0.117, 0.134)  # m, L1-L3, the most measured on clean links
 
 
-def test_three_arducopter_leaders_fly_their_rate_over_a_lossy_late_radio(ardupilot_fleet,
-                                                                          tmp_path):
-    # measured 2026-12-24 on fresh fleets: clean 0.077 / 0.112 / 0.128 m, this radio
-    # 0.077 / 0.111 / 0.127 m with the extrapolation, 0.079 / 0.122 / 0.142 m without
-    s, rows = _radio_flight(ardupilot_fleet, ARDU_RADIO_FLIGHT, tmp_path)
+def test_three_arducopter_leaders_fly_a_lossy_late_radio_on_every_link(ardupilot_fleet,
+                                                                       tmp_path):
+    # measured 2026-12-24 on a fresh fleet with UDP links, seed 3: clean 0.078 / 0.114 /
+    # 0.129 m, over this radio 0.114 / 0.166 / 0.189 m (the rate alone on the radio, TCP
+    # vehicle links: 0.077 / 0.111 / 0.127 m)
+    s, rows = _radio_flight(ardupilot_fleet, RADIO_FLIGHT, tmp_path)
+    links = s["impairment"]["vehicle_links"]
+    assert all(v["in"]["lost"] > 0 and v["out"]["lost"] > 0 for v in links.values()), links
     net = s["impairment"]["swarm_network"]
     assert net["total"]["lost"] > 0 and net["total"]["reordered"] > 0, net
     for a, bound in zip(("L1", "L2", "L3"), ARDU_CLEAN_MAX_RMS, strict=True):

@@ -17,6 +17,19 @@ def register(sub: argparse._SubParsersAction) -> None:
         "then `chua-mission fly MISSION --fleet FLEET`. `stop` ends what `start` started.")
     ss = p.add_subparsers(dest="action", metavar="ACTION", required=True)
     st = ss.add_parser("start", help="start a fleet for MISSION")
+    _start_arguments(st)
+    sp = ss.add_parser("stop", help="stop the fleet recorded in the run directory")
+    sp.add_argument("--run-dir", metavar="DIR", default="sitl-run",
+                    help="the run directory `sitl start` recorded the instances in "
+                    "(default ./sitl-run)")
+    sa = ss.add_parser("status", help="list the recorded instances")
+    sa.add_argument("--run-dir", metavar="DIR", default="sitl-run",
+                    help="the run directory `sitl start` recorded the instances in "
+                    "(default ./sitl-run)")
+    p.set_defaults(func=run)
+
+
+def _start_arguments(st: argparse.ArgumentParser) -> None:
     st.add_argument("mission", help="mission file (TOML): one instance per agent")
     st.add_argument("--autopilot", choices=("px4", "ardupilot", "mixed"), default="px4",
                     help="px4 (PX4 SIH), ardupilot (ArduCopter SITL) or mixed (PX4 and "
@@ -29,6 +42,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     st.add_argument("--ardupilot-defaults", metavar="FILE", action="append",
                     help="ArduCopter defaults file(s) (repeatable; default copter.parm beside "
                     "the binary)")
+    st.add_argument("--ardupilot-link", choices=("tcp", "udp"), default="tcp",
+                    help="how ArduCopter's SERIAL0 (fly) and SERIAL1 (agent) reach us: tcp "
+                    "(its TCP servers 5760+10*I, 5762+10*I) or udp (it sends to the same "
+                    "port numbers on UDP, which we bind: the links --impair and the UDP "
+                    "decoder serve); default tcp")
     st.add_argument("--fleet-out", metavar="FILE", required=True,
                     help="where to write the fleet file of the started instances")
     st.add_argument("--run-dir", metavar="DIR", default="sitl-run",
@@ -58,15 +76,6 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "the runner): 1 (real time) when the machine holds it")
     st.add_argument("--no-wait", action="store_true",
                     help="do not wait for the instances to be ready (ArduCopter ~41 s)")
-    sp = ss.add_parser("stop", help="stop the fleet recorded in the run directory")
-    sp.add_argument("--run-dir", metavar="DIR", default="sitl-run",
-                    help="the run directory `sitl start` recorded the instances in "
-                    "(default ./sitl-run)")
-    sa = ss.add_parser("status", help="list the recorded instances")
-    sa.add_argument("--run-dir", metavar="DIR", default="sitl-run",
-                    help="the run directory `sitl start` recorded the instances in "
-                    "(default ./sitl-run)")
-    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -99,7 +108,8 @@ def _start(args: argparse.Namespace) -> int:
     out, profiles, tuning, kinds, wind, speed = _start_plan(args, mission, len(agents))
     insts = sitl.start(kinds, args.run_dir, px4=args.px4, px4_rootfs=args.px4_rootfs,
                        arducopter=args.arducopter, ardupilot_defaults=args.ardupilot_defaults,
-                       fresh=args.fresh, wind=wind, speed=speed)
+                       fresh=args.fresh, wind=wind, speed=speed,
+                       ardupilot_link=args.ardupilot_link)
     if not wind.calm:
         print(f"ArduCopter flies in the wind: {wind.describe()} (SIM_WIND_* in "
               f"{Path(args.run_dir) / 'wind.parm'})")
@@ -209,7 +219,8 @@ def _set_speed(insts, speed: float, kinds, args, wind, tuning):
     sitl.stop(args.run_dir)
     insts = sitl.start(kinds, args.run_dir, px4=args.px4, px4_rootfs=args.px4_rootfs,
                        arducopter=args.arducopter, ardupilot_defaults=args.ardupilot_defaults,
-                       fresh=args.fresh, wind=wind, speed=speed)
+                       fresh=args.fresh, wind=wind, speed=speed,
+                       ardupilot_link=args.ardupilot_link)
     _print_instances(insts)
     asyncio.run(sitl.prepare(insts, say=print, tuning=tuning, speed=speed))
     return insts

@@ -23,7 +23,8 @@ Ports (fixed by the autopilots):
   19410+I meets instance 0's local 19450.
 - ArduCopter instance I serves MAVLink on TCP 5760+10 I (one client at a time); it boots when
   its first client connects, and its pre-arm checks pass ~23 s (LOCAL_POSITION_NED ~41 s)
-  after that.
+  after that. With ``ardupilot_link="udp"`` its SERIAL0 and SERIAL1 send instead to UDP
+  5760+10 I and 5762+10 I on 127.0.0.1, which we bind (``udpin``), and it boots at once.
 
 A PX4 binary folder whose ``px4-*`` command links were flattened into plain files (a copy that
 did not keep symlinks, or a read-only share) is shadowed in the run directory by real links.

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from chua_mission.errors import ChuaMissionError
 
 KINDS = ("px4", "ardupilot")
+ARDUPILOT_LINKS = ("tcp", "udp")  # how ArduCopter's SERIAL0/SERIAL1 reach us
 PX4_MAX_INSTANCES = 40  # 19410+I (SIH display link, remote) stays below 19450 (local, I = 0)
 # px4-rc.mavlink: instances from 10 up all send to 14549, instance 9's own port: from
 # instance 9 up, we send first (udpout to 14580+I from a fixed local port)
@@ -31,6 +32,12 @@ class Instance:
     pid: int
     home: tuple[float, float, float]  # lat deg, lon deg, alt m AMSL
     directory: str
+    link: str = "tcp"  # ArduCopter: its SERIAL0/1 a TCP server, or UDP clients sending to us
+
+    @property
+    def serial_ports(self) -> tuple[int, int]:
+        """ArduCopter's SERIAL0 and SERIAL1 ports, TCP (its servers) or UDP (ours)."""
+        return 5760 + 10 * self.index, 5762 + 10 * self.index
 
     @property
     def connection(self) -> str:
@@ -38,7 +45,7 @@ class Instance:
             return f"udpout:127.0.0.1:{14580 + self.index}"
         if self.kind == "px4":
             return f"udpin:127.0.0.1:{14540 + self.index}"
-        return f"tcp:127.0.0.1:{5760 + 10 * self.index}"
+        return f"{self._ardupilot_scheme}:127.0.0.1:{self.serial_ports[0]}"
 
     @property
     def connection_port(self) -> int | None:
@@ -50,10 +57,15 @@ class Instance:
     @property
     def companion(self) -> str:
         """A second MAVLink link for `chua-mission agent`: PX4's GCS-link instance (it binds
-        18570+I and keeps its first client), ArduCopter's SERIAL1 (TCP 5762+10*I)."""
+        18570+I and keeps its first client), ArduCopter's SERIAL1 (5762+10*I)."""
         if self.kind == "px4":
             return f"udpout:127.0.0.1:{18570 + self.index}"
-        return f"tcp:127.0.0.1:{5762 + 10 * self.index}"
+        return f"{self._ardupilot_scheme}:127.0.0.1:{self.serial_ports[1]}"
+
+    @property
+    def _ardupilot_scheme(self) -> str:
+        # udp: ArduCopter sends to our bound port first (its udpclient), we answer its port
+        return "udpin" if self.link == "udp" else "tcp"
 
 
 def home_of(index: int, base=BASE, grid_m: float = 20.0) -> tuple[float, float, float]:

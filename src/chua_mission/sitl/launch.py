@@ -9,12 +9,20 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from chua_mission.errors import ConfigError
 from chua_mission.fleet import SPEED_RANGE
 from chua_mission.model.wind import CALM, Wind
-from chua_mission.sitl.instances import BASE, KINDS, PX4_MAX_INSTANCES, Instance, home_of
+from chua_mission.sitl.instances import (
+    ARDUPILOT_LINKS,
+    BASE,
+    KINDS,
+    PX4_MAX_INSTANCES,
+    Instance,
+    home_of,
+)
 
 # Each instance runs under a parent that waits for it (its PID is the one recorded; the
 # instance is in its process group): ArduCopter SITL exits when it finds itself orphaned, which
@@ -54,14 +62,21 @@ def _px4_bin(binary: Path, run_dir: Path) -> Path:
 def start(kinds: list[str], run_dir: str | Path, *, px4: str | None = None,
           px4_rootfs: str | None = None, arducopter: str | None = None,
           ardupilot_defaults: list[str] | None = None, fresh: bool = False, base=BASE,
-          grid_m: float = 20.0, wind: Wind = CALM, speed: float = 1.0) -> list[Instance]:
+          grid_m: float = 20.0, wind: Wind = CALM, speed: float = 1.0,
+          ardupilot_link: str = "tcp") -> list[Instance]:
     """Start one instance per entry of ``kinds``: PX4 instance I is system I+1, ArduCopter
     instance J system (number of PX4 instances) + J + 1. ``wind``: ArduCopter flies in it
     (:func:`ardupilot_wind_parm`, a defaults file after the others); PX4 SIH cannot.
     ``speed``: simulated seconds per wall second of every instance (ArduCopter
     ``--speedup``, PX4 ``PX4_SIM_SPEED_FACTOR``); the fleet file then says so
-    (``fleet_toml(speed=...)``) and ``fly`` flies on the vehicles' clock."""
+    (``fleet_toml(speed=...)``) and ``fly`` flies on the vehicles' clock.
+    ``ardupilot_link``: ArduCopter's SERIAL0 and SERIAL1 as its TCP servers (``tcp``) or as
+    UDP clients sending to ports we bind (``udp``: the links `--impair` and the UDP decoder
+    serve)."""
     run = Path(run_dir).resolve()
+    if ardupilot_link not in ARDUPILOT_LINKS:
+        raise ConfigError("--ardupilot-link", ardupilot_link,
+                          f"must be one of {', '.join(ARDUPILOT_LINKS)}")
     _check_fleet(kinds, run, wind, speed)
     n_px4 = kinds.count("px4")
     px4_path = rootfs = ap_path = defaults = None
@@ -85,11 +100,12 @@ def start(kinds: list[str], run_dir: str | Path, *, px4: str | None = None,
             home = home_of(len(out), base, grid_m)
             d = run / f"{kind}-{i}"
             d.mkdir(parents=True, exist_ok=True)
+            planned = Instance(kind, i, sid, 0, home, str(d), ardupilot_link)
             if kind == "px4":
                 argv, env = _px4_command(i, d, home, run, px4_path, rootfs, fresh, speed)
             else:
-                argv, env = _ardupilot_command(i, sid, home, ap_path, defaults, fresh, speed)
-            inst = Instance(kind, i, sid, _launch(argv, d, env).pid, home, str(d))
+                argv, env = _ardupilot_command(planned, ap_path, defaults, fresh, speed)
+            inst = replace(planned, pid=_launch(argv, d, env).pid)
             out.append(inst)
             with open(run / "pids", "a") as fh:
                 fh.write(f"{inst.pid} {kind} {i} {sid}\n")
@@ -163,15 +179,18 @@ def _px4_command(i: int, d: Path, home: tuple[float, float, float], run: Path,
     return argv, env
 
 
-def _ardupilot_command(i: int, sid: int, home: tuple[float, float, float], ap_path: Path,
-                       defaults: list[str], fresh: bool,
+def _ardupilot_command(inst: Instance, ap_path: Path, defaults: list[str], fresh: bool,
                        speed: float) -> tuple[list[str], dict[str, str]]:
-    """(argv, environment) of ArduCopter SITL instance ``i`` as system ``sid``; ``fresh``
-    wipes its saved parameters."""
-    argv = [str(ap_path), "--model", "+", "--speedup", f"{speed:g}", "-I", str(i),
-            "--sysid", str(sid), "--defaults", ",".join(defaults),
+    """(argv, environment) of ArduCopter SITL instance ``inst`` (its index, system id,
+    home and links); ``fresh`` wipes its saved parameters."""
+    home = inst.home
+    argv = [str(ap_path), "--model", "+", "--speedup", f"{speed:g}", "-I", str(inst.index),
+            "--sysid", str(inst.system_id), "--defaults", ",".join(defaults),
             "--home", f"{home[0]},{home[1]},{home[2]},0"] + (["--wipe"] if fresh
                                                               else [])
+    if inst.link == "udp":  # SERIAL0/1 send to the ports we bind (udpin on our side)
+        for n, port in enumerate(inst.serial_ports):
+            argv += [f"--serial{n}", f"udpclient:127.0.0.1:{port}"]
     return argv, dict(os.environ)
 
 
