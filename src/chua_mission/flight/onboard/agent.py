@@ -67,7 +67,6 @@ from chua_mission.flight.swarm.wire import (
     AGENT_COMPONENT_ID,
     HOLD,
     START,
-    STATE_HOLD,
     STOP,
     ReceivedControl,
     SignedSender,
@@ -389,14 +388,12 @@ class OnboardAgent(SwarmSide):
         self.outcome = f"held: {why}"
         f.event("hold", reason=why, at=self.t)
         f.say(f"{aid}: {why}: holding")
-        if self.sender is not None and self.sock is not None and self.last is not None:
-            P, V = self.last
-            with contextlib.suppress(Exception):
-                for _ in range(3):  # a datagram may be lost: the neighbours must learn it
-                    self.seq += 1
-                    self.sock.send(self.sender.pack_state(self.t, self.seq, P[:2], P[2], V[:2],
-                                                          flags=STATE_HOLD), self.recipients)
+        repeats = None
+        with contextlib.suppress(Exception):
+            repeats = self.announce_hold()  # HOLD in the state, to those who measure it
         await self._hold_mode()
+        with contextlib.suppress(Exception):
+            await self.hold_announced(repeats)
 
     async def _hold_mode(self) -> None:
         """The own vehicle to its autopilot's hold mode (best effort, 5 s)."""

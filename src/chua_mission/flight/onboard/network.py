@@ -19,12 +19,18 @@ from chua_mission.flight.swarm.wire import (
     GCS_SYSTEM_ID,
     HEARTBEAT_ID,
     START,
+    STATE_HOLD,
     ReceivedControl,
     ReceivedState,
     SignedSender,
     SwarmFilter,
 )
 from chua_mission.mavlink import dialect
+
+# s an agent that holds repeats its HOLD state in real time, one a period after its three
+# copies, as the ground station repeats its STOP (flight/ground/phases/distributed.py,
+# STOP_REPEAT_S): three back-to-back copies fall inside one loss burst of a lossy radio
+HOLD_REPEAT_S = 1.0
 
 
 class SwarmSide:
@@ -46,6 +52,9 @@ class SwarmSide:
     is_gl: bool
     _skew_ns: int
     _offset_ns: int
+    seq: int
+    recipients: list[str]
+    last: Any
 
     def _on_start(self, c: ReceivedControl) -> None:
         raise NotImplementedError
@@ -118,3 +127,40 @@ class SwarmSide:
         while True:
             self.sock.send(self.sender.pack_heartbeat(), [GCS])
             await asyncio.sleep(1.0)
+
+    def _hold_state(self) -> None:
+        P, V = self.last
+        self.seq += 1
+        self.sock.send(self.sender.pack_state(self.t, self.seq, P[:2], P[2], V[:2],
+                                              flags=STATE_HOLD), self.recipients)
+
+    def announce_hold(self) -> asyncio.Task | None:
+        """HOLD in this agent's state to the agents that measure it and the ground station
+        (a datagram may be lost: they must learn it): three copies now and, in real time, one
+        a period for HOLD_REPEAT_S from the task returned (None: nothing to send, or
+        lockstep, whose links are whole). :meth:`hold_announced` waits for it to end."""
+        if self.sender is None or self.sock is None or self.last is None:
+            return None
+        for _ in range(3):
+            self._hold_state()
+        if self.f.lockstep:
+            return None
+        task = asyncio.create_task(self._repeat_hold())
+        self.f.tasks.append(task)  # cancelled with the flight
+        return task
+
+    async def _repeat_hold(self) -> None:
+        end = time.monotonic() + HOLD_REPEAT_S
+        while time.monotonic() < end:
+            await asyncio.sleep(self.f.period)
+            self._hold_state()
+
+    async def hold_announced(self, repeats: asyncio.Task | None) -> None:
+        """The hold's end, before the flight closes the socket: the repeats run their
+        HOLD_REPEAT_S and what the impaired radio holds for its delay goes out (closing
+        drops both: an agent that exits right after its hold mode, which a companion's
+        autopilot sets in milliseconds, sent its HOLD only as far as the radio's delay)."""
+        if repeats is not None:
+            await asyncio.wait([repeats])  # ends by itself; cancelled with the flight
+        if self.sock is not None:
+            await self.sock.drain()
