@@ -34,6 +34,7 @@ from typing import TYPE_CHECKING
 
 from threadpoolctl import threadpool_limits
 
+from chua_mission.check.blackout import blackout_check
 from chua_mission.check.ensemble import Progress, _ensemble, _simulated_checks
 from chua_mission.check.inner import delay, follower_velocity_ff, identified
 from chua_mission.check.limits import WireSize, default_wire_size
@@ -51,6 +52,7 @@ from chua_mission.profiles import VehicleProfile
 
 if TYPE_CHECKING:
     from chua_mission.check.radio import Radio
+    from chua_mission.mavlink.impair import ImpairSpec
     from chua_mission.mission import Mission
     from chua_mission.model.trials import InitialState
 
@@ -60,7 +62,7 @@ CHUNK_TRIALS = 16  # trials simulated together (peak RSS ~350 MB for paper-30, a
 def run_check(mission: Mission, profile: VehicleProfile, *, trials: int | None = None,
               rate_hz: float | None = None, latency_s: float | None = None,
               wire_size: WireSize | None = None, progress: Progress | None = None,
-              radio: Radio | None = None) -> CheckReport:
+              radio: Radio | None = None, impair: ImpairSpec | None = None) -> CheckReport:
     """Check ``mission`` (a :class:`chua_mission.mission.Mission`) against ``profile``.
 
     trials: ensemble size (default the mission's ``trials.count``); rate_hz, latency_s: the
@@ -69,7 +71,9 @@ def run_check(mission: Mission, profile: VehicleProfile, *, trials: int | None =
     computed from pymavlink's message definitions and the chua dialect XML); progress:
     optional ``f(stage, fraction)``, told each stage and the fraction of the work done (0..1,
     or None); radio: the :class:`~chua_mission.check.radio.Radio` the links ride on (default:
-    the profile's per-link capacity). Returns a
+    the profile's per-link capacity); impair: the vehicle links' impairment
+    (:class:`~chua_mission.mavlink.impair.ImpairSpec`) for the radio-blackout check
+    (:mod:`chua_mission.check.blackout`; none without it). Returns a
     :class:`CheckReport`; ``report.ok`` is False when any check FAILs.
     """
     t0 = time.perf_counter()
@@ -92,6 +96,8 @@ def run_check(mission: Mission, profile: VehicleProfile, *, trials: int | None =
         results = _ensemble_checks(mission, profile, init, rate_hz, dl.total, say)
         results += stab.result()
     results += _link_checks(mission, profile, rate_hz, wire_size, radio)
+    if impair is not None:
+        results.append(blackout_check(mission, profile, rate_hz, impair))
     results.append(_setpoint_types_check(mission, profile))
     results.append(_geometry_check(mission))
     wind = _wind_check(mission, profile)

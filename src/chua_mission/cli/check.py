@@ -11,6 +11,7 @@ import sys
 from contextlib import contextmanager
 from pathlib import Path
 
+from chua_mission.cli.impair import impair_spec
 from chua_mission.cli.paths import check_input, check_output_file, check_profile
 from chua_mission.cli.progress import num
 from chua_mission.errors import ConfigError
@@ -41,6 +42,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="the radio the links ride on, for the link budget: sik, esp-now, wifi, "
                    "optionally with rate=BITS and frame=BYTES (e.g. sik,rate=128kbit or "
                    "rate=19.2kbit,frame=64); default: the profile's per-link capacity")
+    p.add_argument("--impair", metavar="SPEC", default=None,
+                   help="the vehicle links' impairment, as fly's --impair (e.g. "
+                   "loss=10%%,burst=4,delay=40ms,jitter=20ms): adds the radio-blackout check, "
+                   "the chance per flight that some vehicle's setpoints stop for its "
+                   "autopilot's offboard-loss timeout (docs/check.md)")
     p.add_argument("--quiet", action="store_true", help="no table, only the verdict line")
     p.add_argument("--progress", choices=("auto", "on", "off"), default="auto",
                    help="progress bar on stderr (auto: when stderr is a terminal)")
@@ -58,6 +64,7 @@ def _validate(args: argparse.Namespace) -> None:
         from chua_mission.check.radio import parse_radio
 
         args.radio = parse_radio(args.radio)
+    args.impair = impair_spec(args)  # the one --impair parser (mavlink.impair.parse_impair)
     check_input(args.mission, "mission")
     check_profile(args.vehicle, "--vehicle")
     check_output_file(args.json, "--json", stdout_ok=True)  # creates missing parent folders
@@ -154,7 +161,8 @@ def run(args: argparse.Namespace) -> int:
     show = args.progress == "on" or (args.progress == "auto" and sys.stderr.isatty())
     with progress_bar(show, f"checking {mission.name} on {profile.name}") as cb:
         report = run_check(mission, profile, trials=args.trials, rate_hz=args.rate,
-                           latency_s=args.latency, progress=cb, radio=args.radio)
+                           latency_s=args.latency, progress=cb, radio=args.radio,
+                           impair=args.impair)
     if not args.quiet and args.json != "-":
         print_report(report)
     if args.json:
