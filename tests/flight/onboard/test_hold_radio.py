@@ -8,6 +8,7 @@ from __future__ import annotations
 import asyncio
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -56,7 +57,7 @@ class _Autopilot:
 
     def __init__(self) -> None:
         self.modes: list[str] = []
-        self.link = type("Link", (), {"close": lambda self: None})()
+        self.link = SimpleNamespace(close=lambda: None)  # what the flight closes
 
     async def set_mode(self, mode: str) -> None:
         self.modes.append(mode)
