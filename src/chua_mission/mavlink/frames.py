@@ -27,6 +27,7 @@ Public API (arrays broadcast; the last axis holds the components)::
 
     enu_to_ned(v) -> ndarray            # (..., 3) or (..., 2): (e, n[, u]) -> (n, e[, -u])
     ned_to_enu(v) -> ndarray            # (..., 3) or (..., 2): (n, e[, d]) -> (e, n[, -d])
+    enu_to_ned_floats(e, n, u) / ned_to_enu_floats(n, e, d) -> list  # one 3-D vector, floats
     GeoOrigin(lat_deg, lon_deg, alt_m)  # frozen dataclass, a local-frame origin
     geodetic_to_ecef(lat_deg, lon_deg, alt_m) -> ndarray (..., 3)   # metres
     ecef_to_geodetic(xyz) -> (lat_deg, lon_deg, alt_m)
@@ -89,10 +90,17 @@ def ned_to_enu(v: ArrayLike) -> NDArray[np.float64]:
     return enu_to_ned(v)
 
 
-def ned_to_enu_floats(north: float, east: float, down: float) -> tuple[float, float, float]:
-    """:func:`ned_to_enu` of one 3-D vector in plain floats (the same numbers), for per-sample
-    hot paths where a numpy array per vector costs more than the conversion."""
-    return east, north, -down
+def enu_to_ned_floats(east: float, north: float, up: float) -> list[float]:
+    """:func:`enu_to_ned` of one 3-D vector in plain floats, the same numbers to the last bit
+    (the same swap, and the third axis times -1.0 as ``_FLIP3`` has it: tested against the
+    arrays), for per-vehicle hot paths where an array per vector costs more than the swap."""
+    return [north, east, up * -1.0]
+
+
+def ned_to_enu_floats(north: float, east: float, down: float) -> list[float]:
+    """:func:`ned_to_enu` of one 3-D vector in plain floats (the swap is an involution:
+    :func:`enu_to_ned_floats`'s rule)."""
+    return enu_to_ned_floats(north, east, down)
 
 
 G0 = 9.80665  # m/s^2, standard gravity

@@ -109,36 +109,103 @@ class _Recorder:
         self.calls.append((a, k))
 
 
-def test_one_agent_setpoint_is_the_arrays_path_to_the_last_bit():
-    # an agent sends its own vehicle's setpoint in plain floats (Outputs._send_one); the
-    # same agent as row 0 of a two-agent Outputs goes through the arrays: the same numbers
+def _arrays_reference(o, P, V, CMD, ms, skip, carried, tracker, dt):
+    """What Outputs ``o`` must send, by whole-array numpy and frames.enu_to_ned (the
+    station's arrays path before the per-agent floats): (args, kwargs) per agent sent."""
+    from chua_mission.flight.control.altitude import climb_acceleration, climb_velocity
+    from chua_mission.flight.control.latency import lead_targets
+    from chua_mission.flight.vehicle import commands as cmd
+    from chua_mission.mavlink import frames
+    from chua_mission.mavlink.offboard import MASK_POS_VEL, MASK_POS_VEL_ACC
+
+    n, nl, alt = o.n, o.nl, o.alt
+    ff, drag, offs = np.array(o.ff, dtype=bool), np.array(o.drag), np.array(o.origins)
+    Vc = V[:, :2] if carried is None or not o.compensated else carried
+    ez = alt - P[:, 2]
+    SP = np.empty((n, 3))
+    SP[:, :2] = CMD
+    if drag.any():
+        SP[nl:, :2] += drag[:, None] * Vc[nl:]
+    SP[:nl, 2] = climb_velocity(ez[:nl])
+    SP[nl:, 2] = climb_acceleration(ez[nl:], V[nl:, 2])
+    SPN = frames.enu_to_ned(SP).tolist()
+    VT = np.empty((n - nl, 3))
+    VT[:, :2] = Vc[nl:] + CMD[nl:] * o.period
+    VT[:, 2] = climb_velocity(ez[nl:])
+    VTN = frames.enu_to_ned(VT).tolist()
+    if tracker is not None:
+        XT, WT = tracker.step(P[:, :2], V[:, :2], CMD, dt)
+        XT, WT = lead_targets(XT, WT, CMD[nl:], nl, o.lead_s)
+        PT = np.empty((n, 3))
+        PT[:, :2] = XT - offs[:, :2]
+        PT[:, 2] = alt - offs[:, 2]
+        PTN = frames.enu_to_ned(PT).tolist()
+        WT3, AT3 = np.zeros((n, 3)), np.zeros((n, 3))
+        WT3[:, :2] = WT
+        AT3[nl:, :2] = CMD[nl:]
+        WTN, ATN = frames.enu_to_ned(WT3).tolist(), frames.enu_to_ned(AT3).tolist()
+    out = []
+    for j in range(n):
+        if skip is not None and skip[j]:
+            continue
+        if o.trk[j]:
+            kw = {"pos": PTN[j], "vel": WTN[j]} | ({} if j < nl else {"acc": ATN[j]})
+            out.append(((ms, MASK_POS_VEL if j < nl else MASK_POS_VEL_ACC), kw))
+        elif j < nl:
+            out.append(((ms, cmd.MASK_VELOCITY), {"vel": SPN[j]}))
+        elif ff[j - nl]:
+            out.append(((ms, cmd.MASK_VELOCITY_ACCELERATION),
+                        {"vel": VTN[j - nl], "acc": SPN[j]}))
+        else:
+            out.append(((ms, cmd.MASK_ACCELERATION), {"acc": SPN[j]}))
+    return out
+
+
+def test_setpoints_are_the_arrays_rule_to_the_last_bit_for_one_agent_and_for_thirty():
+    # Outputs.send works one agent at a time in plain floats, for an agent's own vehicle
+    # and the station's fleet alike; every number it sends must be the whole-array
+    # numpy's (the same operations on the same numbers), -0.0 included (repr)
     from types import SimpleNamespace
 
     from chua_mission.flight.control.setpoints import Outputs
+    from chua_mission.flight.control.tracking import Tracking
 
     rng = np.random.default_rng(5)
-    cases = 0
-    for name in ("emulated-ideal", "px4-multicopter", "px4-sih"):
-        prof = resolve_profile(name)
-        for leader in (True, False):
-            if leader and prof.setpoints in ("tracking", "tracking-leaders"):
-                continue  # tracked: the arrays' path for every agent count
-            if not leader and prof.setpoints == "tracking":
-                continue
-            for compensated in (False, True):
-                spec = {"A": SimpleNamespace(profile=prof), "B": SimpleNamespace(profile=prof)}
-                nl = 1 if leader else 0
-                offs = rng.normal(size=(2, 3))
-                one = Outputs(["A"], nl, spec, offs[:1], 5.0, 0.02, compensated)
-                two = Outputs(["A", "B"], 2 * nl, spec, offs, 5.0, 0.02, compensated)
-                assert one.kinds[0] == two.kinds[0]
-                for _ in range(50):
-                    P, V, CMD = rng.normal(size=(2, 3)), rng.normal(size=(2, 3)), \
-                        rng.normal(size=(2, 2))
-                    C = rng.normal(size=(2, 2))
-                    got, want = [], []
-                    one.send([_Recorder(got)], P[:1], V[:1], CMD[:1], 7, carried=C[:1])
-                    two.send([_Recorder(want), _Recorder([])], P, V, CMD, 7, carried=C)
-                    assert len(got) == 1 and repr(got) == repr(want)  # repr: -0.0 too
-                    cases += 1
-    assert cases == 50 * 2 * 5  # emulated-ideal 2 + 2, px4-multicopter 2 + 2, px4-sih 2
+    names = ("emulated-ideal", "px4-multicopter", "px4-sih", "arducopter-sitl", "tracking")
+    profiles = {x: resolve_profile(x) for x in names[:-1]}
+    profiles["tracking"] = dataclasses.replace(profiles["px4-sih"], setpoints="tracking")
+    seen, sent = set(), 0
+    for case in range(100):
+        n = (1, 1, 2, 5, 30)[case % 5]
+        ids = [f"A{j}" for j in range(n)]
+        if n == 1:  # every profile as a leader and as a follower
+            nl, pick = case // 25 % 2, [names[case // 5 % len(names)]]
+        else:  # a mixed fleet or one profile for all
+            nl = int(rng.integers(0, n + 1))
+            pick = [names[int(rng.integers(len(names)))] for _ in ids] if case % 3 else \
+                [names[case // 3 % len(names)]] * n
+        spec = {a: SimpleNamespace(profile=profiles[x]) for a, x in zip(ids, pick, strict=True)}
+        compensated, lead_s = bool(case % 2), (0.0, 0.04)[case // 2 % 2]
+        offs = rng.normal(size=(n, 3)) * 50.0
+        out = Outputs(ids, nl, spec, offs, 5.0, 0.02, compensated, lead_s)
+        tracker = Tracking(nl, 0.02) if out.tracker is not None else None
+        last = None
+        for k in range(10):
+            P, V = rng.normal(size=(n, 3)) * 20.0, rng.normal(size=(n, 3))
+            CMD, C = rng.normal(size=(n, 2)), rng.normal(size=(n, 2))
+            if k % 7 == 3:
+                CMD[rng.integers(n)] = (0.0, -0.0)
+            skip = None if k % 4 else (rng.random(n) < 0.2).tolist()
+            now = None if case % 4 < 2 else 10.0 + 0.021 * k
+            dt = None if now is None or last is None else now - last
+            last = now
+            want = _arrays_reference(out, P, V, CMD, 7, skip, C, tracker, dt)
+            got = []
+            out.send([_Recorder(got) for _ in ids], P, V, CMD, 7, skip, C, now)
+            assert repr(got) == repr(want), (case, k)
+            sent += len(got)
+            seen |= {(n == 1, kind) for kind in out.kinds}
+    assert sent > 7000
+    kinds = {"velocity", "acceleration", "velocity+acceleration", "position+velocity",
+             "position+velocity+acceleration"}
+    assert seen == {(one, kind) for one in (True, False) for kind in kinds}

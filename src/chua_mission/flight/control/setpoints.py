@@ -34,6 +34,7 @@ from chua_mission.flight.control.latency import lead_targets
 from chua_mission.flight.control.tracking import Tracking
 from chua_mission.flight.vehicle import commands as cmd
 from chua_mission.mavlink import frames
+from chua_mission.mavlink.frames import enu_to_ned_floats, ned_to_enu_floats
 from chua_mission.mavlink.offboard import MASK_POS_VEL, MASK_POS_VEL_ACC
 from chua_mission.model.lookahead import profile_drag_feedforward
 
@@ -70,18 +71,19 @@ class Outputs:
     the predicted velocity and the drag (module docstring).
     """
 
-    def __init__(self, ids: Sequence[str], nl: int, spec: dict[str, Any], offs: np.ndarray,
+    def __init__(self, ids: Sequence[str], nl: int, spec: dict[str, Any], offs: Any,
                  alt: float, period: float, compensated: bool = False,
                  lead_s: float = 0.0) -> None:
         self.ids, self.nl, self.n = list(ids), nl, len(ids)
-        self.offs, self.alt, self.period = np.asarray(offs, dtype=float), alt, period
-        self.ff = np.array([spec[x].profile.acceleration_as_velocity_feedforward
-                            for x in self.ids[nl:]], dtype=bool)
+        self.origins = np.asarray(offs, dtype=float).reshape(-1, 3).tolist()  # (n, 3) floats
+        self.alt, self.period = alt, period
+        self.ff = [spec[x].profile.acceleration_as_velocity_feedforward for x in self.ids[nl:]]
         self.trk = tracked(self.ids, nl, spec)
         self.compensated = compensated
         self.lead_s = lead_s  # s, tracking targets sent this far ahead (control/latency.py)
-        self.drag = np.array([profile_drag_feedforward(spec[x].profile) if compensated
-                              else 0.0 for x in self.ids[nl:]])  # (n - nl,) 1/s
+        self.drag = [float(profile_drag_feedforward(spec[x].profile)) if compensated else 0.0
+                     for x in self.ids[nl:]]  # (n - nl,) 1/s
+        self.drags = any(self.drag)  # the followers' accelerations carry their drag
         self.kinds = setpoint_kinds(self.ids, nl, spec)
         self.tracker = Tracking(nl, period) if any(self.trk) else None
         self._last_now: float | None = None  # real time: the flight time of the last send
@@ -94,92 +96,61 @@ class Outputs:
         (n, 2) the horizontal velocities the followers' setpoints carry when compensated (the
         predicted ones, module docstring; None or not compensated: V's); now: the flight time
         of a real-time flight (the tracking targets advance by the time since the previous
-        send), None in lockstep (one period per send)."""
-        if self.n == 1 and self.tracker is None:  # an agent's own vehicle
-            if skip is None or not skip[0]:
-                self._send_one(links[0], P[0].tolist(), V[0].tolist(), CMD[0].tolist(), ms,
-                               carried)
-        else:
-            self._send_arrays(links, P, V, CMD, ms, skip, carried, now)
+        send), None in lockstep (one period per send).
 
-    def _send_arrays(self, links: Sequence[Any], P: np.ndarray, V: np.ndarray,
-                     CMD: np.ndarray, ms: int, skip: Sequence[bool] | None,
-                     carried: np.ndarray | None, now: float | None) -> None:
-        """:meth:`send` on the arrays (every agent count, tracking)."""
-        n, nl, ff, alt = self.n, self.nl, self.ff, self.alt
-        Vc = V[:, :2] if carried is None or not self.compensated else \
-            np.asarray(carried, dtype=float)
-        ez = alt - P[:, 2]
-        SP = np.empty((n, 3))
-        SP[:, :2] = CMD
-        if self.drag.any():  # the acceleration the autopilot needs against its drag
-            SP[nl:, :2] += self.drag[:, None] * Vc[nl:]
-        SP[:nl, 2] = climb_velocity(ez[:nl])  # leaders: velocity up
-        SP[nl:, 2] = climb_acceleration(ez[nl:], V[nl:, 2])  # followers: acceleration up
-        SPN = frames.enu_to_ned(SP).tolist()
-        VTN = None
-        if ff.any():
-            VT = np.empty((n - nl, 3))
-            VT[:, :2] = Vc[nl:] + CMD[nl:] * self.period
-            VT[:, 2] = climb_velocity(ez[nl:])
-            VTN = frames.enu_to_ned(VT).tolist()
+        One agent at a time in plain floats (ENU -> NED by
+        :func:`~chua_mission.mavlink.frames.enu_to_ned_floats`), for one agent (an agent's
+        own vehicle) as for thirty; the tracking targets come from :class:`Tracking`'s
+        arrays."""
+        nl, alt, h, ff, drag = self.nl, self.alt, self.period, self.ff, self.drag
+        p, v, c = P.tolist(), V.tolist(), CMD.tolist()
+        vc = v if carried is None or not self.compensated else \
+            np.asarray(carried, dtype=float).reshape(-1, 2).tolist()
+        xt = wt = None
         if self.tracker is not None:
-            dt = None
-            if now is not None:
-                dt = None if self._last_now is None else now - self._last_now
-                self._last_now = now
-            XT, WT = self.tracker.step(P[:, :2], V[:, :2], CMD, dt)  # (n, 2) virtual targets
-            XT, WT = lead_targets(XT, WT, CMD[nl:], nl, self.lead_s)  # where they are on arrival
-            PT = np.empty((n, 3))
-            PT[:, :2] = XT - self.offs[:, :2]
-            PT[:, 2] = alt - self.offs[:, 2]
-            PTN = frames.enu_to_ned(PT).tolist()
-            WT3 = np.zeros((n, 3))
-            WT3[:, :2] = WT
-            WTN = frames.enu_to_ned(WT3).tolist()
-            AT3 = np.zeros((n, 3))
-            AT3[nl:, :2] = CMD[nl:]
-            ATN = frames.enu_to_ned(AT3).tolist()
-        trk = self.trk
-        for j in range(n):
+            xt, wt = self._targets(P, V, CMD, now)
+        for j in range(self.n):
             if skip is not None and skip[j]:
                 continue
-            if trk[j]:
+            e = alt - p[j][2]
+            cx, cy = c[j]
+            if xt is not None and self.trk[j]:
+                o = self.origins[j]
+                pos = enu_to_ned_floats(xt[j][0] - o[0], xt[j][1] - o[1], alt - o[2])
+                vel = enu_to_ned_floats(wt[j][0], wt[j][1], 0.0)
                 if j < nl:
-                    links[j].send_setpoint(ms, MASK_POS_VEL, pos=PTN[j], vel=WTN[j])
+                    links[j].send_setpoint(ms, MASK_POS_VEL, pos=pos, vel=vel)
                 else:
-                    links[j].send_setpoint(ms, MASK_POS_VEL_ACC, pos=PTN[j], vel=WTN[j],
-                                           acc=ATN[j])
-            elif j < nl:
-                links[j].send_setpoint(ms, cmd.MASK_VELOCITY, vel=SPN[j])
-            elif ff[j - nl]:
-                links[j].send_setpoint(ms, cmd.MASK_VELOCITY_ACCELERATION, vel=VTN[j - nl],
-                                       acc=SPN[j])
-            else:
-                links[j].send_setpoint(ms, cmd.MASK_ACCELERATION, acc=SPN[j])
+                    links[j].send_setpoint(ms, MASK_POS_VEL_ACC, pos=pos, vel=vel,
+                                           acc=enu_to_ned_floats(cx, cy, 0.0))
+            elif j < nl:  # a leader: velocity, up holding the altitude
+                links[j].send_setpoint(ms, cmd.MASK_VELOCITY,
+                                       vel=enu_to_ned_floats(cx, cy, climb_velocity(e)))
+            else:  # a follower: acceleration
+                wx, wy = vc[j][0], vc[j][1]
+                ax, ay = cx, cy
+                if self.drags:  # the acceleration the autopilot needs against its drag
+                    d = drag[j - nl]
+                    ax, ay = ax + d * wx, ay + d * wy
+                acc = enu_to_ned_floats(ax, ay, climb_acceleration(e, v[j][2]))
+                if ff[j - nl]:  # with the velocity one period ahead
+                    vel = enu_to_ned_floats(wx + cx * h, wy + cy * h, climb_velocity(e))
+                    links[j].send_setpoint(ms, cmd.MASK_VELOCITY_ACCELERATION, vel=vel,
+                                           acc=acc)
+                else:
+                    links[j].send_setpoint(ms, cmd.MASK_ACCELERATION, acc=acc)
 
-
-    def _send_one(self, link: Any, p: list[float], v: list[float], c: list[float], ms: int,
-                  carried: np.ndarray | None) -> None:
-        """:meth:`send` of one agent without tracking, in plain floats (the same operations
-        on the same numbers as the arrays' path; ENU -> NED: north, east, up * -1)."""
-        e = self.alt - p[2]
-        if self.nl:  # a leader: velocity
-            link.send_setpoint(ms, cmd.MASK_VELOCITY, vel=[c[1], c[0], climb_velocity(e) * -1.0])
-            return
-        vc = v[:2] if carried is None or not self.compensated else \
-            np.asarray(carried, dtype=float).reshape(2).tolist()
-        ax, ay = c
-        if self.drag.any():  # the acceleration the autopilot needs against its drag
-            d = float(self.drag[0])
-            ax, ay = ax + d * vc[0], ay + d * vc[1]
-        acc = [ay, ax, climb_acceleration(e, v[2]) * -1.0]
-        if self.ff[0]:
-            vt = [vc[1] + c[1] * self.period, vc[0] + c[0] * self.period,
-                  climb_velocity(e) * -1.0]
-            link.send_setpoint(ms, cmd.MASK_VELOCITY_ACCELERATION, vel=vt, acc=acc)
-        else:
-            link.send_setpoint(ms, cmd.MASK_ACCELERATION, acc=acc)
+    def _targets(self, P: np.ndarray, V: np.ndarray, CMD: np.ndarray, now: float | None
+                 ) -> tuple[list[list[float]], list[list[float]]]:
+        """The period's tracking targets, (n, 2) positions and velocities (mission plane),
+        where they are when the setpoints arrive."""
+        dt = None
+        if now is not None:
+            dt = None if self._last_now is None else now - self._last_now
+            self._last_now = now
+        XT, WT = self.tracker.step(P[:, :2], V[:, :2], CMD, dt)  # (n, 2) virtual targets
+        XT, WT = lead_targets(XT, WT, CMD[self.nl:], self.nl, self.lead_s)
+        return XT.tolist(), WT.tolist()
 
 
 def hold_setpoint(ms: int, sid: int, leader: bool, up: float, vel: np.ndarray, alt: float,
@@ -200,7 +171,16 @@ def hold_setpoint(ms: int, sid: int, leader: bool, up: float, vel: np.ndarray, a
     return cmd.setpoint(ms, sid, cmd.MASK_ACCELERATION, acc=a_ned)
 
 
-def mission_states(tel: np.ndarray, offs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """LOCAL_POSITION_NED rows (n, 6: x, y, z, vx, vy, vz) and local origins (n, 3) -> (P, V),
-    each (n, 3) in the mission frame (east, north, up above the mission origin)."""
-    return frames.ned_to_enu(tel[:, :3]) + offs, frames.ned_to_enu(tel[:, 3:])
+def mission_states(rows: Sequence[Sequence[float]], origins: Sequence[Sequence[float]]
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """LOCAL_POSITION_NED rows (each x, y, z, vx, vy, vz: :func:`~chua_mission.flight.vehicle.
+    health.sample_row`) and local origins (each east, north, up) -> (P, V), each (n, 3) in the
+    mission frame (east, north, up above the mission origin). Per vehicle in plain floats
+    (:func:`~chua_mission.mavlink.frames.ned_to_enu_floats`, then the origin added), one
+    array each at the end: an agent's one vehicle and the station's thirty alike."""
+    P, V = [], []
+    for r, o in zip(rows, origins, strict=True):
+        e, n, u = ned_to_enu_floats(r[0], r[1], r[2])
+        P.append((e + o[0], n + o[1], u + o[2]))
+        V.append(ned_to_enu_floats(r[3], r[4], r[5]))
+    return np.array(P, dtype=float).reshape(-1, 3), np.array(V, dtype=float).reshape(-1, 3)

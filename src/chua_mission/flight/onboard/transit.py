@@ -13,7 +13,7 @@ import numpy as np
 from chua_mission.flight.control.agents import Leader
 from chua_mission.flight.control.latency import aged_positions
 from chua_mission.flight.control.records import FollowerCommand
-from chua_mission.flight.control.setpoints import Outputs
+from chua_mission.flight.control.setpoints import Outputs, mission_states
 from chua_mission.flight.control.stepping import step_agent
 from chua_mission.flight.phase import Phase
 from chua_mission.flight.settings import LOCKSTEP_WATCHDOG_S
@@ -24,7 +24,12 @@ from chua_mission.flight.swarm.wire import (
     STATE_RATE_STALE,
     STOP,
 )
-from chua_mission.flight.vehicle.health import NON_FINITE, finite_sample, left_our_control
+from chua_mission.flight.vehicle.health import (
+    NON_FINITE,
+    finite_row,
+    left_our_control,
+    sample_row,
+)
 
 
 class Onboard(Protocol):
@@ -67,7 +72,7 @@ async def own_transit(onboard: Onboard) -> None:
     f.phase = f.phase.to(Phase.TRANSIT)
     link, frame = f.conn.link, f.conn.frame
     offs = np.array([[*frame.offset, frame.up]])
-    origin = offs[0].tolist()
+    origins = offs.tolist()
     out = Outputs([aid], 1 if onboard.is_leader else 0, f.spec, offs, f.world.altitude,
                   f.period, f.settings.delay_compensation, f.settings.link_delay_s)
     horizon, delay = f.settings.max_time_s or f.mission.T, f.settings.link_delay_s
@@ -86,9 +91,10 @@ async def own_transit(onboard: Onboard) -> None:
         onboard.seq = seq
         t_valid, sample = _period_time(onboard, local, start, generating, sample)
         f.t = onboard.t
-        if await _own_vehicle_lost(onboard, local):
+        row = sample_row(local)
+        if await _own_vehicle_lost(onboard, row):
             return
-        P, V = own_states(local, origin)  # over a radio: P predicted to now
+        P, V = mission_states((row,), origins)  # over a radio: P predicted to now
         P = aged_positions(P, V, (link.telemetry.local_at,), delay, f.lockstep)
         onboard.last = (P[0].copy(), V[0].copy())
         onboard.sock.send(onboard.sender.pack_state(t_valid, seq, P[0, :2], P[0, 2], V[0, :2],
@@ -192,20 +198,12 @@ def _period_time(onboard: Onboard, local: Any, start: Any, generating: Any,
 STOP_WAIT_S = 1.0
 
 
-def own_states(local: Any, o: list[float]) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`~chua_mission.flight.control.setpoints.mission_states` of the own
-    LOCAL_POSITION_NED with its local origin ``o`` (east, north, up), (1, 3) each, from its
-    floats (the same numbers: an axis swap, the sign of down flipped, the origin added; two
-    small arrays instead of six numpy passes)."""
-    return (np.array([[local.y + o[0], local.x + o[1], local.z * -1.0 + o[2]]]),
-            np.array([[local.vy, local.vx, local.vz * -1.0]]))
-
-
-async def _own_vehicle_lost(onboard: Onboard, local: Any) -> bool:
-    """True (the transit ends) if the own telemetry is not a number (the agent holds) or the
-    vehicle left our control (a failsafe, a pilot, or the station's hold after its STOP)."""
+async def _own_vehicle_lost(onboard: Onboard, row: tuple[float, ...]) -> bool:
+    """True (the transit ends) if the own telemetry (``row``: its LOCAL_POSITION_NED's
+    :func:`sample_row`) is not a number (the agent holds) or the vehicle left our control (a
+    failsafe, a pilot, or the station's hold after its STOP)."""
     f = onboard.f
-    if not finite_sample(local):
+    if not finite_row(row):
         await onboard.hold(NON_FINITE)
         return True
     why = left_our_control(f.conn.link.telemetry, f.conn.flavour)

@@ -5,25 +5,26 @@ the onboard agent's transit (:mod:`chua_mission.flight.onboard.transit`)."""
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
-
-import numpy as np
 
 from chua_mission.mavlink.flavour import Flavour
 
 NON_FINITE = "implausible telemetry: non-finite LOCAL_POSITION_NED"
 
 
-def non_finite_rows(tel: np.ndarray) -> np.ndarray:
-    """The rows (vehicles) of ``tel`` (n, 6: LOCAL_POSITION_NED x, y, z, vx, vy, vz) with a
-    value that is not a finite number: never let one into the laws."""
-    return np.flatnonzero(~np.isfinite(tel).all(axis=1))
+def sample_row(local: Any) -> tuple[float, float, float, float, float, float]:
+    """A LOCAL_POSITION_NED's x, y, z, vx, vy, vz (NED): the row :func:`finite_row` and the
+    mission-frame states (:func:`~chua_mission.flight.control.setpoints.mission_states`)
+    read, for the ground station's vehicles and an agent's own alike."""
+    return (local.x, local.y, local.z, local.vx, local.vy, local.vz)
 
 
-def finite_sample(local: Any) -> bool:
-    """One LOCAL_POSITION_NED's side of :func:`non_finite_rows` in plain floats: True if its
-    x, y, z, vx, vy, vz are all finite numbers (an agent's one vehicle, every period)."""
-    return all(map(math.isfinite, (local.x, local.y, local.z, local.vx, local.vy, local.vz)))
+def finite_row(row: Sequence[float]) -> bool:
+    """True if every value of ``row`` (a :func:`sample_row`) is a finite number: never let
+    one that is not into the laws. Plain floats, one vehicle at a time (an agent's one
+    vehicle and the station's thirty: 0.3 us a row, no array to build)."""
+    return all(map(math.isfinite, row))
 
 
 def left_our_control(telemetry: Any, flavour: Flavour, offboard: bool = True) -> str | None:

@@ -13,6 +13,7 @@ transit ends.
 from __future__ import annotations
 
 import asyncio
+import math
 import time
 from typing import Any
 
@@ -27,7 +28,7 @@ from chua_mission.flight.ground.bookkeeping import Book
 from chua_mission.flight.ground.safety import abort, drop_failed, fail, policy, watch
 from chua_mission.flight.ground.state import Flight, quiet_collector
 from chua_mission.flight.phase import Phase
-from chua_mission.flight.vehicle.health import NON_FINITE, non_finite_rows
+from chua_mission.flight.vehicle.health import NON_FINITE, finite_row, sample_row
 
 
 def build(f: Flight) -> None:
@@ -68,14 +69,14 @@ async def _loop(f: Flight) -> None:
     laws = _laws(f)
     leader1 = laws.leader1
     links = [f.links[a] for a in ids]
-    offsets = np.array([[*f.frames[a].offset, f.frames[a].up] for a in ids])  # (n, 3)
-    out = Outputs(ids, len(lay.leaders), f.spec, offsets, f.world.altitude, f.period,
+    origins = np.array([[*f.frames[a].offset, f.frames[a].up] for a in ids]).tolist()  # (n, 3)
+    out = Outputs(ids, len(lay.leaders), f.spec, origins, f.world.altitude, f.period,
                   f.settings.delay_compensation, f.settings.link_delay_s)
     book = Book(f, out.kinds)
     sample = _start(f, leader1)
     active = f.active()
     sends_all = len(active) == n
-    last_tel = np.zeros((n, 6))  # the last finite telemetry of each vehicle (NED)
+    last_tel = [(0.0,) * 6] * n  # the last finite telemetry of each vehicle (NED rows)
     while True:
         if not f.lockstep:
             sample = _catch_up(f, leader1, sample)
@@ -85,7 +86,7 @@ async def _loop(f: Flight) -> None:
         # the newest telemetry this period uses arrived at (monotonic clock of the links)
         last_arrival = max(lk.telemetry.local_at for lk in links)
         last_tel = _telemetry(f, links, active, last_tel)
-        P0, P, V = _states(f, links, last_tel, offsets)  # (n, 3) mission frame, up above origin
+        P0, P, V = _states(f, links, last_tel, origins)  # (n, 3) mission frame, up above origin
         r, s, sdot_point = leader1.reference_position.copy(), leader1.s, leader1.point_rate()
         CMD, leader_cmds, V2 = await laws.step(P, V, sample, f.t, None if f.lockstep else f.t)
         # formation errors (for the log and the metrics; no agent sees them)
@@ -146,28 +147,30 @@ def _catch_up(f: Flight, leader1: GeneratingLeader, sample: Any) -> Any:
     return sample
 
 
-def _telemetry(f: Flight, links: list[Any], active: set[str], last_tel: np.ndarray) -> np.ndarray:
-    """(n, 6) the newest LOCAL_POSITION_NED of every vehicle (NED). Never a NaN into the laws:
-    a non-finite sample fails its vehicle and its last finite one stands in."""
+def _telemetry(f: Flight, links: list[Any], active: set[str],
+               last_tel: list[tuple[float, ...]]) -> list[tuple[float, ...]]:
+    """The newest LOCAL_POSITION_NED of every vehicle (n rows, NED: :func:`sample_row`).
+    Never a NaN into the laws: a non-finite sample fails its vehicle and the values of its
+    last finite one stand in for those that are not numbers."""
     ids = f.layout.agents
-    tel = np.array([(lo.x, lo.y, lo.z, lo.vx, lo.vy, lo.vz)
-                    for lo in (lk.telemetry.local for lk in links)])  # (n, 6) NED
-    bad = non_finite_rows(tel)
-    if bad.size:
-        for j in bad:
+    tel = [sample_row(lk.telemetry.local) for lk in links]
+    for j, row in enumerate(tel):
+        if not finite_row(row):
             if ids[j] in active and ids[j] not in f.failed:
                 fail(f, ids[j], NON_FINITE)
-        tel = np.where(np.isfinite(tel), tel, last_tel)
+            tel[j] = tuple(x if math.isfinite(x) else y
+                           for x, y in zip(row, last_tel[j], strict=True))
     return tel
 
 
-def _states(f: Flight, links: list[Any], tel: np.ndarray, offsets: np.ndarray
-            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _states(f: Flight, links: list[Any], tel: list[tuple[float, ...]],
+            origins: list[list[float]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(P as sampled, P for the laws and the errors, V), each (n, 3) in the mission frame,
-    from the telemetry ``tel`` (NED): in real time with ``[flight] link_delay_s`` the
-    positions the laws get are predicted over each sample's age to now
-    (:mod:`~chua_mission.flight.control.latency`), else they are the sampled ones."""
-    P, V = mission_states(tel, offsets)
+    from the telemetry rows ``tel`` (NED) and the vehicles' local ``origins``: in real time
+    with ``[flight] link_delay_s`` the positions the laws get are predicted over each
+    sample's age to now (:mod:`~chua_mission.flight.control.latency`), else they are the
+    sampled ones."""
+    P, V = mission_states(tel, origins)
     arrived = (lk.telemetry.local_at for lk in links)
     return P, aged_positions(P, V, arrived, f.settings.link_delay_s, f.lockstep), V
 
