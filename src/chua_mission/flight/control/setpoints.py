@@ -183,4 +183,4 @@ def mission_states(rows: Sequence[Sequence[float]], origins: Sequence[Sequence[f
         e, n, u = ned_to_enu_floats(r[0], r[1], r[2])
         P.append((e + o[0], n + o[1], u + o[2]))
         V.append(ned_to_enu_floats(r[3], r[4], r[5]))
-    return np.array(P, dtype=float).reshape(-1, 3), np.array(V, dtype=float).reshape(-1, 3)
+    return np.array(P, dtype=float), np.array(V, dtype=float)
