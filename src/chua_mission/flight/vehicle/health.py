@@ -23,7 +23,7 @@ def sample_row(local: Any) -> tuple[float, float, float, float, float, float]:
 def finite_row(row: Sequence[float]) -> bool:
     """True if every value of ``row`` (a :func:`sample_row`) is a finite number: never let
     one that is not into the laws. Plain floats, one vehicle at a time (an agent's one
-    vehicle and the station's thirty: 0.3 us a row, no array to build)."""
+    vehicle and the station's thirty alike: no array to build)."""
     return all(map(math.isfinite, row))
 
 
