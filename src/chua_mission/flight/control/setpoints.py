@@ -171,16 +171,23 @@ def hold_setpoint(ms: int, sid: int, leader: bool, up: float, vel: np.ndarray, a
     return cmd.setpoint(ms, sid, cmd.MASK_ACCELERATION, acc=a_ned)
 
 
+def mission_state(row: Sequence[float], origin: Sequence[float]) -> tuple[float, ...]:
+    """One LOCAL_POSITION_NED row (x, y, z, vx, vy, vz: :func:`~chua_mission.flight.vehicle.
+    health.sample_row`) and its vehicle's local origin (east, north, up) -> (east, north, up,
+    v_east, v_north, v_up) in the mission frame (up above the mission origin), plain floats:
+    :func:`~chua_mission.mavlink.frames.ned_to_enu_floats`, then the origin added."""
+    e, n, u = ned_to_enu_floats(row[0], row[1], row[2])
+    return (e + origin[0], n + origin[1], u + origin[2], *ned_to_enu_floats(row[3], row[4], row[5]))
+
+
 def mission_states(rows: Sequence[Sequence[float]], origins: Sequence[Sequence[float]]
                    ) -> tuple[np.ndarray, np.ndarray]:
-    """LOCAL_POSITION_NED rows (each x, y, z, vx, vy, vz: :func:`~chua_mission.flight.vehicle.
-    health.sample_row`) and local origins (each east, north, up) -> (P, V), each (n, 3) in the
-    mission frame (east, north, up above the mission origin). Per vehicle in plain floats
-    (:func:`~chua_mission.mavlink.frames.ned_to_enu_floats`, then the origin added), one
-    array each at the end: an agent's one vehicle and the station's thirty alike."""
+    """:func:`mission_state` of each row with its origin -> (P, V), each (n, 3) in the mission
+    frame: per vehicle in plain floats, one array each at the end (an agent's one vehicle and
+    the station's thirty alike)."""
     P, V = [], []
     for r, o in zip(rows, origins, strict=True):
-        e, n, u = ned_to_enu_floats(r[0], r[1], r[2])
-        P.append((e + o[0], n + o[1], u + o[2]))
-        V.append(ned_to_enu_floats(r[3], r[4], r[5]))
+        s = mission_state(r, o)
+        P.append(s[:3])
+        V.append(s[3:])
     return np.array(P, dtype=float), np.array(V, dtype=float)

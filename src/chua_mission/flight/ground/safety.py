@@ -27,17 +27,17 @@ import numpy as np
 
 from chua_mission.errors import ChuaMissionError
 from chua_mission.flight.control.failure import cannot_continue
+from chua_mission.flight.control.setpoints import mission_state
 from chua_mission.flight.ground.state import Flight
 from chua_mission.flight.phase import Phase
 from chua_mission.flight.settings import STATION_WATCHDOG_S
-from chua_mission.flight.vehicle.health import left_our_control
+from chua_mission.flight.vehicle.health import left_our_control, sample_row
 from chua_mission.flight.vehicle.plausibility import (
     ProfileLimits,
     TelemetrySample,
     plausible,
     surely_plausible,
 )
-from chua_mission.mavlink.frames import ned_to_enu_floats
 
 FLYING = (Phase.OFFBOARD, Phase.ACQUIRE, Phase.TRANSIT, Phase.SETTLE)  # the phases the watch covers
 
@@ -101,12 +101,10 @@ def _implausible_all(f: Flight, aids: list[str]) -> dict[str, str]:
         memo = memos.get(aid)
         if memo is not None and memo[0] == t_ms:
             continue  # no new sample since the last period
-        # f.state(aid) in plain floats (the same numbers: NED -> ENU, then the vehicle's
-        # offset), without four small arrays per vehicle and period
+        # f.state(aid) in plain floats (the transit's mission_state: the same numbers),
+        # without four small arrays per vehicle and period
         fr = frames[aid]
-        e, n, u = ned_to_enu_floats(loc.x, loc.y, loc.z)
-        new = (e + fr.offset[0], n + fr.offset[1], u + fr.up,
-               *ned_to_enu_floats(loc.vx, loc.vy, loc.vz))
+        new = mission_state(sample_row(loc), (fr.offset[0], fr.offset[1], fr.up))
         lim = limits.get(aid) or _limits(f, aid)
         dt = 0.0 if memo is None else (t_ms - memo[0]) / 1e3
         rows += new
