@@ -99,3 +99,43 @@ def test_an_endpoint_read_back_is_the_same_up_to_frame_aliases_and_1_cm():
     assert not same_endpoint(sent, replace(as_ardupilot, z=10.02))
     assert not same_endpoint(sent, replace(as_ardupilot, frame=mavlink.MAV_FRAME_GLOBAL))
     assert not same_endpoint(sent, replace(as_ardupilot, x=sent.x + 1))
+
+
+class _LossyLink(_Link):
+    """A link losing ``loss`` of its datagrams whose one HOME_POSITION was lost: the vehicle
+    sends it again when asked (REQUEST_MESSAGE); a wait times out at once."""
+
+    def __init__(self, loss: float) -> None:
+        super().__init__()
+        self.loss = loss
+        self.telemetry = SimpleNamespace(home=None, pairs=[((47.0, 8.0, 500.0), (0, 0, 0))])
+
+    def measured_loss(self) -> float:
+        return self.loss
+
+    async def run_machine(self, machine):
+        self.machines.append(machine)
+        if machine.command == mavlink.MAV_CMD_REQUEST_MESSAGE and \
+                machine.params[0] == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
+            self.telemetry.home = object()
+
+    async def wait_for(self, pred, timeout, what):
+        from chua_mission.errors import ProtocolError
+
+        if not pred(self.telemetry):
+            raise ProtocolError(f"{what} not seen within {timeout} s")
+
+
+@pytest.mark.parametrize("loss", [0.0, 0.1])
+async def test_a_lost_home_position_is_asked_for_again_on_a_lossy_link_only(loss):
+    # 10 ArduCopter SITL over a 10 % burst-loss radio: one vehicle's HOME_POSITION (sent once,
+    # on request) was lost and the flight refused ("neither HOME_POSITION nor ...")
+    conn = _connection()
+    conn.link = _LossyLink(loss)
+    await conn.frame_samples()
+    asked = [m for m in conn.link.machines if m.command == mavlink.MAV_CMD_REQUEST_MESSAGE]
+    if loss == 0.0:  # a clean link: the protocol's own request was the one
+        assert not asked and conn.link.telemetry.home is None
+    else:
+        assert [m.params[0] for m in asked] == [mavlink.MAVLINK_MSG_ID_HOME_POSITION]
+        assert conn.link.telemetry.home is not None

@@ -118,9 +118,7 @@ class Connection:
         await self._request_streams()
         await self.first_samples()
         clocks[self.aid] = (link.telemetry.local_at, link.telemetry.local.time_boot_ms)
-        with contextlib.suppress(ProtocolError):
-            await link.wait_for(lambda t: t.home is not None and t.pairs, 2.0,
-                                "HOME_POSITION and GLOBAL_POSITION_INT")
+        await self.frame_samples()
         self.timesync = await timesync(link)
         bad = link.telemetry.unhealthy
         if bad:
@@ -184,6 +182,30 @@ class Connection:
         raise ProtocolError(f"{link.name} (system {link.system_id}, {link.connection}): "
                             "SYS_STATUS and LOCAL_POSITION_NED not seen within "
                             f"{5 + max(extra, 0)} s{asked}")
+
+    async def frame_samples(self) -> None:
+        """Wait 2 s for what :meth:`place` reads, HOME_POSITION and a GLOBAL_POSITION_INT
+        paired with its LOCAL_POSITION_NED; on a lossy link (:meth:`retries` above the
+        protocol's) ask for the missing ones again (REQUEST_MESSAGE), then wait 1 s, once per
+        extra retry: the one HOME_POSITION lost, or the 1 Hz GLOBAL_POSITION_INT's pairs
+        broken by reordering, refused a flight over a lossy late radio (10 ArduCopter)."""
+        link = self.link
+
+        def seen(t) -> bool:
+            return t.home is not None and bool(t.pairs)
+
+        with contextlib.suppress(ProtocolError):
+            await link.wait_for(seen, 2.0, "")
+            return
+        for _ in range(self.retries() - COMMAND_RETRIES):
+            tel = link.telemetry
+            for mid, missing in ((MSG_HOME, tel.home is None), (MSG_GLOBAL, not tel.pairs)):
+                if missing:
+                    with contextlib.suppress(ProtocolError):
+                        await self.command(mavlink.MAV_CMD_REQUEST_MESSAGE, (mid, 0.0))
+            with contextlib.suppress(ProtocolError):
+                await link.wait_for(seen, 1.0, "")
+                return
 
     async def quiet_streams(self) -> None:
         """Turn off, on this link, the vehicle's streams the flight does not read. PX4 SIH
