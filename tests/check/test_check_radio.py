@@ -149,7 +149,7 @@ def test_a_fleet_files_radio_reaches_the_preflight_check(tmp_path):
     events = []
     flight = SimpleNamespace(run_check=True, fleet=fleet, mission=load_mission(
         "missions/first-flight-3.toml"), check_trials=2, settings=SimpleNamespace(rate_hz=HZ),
-        force=False, forced=False, say=lambda _m: None,
+        impair=None, impair_links=False, force=False, forced=False, say=lambda _m: None,
         event=lambda name, **kw: events.append((name, kw)))
     with pytest.raises(FlightRefused, match=r"link budget \(busiest link: a leader\) on sik"):
         check(flight)
@@ -159,3 +159,34 @@ def test_a_fleet_files_radio_reaches_the_preflight_check(tmp_path):
 def _write(path, text):
     path.write_text(text)
     return path
+
+
+@pytest.mark.slow
+def test_over_impaired_vehicle_links_the_preflight_check_flies_the_radios_latency():
+    """10 ArduCopter SITL followers (1L9F-40m) over delay=40ms,jitter=20ms and 10 % burst loss
+    diverged twice; the check passes them at the profile's 20 ms, refuses them at 100 ms."""
+    from types import SimpleNamespace
+
+    from chua_mission.fleet import load_fleet
+    from chua_mission.flight.ground.phases.precheck import check
+    from chua_mission.flight.ground.state import FlightRefused
+    from chua_mission.mavlink.impair import parse_impair
+
+    fleet = load_fleet("missions/fleets/arducopter-sitl-emulated-10.toml")
+    radio = parse_impair("loss=10%,burst=4,delay=40ms,jitter=20ms,seed=3")
+    said, events = [], []
+
+    def flight(links: bool):
+        return SimpleNamespace(
+            run_check=True, fleet=fleet, mission=load_mission("missions/sitl/1L9F-40m.toml"),
+            check_trials=2, settings=SimpleNamespace(rate_hz=50.0), impair=radio,
+            impair_links=links, force=False, forced=False, say=said.append,
+            event=lambda name, **kw: events.append((name, kw)))
+
+    check(flight(False))  # the swarm network alone on the radio: the profile's latency
+    assert events[-1][1]["ok"] and "radio" not in said[-1]
+    with pytest.raises(FlightRefused, match=r"fails `chua-mission check` on arducopter-sitl: "
+                                            r"sampled-data stability"):
+        check(flight(True))
+    assert "at the radio's latency, 100 ms" in said[-1]
+    assert not events[-1][1]["ok"]

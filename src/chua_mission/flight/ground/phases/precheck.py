@@ -1,7 +1,11 @@
 """Phase 3, check: ``chua-mission check`` of the mission on every profile of the fleet.
 
 An infeasible mission is refused, naming the failed checks, unless the flight is forced; a
-forced flight is logged and its summary says so.
+forced flight is logged and its summary says so. Over impaired vehicle links (``fly
+--impair`` in real time) the check runs at the radio's latency too: the profile's plus the
+delay both ways (telemetry in, setpoints out), and with the radio-blackout row. Ten
+ArduCopter SITL followers flown over ``delay=40ms,jitter=20ms`` with 10 % burst loss diverged
+twice, which the check passes at the profile's 20 ms and refuses at 100 ms.
 """
 
 from __future__ import annotations
@@ -16,10 +20,14 @@ def check(f: Flight) -> None:
     from chua_mission.check import run_check
 
     profiles = {a.profile.name: a.profile for a in f.fleet.agents}
+    radio = f.impair if f.impair_links else None  # the vehicle links' impairment
     for prof in profiles.values():
-        f.say(f"checking the mission on {prof.name} ...")
+        latency = None if radio is None else prof.latency_s + 2.0 * radio.delay_s
+        f.say(f"checking the mission on {prof.name}"
+              + ("" if radio is None else f" at the radio's latency, {latency * 1e3:.0f} ms")
+              + " ...")
         report = run_check(f.mission, prof, trials=f.check_trials, rate_hz=f.settings.rate_hz,
-                           radio=f.fleet.radio)
+                           latency_s=latency, radio=f.fleet.radio, impair=radio)
         fails = [f"{r.name} ({r.run}): {r.value:.4g} {r.unit} vs {r.limit:.4g}"
                  for r in report.failures]
         f.event("check", profile=prof.name, ok=report.ok, failures=fails,
