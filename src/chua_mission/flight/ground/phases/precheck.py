@@ -20,14 +20,15 @@ def check(f: Flight) -> None:
     from chua_mission.check import run_check
 
     profiles = {a.profile.name: a.profile for a in f.fleet.agents}
-    radio = f.impair if f.impair_links else None  # the vehicle links' impairment
+    impaired = f.impair if f.impair_links else None  # the vehicle links' impairment
     for prof in profiles.values():
-        latency = None if radio is None else prof.latency_s + 2.0 * radio.delay_s
+        latency = None if impaired is None else prof.latency_s + 2.0 * impaired.delay_s
         f.say(f"checking the mission on {prof.name}"
-              + ("" if radio is None else f" at the radio's latency, {latency * 1e3:.0f} ms")
+              + ("" if impaired is None else
+                 f" at the radio's latency, {latency * 1e3:.0f} ms")
               + " ...")
         report = run_check(f.mission, prof, trials=f.check_trials, rate_hz=f.settings.rate_hz,
-                           latency_s=latency, radio=f.fleet.radio, impair=radio)
+                           latency_s=latency, radio=f.fleet.radio, impair=impaired)
         fails = [f"{r.name} ({r.run}): {r.value:.4g} {r.unit} vs {r.limit:.4g}"
                  for r in report.failures]
         f.event("check", profile=prof.name, ok=report.ok, failures=fails,
