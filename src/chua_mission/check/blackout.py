@@ -4,16 +4,15 @@ stop for as long as its autopilot's offboard-loss timeout, on the link impairmen
 What the autopilots do when the setpoints stop (their sources, as of the SITL builds the
 shipped profiles name):
 
-- PX4, commander's offboard check (``HealthAndArmingChecks/checks/offboardCheck.cpp``):
-  offboard control is available while ``now < t_last + COM_OF_LOSS_T``, ``t_last`` the time
-  the last setpoint arrived (the MAVLink receiver stamps ``offboard_control_mode`` on each
-  one); past it ``offboard_control_signal_lost`` is raised and the failsafe takes the vehicle
-  out of OFFBOARD (``COM_OBL_RC_ACT``): the flight holds. A gap of COM_OF_LOSS_T or more.
-- ArduCopter GUIDED (``ArduCopter/mode_guided.cpp``, the velocity, acceleration and
-  position-velocity-acceleration controllers): when ``millis() - update_time_ms >
-  get_timeout_ms()`` (``max(GUID_TIMEOUT, 0.1 s)``, default 3 s) the velocity and
-  acceleration targets are zeroed: the vehicle brakes to a stop in GUIDED until the next
-  setpoint. A gap longer than GUID_TIMEOUT.
+- PX4, commander's offboard check: offboard control is available while ``now < t_last +
+  COM_OF_LOSS_T``, ``t_last`` the time the last setpoint arrived (the MAVLink receiver stamps
+  ``offboard_control_mode`` on each one); past it ``offboard_control_signal_lost`` is raised
+  and the failsafe takes the vehicle out of OFFBOARD (``COM_OBL_RC_ACT``): the flight holds.
+  A gap of COM_OF_LOSS_T or more.
+- ArduCopter GUIDED (its velocity, acceleration and position-velocity-acceleration
+  controllers): when ``millis() - update_time_ms > get_timeout_ms()`` (``max(GUID_TIMEOUT,
+  0.1 s)``, default 3 s) the velocity and acceleration targets are zeroed: the vehicle brakes
+  to a stop in GUIDED until the next setpoint. A gap longer than GUID_TIMEOUT.
 
 The timeout (:func:`offboard_timeout`): the profile's value of that parameter (``[tuning]``,
 what ``sitl start`` sets, else ``[parameters]``), else its ``[offboard] loss_timeout_s``.
