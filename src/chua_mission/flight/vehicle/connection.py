@@ -164,19 +164,9 @@ class Connection:
             return t.sys_status is not None and t.local is not None
 
         extra = self.retries() - COMMAND_RETRIES
-        with contextlib.suppress(ProtocolError):
-            await link.wait_for(seen, 5.0, "")
-            return
-        for _ in range(extra):
-            for mid, got in ((MSG_SYS_STATUS, link.telemetry.sys_status),
-                             (MSG_LOCAL, link.telemetry.local)):
-                if got is None:
-                    with contextlib.suppress(ProtocolError):
-                        await self.command(mavlink.MAV_CMD_REQUEST_MESSAGE, (mid, 0.0))
-            with contextlib.suppress(ProtocolError):
-                await link.wait_for(seen, 1.0, "")
-                return
-        if seen(link.telemetry):
+        if await self._wait_asking(seen, 5.0, lambda t: [
+                mid for mid, got in ((MSG_SYS_STATUS, t.sys_status), (MSG_LOCAL, t.local))
+                if got is None]):
             return
         asked = f" (asked again {extra} times)" if extra > 0 else ""
         raise ProtocolError(f"{link.name} (system {link.system_id}, {link.connection}): "
@@ -189,23 +179,29 @@ class Connection:
         protocol's) ask for the missing ones again (REQUEST_MESSAGE), then wait 1 s, once per
         extra retry: the one HOME_POSITION lost, or the 1 Hz GLOBAL_POSITION_INT's pairs
         broken by reordering, refused a flight over a lossy late radio (10 ArduCopter)."""
-        link = self.link
-
         def seen(t) -> bool:
             return t.home is not None and bool(t.pairs)
 
+        await self._wait_asking(seen, 2.0, lambda t: [
+            mid for mid, missing in ((MSG_HOME, t.home is None), (MSG_GLOBAL, not t.pairs))
+            if missing])
+
+    async def _wait_asking(self, seen, first_s: float, missing) -> bool:
+        """Wait ``first_s`` for ``seen(telemetry)``; then, once per retry above the protocol's
+        (:meth:`retries`: a lossy link), ask for the messages ``missing(telemetry)`` names
+        (REQUEST_MESSAGE) and wait 1 s more. True when seen."""
+        link = self.link
         with contextlib.suppress(ProtocolError):
-            await link.wait_for(seen, 2.0, "")
-            return
+            await link.wait_for(seen, first_s, "")
+            return True
         for _ in range(self.retries() - COMMAND_RETRIES):
-            tel = link.telemetry
-            for mid, missing in ((MSG_HOME, tel.home is None), (MSG_GLOBAL, not tel.pairs)):
-                if missing:
-                    with contextlib.suppress(ProtocolError):
-                        await self.command(mavlink.MAV_CMD_REQUEST_MESSAGE, (mid, 0.0))
+            for mid in missing(link.telemetry):
+                with contextlib.suppress(ProtocolError):
+                    await self.command(mavlink.MAV_CMD_REQUEST_MESSAGE, (mid, 0.0))
             with contextlib.suppress(ProtocolError):
                 await link.wait_for(seen, 1.0, "")
-                return
+                return True
+        return seen(link.telemetry)
 
     async def quiet_streams(self) -> None:
         """Turn off, on this link, the vehicle's streams the flight does not read. PX4 SIH
