@@ -82,6 +82,7 @@ from chua_mission.flight.vehicle.connection import (
 from chua_mission.flight.vehicle.endpoints import download_endpoints, plane_points
 from chua_mission.flight.vehicle.link import VehicleLink
 from chua_mission.mavlink.dialect import mavlink
+from chua_mission.mavlink.mission import MISSION_ITEM_TIMEOUT
 
 
 def companion_heartbeat() -> Any:
@@ -240,7 +241,8 @@ class OnboardAgent(SwarmSide):
         time every agent then waits for the start time."""
         f = self.f
         if self.is_gl:  # leader 1 flies the endpoints its own autopilot stores
-            back, got = await download_endpoints(f.conn)
+            # a lost request costs an item's timeout, not the spec's 1.5 s (START_LEAD_S)
+            back, got = await download_endpoints(f.conn, list_timeout=MISSION_ITEM_TIMEOUT)
             if len(got) != 2:
                 raise FlightRefused(f"{f.conn.who()}: its mission has {len(back)} items, not "
                                     "the two endpoints (they are uploaded by `fly`)")
@@ -249,7 +251,11 @@ class OnboardAgent(SwarmSide):
             m = f.mission
             ref = ReferenceGenerator(p_s, p_goal, m.oscillator, self.xi0, m.rate_params, m.dt,
                                      f.period)
-            f.event("endpoints", read_back=[p_s, p_goal])
+            late = None if f.lockstep else max(0.0, self.clock())
+            f.event("endpoints", read_back=[p_s, p_goal], late_s=late)
+            if late:  # its neighbours wait neighbour_timeout_s for its first state
+                f.say(f"{self.aid}: endpoints downloaded {late:.2f} s after the start time "
+                      "(a slow or lossy link to its autopilot): the transit starts late")
             self._build(reference=ref)
         if not f.lockstep and self.clock() < 0:
             await asyncio.sleep(-self.clock())

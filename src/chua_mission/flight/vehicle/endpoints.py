@@ -27,6 +27,7 @@ from chua_mission.flight.settings import World
 from chua_mission.flight.vehicle.connection import Connection, FlightRefused
 from chua_mission.mavlink.dialect import mavlink
 from chua_mission.mavlink.flavour import PX4
+from chua_mission.mavlink.mission import MISSION_TIMEOUT
 from chua_mission.mavlink.mission_client import MissionDownloader, MissionUploader
 from chua_mission.mavlink.mission_item import MissionItem
 
@@ -44,11 +45,15 @@ def same_endpoint(sent: MissionItem, back: MissionItem) -> bool:
             and (sent.x, sent.y) == (back.x, back.y) and abs(sent.z - back.z) < 0.01)
 
 
-async def download_endpoints(conn: Connection) -> tuple[list[MissionItem], list[MissionItem]]:
+async def download_endpoints(conn: Connection, list_timeout: float = MISSION_TIMEOUT,
+                             ) -> tuple[list[MissionItem], list[MissionItem]]:
     """(the whole mission, its endpoint items: two unless the mission is too short) as the
-    vehicle's autopilot reports them."""
+    vehicle's autopilot reports them; ``list_timeout``: the MISSION_REQUEST_LIST's (the
+    spec's default 1.5 s; leader 1's agent, timed by the START, asks its own autopilot with
+    an item's 0.25 s: the same autopilot answers both on the same link)."""
     link = conn.link
-    back = await link.run_machine(MissionDownloader(target_system=link.system_id))
+    back = await link.run_machine(MissionDownloader(target_system=link.system_id,
+                                                    timeout=list_timeout))
     first = (conn.flavour or PX4).first_endpoint
     return back, list(back[first:first + 2])
 

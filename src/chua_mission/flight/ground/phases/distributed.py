@@ -59,7 +59,13 @@ from chua_mission.mavlink import dialect
 
 AGENTS_READY_S = 30.0  # s to wait for every agent's heartbeat on the swarm network
 START_S = 5.0  # s for every agent to answer START (at the start time) with its first state
-START_LEAD_S = 1.0  # s from the START order to the transit's start, real time
+# s from the START order to the transit's start, real time: leader 1 downloads its endpoints
+# from its autopilot meanwhile (three round trips on a clean link; a lost request costs an
+# item's 0.25 s timeout, a burst of them one each). 1 s let a leader 1 whose START and first
+# request a lossy radio (10 % in bursts of 4, 40 +- 20 ms) both dropped start 1.1 s late (its
+# request then waited the spec's 1.5 s), its neighbours holding on it at 1 s ([flight]
+# neighbour_timeout_s); 3 s covers the START's and the requests' bursts with room to spare
+START_LEAD_S = 3.0
 # real time: STOP again every period for this long while the finish holds the vehicles, so
 # an agent whose first copies a lossy radio dropped (a burst takes consecutive datagrams)
 # still learns that the hold it sees is the station's (it waits STOP_WAIT_S for it); the

@@ -1,0 +1,45 @@
+"""The real-time START's lead covers leader 1's download of its endpoints through a lost
+answer: leader 1's emulated autopilot drops the first answer to each new mission operation
+(its MISSION_REQUEST_LIST's included; the agent asks again after an item's timeout, not the
+spec's 1.5 s), and the transit still starts on time for every agent, over real UDP on
+127.0.0.1. Before (a 1 s lead, the 1.5 s timeout) leader 1 started 0.5 s late here."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from chua_mission.demo import run_demo
+from chua_mission.emulator.config import FaultConfig
+from chua_mission.flight.ground.phases.distributed import START_LEAD_S
+from chua_mission.mavlink.mission import MISSION_ITEM_TIMEOUT
+from chua_mission.mission import load_mission
+
+SMALL = Path(__file__).resolve().parents[1] / "small.toml"
+pytestmark = pytest.mark.slow  # a whole real-time distributed flight
+
+
+def _events(path: Path) -> list[dict]:
+    return [json.loads(line) for line in path.read_text().splitlines()]
+
+
+async def test_leader_1_downloads_through_a_dropped_answer_before_the_start(tmp_path):
+    def configure(cfgs):
+        return [replace(c, faults=FaultConfig(mission="first-response-dropped"))
+                if c.system_id == 1 else c for c in cfgs]
+
+    res = await run_demo(load_mission(SMALL), trial=2, log_dir=tmp_path / "log",
+                         mission_path=SMALL, ideal=False, distributed="tasks",
+                         lockstep=False, configure=configure)
+    assert res.flight["complete"], res.flight["degraded"]
+    ev = _events(Path(res.log_dir) / "agents" / "L1" / "events.jsonl")
+    start = next(e for e in ev if e["event"] == "start")
+    ends = next(e for e in ev if e["event"] == "endpoints")
+    took = ends["wall"] - start["wall"]
+    assert took > MISSION_ITEM_TIMEOUT, took  # the dropped REQUEST_LIST answer was waited out
+    assert ends["late_s"] == 0.0, (ends, START_LEAD_S)  # and it still came before the start
+    for aid, a in res.agents.items():
+        assert a["complete"] and a["counters"]["unheard_periods"] <= 3, (aid, a["counters"])
