@@ -110,7 +110,7 @@ async def test_an_agent_behind_a_burst_gets_the_stop_before_the_station_closes()
     assert c["lost"] >= 9
     assert c["offered"] == c["lost"] + c["delivered"]  # nothing left held at the close
     n_stop = mon.control_seq  # every control of this flight was a STOP
-    assert n_stop >= 3 + 0.5 * STOP_REPEAT_S / PERIOD
+    assert n_stop == 3 + round(STOP_REPEAT_S / PERIOD)  # the repeats in copies, one a period
     # every STOP the radio delivered reached L1's filter: accepted, or dropped as reordered
     fc = filt.counters
     assert len(stops) >= 1 and fc.accepted + fc.replayed == c["delivered"]

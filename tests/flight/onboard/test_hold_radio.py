@@ -110,7 +110,7 @@ async def test_a_held_agent_that_exits_gets_its_hold_to_its_neighbour(tmp_path, 
     assert autopilot.modes == ["hold"]
     assert done - t_hold >= HOLD_REPEAT_S  # the repeats ran their time
     assert c["offered"] == c["lost"] + c["delivered"]  # nothing left held at the close
-    assert c["offered"] >= 3 + 0.5 * HOLD_REPEAT_S / settings.period
+    assert c["offered"] == 3 + round(HOLD_REPEAT_S / settings.period)  # copies, one a period
     assert filt.counters.accepted + filt.counters.replayed == c["delivered"]
     first = _first_losses(radio)
     assert c["lost"] >= first and min(r.seq for r in holds) >= first

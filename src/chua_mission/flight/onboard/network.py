@@ -12,7 +12,7 @@ from typing import Any
 
 from chua_mission.flight.control.agents import Leader
 from chua_mission.flight.control.records import ReceivedRate
-from chua_mission.flight.swarm.sockets import GCS, SwarmSocket
+from chua_mission.flight.swarm.sockets import GCS, SwarmSocket, repeat_each_period
 from chua_mission.flight.swarm.timesync import TIMESYNC_ID, ReceivedTimesync
 from chua_mission.flight.swarm.wire import (
     AGENT_COMPONENT_ID,
@@ -145,15 +145,10 @@ class SwarmSide:
             self._hold_state()
         if self.f.lockstep:
             return None
-        task = asyncio.create_task(self._repeat_hold())
+        task = asyncio.create_task(repeat_each_period(self._hold_state, self.f.period,
+                                                      HOLD_REPEAT_S))
         self.f.tasks.append(task)  # cancelled with the flight
         return task
-
-    async def _repeat_hold(self) -> None:
-        end = time.monotonic() + HOLD_REPEAT_S
-        while time.monotonic() < end:
-            await asyncio.sleep(self.f.period)
-            self._hold_state()
 
     async def hold_announced(self, repeats: asyncio.Task | None) -> None:
         """The hold's end, before the flight closes the socket: the repeats run their

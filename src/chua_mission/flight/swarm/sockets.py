@@ -40,6 +40,16 @@ from chua_mission.errors import ConfigError
 from chua_mission.fleet import Fleet
 from chua_mission.model.layout import keepers, neighbours
 
+
+async def repeat_each_period(send: Callable[[], None], period: float, seconds: float) -> None:
+    """``send()`` once a period, ``round(seconds / period)`` times (real time: a HOLD or a
+    STOP repeated over a lossy radio). The reach is counted in copies, not read off a clock:
+    a loss burst takes consecutive datagrams, and on a loaded machine, whose periods stretch,
+    every copy still goes out."""
+    for _ in range(max(1, round(seconds / period))):
+        await asyncio.sleep(period)
+        send()
+
 __all__ = ["GCS", "SwarmSocket", "keepers", "neighbours"]
 
 GCS = "gcs"

@@ -41,7 +41,7 @@ from chua_mission.flight.phase import Phase
 from chua_mission.flight.settings import LOCKSTEP_LATE_S, STATION_WATCHDOG_S
 from chua_mission.flight.swarm.neighbours import MAX_PREDICT_S
 from chua_mission.flight.swarm.ratelink import new_flight_id
-from chua_mission.flight.swarm.sockets import GCS, SwarmSocket, keepers
+from chua_mission.flight.swarm.sockets import GCS, SwarmSocket, keepers, repeat_each_period
 from chua_mission.flight.swarm.timesync import TIMESYNC_ID, ReceivedTimesync, answer
 from chua_mission.flight.swarm.wire import (
     GCS_COMPONENT_ID,
@@ -66,10 +66,11 @@ START_S = 5.0  # s for every agent to answer START (at the start time) with its 
 # request then waited the spec's 1.5 s), its neighbours holding on it at 1 s ([flight]
 # neighbour_timeout_s); 3 s covers the START's and the requests' bursts with room to spare
 START_LEAD_S = 3.0
-# real time: STOP again every period for this long while the finish holds the vehicles, so
-# an agent whose first copies a lossy radio dropped (a burst takes consecutive datagrams)
-# still learns that the hold it sees is the station's (it waits STOP_WAIT_S for it); the
-# flight's end waits for the repeats (Monitor.drain)
+# real time: STOP again each period, this long's worth of periods (counted in copies:
+# sockets.repeat_each_period), while the finish holds the vehicles, so an agent whose first
+# copies a lossy radio dropped (a burst takes consecutive datagrams) still learns that the
+# hold it sees is the station's (it waits STOP_WAIT_S for it); the flight's end waits for
+# the repeats (Monitor.drain)
 STOP_REPEAT_S = 1.0
 
 
@@ -159,14 +160,9 @@ class Monitor:
         STOP_REPEAT_S (lockstep links are whole: nothing repeats there)."""
         self.control(STOP, times=3)
         if not self.f.lockstep:
-            self.repeating = asyncio.create_task(self._repeat_stop())
+            self.repeating = asyncio.create_task(repeat_each_period(
+                lambda: self.control(STOP), self.f.period, STOP_REPEAT_S))
             self.f.tasks.append(self.repeating)
-
-    async def _repeat_stop(self) -> None:
-        end = time.monotonic() + STOP_REPEAT_S
-        while time.monotonic() < end:
-            await asyncio.sleep(self.f.period)
-            self.control(STOP)
 
     async def _heartbeats(self) -> None:
         """A signed HEARTBEAT every second (a router learns this endpoint from it)."""
