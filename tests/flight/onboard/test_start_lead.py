@@ -6,7 +6,6 @@ spec's 1.5 s), and the transit still starts on time for every agent, over real U
 
 from __future__ import annotations
 
-import json
 from dataclasses import replace
 from pathlib import Path
 
@@ -17,13 +16,10 @@ from chua_mission.emulator.config import FaultConfig
 from chua_mission.flight.ground.phases.distributed import START_LEAD_S
 from chua_mission.mavlink.mission import MISSION_ITEM_TIMEOUT
 from chua_mission.mission import load_mission
+from chua_mission.report.flightlog import read_events
 
 SMALL = Path(__file__).resolve().parents[1] / "small.toml"
 pytestmark = pytest.mark.slow  # a whole real-time distributed flight
-
-
-def _events(path: Path) -> list[dict]:
-    return [json.loads(line) for line in path.read_text().splitlines()]
 
 
 async def test_leader_1_downloads_through_a_dropped_answer_before_the_start(tmp_path):
@@ -35,7 +31,7 @@ async def test_leader_1_downloads_through_a_dropped_answer_before_the_start(tmp_
                          mission_path=SMALL, ideal=False, distributed="tasks",
                          lockstep=False, configure=configure)
     assert res.flight["complete"], res.flight["degraded"]
-    ev = _events(Path(res.log_dir) / "agents" / "L1" / "events.jsonl")
+    ev = read_events(Path(res.log_dir) / "agents" / "L1" / "events.jsonl", [])
     start = next(e for e in ev if e["event"] == "start")
     ends = next(e for e in ev if e["event"] == "endpoints")
     took = ends["wall"] - start["wall"]

@@ -40,6 +40,12 @@ from chua_mission.errors import ConfigError
 from chua_mission.fleet import Fleet
 from chua_mission.model.layout import keepers, neighbours
 
+__all__ = ["GCS", "SwarmSocket", "keepers", "neighbours", "repeat_each_period"]
+
+GCS = "gcs"
+
+RCVBUF_BYTES = 4 << 20  # receive buffer asked for each swarm socket
+
 
 async def repeat_each_period(send: Callable[[], None], period: float, seconds: float) -> None:
     """``send()`` once a period, ``round(seconds / period)`` times (real time: a HOLD or a
@@ -49,12 +55,6 @@ async def repeat_each_period(send: Callable[[], None], period: float, seconds: f
     for _ in range(max(1, round(seconds / period))):
         await asyncio.sleep(period)
         send()
-
-__all__ = ["GCS", "SwarmSocket", "keepers", "neighbours"]
-
-GCS = "gcs"
-
-RCVBUF_BYTES = 4 << 20  # receive buffer asked for each swarm socket
 
 
 class SwarmSocket(asyncio.DatagramProtocol):
