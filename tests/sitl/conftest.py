@@ -9,6 +9,16 @@ instance numbers are machine-wide; ArduCopter takes ~41 s to be ready); the flig
 after the other on them, each through the real command line. The three ArduCopters' links are
 UDP (`sitl start --ardupilot-link udp`: what `--impair` impairs); the larger ArduCopter fleets
 of test_sitl_b_*.py keep the launcher's default, TCP.
+
+A failed test leaves its fleet to be started again, fresh, for the next test that asks for it
+(a failed flight can leave a vehicle armed, in the air, in failsafe), and whatever it started
+in the background is killed after it. PX4 SIH itself fails now and then: an instance's
+simulated barometer, magnetometer, GPS and battery stop publishing at arming (their last
+samples in its log at the arming time; its ground truth goes on), and it says
+``Preflight Fail: No valid data from Baro 0``; `fly` refuses the flight with those words. A test
+that fails with the autopilot's own words for that (REAL_SENSOR_STALL) runs once more, on the
+fresh fleet (pytest-rerunfailures; the run's summary counts the rerun). A failure of ours fails
+at once.
 """
 
 from __future__ import annotations
@@ -40,6 +50,12 @@ def _sitl_dir() -> Path:
     return d
 
 
+# what a refusal says when the autopilot's simulated sensors stalled (PX4 SIH's own words, or
+# fly's connect check on the SYS_STATUS bits they leave): the one failure rerun
+REAL_SENSOR_STALL = [r"No valid data from (Baro|Compass|Accel|Gyro|GPS)", r"unhealthy sensors"]
+_FAILED = pytest.StashKey[bool]()
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """The whole suite's scheduling under pytest-xdist (``-n``, pyproject's addopts): most of
     it waits on wall-clock time (real-time flights over UDP, real autopilots), not on the
@@ -54,6 +70,8 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     serial = [i for i in items if i not in mine and i.get_closest_marker("serial")]
     for item in mine + serial:
         item.add_marker(pytest.mark.xdist_group("sitl"))
+    for item in mine:
+        item.add_marker(pytest.mark.flaky(reruns=1, only_rerun=REAL_SENSOR_STALL))
     chain = set(map(id, mine + serial))
     items[:] = mine + serial + [i for i in items if id(i) not in chain]
 
@@ -63,9 +81,19 @@ def sitl_dir() -> Path:
     return _sitl_dir()
 
 
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call):
+    """Remember on the item that a phase of it failed (the fleets' fixtures read it)."""
+    report = yield
+    if report.failed:
+        item.stash[_FAILED] = True
+    return report
+
+
 class Fleet:
     def __init__(self, kind: str, instances, run_dir: Path) -> None:
         self.kind, self.instances, self.run_dir = kind, instances, run_dir
+        self.broken = False  # set by a test that left it unflyable (or by a failure)
 
 
 def _start(kind: str, n: int, sitl: Path, run_dir: Path, link: str = "tcp") -> Fleet:
@@ -88,23 +116,51 @@ def _start(kind: str, n: int, sitl: Path, run_dir: Path, link: str = "tcp") -> F
     return Fleet(kind, insts, run_dir)
 
 
+class _Kept:
+    """The package's fleet of one kind: started when a test first asks for it, and again,
+    fresh, when the last one is broken."""
+
+    def __init__(self, start) -> None:
+        self._start, self.fleet = start, None
+
+    def get(self) -> Fleet:
+        if self.fleet is not None and self.fleet.broken:
+            print(f"\n{self.fleet.kind} fleet broken by the last test: starting it again")
+            self.stop()
+        if self.fleet is None:
+            self.fleet = self._start()
+        return self.fleet
+
+    def stop(self) -> None:
+        from chua_mission import sitl as launcher
+
+        if self.fleet is not None:
+            launcher.stop(self.fleet.run_dir)
+            self.fleet = None
+
+
 def _fleet_fixture(kind: str, link: str = "tcp"):
     # package scope: stopped after the last test here, not at the session's end (the chain
     # runs first: a session fleet would idle on the CPU under every later test)
-    @pytest.fixture(scope="package")
-    def fixture(sitl_dir, tmp_path_factory):
-        from chua_mission import sitl as launcher
+    @pytest.fixture(scope="package", name=f"_{kind}_kept")
+    def kept(sitl_dir, tmp_path_factory):
+        k = _Kept(lambda: _start(kind, 3, sitl_dir, tmp_path_factory.mktemp(f"sitl-{kind}"),
+                                 link))
+        yield k
+        k.stop()
 
-        run = tmp_path_factory.mktemp(f"sitl-{kind}")
-        fleet = _start(kind, 3, sitl_dir, run, link)
+    @pytest.fixture(name=f"{kind}_fleet")
+    def fixture(request):
+        fleet = request.getfixturevalue(f"_{kind}_kept").get()
         yield fleet
-        launcher.stop(run)
+        if request.node.stash.get(_FAILED, False):
+            fleet.broken = True
 
-    return fixture
+    return kept, fixture
 
 
-px4_fleet = _fleet_fixture("px4")
-ardupilot_fleet = _fleet_fixture("ardupilot", "udp")
+_px4_kept, px4_fleet = _fleet_fixture("px4")
+_ardupilot_kept, ardupilot_fleet = _fleet_fixture("ardupilot", "udp")
 
 
 PROFILES = {"px4": "px4-sih", "ardupilot": "arducopter-sitl"}  # identified on these builds
@@ -127,9 +183,31 @@ def fly(mission: Path, fleet: Path, log_dir: Path, *extra: str, timeout: float =
     argv = [sys.executable, "-m", "chua_mission", "fly", str(mission), "--fleet", str(fleet),
             "--log-dir", str(log_dir), *extra]
     if background:
-        return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                text=True)
+        return started(subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                        text=True))
     return subprocess.run(argv, capture_output=True, text=True, timeout=timeout)
+
+
+_STARTED: list[subprocess.Popen] = []
+
+
+def started(p: subprocess.Popen) -> subprocess.Popen:
+    """``p``, killed after the test if still running (see _no_orphans)."""
+    _STARTED.append(p)
+    return p
+
+
+@pytest.fixture(autouse=True)
+def _no_orphans():
+    """Whatever a test started in the background and left running (it failed half-way, or
+    asserted on one flight of two side by side) is killed after it: it would hold its
+    vehicles' ports (ArduCopter's 5760+) under the next test."""
+    yield
+    for p in _STARTED:
+        if p.poll() is None:
+            p.kill()
+            p.communicate()
+    _STARTED.clear()
 
 
 def summary(log_dir: Path) -> dict:

@@ -2,8 +2,7 @@
 mavlink/impair.py on every UDP vehicle link both ways and on the swarm network): burst loss
 with delay and jitter. (One vehicle cut off in the
 transit is failed within the stale timeout: docs/emulator.md; a cut timed from the link's
-opening lands in the transit only by the fleet's state, so it is not a test here.) Named to
-run before test_sitl_flights.py, whose last PX4 flight kills the session fleet's L3."""
+opening lands in the transit only by the fleet's state, so it is not a test here.)"""
 
 from __future__ import annotations
 

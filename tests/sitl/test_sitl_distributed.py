@@ -3,9 +3,8 @@ process per vehicle (PX4: on its onboard-mode instance 14540+I, the ground stati
 GCS-link instance 18570+I, as `sitl start --distributed` writes them; ArduCopter: SERIAL1), the
 swarm network a mesh on 127.0.0.1, `fly --distributed` starting and watching.
 
-Runs before test_sitl_flights.py (its last test kills a PX4 instance). Formation errors are
-held to the centralised runner's measured spread on the same mission (docs/agents.md:
-PX4 SIH L1-L3 RMS 0.25-0.48 m, ArduCopter 0.09-0.13 m), with a margin of 1.3.
+Formation errors are held to the centralised runner's measured spread on the same mission
+(docs/agents.md: PX4 SIH L1-L3 RMS 0.25-0.48 m, ArduCopter 0.09-0.13 m), with a margin of 1.3.
 """
 
 from __future__ import annotations
@@ -22,7 +21,7 @@ import pytest
 
 from chua_mission.flight.log import read_trajectory
 
-from .conftest import ROOT, fleet_file, fly, summary
+from .conftest import ROOT, fleet_file, fly, started, summary
 
 pytestmark = pytest.mark.slow
 THREE = ROOT / "missions" / "sitl" / "3L-40m.toml"
@@ -38,28 +37,9 @@ def _key(tmp_path: Path) -> Path:
     return k
 
 
-@pytest.fixture(autouse=True)
-def _no_orphans():
-    """Whatever a test leaves running (it failed half-way) is killed after it."""
-    yield
-    for p in _STARTED:
-        if p.poll() is None:
-            p.kill()
-            p.communicate()
-    _STARTED.clear()
-
-
-_STARTED: list[subprocess.Popen] = []
-
-
-def _started(p: subprocess.Popen) -> subprocess.Popen:
-    _STARTED.append(p)
-    return p
-
-
 def _agents(mission: Path, fleet: Path, key: Path, tmp_path: Path, tag: str,
             ids=("L1", "L2", "L3")) -> dict[str, subprocess.Popen]:
-    return {a: _started(subprocess.Popen(
+    return {a: started(subprocess.Popen(
         [sys.executable, "-m", "chua_mission", "agent", str(mission), "--fleet", str(fleet),
          "--agent", a, "--key-file", str(key), "--start-timeout", "200",
          "--log-dir", str(tmp_path / f"{tag}-{a}")],
@@ -109,9 +89,8 @@ def test_three_leaders_fly_distributed_on_px4_and_on_arducopter(px4_fleet, ardup
             ff.write_text(ff.read_text().replace('127.0.0.1:147', '127.0.0.1:148'))
         agents = _agents(THREE, ff, key, tmp_path, fleet.kind)
         log = tmp_path / f"gcs-{fleet.kind}"
-        runs[fleet.kind] = (agents, _started(fly(THREE, ff, log, "--distributed",
-                                                 "--key-file", str(key), background=True)),
-                            log)
+        runs[fleet.kind] = (agents, fly(THREE, ff, log, "--distributed",
+                                        "--key-file", str(key), background=True), log)
     for kind, (agents, gcs, log) in runs.items():
         text, _ = gcs.communicate(timeout=400)
         ends = _finish(agents)
@@ -149,15 +128,15 @@ def test_three_px4_leaders_fly_distributed_over_a_lossy_late_radio(px4_fleet, tm
     radio.write_text(THREE.read_text().replace("[flight]\n", "[flight]\n"
                                                "telemetry_timeout_s = 1.0\n"))
     ff = fleet_file(tmp_path / "px4.toml", radio, px4_fleet.instances, distributed=True)
-    agents = {a: _started(subprocess.Popen(
+    agents = {a: started(subprocess.Popen(
         [sys.executable, "-m", "chua_mission", "agent", str(radio), "--fleet", str(ff),
          "--agent", a, "--key-file", str(key), "--start-timeout", "200", "--impair", RADIO,
          "--clock-tolerance", "50",
          "--log-dir", str(tmp_path / f"px4-{a}")],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)) for a in ("L1", "L2", "L3")}
     log = tmp_path / "gcs"
-    gcs = _started(fly(radio, ff, log, "--distributed", "--key-file", str(key),
-                       "--impair", RADIO, background=True))
+    gcs = fly(radio, ff, log, "--distributed", "--key-file", str(key),
+              "--impair", RADIO, background=True)
     text, _ = gcs.communicate(timeout=400)
     ends = _finish(agents)
     s = summary(log)
@@ -190,10 +169,9 @@ def test_a_killed_agent_on_px4_holds_the_swarm_and_a_dead_station_on_arducopter_
     px4_agents = _agents(THREE, px4, key, tmp_path, "px4")
     ap_agents = _agents(short, ap, key, tmp_path, "ap")
     px4_log, ap_log = tmp_path / "gcs-px4", tmp_path / "gcs-ap"
-    px4_gcs = _started(fly(THREE, px4, px4_log, "--distributed", "--key-file", str(key),
-                           background=True))
-    ap_gcs = _started(fly(short, ap, ap_log, "--distributed", "--key-file", str(key),
-                          background=True))
+    px4_gcs = fly(THREE, px4, px4_log, "--distributed", "--key-file", str(key),
+                  background=True)
+    ap_gcs = fly(short, ap, ap_log, "--distributed", "--key-file", str(key), background=True)
     _wait_transit(px4_log, px4_gcs, 8.0)
     px4_agents["L3"].kill()  # the companion computer of L3 dies; its autopilot flies on
     _wait_transit(ap_log, ap_gcs, 8.0)

@@ -116,6 +116,7 @@ def test_killing_a_vehicle_mid_flight_fails_it_and_degrades_the_flight(px4_fleet
     else:
         pytest.fail("the transit never reached 8 s")
     os.killpg(victim.pid, signal.SIGKILL)
+    px4_fleet.broken = True  # the next test that asks for it gets a fresh fleet
     s = _flown(proc, log)
     assert s["_rc"] == 1 and not s["complete"], s["_out"]
     assert list(s["failed_vehicles"]) == ["L3"], s["failed_vehicles"]
