@@ -14,6 +14,14 @@ import numpy as np
 from chua_mission.flight.ground.state import Flight
 
 DIVERGENCE_HOLD_S = 1.0  # s beyond the bound before the transit is aborted
+# the command guard: a follower whose acceleration commands, RMS over COMMAND_WINDOW_S, exceed
+# COMMAND_FACTOR x its vehicle's horizontal acceleration limit (or 1.5 x its RMS over the
+# transit's first window, a start's transient, if that is more) is asking for what its vehicle
+# cannot do, second after second: the law has lost it (on PX4 SIH a 3.3 Hz runaway of the
+# delay-compensated law's own loop reached 15-2200 m/s^2 RMS while the shape error grew slowly;
+# flights that kept their formation stayed under 0.4 x the limit: docs/vehicle-models.md)
+COMMAND_WINDOW_S = 1.0
+COMMAND_FACTOR = 2.0
 
 
 def divergence_bound(f: Flight) -> float:
@@ -47,6 +55,12 @@ class Book:
         self.settled_since: float | None = None
         self.first = True
         self.kinds = list(kinds)
+        # the command guard's window of squared follower commands (off where the limit is inf)
+        self.cmd_bound = np.array([COMMAND_FACTOR * f.spec[a].profile.xy_acc_max
+                                   for a in lay.followers], dtype=float)
+        self.cmd_sq = np.zeros((max(1, round(COMMAND_WINDOW_S / f.period)),
+                                len(lay.followers)))
+        self.cmd_k = 0
 
     def errors(self, P: np.ndarray, r: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray, float, float, bool]:
@@ -61,9 +75,49 @@ class Book:
         d2 = np.sum((P[:, :2] - self.goal) ** 2, axis=1)
         return E, en, lerr, ferr, bool(np.all(d2 <= self.RA2))
 
-    def guard(self, en: np.ndarray, active: set[str], sends_all: bool) -> str | None:
+    def guard(self, en: np.ndarray, active: set[str], sends_all: bool,
+              CMD: np.ndarray | None = None) -> str | None:
         """The divergence guard: the abort reason once an agent has been beyond the bound
-        for DIVERGENCE_HOLD_S (failed vehicles hold where they are: not counted)."""
+        for DIVERGENCE_HOLD_S (failed vehicles hold where they are: not counted); then the
+        command guard on the laws' commands ``CMD`` (n, 2) of the period."""
+        why = self._divergence(en, active, sends_all)
+        if why is None and CMD is not None:
+            why = self._runaway(CMD, active, sends_all)
+        return why
+
+    def _runaway(self, CMD: np.ndarray, active: set[str], sends_all: bool) -> str | None:
+        """The command guard: the abort reason once a follower's acceleration commands, RMS
+        over the last COMMAND_WINDOW_S, exceed its bound (COMMAND_FACTOR x its vehicle's
+        xy_acc_max, raised to 1.5 x the first window's RMS); failed vehicles and non-finite
+        commands count as zero."""
+        if not self.cmd_bound.size or not np.isfinite(self.cmd_bound).any():
+            return None
+        u = np.asarray(CMD, dtype=float)[self.nl:, :2]
+        sq = np.nan_to_num(u[:, 0] * u[:, 0] + u[:, 1] * u[:, 1], nan=0.0, posinf=0.0)
+        if not sends_all:
+            sq = np.where([a in active for a in self.ids[self.nl:]], sq, 0.0)
+        N = self.cmd_sq.shape[0]
+        self.cmd_sq[self.cmd_k % N] = sq
+        self.cmd_k += 1
+        if self.cmd_k < N:
+            return None
+        rms = np.sqrt(self.cmd_sq.mean(axis=0))
+        if self.cmd_k == N:  # the start's own transient is no runaway
+            self.cmd_bound = np.maximum(self.cmd_bound, 1.5 * rms)
+            return None
+        over = rms - self.cmd_bound
+        worst = int(np.argmax(over))
+        if not over[worst] > 0:
+            return None
+        aid = self.ids[self.nl + worst]
+        why = (f"{aid} acceleration command {rms[worst]:.3g} m/s^2 RMS over "
+               f"{COMMAND_WINDOW_S:g} s beyond {self.cmd_bound[worst]:.3g} m/s^2 "
+               f"({COMMAND_FACTOR:g} x its vehicle's limit): the law's commands run away")
+        self.f.event("abort", reason=why, command_rms=dict(zip(
+            self.ids[self.nl:], [round(float(x), 4) for x in rms], strict=True)))
+        return why
+
+    def _divergence(self, en: np.ndarray, active: set[str], sends_all: bool) -> str | None:
         f = self.f
         if self.first:  # the start's own error is no divergence: a stable loop shrinks it
             self.bound = max(self.bound, 1.5 * float(en.max()) + 1.0)

@@ -237,7 +237,7 @@ async def transit(f: Flight) -> None:
         ref_seq, t_clock = _follow_rate(f, mon, ref, ref_seq, seq)
         P, V, CMD, sdot_applied, stale = _period_states(f, states, active, t_clock)
         E, en, lerr, ferr, inside = book.errors(P, ref.r)
-        why = _why_abort(f, mon, book, en, active)
+        why = _why_abort(f, mon, book, en, active, CMD)
         if why is not None:
             _abort(f, mon, why)
             break
@@ -283,11 +283,13 @@ def _follow_rate(f: Flight, mon: Monitor, ref: ReferenceGenerator, ref_seq: int,
     return ref_seq, t_clock
 
 
-def _why_abort(f: Flight, mon: Monitor, book: Book, en: Any, active: set[str]) -> str | None:
-    """Why the transit aborts this period: the divergence guard, or agents that hold."""
+def _why_abort(f: Flight, mon: Monitor, book: Book, en: Any, active: set[str],
+               CMD: Any = None) -> str | None:
+    """Why the transit aborts this period: the divergence and command guards, or agents
+    that hold."""
     ids = f.layout.agents
     holding = [a for a in ids if a in active and mon.newest(a).hold]
-    why = book.guard(en, active, len(active) == len(ids))
+    why = book.guard(en, active, len(active) == len(ids), CMD)
     if why is None and holding:
         why = f"{', '.join(holding)} hold" + _behind(mon, ids, f.period)
     return why

@@ -91,7 +91,7 @@ async def _loop(f: Flight) -> None:
         CMD, leader_cmds, V2 = await laws.step(P, V, sample, f.t, None if f.lockstep else f.t)
         # formation errors (for the log and the metrics; no agent sees them)
         E, en, lerr, ferr, inside = book.errors(P, r)
-        why = book.guard(en, active, sends_all)
+        why = book.guard(en, active, sends_all, CMD)
         if why is not None:
             f.aborted = why
             f.say(f"ABORT: {why}: every vehicle holds")
