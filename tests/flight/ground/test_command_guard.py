@@ -68,7 +68,7 @@ def test_commands_that_run_away_at_3_hz_abort_once_their_rms_over_a_second_passe
     why = _run(book, [_cmd(book, f1, (x, 0.0)) for x in u])
     bound = COMMAND_FACTOR * 5.0
     assert why is not None and why.startswith(f"{f1} acceleration command "), why
-    assert f"beyond {bound:.3g} m/s^2" in why and "run away" in why
+    assert f"beyond {bound:.2f} m/s^2" in why and "run away" in why
     k = book.cmd_k - 1  # the period it aborted on: the first whose window passed the bound
     assert _window_rms(u, k) > bound >= _window_rms(u, k - 1)
     (kw,) = [kw for kind, kw in said if kind == "abort"]

@@ -110,8 +110,8 @@ class Book:
         if not over[worst] > 0:
             return None
         aid = self.ids[self.nl + worst]
-        why = (f"{aid} acceleration command {rms[worst]:.3g} m/s^2 RMS over "
-               f"{COMMAND_WINDOW_S:g} s beyond {self.cmd_bound[worst]:.3g} m/s^2 "
+        why = (f"{aid} acceleration command {rms[worst]:.2f} m/s^2 RMS over "
+               f"{COMMAND_WINDOW_S:g} s beyond {self.cmd_bound[worst]:.2f} m/s^2 "
                f"({COMMAND_FACTOR:g} x its vehicle's limit): the law's commands run away")
         self.f.event("abort", reason=why, command_rms=dict(zip(
             self.ids[self.nl:], [round(float(x), 4) for x in rms], strict=True)))
