@@ -39,3 +39,33 @@ async def test_leader_1_downloads_through_a_dropped_answer_before_the_start(tmp_
     assert ends["late_s"] == 0.0, (ends, START_LEAD_S)  # and it still came before the start
     for aid, a in res.agents.items():
         assert a["complete"] and a["counters"]["unheard_periods"] <= 3, (aid, a["counters"])
+
+
+async def test_the_station_holds_the_acquired_vehicles_at_their_stations_until_the_start(
+        tmp_path):
+    """A real-time distributed flight that acquired its stations: until the start time the
+    ground station streams each vehicle position targets at its station, not zero velocity
+    (under which 3 PX4 SIH drifted 1-2 m in the lead, all in one direction). Read back from
+    the station's own .tlog of each vehicle link: every SET_POSITION_TARGET_LOCAL_NED sent
+    between the START order and the start time."""
+    from pymavlink import mavutil
+
+    from chua_mission.flight.settings import load_flight_settings
+    from chua_mission.flight.vehicle.commands import MASK_POSITION
+
+    m = load_mission(SMALL)
+    settings = replace(load_flight_settings(m), start="acquire")
+    res = await run_demo(m, trial=2, log_dir=tmp_path / "log", mission_path=SMALL,
+                         ideal=False, distributed="tasks", lockstep=False, settings=settings)
+    assert res.flight["complete"], res.flight["degraded"]
+    log = Path(res.log_dir)
+    start = next(e for e in read_events(log / "events.jsonl", []) if e["event"] == "start")
+    t0, t1 = start["wall"], start["start_usec"] / 1e6
+    assert t1 - t0 == pytest.approx(START_LEAD_S, abs=0.1)
+    for tl in sorted((log / "links").glob("*-sys*.tlog")):
+        mlog = mavutil.mavlink_connection(str(tl), dialect="common")
+        masks = []
+        while (msg := mlog.recv_match(type="SET_POSITION_TARGET_LOCAL_NED")) is not None:
+            if t0 + 0.1 < msg._timestamp < t1 - 0.1:
+                masks.append(msg.type_mask)
+        assert len(masks) > 50 and set(masks) == {MASK_POSITION}, (tl.name, set(masks))

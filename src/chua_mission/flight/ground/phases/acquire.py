@@ -15,6 +15,7 @@ start keeps the vehicles where they are instead.
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -73,8 +74,10 @@ def stations(f: Flight) -> dict[str, np.ndarray]:
     return out
 
 
-async def acquire(f: Flight) -> None:
-    f.phase = f.phase.to(Phase.ACQUIRE)
+def station_setpoints(f: Flight) -> Callable[[], dict[str, Any]]:
+    """The setpoints that fly every active agent to its station and hold it there (position
+    targets at the flight's altitude): the acquisition's, and a distributed flight's until
+    its start time (zero velocity there let 3 PX4 SIH drift 1-2 m in the 3 s lead)."""
     station = stations(f)
 
     def build() -> dict[str, Any]:
@@ -84,6 +87,14 @@ async def acquire(f: Flight) -> None:
             out[aid] = cmd.setpoint(f.ms(), f.links[aid].system_id, cmd.MASK_POSITION,
                                     pos=tuple(ned))
         return out
+
+    return build
+
+
+async def acquire(f: Flight) -> None:
+    f.phase = f.phase.to(Phase.ACQUIRE)
+    station = stations(f)
+    build = station_setpoints(f)
 
     mission_tol = f.settings.station_tolerance_m
     tol = {a: station_tolerance(mission_tol, f.spec[a].profile) for a in f.layout.agents}

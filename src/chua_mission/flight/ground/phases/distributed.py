@@ -35,6 +35,7 @@ from chua_mission.flight.control.reference import ReferenceGenerator
 from chua_mission.flight.control.setpoints import setpoint_kinds
 from chua_mission.flight.ground.bookkeeping import Book
 from chua_mission.flight.ground.periods import tick
+from chua_mission.flight.ground.phases.acquire import station_setpoints
 from chua_mission.flight.ground.safety import abort, fail, policy, watch
 from chua_mission.flight.ground.state import Flight, FlightRefused
 from chua_mission.flight.phase import Phase
@@ -301,14 +302,17 @@ async def _start_agents(f: Flight, mon: Monitor, ref: ReferenceGenerator) -> Non
     n, ids = len(f.layout.agents), f.layout.agents
     f.t0_ms = f.vehicle_time_ms()
     # real time: the transit starts START_LEAD_S after the order (leader 1 downloads its
-    # endpoints meanwhile); this station streams the hold setpoints until then
+    # endpoints meanwhile); this station holds the vehicles until then: at their stations
+    # when the flight acquired them (zero velocity let 3 PX4 SIH drift 1-2 m in the lead),
+    # else where they are
     start_usec = 0 if f.lockstep else time.time_ns() // 1000 + int(START_LEAD_S * 1e6)
+    hold = station_setpoints(f) if f.settings.start == "acquire" else f.hold_setpoints
     f.event("start", flight_id=f"{mon.flight_id:016x}", t0_ms=f.t0_ms, start_usec=start_usec)
     mon.control(START, start_usec, f.t0_ms, u=ref.u)
     t_resend = time.monotonic()
     if not f.lockstep:
         while time.time_ns() // 1000 < start_usec - int(f.period * 1e6):
-            await tick(f, f.hold_setpoints)
+            await tick(f, hold)
             if time.monotonic() - t_resend > 0.1:  # a START may be lost: the first counts
                 mon.control(START, start_usec, f.t0_ms, u=ref.u)
                 t_resend = time.monotonic()
