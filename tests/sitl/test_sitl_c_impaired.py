@@ -16,8 +16,12 @@ pytestmark = pytest.mark.slow
 THREE = ROOT / "missions" / "sitl" / "3L-40m.toml"
 RADIO = "loss=10%,burst=4,delay=40ms,jitter=20ms,seed=2"
 # the radio's 40 ms flown through (flight/control/latency.py): tracking targets sent ahead
-# over it, each sample predicted over its age, a late rate extrapolated to the period
-RADIO_FLIGHT = "link_delay_s = 0.04\nextrapolate_rate = true\n"
+# over it, each sample predicted over its age, a late rate extrapolated to the period; and a
+# telemetry timeout for this radio, as the distributed radio test has: at the default 0.5 s
+# a run of its bursts left ArduCopter L1's LOCAL_POSITION_NED stale 0.51 s while entering
+# GUIDED (2026-12-25, 300 of 2503 datagrams lost on that link), failing the flight before
+# its transit
+RADIO_FLIGHT = "link_delay_s = 0.04\nextrapolate_rate = true\ntelemetry_timeout_s = 1.0\n"
 CLEAN_MAX_RMS = (0.29, 0.42, 0.48)  # m, L1-L3 on clean links, the most measured on PX4 SIH
 
 
