@@ -74,11 +74,13 @@ def stations(f: Flight) -> dict[str, np.ndarray]:
     return out
 
 
-def station_setpoints(f: Flight) -> Callable[[], dict[str, Any]]:
-    """The setpoints that fly every active agent to its station and hold it there (position
-    targets at the flight's altitude): the acquisition's, and a distributed flight's until
-    its start time (zero velocity there let 3 PX4 SIH drift 1-2 m in the 3 s lead)."""
-    station = stations(f)
+def station_setpoints(f: Flight, station: dict[str, np.ndarray] | None = None
+                      ) -> Callable[[], dict[str, Any]]:
+    """The setpoints that fly every active agent to its station (``station``: the flight's
+    :func:`stations`, None: computed here) and hold it there (position targets at the
+    flight's altitude): the acquisition's, and a distributed flight's until its start time
+    (zero velocity there let 3 PX4 SIH drift 1-2 m in the 3 s lead)."""
+    station = stations(f) if station is None else station
 
     def build() -> dict[str, Any]:
         out = {}
@@ -94,7 +96,7 @@ def station_setpoints(f: Flight) -> Callable[[], dict[str, Any]]:
 async def acquire(f: Flight) -> None:
     f.phase = f.phase.to(Phase.ACQUIRE)
     station = stations(f)
-    build = station_setpoints(f)
+    build = station_setpoints(f, station)
 
     mission_tol = f.settings.station_tolerance_m
     tol = {a: station_tolerance(mission_tol, f.spec[a].profile) for a in f.layout.agents}
