@@ -16,9 +16,11 @@ in the background is killed after it. PX4 SIH itself fails now and then: an inst
 simulated barometer, magnetometer, GPS and battery stop publishing at arming (their last
 samples in its log at the arming time; its ground truth goes on), and it says
 ``Preflight Fail: No valid data from Baro 0``; `fly` refuses the flight with those words. A test
-that fails with the autopilot's own words for that (REAL_SENSOR_STALL) runs once more, on the
-fresh fleet (pytest-rerunfailures; the run's summary counts the rerun). A failure of ours fails
-at once.
+whose flight logs (under its tmp_path) hold the autopilot's own words for that
+(REAL_SENSOR_STALL) fails with SimulatedSensorStall, which runs it once more, on a fresh fleet
+(pytest-rerunfailures; the run's summary counts the rerun). A failure of ours fails at once.
+The logs are read, not the failure's message: pytest shortens an assertion's message that is
+not a string to a line, which the words seldom survive.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ import asyncio
 import json
 import math
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -52,8 +55,39 @@ def _sitl_dir() -> Path:
 
 # what a refusal says when the autopilot's simulated sensors stalled (PX4 SIH's own words, or
 # fly's connect check on the SYS_STATUS bits they leave): the one failure rerun
-REAL_SENSOR_STALL = [r"No valid data from (Baro|Compass|Accel|Gyro|GPS)", r"unhealthy sensors"]
+REAL_SENSOR_STALL = re.compile(r"No valid data from (Baro|Compass|Accel|Gyro|GPS)[^;\"]*"
+                               r"|unhealthy sensors[^;\"]*")
+RERUN_ON = ["^SimulatedSensorStall: "]  # pytest-rerunfailures' only_rerun: the class's name
 _FAILED = pytest.StashKey[bool]()
+
+
+class SimulatedSensorStall(AssertionError):
+    """A test failed on a flight the autopilot refused because its simulated sensors stalled."""
+
+
+def sensor_stall_in(folder: Path | None) -> str | None:
+    """The autopilot's words for a sensor stall in the flight logs under ``folder``
+    (summary.json, events.jsonl), or None."""
+    if folder is None or not folder.is_dir():
+        return None
+    for f in sorted([*folder.rglob("summary.json"), *folder.rglob("events.jsonl")]):
+        m = REAL_SENSOR_STALL.search(f.read_text(errors="replace"))
+        if m:
+            return f"{f.relative_to(folder)}: {m.group(0)}"
+    return None
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_call(item: pytest.Item):
+    """A failure whose logs show a sensor stall is raised again as SimulatedSensorStall (from
+    the failure: its report keeps both)."""
+    try:
+        return (yield)
+    except (Exception, pytest.fail.Exception) as e:
+        said = sensor_stall_in(getattr(item, "funcargs", {}).get("tmp_path"))
+        if said is None or isinstance(e, SimulatedSensorStall):
+            raise
+        raise SimulatedSensorStall(f"the autopilot's simulated sensors stalled ({said})") from e
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
@@ -71,7 +105,7 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     for item in mine + serial:
         item.add_marker(pytest.mark.xdist_group("sitl"))
     for item in mine:
-        item.add_marker(pytest.mark.flaky(reruns=1, only_rerun=REAL_SENSOR_STALL))
+        item.add_marker(pytest.mark.flaky(reruns=1, only_rerun=RERUN_ON))
     chain = set(map(id, mine + serial))
     items[:] = mine + serial + [i for i in items if id(i) not in chain]
 
