@@ -182,6 +182,7 @@ RESPONSE_FIELDS = {  # TOML key -> (ResponseModel field, rule kwargs, unit)
     "jerk_max_mps3": ("jerk_max", {"gt": 0, "allow_inf": True}),
     "acceleration_drag_per_s": ("acceleration_drag_per_s", {"ge": 0, "le": 20.0}),
     "velocity_loop_integral_gain_per_s2": ("velocity_loop_integral_gain", {"ge": 0, "le": 50.0}),
+    "acceleration_lag_s": ("acceleration_lag_s", {"ge": 0, "le": 1.0}),
 }
 
 
@@ -308,11 +309,13 @@ def format_response(model: ResponseModel, data: str | None = None,
              "acceleration_gain": "on acceleration-only setpoints",
              "acc_max_mps2": "m/s^2", "jerk_max_mps3": "m/s^3",
              "acceleration_drag_per_s": "1/s, drag under acceleration-only setpoints",
-             "velocity_loop_integral_gain_per_s2": "1/s^2, integral of the velocity error"}
+             "velocity_loop_integral_gain_per_s2": "1/s^2, integral of the velocity error",
+             "acceleration_lag_s": "s, the tilt's first-order lag"}
     for key, (name, _) in RESPONSE_FIELDS.items():
         x = getattr(model, name)
-        if x is None or (name == "velocity_loop_integral_gain" and x == 0.0):
-            continue  # c_acc = c; no integrator
+        if x is None or (name in ("velocity_loop_integral_gain", "acceleration_lag_s")
+                         and x == 0.0):
+            continue  # c_acc = c; no integrator; no lag
         val = "inf" if math.isinf(x) else f"{x:.4g}"
         lines.append(f"{key} = {val:<10s} # {units[key]}")
     if data:

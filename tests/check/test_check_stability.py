@@ -164,3 +164,34 @@ def test_per_mode_radii_are_the_full_matrices(gains, decoupled, monkeypatch):
             full = (lp.radius(rate, tau, gain), lp.gain_radius(rate, tau, gain))
             monkeypatch.setattr(stability, "DECOUPLE_MODES", True)
             assert fast == pytest.approx(full, rel=1e-9, abs=1e-12)
+
+
+@pytest.mark.parametrize("velocity_ff", [False, True])
+def test_the_tilt_lag_adds_a_first_order_to_the_plant(velocity_ff):
+    """One follower, k_p 3, k_d 2, behind a loop whose acceleration lags by T: the lagged
+    loop's continuous closed-loop poles are the roots of T s^3 + (1 + c T) s^2 + (c + g k_d)
+    s + g k_p (acceleration only: g = g_acc, c = c_acc; velocity one period ahead with the
+    acceleration as feedforward: g = k h + g_ff, c the drag), and without the lag those of
+    s^2 + (c + g k_d) s + g k_p."""
+    from chua_mission.model.response import ResponseModel
+
+    kp, kd, T = 3.0, 2.0, 0.15
+    r = ResponseModel(velocity_loop_gain=3.0, drag_per_s=0.5, acceleration_ff_gain=0.9,
+                      acceleration_gain=1.1, acceleration_lag_s=T)
+    h = 0.02 if velocity_ff else None
+    K, C = np.array([[kp]]), np.array([[kd]])
+    lagged = follower_loop(K, C, r, h)
+    plain = follower_loop(K, C, ResponseModel(**{**r.__dict__, "acceleration_lag_s": 0.0}), h)
+    assert lagged.A.shape[0] == plain.A.shape[0] + 1
+    F = lagged.feedback(1.0 / h if h else math.inf)
+    poles = np.sort_complex(np.linalg.eigvals(lagged.A - lagged.B @ F))
+    if velocity_ff:  # o = k (v_sp - v) + g_ff a, v_sp = v + h a, a = -kp e - kd v
+        g, c = r.velocity_loop_gain * h + r.acceleration_ff_gain, r.drag_per_s
+    else:
+        g, c = r.acceleration_gain, r.acc_drag
+    want = np.sort_complex(np.roots([T, 1.0 + c * T, c + g * kd, g * kp]))
+    np.testing.assert_allclose(poles, want, rtol=1e-9, atol=1e-9)
+    poles = np.sort_complex(np.linalg.eigvals(plain.A - plain.B @ plain.feedback(
+        1.0 / h if h else math.inf)))
+    want = np.sort_complex(np.roots([1.0, c + g * kd, g * kp]))
+    np.testing.assert_allclose(poles, want, rtol=1e-9, atol=1e-9)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -56,12 +57,13 @@ def test_emulated_vehicle_reproduces_the_sitl_step_test(name):
     assert abs(v.position_ned[2] + 10.0) < 0.05  # the altitude loop held
 
 
-@pytest.mark.parametrize("ki", [0.0, 0.35])
-def test_inner_loop_steps_exactly_as_the_model(ki):
+@pytest.mark.parametrize(("ki", "lag", "jerk"), [(0.0, 0.0, 6.0), (0.35, 0.0, 6.0),
+                                                 (0.35, 0.15, 6.0), (0.0, 0.15, math.inf)])
+def test_inner_loop_steps_exactly_as_the_model(ki, lag, jerk):
     """The emulator's loop and the fitted model agree step for step, with and without the
-    velocity integral (which restarts with every velocity phase)."""
-    m = ResponseModel(0.1, 2.5, 0.4, 0.9, 0.8, 2.0, 6.0, acceleration_drag_per_s=1.3,
-                      velocity_loop_integral_gain=ki)
+    velocity integral (which restarts with every velocity phase) and the tilt's lag."""
+    m = ResponseModel(0.1, 2.5, 0.4, 0.9, 0.8, 2.0, jerk, acceleration_drag_per_s=1.3,
+                      velocity_loop_integral_gain=ki, acceleration_lag_s=lag)
     rng = np.random.default_rng(3)
     K = 300
     vsp = np.repeat(rng.uniform(-2, 2, K // 30), 30)
@@ -78,6 +80,28 @@ def test_inner_loop_steps_exactly_as_the_model(ki):
         body.step_acceleration(an, ae, 0.0, 0.02, Limits())
         got.append(body.v[0])
     np.testing.assert_allclose(got, ref, atol=1e-12)
+
+
+@pytest.mark.parametrize("f_hz", [1.0, 3.3])
+def test_the_lag_attenuates_a_sine_as_a_first_order(f_hz):
+    """An acceleration-only sine through the lag of 0.15 s: the velocity's amplitude is the
+    drag-free integral's times 1 / sqrt(1 + (w T)^2), its phase lags by atan(w T) more (the
+    Euler step's own error: under 2 % in gain, a step's phase w dt)."""
+    from chua_mission.model.response import Setpoints
+
+    dt, T, w = 0.002, 0.15, 2 * math.pi * f_hz
+    t = np.arange(0.0, 6.0, dt)
+    asp = np.cos(w * t)
+    m = ResponseModel(velocity_loop_gain=1.0, acceleration_lag_s=T)
+    v = simulate(m.as_vector()[None], Setpoints(dt, np.zeros_like(t), asp,
+                                                np.zeros_like(t, dtype=bool)), 0.0)[:, 0]
+    late = t > 3.0
+    M = np.c_[np.cos(w * t[late]), np.sin(w * t[late]), np.ones(late.sum())]
+    c, s_, _ = np.linalg.lstsq(M, v[late], rcond=None)[0]
+    gain = math.hypot(c, s_) * w  # the lag-free velocity's amplitude is 1 / w
+    lag = math.atan2(-c, s_)  # phase behind sin(w t), the lag-free velocity
+    assert gain == pytest.approx(1.0 / math.hypot(1.0, w * T), rel=0.02)
+    assert lag == pytest.approx(math.atan(w * T), abs=w * dt + 0.01)
 
 
 def test_dead_time_delays_the_response():

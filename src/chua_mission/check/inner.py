@@ -136,8 +136,8 @@ def loops(M_L: np.ndarray, K_F: np.ndarray | None, C_F: np.ndarray | None,
         extra = r.dead_time_s - pr.dead_time_s
     k = None if profile.velocity_tracking == "kinematic" else r.velocity_loop_gain
     out = [leader_loop(M_L, k, r.drag_per_s, r.velocity_loop_integral_gain,
-                                 leader_position_gain(profile), predictor=pr,
-                                 extra_delay_s=extra)]
+                       leader_position_gain(profile), predictor=pr, extra_delay_s=extra,
+                       lag_s=r.acceleration_lag_s)]
     if K_F is not None and K_F.size:
         h = 1.0 / rate_hz if follower_velocity_ff(profile) else None
         out.append(follower_loop(K_F, C_F, r, h, predictor=pr,

@@ -156,12 +156,12 @@ def _predictor_model(plant: Any, predictor: Any) -> Any:
 
 def leader_loop(M_L: Array, k: float | None = None, c: float = 0.0, ki: float = 0.0,
                 kp: float | None = None, predictor: Any = None,
-                extra_delay_s: float = 0.0) -> Loop:
+                extra_delay_s: float = 0.0, lag_s: float = 0.0) -> Loop:
     """:func:`leader_loop_plain`, and with ``predictor`` (``True``: the plant's own loop;
     a :class:`~chua_mission.model.response.ResponseModel`: that model, the plant then being
     ``k, c, ki``; None: off) the laws fed the states predicted over the latency by
     :mod:`chua_mission.model.lookahead`, the plant's delay ``extra_delay_s`` longer."""
-    loop = leader_loop_plain(M_L, k, c, ki, kp)
+    loop = leader_loop_plain(M_L, k, c, ki, kp, lag_s)
     if predictor is None or predictor is False:
         return loop
     M_L = np.asarray(M_L, dtype=float)
@@ -179,7 +179,7 @@ def leader_loop(M_L: Array, k: float | None = None, c: float = 0.0, ki: float = 
 
 
 def leader_loop_plain(M_L: Array, k: float | None = None, c: float = 0.0, ki: float = 0.0,
-                      kp: float | None = None) -> Loop:
+                      kp: float | None = None, lag_s: float = 0.0) -> Loop:
     """eq:leader_error sampled, one axis. Kinematic leaders (``k`` None): ``A = 0, B = I,
     F = M_L``. Behind an identified first-order velocity loop of bandwidth ``k`` (1/s) with
     drag ``c`` (1/s) (:mod:`chua_mission.model.response`): the state is ``(p~, v~)`` with
@@ -189,10 +189,12 @@ def leader_loop_plain(M_L: Array, k: float | None = None, c: float = 0.0, ki: fl
     the autopilot's position gain ``kp`` (1/s) the virtual target x~ integrates the command,
     ``x~' = u`` (exact for the held command; the runner's target runs one period ahead and
     is clamped, neither modelled here), and the loop's velocity command is
-    ``u + kp (x~ - p~)``: state ``(p~, v~, I, x~)``."""
+    ``u + kp (x~ - p~)``: state ``(p~, v~, I, x~)``. ``lag_s``: the acceleration lags the
+    loop's by a first order (:func:`_lagged`)."""
     M_L = np.asarray(M_L, dtype=float)
     n = M_L.shape[0]
-    loop = _leader_loop(M_L, n, k, c, ki, kp)
+    loop = _lagged(_leader_loop(M_L, n, k, c, ki, kp), n, c, lag_s) if k is not None else \
+        _leader_loop(M_L, n, k, c, ki, kp)
     return dataclasses.replace(loop, basis=graph_basis(M_L))
 
 
@@ -314,10 +316,11 @@ def _follower_loop(K_F: Array, C_F: Array, response: Any,
     if response is None:
         A = np.block([[zero, eye], [zero, zero]])
         return Loop("follower", A, np.vstack([zero, eye]), F_a)
-    k, c = response.velocity_loop_gain, response.drag_per_s
+    k, c, lag = response.velocity_loop_gain, response.drag_per_s, response.acceleration_lag_s
     if velocity_ff_period is None:
         A = np.block([[zero, eye], [zero, -response.acc_drag * eye]])
-        return Loop("follower", A, np.vstack([zero, response.acceleration_gain * eye]), F_a)
+        return _lagged(Loop("follower", A, np.vstack([zero, response.acceleration_gain * eye]),
+                            F_a), n, response.acc_drag, lag)
     ki, gff = response.velocity_loop_integral_gain, response.acceleration_ff_gain
     if ki:  # the velocity integral: state (e, edot, I), I' = v_sp - edot
         A = np.block([[zero, eye, zero], [zero, -(k + c) * eye, ki * eye],
@@ -334,8 +337,37 @@ def _follower_loop(K_F: Array, C_F: Array, response: Any,
         h = 1.0 / rate_hz  # v_sp = edot + h a = -(h F_a - [0 I]) x
         return np.vstack([gain * h * F_a - pass_v, gain * F_a])
 
-    return Loop("follower", A, B, F_of(1.0 / velocity_ff_period, 1.0), F_of,
-                slice(2 * n, 3 * n) if ki else None)
+    return _lagged(Loop("follower", A, B, F_of(1.0 / velocity_ff_period, 1.0), F_of,
+                        slice(2 * n, 3 * n) if ki else None), n, c, lag)
+
+
+def _lagged(loop: Loop, n: int, c: float, lag_s: float) -> Loop:
+    """``loop`` with the vehicle's acceleration lagging the loop's output by a first order of
+    ``lag_s`` (the tilt; :class:`~chua_mission.model.response.ResponseModel`
+    ``acceleration_lag_s``; 0: ``loop`` itself): its velocity rows (block 1 of n) ``v' = o - c
+    v`` become ``v' = a - c v``, ``a' = (o - a) / lag_s``, a appended to the state."""
+    if lag_s <= 0.0:
+        return loop
+    nx, m = loop.B.shape
+    eye, rows = np.eye(n), slice(n, 2 * n)
+    out_A = loop.A[rows].copy()
+    out_A[:, rows] += c * eye  # o: the velocity rows without the drag
+    A = np.zeros((nx + n, nx + n))
+    A[:nx, :nx] = loop.A
+    A[rows, :nx] = 0.0
+    A[rows, rows] = -c * eye
+    A[rows, nx:] = eye
+    A[nx:, :nx] = out_A / lag_s
+    A[nx:, nx:] = -eye / lag_s
+    B = np.vstack([loop.B, loop.B[rows] / lag_s])
+    B[rows] = 0.0
+
+    def pad(F: Array) -> Array:
+        return np.hstack([F, np.zeros((F.shape[0], n))])
+
+    F_of = loop.F_of
+    return dataclasses.replace(loop, A=A, B=B, F=pad(loop.F), F_of=None if F_of is None else
+                               (lambda rate_hz, gain: pad(F_of(rate_hz, gain))))
 
 
 def lowest_stable_rate(loop: Loop, latency_s: float, gain: float = 1.0,

@@ -16,7 +16,8 @@ update with a = k (v_sp - v) evaluated at the start of the period. Horizontally 
 the profile's identified response (:class:`InnerLoop`, model in
 :mod:`chua_mission.model.response`): the setpoints pass a delay line of the dead time, the
 loop's acceleration is k (v_sp - v) + g_ff a_sp (or g_acc a_sp for acceleration only),
-saturated in norm at acc_max and rate-limited in norm by jerk_max, and linear drag -c v is
+saturated in norm at acc_max, lagged by the tilt's first order (acceleration_lag_s),
+rate-limited in norm by jerk_max, and linear drag -c v is
 added (c_acc on an axis given acceleration only); the same Euler step as the model's, so
 the emulator's velocity is the model's.
 
@@ -156,7 +157,7 @@ class InnerLoop:
     """
 
     __slots__ = ("model", "dt", "delay", "line", "a", "integ", "dev", "acc_only",
-                 "disturbance_integral_gain")
+                 "disturbance_integral_gain", "follow")
 
     def __init__(self, model: ResponseModel, dt: float, disturbance_integral_gain: float = 0.0):
         self.model = model
@@ -166,7 +167,10 @@ class InnerLoop:
         # before any setpoint arrives the vehicle was holding: velocity 0
         self.line: deque[tuple[float | None, float | None, float, float]] = deque(
             [(0.0, 0.0, 0.0, 0.0)] * self.delay)
-        self.a = [0.0, 0.0]  # m/s^2, the loop's acceleration (jerk-limited state)
+        self.a = [0.0, 0.0]  # m/s^2, the loop's acceleration (lagged, jerk-limited state)
+        # the share of the way to its command the acceleration goes in a period (the lag's)
+        lag = model.acceleration_lag_s
+        self.follow = 1.0 if lag <= 0 else min(1.0, dt / lag)
         self.integ = [0.0, 0.0]  # m, integral of the velocity error per axis (k_i's state)
         # m: integral of the velocity loop's error a disturbance causes (reject), per axis
         self.dev = [0.0, 0.0]
@@ -194,11 +198,14 @@ class InnerLoop:
             integ[1] += ee * self.dt
             de = k * ee + ki * integ[1] + m.acceleration_ff_gain * ae_sp
         dn, de = _sat_xy(dn, de, m.acc_max)
-        a = self.a
-        if m.jerk_max == math.inf:
+        a, f = self.a, self.follow
+        if m.jerk_max == math.inf and f == 1.0:
             a[0], a[1] = dn, de
+        elif m.jerk_max == math.inf:
+            a[0] += (dn - a[0]) * f
+            a[1] += (de - a[1]) * f
         else:
-            jn, je = _sat_xy(dn - a[0], de - a[1], m.jerk_max * self.dt)
+            jn, je = _sat_xy((dn - a[0]) * f, (de - a[1]) * f, m.jerk_max * self.dt)
             a[0] += jn
             a[1] += je
         cn = m.acc_drag if vn_sp is None else m.drag_per_s

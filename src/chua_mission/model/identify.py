@@ -249,6 +249,7 @@ BOUNDS = {  # (low, high, start) of each parameter in the fit
     "jerk_max": (0.3, 100.0, 6.0),
     "acceleration_drag_per_s": (0.0, 5.0, 0.5),
     "velocity_loop_integral_gain": (0.0, 10.0, 0.3),
+    "acceleration_lag_s": (0.0, 0.5, 0.05),
 }
 FREE_DEFAULT = ("velocity_loop_gain", "drag_per_s", "acceleration_ff_gain",
                 "acceleration_gain")

@@ -10,7 +10,9 @@ SET_POSITION_TARGET_LOCAL_NED (the model `chua-mission identify` fits and the em
                                               phase (PX4's velocity PID integrator, k_i 0
                                               for a plain first-order loop)
     a_des     = g_acc a_sp                    acceleration only
-    a' = clip(sat(a_des, a_max) - a, +-j_max)  acceleration limit a_max, jerk limit j_max
+    a' = clip((sat(a_des, a_max) - a) / T_a, +-j_max)
+                                              acceleration limit a_max, jerk limit j_max,
+                                              the tilt's first-order lag T_a (s; 0: none)
     v' = a - c v                               linear drag c (1/s); c_acc under
                                                acceleration-only setpoints
     p' = v
@@ -20,7 +22,11 @@ steady-state velocity gain of a velocity step is k / (k + c) and its time consta
 1 / (k + c); acceleration-only setpoints settle at v = g_acc a_sp / c (drag-limited, as PX4 SIH
 shows). The drag seen under acceleration-only setpoints, c_acc, defaults to c; PX4 shows
 more there (its velocity loop's integrator cancels part of the drag when it runs). Without
-limits (a_max = j_max = inf) a is a_des itself.
+limits (a_max = j_max = inf) and lag (T_a = 0) a is a_des itself. The lag is the attitude
+loop's: a multicopter accelerates sideways by tilting, and its tilt follows the attitude
+setpoint through the attitude and rate loops, about first order (PX4 SIH: measured by a
+frequency sweep, docs/vehicle-models.md). Step responses hardly tell it from the dead time;
+above a few hertz it is what attenuates the response.
 
 Discretization: forward Euler at the step ``dt`` (the emulator's period, 0.02 s at 50 Hz), the
 delay rounded to whole steps, exactly as :class:`chua_mission.emulator.dynamics.InnerLoop`
@@ -55,6 +61,7 @@ class ResponseModel:
     jerk_max: float = math.inf  # m/s^3, j_max: rate limit of that acceleration
     acceleration_drag_per_s: float | None = None  # 1/s, c_acc; None: drag_per_s
     velocity_loop_integral_gain: float = 0.0  # 1/s^2, k_i: integral of the velocity error
+    acceleration_lag_s: float = 0.0  # s, T_a: first-order lag of the acceleration (the tilt)
 
     @property
     def acc_drag(self) -> float:
@@ -75,18 +82,20 @@ class ResponseModel:
     def as_vector(self) -> np.ndarray:
         return np.array([self.dead_time_s, self.velocity_loop_gain, self.drag_per_s,
                          self.acceleration_ff_gain, self.acceleration_gain, self.acc_max,
-                         self.jerk_max, self.acc_drag, self.velocity_loop_integral_gain])
+                         self.jerk_max, self.acc_drag, self.velocity_loop_integral_gain,
+                         self.acceleration_lag_s])
 
 
 PARAMS = ("dead_time_s", "velocity_loop_gain", "drag_per_s", "acceleration_ff_gain",
           "acceleration_gain", "acc_max", "jerk_max", "acceleration_drag_per_s",
-          "velocity_loop_integral_gain")
+          "velocity_loop_integral_gain", "acceleration_lag_s")
 
 
 def from_vector(x: np.ndarray) -> ResponseModel:
     v = [float(e) for e in x]
     return ResponseModel(*v[:7], acceleration_drag_per_s=None if v[7] == v[2] else v[7],
-                         velocity_loop_integral_gain=v[8])
+                         velocity_loop_integral_gain=v[8],
+                         acceleration_lag_s=v[9] if len(v) > 9 else 0.0)
 
 
 @dataclass(frozen=True)
@@ -103,16 +112,20 @@ class Setpoints:
 def simulate(P: np.ndarray, sp: Setpoints, v0: float = 0.0) -> np.ndarray:
     """Velocity at every grid point for a batch of models.
 
-    P: (B, 8) rows of :data:`PARAMS`; sp: the setpoints; v0: initial velocity (m/s). Before
-    the first delayed setpoint acts, the vehicle tracks velocity 0 (it was holding).
+    P: (B, 10) rows of :data:`PARAMS` (9 columns: no lag); sp: the setpoints; v0: initial
+    velocity (m/s). Before the first delayed setpoint acts, the vehicle tracks velocity 0 (it
+    was holding).
     Returns (K, B) velocities, m/s, the velocity after each step.
     """
     P = np.atleast_2d(np.asarray(P, dtype=float))
-    L, k, c, gff, gacc, amax, jmax, cacc, ki = P.T
+    if P.shape[1] == 9:
+        P = np.hstack([P, np.zeros((P.shape[0], 1))])
+    L, k, c, gff, gacc, amax, jmax, cacc, ki, lag = P.T
     dt = sp.dt
     B, K = P.shape[0], sp.vsp.size
     d = np.round(L / dt).astype(int)  # (B,) delay in steps
     jstep = jmax * dt
+    follow = np.minimum(1.0, dt / np.maximum(lag, 1e-12))  # the lag's share per step
     v = np.full(B, float(v0))
     a = np.zeros(B)
     integ = np.zeros(B)  # m/s * s: integral of the velocity error in this velocity phase
@@ -128,7 +141,7 @@ def simulate(P: np.ndarray, sp: Setpoints, v0: float = 0.0) -> np.ndarray:
         integ = np.where(hv, integ + e * dt, 0.0)
         a_des = np.where(hv, k * e + ki * integ + gff * acc, gacc * acc)
         a_des = np.clip(a_des, -amax, amax)
-        a = a + np.clip(a_des - a, -jstep, jstep)
+        a = a + np.clip((a_des - a) * follow, -jstep, jstep)
         v = v + (a - np.where(hv, c, cacc) * v) * dt
         out[i] = v
     return out
