@@ -73,17 +73,23 @@ def test_kinematic_agents_move_at_their_command_and_the_runner_keeps_its_history
 
 
 def _emulated(profile_name: str, velocity_ff: bool, steps: int = 1500,
-              compensated: bool = False):
+              compensated: bool = False, lag: float = 0.0, modelled: bool = True,
+              fast: float = 0.0):
     """One follower axis behind the emulator's identified inner loop (50 Hz), driven by a
     law-like acceleration command; the predictor's error over the dead time. ``compensated``:
-    the setpoint carries the predicted velocity and the drag at it (flight/control/setpoints.py)."""
+    the setpoint carries the predicted velocity and the drag at it (flight/control/setpoints.py);
+    ``lag``: the vehicle's tilt lag, s (``modelled``: the predictor's too); ``fast``: m/s^2 of
+    a 3.2 Hz part in the command (the ringing of docs/vehicle-models.md)."""
+    import dataclasses
+
     prof = resolve_profile(profile_name)
-    r = prof.response
+    r = dataclasses.replace(prof.response, acceleration_lag_s=lag)
     h = 0.02
     loop, pm = InnerLoop(r, h), PointMass((0.0, 0.0, -10.0), (0.0, 0.0, 0.0))
     look = Lookahead(AxisModel.of([axis_model(r, False, h, velocity_ff,
                                               compensated=compensated)]),
-                     np.array([r.dead_time_s]), h)
+                     np.array([r.dead_time_s]), h,
+                     lag_s=np.array([lag if modelled else 0.0]))
     drag = drag_feedforward(r, velocity_ff)
     d = int(round(r.dead_time_s / h))
     xs, vs, preds = [], [], []
@@ -93,7 +99,8 @@ def _emulated(profile_name: str, velocity_ff: bool, steps: int = 1500,
         xs.append(x)
         vs.append(v)
         preds.append(look.predict(np.array([[x, 0.0]]), np.array([[v, 0.0]])))
-        a = 0.8 * math.sin(0.9 * t) + 0.5 * math.sin(2.3 * t + 1.0)  # m/s^2
+        a = 0.8 * math.sin(0.9 * t) + 0.5 * math.sin(2.3 * t + 1.0) + \
+            fast * math.sin(20.0 * t)  # m/s^2
         look.sent(np.array([[a, 0.0]]))
         vc = preds[-1][1][0, 0] if compensated else v  # the velocity the setpoint carries
         vcmd = vc + h * a if velocity_ff else None
@@ -135,6 +142,37 @@ def test_the_compensated_carriage_makes_the_vehicle_the_predictors_double_integr
     g, lam, kv = axis_model(resolve_profile(profile).response, False, 0.02, ff,
                             compensated=True)
     assert lam == 0.0 and kv == 0.0 and g > 0.9
+
+
+def test_the_prediction_models_the_tilt_lag_of_a_compensated_follower():
+    """PX4 SIH's follower form behind a 0.15 s tilt lag, commanded with a 3.2 Hz part: the
+    predictor that models the lag (its acceleration carried sample to sample) stays within
+    1 cm and 5 cm/s of the emulated vehicle over the dead time; the one that does not model
+    it is over 2.5 times farther off in velocity (measured: 0.010 against 0.034 m/s)."""
+    err_x, err_v, raw_x, raw_v = _emulated("px4-sih", True, compensated=True, lag=0.15,
+                                           fast=0.5)
+    assert err_x < 0.01 and err_v < 0.05, (err_x, err_v)
+    _, blind_v, _, _ = _emulated("px4-sih", True, compensated=True, lag=0.15, modelled=False,
+                                 fast=0.5)
+    assert blind_v > 2.5 * err_v, (blind_v, err_v)
+
+
+def test_a_perfect_predictor_of_a_lagged_plant_leaves_the_delay_free_loop_and_its_estimate():
+    """Followers behind a drag-free loop with a 0.15 s tilt lag, predicted over a 0.2 s delay
+    by their own model: the one-period matrix has the delay-free lagged loop's eigenvalues,
+    the predictor's acceleration estimate's own e^(-h/T) (twice: two followers), and the rest
+    far inside them."""
+    from chua_mission.model.response import ResponseModel
+
+    K, C = np.array([[4.0, -2.0], [-2.0, 14.0]]), np.array([[4.0, -2.0], [-2.0, 14.0]])
+    r = ResponseModel(velocity_loop_gain=3.0, acceleration_gain=0.9, acceleration_lag_s=0.15)
+    free = np.sort(np.abs(np.linalg.eigvals(stability.follower_loop(K, C, r).matrix(50.0, 0.0))))
+    pred = stability.follower_loop(K, C, r, predictor=True, compensated=True)
+    got = np.sort(np.abs(np.linalg.eigvals(pred.matrix(50.0, 0.2))))[::-1]
+    want = np.sort(np.r_[free[free > 0.5], [math.exp(-0.02 / 0.15)] * 2])[::-1]
+    np.testing.assert_allclose(got[:want.size], want, atol=1e-9)
+    assert got[want.size] < 0.2
+    assert stability.follower_loop(K, C, r).radius(50.0, 0.2) > 1.0  # unpredicted: unstable
 
 
 def test_a_predicted_loop_with_no_horizon_is_the_plain_loop_and_a_perfect_one_undoes_the_delay():

@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from chua_mission.model.exact_segments import expm
-from chua_mission.model.lookahead import segments
+from chua_mission.model.lookahead import head_segments, segments
 
 Array = NDArray[np.float64]
 
@@ -96,7 +96,11 @@ class Predicted:
     also carry the prediction itself, ``w = S x + S^ y^ + R l`` (a follower's velocity one
     period ahead from its predicted velocity, the drag at it; flight/control/setpoints.py); the
     predictor then runs on the laws' outputs ``l``, ``y' = A_m y + B_m l``, as the flight's
-    does (:func:`chua_mission.model.lookahead.axis_model`, ``compensated``).
+    does (:func:`chua_mission.model.lookahead.axis_model`, ``compensated``). A model with more
+    states than ``y`` (with ``carried_of`` only: the followers' tilt lag, their acceleration)
+    keeps the rest as the predictor's own estimate, carried from sample to sample by the model
+    over the first period (:func:`chua_mission.model.lookahead.head_segments`), as the
+    flight's :class:`~chua_mission.model.lookahead.Lookahead` carries it.
     """
 
     C: Array
@@ -107,21 +111,27 @@ class Predicted:
     carried_of: Callable[[float], Array] | None = None
 
 
-def predictor_matrices(A_m: Array, B_m: Array, horizon_s: float, h: float
-                       ) -> tuple[Array, list[Array]]:
-    """``y^ = P y_k + sum_j Q_j w_{k-j}``: the prediction over ``horizon_s`` of
-    :func:`chua_mission.model.lookahead.predict` as matrices (``Q_j`` for j = 1..J)."""
-    ny = A_m.shape[0]
-    P = np.eye(ny)
-    segs = segments(horizon_s, h)
-    J = max((j for _, j in segs), default=0)
-    Q = [np.zeros(B_m.shape) for _ in range(J)]
+def _propagate(A_m: Array, B_m: Array, segs: list[tuple[float, int]], J: int
+               ) -> tuple[Array, list[Array]]:
+    """``(P, [Q_0, ..., Q_J])``: the model's state after the held inputs ``segs``, ``P y_k +
+    sum_j Q_j w_{k-j}`` (j = 0: the input computed on the sample)."""
+    P = np.eye(A_m.shape[0])
+    Q = [np.zeros(B_m.shape) for _ in range(J + 1)]
     for length, j in segs:
         E, G = _phi_gamma(A_m, B_m, length)
         P = E @ P
         Q = [E @ q for q in Q]
-        Q[j - 1] = Q[j - 1] + G
+        Q[j] = Q[j] + G
     return P, Q
+
+
+def predictor_matrices(A_m: Array, B_m: Array, horizon_s: float, h: float
+                       ) -> tuple[Array, list[Array]]:
+    """``y^ = P y_k + sum_j Q_j w_{k-j}``: the prediction over ``horizon_s`` of
+    :func:`chua_mission.model.lookahead.predict` as matrices (``Q_j`` for j = 1..J)."""
+    segs = segments(horizon_s, h)
+    P, Q = _propagate(A_m, B_m, segs, max((j for _, j in segs), default=0))
+    return P, Q[1:]
 
 
 def predicted_loop_matrix(A: Array, B: Array, pr: Predicted, rate_hz: float,
@@ -136,6 +146,10 @@ def predicted_loop_matrix(A: Array, B: Array, pr: Predicted, rate_hz: float,
     if h <= 0 or tau < 0 or latency_s < 0:
         raise ValueError(f"need h > 0 and delays >= 0, got h={h}, tau={tau}")
     A_m, B_m = pr.model_of(rate_hz)
+    ny = pr.C.shape[0]
+    ne = A_m.shape[0] - ny  # the predictor's own states (its lag estimate)
+    if ne and pr.carried_of is None:
+        raise ValueError("a predictor model with states of its own needs carried_of")
     P, Q = predictor_matrices(A_m, B_m, latency_s, h)
     S, R = pr.io_of(rate_hz)
     F = gain * np.asarray(pr.F_y, dtype=float)
@@ -150,8 +164,9 @@ def predicted_loop_matrix(A: Array, B: Array, pr: Predicted, rate_hz: float,
     D = max(d + 1, 1 if on_law else len(Q))
     nl = F.shape[0]
     J = len(Q) if on_law else 0
-    nz = nx + m * D + nl * J
+    nz = nx + m * D + nl * J + ne
     Z = np.zeros((nz, nz))
+    own = slice(nz - ne, nz)  # the predictor's own states
 
     def w_block(j: int) -> slice:  # w_{k-j}, j = 1..D
         return slice(nx + m * (j - 1), nx + m * j)
@@ -162,9 +177,11 @@ def predicted_loop_matrix(A: Array, B: Array, pr: Predicted, rate_hz: float,
     # y^_k = P C x_k + sum_j Q_j (w or l)_{k-j}; l_k = -F y^_k; w_k = S x_k (+ S^ y^_k)
     # + R l_k, as rows over z
     Y = np.zeros((P.shape[0], nz))
-    Y[:, :nx] = P @ pr.C
+    Y[:, :nx] = P[:, :ny] @ pr.C
+    Y[:, own] = P[:, ny:]
     for j, q in enumerate(Q, start=1):
         Y[:, l_block(j) if on_law else w_block(j)] = q
+    Y = Y[:ny]
     L = -F @ Y
     W = R @ L
     W[:, :nx] += S
@@ -173,6 +190,13 @@ def predicted_loop_matrix(A: Array, B: Array, pr: Predicted, rate_hz: float,
         Z[l_block(1)] = L
         for j in range(2, J + 1):
             Z[l_block(j), l_block(j - 1)] = np.eye(nl)
+    if ne:  # to the next sample: the model over the first period
+        P1, Q1 = _propagate(A_m, B_m, head_segments(segments(latency_s, h), h), J)
+        Z[own, :nx] = P1[ny:, :ny] @ pr.C
+        Z[own, own] = P1[ny:, ny:]
+        Z[own] += Q1[0][ny:] @ L
+        for j in range(1, J + 1):
+            Z[own, l_block(j)] += Q1[j][ny:]
     Z[:nx, :nx] = Phi
     if d == 0:
         Z[:nx] += G0 @ W

@@ -128,9 +128,13 @@ class Loop:
         return float(np.max(np.linalg.eigvals(self.A - self.B @ F).real))
 
 
-def _axis_matrices(g: float, lam: float, n: int) -> tuple[Array, Array]:
-    """``(A_m, B_m)`` of n agents' ``x' = v, v' = g l - lam v`` on ``y = (x, v)``."""
+def _axis_matrices(g: float, lam: float, n: int, lag_s: float = 0.0) -> tuple[Array, Array]:
+    """``(A_m, B_m)`` of n agents' ``x' = v, v' = g l - lam v`` on ``y = (x, v)``; with
+    ``lag_s``, ``v' = a - lam v, a' = (g l - a) / lag_s`` on ``(x, v, a)``."""
     eye, zero = np.eye(n), np.zeros((n, n))
+    if lag_s > 0.0:
+        return (np.block([[zero, eye, zero], [zero, -lam * eye, eye],
+                          [zero, zero, -eye / lag_s]]), np.vstack([zero, zero, g / lag_s * eye]))
     return np.block([[zero, eye], [zero, -lam * eye]]), np.vstack([zero, g * eye])
 
 
@@ -252,7 +256,7 @@ def follower_loop(K_F: Array, C_F: Array, response: Any = None,
 
         def law_model(rate_hz: float) -> tuple[Array, Array]:
             g, lam, _ = axis_model(model, False, 1.0 / rate_hz, vff, compensated=True)
-            return _axis_matrices(g, lam, n)
+            return _axis_matrices(g, lam, n, model.acceleration_lag_s)
 
         def law_io(rate_hz: float) -> tuple[Array, Array]:
             R = np.vstack([np.eye(n) / rate_hz, np.eye(n)]) if vff else np.eye(n)

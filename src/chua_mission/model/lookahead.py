@@ -130,6 +130,15 @@ def profile_axis_model(profile, leader: bool, period: float, compensated: bool =
                       compensated and profile.setpoints != "tracking")
 
 
+def profile_lag(profile, leader: bool) -> float:
+    """The tilt lag (s) a compensated follower's prediction models (:class:`Lookahead`
+    ``lag_s``): its profile's identified ``acceleration_lag_s``; 0 for leaders, followers on
+    tracking targets and profiles without an identified ``[response]``."""
+    if leader or not profile.response_identified or profile.setpoints == "tracking":
+        return 0.0
+    return profile.response.acceleration_lag_s
+
+
 def segments(horizon_s: float, period: float) -> list[tuple[float, int]]:
     """The held inputs over ``[0, horizon_s)`` after a sample, oldest first: ``(length, j)``,
     the command sent ``j`` periods before the sample acting for ``length`` seconds."""
@@ -142,6 +151,22 @@ def segments(horizon_s: float, period: float) -> list[tuple[float, int]]:
         e = horizon_s - (j - 1) * period
         if e - b > 1e-12:
             out.append((e - b, j))
+    return out
+
+
+def head_segments(segs: list[tuple[float, int]], span_s: float) -> list[tuple[float, int]]:
+    """The part of ``segs`` (:func:`segments`, oldest first from the sample) within the first
+    ``span_s`` seconds after the sample; past their end, j = 0: the command computed on the
+    sample itself. What carries a predictor's lag state to the next sample."""
+    out, t = [], 0.0
+    for length, j in segs:
+        if t >= span_s - 1e-12:
+            break
+        take = min(length, span_s - t)
+        out.append((take, j))
+        t += take
+    if span_s - t > 1e-12:
+        out.append((span_s - t, 0))
     return out
 
 
@@ -187,6 +212,18 @@ def predict(x: np.ndarray, v: np.ndarray, past: np.ndarray, model: AxisModel,
     return xp, vp
 
 
+def _advance_lagged(x: np.ndarray, v: np.ndarray, a: np.ndarray, u: np.ndarray,
+                    g: np.ndarray, lag: np.ndarray, T: float
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exact solution over T of x' = v, v' = a, a' = (g u - a) / lag with u held: a
+    compensated follower behind its tilt's lag; x, v, a, u (n, 2), g and lag (n, 1)."""
+    b = g * u
+    e = np.exp(-T / lag)
+    d = (a - b) * lag
+    return (x + v * T + 0.5 * b * T * T + d * (T - lag * (1.0 - e)),
+            v + b * T + d * (1.0 - e), b + (a - b) * e)
+
+
 def timed_segments(times: np.ndarray, t: float, age_s: float, act_s: float
                    ) -> list[tuple[float, int]]:
     """:func:`segments` from the times the commands were really sent: the sample at ``t`` is
@@ -217,9 +254,20 @@ class Lookahead:
     """
 
     def __init__(self, model: AxisModel, horizon_s: np.ndarray, period: float,
-                 act_s: np.ndarray | None = None) -> None:
+                 act_s: np.ndarray | None = None, lag_s: np.ndarray | None = None) -> None:
         self.model, self.period = model, float(period)
         n = model.gain.shape[0]
+        # the agents behind a tilt lag (compensated followers: lam = k_v = 0), and their
+        # acceleration as the model has it at the newest sample, carried to the next by
+        # sent() over the first period of the prediction (check/loop_matrices.py does so)
+        self.lag = np.zeros(n) if lag_s is None else np.broadcast_to(
+            np.asarray(lag_s, dtype=float), (n,)).copy()
+        lagged = self.lag > 0
+        if np.any(lagged & ((model.lam != 0) | (model.vgain != 0))):
+            raise ValueError("a tilt lag is modelled for compensated followers only "
+                             "(lam = k_v = 0)")
+        self.acc = np.zeros((n, 2))
+        self._heads: list[tuple[np.ndarray, list[tuple[float, int]]]] = []
         self.horizon_s = np.broadcast_to(np.asarray(horizon_s, dtype=float), (n,)).copy()
         self.act_s = self.horizon_s.copy() if act_s is None else \
             np.broadcast_to(np.asarray(act_s, dtype=float), (n,)).copy()
@@ -238,16 +286,46 @@ class Lookahead:
         m/s."""
         self._v = np.array(v, dtype=float)
         xp, vp = np.array(x, dtype=float), np.array(v, dtype=float)
+        self._heads = []
         for hz, act, idx in self.groups:
-            segs = None if t is None else timed_segments(self.times, t, hz - act, act)
-            xp[idx], vp[idx] = predict(xp[idx], vp[idx], self.past[:, idx],
-                                       self.model.select(idx), hz, self.period,
-                                       self.past_v[:, idx], segs)
+            segs = segments(hz, self.period) if t is None else \
+                timed_segments(self.times, t, hz - act, act)
+            lagged = self.lag[idx] > 0
+            plain = idx[~lagged]
+            if plain.size:
+                xp[plain], vp[plain] = predict(xp[plain], vp[plain], self.past[:, plain],
+                                               self.model.select(plain), hz, self.period,
+                                               self.past_v[:, plain], segs)
+            li = idx[lagged]
+            if li.size:
+                xp[li], vp[li] = self._predict_lagged(li, xp[li], vp[li], segs)
+                self._heads.append((li, head_segments(segs, self.period)))
         return xp, vp
+
+    def _held(self, li: np.ndarray, j: int, u: np.ndarray | None = None) -> np.ndarray:
+        """The command agents ``li`` sent j periods before the sample (0: ``u``, this one)."""
+        if j == 0:
+            return np.zeros((li.size, 2)) if u is None else u[li]
+        return self.past[j - 1, li] if j <= self.past.shape[0] else np.zeros((li.size, 2))
+
+    def _predict_lagged(self, li: np.ndarray, x: np.ndarray, v: np.ndarray,
+                        segs: list[tuple[float, int]]) -> tuple[np.ndarray, np.ndarray]:
+        g, lag, a = self.model.gain[li, None], self.lag[li, None], self.acc[li]
+        for length, j in segs:
+            x, v, a = _advance_lagged(x, v, a, self._held(li, j), g, lag, length)
+        return x, v
 
     def sent(self, u: np.ndarray, t: float | None = None) -> None:
         """The commands computed on the newest sample (the one :meth:`predict` saw), sent at
         ``t`` (s, the clock of :meth:`predict`'s ``t``)."""
+        u = np.asarray(u, dtype=float)
+        for li, head in self._heads:  # the lag's state to the next sample
+            g, lag, a = self.model.gain[li, None], self.lag[li, None], self.acc[li]
+            for length, j in head:
+                b = g * self._held(li, j, u)
+                a = b + (a - b) * np.exp(-length / lag)
+            self.acc[li] = a
+        self._heads = []
         self.past = np.roll(self.past, 1, axis=0)
         self.past[0] = u
         self.past_v = np.roll(self.past_v, 1, axis=0)

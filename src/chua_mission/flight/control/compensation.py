@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from chua_mission.check.inner import delay
-from chua_mission.model.lookahead import AxisModel, Lookahead, profile_axis_model
+from chua_mission.model.lookahead import AxisModel, Lookahead, profile_axis_model, profile_lag
 
 
 def horizon_s(profile: Any, rate_hz: float) -> float:
@@ -38,7 +38,8 @@ def lookahead(ids: Sequence[str], leaders: set[str] | Sequence[str], spec: Mappi
                           for a in ids])
     dl = [delay(spec[a].profile, rate_hz, spec[a].profile.latency_s) for a in ids]
     return Lookahead(model, np.array([d.total for d in dl]), period,
-                     np.array([d.link_s + d.dead_time_s for d in dl]))
+                     np.array([d.link_s + d.dead_time_s for d in dl]),
+                     np.array([profile_lag(spec[a].profile, a in leaders) for a in ids]))
 
 
 class AgentLookahead:
