@@ -8,8 +8,10 @@ identified ``[response]`` and the lean-angle limit the vehicle's parameters give
 (``[limits] tilt_max_deg``, ``profiles.tilt_from_parameters``). With ``--wind`` (the wind
 the vehicle flies in) it flies the drag test after the step test and writes the fitted linear
 and quadratic airframe drag to the profile's ``[emulator]`` table (``air_drag_per_s``,
-``air_drag_per_m``). Exit 0 on success, 1 when the test aborted or the vehicle did not answer,
-2 for bad input.
+``air_drag_per_m``). With ``--sweep`` it flies the frequency sweep after the step test
+(``flight/ground/sweep.py``), fits the tilt's lag (``acceleration_lag_s``) with the rest and
+prints the measured and the fitted response at each frequency. Exit 0 on success, 1 when the
+test aborted or the vehicle did not answer, 2 for bad input.
 """
 
 from __future__ import annotations
@@ -85,7 +87,29 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--follow-delay", type=float, default=0.24, metavar="S",
                    help="the delay the follow phase predicts the velocity over, as the "
                         "delay-compensated laws do (default 0.24, px4-sih's)")
+    p.add_argument("--sweep", nargs="?", const=DEFAULT_SWEEP, default=None, metavar="HZ,...",
+                   help="after the step test, fly the followers' setpoint form as sines at "
+                        f"these frequencies (default {DEFAULT_SWEEP} Hz; 8 s each, --accel "
+                        "m/s^2) and fit the tilt's lag (acceleration_lag_s)")
     p.set_defaults(func=run)
+
+
+DEFAULT_SWEEP = "0.5,1,1.5,2,2.5,3,3.5,4,5"
+
+
+def parse_sweep(text: str | None) -> tuple[float, ...]:
+    """``--sweep``'s frequencies, Hz (None: no sweep)."""
+    if text is None:
+        return ()
+    try:
+        hz = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise ConfigError("--sweep", text, "must be frequencies in Hz separated by commas "
+                          "(e.g. 1,2,3)") from None
+    bad = [f for f in hz if not (math.isfinite(f) and 0.1 <= f <= 10.0)]
+    if bad or not hz:
+        raise ConfigError("--sweep", text, "every frequency must be in [0.1, 10] Hz")
+    return hz
 
 
 def _validate(args: argparse.Namespace) -> None:
@@ -112,6 +136,7 @@ def _validate(args: argparse.Namespace) -> None:
             raise ConfigError("--drag-speed", args.drag_speed, "must be a number in [0.5, "
                               f"the wind speed - 0.5 = {wind.speed_m_s - 0.5:g}] (the upwind "
                               "and downwind legs at distinct airspeeds)")
+    parse_sweep(args.sweep)
     if not 1 <= args.system_id <= 255:
         raise ConfigError("--system-id", args.system_id, "must be in 1..255")
     out = Path(args.profile_out)
@@ -183,7 +208,7 @@ def run(args: argparse.Namespace) -> int:
                           rate_hz=args.rate, duration_scale=args.duration_scale,
                           max_speed_mps=args.max_speed, max_distance_m=args.max_distance,
                           flavour=args.flavour, drag_speed_mps=args.drag_speed,
-                          follow_delay_s=args.follow_delay,
+                          follow_delay_s=args.follow_delay, sweep_hz=parse_sweep(args.sweep),
                           wind=None if args.wind is None else parse_wind(args.wind))
 
     def say(msg: str) -> None:
@@ -195,7 +220,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"chua-mission identify: {exc}", file=sys.stderr)
         return 1
     fit = _fit(args, rec, st, csv_path, say)
-    text = _identified_profile(args, out, rec, fit.model, csv_path, say)
+    text = _identified_profile(args, out, rec, fit.model, csv_path, say, st)
     if st.wind is not None:
         try:
             c, k, drag_comment = fit_airframe_drag(rec, st, say)
@@ -211,17 +236,19 @@ def run(args: argparse.Namespace) -> int:
 
 def _fit(args: argparse.Namespace, rec, st, csv_path: Path, say):
     """Write the step test's samples to ``csv_path`` and fit the response model to them."""
-    from chua_mission.model.identify import fit_response, format_steps, parse_steps
+    from chua_mission.flight.ground.sweep import sweep_rows
+    from chua_mission.model.identify import fit_response, format_steps, parse_steps, sweep_table
 
-    rows = rec.rows(st)
+    rows = rec.rows(st) + sweep_rows(rec, st)
     text = format_steps(rows, [f"step test of {args.connection} (system {args.system_id}, "
                                f"{rec.flavour}) by chua-mission identify",
-                               "NED, x = north; t_s from the first setpoint; 10 Hz resampled"])
+                               "NED, x = north; t_s from the first setpoint; 10 Hz resampled"
+                               + (f" (the sweep at {st.rate_hz:g} Hz)" if st.sweep_hz else "")])
     csv_path.write_text(text)
     say(f"wrote {len(rows)} samples to {csv_path}")
     series = parse_steps(text, str(csv_path))
     say("fitting the response model ...")
-    fit = fit_response(series, FREE[rec.flavour])
+    fit = fit_response(series, free(rec.flavour, st))
     m = fit.model
     say(f"dead time {m.dead_time_s:.3f} s, velocity loop {m.velocity_loop_gain:.3f} 1/s "
         f"(integral {m.velocity_loop_integral_gain:.3f} 1/s^2), drag "
@@ -230,11 +257,21 @@ def _fit(args: argparse.Namespace, rec, st, csv_path: Path, say):
         f"{m.acc_max:.3g} m/s^2, jerk_max {m.jerk_max:.3g} m/s^3; rms error {fit.rms:.3f} "
         f"m/s, worst {fit.worst_error:.3f} m/s"
         + ("" if fit.within_tolerance else " (OUTSIDE the tolerance max(10 %, 0.2 m/s))"))
+    if st.sweep_hz:
+        say(f"tilt lag {m.acceleration_lag_s:.3f} s; the sweep, velocity against the "
+            "setpoint's (gain, phase deg): measured | fitted model")
+        for f, g, ph, gm, phm in sweep_table(series, m):
+            say(f"  {f:4.1f} Hz: {g:5.2f} {ph:7.1f} | {gm:5.2f} {phm:7.1f}")
     return fit
 
 
+def free(flavour: str, st) -> tuple[str, ...]:
+    """The parameters the fit leaves free: :data:`FREE`'s, and the tilt's lag with a sweep."""
+    return FREE[flavour] + (("acceleration_lag_s",) if st.sweep_hz else ())
+
+
 def _identified_profile(args: argparse.Namespace, out: Path, rec, m, csv_path: Path,
-                        say) -> str:
+                        say, st) -> str:
     """The base profile with the fitted response model ``m`` and the vehicle's lean-angle
     limit (where it answered)."""
     from chua_mission.profiles import (
@@ -255,7 +292,7 @@ def _identified_profile(args: argparse.Namespace, out: Path, rec, m, csv_path: P
             f"limits.xy_acc_max {base.xy_acc_max:g} m/s^2, at which the emulator saturates: "
             "raise it in the written profile to emulate the measured response")
     text = profile_text(Path(base.source).read_text(), args.name or out.stem,
-                        format_response(m, csv_path.name, FREE[rec.flavour]), comment)
+                        format_response(m, csv_path.name, free(rec.flavour, st)), comment)
     tilt = tilt_from_parameters(rec.flavour, rec.tilt_params)
     if tilt is not None:
         names = ", ".join(f"{n} {v:g}" for n, v in rec.tilt_params.items())

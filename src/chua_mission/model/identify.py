@@ -50,6 +50,8 @@ STEPTEST = (("vel_step", 5.0, "v"), ("stop1", 4.0, "0"), ("acc_only", 3.0, "a"),
             ("stop2", 4.0, "0"), ("vel_ramp", 3.0, "r"), ("stop3", 4.0, "0"),
             ("follow", 3.0, "f"), ("stop4", 4.0, "0"))
 FOLLOW = "follow"  # phases named so fly the followers' form (kind "f"): vsp as recorded
+SWEEP = "sweep_"  # phases named so fly the frequency sweep: vsp and asp as recorded, at the
+# setpoint rate (flight/ground/sweep.py)
 COLUMNS = ("phase", "duration_s", "t_s", "phase_t_s", "vsp_mps", "asp_mps2", "x_m", "y_m",
            "z_m", "vx_mps", "vy_mps", "vz_mps")
 
@@ -111,7 +113,11 @@ class StepSeries:
             v_row, a_row = self.vsp[k], self.asp[k]
             has_v[m] = not math.isnan(v_row)
             asp[m] = 0.0 if math.isnan(a_row) else a_row
-            if has_v[m].any():
+            if name.startswith(SWEEP):
+                sel = [i for i, p in enumerate(self.phase) if p == name]
+                vsp[m] = np.interp(grid[m], self.t[sel], self.vsp[sel])
+                asp[m] = np.interp(grid[m], self.t[sel], self.asp[sel])
+            elif has_v[m].any():
                 if name.startswith(FOLLOW):
                     sel = [i for i, p in enumerate(self.phase) if p == name]
                     vsp[m] = _follow_setpoints(grid[m], self.t[sel], self.vsp[sel])
@@ -121,6 +127,30 @@ class StepSeries:
                 else:
                     vsp[m] = v_row
         return Setpoints(dt, vsp, asp, has_v)
+
+
+def sweep_table(series: StepSeries, model: ResponseModel, settle_s: float = 1.0
+                ) -> list[tuple[float, float, float, float, float]]:
+    """Per sweep phase (f Hz, measured gain, its phase deg, the model's gain, its phase deg):
+    the velocity's sine at f against the setpoint's ``v_sp`` (least squares over the phase
+    after ``settle_s``); gain 1, phase 0: a double integrator that follows at once."""
+    pred = predict(model, series)
+    out = []
+    for name in dict.fromkeys(series.phase):
+        if not name.startswith(SWEEP):
+            continue
+        sel = np.array([p == name for p in series.phase]) & (series.phase_t >= settle_s)
+        f = float(name[len(SWEEP):])
+        w, t = 2.0 * math.pi * f, series.phase_t[sel]
+        M = np.c_[np.sin(w * t), np.cos(w * t), np.ones_like(t)]
+        ref = np.linalg.lstsq(M, series.vsp[sel], rcond=None)[0]
+        row = [f]
+        for v in (series.v[sel], pred[sel]):
+            c = np.linalg.lstsq(M, v, rcond=None)[0]
+            z = complex(c[0], c[1]) / complex(ref[0], ref[1])
+            row += [abs(z), math.degrees(math.atan2(z.imag, z.real))]
+        out.append(tuple(row))
+    return out
 
 
 def _follow_setpoints(grid: np.ndarray, t: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -9,9 +9,11 @@ from __future__ import annotations
 
 import asyncio
 import os
+import re
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from chua_mission.cli.identify import profile_text
@@ -21,7 +23,8 @@ from chua_mission.model.identify import parse_steps
 from chua_mission.model.wind import CALM, Wind
 from chua_mission.profiles import load_profile, resolve_profile
 
-SRC = Path(__file__).resolve().parents[3] / "src"
+ROOT = Path(__file__).resolve().parents[3]
+SRC = ROOT / "src"
 TIMEOUT = 150.0
 
 
@@ -70,6 +73,34 @@ async def test_identify_recovers_the_emulated_vehicles_response(tmp_path, name):
 
 
 @pytest.mark.slow
+async def test_identify_sweeps_and_fits_the_tilt_lag(tmp_path):
+    """PX4 SIH's emulated loop behind a 0.15 s tilt lag: ``--sweep 1,3`` flies the sines
+    after the step test, writes their rows at the setpoint rate, fits the lag back within
+    0.04 s and prints each frequency's measured and fitted response, the 3 Hz one attenuated
+    against the 1 Hz one."""
+    src = (ROOT / "vehicles" / "px4-sih.toml").read_text()
+    lagged = tmp_path / "px4-sih-lagged.toml"
+    lagged.write_text(src.replace('name = "px4-sih"', 'name = "px4-sih-lagged"').replace(
+        "[response]\n", "[response]\nacceleration_lag_s = 0.15\n", 1))
+    assert resolve_profile(str(lagged)).response.acceleration_lag_s == 0.15
+    out = tmp_path / "swept.toml"
+    rc, so, se = await _identify(str(lagged), out, "--sweep", "1,3")
+    assert rc == 0, so + se
+    assert "sweep: 1 Hz" in so and "sweep: 3 Hz" in so, so
+    r = load_profile(out).response
+    assert r.acceleration_lag_s == pytest.approx(0.15, abs=0.04), so
+    table = {float(m.group(1)): (float(m.group(2)), float(m.group(4)))
+             for m in re.finditer(r"^ +([0-9.]+) Hz: +([0-9.]+) +(-?[0-9.]+) \| +([0-9.]+)",
+                                  so, re.M)}
+    assert set(table) == {1.0, 3.0}, so
+    assert table[3.0][0] < 0.75 * table[1.0][0], table  # measured: the lag attenuates
+    assert table[3.0][1] == pytest.approx(table[3.0][0], abs=0.1), table  # the fit follows
+    series = parse_steps((tmp_path / "swept-steps.csv").read_text())
+    t3 = series.t[[p == "sweep_3" for p in series.phase]]
+    assert t3.size > 50 and np.median(np.diff(t3)) == pytest.approx(0.02, abs=1e-3)
+
+
+@pytest.mark.slow
 async def test_identify_learns_the_airframe_drag_in_wind(tmp_path):
     """The emulated ArduCopter with the shipped drag (c 0.231 1/s, k 0.0354 1/m) in a steady
     3 m/s from 60 deg, the drag test SITL's was identified by: its leans at airspeeds 3, 1.5
@@ -109,6 +140,16 @@ def test_bad_arguments_are_named(tmp_path, capsys):
     assert main(["identify", "udpout:127.0.0.1:1", "--profile-out", str(tmp_path / "x.toml"),
                  "--step", "20"]) == 2
     assert "--step = 20.0" in capsys.readouterr().err
+
+
+def test_a_bad_sweep_is_named(tmp_path, capsys):
+    from chua_mission.cli import main
+
+    base = ["identify", "udpout:127.0.0.1:1", "--profile-out", str(tmp_path / "x.toml")]
+    assert main([*base, "--sweep", "1,x"]) == 2
+    assert "--sweep = '1,x'" in capsys.readouterr().err
+    assert main([*base, "--sweep", "1,30"]) == 2
+    assert "in [0.1, 10] Hz" in capsys.readouterr().err
 
 
 def test_a_calm_or_too_slow_wind_is_refused(tmp_path, capsys):

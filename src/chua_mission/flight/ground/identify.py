@@ -1,7 +1,7 @@
 """The step test on a live vehicle over MAVLink (``chua-mission identify``).
 
-What it does, top to bottom (the sequence that measured the shipped profiles'
-data on PX4 SIH and ArduCopter SITL; docs/vehicle-models.md):
+What it does, top to bottom (the sequence that measured the shipped profiles' data; see
+docs/vehicle-models.md):
 
 1. connect (:class:`~chua_mission.flight.vehicle.link.VehicleLink`), wait for HEARTBEAT, request
    LOCAL_POSITION_NED at the setpoint rate and GLOBAL_POSITION_INT (SET_MESSAGE_INTERVAL, zeros
@@ -17,9 +17,9 @@ data on PX4 SIH and ArduCopter SITL; docs/vehicle-models.md):
    STEPTEST`, durations times ``duration_scale``): velocity step V, acceleration A only,
    velocity ramp A t with A as feedforward, the followers' form (the measured velocity
    ``follow_delay_s`` plus one period ahead at A, A as feedforward), each followed by
-   velocity 0. It aborts (and holds) when the horizontal speed exceeds ``max_speed_mps``, the
-   vehicle is ``max_distance_m`` from the start, telemetry stops for 1 s, or it leaves
-   OFFBOARD/GUIDED;
+   velocity 0; with ``sweep_hz`` the frequency sweep (:mod:`~chua_mission.flight.ground.sweep`).
+   It aborts (and holds) when the horizontal speed exceeds ``max_speed_mps``, the vehicle is
+   ``max_distance_m`` from the start, telemetry stops for 1 s, or it leaves OFFBOARD/GUIDED;
 5. with a wind given (``wind``: the wind the vehicle flies in, e.g. ``sitl start --wind``),
    the drag test (:data:`DRAGTEST`, durations times ``duration_scale``): hold position, fly
    ``drag_speed_mps`` downwind, then upwind (velocity setpoints along the direction the wind
@@ -27,13 +27,11 @@ data on PX4 SIH and ArduCopter SITL; docs/vehicle-models.md):
    (``frames.tilt_acceleration_ned``) is the acceleration the thrust gives against the drag at
    the mean velocity relative to the air: three airspeeds (w, w - V, w + V) to which
    :func:`chua_mission.model.wind.fit_drag` fits the linear and quadratic airframe drag;
-6. hold: position setpoints at the current point for 1 s, then PX4 AUTO.LOITER (ArduPilot
-   stays in GUIDED on that position target). The vehicle is left hovering.
+6. hold: position setpoints here for 1 s, then PX4 AUTO.LOITER (ArduPilot stays in GUIDED).
 
 Each LOCAL_POSITION_NED is stamped on arrival (monotonic clock), resampled at 10 Hz from each
 phase start into the rows of :data:`chua_mission.model.identify.COLUMNS`. Commands: the sans-IO
-:class:`~chua_mission.mavlink.command.CommandClient` machines, via ``VehicleLink.run_machine``.
-"""
+:class:`~chua_mission.mavlink.command.CommandClient` machines, via ``VehicleLink.run_machine``."""
 
 from __future__ import annotations
 
@@ -47,6 +45,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from chua_mission.errors import ChuaMissionError, ProtocolError
+from chua_mission.flight.ground.sweep import run_sweep
 from chua_mission.flight.vehicle import commands as cmd
 from chua_mission.flight.vehicle.link import VehicleLink
 from chua_mission.mavlink import flavour
@@ -88,6 +87,7 @@ class StepTestSettings:
     wind: Wind | None = None  # the wind the vehicle flies in: fly the drag test in it
     drag_speed_mps: float = 2.0  # V of the drag test's downwind and upwind legs
     follow_delay_s: float = 0.24  # the delay the follow phase predicts over (px4-sih's)
+    sweep_hz: tuple[float, ...] = ()  # the frequency sweep's frequencies (none: no sweep)
 
     def phases(self) -> list[tuple[str, float, str]]:
         return [(n, d * self.duration_scale, k) for n, d, k in STEPTEST]
@@ -111,8 +111,8 @@ class StepRecord:
     origin: tuple[float, float, float] = (0.0, 0.0, 0.0)  # NED at the test start
     attitude: list[tuple[float, float, float, float]] = field(default_factory=list)
     # (t_monotonic, roll, pitch, yaw) during the drag test
-    drag_phases: list[tuple[str, float, float]] = field(default_factory=list)
-    # (name, start monotonic, duration s)
+    drag_phases: list[tuple[str, float, float]] = field(default_factory=list)  # (name, t0, s)
+    sweep_phases: list[tuple[str, float, float, float]] = field(default_factory=list)  # + Hz
     # the lean-angle parameters the vehicle answered (profiles.TILT_PARAMS)
     tilt_params: dict[str, float] = field(default_factory=dict)
 
@@ -224,6 +224,8 @@ async def _fly(link: VehicleLink, st: StepTestSettings, say: Say) -> StepRecord:
     guard = _test_guard(link, fl, st, rec)
     try:
         await _run_steps(st, rec, guard, streamer, say)
+        if st.sweep_hz:
+            await run_sweep(st, rec, guard, streamer, say)
         if st.wind is not None:
             await _drag_test(link, st, rec, guard, streamer, say)
     except StepTestAborted as exc:
@@ -428,14 +430,12 @@ class _Streamer:
     """Setpoints at absolute deadlines t0 + k period (no drift)."""
 
     def __init__(self, link: VehicleLink, period: float):
-        self.link = link
-        self.period = period
+        self.link, self.period = link, period
 
     async def run(self, seconds: float, fn: Callable[[float], tuple],
                   until: Callable[[], bool] | None = None,
                   guard: Callable[[], None] | None = None) -> float:
-        t0 = time.monotonic()
-        k = 0
+        t0, k = time.monotonic(), 0
         while True:
             now = time.monotonic()
             t = now - t0
