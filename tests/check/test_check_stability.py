@@ -1,6 +1,7 @@
 """Sampled-data stability (ZOH + latency): closed forms, and agreement with the simulated loop."""
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -195,3 +196,37 @@ def test_the_tilt_lag_adds_a_first_order_to_the_plant(velocity_ff):
         1.0 / h if h else math.inf)))
     want = np.sort_complex(np.roots([1.0, c + g * kd, g * kp]))
     np.testing.assert_allclose(poles, want, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize(("gains", "runs_away"), [((8.0, 2.5, 20.0, 6.0), True),
+                                                  ((8.0, 3.0, 20.0, 6.0), True),
+                                                  ((6.0, 3.0, 15.0, 7.5), False),
+                                                  ((4.0, 4.0, 10.0, 10.0), False)])
+def test_a_tilt_lag_rings_the_stiff_ring_as_px4_sih_did(gains, runs_away, tmp_path):
+    """The paper's ring of nine with anchors 1 and 5, delay-compensated, behind `px4-sih`'s
+    identified loop with a 0.15 s tilt lag added to the plant (the predictor kept lag-free,
+    as flown): the gains that ran away on 10 PX4 SIH at 3.3 Hz (docs/vehicle-models.md) have an
+    unstable mode at 3.3-3.7 Hz, those that flew have none; without the lag all are stable."""
+    import dataclasses
+    from pathlib import Path
+
+    from chua_mission.check.inner import delay
+    from chua_mission.profiles import resolve_profile
+
+    path = Path(__file__).resolve().parents[2] / "missions" / "sitl" / "1L9F-40m-paper-stiff.toml"
+    text = path.read_text()
+    for key, value in zip(("k_s", "c_s", "k_p", "c_p"), gains, strict=True):
+        text = re.sub(rf"^{key} = [0-9.]+", f"{key} = {value}", text, flags=re.M)
+    (tmp_path / "ring.toml").write_text(text)
+    m = load_mission(tmp_path / "ring.toml")
+    prof = resolve_profile("px4-sih")
+    r, tau = prof.response, delay(prof, 50.0, prof.latency_s).total
+    lagged = dataclasses.replace(r, acceleration_lag_s=0.15)
+    for plant, unstable in ((r, False), (lagged, runs_away)):
+        loop = follower_loop(m.K_F, m.C_F, plant, 0.02, predictor=r, compensated=True)
+        ev = np.linalg.eigvals(loop.matrix(50.0, tau))
+        ring = ev[np.abs(np.angle(ev)) > 2 * math.pi * 0.02 * 2.0]  # modes above 2 Hz
+        worst = ring[np.argmax(np.abs(ring))]
+        assert (abs(worst) > 1.0) == unstable, (plant.acceleration_lag_s, abs(worst))
+        if unstable:
+            assert 3.3 <= abs(np.angle(worst)) / (2 * math.pi * 0.02) <= 3.7

@@ -166,3 +166,25 @@ def test_parse_steps_rejects_bad_rows():
         "vel_step,5,0.3,0.3,2,,", "vel_step,5,0.3,0.3,2x,,", 1)
     with pytest.raises(ConfigError, match="vsp_mps.*must be a number"):
         parse_steps(text)
+
+
+def test_the_measured_sweep_shows_the_tilt_the_shipped_model_lacks():
+    """PX4 SIH's sweep (vehicles/data/px4-sih-identify-sweep-steps.csv, docs/vehicle-models.md):
+    the sweep rows sit at the setpoint rate; the vehicle answers 3 Hz at under a fifth of its
+    1 Hz answer, the shipped `px4-sih` model at over 0.8; a first-order tilt lag brings the
+    model's 3 Hz answer down, monotonically with the lag."""
+    from chua_mission.model.identify import sweep_table
+
+    series = parse_steps((VEHICLES / "data" / "px4-sih-identify-sweep-steps.csv")
+                         .read_text())
+    t3 = series.t[[p == "sweep_3" for p in series.phase]]
+    assert np.median(np.diff(t3)) == pytest.approx(0.02, abs=1e-3)
+    shipped = resolve_profile("px4-sih").response
+    table = {row[0]: row[1:] for row in sweep_table(series, shipped)}
+    assert sorted(table) == [0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0, 5.0]
+    measured = {f: g for f, (g, _, _, _) in table.items()}
+    assert measured[3.0] < 0.2 * measured[1.0] and measured[3.5] < 0.2 * measured[1.0]
+    assert table[3.0][2] > 0.8 and table[3.5][2] > 0.8  # the model follows fully
+    answers = [dict((r[0], r[3]) for r in sweep_table(series, replace(
+        shipped, acceleration_lag_s=lag)))[3.0] for lag in (0.0, 0.1, 0.2)]
+    assert answers[0] > answers[1] > answers[2]
