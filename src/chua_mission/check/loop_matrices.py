@@ -44,6 +44,18 @@ def _phi_gamma(A: Array, B: Array, T: float) -> tuple[Array, Array]:
     return E[:nx, :nx], E[:nx, nx:]
 
 
+def _held_period(A: Array, B: Array, h: float, tau: float
+                 ) -> tuple[int, Array, Array, Array]:
+    """``(d, Phi, Gamma_0, Gamma_1)`` of one period of the plant behind the delay ``tau``
+    (module docstring)."""
+    d = int(math.floor(tau / h + 1e-12))
+    tau_r = max(0.0, tau - d * h)
+    Phi, _ = _phi_gamma(A, B, h)
+    E_rest, G0 = _phi_gamma(A, B, h - tau_r)
+    _, G_tau = _phi_gamma(A, B, tau_r)
+    return d, Phi, G0, E_rest @ G_tau
+
+
 def closed_loop_matrix(A: Array, B: Array, F: Array, h: float, tau: float) -> Array:
     """Augmented one-period matrix of ``xdot = A x + B a``, ``a_k = -F x_k`` held, delayed ``tau``.
 
@@ -56,12 +68,7 @@ def closed_loop_matrix(A: Array, B: Array, F: Array, h: float, tau: float) -> Ar
     nx, m = B.shape
     if h <= 0 or tau < 0:
         raise ValueError(f"need h > 0 and tau >= 0, got h={h}, tau={tau}")
-    d = int(math.floor(tau / h + 1e-12))
-    tau_r = max(0.0, tau - d * h)
-    Phi, _ = _phi_gamma(A, B, h)
-    E_rest, G0 = _phi_gamma(A, B, h - tau_r)  # Gamma_0 = G(h - tau')
-    _, G_tau = _phi_gamma(A, B, tau_r)
-    G1 = E_rest @ G_tau  # Gamma_1
+    d, Phi, G0, G1 = _held_period(A, B, h, tau)
     nz = nx + m * (d + 1)
     Z = np.zeros((nz, nz))
 
@@ -146,27 +153,19 @@ def predicted_loop_matrix(A: Array, B: Array, pr: Predicted, rate_hz: float,
     if h <= 0 or tau < 0 or latency_s < 0:
         raise ValueError(f"need h > 0 and delays >= 0, got h={h}, tau={tau}")
     A_m, B_m = pr.model_of(rate_hz)
-    ny = pr.C.shape[0]
-    ne = A_m.shape[0] - ny  # the predictor's own states (its lag estimate)
+    ny, ne = pr.C.shape[0], A_m.shape[0] - pr.C.shape[0]  # ne: the predictor's own states
     if ne and pr.carried_of is None:
         raise ValueError("a predictor model with states of its own needs carried_of")
     P, Q = predictor_matrices(A_m, B_m, latency_s, h)
-    S, R = pr.io_of(rate_hz)
-    F = gain * np.asarray(pr.F_y, dtype=float)
+    (S, R), F = pr.io_of(rate_hz), gain * np.asarray(pr.F_y, dtype=float)
     nx, m = B.shape
-    d = int(math.floor(tau / h + 1e-12))
-    tau_r = max(0.0, tau - d * h)
-    Phi, _ = _phi_gamma(A, B, h)
-    E_rest, G0 = _phi_gamma(A, B, h - tau_r)
-    _, G_tau = _phi_gamma(A, B, tau_r)
-    G1 = E_rest @ G_tau
+    d, Phi, G0, G1 = _held_period(A, B, h, tau)
     on_law = pr.carried_of is not None
     D = max(d + 1, 1 if on_law else len(Q))
     nl = F.shape[0]
     J = len(Q) if on_law else 0
     nz = nx + m * D + nl * J + ne
-    Z = np.zeros((nz, nz))
-    own = slice(nz - ne, nz)  # the predictor's own states
+    Z, own = np.zeros((nz, nz)), slice(nz - ne, nz)  # own: the predictor's own states
 
     def w_block(j: int) -> slice:  # w_{k-j}, j = 1..D
         return slice(nx + m * (j - 1), nx + m * j)
@@ -190,13 +189,8 @@ def predicted_loop_matrix(A: Array, B: Array, pr: Predicted, rate_hz: float,
         Z[l_block(1)] = L
         for j in range(2, J + 1):
             Z[l_block(j), l_block(j - 1)] = np.eye(nl)
-    if ne:  # to the next sample: the model over the first period
-        P1, Q1 = _propagate(A_m, B_m, head_segments(segments(latency_s, h), h), J)
-        Z[own, :nx] = P1[ny:, :ny] @ pr.C
-        Z[own, own] = P1[ny:, ny:]
-        Z[own] += Q1[0][ny:] @ L
-        for j in range(1, J + 1):
-            Z[own, l_block(j)] += Q1[j][ny:]
+    if ne:
+        Z[own] = _estimate_rows(pr.C, A_m, B_m, latency_s, h, L, nx + m * D)
     Z[:nx, :nx] = Phi
     if d == 0:
         Z[:nx] += G0 @ W
@@ -207,6 +201,25 @@ def predicted_loop_matrix(A: Array, B: Array, pr: Predicted, rate_hz: float,
     for j in range(2, D + 1):
         Z[w_block(j), w_block(j - 1)] = np.eye(m)
     return Z
+
+
+def _estimate_rows(C: Array, A_m: Array, B_m: Array, latency_s: float, h: float, L: Array,
+                   l_start: int) -> Array:
+    """The predictor's own states at the next sample as rows over the loop's state: its model
+    over the first period of the prediction (``head_segments``) from those at this sample,
+    driven by the laws' outputs that act in it (``l_{k-j}`` from column ``l_start`` on, this
+    period's ``l_k = L``)."""
+    ny, ne = C.shape[0], A_m.shape[0] - C.shape[0]
+    segs = segments(latency_s, h)
+    J = max((j for _, j in segs), default=0)
+    P1, Q1 = _propagate(A_m, B_m, head_segments(segs, h), J)
+    rows = Q1[0][ny:] @ L
+    rows[:, :C.shape[1]] += P1[ny:, :ny] @ C
+    rows[:, rows.shape[1] - ne:] += P1[ny:, ny:]
+    nl = B_m.shape[1]
+    for j in range(1, J + 1):
+        rows[:, l_start + nl * (j - 1):l_start + nl * j] += Q1[j][ny:]
+    return rows
 
 
 def spectral_radius(Z: Array) -> float:
