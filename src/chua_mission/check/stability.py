@@ -197,8 +197,9 @@ def leader_loop_plain(M_L: Array, k: float | None = None, c: float = 0.0, ki: fl
     loop's by a first order (:func:`_lagged`)."""
     M_L = np.asarray(M_L, dtype=float)
     n = M_L.shape[0]
-    loop = _lagged(_leader_loop(M_L, n, k, c, ki, kp), n, c, lag_s) if k is not None else \
-        _leader_loop(M_L, n, k, c, ki, kp)
+    loop = _leader_loop(M_L, n, k, c, ki, kp)
+    if k is not None:  # kinematic leaders have no loop to lag
+        loop = _lagged(loop, n, c, lag_s)
     return dataclasses.replace(loop, basis=graph_basis(M_L))
 
 

@@ -201,10 +201,7 @@ class InnerLoop:
         a, f = self.a, self.follow
         if m.jerk_max == math.inf and f == 1.0:
             a[0], a[1] = dn, de
-        elif m.jerk_max == math.inf:
-            a[0] += (dn - a[0]) * f
-            a[1] += (de - a[1]) * f
-        else:
+        else:  # _sat_xy passes an infinite jerk limit through
             jn, je = _sat_xy((dn - a[0]) * f, (de - a[1]) * f, m.jerk_max * self.dt)
             a[0] += jn
             a[1] += je
